@@ -1,0 +1,1 @@
+"""Streams the virtual position x0 of an impedance controller (circle, fixed point, line)."""
