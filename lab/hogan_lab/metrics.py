@@ -1,0 +1,427 @@
+"""Metrics of one run of the test task against the ideal of fig. 2 (pure: arrays in, plain numbers out).
+
+No ROS and no bag code: a caller (analyze, paper) reads a bag into a `RunData`
+and calls `compute_metrics(run, ideal)`. Every number in the returned dict is a
+plain float / int / bool / None (None = not defined for this run), so that
+``json.dumps(metrics, allow_nan=False)`` works.
+
+Conventions: forces are the force the end-point exerts ON the environment
+(what the joystick reports), in the base frame, N; the normal force is
+f_n = F . n with n the barrier normal into the barrier (`hogan_lab.ideal.Barrier`).
+Every threshold below is a named constant with the reason for its value.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from hogan_lab.ideal import Barrier, IdealResult, ideal_for_task, simulate_ideal  # noqa: F401 (re-export)
+
+__all__ = [
+    "RunData",
+    "compute_metrics",
+    "ideal_metrics",
+    "contact_episodes",
+    "format_table",
+    "ideal_for_task",
+]
+
+# --- thresholds (each with its reason) ---------------------------------------------------------
+
+# 12-bit A/D over +-20 N (rig-reference.md): 1 LSB = 40 N / 4096 = 9.77 mN.
+SENSOR_LSB_N = 40.0 / 4096.0
+SENSOR_FULL_SCALE_N = 20.0
+# Contact is "on" above max(CONTACT_ON_LSB LSB, NOISE_SIGMAS sigma of the free-motion
+# normal force): 10 LSB (0.1 N) is well above quantisation (+-0.5 LSB) and far below the
+# 3.3 N of sustained contact; 3 sigma keeps noise alone from crossing it (p ~ 1e-3 a sample).
+CONTACT_ON_LSB = 10.0
+NOISE_SIGMAS = 3.0
+# "Off" below half of "on": hysteresis, so that noise on a force near the threshold
+# does not chop one contact into several.
+CONTACT_OFF_FRACTION = 0.5
+# Two episodes closer than this are one: a single sample (9 ms) under "off" is not
+# a bounce; two or more (>= 18 ms apart) are.
+MIN_GAP_S = 0.010
+# Settling after the ideal's first contact of an interval, excluded from "sustained
+# contact": the impact transient of a real run lasts a few joystick periods
+# (2 pi sqrt(0.5 kg / 10216 N/m) ~ 45 ms) plus the ~0.1 s of the target impedance's
+# own transient (1 / (zeta wn) with zeta = 0.21, wn = 9.1 rad/s gives 0.53 s for full
+# decay; 0.2 s is where the peak error has fallen to ~1/3). A stated choice: 0.2 s.
+SETTLE_S = 0.2
+# Contacts of the run are counted from IMPACT_MARGIN_S before the ideal's first contact
+# to IMPACT_MARGIN_S after its last lift-off: a run lagging or leading the ideal by up
+# to 0.3 s (33 cycles; the 9 ms delay is one) is still counted.
+IMPACT_MARGIN_S = 0.3
+# The free-motion noise is estimated before the ideal's first contact less this guard,
+# so that the approach of a lagging/leading run does not count as noise.
+NOISE_GUARD_S = 0.2
+MIN_NOISE_SAMPLES = 10  # below this, no noise estimate (sigma = 0): the LSB floor applies
+# Stability criteria:
+# - the measured end-point L(q) can lie beyond the face only by the joystick deflection
+#   (20 N full scale / 10216 N/m = 2 mm) plus pot quantisation (0.3 m * 1.5 mrad = 0.5 mm);
+#   5 mm beyond the face means the tip went through the barrier model.
+PENETRATION_MAX_M = 0.005
+# - the arm cannot reach farther than l1 + l2 = 0.6 m from the shoulder.
+WORKSPACE_RADIUS_M = 0.6
+# - "force below full scale most of the time": at most 5 % of samples at >= 99 % of full scale.
+SATURATION_LEVEL = 0.99
+SATURATION_FRACTION_MAX = 0.05
+# - no growing oscillation: the RMS of (f_n - ideal f_n) in the second half of the sustained
+#   contact may exceed that of the first half by at most 25 % (a steady oscillation sampled at
+#   9 ms gives ratios ~1 +- 0.1); below the contact-on threshold it counts as noise, not growth.
+GROWTH_RATIO_MAX = 1.25
+# - final free-motion tracking error (RMS over the last FINAL_WINDOW_S of ideal free motion)
+#   at most 2 cm: 20 % of the circle's radius; a stable run tracks to mm, a diverging one to dm.
+FINAL_WINDOW_S = 0.5
+FINAL_TRACKING_MAX_M = 0.02
+MIN_HALF_SAMPLES = 3  # fewer samples in a half of the sustained window: no growth test
+
+
+def _arr(value: Any, name: str, cols: int | None) -> np.ndarray:
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"RunData.{name}: expected numbers, got {type(value).__name__}") from exc
+    if cols is None and a.ndim != 1:
+        raise ValueError(f"RunData.{name}: expected shape (N,), got {a.shape}")
+    if cols is not None and (a.ndim != 2 or a.shape[1] != cols):
+        raise ValueError(f"RunData.{name}: expected shape (N, {cols}), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"RunData.{name}: must be finite (found NaN or inf)")
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class RunData:
+    """One run of the test task as arrays on its sample instants (base frame, SI).
+
+    `x` is the end-point path used for the geometric metrics: the measured L(q)
+    from the pots, or the true tip (then say so in `label`); `tip_true` may hold
+    the other. `force` is the interface force as the joystick reports it, rotated
+    into the base frame with the measured link-2 angle.
+    """
+
+    t: np.ndarray  # (N,) sample instants, strictly increasing, s
+    x: np.ndarray  # (N, 2) end-point path, base frame, m
+    force: np.ndarray  # (N, 2) interface force on the environment, base frame, N
+    x0: np.ndarray  # (N, 2) virtual position, base frame, m
+    torque: np.ndarray | None = None  # (N, 2) motor torques (tau1, tau2), N m
+    contact_force: np.ndarray | None = None  # (N, 2) true barrier contact force on the barrier, base frame, N
+    tip_true: np.ndarray | None = None  # (N, 2) true tip position, base frame, m
+    label: str = ""  # free text, e.g. "fig. 3: force feedback on"
+
+    def __post_init__(self) -> None:
+        t = _arr(self.t, "t", None)
+        if t.size < 2:
+            raise ValueError(f"RunData.t: need at least 2 samples, got {t.size}")
+        if np.any(np.diff(t) <= 0.0):
+            raise ValueError("RunData.t: must be strictly increasing")
+        object.__setattr__(self, "t", t)
+        for name in ("x", "force", "x0", "torque", "contact_force", "tip_true"):
+            v = getattr(self, name)
+            if v is None and name in ("torque", "contact_force", "tip_true"):
+                continue
+            a = _arr(v, name, 2)
+            if a.shape[0] != t.size:
+                raise ValueError(f"RunData.{name}: expected {t.size} rows (one per t), got {a.shape[0]}")
+            object.__setattr__(self, name, a)
+
+    @classmethod
+    def from_ideal(cls, ideal: IdealResult, label: str = "ideal") -> "RunData":
+        """The ideal as a run (its continuous force as the interface and contact force)."""
+        return cls(t=ideal.t, x=ideal.x, force=ideal.force, x0=ideal.x0, contact_force=ideal.force,
+                   tip_true=ideal.x, label=label)
+
+
+# --- helpers ------------------------------------------------------------------------------------
+
+
+def _num(v: Any) -> float | None:
+    """A plain float, or None if not finite / missing."""
+    if v is None:
+        return None
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def _rms(a: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(np.square(a)))) if a.size else None
+
+
+def _in_intervals(t: np.ndarray, intervals: Iterable[tuple[float, float]], t_end: float) -> np.ndarray:
+    """Mask of t inside any [on, off) (the last one closed at the run's end)."""
+    m = np.zeros(t.shape, dtype=bool)
+    for on, off in intervals:
+        m |= (t >= on) & ((t < off) | ((off >= t_end) & (t <= off)))
+    return m
+
+
+def contact_episodes(t: np.ndarray, fn: np.ndarray, on_n: float, off_n: float,
+                     min_gap_s: float = MIN_GAP_S) -> list[tuple[float, float]]:
+    """Contact episodes (t_rise, t_fall) of a normal-force history fn(t) [N] with hysteresis.
+
+    An episode starts at the first sample with fn > on_n and ends at the first
+    later sample with fn < off_n (t_fall = that sample's time; t[-1] if it never
+    ends). Episodes whose gap t_rise(k+1) - t_fall(k) < min_gap_s are merged.
+    """
+    if not (off_n <= on_n):
+        raise ValueError(f"off_n: must be <= on_n ({on_n} N), got {off_n} N")
+    eps: list[list[float]] = []
+    on = False
+    for ti, fi in zip(t, fn):
+        if not on and fi > on_n:
+            on = True
+            if eps and ti - eps[-1][1] < min_gap_s:
+                eps[-1][1] = math.inf  # merged: continues
+            else:
+                eps.append([float(ti), math.inf])
+        elif on and fi < off_n:
+            on = False
+            eps[-1][1] = float(ti)
+    return [(a, float(t[-1]) if b == math.inf else b) for a, b in eps]
+
+
+def ideal_metrics(ideal: IdealResult) -> dict[str, Any]:
+    """The ideal's own numbers (keys prefixed "ideal_"), on its own grid."""
+    iv = ideal.contact_intervals
+    fn = ideal.normal_force
+    sus = _in_intervals(ideal.t, [(a + SETTLE_S, b) for a, b in iv if b > a + SETTLE_S], ideal.t_end_s)
+    depth = ideal.depth
+    return {
+        "ideal_n_impacts": len(ideal.impacts),
+        "ideal_n_extra_impacts": max(len(ideal.impacts) - 1, 0),
+        "ideal_impact_impulse_Ns": _num(ideal.impacts[0][1]) if ideal.impacts else None,
+        "ideal_first_contact_s": _num(iv[0][0]) if iv else None,
+        "ideal_last_liftoff_s": _num(iv[-1][1]) if iv else None,
+        "ideal_peak_normal_force_sustained_N": _num(fn[sus].max()) if sus.any() else None,
+        "ideal_mean_normal_force_sustained_N": _num(fn[sus].mean()) if sus.any() else None,
+        "ideal_chord_rms_m": _rms(depth[sus]) if sus.any() else None,
+    }
+
+
+# --- the metrics --------------------------------------------------------------------------------
+
+
+def compute_metrics(
+    run: RunData,
+    ideal: IdealResult,
+    barrier: Barrier | None = None,
+    sensor_lsb_n: float = SENSOR_LSB_N,
+    full_scale_n: float = SENSOR_FULL_SCALE_N,
+    *,
+    force_source: str = "interface",
+    workspace_radius_m: float = WORKSPACE_RADIUS_M,
+) -> dict[str, Any]:
+    """Metrics of `run` against `ideal` (the ideal is linearly interpolated onto run.t).
+
+    barrier: default ideal.barrier. sensor_lsb_n: force A/D resolution, N.
+    full_scale_n: force A/D full scale, N. force_source: "interface" (run.force,
+    what the paper plots) or "contact" (run.contact_force, the truth).
+
+    Definitions (f_n = F . n, N; the ideal's contact intervals [on, off)):
+    - contact_on_threshold_N = max(CONTACT_ON_LSB * lsb, NOISE_SIGMAS * sigma), sigma the
+      std of f_n over run samples before (ideal first contact - NOISE_GUARD_S);
+      off threshold = CONTACT_OFF_FRACTION of it. Episodes: `contact_episodes`, MIN_GAP_S.
+    - n_contacts: episodes rising within [ideal first on - IMPACT_MARGIN_S, ideal last off +
+      IMPACT_MARGIN_S] (the whole run if the ideal never touches); n_extra_impacts =
+      n_contacts - 1 (>= 0): the separate impacts after the first contact.
+    - peak_impact_force_N: max f_n over [first counted rise, + SETTLE_S].
+    - impact_excess_impulse_Ns: integral of (f_n - ideal f_n) over one sample before that
+      rise to SETTLE_S after it: the run's counterpart of the ideal's delta impulse.
+    - sustained contact: every ideal interval minus its first SETTLE_S.
+      force_rms_error_N = RMS |F - F_ideal| there; normal_force_rms_error_N = RMS (f_n - ideal f_n);
+      peak_normal_force_sustained_N = max f_n there.
+    - chord_rms_m / chord_max_abs_m: RMS / max |n . (x - p_b)| over the sustained contact
+      (the path's deviation from the chord while the ideal is on the barrier).
+    - free_rms_error_m: RMS |x - x_ideal| over samples where the ideal is free;
+      approach_rms_error_m: the same before the ideal's first contact;
+      final_free_rms_error_m: over the last FINAL_WINDOW_S of the run where the ideal is free.
+    - stable = all of: within_workspace (|x| <= workspace radius and depth <= PENETRATION_MAX_M),
+      not saturated (fraction of samples with |F| >= SATURATION_LEVEL * full scale <=
+      SATURATION_FRACTION_MAX), not growing (growth_ratio = RMS of (f_n - ideal f_n) over the
+      second half of the first sustained interval / first half <= GROWTH_RATIO_MAX, or the
+      second half's RMS below the on threshold; growth_ratio None when both halves are below it), final_free_rms_error_m <= FINAL_TRACKING_MAX_M
+      (if defined). unstable_reasons lists the failed criteria.
+    The ideal's own numbers are included (keys "ideal_...").
+    """
+    if not isinstance(run, RunData):
+        raise ValueError(f"run: expected a RunData, got {type(run).__name__}")
+    if not isinstance(ideal, IdealResult):
+        raise ValueError(f"ideal: expected an IdealResult, got {type(ideal).__name__}")
+    barrier = ideal.barrier if barrier is None else barrier
+    if not isinstance(barrier, Barrier):
+        raise ValueError(f"barrier: expected a Barrier, got {barrier!r}")
+    for name, v in (("sensor_lsb_n", sensor_lsb_n), ("full_scale_n", full_scale_n),
+                    ("workspace_radius_m", workspace_radius_m)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+    if force_source == "interface":
+        F = run.force
+    elif force_source == "contact":
+        if run.contact_force is None:
+            raise ValueError("force_source: 'contact' needs run.contact_force, which is None")
+        F = run.contact_force
+    else:
+        raise ValueError(f"force_source: must be 'interface' or 'contact', got {force_source!r}")
+
+    n = barrier.n
+    t = run.t
+    t_end = float(t[-1])
+    # The ideal on the run's instants.
+    xi = np.column_stack([np.interp(t, ideal.t, ideal.x[:, k]) for k in range(2)])
+    Fi = np.column_stack([np.interp(t, ideal.t, ideal.force[:, k]) for k in range(2)])
+    iv = [(a, b) for a, b in ideal.contact_intervals]
+    ideal_on = _in_intervals(t, iv, max(t_end, ideal.t_end_s))
+    fn = F @ n
+    fni = Fi @ n
+
+    # Contact detection thresholds.
+    t_first_ideal = iv[0][0] if iv else t_end
+    quiet = t < t_first_ideal - NOISE_GUARD_S
+    sigma = float(np.std(fn[quiet])) if quiet.sum() >= MIN_NOISE_SAMPLES else 0.0
+    on_thr = max(CONTACT_ON_LSB * sensor_lsb_n, NOISE_SIGMAS * sigma)
+    off_thr = CONTACT_OFF_FRACTION * on_thr
+    episodes = contact_episodes(t, fn, on_thr, off_thr, MIN_GAP_S)
+    if iv:
+        w0, w1 = iv[0][0] - IMPACT_MARGIN_S, iv[-1][1] + IMPACT_MARGIN_S
+    else:
+        w0, w1 = -math.inf, math.inf
+    counted = [e for e in episodes if w0 <= e[0] <= w1]
+
+    out: dict[str, Any] = {
+        "label": run.label,
+        "force_source": force_source,
+        "n_samples": int(t.size),
+        "noise_sigma_N": _num(sigma),
+        "contact_on_threshold_N": _num(on_thr),
+        "contact_off_threshold_N": _num(off_thr),
+        "n_episodes_total": len(episodes),
+        "n_contacts": len(counted),
+        "n_extra_impacts": max(len(counted) - 1, 0),
+        "first_contact_s": _num(counted[0][0]) if counted else None,
+        "last_liftoff_s": _num(counted[-1][1]) if counted else None,
+    }
+
+    # Impact.
+    if counted:
+        r0 = counted[0][0]
+        win = (t >= r0) & (t <= r0 + SETTLE_S)
+        out["peak_impact_force_N"] = _num(fn[win].max())
+        i0 = max(int(np.searchsorted(t, r0)) - 1, 0)
+        i1 = int(np.searchsorted(t, r0 + SETTLE_S, side="right"))
+        ex = fn[i0:i1] - fni[i0:i1]
+        out["impact_excess_impulse_Ns"] = _num(np.trapezoid(ex, t[i0:i1])) if i1 - i0 >= 2 else None
+    else:
+        out["peak_impact_force_N"] = None
+        out["impact_excess_impulse_Ns"] = None
+
+    # Sustained contact.
+    sus_iv = [(a + SETTLE_S, b) for a, b in iv if b > a + SETTLE_S]
+    sus = _in_intervals(t, sus_iv, max(t_end, ideal.t_end_s))
+    path_depth = np.asarray(barrier.depth(run.x))
+    out["n_sustained_samples"] = int(sus.sum())
+    out["force_rms_error_N"] = _rms(np.linalg.norm(F[sus] - Fi[sus], axis=1))
+    out["normal_force_rms_error_N"] = _rms(fn[sus] - fni[sus])
+    out["peak_normal_force_sustained_N"] = _num(fn[sus].max()) if sus.any() else None
+    out["chord_rms_m"] = _rms(path_depth[sus])
+    out["chord_max_abs_m"] = _num(np.abs(path_depth[sus]).max()) if sus.any() else None
+
+    # Free motion.
+    free = ~ideal_on
+    err = np.linalg.norm(run.x - xi, axis=1)
+    out["free_rms_error_m"] = _rms(err[free])
+    out["approach_rms_error_m"] = _rms(err[free & (t < t_first_ideal)])
+    final = free & (t >= t_end - FINAL_WINDOW_S)
+    out["final_free_rms_error_m"] = _rms(err[final])
+
+    # Stability.
+    reasons: list[str] = []
+    r_max = float(np.linalg.norm(run.x, axis=1).max())
+    within = r_max <= workspace_radius_m and float(path_depth.max()) <= PENETRATION_MAX_M
+    if not within:
+        reasons.append("outside_workspace")
+    sat_frac = float(np.mean(np.linalg.norm(F, axis=1) >= SATURATION_LEVEL * full_scale_n))
+    if sat_frac > SATURATION_FRACTION_MAX:
+        reasons.append("force_saturated")
+    growth = None
+    if sus_iv:
+        a, b = sus_iv[0]
+        m1 = (t >= a) & (t < 0.5 * (a + b))
+        m2 = (t >= 0.5 * (a + b)) & (t < b)
+        if m1.sum() >= MIN_HALF_SAMPLES and m2.sum() >= MIN_HALF_SAMPLES:
+            rms1 = _rms(fn[m1] - fni[m1]) or 0.0
+            rms2 = _rms(fn[m2] - fni[m2]) or 0.0
+            if rms2 > on_thr or rms1 > on_thr:  # else both halves are at noise level: no ratio
+                growth = rms2 / rms1 if rms1 > 0.0 else math.inf
+                if growth > GROWTH_RATIO_MAX and rms2 > on_thr:
+                    reasons.append("growing_oscillation")
+    final_err = out["final_free_rms_error_m"]
+    if final_err is not None and final_err > FINAL_TRACKING_MAX_M:
+        reasons.append("final_tracking_error")
+    out["max_radius_m"] = _num(r_max)
+    out["max_penetration_m"] = _num(path_depth.max())
+    out["saturated_fraction"] = _num(sat_frac)
+    out["growth_ratio"] = None if growth is None or not math.isfinite(growth) else float(growth)
+    out["stable"] = not reasons
+    out["unstable_reasons"] = reasons
+
+    out.update(ideal_metrics(ideal))
+    return out
+
+
+# --- terminal table -----------------------------------------------------------------------------
+
+# (row label, run key, ideal key or a fixed ideal value, scale, format)
+_ROWS: list[tuple[str, str, Any, float, str]] = [
+    ("stable", "stable", True, 1.0, "b"),
+    ("contacts (episodes)", "n_contacts", "ideal_n_impacts", 1.0, "d"),
+    ("extra impacts after first", "n_extra_impacts", "ideal_n_extra_impacts", 1.0, "d"),
+    ("first contact [s]", "first_contact_s", "ideal_first_contact_s", 1.0, ".3f"),
+    ("last lift-off [s]", "last_liftoff_s", "ideal_last_liftoff_s", 1.0, ".3f"),
+    ("peak impact force [N]", "peak_impact_force_N", None, 1.0, ".3f"),
+    ("impact impulse [N s]", "impact_excess_impulse_Ns", "ideal_impact_impulse_Ns", 1.0, ".4f"),
+    ("peak sustained f_n [N]", "peak_normal_force_sustained_N", "ideal_peak_normal_force_sustained_N", 1.0, ".3f"),
+    ("RMS force error [N]", "force_rms_error_N", 0.0, 1.0, ".3f"),
+    ("RMS normal force error [N]", "normal_force_rms_error_N", 0.0, 1.0, ".3f"),
+    ("chord RMS deviation [mm]", "chord_rms_m", "ideal_chord_rms_m", 1e3, ".3f"),
+    ("chord max deviation [mm]", "chord_max_abs_m", 0.0, 1e3, ".3f"),
+    ("free-motion RMS error [mm]", "free_rms_error_m", 0.0, 1e3, ".3f"),
+    ("final free RMS error [mm]", "final_free_rms_error_m", 0.0, 1e3, ".3f"),
+    ("growth ratio (2nd/1st half)", "growth_ratio", None, 1.0, ".2f"),
+    ("contact threshold [N]", "contact_on_threshold_N", None, 1.0, ".3f"),
+]
+
+
+def _fmt(v: Any, scale: float, fmt: str) -> str:
+    if v is None:
+        return "-"
+    if fmt == "b":
+        return "yes" if v else "NO"
+    if fmt == "d":
+        return str(int(v))
+    return format(float(v) * scale, fmt)
+
+
+def format_table(metrics_by_run: Mapping[str, Mapping[str, Any]]) -> str:
+    """A fixed-width table: one row per metric, a column for the ideal and one per run."""
+    if not metrics_by_run:
+        raise ValueError("metrics_by_run: empty")
+    names = list(metrics_by_run)
+    first = metrics_by_run[names[0]]
+    header = ["metric", "ideal"] + names
+    rows = []
+    for label, key, ideal_ref, scale, fmt in _ROWS:
+        iv = first.get(ideal_ref) if isinstance(ideal_ref, str) else ideal_ref
+        cells = [label, _fmt(iv, scale, fmt)]
+        cells += [_fmt(metrics_by_run[r].get(key), scale, fmt) for r in names]
+        rows.append(cells)
+    reasons = [", ".join(metrics_by_run[r].get("unstable_reasons") or []) or "-" for r in names]
+    rows.append(["unstable because", "-"] + reasons)
+    widths = [max(len(str(row[c])) for row in [header] + rows) for c in range(len(header))]
+    lines = ["  ".join(str(h).ljust(widths[c]) if c == 0 else str(h).rjust(widths[c])
+                       for c, h in enumerate(row)) for row in [header] + rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

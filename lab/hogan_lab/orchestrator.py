@@ -1,0 +1,411 @@
+"""Launch-free orchestrator: runs a scenario on the real node graph, one process per node.
+
+Each run gets a ROS_DOMAIN_ID of its own and loopback-only discovery, waits until the
+graph is connected (matched endpoints, not sleeps), starts the rig, shows progress,
+stops every node with SIGINT, checks exit codes and keeps each node's log. Anything
+that goes wrong stops the run with the reason and the tail of the guilty node's log.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Callable
+
+from .pkgconfig import write_params_file
+from .rosenv import lease_domain, ros_env
+from .scenario import Scenario, ScenarioError, Variant, load_scenario
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+NODE_NAMES = ("rig_sim", "trajectory_virtual", "impedance_controller")
+RECORDER_NODE = "hogan_recorder"
+
+# Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes).
+GRAPH = {
+    "/clock": ("rig_sim", ("trajectory_virtual",)),
+    "/rig/joint_pots": ("rig_sim", ("impedance_controller",)),
+    "/rig/joystick": ("rig_sim", ("impedance_controller",)),
+    "/virtual_position": ("trajectory_virtual", ("impedance_controller",)),
+    "/rig/torque_cmd": ("impedance_controller", ("rig_sim",)),
+}
+RECORDED_TOPICS = (
+    "/clock",
+    "/rig/joint_pots",
+    "/rig/joystick",
+    "/rig/joystick_clipped",
+    "/rig/torque_cmd",
+    "/virtual_position",
+    "/rig/truth/joints",
+    "/rig/truth/tip",
+    "/rig/truth/contact_force",
+    "/impedance_controller/state",
+    "/rig_sim/stats",
+    "/impedance_controller/stats",
+    "/trajectory_virtual/stats",
+)
+CONNECT_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 10.0
+DRAIN_S = 1.0
+
+
+class OrchestratorError(RuntimeError):
+    """A run that failed; the message says which node and why."""
+
+
+def _bin(name: str) -> str:
+    """A console script of this environment (the venv's), so nodes start with the venv's Python."""
+    cand = Path(sys.executable).parent / name
+    if cand.exists():
+        return str(cand)
+    found = shutil.which(name)
+    if not found:
+        raise OrchestratorError(f"executable {name!r} not found next to {sys.executable} or on PATH")
+    return found
+
+
+@dataclass
+class NodeProcess:
+    """One node as a child process with its log file."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    env: dict[str, str]
+    proc: subprocess.Popen | None = None
+    _log: Any = field(default=None, repr=False)
+
+    def start(self) -> None:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(
+            self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=self.env,
+            start_new_session=True,  # our SIGINT, not the terminal's, decides when a node stops
+        )
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> int | None:
+        """SIGINT, then SIGTERM and SIGKILL if it will not go; returns the exit code."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+                try:
+                    self.proc.send_signal(sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    self.proc.wait(wait)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        if self._log:
+            self._log.close()
+            self._log = None
+        return self.proc.poll()
+
+    def tail(self, lines: int = 20) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return "(no log)"
+        return "\n".join(text[-lines:])
+
+
+@dataclass
+class RunRecord:
+    """What one run produced."""
+
+    variant: str
+    bag: Path
+    run_dir: Path
+    logs: dict[str, Path]
+    exit_codes: dict[str, int | None]
+    wall_s: float
+    domain_id: int
+
+
+def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
+    """Everything that produced a run, to travel inside its bag."""
+    cfg: dict[str, Any] = {
+        "scenario": {"name": scenario.name, "mode": scenario.mode, "duration_s": scenario.duration_s,
+                     "source": scenario.source, "file": scenario.raw},
+        "variant": {"name": variant.name, "figure": variant.figure, "description": variant.description},
+        "rig": variant.rig,
+        "trajectory": variant.trajectory,
+        "controller": variant.controller,
+    }
+    try:  # the rig's absolute inertias from its parts, so a reader need not recompute them
+        from rig_sim.config import RigConfig
+        from rig_sim.mechanism import absolute_inertias
+
+        rc = RigConfig.from_params(variant.rig) if hasattr(RigConfig, "from_params") else None
+        if rc is not None:
+            cfg["rig_derived"] = dict(zip(("i11_kgm2", "i22_kgm2", "i12_kgm2"), map(float, absolute_inertias(rc))))
+    except Exception as e:  # noqa: BLE001 - derived numbers are a convenience, not the record
+        cfg["rig_derived_error"] = repr(e)
+    return cfg
+
+
+class _GraphWatcher:
+    """An rclpy node of the orchestrator's own, in the run's domain: graph checks, start, progress."""
+
+    def __init__(self, domain_id: int):
+        import rclpy
+        from rclpy.node import Node
+
+        self._rclpy = rclpy
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = Node("hogan_orchestrator", context=self.ctx)
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.sim_t = 0.0
+        from rosgraph_msgs.msg import Clock
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.node.create_subscription(
+            Clock, "/clock", self._on_clock, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        )
+
+    def _on_clock(self, msg) -> None:
+        self.sim_t = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def spin(self, timeout_s: float = 0.05) -> None:
+        self.executor.spin_once(timeout_sec=timeout_s)
+
+    def missing_links(self) -> list[str]:
+        """Graph edges not yet in place (publisher node -> subscriber node on a topic)."""
+        missing = []
+        for topic, (pub, subs) in GRAPH.items():
+            pubs = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
+            got = {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
+            if pub not in pubs:
+                missing.append(f"{topic}: no publisher {pub}")
+            for s in subs:
+                if s not in got:
+                    missing.append(f"{topic}: no subscriber {s}")
+        return missing
+
+    def call_start(self, timeout_s: float) -> str:
+        from std_srvs.srv import Trigger
+
+        cli = self.node.create_client(Trigger, "/rig_sim/start")
+        deadline = time.monotonic() + timeout_s
+        while not cli.wait_for_service(timeout_sec=0.1):
+            if time.monotonic() > deadline:
+                raise OrchestratorError("rig_sim: its /rig_sim/start service never appeared")
+        fut = cli.call_async(Trigger.Request())
+        while not fut.done():
+            self.spin(0.05)
+            if time.monotonic() > deadline:
+                raise OrchestratorError("rig_sim: /rig_sim/start did not answer")
+        res = fut.result()
+        if not res.success:
+            raise OrchestratorError(f"rig_sim refused to start: {res.message}")
+        return res.message
+
+    def close(self) -> None:
+        try:
+            self.executor.shutdown()
+            self.node.destroy_node()
+        finally:
+            self._rclpy.try_shutdown(context=self.ctx)
+
+
+class Progress:
+    """A one-line progress display: simulated time against the total."""
+
+    def __init__(self, label: str, total_s: float, stream=None, enabled: bool = True):
+        self.label, self.total, self.stream, self.enabled = label, total_s, stream or sys.stderr, enabled
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._last = -1.0
+        self._t0 = time.monotonic()
+
+    def update(self, t: float) -> None:
+        if not self.enabled:
+            return
+        frac = max(0.0, min(1.0, t / self.total)) if self.total > 0 else 0.0
+        now = time.monotonic()
+        if self.tty:
+            if now - self._last < 0.1 and frac < 1.0:
+                return
+            bar = "#" * int(30 * frac)
+            self.stream.write(f"\r  {self.label:<26} [{bar:<30}] {t:6.2f}/{self.total:.2f} s sim  {now - self._t0:5.1f} s wall")
+            self.stream.flush()
+        elif now - self._last >= 5.0 or frac >= 1.0:
+            self.stream.write(f"  {self.label}: {t:.2f}/{self.total:.2f} s simulated ({now - self._t0:.1f} s wall)\n")
+        self._last = now
+
+    def done(self, t: float) -> None:
+        if self.enabled:
+            self._last = -1.0
+            self.update(t)
+            if self.tty:
+                self.stream.write("\n")
+
+
+def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool) -> list[str]:
+    argv = [_bin("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
+            "--config-json", str(config_file), "--topics", *RECORDED_TOPICS]
+    if use_sim_time:
+        argv.append("--use-sim-time")
+    return argv
+
+
+def run_variant(
+    scenario: Scenario,
+    variant: Variant,
+    run_dir: Path,
+    bag_dir: Path,
+    progress: bool = True,
+    wall_timeout_s: float | None = None,
+    on_started: Callable[[dict[str, NodeProcess]], None] | None = None,
+) -> RunRecord:
+    """Run one variant on the node graph; returns where the bag and logs are."""
+    run_dir = Path(run_dir)
+    bag = Path(bag_dir)
+    if bag.exists():
+        raise OrchestratorError(f"bag folder {bag} exists already; nothing overwritten")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lockstep = scenario.mode == "lockstep"
+    rig = dict(variant.rig, mode=scenario.mode, duration_s=scenario.duration_s, autostart=False, exit_when_done=True)
+    traj = dict(variant.trajectory)
+    ctrl = dict(variant.controller, mode=scenario.mode)
+    for p in (traj, ctrl):
+        p["use_sim_time"] = lockstep
+    rig["use_sim_time"] = False  # the rig owns /clock
+    params = {
+        "rig_sim": write_params_file("rig_sim", rig, run_dir / "params" / "rig_sim.yaml"),
+        "trajectory_virtual": write_params_file("trajectory_virtual", traj, run_dir / "params" / "trajectory_virtual.yaml"),
+        "impedance_controller": write_params_file("impedance_controller", ctrl, run_dir / "params" / "impedance_controller.yaml"),
+    }
+    cfg = run_config(scenario, variant)
+    cfg["rig"], cfg["trajectory"], cfg["controller"] = rig, traj, ctrl
+    cfg_file = run_dir / "run_config.json"
+    cfg_file.write_text(json.dumps(cfg, indent=2, default=str))
+    ready = run_dir / "recorder.ready"
+    ready.unlink(missing_ok=True)
+
+    t_start = time.monotonic()
+    with lease_domain() as lease:
+        env = ros_env(lease.domain_id)
+        procs: dict[str, NodeProcess] = {
+            "recorder": NodeProcess("recorder", recorder_argv(bag, ready, cfg_file, lockstep), run_dir / "logs" / "recorder.log", env),
+        }
+        for n in NODE_NAMES:
+            procs[n] = NodeProcess(n, [_bin(n), "--ros-args", "--params-file", str(params[n])], run_dir / "logs" / f"{n}.log", env)
+        watcher = None
+        codes: dict[str, int | None] = {}
+        try:
+            for p in procs.values():
+                p.start()
+            watcher = _GraphWatcher(lease.domain_id)
+            deadline = time.monotonic() + CONNECT_TIMEOUT_S
+            while True:
+                _check_alive(procs)
+                missing = watcher.missing_links()
+                if not missing and ready.exists():
+                    break
+                if time.monotonic() > deadline:
+                    why = "; ".join(missing) if missing else "the recorder never reported ready"
+                    raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: {why}")
+                watcher.spin(0.05)
+            watcher.call_start(CONNECT_TIMEOUT_S)
+            if on_started:
+                on_started(procs)
+            bar = Progress(variant.name, scenario.duration_s, enabled=progress)
+            limit = wall_timeout_s if wall_timeout_s is not None else 60.0 + 20.0 * scenario.duration_s
+            run_deadline = time.monotonic() + limit
+            while procs["rig_sim"].alive():
+                watcher.spin(0.05)
+                bar.update(watcher.sim_t if lockstep else time.monotonic() - t_start)
+                _check_alive(procs, exclude=("rig_sim",))
+                if time.monotonic() > run_deadline:
+                    raise OrchestratorError(f"run did not finish within {limit:.0f} s of wall time")
+            rc = procs["rig_sim"].returncode
+            if rc != 0:
+                raise OrchestratorError(f"rig_sim exited with code {rc}:\n{procs['rig_sim'].tail()}")
+            bar.done(scenario.duration_s)
+            drain = time.monotonic() + DRAIN_S  # let the recorder take the last messages off the wire
+            while time.monotonic() < drain:
+                watcher.spin(0.05)
+            codes["rig_sim"] = rc
+            for n in ("impedance_controller", "trajectory_virtual", "recorder"):
+                codes[n] = procs[n].stop()
+            bad = {n: c for n, c in codes.items() if c != 0}
+            if bad:
+                n = next(iter(bad))
+                raise OrchestratorError(f"{n} exited with code {bad[n]} when stopped:\n{procs[n].tail()}")
+        finally:
+            for n, p in procs.items():
+                if p.alive():
+                    codes.setdefault(n, p.stop())
+            if watcher is not None:
+                watcher.close()
+    return RunRecord(variant.name, bag, run_dir, {n: p.log_path for n, p in procs.items()}, codes,
+                     time.monotonic() - t_start, lease.domain_id)
+
+
+def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = ()) -> None:
+    for n, p in procs.items():
+        if n in exclude:
+            continue
+        rc = p.returncode
+        if rc is not None:
+            how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
+            raise OrchestratorError(f"{n} {how} during the run; last lines of {p.log_path}:\n{p.tail()}")
+
+
+def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bool = True) -> dict[str, RunRecord]:
+    """Every variant of a scenario, one after another."""
+    stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
+    records = {}
+    for v in scenario.variants:
+        records[v.name] = run_variant(
+            scenario, v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}", progress=progress
+        )
+    return records
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hogan-run", description="Run a scenario on the real node graph and record bags.")
+    ap.add_argument("scenario", nargs="?", help="scenario YAML (default: the paper's test task)")
+    ap.add_argument("--out", default=str(REPO_ROOT / "results"), help="folder for logs and run files")
+    ap.add_argument("--bags", default=str(REPO_ROOT / "bags"), help="folder for the rosbag2 folders")
+    ap.add_argument("--quiet", action="store_true", help="no progress display")
+    args = ap.parse_args(argv)
+    try:
+        sc = load_scenario(args.scenario)
+        recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet)
+    except ScenarioError as e:
+        print(f"hogan-run: bad scenario: {e}", file=sys.stderr)
+        return 2
+    except OrchestratorError as e:
+        print(f"hogan-run: run failed: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("hogan-run: interrupted; every node was stopped", file=sys.stderr)
+        return 130
+    for name, r in recs.items():
+        print(f"{name}: bag {r.bag}  logs {r.run_dir / 'logs'}  ({r.wall_s:.1f} s wall)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,22 @@
+# Defaults of the impedance_controller node (ROS params-file format): the target impedance of
+# fig. 3 and the rig of rig-reference.md. SI units. Override with --params-file or -p name:=value.
+# Every parameter may be changed while the node runs; it takes effect at the next cycle.
+impedance_controller:
+  ros__parameters:
+    mode: lockstep             # lockstep (inputs keyed by stamp) | realtime (newest inputs, wall time)
+    rate_hz: 111.1             # Hz, A/D sampling rate (the LSI-11's 9 ms cycle)
+    velocity_period_s: 0.0     # s, T of the backward difference; 0 = 1 / rate_hz
+    stale_cycles: 3            # cycles without an input before commanding zero torque
+    torque_limit_nm: 8.5       # N m, |tau| clip before publishing (the D/A range)
+    force_feedback: true       # false: the joystick reading is replaced by zero (fig. 4)
+    stats_period_s: 1.0        # s, period of /impedance_controller/stats (wall time)
+    M: [0.8, 0.0, 0.0, 0.8]    # kg, target inertia, row-major 2x2 (or a diagonal of 2)
+    B: [3.0, 0.0, 0.0, 3.0]    # N s/m, target damping
+    K: [65.67, 0.0, 0.0, 65.67]  # N/m, target stiffness (4.5 lbf/ft)
+    model:                     # the controller's model of the arm (absolute angles)
+      l1_m: 0.30               # m, link 1
+      l2_m: 0.30               # m, link 2 to the tip
+      i11_kgm2: 0.0765         # kg m^2
+      i22_kgm2: 0.0258         # kg m^2
+      i12_kgm2: 0.0263         # kg m^2
+      singular_sigma_m: 0.02   # m, sigma_min(J) below which the law damps J^-1

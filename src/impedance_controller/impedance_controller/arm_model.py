@@ -1,0 +1,182 @@
+"""The controller's model of the parallelogram arm, in absolute angles (paper-notes.md, "The mechanism").
+
+q = (q1, q2): absolute angles of link 1 and link 2 from the base x axis, rad.
+Both motors sit on the base and motor 2 sets the absolute angle of link 2, so
+
+    L(q)        = (l1 cos q1 + l2 cos q2,  l1 sin q1 + l2 sin q2)              m
+    J(q)        = dL/dq = [[-l1 sin q1, -l2 sin q2], [l1 cos q1, l2 cos q2]]   m/rad
+    J'(q,q') q' = (-l1 cos q1 q1'^2 - l2 cos q2 q2'^2,
+                   -l1 sin q1 q1'^2 - l2 sin q2 q2'^2)                          m/s^2
+    I(q)        = [[I11, I12 cos(q2-q1)], [I12 cos(q2-q1), I22]]               kg m^2
+    C(q,q') q'  = (-I12 sin(q2-q1) q2'^2,  +I12 sin(q2-q1) q1'^2)              N m
+    M_actual    = (J I^-1 J^t)^-1 = J^-t I J^-1                                kg  (eq. 17 fixed)
+
+det J = l1 l2 sin(q2 - q1): the arm is singular where the links are parallel.
+
+These are the controller's own parameters: they may differ from the simulated rig's,
+as a real controller's model differs from its hardware. No rclpy here.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["ArmModel", "DomainError", "as_vec2"]
+
+
+class DomainError(ValueError):
+    """Bad input to a core function; the message names the input."""
+
+
+def as_vec2(name: str, v: Any) -> tuple[float, float]:
+    """Two finite floats from a length-2 sequence or shape-(2,) array, else DomainError naming `name`.
+
+    Kept cheap (no array allocation) because the law calls it four times per cycle.
+    """
+    if isinstance(v, np.ndarray):
+        if v.shape != (2,):
+            raise DomainError(f"{name} must have shape (2,), got shape {v.shape}")
+        v = v.tolist()  # python scalars: cheaper to read than numpy scalars
+    try:
+        if len(v) != 2:
+            raise DomainError(f"{name} must have 2 elements, got {len(v)}")
+        a = float(v[0])
+        b = float(v[1])
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, DomainError):
+            raise
+        raise DomainError(f"{name} must be a length-2 sequence of numbers, got {v!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise DomainError(f"{name} must be finite, got ({a!r}, {b!r})")
+    return a, b
+
+
+# The dictionary keys of ArmModel.to_dict()/from_dict(), in the node's parameter naming.
+_DEFAULTS = {
+    "l1_m": 0.30,
+    "l2_m": 0.30,
+    "i11_kgm2": 0.0765,
+    "i22_kgm2": 0.0258,
+    "i12_kgm2": 0.0263,
+    "singular_sigma_m": 0.02,
+}
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """Kinematics and rigid-body dynamics of the parallelogram arm in absolute angles.
+
+    Defaults are the rig of rig-reference.md. Validated at construction (DomainError naming the field).
+    """
+
+    l1_m: float = _DEFAULTS["l1_m"]  # link 1 length, shoulder to elbow, m (> 0)
+    l2_m: float = _DEFAULTS["l2_m"]  # link 2 length, elbow to tip, m (> 0)
+    i11_kgm2: float = _DEFAULTS["i11_kgm2"]  # I11, inertia seen by q1, kg m^2 (> 0)
+    i22_kgm2: float = _DEFAULTS["i22_kgm2"]  # I22, inertia seen by q2, kg m^2 (> 0)
+    i12_kgm2: float = _DEFAULTS["i12_kgm2"]  # I12, coupling, kg m^2 (I11 I22 > I12^2; sign free)
+    # Smallest singular value of J, m, below which the law damps its inverse of J (see law.py).
+    singular_sigma_m: float = _DEFAULTS["singular_sigma_m"]
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            # bool is an int subclass; True as a length is surely a mistake.
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise DomainError(f"{f.name} must be a number, got {v!r}")
+            v = float(v)
+            if not math.isfinite(v):
+                raise DomainError(f"{f.name} must be finite, got {v!r}")
+            object.__setattr__(self, f.name, v)
+        for name in ("l1_m", "l2_m", "i11_kgm2", "i22_kgm2", "singular_sigma_m"):
+            if getattr(self, name) <= 0.0:
+                raise DomainError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        # I(q) is positive definite for every q iff I11 I22 > I12^2 cos^2 for all q, i.e. > I12^2.
+        if self.i11_kgm2 * self.i22_kgm2 <= self.i12_kgm2**2:
+            raise DomainError(
+                f"i12_kgm2 = {self.i12_kgm2!r} makes I(q) not positive definite for all q: "
+                f"need i11_kgm2 * i22_kgm2 ({self.i11_kgm2 * self.i22_kgm2!r}) > i12_kgm2^2"
+            )
+
+    # ---- (de)serialisation: the node's flat parameters --------------------------------------------
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "ArmModel":
+        """Build from a dict with keys l1_m, l2_m, i11_kgm2, i22_kgm2, i12_kgm2 (and optionally
+        singular_sigma_m); missing keys take the defaults, unknown keys raise DomainError."""
+        if not isinstance(d, Mapping):
+            raise DomainError(f"ArmModel.from_dict needs a mapping, got {type(d).__name__}")
+        unknown = sorted(set(d) - set(_DEFAULTS))
+        if unknown:
+            raise DomainError(f"unknown ArmModel key(s) {unknown}; expected {sorted(_DEFAULTS)}")
+        return cls(**dict(d))
+
+    def to_dict(self) -> dict[str, float]:
+        """Plain-float dict, the inverse of from_dict."""
+        return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+
+    # ---- kinematics ------------------------------------------------------------------------------
+    def tip_position(self, q: Sequence[float]) -> np.ndarray:
+        """L(q): tip position in the base frame, m."""
+        q1, q2 = as_vec2("q", q)
+        return np.array([self.l1_m * math.cos(q1) + self.l2_m * math.cos(q2),
+                         self.l1_m * math.sin(q1) + self.l2_m * math.sin(q2)])
+
+    def jacobian(self, q: Sequence[float]) -> np.ndarray:
+        """J(q) = dL/dq, m/rad, shape (2, 2)."""
+        q1, q2 = as_vec2("q", q)
+        return np.array([[-self.l1_m * math.sin(q1), -self.l2_m * math.sin(q2)],
+                         [self.l1_m * math.cos(q1), self.l2_m * math.cos(q2)]])
+
+    def jdot_qdot(self, q: Sequence[float], qd: Sequence[float]) -> np.ndarray:
+        """J'(q, q') q' (the velocity-product term of eq. 15, fixed), m/s^2."""
+        q1, q2 = as_vec2("q", q)
+        w1, w2 = as_vec2("qd", qd)
+        a1 = self.l1_m * w1 * w1
+        a2 = self.l2_m * w2 * w2
+        return np.array([-a1 * math.cos(q1) - a2 * math.cos(q2),
+                         -a1 * math.sin(q1) - a2 * math.sin(q2)])
+
+    def sigma_min(self, q: Sequence[float]) -> float:
+        """Smallest singular value of J(q), m (0 where the links are parallel)."""
+        q1, q2 = as_vec2("q", q)
+        return _sigma_min(self.l1_m, self.l2_m, math.sin(q2 - q1))
+
+    # ---- dynamics --------------------------------------------------------------------------------
+    def inertia(self, q: Sequence[float]) -> np.ndarray:
+        """I(q), joint-space inertia in absolute angles, kg m^2, shape (2, 2)."""
+        q1, q2 = as_vec2("q", q)
+        c = self.i12_kgm2 * math.cos(q2 - q1)
+        return np.array([[self.i11_kgm2, c], [c, self.i22_kgm2]])
+
+    def coriolis(self, q: Sequence[float], qd: Sequence[float]) -> np.ndarray:
+        """C(q, q') q', the centrifugal torques, N m (I q'' + C q' = tau)."""
+        q1, q2 = as_vec2("q", q)
+        w1, w2 = as_vec2("qd", qd)
+        s = self.i12_kgm2 * math.sin(q2 - q1)
+        return np.array([-s * w2 * w2, s * w1 * w1])
+
+    def endpoint_inertia(self, q: Sequence[float]) -> np.ndarray:
+        """M_actual(q) = (J I^-1 J^t)^-1 = J^-t I J^-1, kg (eq. 17 fixed), exact.
+
+        Grows without bound near the singularity; raises DomainError where J is exactly singular.
+        The law uses a damped version instead (law.py).
+        """
+        q1, q2 = as_vec2("q", q)
+        det = self.l1_m * self.l2_m * math.sin(q2 - q1)
+        if det == 0.0:
+            raise DomainError(f"q = ({q1!r}, {q2!r}) is singular (links parallel): M_actual is unbounded")
+        jinv = np.array([[self.l2_m * math.cos(q2), self.l2_m * math.sin(q2)],
+                         [-self.l1_m * math.cos(q1), -self.l1_m * math.sin(q1)]]) / det
+        ma = jinv.T @ self.inertia((q1, q2)) @ jinv
+        return 0.5 * (ma + ma.T)  # symmetric by construction; remove rounding asymmetry
+
+
+def _sigma_min(l1: float, l2: float, s21: float) -> float:
+    """Smallest singular value of J, m: trace(J J^t) = l1^2 + l2^2 and det(J J^t) = (l1 l2 s21)^2."""
+    half_tr = 0.5 * (l1 * l1 + l2 * l2)
+    det = (l1 * l2 * s21) ** 2
+    disc = math.sqrt(max(half_tr * half_tr - det, 0.0))
+    # sigma_min^2 = det / sigma_max^2 avoids the cancellation of half_tr - disc near the singularity.
+    return math.sqrt(det / (half_tr + disc))

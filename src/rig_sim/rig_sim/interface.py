@@ -1,0 +1,146 @@
+"""The LSI-11/23 interface, pure: 12-bit A/D of the pots and the joystick, 12-bit D/A,
+the motors' speed limit, and the D/A output schedule (sample at t_k, out at t_k + delay, held).
+
+Times are integer nanoseconds so that switching instants are exact and runs bit-identical.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import AdcConfig, DacConfig
+
+TWO_PI = 2.0 * math.pi
+
+
+class DomainError(ValueError):
+    """A value outside the domain of a function; the message names the input."""
+
+
+def wrap_angle(q: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi), rad."""
+    return (np.asarray(q, dtype=float) + math.pi) % TWO_PI - math.pi
+
+
+@dataclass(frozen=True)
+class AdcReading:
+    """One A/D conversion: integer counts, values on the grid, clipped flag."""
+
+    counts: np.ndarray   # int64 counts
+    value: np.ndarray    # counts * LSB (rad or N)
+    clipped: bool        # some channel sat at a rail (only the joystick can clip)
+
+
+def pot_lsb(cfg: AdcConfig) -> float:
+    """Potentiometer LSB, rad: range / 2^bits (2 pi / 4096 = 1.534 mrad)."""
+    return cfg.pot_range_rad / (1 << cfg.pot_bits)
+
+
+def joy_lsb(cfg: AdcConfig) -> float:
+    """Joystick LSB, N: 2 full scale / 2^bits (40 N / 4096 = 9.77 mN)."""
+    return 2.0 * cfg.joy_full_scale_n / (1 << cfg.joy_bits)
+
+
+def dac_lsb(cfg: DacConfig) -> float:
+    """D/A LSB, N m: 2 full scale / 2^bits (17 N m / 4096 = 4.15 mN m)."""
+    return 2.0 * cfg.full_scale_nm / (1 << cfg.bits)
+
+
+def adc_pots(q_rad: np.ndarray, cfg: AdcConfig, noise: np.ndarray | None = None) -> AdcReading:
+    """Pots: counts = round(q / LSB) wrapped to [-2^(b-1), 2^(b-1)); value = counts LSB in [-pi, pi).
+
+    `noise` (in LSB) is added before quantisation (analogue noise).
+    A full-turn pot never clips: the counts wrap as the angle does.
+    """
+    lsb = pot_lsb(cfg)
+    half = 1 << (cfg.pot_bits - 1)
+    x = np.asarray(q_rad, dtype=float) / lsb
+    if noise is not None:
+        x = x + noise
+    counts = (np.rint(x).astype(np.int64) + half) % (2 * half) - half
+    return AdcReading(counts, counts * lsb, False)
+
+
+def adc_joystick(f_n: np.ndarray, cfg: AdcConfig, noise: np.ndarray | None = None) -> AdcReading:
+    """Joystick: counts = clip(round(f / LSB), -2^(b-1), 2^(b-1) - 1); clipped when at a rail."""
+    lsb = joy_lsb(cfg)
+    half = 1 << (cfg.joy_bits - 1)
+    x = np.asarray(f_n, dtype=float) / lsb
+    if noise is not None:
+        x = x + noise
+    counts = np.clip(np.rint(x), -half, half - 1).astype(np.int64)
+    clipped = bool(np.any((counts == -half) | (counts == half - 1)))
+    return AdcReading(counts, counts * lsb, clipped)
+
+
+def validate_torque(tau: object, name: str = "torque") -> np.ndarray:
+    """A finite 2-vector of torques, N m, or DomainError naming `name`."""
+    try:
+        arr = np.asarray(tau, dtype=float)
+    except (TypeError, ValueError):
+        raise DomainError(f"{name} must be 2 numbers, got {tau!r}") from None
+    if arr.shape != (2,):
+        raise DomainError(f"{name} must have 2 elements, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise DomainError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def dac_counts(tau_nm: np.ndarray, cfg: DacConfig) -> tuple[np.ndarray, bool]:
+    """D/A: counts = clip(round(tau / LSB), -2^(b-1), 2^(b-1) - 1); also whether it saturated."""
+    lsb = dac_lsb(cfg)
+    half = 1 << (cfg.bits - 1)
+    raw = np.rint(np.asarray(tau_nm, dtype=float) / lsb)
+    counts = np.clip(raw, -half, half - 1).astype(np.int64)
+    return counts, bool(np.any(raw != counts))
+
+
+def speed_limited(tau_nm: np.ndarray, omega_rads: np.ndarray, peak_nm: float, limit_rads: float) -> np.ndarray:
+    """Torque a current-driven motor can deliver at speed omega (back-EMF runs out of voltage).
+
+    Driving (tau omega > 0): |tau| <= peak (1 - |omega| / limit), clipped at 0.
+    Braking (tau omega <= 0): not limited.
+    """
+    tau = np.asarray(tau_nm, dtype=float)
+    w = np.asarray(omega_rads, dtype=float)
+    if math.isinf(limit_rads):
+        return tau.copy()
+    avail = peak_nm * np.clip(1.0 - np.abs(w) / limit_rads, 0.0, None)
+    driving = tau * w > 0.0
+    return np.where(driving, np.sign(tau) * np.minimum(np.abs(tau), avail), tau)
+
+
+class DacSchedule:
+    """Zero-order hold with pending outputs: value v goes out at integer time t_ns and is held.
+
+    Entries are kept sorted; a second entry for the same instant replaces the first
+    (the newest command for a sample wins).
+    """
+
+    def __init__(self, initial_counts: np.ndarray) -> None:
+        self._held = np.asarray(initial_counts, dtype=np.int64).copy()
+        self._pending: list[tuple[int, np.ndarray]] = []
+
+    @property
+    def held(self) -> np.ndarray:
+        """Counts on the output now."""
+        return self._held.copy()
+
+    def schedule(self, t_ns: int, counts: np.ndarray) -> None:
+        """Put `counts` on the output at integer time t_ns."""
+        c = np.asarray(counts, dtype=np.int64).copy()
+        self._pending = [(t, v) for (t, v) in self._pending if t != t_ns]
+        self._pending.append((int(t_ns), c))
+        self._pending.sort(key=lambda e: e[0])
+
+    def advance_to(self, now_ns: int) -> np.ndarray:
+        """Apply every entry due at or before now_ns; return the held counts."""
+        while self._pending and self._pending[0][0] <= now_ns:
+            self._held = self._pending.pop(0)[1]
+        return self._held.copy()
+
+    def pending(self) -> list[tuple[int, np.ndarray]]:
+        """Pending (t_ns, counts), in order."""
+        return [(t, v.copy()) for t, v in self._pending]

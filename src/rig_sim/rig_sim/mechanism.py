@@ -1,0 +1,295 @@
+"""The rig's mechanism in pymunk: parallelogram arm, two-axis force joystick, rigid barrier.
+
+Geometry (rig-reference.md, absolute angles q1, q2 from the base x axis, u_i = (cos q_i, sin q_i)):
+shoulder at the origin, elbow at l1 u1, link 2's end at l1 u1 + l2 u2. The crank on motor 2
+turns about the origin and points away from link 2 (its tip at -a u2); link 2 has a rear
+extension to l1 u1 - a u2; the coupler bar (length l1) joins the two: a parallelogram, so
+motor 2 sets the absolute angle q2. Bodies are joined by pivots; no gravity (horizontal).
+
+Actuation: motor 1 is a body torque on link 1, motor 2 on the crank; the reactions go to the
+static base. Joint friction (viscous + Coulomb) acts at the three joints that turn in
+bearings with relative motion: motor 1 (link 1 / base), motor 2 (crank / base) and the elbow
+(link 2 / link 1). Coulomb friction is a pymunk SimpleMotor of rate 0 whose torque is capped
+at the Coulomb level (sticks below it, slides at it); viscous friction is a pymunk DampedRotarySpring of
+stiffness 0 between the same bodies (a rotary damper, solved implicitly). The coupler's two pivots are taken as frictionless.
+
+Joystick: a tip body (small circle, the only shape that touches the world; its rotation locked
+to link 2 by a GearJoint) tied to link 2's end by two DampedSprings, one per axis of link 2's
+frame. Each spring is long (spring_length_m, anchored that far behind the tip along its axis),
+so it acts along its axis to first order; the reading is the exact vector sum of the two spring
+forces (stiffness x deflection + damping x deflection rate) on the tip, in link 2's frame, which
+in statics is the force the tip exerts on the environment.
+
+Barrier: a static box. `barrier.point_m`/`normal` give the line where the tip's centre stops
+(the point the controller's L(q) models); the solid's face lies tip_radius_m in front of it.
+Elasticity 0, friction configurable. Only the tip collides; the links have no shapes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+
+from .config import ArmConfig, RigConfig
+
+_TIP_TYPE = 1
+_BARRIER_TYPE = 2
+
+
+def absolute_inertias(cfg: RigConfig | ArmConfig, include_tip: bool = False, tip_mass_kg: float | None = None
+                      ) -> tuple[float, float, float]:
+    """I11, I22, I12 of I(q) = [[I11, I12 cos(q2-q1)], [I12 cos(q2-q1), I22]] from the parts, kg m^2.
+
+    I11 = Ic1 + m1 lc1^2 + armature1 + m2 l1^2 + Ic_coupler + m_coupler (l1/2)^2   (coupler turns with q1)
+    I22 = Ic2 + m2 lc2^2 + Ic_crank + m_crank lc_crank^2 + armature2 + m_coupler a^2
+    I12 = m2 l1 lc2 - m_coupler a l1/2   (the coupler's centre is at -a u2 + l1/2 u1)
+    With `include_tip`, the joystick's moving tip (mass m_t) is added as a point at link 2's end:
+    + m_t l1^2, + m_t l2^2, + m_t l1 l2.
+    """
+    arm = cfg.arm if isinstance(cfg, RigConfig) else cfg
+    l1, a = arm.l1_m, arm.crank_a_m
+    i11 = arm.ic1_kgm2 + arm.m1_kg * arm.lc1_m**2 + arm.armature1_kgm2 + arm.m2_kg * l1**2 \
+        + arm.coupler_ic_kgm2 + arm.coupler_m_kg * (l1 / 2.0) ** 2
+    i22 = arm.ic2_kgm2 + arm.m2_kg * arm.lc2_m**2 + arm.crank_ic_kgm2 + arm.crank_m_kg * arm.crank_lc_m**2 \
+        + arm.armature2_kgm2 + arm.coupler_m_kg * a**2
+    i12 = arm.m2_kg * l1 * arm.lc2_m - arm.coupler_m_kg * a * l1 / 2.0
+    if include_tip:
+        if tip_mass_kg is None:
+            if not isinstance(cfg, RigConfig):
+                raise ValueError("tip_mass_kg is needed with include_tip when cfg is an ArmConfig")
+            tip_mass_kg = cfg.joystick.tip_mass_kg
+        m = tip_mass_kg
+        i11 += m * l1**2
+        i22 += m * arm.l2_m**2
+        i12 += m * l1 * arm.l2_m
+    return i11, i22, i12
+
+
+def inverse_kinematics(l1_m: float, l2_m: float, tip_m: tuple[float, float]) -> tuple[float, float]:
+    """Absolute angles (q1, q2), rad, that put link 2's end at tip_m, elbow on the side q2 > q1.
+
+    Used only by the simulator to place itself; the controller never solves the geometry.
+    """
+    x, y = tip_m
+    r2 = x * x + y * y
+    c = (r2 - l1_m**2 - l2_m**2) / (2.0 * l1_m * l2_m)
+    if not -1.0 < c < 1.0:
+        raise ValueError(f"tip_m={tip_m} is out of reach (or singular) for l1={l1_m}, l2={l2_m}")
+    d = math.acos(c)  # q2 - q1 in (0, pi)
+    q1 = math.atan2(y, x) - math.atan2(l2_m * math.sin(d), l1_m + l2_m * math.cos(d))
+    return q1, q1 + d
+
+
+@dataclass(frozen=True)
+class MechState:
+    """True state at one instant (base frame, SI)."""
+
+    q: np.ndarray          # (q1, q2) rad, continuous (not wrapped)
+    qd: np.ndarray         # rad/s
+    tip: np.ndarray        # tip body centre, m
+    tip_vel: np.ndarray    # m/s
+    link_end: np.ndarray   # L(q) = l1 u1 + l2 u2, m
+    joystick_link2: np.ndarray  # spring force on the tip in link 2's frame, N
+
+
+class Mechanism:
+    """The pymunk model. `step(dt, tau)` advances one physics step with motor torques tau (N m)."""
+
+    def __init__(self, cfg: RigConfig, q0: tuple[float, float] | None = None, fast: bool = True) -> None:
+        """Build the space at rest in pose q0 (default: IK of cfg.initial.tip_m).
+
+        `fast` steps through pymunk's C functions directly (same C calls as the public
+        API, without its per-call Python bookkeeping, which we do not use: nothing is
+        added or removed during a step). About 2x faster; results are identical.
+        """
+        self.cfg = cfg
+        arm, joy = cfg.arm, cfg.joystick
+        if q0 is None:
+            q0 = inverse_kinematics(arm.l1_m, arm.l2_m, cfg.initial.tip_m)
+        q1, q2 = q0
+        l1, l2, a = arm.l1_m, arm.l2_m, arm.crank_a_m
+        u1 = pymunk.Vec2d(math.cos(q1), math.sin(q1))
+        u2 = pymunk.Vec2d(math.cos(q2), math.sin(q2))
+
+        s = pymunk.Space()
+        s.gravity = (0.0, 0.0)
+        s.iterations = cfg.physics.iterations
+        s.collision_slop = cfg.physics.collision_slop_m
+        # Inelastic rigid contact: no bias-driven bounce-back beyond the slop.
+        s.damping = 1.0
+        s.sleep_time_threshold = math.inf
+        self.space = s
+        base = s.static_body
+
+        def body(m: float, i: float, pos: pymunk.Vec2d, ang: float, cog: tuple[float, float]) -> pymunk.Body:
+            b = pymunk.Body(m, i)
+            b.center_of_gravity = cog
+            b.angle = ang  # before the position: pymunk turns a body about its centre of gravity
+            b.position = pos
+            s.add(b)
+            return b
+
+        # pymunk's moment is about the centre of gravity; armatures spin on the motor axes
+        # with their own centre on the axis, so they add to the central moment of what they drive.
+        self.link1 = body(arm.m1_kg, arm.ic1_kgm2 + arm.armature1_kgm2, pymunk.Vec2d(0, 0), q1, (arm.lc1_m, 0.0))
+        self.link2 = body(arm.m2_kg, arm.ic2_kgm2, l1 * u1, q2, (arm.lc2_m, 0.0))
+        self.crank = body(arm.crank_m_kg, arm.crank_ic_kgm2 + arm.armature2_kgm2, pymunk.Vec2d(0, 0), q2 + math.pi,
+                          (arm.crank_lc_m, 0.0))
+        self.coupler = body(arm.coupler_m_kg, arm.coupler_ic_kgm2, -a * u2, q1, (l1 / 2.0, 0.0))
+        tip_moment = pymunk.moment_for_circle(joy.tip_mass_kg, 0.0, joy.tip_radius_m)
+        self.tip = body(joy.tip_mass_kg, tip_moment, l1 * u1 + l2 * u2, q2, (0.0, 0.0))
+
+        self.pivots = [
+            pymunk.PivotJoint(base, self.link1, (0, 0), (0, 0)),          # motor 1 axis
+            pymunk.PivotJoint(base, self.crank, (0, 0), (0, 0)),          # motor 2 axis
+            pymunk.PivotJoint(self.link1, self.link2, (l1, 0), (0, 0)),   # elbow
+            pymunk.PivotJoint(self.crank, self.coupler, (a, 0), (0, 0)),  # crank tip
+            pymunk.PivotJoint(self.coupler, self.link2, (l1, 0), (-a, 0)),  # rear extension end
+        ]
+        s.add(*self.pivots)
+        s.add(pymunk.GearJoint(self.link2, self.tip, 0.0, 1.0))
+
+        for pv in self.pivots:
+            # fraction of a joint's error left after 1 s; pymunk's default (0.9^60) lets the
+            # closed parallelogram drift by ~0.1 mm in vigorous motion
+            pv.error_bias = cfg.physics.joint_error_bias
+        joints = ((base, self.link1), (base, self.crank), (self.link1, self.link2))
+        if arm.friction_coulomb_nm > 0.0:
+            for ba, bb in joints:
+                m = pymunk.SimpleMotor(ba, bb, 0.0)
+                m.max_force = arm.friction_coulomb_nm  # for a rotary constraint this caps the torque, N m
+                s.add(m)
+        if arm.friction_viscous_nms > 0.0:
+            for ba, bb in joints:
+                # a rotary damper (stiffness 0), solved implicitly in C: no per-step Python torque
+                s.add(pymunk.DampedRotarySpring(ba, bb, 0.0, 0.0, arm.friction_viscous_nms))
+
+        R = joy.spring_length_m
+        self._spring_anchor_link2 = ((l2 - R, 0.0), (l2, -R))  # x axis, y axis of link 2's frame
+        self.springs = [
+            pymunk.DampedSpring(self.link2, self.tip, anc, (0, 0), R, joy.stiffness_npm, joy.damping_nspm)
+            for anc in self._spring_anchor_link2
+        ]
+        s.add(*self.springs)
+
+        tip_shape = pymunk.Circle(self.tip, joy.tip_radius_m)
+        tip_shape.elasticity = 0.0
+        tip_shape.friction = 1.0  # pymunk multiplies the two shapes' coefficients: the barrier's value rules
+        tip_shape.collision_type = _TIP_TYPE
+        s.add(tip_shape)
+
+        self.barrier_shape = None
+        if cfg.barrier.enabled:
+            nx, ny = cfg.barrier_normal
+            n = pymunk.Vec2d(nx, ny)
+            t = pymunk.Vec2d(-ny, nx)
+            face = pymunk.Vec2d(*cfg.barrier.point_m) - joy.tip_radius_m * n
+            h, d = cfg.barrier.half_length_m, cfg.barrier.depth_m
+            verts = [face - h * t, face + h * t, face + h * t - d * n, face - h * t - d * n]
+            bar = pymunk.Poly(s.static_body, verts)
+            bar.elasticity = 0.0
+            bar.friction = cfg.barrier.friction
+            bar.collision_type = _BARRIER_TYPE
+            s.add(bar)
+            self.barrier_shape = bar
+            s.on_collision(_TIP_TYPE, _BARRIER_TYPE, post_solve=self._post_solve)
+
+        self.impulse_on_barrier = np.zeros(2)  # accumulated since the last reset, N s
+        self._peak = cfg.dac.full_scale_nm
+        self._wmax = arm.speed_limit_rads
+        s.step(0.0)  # once through the public API: it checks the bodies and settles its queues
+        self._lib = None
+        if fast:
+            try:
+                from pymunk._chipmunk import lib  # noqa: PLC0415 - private, pinned pymunk 7.4
+
+                self._lib = lib
+                self._cp_space = s._space
+                self._cp_l1 = self.link1._body
+                self._cp_cr = self.crank._body
+            except (ImportError, AttributeError):  # another pymunk: use the public API
+                self._lib = None
+
+    # ---- stepping ------------------------------------------------------------------------
+    def _post_solve(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        j = arbiter.total_impulse  # impulse on the first shape (the tip); the barrier gets -j
+        self.impulse_on_barrier[0] -= j.x
+        self.impulse_on_barrier[1] -= j.y
+
+    def motor_torque(self, tau_dac: tuple[float, float]) -> tuple[float, float]:
+        """Torque the motors deliver for D/A torque tau_dac at their present speeds (speed limit), N m.
+
+        Driving (tau w > 0): |tau| <= peak (1 - |w|/w_max), not below 0. Braking: not limited.
+        """
+        lib = self._lib
+        if lib is not None:
+            w1 = lib.cpBodyGetAngularVelocity(self._cp_l1)
+            w2 = lib.cpBodyGetAngularVelocity(self._cp_cr)
+        else:
+            w1 = self.link1.angular_velocity
+            w2 = self.crank.angular_velocity
+        t1, t2 = tau_dac
+        wmax = self._wmax
+        if t1 * w1 > 0.0 and wmax != math.inf:
+            t1 = math.copysign(min(abs(t1), max(0.0, self._peak * (1.0 - abs(w1) / wmax))), t1)
+        if t2 * w2 > 0.0 and wmax != math.inf:
+            t2 = math.copysign(min(abs(t2), max(0.0, self._peak * (1.0 - abs(w2) / wmax))), t2)
+        return t1, t2
+
+    def step(self, dt_s: float, tau_dac: tuple[float, float]) -> None:
+        """One physics step of dt_s with the D/A torques held (speed limit and viscous friction applied)."""
+        t1, t2 = self.motor_torque(tau_dac)
+        lib = self._lib
+        if lib is not None:
+            lib.cpBodySetTorque(self._cp_l1, t1)
+            lib.cpBodySetTorque(self._cp_cr, t2)
+            lib.cpSpaceStep(self._cp_space, dt_s)
+        else:
+            self.link1.torque = t1
+            self.crank.torque = t2
+            self.space.step(dt_s)
+
+    # ---- reading ------------------------------------------------------------------------
+    def q(self) -> np.ndarray:
+        """(q1, q2) rad, continuous."""
+        return np.array((self.link1.angle, self.link2.angle))
+
+    def spring_force_on_tip(self) -> np.ndarray:
+        """Sum of the two joystick springs' forces on the tip, base frame, N (k dL + c dL/dt per spring)."""
+        joy = self.cfg.joystick
+        R = joy.spring_length_m
+        f = pymunk.Vec2d(0.0, 0.0)
+        pb = self.tip.position
+        vb = self.tip.velocity
+        for anc in self._spring_anchor_link2:
+            pa = self.link2.local_to_world(anc)
+            va = self.link2.velocity_at_world_point(pa)
+            d = pb - pa
+            length = d.length
+            n = d / length
+            rate = (vb - va).dot(n)
+            f -= (joy.stiffness_npm * (length - R) + joy.damping_nspm * rate) * n
+        return np.array((f.x, f.y))
+
+    def state(self) -> MechState:
+        """The true state now."""
+        q = self.q()
+        qd = np.array((self.link1.angular_velocity, self.link2.angular_velocity))
+        l1, l2 = self.cfg.arm.l1_m, self.cfg.arm.l2_m
+        link_end = np.array((l1 * math.cos(q[0]) + l2 * math.cos(q[1]), l1 * math.sin(q[0]) + l2 * math.sin(q[1])))
+        fb = self.spring_force_on_tip()
+        c, s_ = math.cos(q[1]), math.sin(q[1])
+        f_link2 = np.array((c * fb[0] + s_ * fb[1], -s_ * fb[0] + c * fb[1]))
+        return MechState(q=q, qd=qd, tip=np.array(tuple(self.tip.position)), tip_vel=np.array(tuple(self.tip.velocity)),
+                         link_end=link_end, joystick_link2=f_link2)
+
+    def joint_separations(self) -> np.ndarray:
+        """Distance between the two anchors of each pivot (5 values), m: the linkage's constraint error."""
+        out = []
+        for p in self.pivots:
+            wa = p.a.local_to_world(p.anchor_a)
+            wb = p.b.local_to_world(p.anchor_b)
+            out.append((wa - wb).length)
+        return np.array(out)

@@ -1,0 +1,234 @@
+"""`Rig`: the simulated bench rig without ROS (used by the node and in-process).
+
+    rig = Rig(cfg)                    # at rest, tip at cfg.initial.tip_m (elbow q2 > q1)
+    s = rig.sample()                  # A/D of instant t_k (pots, joystick), cached per instant
+    tr = rig.truth()                  # ground truth at t_k
+    rig.command(tau, sample_t=s.t)    # D/A: validated, quantised, out at t_k + delay, held
+    rig.advance_cycle()               # physics t_k -> t_k + T in `substeps` steps
+
+LSI-11/23 timing: the A/D samples at t_k = k T; the torque computed from sample k goes out at
+t_k + delay_s (default one cycle, 9 ms) and is held (zero-order hold) until the next output.
+Time is kept as an integer count of physics steps, so every switching instant is exact.
+
+Watchdog: a cycle that ends with no command for its sample is a missed command; after
+`watchdog_cycles` misses in a row the D/A goes to zero at the instant the missing command
+would have gone out, and the next command resumes normal output. Events (trips, recoveries,
+D/A saturation) are queued for the caller (`pop_events()`).
+
+Physics step: `physics.substeps` per cycle (default 36, 0.25 ms); chosen by the convergence
+study in tests/test_rig_core.py (contact transient and free motion at N vs 2N sub-steps).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import RigConfig
+from .interface import (
+    DacSchedule,
+    DomainError,
+    adc_joystick,
+    adc_pots,
+    dac_counts,
+    dac_lsb,
+    validate_torque,
+)
+from .mechanism import Mechanism
+
+__all__ = ["Rig", "Sample", "Truth", "CycleLog", "RigEvent", "DomainError"]
+
+
+@dataclass(frozen=True)
+class Sample:
+    """What the A/D gives the controller at t_k."""
+
+    t: float                # t_k, s
+    t_ns: int               # t_k, ns (exact)
+    q_counts: np.ndarray    # pot counts (int), in [-2^(b-1), 2^(b-1))
+    q: np.ndarray           # (q1, q2) on the 12-bit grid, rad, wrapped to [-pi, pi)
+    f_counts: np.ndarray    # joystick counts (int)
+    f: np.ndarray           # joystick (along link 2, 90 deg ccw), N, force on the environment
+    clipped: bool           # a joystick axis at full scale
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth at t_k (for analysis; the controller never sees it)."""
+
+    t: float                    # s
+    t_ns: int                   # ns
+    q: np.ndarray               # true (q1, q2), rad, continuous (not wrapped)
+    qd: np.ndarray              # true rates, rad/s
+    tip: np.ndarray             # tip body centre, base frame, m
+    link_end: np.ndarray        # L(q) = l1 u1 + l2 u2, m
+    contact_force: np.ndarray   # force on the barrier, base frame, average over the last cycle, N
+    applied_torque: np.ndarray  # D/A output held from t_k on (on the D/A grid), N m
+    motor_torque: np.ndarray    # what the motors deliver at t_k (after the speed limit), N m
+    joystick_true: np.ndarray   # unquantised spring force, link-2 frame, N
+
+
+@dataclass(frozen=True)
+class CycleLog:
+    """Per physics step of one cycle: start time and torques (for timing tests and plots)."""
+
+    t_ns: np.ndarray           # (N,) ns
+    dac_torque: np.ndarray     # (N, 2) N m, D/A output during the step
+    motor_torque: np.ndarray   # (N, 2) N m, after the speed limit
+
+
+@dataclass(frozen=True)
+class RigEvent:
+    """Something the node should log."""
+
+    t: float      # s
+    kind: str     # 'watchdog_trip' | 'watchdog_recover' | 'dac_saturated'
+    text: str
+
+
+class Rig:
+    """The rig core: pymunk mechanism + A/D + D/A + LSI-11 timing + watchdog. Deterministic."""
+
+    def __init__(self, cfg: RigConfig) -> None:
+        self.cfg = cfg
+        self.mech = Mechanism(cfg)
+        self._n = cfg.physics.substeps
+        self._step_ns = cfg.step_ns
+        self._dt = self._step_ns * 1e-9
+        self._delay_ns = cfg.delay_ns
+        self._dac_lsb = dac_lsb(cfg.dac)
+        self._dac = DacSchedule(np.zeros(2, dtype=np.int64))
+        self._step = 0                 # physics steps done since t = 0
+        self._rng = np.random.default_rng(cfg.adc.seed)
+        self._sample: Sample | None = None
+        self._contact_avg = np.zeros(2)
+        self._answered = False         # a command arrived for the current sample
+        self.missed_in_row = 0
+        self.missed_total = 0
+        self.saturated_total = 0
+        self.watchdog_tripped = False
+        self._events: list[RigEvent] = []
+
+    # ---- time --------------------------------------------------------------------------------
+    @property
+    def t_ns(self) -> int:
+        """Simulated time t_k, ns."""
+        return self._step * self._step_ns
+
+    @property
+    def t(self) -> float:
+        """Simulated time t_k, s."""
+        return self.t_ns * 1e-9
+
+    @property
+    def k(self) -> int:
+        """Index of the current sample."""
+        return self._step // self._n
+
+    # ---- A/D and truth -----------------------------------------------------------------------
+    def sample(self) -> Sample:
+        """The A/D conversion at t_k (the same object if asked again at the same instant)."""
+        if self._sample is not None and self._sample.t_ns == self.t_ns:
+            return self._sample
+        st = self.mech.state()
+        a = self.cfg.adc
+        pn = self._rng.normal(0.0, a.pot_noise_lsb, 2) if a.pot_noise_lsb > 0 else None
+        jn = self._rng.normal(0.0, a.joy_noise_lsb, 2) if a.joy_noise_lsb > 0 else None
+        pots = adc_pots(st.q, a, pn)
+        joy = adc_joystick(st.joystick_link2, a, jn)
+        self._sample = Sample(self.t, self.t_ns, pots.counts, pots.value, joy.counts, joy.value, joy.clipped)
+        return self._sample
+
+    def truth(self) -> Truth:
+        """Ground truth at t_k."""
+        st = self.mech.state()
+        held = self._dac.advance_to(self.t_ns) * self._dac_lsb
+        motor = np.array(self.mech.motor_torque((float(held[0]), float(held[1]))))
+        return Truth(self.t, self.t_ns, st.q, st.qd, st.tip, st.link_end, self._contact_avg.copy(), held, motor,
+                     st.joystick_link2)
+
+    # ---- D/A -----------------------------------------------------------------------------------
+    def command(self, tau: object, sample_t: float | None = None) -> np.ndarray:
+        """The controller's torque answering the sample at sample_t (default: the current t_k), N m.
+
+        Validated (DomainError on NaN, inf or a length other than 2: nothing reaches the D/A),
+        saturated at +- full scale, quantised to the D/A grid, put out at t_k + delay and held.
+        Returns the quantised torque that will go out. A second command for the same sample
+        replaces the first while it is still pending.
+        """
+        arr = validate_torque(tau, "torque command")
+        if sample_t is not None:
+            if not math.isfinite(sample_t) or abs(sample_t * 1e9 - self.t_ns) > 0.5 * self._step_ns:
+                raise ValueError(f"sample_t={sample_t} s is not the current sample instant t_k={self.t} s")
+        counts, sat = dac_counts(arr, self.cfg.dac)
+        if sat:
+            self.saturated_total += 1
+            self._events.append(RigEvent(self.t, "dac_saturated", f"D/A saturated: {arr.tolist()} N m"))
+        self._dac.schedule(self.t_ns + self._delay_ns, counts)
+        self._answered = True
+        return counts * self._dac_lsb
+
+    # ---- physics -------------------------------------------------------------------------------
+    def advance_cycle(self, log: bool = False) -> CycleLog | None:
+        """Physics from t_k to t_k + T in `substeps` steps, switching the D/A at its instants.
+
+        First settles the watchdog for sample k (was it answered?).
+        """
+        self._watchdog()
+        self._answered = False
+        mech = self.mech
+        mech.impulse_on_barrier[:] = 0.0
+        dac = self._dac
+        lsb = self._dac_lsb
+        pend = dac.pending()
+        next_ns = pend[0][0] if pend else None
+        held = dac.held
+        tau = (float(held[0]) * lsb, float(held[1]) * lsb)
+        ts, taus, mots = ([], [], []) if log else (None, None, None)
+        step0 = self._step
+        for i in range(self._n):
+            now = (step0 + i) * self._step_ns
+            if next_ns is not None and now >= next_ns:
+                held = dac.advance_to(now)
+                tau = (float(held[0]) * lsb, float(held[1]) * lsb)
+                pend = dac.pending()
+                next_ns = pend[0][0] if pend else None
+            if log:
+                ts.append(now)
+                taus.append(tau)
+                mots.append(mech.motor_torque(tau))
+            mech.step(self._dt, tau)
+        self._step = step0 + self._n
+        dac.advance_to(self.t_ns)
+        self._contact_avg = mech.impulse_on_barrier / (self._n * self._dt)
+        if log:
+            return CycleLog(np.array(ts, dtype=np.int64), np.array(taus), np.array(mots))
+        return None
+
+    def _watchdog(self) -> None:
+        wd = self.cfg.watchdog_cycles
+        if self._answered:
+            if self.watchdog_tripped:
+                self.watchdog_tripped = False
+                self._events.append(RigEvent(self.t, "watchdog_recover",
+                                             f"torque commands resumed at t={self.t:.3f} s: D/A output restored"))
+            self.missed_in_row = 0
+            return
+        self.missed_in_row += 1
+        self.missed_total += 1
+        if wd > 0 and self.missed_in_row >= wd and not self.watchdog_tripped:
+            self.watchdog_tripped = True
+            self._dac.schedule(self.t_ns + self._delay_ns, np.zeros(2, dtype=np.int64))
+            self._events.append(RigEvent(
+                self.t, "watchdog_trip",
+                f"no torque command for {self.missed_in_row} cycles: D/A to zero at t={(self.t_ns + self._delay_ns) * 1e-9:.3f} s"))
+
+    def pop_events(self) -> list[RigEvent]:
+        """Events since the last call, oldest first."""
+        ev, self._events = self._events, []
+        return ev
+
+    def joint_separation_m(self) -> float:
+        """Largest pivot separation of the linkage now, m (constraint error)."""
+        return float(self.mech.joint_separations().max())

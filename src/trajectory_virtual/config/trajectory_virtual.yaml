@@ -1,0 +1,21 @@
+# Defaults of the trajectory_virtual node (ROS params-file format): the circle of the
+# test task of rig-reference.md. SI units. Override with --params-file or -p name:=value.
+# Lockstep when use_sim_time is true (x0 published on every /clock), else realtime at rate_hz.
+trajectory_virtual:
+  ros__parameters:
+    profile: circle            # circle | fixed | line
+    rate_hz: 111.1             # Hz, realtime publishing rate (lockstep: one x0 per /clock)
+    blend_s: 0.5               # s, a parameter change moves x0 to the new profile over this time
+    frame_id: base             # frame of /virtual_position
+    circle:
+      center_m: [0.0, 0.35]    # m, base frame
+      radius_m: 0.10           # m
+      direction: 1             # +1 counter-clockwise, -1 clockwise
+      lap_time_s: 4.0          # s per lap at full speed
+      start_phase_rad: -1.5707963267948966  # rad, -pi/2 = bottom of the circle
+      ramp_s: 0.5              # s, angular speed ramps linearly from 0 over this time
+    fixed:
+      point_m: [0.0, 0.25]     # m, base frame
+    line:
+      start_m: [0.0, 0.25]     # m, base frame, x0 at the moment the line starts
+      velocity_mps: [0.0, 0.05]  # m/s, constant

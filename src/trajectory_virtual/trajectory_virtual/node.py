@@ -1,0 +1,183 @@
+"""trajectory_virtual node: streams x0 on /virtual_position (geometry_msgs/PointStamped).
+
+Modes (chosen by use_sim_time at start-up):
+- lockstep (use_sim_time true): one x0 per /clock message received, repeats
+  included, stamped with exactly that clock time (docs/architecture.md, lockstep
+  step 2). Stream time t = clock time - first clock time (the rig's clock starts
+  at 0, so t is the simulated time).
+- realtime: a wall timer at rate_hz; stamp = wall time now; t = 0 at node start.
+
+Every parameter may be changed while running; a valid change moves x0 to the new
+profile from the last published t without a jump (profiles.ProfileStream).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.clock import Clock as RosClock, ClockType
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from geometry_msgs.msg import PointStamped
+from rosgraph_msgs.msg import Clock
+
+from .conversions import clock_seconds, point_stamped, seconds_to_time
+from .params import NODE_NAME, default_params
+from .profiles import PROFILE_KINDS, ProfileStream, profile_from_params
+
+QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+_BIG = 1e6
+
+
+def _fr(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+
+
+# name -> (description with unit, extra descriptor fields)
+DESCRIPTORS: dict[str, tuple[str, dict[str, Any]]] = {
+    "profile": ("x0 profile: circle | fixed | line", {}),
+    "rate_hz": ("realtime publishing rate, Hz (lockstep ignores it: one x0 per /clock)",
+                {"floating_point_range": _fr(0.1, 10000.0)}),
+    "blend_s": ("time over which a parameter change moves x0 to the new profile, s",
+                {"floating_point_range": _fr(0.0, 60.0)}),
+    "frame_id": ("frame_id of /virtual_position", {}),
+    "circle.center_m": ("circle centre [x, y], m, base frame", {}),
+    "circle.radius_m": ("circle radius, m", {"floating_point_range": _fr(1e-6, 10.0)}),
+    "circle.direction": ("circle direction: +1 counter-clockwise, -1 clockwise",
+                         {"integer_range": [IntegerRange(from_value=-1, to_value=1, step=2)]}),
+    "circle.lap_time_s": ("time of one lap at full speed, s", {"floating_point_range": _fr(1e-3, 1e6)}),
+    "circle.start_phase_rad": ("phase at t = 0, rad from the base x axis (-pi/2 = bottom)",
+                               {"floating_point_range": _fr(-_BIG, _BIG)}),
+    "circle.ramp_s": ("angular speed ramps linearly from 0 to full over this time, s",
+                      {"floating_point_range": _fr(0.0, 1e6)}),
+    "fixed.point_m": ("fixed x0 [x, y], m, base frame", {}),
+    "line.start_m": ("line start [x, y] (x0 when the line starts), m, base frame", {}),
+    "line.velocity_mps": ("line velocity [vx, vy], m/s", {}),
+}
+
+
+def build_profiles(values: dict[str, Any]) -> dict[str, Any]:
+    """Validate every profile's fields (ValueError naming the field); return the selected profile and all."""
+    built = {kind: profile_from_params(values, kind) for kind in PROFILE_KINDS}
+    kind = values["profile"]
+    if kind not in PROFILE_KINDS:
+        raise ValueError(f"profile: must be one of {sorted(PROFILE_KINDS)}, got {kind!r}")
+    r = float(values["rate_hz"])
+    if not (math.isfinite(r) and r > 0.0):
+        raise ValueError(f"rate_hz: must be > 0 Hz, got {values['rate_hz']!r}")
+    b = float(values["blend_s"])
+    if not (math.isfinite(b) and b >= 0.0):
+        raise ValueError(f"blend_s: must be >= 0 s, got {values['blend_s']!r}")
+    return built
+
+
+class TrajectoryVirtualNode(Node):
+    """Publishes x0(t) of the current profile; lockstep on /clock or realtime on a wall timer."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        defaults = default_params()
+        for name, value in defaults.items():
+            desc, extra = DESCRIPTORS.get(name, ("", {}))
+            self.declare_parameter(name, value, ParameterDescriptor(description=desc, **extra))
+        self._values = {name: self.get_parameter(name).value for name in defaults}
+        built = build_profiles(self._values)  # ValueError on bad start-up values
+        self.lockstep = bool(self.get_parameter("use_sim_time").value)
+        self._stream = ProfileStream(built[self._values["profile"]])
+        self._t_last = 0.0  # stream time of the last x0 published, s
+        self._t_origin: float | None = None  # clock (lockstep) or monotonic (realtime) time of t = 0
+        self.published = 0
+        self._pub = self.create_publisher(PointStamped, "/virtual_position", QOS)
+        self._timer = None
+        if self.lockstep:
+            self._clock_sub = self.create_subscription(Clock, "/clock", self._on_clock, QOS)
+        else:
+            self._t_origin = time.monotonic()
+            self._make_timer()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        mode = "lockstep on /clock" if self.lockstep else f"realtime at {self._values['rate_hz']} Hz"
+        self.get_logger().info(f"streaming {self._values['profile']} x0 on /virtual_position ({mode})")
+
+    def _make_timer(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        # Steady clock explicitly: in realtime the stream must not follow a stray /clock.
+        self._timer = self.create_timer(
+            1.0 / float(self._values["rate_hz"]), self._on_timer, clock=RosClock(clock_type=ClockType.STEADY_TIME)
+        )
+
+    def _publish(self, t: float, stamp) -> None:
+        self._t_last = t
+        self._pub.publish(point_stamped(self._stream.position(t), stamp, self._values["frame_id"]))
+        self.published += 1
+
+    def _on_clock(self, msg: Clock) -> None:
+        tc = clock_seconds(msg)
+        if self._t_origin is None:
+            self._t_origin = tc
+        self._publish(tc - self._t_origin, msg.clock)
+
+    def _on_timer(self) -> None:
+        t = time.monotonic() - self._t_origin
+        self._publish(t, self.get_clock().now().to_msg())
+
+    def _on_set_parameters(self, params: list) -> SetParametersResult:
+        new = dict(self._values)
+        for p in params:
+            if p.name in new:
+                new[p.name] = p.value
+        try:
+            built = build_profiles(new)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        old = self._values
+        self._values = new
+        if any(new[k] != old[k] for k in new if k not in ("rate_hz", "frame_id")):
+            self._stream.change(built[new["profile"]], self._t_last, float(new["blend_s"]))
+            self.get_logger().info(f"profile now {new['profile']} (blend over {new['blend_s']} s from t = {self._t_last:.3f} s)")
+        if not self.lockstep and new["rate_hz"] != old["rate_hz"]:
+            self._make_timer()
+        return SetParametersResult(successful=True)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: ros2 run trajectory_virtual trajectory_virtual [--ros-args ...]."""
+    rclpy.init(args=args)
+    node = None
+    rc = 0
+    try:
+        try:
+            node = TrajectoryVirtualNode()
+        except (ValueError, TypeError, FileNotFoundError) as exc:
+            print(f"trajectory_virtual: bad parameters: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # rclpy's parameter-type errors are not ValueError subclasses
+            if type(exc).__name__.startswith(("InvalidParameter", "ParameterUninitialized")):
+                print(f"trajectory_virtual: bad parameters: {exc}", file=sys.stderr)
+                return 2
+            raise
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

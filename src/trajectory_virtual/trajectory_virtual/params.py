@@ -1,0 +1,49 @@
+"""Where the package's default parameters live (config/trajectory_virtual.yaml), and reading them (no rclpy)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+PACKAGE = "trajectory_virtual"
+NODE_NAME = "trajectory_virtual"
+
+
+def config_path() -> Path:
+    """The default YAML: colcon share dir, else sys.prefix/share (pip), else the source tree."""
+    candidates: list[Path] = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory(PACKAGE)) / "config" / f"{PACKAGE}.yaml")
+    except Exception:  # not in an ament index (pip or editable install): fall through
+        pass
+    candidates.append(Path(sys.prefix) / "share" / PACKAGE / "config" / f"{PACKAGE}.yaml")
+    candidates.append(Path(__file__).resolve().parent.parent / "config" / f"{PACKAGE}.yaml")
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise FileNotFoundError(f"{PACKAGE}: no default config; looked in " + ", ".join(map(str, candidates)))
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def default_params(path: Path | None = None) -> dict[str, Any]:
+    """The node's ros__parameters from the YAML, as dotted names (circle.radius_m)."""
+    path = config_path() if path is None else Path(path)
+    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        section = data[NODE_NAME]["ros__parameters"]
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: no '{NODE_NAME}: ros__parameters:' section") from exc
+    return _flatten(section)

@@ -1,0 +1,142 @@
+"""trajectory_virtual node: lockstep answers to a fake /clock with exact stamps; realtime; parameters."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.graph
+
+
+def _spin_until(executor, cond, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        executor.spin_once(timeout_sec=0.02)
+    return cond()
+
+
+@pytest.fixture
+def lockstep_graph(inproc_ros):
+    from geometry_msgs.msg import PointStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from trajectory_virtual.node import QOS, TrajectoryVirtualNode
+
+    ctx = inproc_ros
+    node = TrajectoryVirtualNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    probe = Node("probe", context=ctx)
+    got: list[PointStamped] = []
+    clock_pub = probe.create_publisher(Clock, "/clock", QOS)
+    probe.create_subscription(PointStamped, "/virtual_position", got.append, QOS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(probe)
+    # Discovery both ways before the first message: the node sees our /clock, we see its x0.
+    assert _spin_until(ex, lambda: clock_pub.get_subscription_count() >= 1
+                       and probe.count_publishers("/virtual_position") >= 1, 10.0)
+    assert _spin_until(ex, lambda: node._pub.get_subscription_count() >= 1, 10.0)
+    yield node, clock_pub, got, ex
+    ex.shutdown()
+    node.destroy_node()
+    probe.destroy_node()
+
+
+def _clock(t_ns: int):
+    from rosgraph_msgs.msg import Clock
+
+    m = Clock()
+    m.clock.sec, m.clock.nanosec = divmod(t_ns, 1_000_000_000)
+    return m
+
+
+def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
+    from trajectory_virtual.profiles import CircleProfile
+
+    node, clock_pub, got, ex = lockstep_graph
+    # 9 ms steps, with one repeat (the rig resends a sample) and a stamp past 1 s (sec/nanosec split).
+    stamps_ns = [0, 9_000_000, 9_000_000, 18_000_000, 1_000_000_000 + 7, 1_009_000_007]
+    for i, ns in enumerate(stamps_ns):
+        clock_pub.publish(_clock(ns))
+        assert _spin_until(ex, lambda: len(got) == i + 1, 5.0), f"no x0 for clock {ns} ns"
+    assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in got] == stamps_ns
+    assert all(m.header.frame_id == "base" for m in got)
+    c = CircleProfile()
+    for m, ns in zip(got, stamps_ns):
+        t = ns // 1_000_000_000 + (ns % 1_000_000_000) * 1e-9  # as the node converts the stamp
+        np.testing.assert_array_equal([m.point.x, m.point.y], c.position(t))
+        assert m.point.z == 0.0
+
+
+def test_lockstep_parameter_change_is_smooth_and_bad_one_refused(lockstep_graph):
+    from rclpy.parameter import Parameter
+
+    node, clock_pub, got, ex = lockstep_graph
+    T_ns = 9_000_000
+    k = 0
+
+    def step(n: int) -> None:
+        nonlocal k
+        for _ in range(n):
+            clock_pub.publish(_clock(k * T_ns))
+            k += 1
+            assert _spin_until(ex, lambda: len(got) == k, 5.0)
+
+    step(100)
+    res = node.set_parameters([Parameter("circle.radius_m", value=-0.1)])
+    assert not res[0].successful and "circle.radius_m" in res[0].reason
+    res = node.set_parameters([Parameter("circle.lap_time_s", value=0.0)])
+    assert not res[0].successful and "lap_time_s" in res[0].reason
+    assert node.get_parameter("circle.lap_time_s").value == 4.0  # old value kept
+    res = node.set_parameters([Parameter("profile", value="fixed"), Parameter("fixed.point_m", value=[0.05, 0.3])])
+    assert all(r.successful for r in res)
+    step(200)
+    p = np.array([[m.point.x, m.point.y] for m in got])
+    # No jump: per 9 ms at most (circle speed + 1.5 / blend_s * max gap of about 0.2 m) * T.
+    v_max = 0.10 * 2 * np.pi / 4.0 + 1.5 / 0.5 * 0.2
+    assert np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) <= v_max * 0.009
+    np.testing.assert_allclose(p[-1], [0.05, 0.3], atol=1e-12)  # settled on the new profile
+
+
+def test_realtime_streams_on_wall_timer(inproc_ros):
+    from geometry_msgs.msg import PointStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from trajectory_virtual.node import QOS, TrajectoryVirtualNode
+
+    ctx = inproc_ros
+    node = TrajectoryVirtualNode(context=ctx)
+    probe = Node("probe", context=ctx)
+    got: list[PointStamped] = []
+    probe.create_subscription(PointStamped, "/virtual_position", got.append, QOS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(probe)
+    try:
+        assert _spin_until(ex, lambda: len(got) >= 30, 15.0)
+        stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in got])
+        assert np.all(np.diff(stamps) > 0)
+        p = np.array([[m.point.x, m.point.y] for m in got])
+        np.testing.assert_allclose(np.linalg.norm(p - [0.0, 0.35], axis=1), 0.10, atol=1e-12)
+        # Mean period near 1 / 111.1 s; loose (2 shared cores): within a factor of 3.
+        assert 0.009 / 3 < np.mean(np.diff(stamps)) < 0.009 * 3
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        probe.destroy_node()
+
+
+def test_bad_startup_parameter_exits_nonzero(child_env):
+    exe = str(__import__("pathlib").Path(sys.executable).parent / "trajectory_virtual")
+    r = subprocess.run([exe, "--ros-args", "-p", "circle.lap_time_s:=-1.0"], env=child_env,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0
+    assert "lap_time_s" in r.stderr
