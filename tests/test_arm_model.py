@@ -164,6 +164,7 @@ def test_dict_round_trip():
     ("i12_kgm2", 0.05, "i12_kgm2 .*positive definite"),  # 0.0765 * 0.0258 = 0.00197 < 0.0025
     ("i12_kgm2", -0.05, "i12_kgm2 .*positive definite"),
     ("singular_sigma_m", 0.0, "singular_sigma_m must be > 0"),
+    ("singular_sigma_m", 0.3, r"singular_sigma_m = 0.3 m must be < min\(l1_m, l2_m\)"),
     ("l1_m", "0.3", "l1_m must be a number"),
     ("l1_m", True, "l1_m must be a number"),
     ("i11_kgm2", None, "i11_kgm2 must be a number"),

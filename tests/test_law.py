@@ -326,26 +326,30 @@ def torque_bound(q, qd, f, x0, imp, model):
             + n(J, 2) * n(F) + n(model.coriolis(q, qd)))
 
 
+@pytest.mark.parametrize("model", [MODEL, ODD, ArmModel(singular_sigma_m=0.1)])
 @pytest.mark.parametrize("base", [0.0, math.pi])  # straight out and folded back
-def test_singularity_gives_bounded_torque_and_flag(base):
+def test_singularity_gives_bounded_torque_and_flag(base, model):
     qd = np.array([0.7, -1.1])
     f = np.array([2.0, -3.0])
     x0 = np.array([0.1, 0.5])
-    eps = MODEL.singular_sigma_m
-    deltas = np.concatenate([np.linspace(-0.3, 0.3, 601), [0.0, 1e-12, -1e-300]])
+    eps = model.singular_sigma_m
+    deltas = np.concatenate([np.linspace(-0.6, 0.6, 401), [0.0, 1e-12, -1e-300]])
+    flags = []
     for d in deltas:
         q = np.array([0.4, 0.4 + base + d])
         for imp in (FIG3, IMP_ND):
-            out = impedance_law(q, qd, f, x0, imp, True, MODEL)
+            out = impedance_law(q, qd, f, x0, imp, True, model)
             assert np.all(np.isfinite(out.torque)) and np.all(np.isfinite(out.m_actual))
-            assert out.singular == (MODEL.sigma_min(q) < eps)
-            assert np.linalg.norm(out.torque) <= torque_bound(q, qd, f, x0, imp, MODEL) * (1 + 1e-12)
+            assert out.singular == (model.sigma_min(q) < eps)
+            flags.append(out.singular)
+            assert np.linalg.norm(out.torque) <= torque_bound(q, qd, f, x0, imp, model) * (1 + 1e-12)
             np.testing.assert_array_equal(out.m_actual, out.m_actual.T)
             assert np.linalg.eigvalsh(out.m_actual).min() >= -1e-12
+    assert any(flags) and not all(flags)  # the sweep crosses the band edge
     # at the exact singularity the damped Ma stays below |I|/eps^2 (|J^#| <= 1/eps)
-    out = impedance_law([0.4, 0.4 + base], qd, f, x0, FIG3, True, MODEL)
+    out = impedance_law([0.4, 0.4 + base], qd, f, x0, FIG3, True, model)
     assert out.singular
-    assert np.linalg.norm(out.m_actual, 2) <= np.linalg.norm(MODEL.inertia([0.4, 0.4 + base]), 2) / eps**2
+    assert np.linalg.norm(out.m_actual, 2) <= np.linalg.norm(model.inertia([0.4, 0.4 + base]), 2) / eps**2
 
 
 def test_singular_band_is_entered_continuously():
@@ -361,6 +365,27 @@ def test_singular_band_is_entered_continuously():
     # a step of 2e-9 in d moves a smooth torque by ~2e-9 * |dtau/dd|; a jump would be of order |tau|
     assert np.abs(outs[0].torque - outs[1].torque).max() < 1e-5 * np.abs(outs[1].torque).max()
     np.testing.assert_allclose(outs[0].m_actual, outs[1].m_actual, rtol=1e-5)
+
+
+def test_closed_loop_through_the_singularity_stays_finite():
+    """x0 out of reach pulls the arm straight: it whips into and through the damped band (the elbow
+    flips). Defined behaviour: every torque finite and within the bound, the band flagged. No torque
+    limit here (the node clips); LSODA because the band makes the dynamics stiff."""
+    x0 = np.array([0.0, 0.9])  # 0.3 m beyond the 0.6 m reach
+    s0 = np.concatenate([ik([0.0, 0.35]), [0.0, 0.0]])
+
+    def rhs(_t, s):
+        q, qd = s[:2], s[2:]
+        out = impedance_law(q, qd, [0.0, 0.0], x0, FIG3, True, MODEL)
+        return np.concatenate([qd, np.linalg.solve(MODEL.inertia(q), out.torque - MODEL.coriolis(q, qd))])
+
+    sol = solve_ivp(rhs, (0.0, 2.5), s0, method="LSODA", rtol=1e-7, atol=1e-9, t_eval=np.linspace(0, 2.5, 1001))
+    assert sol.success and np.all(np.isfinite(sol.y))
+    outs = [impedance_law(s[:2], s[2:], [0.0, 0.0], x0, FIG3, True, MODEL) for s in sol.y.T]
+    assert any(o.singular for o in outs)
+    for s, o in zip(sol.y.T, outs):
+        assert np.all(np.isfinite(o.torque))
+        assert np.linalg.norm(o.torque) <= torque_bound(s[:2], s[2:], np.zeros(2), x0, FIG3, MODEL) * (1 + 1e-12)
 
 
 def test_default_task_is_outside_the_singular_band():

@@ -16,6 +16,7 @@ from hogan_lab.metrics import (
     compute_metrics,
     contact_episodes,
     format_table,
+    ideal_metrics,
 )
 from trajectory_virtual.profiles import CircleProfile
 
@@ -45,11 +46,13 @@ def test_ideal_resampled_gives_zero_errors(ideal, ideal9):
     json.dumps(m, allow_nan=False)  # plain numbers only
     assert m["stable"] and m["unstable_reasons"] == []
     assert m["n_contacts"] == 1 and m["n_extra_impacts"] == 0
-    # Linear interpolation of the 1 ms ideal: error <= h^2/8 |f''| ~ 1e-6/8 * 20 N/s^2 (force),
-    # <= h^2/8 |x''| ~ 1e-6/8 * 5 m/s^2 away from the impact, one sample near the impact kink
-    # (velocity jump 0.15 m/s) at most h/4 * 0.15 = 4e-5 m.
-    assert m["normal_force_rms_error_N"] < 1e-5
-    assert m["force_rms_error_N"] < 1e-5
+    # Linear interpolation of the 1 ms ideal (h = 1e-3 s): error <= h^2/8 |f''| ~ 1e-6/8 * 20 N/s^2
+    # = 3e-6 N on smooth parts, but one sample next to the lift-off kink (lambda falls at
+    # ~10 N/s, then stays 0) errs by up to h/4 * 10 N/s = 2.5e-3 N: RMS over ~120 sustained
+    # samples <= 2.5e-3 / sqrt(120) = 2.3e-4 N. Positions: <= h^2/8 * 5 m/s^2 smooth, one sample
+    # at the impact kink (velocity jump 0.15 m/s) <= h/4 * 0.15 = 4e-5 m -> RMS < 1e-5 m.
+    assert m["normal_force_rms_error_N"] < 5e-4
+    assert m["force_rms_error_N"] < 5e-4
     assert m["chord_rms_m"] < 1e-12  # both on the exact chord
     assert m["free_rms_error_m"] < 1e-5
     assert m["final_free_rms_error_m"] < 1e-6
@@ -134,6 +137,14 @@ def test_saturation_and_divergence_flagged(ideal, ideal9):
     x[run.t > 4.5] += [0.05, -0.05]  # 7 cm off the ideal at the end
     m2 = compute_metrics(RunData(t=run.t, x=x, force=run.force, x0=run.x0), ideal)
     assert m2["unstable_reasons"] == ["final_tracking_error"]
+    x3 = run.x.copy()
+    x3[run.t > 2.0] += [0.0, 0.006]  # 6 mm beyond the face: more than the joystick's 2 mm + pot LSB
+    assert compute_metrics(RunData(t=run.t, x=x3, force=run.force, x0=run.x0), ideal)["unstable_reasons"] == \
+        ["through_barrier"]
+    x4 = run.x.copy()
+    x4[-5:] = [-0.7, 0.0]  # farther than l1 + l2 = 0.6 m from the shoulder
+    assert "beyond_reach" in compute_metrics(RunData(t=run.t, x=x4, force=run.force, x0=run.x0),
+                                             ideal)["unstable_reasons"]
 
 
 def test_contact_episodes_hysteresis_and_gap():
@@ -165,3 +176,8 @@ def test_bad_inputs_and_table(ideal, ideal9):
     assert "fig3" in lines[0] and "fig4" in lines[0] and "ideal" in lines[0]
     assert any(line.startswith("extra impacts after first") for line in lines)
     assert len({len(line) for line in lines[:3]}) == 1  # fixed width
+    # An ideal-only entry (as paper.py passes) fills the ideal column, not a column of its own.
+    t2 = format_table({"ideal": ideal_metrics(ideal), "fig3": m})
+    assert t2.splitlines()[0].split() == ["metric", "ideal", "fig3"]
+    row = next(line for line in t2.splitlines() if line.startswith("impact impulse"))
+    assert f"{ideal.impacts[0][1]:.4f}" in row

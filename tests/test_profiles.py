@@ -194,3 +194,31 @@ def test_stream_refuses_bad_change():
         s.change(FixedPoint(), 1.0, -0.5)
     with pytest.raises(ValueError, match="profile"):
         s.change("circle", 1.0)  # type: ignore[arg-type]
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_circles = st.builds(
+    CircleProfile,
+    center_m=st.tuples(st.floats(-0.1, 0.1), st.floats(0.25, 0.45)),
+    radius_m=st.floats(0.01, 0.15),
+    direction=st.sampled_from([1, -1]),
+    lap_time_s=st.floats(1.0, 10.0),
+    start_phase_rad=st.floats(-math.pi, math.pi),
+    ramp_s=st.floats(0.0, 1.0),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(a=_circles, b=_circles, t_change=st.floats(0.0, 3.0), h=st.floats(0.05, 1.0))
+def test_circle_change_step_bound_property(a, b, t_change, h):
+    s = ProfileStream(a)
+    s.change(b, t_change, h)
+    ts, p = sampled(s, max(0.0, t_change - 0.05), t_change + h + 0.1)
+    # |x'| <= |c'| + |r'| + r_max max|w|, with |c'| <= 1.5 |dc| / h and |r'| <= 1.5 |dr| / h;
+    # plus 1e-12 m for rounding.
+    dc = math.dist(a.center_m, b.center_m)
+    dr = abs(a.radius_m - b.radius_m)
+    w = max(abs(a.full_speed_radps), abs(b.full_speed_radps))
+    v_bound = 1.5 / h * (dc + dr) + max(a.radius_m, b.radius_m) * w
+    assert max_step(p) <= v_bound * T + 1e-12

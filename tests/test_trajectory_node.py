@@ -73,6 +73,7 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
         t = ns // 1_000_000_000 + (ns % 1_000_000_000) * 1e-9  # as the node converts the stamp
         np.testing.assert_array_equal([m.point.x, m.point.y], c.position(t))
         assert m.point.z == 0.0
+    assert node.counts["clock_received"] == len(stamps_ns) == node.counts["x0_published"]
 
 
 def test_lockstep_parameter_change_is_smooth_and_bad_one_refused(lockstep_graph):

@@ -37,8 +37,9 @@ from hogan_lab.recorder import (
 _MAGIC = b"\x89MCAP0\r\n"
 
 
-def _stamp_ns(header: Any) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+def _time_ns(t: Any) -> int:
+    """builtin_interfaces/Time -> ns."""
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 
 
 def _rows(topic: str, name: str, rows: list[Any]) -> np.ndarray:
@@ -142,7 +143,7 @@ class Bag:
         ms = [m for _, m in msgs]
         if type_name in ("sensor_msgs/msg/JointState", "geometry_msgs/msg/WrenchStamped",
                          "geometry_msgs/msg/PointStamped"):
-            out["stamp_ns"] = np.array([_stamp_ns(m.header) for m in ms], dtype=np.int64)
+            out["stamp_ns"] = np.array([_time_ns(m.header.stamp) for m in ms], dtype=np.int64)
             out["stamp"] = out["stamp_ns"] * 1e-9
             out["frame_id"] = ms[0].header.frame_id if ms else ""
         if type_name == "sensor_msgs/msg/JointState":
@@ -163,7 +164,7 @@ class Bag:
             else:
                 out["columns"] = {}
         elif type_name == "rosgraph_msgs/msg/Clock":
-            out["clock_ns"] = np.array([_stamp_ns(m) for m in ms], dtype=np.int64)
+            out["clock_ns"] = np.array([_time_ns(m.clock) for m in ms], dtype=np.int64)
             out["clock"] = out["clock_ns"] * 1e-9
         elif type_name == "std_msgs/msg/Bool":
             out["data"] = np.array([m.data for m in ms], dtype=bool)

@@ -77,6 +77,12 @@ GROWTH_RATIO_MAX = 1.25
 #   at most 2 cm: 20 % of the circle's radius; a stable run tracks to mm, a diverging one to dm.
 FINAL_WINDOW_S = 0.5
 FINAL_TRACKING_MAX_M = 0.02
+# The oscillation is the residual (f_n - ideal f_n) minus its centred moving average over
+# OSC_TREND_S: that removes the slow, systematic part (lag behind the ideal near lift-off,
+# at the task's 0.25 Hz and the target impedance's 1.4 Hz: a 0.1 s boxcar passes 97 % of
+# 1.4 Hz) and keeps contact oscillations (joystick-arm mode and the sampled loop, 10-55 Hz;
+# the boxcar's first zero is at 10 Hz). Slower growing modes show in the tracking criteria.
+OSC_TREND_S = 0.1
 MIN_HALF_SAMPLES = 3  # fewer samples in a half of the sustained window: no growth test
 
 
@@ -159,6 +165,16 @@ def _in_intervals(t: np.ndarray, intervals: Iterable[tuple[float, float]], t_end
     return m
 
 
+def _high_pass(t: np.ndarray, r: np.ndarray, window_s: float) -> np.ndarray:
+    """r minus its centred moving average over window_s (window shrinks at the ends)."""
+    dt = float(np.median(np.diff(t))) if t.size > 1 else window_s
+    half = max(int(round(0.5 * window_s / dt)), 1)
+    kernel = np.ones(2 * half + 1)
+    total = np.convolve(r, kernel, mode="same")
+    count = np.convolve(np.ones_like(r), kernel, mode="same")
+    return r - total / count
+
+
 def contact_episodes(t: np.ndarray, fn: np.ndarray, on_n: float, off_n: float,
                      min_gap_s: float = MIN_GAP_S) -> list[tuple[float, float]]:
     """Contact episodes (t_rise, t_fall) of a normal-force history fn(t) [N] with hysteresis.
@@ -239,10 +255,12 @@ def compute_metrics(
     - free_rms_error_m: RMS |x - x_ideal| over samples where the ideal is free;
       approach_rms_error_m: the same before the ideal's first contact;
       final_free_rms_error_m: over the last FINAL_WINDOW_S of the run where the ideal is free.
-    - stable = all of: within_workspace (|x| <= workspace radius and depth <= PENETRATION_MAX_M),
+    - stable = all of: |x| <= workspace radius (else "beyond_reach"), depth <= PENETRATION_MAX_M
+      (else "through_barrier"),
       not saturated (fraction of samples with |F| >= SATURATION_LEVEL * full scale <=
-      SATURATION_FRACTION_MAX), not growing (growth_ratio = RMS of (f_n - ideal f_n) over the
-      second half of the first sustained interval / first half <= GROWTH_RATIO_MAX, or the
+      SATURATION_FRACTION_MAX), not growing (growth_ratio = RMS of the oscillation, (f_n - ideal f_n) less its
+      OSC_TREND_S moving average, over the second half of the first sustained interval /
+      that over the first half <= GROWTH_RATIO_MAX, or the
       second half's RMS below the on threshold; growth_ratio None when both halves are below it), final_free_rms_error_m <= FINAL_TRACKING_MAX_M
       (if defined). unstable_reasons lists the failed criteria.
     The ideal's own numbers are included (keys "ideal_...").
@@ -340,9 +358,10 @@ def compute_metrics(
     # Stability.
     reasons: list[str] = []
     r_max = float(np.linalg.norm(run.x, axis=1).max())
-    within = r_max <= workspace_radius_m and float(path_depth.max()) <= PENETRATION_MAX_M
-    if not within:
-        reasons.append("outside_workspace")
+    if r_max > workspace_radius_m:
+        reasons.append("beyond_reach")
+    if float(path_depth.max()) > PENETRATION_MAX_M:
+        reasons.append("through_barrier")
     sat_frac = float(np.mean(np.linalg.norm(F, axis=1) >= SATURATION_LEVEL * full_scale_n))
     if sat_frac > SATURATION_FRACTION_MAX:
         reasons.append("force_saturated")
@@ -352,8 +371,11 @@ def compute_metrics(
         m1 = (t >= a) & (t < 0.5 * (a + b))
         m2 = (t >= 0.5 * (a + b)) & (t < b)
         if m1.sum() >= MIN_HALF_SAMPLES and m2.sum() >= MIN_HALF_SAMPLES:
-            rms1 = _rms(fn[m1] - fni[m1]) or 0.0
-            rms2 = _rms(fn[m2] - fni[m2]) or 0.0
+            msus = (t >= a) & (t < b)
+            osc = np.zeros_like(fn)
+            osc[msus] = _high_pass(t[msus], fn[msus] - fni[msus], OSC_TREND_S)
+            rms1 = _rms(osc[m1]) or 0.0
+            rms2 = _rms(osc[m2]) or 0.0
             if rms2 > on_thr or rms1 > on_thr:  # else both halves are at noise level: no ratio
                 growth = rms2 / rms1 if rms1 > 0.0 else math.inf
                 if growth > GROWTH_RATIO_MAX and rms2 > on_thr:
@@ -406,11 +428,18 @@ def _fmt(v: Any, scale: float, fmt: str) -> str:
 
 
 def format_table(metrics_by_run: Mapping[str, Mapping[str, Any]]) -> str:
-    """A fixed-width table: one row per metric, a column for the ideal and one per run."""
+    """A fixed-width table: one row per metric, a column for the ideal and one per run.
+
+    All runs are taken to share one ideal (that of the first run, or of an entry
+    made by `ideal_metrics`).
+    """
     if not metrics_by_run:
         raise ValueError("metrics_by_run: empty")
-    names = list(metrics_by_run)
-    first = metrics_by_run[names[0]]
+    # An entry holding only the ideal's numbers (`ideal_metrics`) fills the ideal column
+    # and gets no column of its own; otherwise the first run's "ideal_" keys do.
+    only_ideal = [k for k, m in metrics_by_run.items() if m and all(str(q).startswith("ideal_") for q in m)]
+    names = [k for k in metrics_by_run if k not in only_ideal]
+    first = metrics_by_run[only_ideal[0]] if only_ideal else metrics_by_run[names[0]] if names else {}
     header = ["metric", "ideal"] + names
     rows = []
     for label, key, ideal_ref, scale, fmt in _ROWS:

@@ -151,6 +151,21 @@ def message_definition(
         raise LookupError(f"no .msg or .idl definition found for {type_name!r} (missing {exc})") from None
 
 
+def lookup_type_hash(type_name: str) -> str:
+    """RIHS01 type hash of `type_name` from the rosidl type description (share/<pkg>/msg/<T>.json).
+
+    '' if that file is absent. The recorder prefers the hash the publishers announce.
+    """
+    text = _read_interface(type_name, ".json")
+    if text is None:
+        return ""
+    full = "{}/{}/{}".format(*split_type_name(type_name))
+    for entry in json.loads(text).get("type_hashes", []):
+        if entry.get("type_name") == full:
+            return str(entry.get("hash_string", ""))
+    return ""
+
+
 # --------------------------------------------------------------------------- QoS
 
 
@@ -422,10 +437,16 @@ class BagWriter:
         topic: str,
         type_name: str,
         offered_qos: Sequence[OfferedQos] = (),
-        type_hash: str = "",
+        type_hash: str | None = None,
         definition: tuple[str, str] | None = None,
     ) -> int:
-        """Register a topic (schema + channel); returns its channel id. BagError if re-typed."""
+        """Register a topic (schema + channel); returns its channel id. BagError if re-typed.
+
+        type_hash None: looked up from the rosidl type description; definition None: built
+        from the .msg files (message_definition).
+        """
+        if type_hash is None:
+            type_hash = lookup_type_hash(type_name)
         with self._lock:
             if topic in self._topics:
                 if self._topics[topic].type != type_name:
@@ -727,15 +748,18 @@ class Recorder:
                 self._warn_once(topic, f"not recording {topic}: {exc}")
                 continue
             offers = [_offered_from_rclpy(i.qos_profile) for i in infos]
-            type_hash = next((str(i.topic_type_hash) for i in infos if str(i.topic_type_hash)), "")
+            announced = next((str(i.topic_type_hash) for i in infos if str(i.topic_type_hash)), "")
+            hash_str = announced or lookup_type_hash(type_name)
             reliable, latched = request_for_offers(offers)
+            # Reliable: KEEP_ALL, so a full reader queue back-pressures the writer instead of
+            # dropping its oldest samples (KEEP_LAST would, silently, when Python falls behind).
             qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST,
+                history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
                 depth=self.qos_depth,
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
             )
-            self.writer.add_topic(topic, type_name, offers, type_hash, definition)
+            self.writer.add_topic(topic, type_name, offers, hash_str, definition)
             self._subs[topic] = self.node.create_subscription(
                 cls, topic, self._callback_for(topic), qos, raw=True
             )

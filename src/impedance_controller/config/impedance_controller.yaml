@@ -5,7 +5,7 @@ impedance_controller:
   ros__parameters:
     mode: lockstep             # lockstep (inputs keyed by stamp) | realtime (newest inputs, wall time)
     rate_hz: 111.1             # Hz, A/D sampling rate (the LSI-11's 9 ms cycle)
-    velocity_period_s: 0.0     # s, T of the backward difference; 0 = 1 / rate_hz
+    velocity_period_s: 0.009   # s, T dividing the backward difference: the LSI-11 cycle (rig_sim cycle_s); 0 = 1 / rate_hz
     stale_cycles: 3            # cycles without an input before commanding zero torque
     torque_limit_nm: 8.5       # N m, |tau| clip before publishing (the D/A range)
     force_feedback: true       # false: the joystick reading is replaced by zero (fig. 4)

@@ -93,6 +93,13 @@ class ArmModel:
         for name in ("l1_m", "l2_m", "i11_kgm2", "i22_kgm2", "singular_sigma_m"):
             if getattr(self, name) <= 0.0:
                 raise DomainError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        # sigma_min(J) <= min(l1, l2) everywhere, so a larger threshold would damp every configuration
+        # (and the law's square-root-free band test assumes eps^2 < (l1^2 + l2^2) / 2).
+        if self.singular_sigma_m >= min(self.l1_m, self.l2_m):
+            raise DomainError(
+                f"singular_sigma_m = {self.singular_sigma_m!r} m must be < min(l1_m, l2_m) = "
+                f"{min(self.l1_m, self.l2_m)!r} m, the largest sigma_min(J) of the arm"
+            )
         # I(q) is positive definite for every q iff I11 I22 > I12^2 cos^2 for all q, i.e. > I12^2.
         if self.i11_kgm2 * self.i22_kgm2 <= self.i12_kgm2**2:
             raise DomainError(

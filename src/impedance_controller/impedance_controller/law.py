@@ -155,7 +155,10 @@ class Impedance:
 
 @dataclass(frozen=True, eq=False)
 class LawOutput:
-    """One cycle of the law: the torque and what the controller believed (base frame)."""
+    """One cycle of the law: the torque and what the controller believed (base frame).
+
+    The arrays are views of one per-call buffer (cheaper); each call returns a fresh buffer.
+    """
 
     torque: np.ndarray  # (2,) motor torques tau1 (link 1), tau2 (link 2, absolute), N m; always finite
     x: np.ndarray  # (2,) tip position L(q), m
@@ -191,7 +194,8 @@ def impedance_law(
     Inside the band the target impedance is no longer realised exactly. The C q' term is applied as
     C q' (the identity J^t Ma J I^-1 C q' = C q' of paper-notes.md, exact for invertible J).
 
-    Raises DomainError naming the input for NaN/inf, wrong shapes or wrong types.
+    Raises DomainError naming the input for NaN/inf, wrong shapes or wrong types, and (never seen with
+    physical inputs) when finite but absurd inputs overflow the torque.
     """
     q1, q2 = as_vec2("q", q)
     w1, w2 = as_vec2("qdot", qdot)
@@ -227,15 +231,17 @@ def impedance_law(
 
     # Jinv: the exact inverse, or the damped least-squares inverse inside the singular band.
     eps = model.singular_sigma_m
-    smin = _sigma_min(l1, l2, s21)
-    singular = smin < eps
+    det = l1 * l2 * s21
+    # sigma_min < eps  <=>  det(J J^t) < eps^2 (trace(J J^t) - eps^2), with det(J J^t) = det^2 and
+    # trace = l1^2 + l2^2: no square roots on the usual, non-singular path.
+    singular = det * det < eps * eps * (l1 * l1 + l2 * l2 - eps * eps)
     if not singular:
-        det = l1 * l2 * s21
         g11 = j22 / det
         g12 = -j12 / det
         g21 = -j21 / det
         g22 = j11 / det
     else:
+        smin = _sigma_min(l1, l2, s21)
         lam2 = eps * eps - smin * smin
         a11 = j11 * j11 + j12 * j12 + lam2
         a12 = j11 * j21 + j12 * j22

@@ -22,7 +22,6 @@ difference: the LSI-11 divided by its nominal T. It restarts (q' = 0 once) after
 """
 from __future__ import annotations
 
-import math
 import signal
 import sys
 import time
@@ -207,7 +206,8 @@ class ImpedanceControllerNode(Node):
             v = self._latest.get(t)
             if v is not None and now - v[1] <= window:
                 held[t] = v[0]
-        self._set_stale(len(held) < 3, "no fresh " + ", ".join(t for t in (JOY, X0) if t not in held) if len(held) < 3 else "fresh joystick and x0")
+        missing = [t for t in (JOY, X0) if t not in held]
+        self._set_stale(bool(missing), f"no fresh {', '.join(missing)}" if missing else "fresh joystick and x0")
         self._answer(s, held)
 
     def _on_watchdog(self) -> None:

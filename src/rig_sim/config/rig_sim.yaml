@@ -23,6 +23,8 @@ rig_sim:
       friction_viscous_nms: 0.005   # per joint: motor 1, motor 2, elbow
       friction_coulomb_nm: 0.01
       speed_limit_rads: 10.0    # motor no-load speed (back-EMF)
+      elbow_min_rad: 0.2        # stops on q2 - q1: the parallelogram stays away from its
+      elbow_max_rad: 2.94       # change points 0 and pi, where it could flip
     joystick:
       stiffness_npm: 10216.0    # 700 lbf/ft, each axis
       damping_nspm: 20.0
@@ -54,7 +56,7 @@ rig_sim:
       substeps: 36              # per cycle: dt = 0.25 ms (convergence: tests/test_rig_core.py)
       iterations: 10            # pymunk solver iterations
       collision_slop_m: 1.0e-5
-      joint_error_bias: 1.0e-6  # pivot error left after 1 s (pymunk default 0.9^60 drifts ~0.1 mm)
+      joint_error_bias: 1.0e-9  # pivot error left after 1 s (pymunk default 0.9^60 drifts > 0.1 mm)
     initial:
       tip_m: [0.0, 0.25]        # at rest, tip here, elbow on the side q2 > q1
     mode: lockstep              # lockstep | realtime

@@ -67,6 +67,8 @@ class ArmConfig:
     friction_viscous_nms: float = _f("viscous friction at each joint (motor 1, motor 2, elbow), N m s/rad", 0.0, 100.0)
     friction_coulomb_nm: float = _f("Coulomb friction at each joint (motor 1, motor 2, elbow), N m", 0.0, 100.0)
     speed_limit_rads: float = _f("motor speed limit (back-EMF), rad/s; inf = none", 0.0, math.inf, lo_open=True)
+    elbow_min_rad: float = _f("mechanical stop: least q2 - q1 (the links would collide), rad", 0.0, math.pi)
+    elbow_max_rad: float = _f("mechanical stop: largest q2 - q1, rad", 0.0, math.pi)
 
 
 @dataclass(frozen=True)
@@ -208,6 +210,8 @@ class RigConfig:
             if len(vec) != 2:
                 raise ValueError(f"{name} must have 2 elements, got {len(vec)}")
         a = self.arm
+        if not a.elbow_min_rad < a.elbow_max_rad:
+            raise ValueError(f"arm.elbow_min_rad={a.elbow_min_rad} must be below arm.elbow_max_rad={a.elbow_max_rad}")
         r = math.hypot(*self.initial.tip_m)
         if not abs(a.l1_m - a.l2_m) < r < a.l1_m + a.l2_m:
             raise ValueError(

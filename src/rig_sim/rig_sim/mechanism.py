@@ -20,6 +20,9 @@ so it acts along its axis to first order; the reading is the exact vector sum of
 forces (stiffness x deflection + damping x deflection rate) on the tip, in link 2's frame, which
 in statics is the force the tip exerts on the environment.
 
+Elbow stops: a rigid RotaryLimitJoint keeps q2 - q1 within [elbow_min_rad, elbow_max_rad], away
+from the parallelogram's change points (0, pi) where it could flip.
+
 Barrier: a static box. `barrier.point_m`/`normal` give the line where the tip's centre stops
 (the point the controller's L(q) models); the solid's face lies tip_radius_m in front of it.
 Elasticity 0, friction configurable. Only the tip collides; the links have no shapes.
@@ -150,6 +153,14 @@ class Mechanism:
         ]
         s.add(*self.pivots)
         s.add(pymunk.GearJoint(self.link2, self.tip, 0.0, 1.0))
+        # Elbow stops (rigid): at q2 - q1 = 0 or pi the crank, coupler and link 1 line up and the
+        # parallelogram could flip into its crossed mode; on the bench the links collide first.
+        # The stop acts on link 2 vs link 1, as the links' own contact would.
+        d0 = q2 - q1
+        if not arm.elbow_min_rad < d0 < arm.elbow_max_rad:
+            raise ValueError(f"initial pose q2 - q1 = {d0:.3f} rad is outside the elbow stops "
+                             f"[arm.elbow_min_rad, arm.elbow_max_rad] = [{arm.elbow_min_rad}, {arm.elbow_max_rad}]")
+        s.add(pymunk.RotaryLimitJoint(self.link1, self.link2, arm.elbow_min_rad, arm.elbow_max_rad))
 
         for pv in self.pivots:
             # fraction of a joint's error left after 1 s; pymunk's default (0.9^60) lets the
@@ -199,6 +210,7 @@ class Mechanism:
         self.impulse_on_barrier = np.zeros(2)  # accumulated since the last reset, N s
         self._peak = cfg.dac.full_scale_nm
         self._wmax = arm.speed_limit_rads
+        self._state: MechState | None = None
         s.step(0.0)  # once through the public API: it checks the bodies and settles its queues
         self._lib = None
         if fast:
@@ -240,6 +252,7 @@ class Mechanism:
 
     def step(self, dt_s: float, tau_dac: tuple[float, float]) -> None:
         """One physics step of dt_s with the D/A torques held (speed limit and viscous friction applied)."""
+        self._state = None
         t1, t2 = self.motor_torque(tau_dac)
         lib = self._lib
         if lib is not None:
@@ -258,32 +271,51 @@ class Mechanism:
 
     def spring_force_on_tip(self) -> np.ndarray:
         """Sum of the two joystick springs' forces on the tip, base frame, N (k dL + c dL/dt per spring)."""
+        return np.array(self._spring_force())
+
+    def _spring_force(self) -> tuple[float, float]:
+        # plain floats: this runs at every sample and pymunk's Vec2d arithmetic is slow
         joy = self.cfg.joystick
-        R = joy.spring_length_m
-        f = pymunk.Vec2d(0.0, 0.0)
-        pb = self.tip.position
-        vb = self.tip.velocity
-        for anc in self._spring_anchor_link2:
-            pa = self.link2.local_to_world(anc)
-            va = self.link2.velocity_at_world_point(pa)
-            d = pb - pa
-            length = d.length
-            n = d / length
-            rate = (vb - va).dot(n)
-            f -= (joy.stiffness_npm * (length - R) + joy.damping_nspm * rate) * n
-        return np.array((f.x, f.y))
+        k, c, R = joy.stiffness_npm, joy.damping_nspm, joy.spring_length_m
+        l2b, tip = self.link2, self.tip
+        px, py = l2b.position
+        ang = l2b.angle
+        w = l2b.angular_velocity
+        vx, vy = l2b.velocity
+        ca, sa = math.cos(ang), math.sin(ang)
+        bx, by = tip.position
+        vbx, vby = tip.velocity
+        fx = fy = 0.0
+        gx, gy = l2b.center_of_gravity
+        for ax_l, ay_l in self._spring_anchor_link2:
+            rx, ry = ca * ax_l - sa * ay_l, sa * ax_l + ca * ay_l   # anchor from link 2's origin, world axes
+            # pymunk's body velocity is that of the centre of gravity: v_anchor = v + w x (anchor - cog)
+            ox, oy = ca * (ax_l - gx) - sa * (ay_l - gy), sa * (ax_l - gx) + ca * (ay_l - gy)
+            vax, vay = vx - w * oy, vy + w * ox
+            dx, dy = bx - (px + rx), by - (py + ry)
+            length = math.hypot(dx, dy)
+            nx, ny = dx / length, dy / length
+            rate = (vbx - vax) * nx + (vby - vay) * ny
+            f = k * (length - R) + c * rate
+            fx -= f * nx
+            fy -= f * ny
+        return fx, fy
 
     def state(self) -> MechState:
-        """The true state now."""
-        q = self.q()
+        """The true state now (cached until the next step)."""
+        if self._state is not None:
+            return self._state
+        q1, q2 = self.link1.angle, self.link2.angle
         qd = np.array((self.link1.angular_velocity, self.link2.angular_velocity))
         l1, l2 = self.cfg.arm.l1_m, self.cfg.arm.l2_m
-        link_end = np.array((l1 * math.cos(q[0]) + l2 * math.cos(q[1]), l1 * math.sin(q[0]) + l2 * math.sin(q[1])))
-        fb = self.spring_force_on_tip()
-        c, s_ = math.cos(q[1]), math.sin(q[1])
-        f_link2 = np.array((c * fb[0] + s_ * fb[1], -s_ * fb[0] + c * fb[1]))
-        return MechState(q=q, qd=qd, tip=np.array(tuple(self.tip.position)), tip_vel=np.array(tuple(self.tip.velocity)),
-                         link_end=link_end, joystick_link2=f_link2)
+        c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
+        link_end = np.array((l1 * c1 + l2 * c2, l1 * s1 + l2 * s2))
+        fx, fy = self._spring_force()
+        f_link2 = np.array((c2 * fx + s2 * fy, -s2 * fx + c2 * fy))
+        self._state = MechState(q=np.array((q1, q2)), qd=qd, tip=np.array(tuple(self.tip.position)),
+                                tip_vel=np.array(tuple(self.tip.velocity)), link_end=link_end,
+                                joystick_link2=f_link2)
+        return self._state
 
     def joint_separations(self) -> np.ndarray:
         """Distance between the two anchors of each pivot (5 values), m: the linkage's constraint error."""
@@ -293,3 +325,8 @@ class Mechanism:
             wb = p.b.local_to_world(p.anchor_b)
             out.append((wa - wb).length)
         return np.array(out)
+
+    def parallelogram_error_rad(self) -> float:
+        """Angle of the crank off its place (anti-parallel to link 2), rad; non-zero if the linkage flipped."""
+        e = self.crank.angle - self.link2.angle - math.pi
+        return (e + math.pi) % (2.0 * math.pi) - math.pi

@@ -7,6 +7,7 @@ trajectory_virtual:
     rate_hz: 111.1             # Hz, realtime publishing rate (lockstep: one x0 per /clock)
     blend_s: 0.5               # s, a parameter change moves x0 to the new profile over this time
     frame_id: base             # frame of /virtual_position
+    stats_period_s: 1.0        # s, period of the JSON counters on /trajectory_virtual/stats (wall time)
     circle:
       center_m: [0.0, 0.35]    # m, base frame
       radius_m: 0.10           # m

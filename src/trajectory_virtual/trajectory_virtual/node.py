@@ -12,7 +12,9 @@ profile from the last published t without a jump (profiles.ProfileStream).
 """
 from __future__ import annotations
 
+import json
 import math
+import signal
 import sys
 import time
 from typing import Any
@@ -22,17 +24,19 @@ from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
     ParameterDescriptor,
-    ParameterType,
     SetParametersResult,
 )
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import String
 from geometry_msgs.msg import PointStamped
 from rosgraph_msgs.msg import Clock
 
-from .conversions import clock_seconds, point_stamped, seconds_to_time
+from .conversions import clock_seconds, point_stamped
 from .params import NODE_NAME, default_params
 from .profiles import PROFILE_KINDS, ProfileStream, profile_from_params
 
@@ -52,6 +56,8 @@ DESCRIPTORS: dict[str, tuple[str, dict[str, Any]]] = {
     "blend_s": ("time over which a parameter change moves x0 to the new profile, s",
                 {"floating_point_range": _fr(0.0, 60.0)}),
     "frame_id": ("frame_id of /virtual_position", {}),
+    "stats_period_s": ("period of the JSON counters on /trajectory_virtual/stats, s (wall time)",
+                       {"floating_point_range": _fr(0.01, 3600.0)}),
     "circle.center_m": ("circle centre [x, y], m, base frame", {}),
     "circle.radius_m": ("circle radius, m", {"floating_point_range": _fr(1e-6, 10.0)}),
     "circle.direction": ("circle direction: +1 counter-clockwise, -1 clockwise",
@@ -76,6 +82,9 @@ def build_profiles(values: dict[str, Any]) -> dict[str, Any]:
     r = float(values["rate_hz"])
     if not (math.isfinite(r) and r > 0.0):
         raise ValueError(f"rate_hz: must be > 0 Hz, got {values['rate_hz']!r}")
+    sp = float(values["stats_period_s"])
+    if not (math.isfinite(sp) and sp > 0.0):
+        raise ValueError(f"stats_period_s: must be > 0 s, got {values['stats_period_s']!r}")
     b = float(values["blend_s"])
     if not (math.isfinite(b) and b >= 0.0):
         raise ValueError(f"blend_s: must be >= 0 s, got {values['blend_s']!r}")
@@ -97,8 +106,12 @@ class TrajectoryVirtualNode(Node):
         self._stream = ProfileStream(built[self._values["profile"]])
         self._t_last = 0.0  # stream time of the last x0 published, s
         self._t_origin: float | None = None  # clock (lockstep) or monotonic (realtime) time of t = 0
-        self.published = 0
+        self.counts = {"clock_received": 0, "x0_published": 0, "profile_changes": 0, "parameter_refusals": 0}
         self._pub = self.create_publisher(PointStamped, "/virtual_position", QOS)
+        self._pub_stats = self.create_publisher(String, "/trajectory_virtual/stats", QOS)
+        self._stats_timer = self.create_timer(
+            float(self._values["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
+        )
         self._timer = None
         if self.lockstep:
             self._clock_sub = self.create_subscription(Clock, "/clock", self._on_clock, QOS)
@@ -120,9 +133,21 @@ class TrajectoryVirtualNode(Node):
     def _publish(self, t: float, stamp) -> None:
         self._t_last = t
         self._pub.publish(point_stamped(self._stream.position(t), stamp, self._values["frame_id"]))
-        self.published += 1
+        self.counts["x0_published"] += 1
+
+    def publish_stats(self) -> None:
+        """The counters as JSON on /trajectory_virtual/stats."""
+        self._pub_stats.publish(String(data=json.dumps(
+            {"mode": "lockstep" if self.lockstep else "realtime", "profile": self._values["profile"], **self.counts},
+            sort_keys=True)))
+
+    def flush_stats(self, timeout_s: float = 1.0) -> None:
+        """Publish the final counters and wait (bounded) until reliable readers have them."""
+        self.publish_stats()
+        self._pub_stats.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
     def _on_clock(self, msg: Clock) -> None:
+        self.counts["clock_received"] += 1
         tc = clock_seconds(msg)
         if self._t_origin is None:
             self._t_origin = tc
@@ -140,20 +165,34 @@ class TrajectoryVirtualNode(Node):
         try:
             built = build_profiles(new)
         except (ValueError, TypeError) as exc:
+            self.counts["parameter_refusals"] += 1
             return SetParametersResult(successful=False, reason=str(exc))
         old = self._values
         self._values = new
-        if any(new[k] != old[k] for k in new if k not in ("rate_hz", "frame_id")):
-            self._stream.change(built[new["profile"]], self._t_last, float(new["blend_s"]))
+        target = built[new["profile"]]
+        if target != self._stream.profile:  # a change of an unused profile's fields or of blend_s alone is none
+            self._stream.change(target, self._t_last, float(new["blend_s"]))
+            self.counts["profile_changes"] += 1
             self.get_logger().info(f"profile now {new['profile']} (blend over {new['blend_s']} s from t = {self._t_last:.3f} s)")
         if not self.lockstep and new["rate_hz"] != old["rate_hz"]:
             self._make_timer()
+        if new["stats_period_s"] != old["stats_period_s"]:
+            self.destroy_timer(self._stats_timer)
+            self._stats_timer = self.create_timer(
+                float(new["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
+            )
         return SetParametersResult(successful=True)
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run trajectory_virtual trajectory_virtual [--ros-args ...]."""
-    rclpy.init(args=args)
+    # Own signal handling: rclpy's would shut the context down before the final stats go out.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None
     rc = 0
     try:
@@ -169,12 +208,17 @@ def main(args: list[str] | None = None) -> int:
             raise
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)  # bounded wait: SIGINT/SIGTERM are seen within 0.1 s
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
-            node.destroy_node()
+            try:
+                if rclpy.ok():
+                    node.flush_stats()
+            finally:
+                node.destroy_node()
         rclpy.try_shutdown()
     return rc
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any, Mapping, Protocol, Union
+from typing import Any, Mapping, Union
 
 import numpy as np
 
@@ -216,11 +216,6 @@ def profile_from_params(params: Mapping[str, Any], kind: str | None = None) -> P
 
 
 # --- smooth changes -----------------------------------------------------------------------------
-
-
-class _Segment(Protocol):
-    def position(self, t: float) -> np.ndarray: ...
-    def velocity(self, t: float) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
