@@ -273,7 +273,7 @@ def test_static_press_reads_the_force_in_link2_frame(cfg, tip_x):
     The expected force is the one the quantised D/A torque makes, J^-t tau_applied. Barrier
     friction on (mu = 1) so that the press is static: on a frictionless face constant torques
     slide the tip away. Coulomb joint friction off (it would hold up to 10 mN m per joint,
-    ~0.03 N at the tip). Two link-2 angles (q2 ~ 2.1 and ~ 1.0 rad) check the frame.
+    ~0.03 N at the tip). Two link-2 angles (q2 = 2.66 and 1.99 rad) check the frame.
     """
     c = cfg.replace({"initial.tip_m": [tip_x, 0.3995], "arm.friction_coulomb_nm": 0.0, "barrier.friction": 1.0})
     rig = Rig(c)

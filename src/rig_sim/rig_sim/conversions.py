@@ -1,0 +1,102 @@
+"""Messages to and from the rig core's types (docs/architecture.md, "Topics"), and nothing else."""
+from __future__ import annotations
+
+import json
+from typing import Any, Mapping
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PointStamped, WrenchStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray, String
+
+from .rig import Sample, Truth
+
+JOINT_NAMES = ["q1", "q2"]
+JOYSTICK_FRAME = "joystick"
+BASE_FRAME = "base"
+
+
+def stamp(t_ns: int) -> Time:
+    """builtin_interfaces/Time from integer nanoseconds (exact)."""
+    return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+def stamp_ns(t: Time) -> int:
+    """Integer nanoseconds from builtin_interfaces/Time."""
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def clock(t_ns: int) -> Clock:
+    """/clock = t_k."""
+    return Clock(clock=stamp(t_ns))
+
+
+def joint_pots(s: Sample, st: Time) -> JointState:
+    """/rig/joint_pots: the 12-bit pot values, rad, wrapped to [-pi, pi)."""
+    m = JointState()
+    m.header.stamp = st
+    m.name = list(JOINT_NAMES)
+    m.position = [float(x) for x in s.q]
+    return m
+
+
+def joystick(s: Sample, st: Time) -> WrenchStamped:
+    """/rig/joystick: 12-bit force on the environment in link 2's frame (x along link 2), N."""
+    m = WrenchStamped()
+    m.header.stamp = st
+    m.header.frame_id = JOYSTICK_FRAME
+    m.wrench.force.x = float(s.f[0])
+    m.wrench.force.y = float(s.f[1])
+    return m
+
+
+def clipped(s: Sample) -> Bool:
+    """/rig/joystick_clipped: a joystick axis at full scale."""
+    return Bool(data=bool(s.clipped))
+
+
+def truth_joints(tr: Truth, st: Time) -> JointState:
+    """/rig/truth/joints: true q (rad), q' (rad/s), D/A torque applied (effort, N m)."""
+    m = JointState()
+    m.header.stamp = st
+    m.name = list(JOINT_NAMES)
+    m.position = [float(x) for x in tr.q]
+    m.velocity = [float(x) for x in tr.qd]
+    m.effort = [float(x) for x in tr.applied_torque]
+    return m
+
+
+def truth_tip(tr: Truth, st: Time) -> PointStamped:
+    """/rig/truth/tip: the tip body's centre, base frame, m."""
+    m = PointStamped()
+    m.header.stamp = st
+    m.header.frame_id = BASE_FRAME
+    m.point.x = float(tr.tip[0])
+    m.point.y = float(tr.tip[1])
+    return m
+
+
+def contact_force(tr: Truth, st: Time) -> WrenchStamped:
+    """/rig/truth/contact_force: force on the barrier, base frame, average over the last cycle, N."""
+    m = WrenchStamped()
+    m.header.stamp = st
+    m.header.frame_id = BASE_FRAME
+    m.wrench.force.x = float(tr.contact_force[0])
+    m.wrench.force.y = float(tr.contact_force[1])
+    return m
+
+
+def torque_cmd(msg: Float64MultiArray) -> list[float]:
+    """The raw [tau1, tau2] of /rig/torque_cmd (validated by the core, not here)."""
+    return list(msg.data)
+
+
+def torque_msg(tau: Any) -> Float64MultiArray:
+    """A /rig/torque_cmd message (for responders and tests)."""
+    return Float64MultiArray(data=[float(x) for x in tau])
+
+
+def stats(counts: Mapping[str, Any]) -> String:
+    """/rig_sim/stats: JSON counters."""
+    return String(data=json.dumps(dict(counts), sort_keys=True))
