@@ -44,7 +44,9 @@ from . import conversions as conv
 from .law import BackwardDifference, DomainError, impedance_law
 from .params import DESCRIPTIONS, NODE_NAME, ControllerConfig, default_params
 
-QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+# Deep history: a recorder that falls behind (lockstep runs faster than real time) still
+# gets every sample as long as it is less than 1000 messages behind on a topic.
+QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 POTS, JOY, X0 = "/rig/joint_pots", "/rig/joystick", "/virtual_position"
 TORQUE, STATE, STATS = "/rig/torque_cmd", "/impedance_controller/state", "/impedance_controller/stats"
 _READERS = {POTS: conv.joint_pots, JOY: conv.joystick, X0: conv.virtual_position}
@@ -293,10 +295,14 @@ class ImpedanceControllerNode(Node):
         """The counters as JSON on /impedance_controller/stats."""
         self._pub_stats.publish(conv.stats_msg({"mode": self.cfg.mode, "stale": self.stale, **self.counts}))
 
-    def flush_stats(self, timeout_s: float = 1.0) -> None:
+    def flush_stats(self, timeout_s: float = 5.0) -> None:
         """Publish the final counters and wait (bounded) until reliable readers have them."""
         self.publish_stats()
-        self._pub_stats.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
+        # Every reliable reader (the recorder) must have every message before the node goes.
+        deadline = time.monotonic() + timeout_s
+        for pub in (self._pub_tau, self._pub_state, self._pub_stats):
+            left = max(0.0, deadline - time.monotonic())
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

@@ -40,7 +40,9 @@ from .conversions import clock_seconds, point_stamped
 from .params import NODE_NAME, default_params
 from .profiles import PROFILE_KINDS, ProfileStream, profile_from_params
 
-QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+# Deep history: a recorder that falls behind (lockstep runs faster than real time) still
+# gets every sample as long as it is less than 1000 messages behind on a topic.
+QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 _BIG = 1e6
 
 
@@ -141,10 +143,14 @@ class TrajectoryVirtualNode(Node):
             {"mode": "lockstep" if self.lockstep else "realtime", "profile": self._values["profile"], **self.counts},
             sort_keys=True)))
 
-    def flush_stats(self, timeout_s: float = 1.0) -> None:
+    def flush_stats(self, timeout_s: float = 5.0) -> None:
         """Publish the final counters and wait (bounded) until reliable readers have them."""
         self.publish_stats()
-        self._pub_stats.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
+        # Every reliable reader (the recorder) must have every message before the node goes.
+        deadline = time.monotonic() + timeout_s
+        for pub in (self._pub, self._pub_stats):
+            left = max(0.0, deadline - time.monotonic())
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
     def _on_clock(self, msg: Clock) -> None:
         self.counts["clock_received"] += 1

@@ -1,0 +1,182 @@
+"""The rig_sim node as a real subprocess, in lockstep with a tiny in-test responder node."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.graph
+
+rclpy = pytest.importorskip("rclpy")
+from geometry_msgs.msg import PointStamped, WrenchStamped  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray, String  # noqa: E402
+
+from conftest import VENV_BIN  # noqa: E402
+
+T_NS = 9_000_000
+POT_LSB = 2 * math.pi / 4096
+JOY_LSB = 40.0 / 4096
+DAC_LSB = 17.0 / 4096
+QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+STATS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DURATION_S = 0.4          # 45 samples
+BAD = {10: [float("nan"), 0.0], 11: [0.1, 0.2, 0.3]}   # refused commands
+SILENT = range(20, 24)    # samples left unanswered: watchdog (3) trips at 22, zero from t_23
+RIG_ARGS = ["-p", "autostart:=true", "-p", f"duration_s:={DURATION_S}", "-p", "lockstep.timeout_s:=0.5",
+            "-p", "lockstep.resend_s:=0.1", "-p", "initial.tip_m:=[0.0, 0.37]"]
+
+
+@dataclass
+class Run:
+    pots: dict = field(default_factory=dict)
+    joy: dict = field(default_factory=dict)
+    truth: dict = field(default_factory=dict)
+    tip: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+    answered: set = field(default_factory=set)
+    log: str = ""
+    rc: int | None = None
+
+
+def _k(stamp) -> int:
+    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+    assert ns % T_NS == 0, f"stamp {ns} ns is not on the 9 ms grid"
+    return ns // T_NS
+
+
+def run_rig(ctx, env, extra: list[str] | None = None, timeout_s: float = 40.0) -> Run:
+    """Start the rig_sim console script; answer each new sample with a PD torque on the pots."""
+    run = Run()
+    node = Node("rig_responder", context=ctx)
+    pub = node.create_publisher(Float64MultiArray, "/rig/torque_cmd", QOS)
+    q_goal = np.array([0.5, 2.4])
+
+    def on_pots(m: JointState) -> None:
+        k = _k(m.header.stamp)
+        run.pots[k] = tuple(m.position)
+        if k in run.answered or k in SILENT:
+            return  # a resend of an answered sample, or silence on purpose
+        run.answered.add(k)
+        tau = BAD.get(k, list(1.5 * (q_goal - np.array(m.position))))
+        pub.publish(Float64MultiArray(data=[float(x) for x in tau]))
+
+    node.create_subscription(JointState, "/rig/joint_pots", on_pots, QOS)
+    node.create_subscription(WrenchStamped, "/rig/joystick",
+                             lambda m: run.joy.__setitem__(_k(m.header.stamp), (m.wrench.force.x, m.wrench.force.y)), QOS)
+    node.create_subscription(JointState, "/rig/truth/joints",
+                             lambda m: run.truth.__setitem__(_k(m.header.stamp), (tuple(m.position), tuple(m.velocity),
+                                                                                   tuple(m.effort))), QOS)
+    node.create_subscription(PointStamped, "/rig/truth/tip",
+                             lambda m: run.tip.__setitem__(_k(m.header.stamp), (m.point.x, m.point.y)), QOS)
+    node.create_subscription(String, "/rig_sim/stats", lambda m: run.stats.update(json.loads(m.data)), STATS_QOS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    proc = subprocess.Popen([str(VENV_BIN / "rig_sim"), "--ros-args", *RIG_ARGS, *(extra or [])], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while proc.poll() is None and time.monotonic() - t0 < timeout_s:
+            ex.spin_once(timeout_sec=0.01)
+        # the final stats message is latched (transient local); drain what is still in flight
+        t1 = time.monotonic()
+        while time.monotonic() - t1 < 0.3:
+            ex.spin_once(timeout_sec=0.02)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        run.log = proc.communicate(timeout=10)[0]
+        run.rc = proc.returncode
+        ex.shutdown()
+        node.destroy_node()
+    return run
+
+
+@pytest.fixture(scope="module")
+def runs(request):
+    """Two lockstep runs of the same configuration (one domain, one after the other)."""
+    import rclpy as _rclpy
+
+    from hogan_lab.rosenv import lease_domain, ros_env
+
+    with lease_domain() as lease:
+        mp = pytest.MonkeyPatch()
+        mp.setenv("ROS_DOMAIN_ID", str(lease.domain_id))
+        mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        ctx = _rclpy.context.Context()
+        _rclpy.init(context=ctx)
+        try:
+            env = ros_env(lease.domain_id)
+            yield run_rig(ctx, env), run_rig(ctx, env)
+        finally:
+            _rclpy.try_shutdown(context=ctx)
+            mp.undo()
+
+
+def test_lockstep_run_completes(runs):
+    a, _ = runs
+    assert a.rc == 0, a.log
+    n = math.ceil(DURATION_S * 1e9 / T_NS)
+    assert sorted(a.pots) == list(range(n)), "a sample is missing or extra"
+    assert "start: lockstep" in a.log and "done at" in a.log
+    assert a.stats["cycles"] == n
+    # every sample of every topic published at least once (resends only add)
+    assert all(v >= n for v in a.stats["published"].values()), a.stats
+
+
+def test_published_values_on_the_12_bit_grids(runs):
+    a, _ = runs
+    for q in a.pots.values():
+        c = np.array(q) / POT_LSB
+        np.testing.assert_allclose(c, np.rint(c), atol=1e-9)
+        assert all(-math.pi <= x < math.pi for x in q)
+    for f in a.joy.values():
+        c = np.array(f) / JOY_LSB
+        np.testing.assert_allclose(c, np.rint(c), atol=1e-9)
+    for _, _, eff in a.truth.values():
+        c = np.array(eff) / DAC_LSB
+        np.testing.assert_allclose(c, np.rint(c), atol=1e-9)
+
+
+def test_bad_commands_refused_and_the_motors_keep_a_safe_value(runs):
+    a, _ = runs
+    assert a.stats["commands_refused"] == len(BAD), a.stats
+    assert "refused torque command" in a.log
+    eff = {k: np.array(v[2]) for k, v in a.truth.items()}
+    assert all(np.all(np.isfinite(e)) for e in eff.values())
+    # command 9 goes out at t_10; the refused ones (10, 11) never do: the D/A holds it over t_11, t_12
+    np.testing.assert_array_equal(eff[11], eff[10])
+    np.testing.assert_array_equal(eff[12], eff[10])
+    assert np.any(eff[10] != 0) and np.any(eff[13] != eff[10])
+
+
+def test_watchdog_trips_and_recovers(runs):
+    a, _ = runs
+    assert a.stats["watchdog_trips"] == 1, a.stats
+    assert "watchdog: no torque command for 3 cycles" in a.log and "commands resumed" in a.log
+    eff = {k: np.array(v[2]) for k, v in a.truth.items()}
+    # misses at 20, 21, 22 -> zero from t_22 + 9 ms = t_23 until the answer to sample 24 goes out at t_25
+    assert np.any(eff[22] != 0)
+    np.testing.assert_array_equal(eff[23], [0.0, 0.0])
+    np.testing.assert_array_equal(eff[24], [0.0, 0.0])
+    assert np.any(eff[25] != 0)
+
+
+def test_two_lockstep_runs_are_bit_identical(runs):
+    a, b = runs
+    assert b.rc == 0, b.log
+    assert a.pots == b.pots
+    assert a.joy == b.joy
+    assert a.truth == b.truth
+    assert a.tip == b.tip
+    # and the run did something: the arm moved
+    assert abs(a.truth[max(a.truth)][0][0] - a.truth[0][0][0]) > 1e-3
