@@ -310,8 +310,10 @@ def test_contact_transient_converges_with_the_physics_step(cfg):
 
     pymunk's contact is first order in dt, so |x_N - x_2N| ~ the error of x_2N; bounds:
     tip within 1 mm (the accuracy asked of the free-motion model); the first-impact impulse
-    within 2 % and the total over 0.54 s within 0.5 %; the 25 Hz joystick transient
-    (first 10 samples, peak ~26 N) within 0.6 N; after the bounces the readings within 4 LSB.
+    within 2 % and the total over 0.54 s within 0.5 %; the 25 Hz joystick transient (spring
+    force, first 10 samples, peak ~26 N) within 0.6 N (~2 % of the peak); after the bounces,
+    while sliding, the 12-bit readings within 4 LSB (the pose differs by < 1 mm: ~1 LSB of
+    rotation of a 4 N press, plus the sliding dynamics).
     """
     n = cfg.physics.substeps
 
@@ -320,7 +322,7 @@ def test_contact_transient_converges_with_the_physics_step(cfg):
         out = []
         for _ in range(60):
             s, tr = rig.sample(), rig.truth()
-            out.append(np.r_[tr.tip, s.f, tr.contact_force])
+            out.append(np.r_[tr.tip, s.f, tr.contact_force, tr.joystick_true])
             rig.command(jac(tr.q).T @ np.array([0.5, 4.0]))
             rig.advance_cycle()
         return np.array(out)
@@ -332,9 +334,10 @@ def test_contact_transient_converges_with_the_physics_step(cfg):
     assert imp1_a == pytest.approx(imp1_b, rel=0.02)
     assert a[:, 5].sum() == pytest.approx(b[:, 5].sum(), rel=0.005)
     assert np.abs(a[:, :2] - b[:, :2]).max() < 1e-3
-    assert np.abs(a[:10, 2:4] - b[:10, 2:4]).max() < 0.6
+    # the spring force itself (the 12-bit reading clips at 20 N during the impact)
+    assert np.abs(a[:10, 6:8]).max() > 20.0, "no impact transient in the window"
+    assert np.abs(a[:10, 6:8] - b[:10, 6:8]).max() < 0.6
     assert np.abs(a[-10:, 2:4] - b[-10:, 2:4]).max() <= 4 * JOY_LSB + 1e-12
-    assert np.abs(a[:10, 2:4]).max() > 5.0, "no impact transient in the window"
 
 
 # ---------------------------------------------------------------- LSI-11 timing, D/A, watchdog
@@ -433,3 +436,13 @@ def test_fast_stepping_equals_the_public_api(cfg):
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.tip, b.tip)
     np.testing.assert_array_equal(fast.impulse_on_barrier, slow.impulse_on_barrier)
+
+
+def test_mechanism_speed_limit_matches_the_pure_function(cfg):
+    mech = Mechanism(cfg.replace({"barrier.enabled": False}))
+    for w1, w2 in ((3.0, -6.0), (-12.0, 0.5), (0.0, 9.99)):
+        mech.link1.angular_velocity = w1
+        mech.crank.angular_velocity = w2
+        for tau in ((5.0, 5.0), (-5.0, -5.0), (8.5, -0.1)):
+            expect = speed_limited(np.array(tau), np.array([w1, w2]), 8.5, 10.0)
+            np.testing.assert_allclose(mech.motor_torque(tau), expect, rtol=0, atol=1e-15)

@@ -180,3 +180,95 @@ def test_two_lockstep_runs_are_bit_identical(runs):
     assert a.tip == b.tip
     # and the run did something: the arm moved
     assert abs(a.truth[max(a.truth)][0][0] - a.truth[0][0][0]) > 1e-3
+
+
+def test_start_service_and_parameters_fixed(inproc_ros, child_env):
+    """Without autostart the node waits for ~/start; run-time parameter changes are refused with a reason."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from std_srvs.srv import Trigger
+
+    ctx = inproc_ros
+    node = Node("rig_prober", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    pots: list[int] = []
+    node.create_subscription(JointState, "/rig/joint_pots", lambda m: pots.append(_k(m.header.stamp)), QOS)
+    proc = subprocess.Popen([str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "duration_s:=0.05",
+                             "-p", "lockstep.start_wait_s:=0.0", "-p", "lockstep.timeout_s:=0.05",
+                             "-p", "lockstep.resend_s:=0.02"],
+                            env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        def call(cli, req):
+            assert cli.wait_for_service(timeout_sec=15.0), f"{cli.srv_name} not available"
+            fut = cli.call_async(req)
+            t0 = time.monotonic()
+            while not fut.done() and time.monotonic() - t0 < 10.0:
+                ex.spin_once(timeout_sec=0.02)
+            return fut.result()
+
+        setp = node.create_client(SetParameters, "/rig_sim/set_parameters")
+        p = Parameter(name="physics.substeps",
+                      value=ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=72))
+        res = call(setp, SetParameters.Request(parameters=[p])).results[0]
+        assert not res.successful and "fixed for a run" in res.reason
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.5:
+            ex.spin_once(timeout_sec=0.02)
+        assert pots == [], "stepped before ~/start"
+        start = node.create_client(Trigger, "/rig_sim/start")
+        assert call(start, Trigger.Request()).success
+        proc.wait(timeout=20)
+        assert proc.returncode == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log = proc.communicate(timeout=10)[0]
+        ex.shutdown()
+        node.destroy_node()
+    assert "start: lockstep" in log and "done at" in log, log
+
+
+def test_realtime_mode_runs_on_the_wall_clock(inproc_ros, child_env):
+    """realtime: no /clock, wall-clock stamps, the newest command applied; duration_s of simulated time."""
+    from rosgraph_msgs.msg import Clock
+
+    ctx = inproc_ros
+    node = Node("rig_rt_responder", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    pub = node.create_publisher(Float64MultiArray, "/rig/torque_cmd", QOS)
+    stamps: list[float] = []
+    efforts: list[tuple] = []
+    clocks: list[int] = []
+
+    def on_pots(m: JointState) -> None:
+        stamps.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
+        pub.publish(Float64MultiArray(data=[0.3, -0.2]))
+
+    node.create_subscription(JointState, "/rig/joint_pots", on_pots, QOS)
+    node.create_subscription(JointState, "/rig/truth/joints", lambda m: efforts.append(tuple(m.effort)), QOS)
+    node.create_subscription(Clock, "/clock", lambda m: clocks.append(1), QOS)
+    t_wall = time.time()
+    proc = subprocess.Popen([str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "mode:=realtime", "-p", "autostart:=true",
+                             "-p", "duration_s:=1.0"],
+                            env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while proc.poll() is None and time.monotonic() - t0 < 30:
+            ex.spin_once(timeout_sec=0.005)
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.01)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log = proc.communicate(timeout=10)[0]
+        ex.shutdown()
+        node.destroy_node()
+    assert proc.returncode == 0, log
+    assert clocks == [], "realtime must not publish /clock"
+    assert stamps and abs(stamps[0] - t_wall) < 30.0, "stamps are not wall-clock time"
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    # the newest command reaches the D/A once discovery has settled
+    q = np.round(np.array([0.3, -0.2]) / DAC_LSB) * DAC_LSB
+    assert any(np.allclose(e, q, atol=1e-12) for e in efforts), efforts[-5:]

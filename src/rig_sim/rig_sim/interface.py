@@ -56,10 +56,11 @@ def adc_pots(q_rad: np.ndarray, cfg: AdcConfig, noise: np.ndarray | None = None)
     """
     lsb = pot_lsb(cfg)
     half = 1 << (cfg.pot_bits - 1)
-    x = np.asarray(q_rad, dtype=float) / lsb
+    vals = np.asarray(q_rad, dtype=float) / lsb
     if noise is not None:
-        x = x + noise
-    counts = (np.rint(x).astype(np.int64) + half) % (2 * half) - half
+        vals = vals + noise
+    # plain Python per channel: a handful of channels, and numpy's per-call overhead dominates
+    counts = np.array([(round(x) + half) % (2 * half) - half for x in vals.tolist()], dtype=np.int64)
     return AdcReading(counts, counts * lsb, False)
 
 
@@ -67,11 +68,12 @@ def adc_joystick(f_n: np.ndarray, cfg: AdcConfig, noise: np.ndarray | None = Non
     """Joystick: counts = clip(round(f / LSB), -2^(b-1), 2^(b-1) - 1); clipped when at a rail."""
     lsb = joy_lsb(cfg)
     half = 1 << (cfg.joy_bits - 1)
-    x = np.asarray(f_n, dtype=float) / lsb
+    vals = np.asarray(f_n, dtype=float) / lsb
     if noise is not None:
-        x = x + noise
-    counts = np.clip(np.rint(x), -half, half - 1).astype(np.int64)
-    clipped = bool(np.any((counts == -half) | (counts == half - 1)))
+        vals = vals + noise
+    cl = [min(max(round(x), -half), half - 1) for x in vals.tolist()]
+    counts = np.array(cl, dtype=np.int64)
+    clipped = any(c == -half or c == half - 1 for c in cl)
     return AdcReading(counts, counts * lsb, clipped)
 
 

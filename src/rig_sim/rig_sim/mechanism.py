@@ -10,8 +10,9 @@ Actuation: motor 1 is a body torque on link 1, motor 2 on the crank; the reactio
 static base. Joint friction (viscous + Coulomb) acts at the three joints that turn in
 bearings with relative motion: motor 1 (link 1 / base), motor 2 (crank / base) and the elbow
 (link 2 / link 1). Coulomb friction is a pymunk SimpleMotor of rate 0 whose torque is capped
-at the Coulomb level (sticks below it, slides at it); viscous friction is a pymunk DampedRotarySpring of
-stiffness 0 between the same bodies (a rotary damper, solved implicitly). The coupler's two pivots are taken as frictionless.
+at the Coulomb level (sticks below it, slides at it); viscous friction is a pymunk
+DampedRotarySpring of stiffness 0 between the same bodies (a rotary damper, solved implicitly).
+The coupler's two pivots are taken as frictionless.
 
 Joystick: a tip body (small circle, the only shape that touches the world; its rotation locked
 to link 2 by a GearJoint) tied to link 2's end by two DampedSprings, one per axis of link 2's
@@ -251,18 +252,38 @@ class Mechanism:
         return t1, t2
 
     def step(self, dt_s: float, tau_dac: tuple[float, float]) -> None:
-        """One physics step of dt_s with the D/A torques held (speed limit and viscous friction applied)."""
+        """One physics step of dt_s with the D/A torques held (speed limit applied)."""
+        self.run(1, dt_s, tau_dac)
+
+    def run(self, n: int, dt_s: float, tau_dac: tuple[float, float]) -> None:
+        """n physics steps of dt_s with the D/A torques held; the speed limit is re-evaluated each step."""
         self._state = None
-        t1, t2 = self.motor_torque(tau_dac)
         lib = self._lib
-        if lib is not None:
-            lib.cpBodySetTorque(self._cp_l1, t1)
-            lib.cpBodySetTorque(self._cp_cr, t2)
-            lib.cpSpaceStep(self._cp_space, dt_s)
-        else:
-            self.link1.torque = t1
-            self.crank.torque = t2
-            self.space.step(dt_s)
+        if lib is None:
+            for _ in range(n):
+                t1, t2 = self.motor_torque(tau_dac)
+                self.link1.torque = t1
+                self.crank.torque = t2
+                self.space.step(dt_s)
+            return
+        # the hot loop of the simulator: locals only, pymunk's C functions called directly
+        get_w, set_t, cp_step = lib.cpBodyGetAngularVelocity, lib.cpBodySetTorque, lib.cpSpaceStep
+        b1, bc, sp = self._cp_l1, self._cp_cr, self._cp_space
+        peak, wmax = self._peak, self._wmax
+        limited = wmax != math.inf
+        d1, d2 = tau_dac
+        for _ in range(n):
+            t1, t2 = d1, d2
+            if limited:
+                w1 = get_w(b1)
+                if t1 * w1 > 0.0:
+                    t1 = math.copysign(min(abs(t1), max(0.0, peak * (1.0 - abs(w1) / wmax))), t1)
+                w2 = get_w(bc)
+                if t2 * w2 > 0.0:
+                    t2 = math.copysign(min(abs(t2), max(0.0, peak * (1.0 - abs(w2) / wmax))), t2)
+            set_t(b1, t1)
+            set_t(bc, t2)
+            cp_step(sp, dt_s)
 
     # ---- reading ------------------------------------------------------------------------
     def q(self) -> np.ndarray:

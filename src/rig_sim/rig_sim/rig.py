@@ -187,7 +187,8 @@ class Rig:
         tau = (float(held[0]) * lsb, float(held[1]) * lsb)
         ts, taus, mots = ([], [], []) if log else (None, None, None)
         step0 = self._step
-        for i in range(self._n):
+        i = 0
+        while i < self._n:
             now = (step0 + i) * self._step_ns
             if next_ns is not None and now >= next_ns:
                 held = dac.advance_to(now)
@@ -198,7 +199,14 @@ class Rig:
                 ts.append(now)
                 taus.append(tau)
                 mots.append(mech.motor_torque(tau))
-            mech.step(self._dt, tau)
+                run = 1
+            else:
+                # constant D/A output up to the next switching instant (or the cycle's end)
+                run = self._n - i
+                if next_ns is not None:
+                    run = min(run, max(1, -(-(next_ns - now) // self._step_ns)))
+            mech.run(run, self._dt, tau)
+            i += run
         self._step = step0 + self._n
         dac.advance_to(self.t_ns)
         self._contact_avg = mech.impulse_on_barrier / (self._n * self._dt)
