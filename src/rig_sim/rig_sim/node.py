@@ -32,6 +32,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
@@ -44,7 +45,10 @@ from .config import NODE_NAME, RigConfig
 from .interface import DomainError
 from .rig import Rig
 
-QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+# Deep history: a recorder that falls behind (lockstep runs faster than real time) still
+# gets every sample as long as it is less than 1000 messages behind on a topic.
+QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
+FLUSH_TIMEOUT_S = 10.0  # wall time the rig waits, when done, for readers to acknowledge everything
 STATS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 CLOCK, POTS, JOY, CLIPPED = "/clock", "/rig/joint_pots", "/rig/joystick", "/rig/joystick_clipped"
@@ -185,7 +189,19 @@ class RigNode(Node):
     def _finish(self) -> None:
         self.done = True
         self.publish_stats()
+        self.flush()
         self.get_logger().info(f"done at t={self.rig.t:.3f} s: {conv.stats(self.stats()).data}")
+
+    def flush(self, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
+        """Wait (bounded) until every reliable reader has acknowledged every message."""
+        deadline = time.monotonic() + timeout_s
+        ok = True
+        for pub in [*self._pubs.values(), self._stats_pub]:
+            left = max(0.0, deadline - time.monotonic())
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+        if not ok:
+            self.get_logger().warn(f"not every reader acknowledged every message within {timeout_s:.0f} s")
+        return ok
 
     # ---- lockstep ------------------------------------------------------------------------
     def run(self, ex: SingleThreadedExecutor) -> None:
