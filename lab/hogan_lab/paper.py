@@ -43,7 +43,7 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
     for v in sc.variants:
         bag = Path(bags_root) / f"{sc.name}_{v.name}_{stamp}"
         rec = run_variant(sc, v, out / v.name, bag, progress=progress)
-        title = f"fig. {v.figure}: {v.description or v.name}" if v.figure else (v.description or v.name)
+        title = f"fig. {v.figure}: {v.name.replace('_', ' ')}" if v.figure else v.name.replace('_', ' ')
         m = analyze_bag(rec.bag, out / v.name, title=title)
         loaded = load_run(rec.bag)
         runs[title] = loaded.run
