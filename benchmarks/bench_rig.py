@@ -89,6 +89,26 @@ def bench_node(sim_s: float) -> tuple[float, int]:
     return (len(times) - 1) * 0.009 / (times[-1] - times[0]), len(times)
 
 
+def measure_core(sim_s: float = 3.0, repeats: int = 3) -> dict:
+    """The core at the default step and 2x, 4x finer: figures core_1x/2x/4x (sim s per wall s over
+    `repeats` runs of sim_s each) and physics_per_cycle (wall s per cycle at the default step)."""
+    base = RigConfig.default()
+    n0 = base.physics.substeps
+    out: dict = {}
+    for mult in (1, 2, 4):
+        cfg = base.replace({"physics.substeps": n0 * mult})
+        xs = [bench_core(cfg, sim_s) for _ in range(repeats)]
+        out[f"core_{mult}x"] = {"unit": "sim s / wall s", "n_samples": repeats, "median": float(np.median(xs)),
+                                "min": float(min(xs)), "max": float(max(xs)), "substeps": n0 * mult,
+                                "step_s": cfg.step_ns * 1e-9, "sim_s_each": sim_s}
+        if mult == 1:
+            per = [base.timing.cycle_s / x for x in xs]
+            out["physics_per_cycle"] = {"unit": "s", "n_samples": repeats, "median": float(np.median(per)),
+                                        "max": float(max(per)), "cycle_s": base.timing.cycle_s,
+                                        "label": "sample + truth + command + advance_cycle, per cycle"}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sim-s", type=float, default=3.0, help="simulated seconds per core row")

@@ -102,6 +102,21 @@ def _overrides(where: str, section: Any, defaults: dict[str, Any]) -> dict[str, 
     return out
 
 
+def _check_with_cores(where: str, params: dict[str, dict[str, Any]]) -> None:
+    """Each node's own validation of its merged parameters (ranges, list lengths, matrices), so that a
+    value a node would refuse at start-up is refused here, before any process starts."""
+    from impedance_controller.params import ControllerConfig
+    from rig_sim.config import RigConfig
+    from trajectory_virtual.profiles import profile_from_params
+
+    for sec, check in (("rig", RigConfig.from_dict), ("trajectory", profile_from_params),
+                       ("controller", ControllerConfig.from_params)):
+        try:
+            check(params[sec])
+        except (ValueError, TypeError, KeyError) as e:
+            raise ScenarioError(f"{where}.{sec}: {e}") from None
+
+
 def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
     """Check a scenario mapping completely; ScenarioError names the first bad field."""
     if not isinstance(data, dict):
@@ -152,6 +167,7 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
             merged.update(common[sec])
             merged.update(_overrides(f"{where}.{sec}", v.get(sec), defaults[sec]))
             params[sec] = merged
+        _check_with_cores(where, params)
         variants.append(
             Variant(name, fig, str(v.get("description", "")), params["rig"], params["trajectory"], params["controller"])
         )

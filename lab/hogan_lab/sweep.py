@@ -1,0 +1,475 @@
+"""Stability sweep on the embedded path: a grid over K, B and M / m_n, force feedback on and off,
+on the circle task and the press-and-slide probe; table, heat maps, and the sampled-data analysis
+drawn over them.
+
+    python -m hogan_lab.sweep                        # the default map, all cores
+    python -m hogan_lab.sweep --grid small -j 2      # a few cells
+    hogan-sweep ...                                  # the same, as a console script
+
+Each cell runs the rig and controller cores in one process (hogan_lab.embedded), is labelled by
+hogan_lab.stability.classify, and predicted by hogan_lab.sampled. Finished cells are cached as
+one JSON per cell in the cache folder, named by a hash of the cell's full parameters (rig,
+controller, task, duration, criterion version), so an interrupted sweep resumes where it
+stopped and a changed parameter never reuses a stale result. The table is written from the
+cached rows in a fixed order, so a resumed sweep writes the same table as an uninterrupted one.
+
+M is set as a ratio to m_n = 1 / (n^T Ma^-1 n), the arm's end-point inertia along the barrier
+normal at the contact configuration (0, 0.40) m (hogan_lab.embedded.reference_normal_inertia).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import io
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+# Bump when the criterion, the tasks or the runner change what a cell's result means.
+CRITERION_VERSION = "stability-1"
+TASKS = ("circle", "probe")
+DEFAULT_K = (10.0, 20.0, 40.0, 65.67, 100.0, 200.0, 400.0, 1000.0, 2500.0)   # N/m
+DEFAULT_B = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0)                               # N s/m
+DEFAULT_RATIO = (0.25, 0.5, 1.0, 2.0, 4.0)                                   # M / m_n
+SMALL_K = (65.67, 1000.0)
+SMALL_B = (3.0,)
+SMALL_RATIO = (0.5, 2.0)
+DURATION_S = 5.0
+
+TABLE_COLUMNS = (
+    "task", "force_feedback", "k_npm", "b_nspm", "m_ratio", "m_kg", "m_n_kg", "ff_gain",
+    "label", "reasons", "predicted", "agree", "rho_free", "rho_contact",
+    "osc_free_rms_m", "losses_sustained", "n_contact_episodes", "force_osc_ratio",
+    "force_peak_hz", "force_peak_share", "sustained_mean_force_N", "joystick_clipped_fraction",
+    "torque_clipped_fraction", "max_depth_m", "ideal_touch_s", "n_samples", "error", "key",
+)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One sweep cell (SI units)."""
+
+    task: str               # 'circle' | 'probe'
+    force_feedback: bool    # joystick force fed back in eq. 23
+    k_npm: float            # target stiffness K (isotropic), N/m
+    b_nspm: float           # target damping B (isotropic), N s/m
+    m_ratio: float          # M / m_n, dimensionless
+    duration_s: float = DURATION_S  # simulated run length, s
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"task: must be one of {TASKS}, got {self.task!r}")
+        if not isinstance(self.force_feedback, bool):
+            raise ValueError(f"force_feedback: expected a bool, got {self.force_feedback!r}")
+        for name, lo_open in (("k_npm", False), ("b_nspm", False), ("m_ratio", True), ("duration_s", True)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not math.isfinite(float(v)) or float(v) < 0 or (lo_open and float(v) == 0):
+                raise ValueError(f"{name}: must be finite and {'> 0' if lo_open else '>= 0'}, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+
+def grid(tasks: Sequence[str] = TASKS, ff: Sequence[bool] = (True, False), k: Sequence[float] = DEFAULT_K,
+         b: Sequence[float] = DEFAULT_B, ratio: Sequence[float] = DEFAULT_RATIO,
+         duration_s: float = DURATION_S) -> list[Cell]:
+    """All cells of the product, in table order."""
+    return [Cell(tk, f, kv, bv, r, duration_s) for tk in tasks for f in ff for r in ratio for bv in b for kv in k]
+
+
+# --- one cell -------------------------------------------------------------------------------------
+
+def _setup(cell: Cell, rig_overrides: dict[str, Any] | None = None):
+    """(rig cfg, controller cfg, profile, barrier, m_n, M) of a cell."""
+    from .embedded import ProbeProfile, configs, reference_normal_inertia
+    from .ideal import Barrier
+
+    rig0, ctrl0, _ = configs(rig=rig_overrides)
+    m_n = reference_normal_inertia(rig0, ctrl0)
+    M = cell.m_ratio * m_n
+    ctrl = {"M": [M, 0.0, 0.0, M], "B": [cell.b_nspm, 0.0, 0.0, cell.b_nspm],
+            "K": [cell.k_npm, 0.0, 0.0, cell.k_npm], "force_feedback": cell.force_feedback}
+    rig = dict(rig_overrides or {})
+    if cell.task == "probe":
+        prof = ProbeProfile()
+        rig["initial.tip_m"] = list(prof.start_m)
+    rig_cfg, ctrl_cfg, circle = configs(rig=rig, controller=ctrl)
+    profile = circle if cell.task == "circle" else prof
+    nx, ny = rig_cfg.barrier_normal
+    barrier = Barrier(tuple(rig_cfg.barrier.point_m), (-nx, -ny))
+    return rig_cfg, ctrl_cfg, profile, barrier, m_n, M
+
+
+def cell_key(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> str:
+    """SHA-256 (first 20 hex digits) of everything that defines the cell's result."""
+    rig_cfg, ctrl_cfg, profile, barrier, m_n, M = _setup(cell, rig_overrides)
+    c = ctrl_cfg
+    doc = {
+        "criterion": CRITERION_VERSION,
+        "cell": asdict(cell),
+        "rig": rig_cfg.to_dict(),
+        "controller": {"M": c.impedance.to_lists(), "ff": c.force_feedback, "model": asdict(c.model),
+                       "velocity_period_s": c.velocity_period_s, "torque_limit_nm": c.torque_limit_nm},
+        "profile": {"type": type(profile).__name__, **{k: v for k, v in asdict(profile).items()}},
+    }
+    blob = json.dumps(doc, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:20]
+
+
+def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run one cell on the embedded path; its table row (plain JSON types)."""
+    from .embedded import run_embedded
+    from .sampled import predicted_label
+    from .stability import classify
+
+    t0 = time.perf_counter()
+    rig_cfg, ctrl_cfg, profile, barrier, m_n, M = _setup(cell, rig_overrides)
+    run = run_embedded(rig_cfg, ctrl_cfg, profile, cell.duration_s)
+    v = classify(run, barrier, M, cell.b_nspm, cell.k_npm, run.error)
+    pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback,
+                                   tip_mass_kg=rig_cfg.joystick.tip_mass_kg,
+                                   k_s_npm=rig_cfg.joystick.stiffness_npm, b_s_nspm=rig_cfg.joystick.damping_nspm,
+                                   period_s=rig_cfg.timing.cycle_s, delay_s=rig_cfg.timing.delay_s,
+                                   velocity_period_s=ctrl_cfg.velocity_period_s)
+    d = v.to_dict()
+    row = {
+        "task": cell.task, "force_feedback": cell.force_feedback, "k_npm": cell.k_npm, "b_nspm": cell.b_nspm,
+        "m_ratio": cell.m_ratio, "m_kg": M, "m_n_kg": m_n, "ff_gain": m_n / M - 1.0,
+        "label": v.label, "reasons": ";".join(v.reasons), "predicted": pred, "agree": pred == v.label,
+        "rho_free": rf, "rho_contact": rc,
+        "joystick_clipped_fraction": float(np.mean(run.joystick_clipped)) if run.t.size else None,
+        "torque_clipped_fraction": float(np.mean(run.torque_clipped)) if run.t.size else None,
+        "duration_s": cell.duration_s,
+    }
+    for k in TABLE_COLUMNS:
+        if k not in row and k in d:
+            row[k] = d[k]
+    row["key"] = cell_key(cell, rig_overrides)
+    row["wall_s"] = time.perf_counter() - t0  # in the cache only, never in the table
+    return row
+
+
+def _worker(args: tuple[Cell, dict[str, Any] | None]) -> dict[str, Any]:
+    cell, ov = args
+    try:
+        return run_cell(cell, ov)
+    except Exception as exc:  # noqa: BLE001 - one bad cell must not kill the sweep; it is reported
+        return {"task": cell.task, "force_feedback": cell.force_feedback, "k_npm": cell.k_npm,
+                "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, "label": "error",
+                "error": f"{type(exc).__name__}: {exc}", "key": cell_key(cell, ov)}
+
+
+# --- the runner -----------------------------------------------------------------------------------
+
+class _Progress:
+    """One line: cells done / total, rate, ETA (rewritten in place on a terminal)."""
+
+    def __init__(self, total: int, cached: int, stream=None, enabled: bool = True):
+        self.total, self.done, self.new = total, cached, 0
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.t0 = time.monotonic()
+        self._last = 0.0
+
+    def step(self, row: dict[str, Any]) -> None:
+        self.done += 1
+        self.new += 1
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not self.tty and now - self._last < 5.0 and self.done < self.total:
+            return
+        self._last = now
+        el = now - self.t0
+        rate = self.new / el if el > 0 else 0.0
+        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+        msg = (f"sweep: {self.done}/{self.total} cells ({rate:.2f} cells/s, ETA {eta:5.0f} s) "
+               f"last: {row.get('task')} ff={row.get('force_feedback')} K={row.get('k_npm')} "
+               f"B={row.get('b_nspm')} M/m_n={row.get('m_ratio')} -> {row.get('label')}")
+        self.stream.write(("\r" + msg.ljust(120)) if self.tty else msg + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(data, sort_keys=True, allow_nan=False, default=_nan_none))
+    os.replace(tmp, path)  # atomic: an interrupted write leaves no half file
+
+
+def _nan_none(o: Any) -> Any:
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"not JSON: {o!r}")
+
+
+def load_cached(cache_dir: Path, key: str) -> dict[str, Any] | None:
+    """The cached row of a key, or None (a damaged file counts as missing)."""
+    p = Path(cache_dir) / f"{key}.json"
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def run_sweep(cells: Sequence[Cell], cache_dir: str | Path, jobs: int | None = None, progress: bool = True,
+              rig_overrides: dict[str, Any] | None = None, start_method: str = "spawn",
+              on_result: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """Run every cell not yet in the cache; return all rows in the order of `cells`.
+
+    jobs: worker processes (default: all cores; 1 = in this process). on_result(row) is called
+    in this process after each new row is cached (a KeyboardInterrupt from it stops the sweep
+    like Ctrl-C: finished cells stay cached).
+    """
+    cache = Path(cache_dir)
+    cache.mkdir(parents=True, exist_ok=True)
+    jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
+    if jobs < 1:
+        raise ValueError(f"jobs: must be >= 1, got {jobs}")
+    keys = [cell_key(c, rig_overrides) for c in cells]
+    rows: dict[str, dict[str, Any]] = {}
+    todo: list[tuple[Cell, str]] = []
+    for c, k in zip(cells, keys):
+        r = load_cached(cache, k)
+        if r is not None and r.get("label") != "error":
+            rows[k] = r
+        elif k not in {kk for _, kk in todo}:
+            todo.append((c, k))
+    bar = _Progress(len(set(keys)), len(rows), enabled=progress)
+
+    def take(row: dict[str, Any]) -> None:
+        _write_json(cache / f"{row['key']}.json", row)
+        rows[row["key"]] = row
+        bar.step(row)
+        if on_result is not None:
+            on_result(row)
+
+    try:
+        if jobs == 1 or len(todo) <= 1:
+            for c, _ in todo:
+                take(_worker((c, rig_overrides)))
+        elif todo:
+            ctx = mp.get_context(start_method)
+            pool = ctx.Pool(min(jobs, len(todo)))
+            try:
+                for row in pool.imap_unordered(_worker, [(c, rig_overrides) for c, _ in todo], chunksize=1):
+                    take(row)
+                pool.close()
+            except BaseException:
+                pool.terminate()
+                raise
+            finally:
+                pool.join()
+    finally:
+        bar.close()
+    return [rows[k] for k in keys]
+
+
+# --- outputs --------------------------------------------------------------------------------------
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def table_csv(rows: Iterable[dict[str, Any]]) -> str:
+    """The table as CSV text: TABLE_COLUMNS, rows sorted by (task, ff, M/m_n, B, K)."""
+    order = sorted(rows, key=lambda r: (TASKS.index(r["task"]), not r["force_feedback"], r["m_ratio"],
+                                        r["b_nspm"], r["k_npm"]))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(TABLE_COLUMNS)
+    for r in order:
+        w.writerow([_fmt(r.get(c)) for c in TABLE_COLUMNS])
+    return buf.getvalue()
+
+
+def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Counts of labels and the agreement with the analysis, per task and force feedback."""
+    out: dict[str, Any] = {"cells": len(rows)}
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(f"{r['task']}/ff={'on' if r['force_feedback'] else 'off'}", []).append(r)
+    groups["all"] = list(rows)
+    for g, rs in groups.items():
+        lab = [r["label"] for r in rs]
+        ok = [r for r in rs if r.get("predicted")]
+        out[g] = {
+            "cells": len(rs),
+            **{f"n_{name}": lab.count(name) for name in ("stable", "chattering", "divergent", "error")},
+            "agree_3way": (sum(r["predicted"] == r["label"] for r in ok) / len(ok)) if ok else None,
+            "agree_stable_or_not": (sum((r["predicted"] == "stable") == (r["label"] == "stable") for r in ok) / len(ok))
+            if ok else None,
+        }
+    return out
+
+
+_COLORS = {"stable": "#4daf4a", "chattering": "#ff9f1c", "divergent": "#e41a1c", "error": "#777777"}
+
+
+def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_points: int = 60) -> list[Path]:
+    """One heat map per task: rows = force feedback on / off, columns = M / m_n; cells coloured by
+    the measured label; lines: the analysis' boundaries (spectral radius 1) of free motion (dashed)
+    and of the pinned contact (solid); x = cells where the analysis predicts another label."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    from .sampled import OneDofLoop, radius_grid
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    names = ("stable", "chattering", "divergent", "error")
+    cmap = ListedColormap([_COLORS[n] for n in names])
+    for task in TASKS:
+        rs = [r for r in rows if r["task"] == task]
+        if not rs:
+            continue
+        ks = sorted({r["k_npm"] for r in rs})
+        bs = sorted({r["b_nspm"] for r in rs})
+        ratios = sorted({r["m_ratio"] for r in rs})
+        ffs = [f for f in (True, False) if any(r["force_feedback"] == f for r in rs)]
+        fig, axes = plt.subplots(len(ffs), len(ratios), figsize=(2.6 * len(ratios) + 1.0, 2.6 * len(ffs) + 0.8),
+                                 squeeze=False, sharex=True, sharey=True)
+        kf = np.geomspace(min(ks) * 0.8, max(ks) * 1.25, analysis_points)
+        b_lo = 0.5 * min([b for b in bs if b > 0] or [0.1])
+        bf = np.concatenate([[0.0], np.geomspace(b_lo, max(max(bs), b_lo) * 1.25, analysis_points)])
+        # axis coordinates: cell index, interpolated in log K and in B (piecewise linear)
+        kx = np.interp(np.log(kf), np.log(ks), np.arange(len(ks)), left=-0.5, right=len(ks) - 0.5) if len(ks) > 1 else np.zeros_like(kf)
+        by = np.interp(bf, bs, np.arange(len(bs)), left=-0.5, right=len(bs) - 0.5) if len(bs) > 1 else np.zeros_like(bf)
+        for i, ff in enumerate(ffs):
+            for j, ratio in enumerate(ratios):
+                ax = axes[i, j]
+                img = np.full((len(bs), len(ks)), np.nan)
+                for r in rs:
+                    if r["force_feedback"] == ff and r["m_ratio"] == ratio:
+                        yi, xi = bs.index(r["b_nspm"]), ks.index(r["k_npm"])
+                        img[yi, xi] = names.index(r["label"]) if r["label"] in names else 3
+                        if r.get("predicted") and r["predicted"] != r["label"]:
+                            ax.plot(xi, yi, "kx", ms=6, mew=1.2)
+                ax.imshow(img, origin="lower", cmap=cmap, vmin=-0.5, vmax=3.5, aspect="auto", interpolation="nearest")
+                r0 = next(r for r in rs if r["m_ratio"] == ratio)
+                m_n, M = r0["m_n_kg"], r0["m_kg"]
+                if len(ks) > 1 and len(bs) > 1:
+                    free = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=0.02), kf, bf)
+                    cont = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, True), kf, bf)
+                    X, Y = np.meshgrid(kx, by)
+                    ax.contour(X, Y, free, levels=[1.0], colors="k", linestyles="--", linewidths=1.2)
+                    ax.contour(X, Y, cont, levels=[1.0], colors="b", linestyles="-", linewidths=1.2)
+                ax.set_xlim(-0.5, len(ks) - 0.5)
+                ax.set_ylim(-0.5, len(bs) - 0.5)
+                ax.set_title(f"M/m_n={ratio:g} (G={m_n / M - 1:+.2f})\nff {'on' if ff else 'off'}", fontsize=8)
+                ax.set_xticks(range(len(ks)))
+                ax.set_xticklabels([f"{k:g}" for k in ks], rotation=90, fontsize=7)
+                ax.set_yticks(range(len(bs)))
+                ax.set_yticklabels([f"{b:g}" for b in bs], fontsize=7)
+                if i == len(ffs) - 1:
+                    ax.set_xlabel("K, N/m", fontsize=8)
+                if j == 0:
+                    ax.set_ylabel("B, N s/m", fontsize=8)
+        handles = [Patch(color=_COLORS[n], label=n) for n in names[:3]]
+        handles += [plt.Line2D([], [], color="k", ls="--", label="analysis: free motion |z|=1"),
+                    plt.Line2D([], [], color="b", ls="-", label="analysis: contact |z|=1"),
+                    plt.Line2D([], [], color="k", marker="x", ls="", label="analysis disagrees")]
+        fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=7, frameon=False)
+        fig.suptitle(f"Measured stability, {task} task (embedded path, 111 Hz, 9 ms delay)", fontsize=10)
+        fig.tight_layout(rect=(0, 0.06, 1, 0.95))
+        p = out / f"map_{task}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def write_outputs(rows: Sequence[dict[str, Any]], out_dir: str | Path, figures: bool = True) -> dict[str, Path]:
+    """sweep.csv, summary.json and (optionally) the maps under out_dir."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"table": out / "sweep.csv", "summary": out / "summary.json"}
+    paths["table"].write_text(table_csv(rows))
+    paths["summary"].write_text(json.dumps(summary(rows), indent=2))
+    if figures:
+        for p in write_maps(rows, out):
+            paths[p.stem] = p
+    return paths
+
+
+def _floats(s: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in s.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {s!r}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hogan-sweep", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--grid", choices=("default", "small"), default="default", help="preset grid (overridden by --k/--b/--ratio)")
+    ap.add_argument("--k", type=_floats, help="K values, N/m, comma-separated")
+    ap.add_argument("--b", type=_floats, help="B values, N s/m, comma-separated")
+    ap.add_argument("--ratio", type=_floats, help="M / m_n values, comma-separated")
+    ap.add_argument("--tasks", default=",".join(TASKS), help="circle,probe")
+    ap.add_argument("--ff", default="on,off", help="force feedback: on,off")
+    ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated run length, s")
+    ap.add_argument("-j", "--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    ap.add_argument("--cache", default=str(REPO_ROOT / "results" / "sweep_cache"), help="cache folder (one JSON per cell)")
+    ap.add_argument("--out", default=str(REPO_ROOT / "results" / "sweep"), help="folder for the table and maps")
+    ap.add_argument("--no-figures", action="store_true", help="table and summary only")
+    ap.add_argument("--quiet", action="store_true", help="no progress line")
+    a = ap.parse_args(argv)
+    small = a.grid == "small"
+    try:
+        tasks = tuple(t.strip() for t in a.tasks.split(",") if t.strip())
+        ffmap = {"on": True, "off": False}
+        ffs = tuple(ffmap[f.strip()] for f in a.ff.split(",") if f.strip())
+        cells = grid(tasks, ffs, a.k or (SMALL_K if small else DEFAULT_K), a.b or (SMALL_B if small else DEFAULT_B),
+                     a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration)
+    except (KeyError, ValueError) as exc:
+        print(f"hogan-sweep: bad grid: {exc}", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    try:
+        rows = run_sweep(cells, a.cache, a.jobs, progress=not a.quiet)
+    except KeyboardInterrupt:
+        print("\nhogan-sweep: interrupted; finished cells are cached, run again to resume", file=sys.stderr)
+        return 130
+    paths = write_outputs(rows, a.out, figures=not a.no_figures)
+    s = summary(rows)
+    print(f"{len(rows)} cells in {time.monotonic() - t0:.1f} s wall")
+    for g, v in s.items():
+        if isinstance(v, dict):
+            print(f"  {g:<18} stable {v['n_stable']:4d}  chattering {v['n_chattering']:4d}  divergent {v['n_divergent']:4d}"
+                  f"  error {v['n_error']:3d}  agree {v['agree_3way']:.3f} (stable/not {v['agree_stable_or_not']:.3f})")
+    for name, p in paths.items():
+        print(f"{name}: {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

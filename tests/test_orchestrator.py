@@ -1,0 +1,98 @@
+"""The launch-free orchestrator's failure paths, and re-analysis from a bag alone.
+
+Short runs (1 s simulated) of a one-variant scenario on the real node graph: a node killed mid-run
+is reported by name with a non-zero exit and every other process is stopped, each node's log is
+kept, an existing bag folder is refused before anything starts, and `hogan-analyze` works on a
+finished bag with nothing but the bag.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hogan_lab import orchestrator as orch
+from hogan_lab.orchestrator import NODE_NAMES, OrchestratorError, run_variant
+from hogan_lab.scenario import parse_scenario
+
+VENV_BIN = Path(sys.executable).parent
+SHORT_S = 1.0  # simulated s: enough for every node to start, publish and be recorded
+
+
+def short_scenario(duration_s: float = SHORT_S):
+    return parse_scenario({
+        "name": "orchestrator_test", "mode": "lockstep", "duration_s": duration_s,
+        "variants": [{"name": "ff", "controller": {"force_feedback": True}}],
+    }, "test_orchestrator")
+
+
+def test_existing_bag_folder_refused_before_anything_starts(tmp_path):
+    sc = short_scenario()
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "keep.txt").write_text("old run")
+    with pytest.raises(OrchestratorError, match="exists already"):
+        run_variant(sc, sc.variants[0], tmp_path / "run", bag, progress=False)
+    assert not (tmp_path / "run").exists(), "a run folder (and so logs and processes) for a refused run"
+    assert [p.name for p in bag.iterdir()] == ["keep.txt"]
+
+
+@pytest.mark.graph
+def test_node_killed_mid_run_is_named_and_everything_stops(tmp_path, monkeypatch, capsys):
+    """hogan-run's main with the controller SIGKILLed right after the rig started: exit 1, the message
+    names impedance_controller; the rig (whose watchdog would keep it running) and the rest are stopped."""
+    seen: dict[str, orch.NodeProcess] = {}
+
+    def kill_controller(procs):
+        seen.update(procs)
+        procs["impedance_controller"].proc.send_signal(signal.SIGKILL)
+
+    monkeypatch.setattr(orch, "run_variant", functools.partial(orch.run_variant, on_started=kill_controller))
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(json.dumps(short_scenario(3.0).raw))  # JSON is YAML
+    out, bags = tmp_path / "out", tmp_path / "bags"
+    code = orch.main([str(scenario), "--out", str(out), "--bags", str(bags), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert "impedance_controller" in err and "killed by signal 9" in err, err
+    assert set(seen) == {"recorder", *NODE_NAMES}
+    alive = [n for n, p in seen.items() if p.alive()]
+    assert not alive, f"still running after the failure: {alive}"
+    logs = out / "orchestrator_test" / "ff" / "logs"
+    for n in seen:
+        assert (logs / f"{n}.log").is_file(), f"no log kept for {n}"
+    assert "rig_sim ready" in (logs / "rig_sim.log").read_text()
+
+
+@pytest.mark.graph
+def test_clean_run_then_reanalysis_from_the_bag_alone(tmp_path, child_env):
+    sc = short_scenario()
+    rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False)
+    assert rec.exit_codes == {n: 0 for n in ("recorder", *NODE_NAMES)}, rec.exit_codes
+    for n, log in rec.logs.items():
+        assert log.is_file() and log.stat().st_size > 0, f"empty or missing log of {n}"
+    assert (rec.bag / "metadata.yaml").is_file()
+
+    out = tmp_path / "analysis"
+    p = subprocess.run([str(VENV_BIN / "hogan-analyze"), str(rec.bag), "--out", str(out)],
+                       env=child_env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, f"exit {p.returncode}\n{p.stdout}\n{p.stderr}"
+    where = out / rec.bag.name
+    m = json.loads((where / "metrics.json").read_text())
+    assert m["config_from_bag"] is True and m["force_feedback"] is True
+    assert m["n_samples"] == 112  # ceil(1.0 s / 9 ms) samples
+    assert m["stable"] is True, m["unstable_reasons"]
+    assert (where / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert str(where / "metrics.json") in p.stdout
+
+
+def test_analyze_refuses_what_is_not_a_bag(tmp_path, child_env):
+    p = subprocess.run([str(VENV_BIN / "hogan-analyze"), str(tmp_path / "nothing"), "--out", str(tmp_path / "a")],
+                       env=child_env, capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0
+    assert "nothing" in p.stderr, p.stderr

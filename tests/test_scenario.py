@@ -1,0 +1,130 @@
+"""Scenario files: a bad one is refused before anything starts, with a message naming the field.
+
+hogan_lab.scenario in-process, then the two CLIs (hogan-run, hogan-paper) as subprocesses: exit 2,
+the field on stderr, and no run folder or bag folder created (the orchestrator creates the run's
+folder, its logs and the bag only after the scenario has been accepted, so their absence shows
+that no node was started).
+"""
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from hogan_lab.scenario import ScenarioError, default_scenario_path, load_scenario, parse_scenario
+
+VENV_BIN = Path(sys.executable).parent
+
+
+def paper_data() -> dict[str, Any]:
+    return yaml.safe_load(default_scenario_path().read_text())
+
+
+def test_default_scenario_is_the_papers_task():
+    sc = load_scenario()
+    assert sc.mode == "lockstep" and sc.duration_s == 5.0
+    names = [v.name for v in sc.variants]
+    assert names == ["with_force_feedback", "without_force_feedback"]
+    ff, noff = sc.variants
+    assert ff.controller["force_feedback"] is True and noff.controller["force_feedback"] is False
+    # Everything else comes from the nodes' own defaults (rig-reference.md): K = 4.5 lbf/ft, the barrier.
+    assert ff.controller["K"] == noff.controller["K"] == [65.67, 0.0, 0.0, 65.67]
+    assert ff.rig["barrier.point_m"] == [0.0, 0.4] and ff.trajectory["circle.radius_m"] == 0.1
+
+
+def _with(path: tuple, value: Any, delete: bool = False) -> dict[str, Any]:
+    """The paper's scenario with one entry (a key path; ints index lists) changed or deleted."""
+    d = copy.deepcopy(paper_data())
+    node = d
+    for k in path[:-1]:
+        node = node.setdefault(k, {}) if isinstance(k, str) else node[k]
+    if delete:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return d
+
+
+BAD = [
+    # (what, scenario, words the message must contain)
+    ("unknown top-level key", _with(("durations",), 5.0), ["durations", "unknown field"]),
+    ("duration with a unit in the value", _with(("duration_s",), "5 s"), ["duration_s", "5 s"]),
+    ("duration in ms under another key", _with(("duration_ms",), 5000), ["duration_ms", "unknown field"]),
+    ("missing duration", _with(("duration_s",), None, delete=True), ["duration_s", "missing"]),
+    ("missing variants", _with(("variants",), None, delete=True), ["variants", "missing"]),
+    ("zero duration", _with(("duration_s",), 0), ["duration_s"]),
+    ("bad mode", _with(("mode",), "fast"), ["mode", "fast"]),
+    ("unknown node parameter", _with(("controller",), {"stiffness": 65.67}), ["controller.stiffness", "unknown parameter"]),
+    ("unknown nested parameter", _with(("rig",), {"joystick": {"stiffness": 1.0}}),
+     ["rig.joystick.stiffness", "unknown parameter"]),
+    ("unknown parameter in a variant", _with(("variants", 0, "controller", "gain"), 2.0),
+     ["variants[0].controller.gain", "unknown parameter"]),
+    ("unknown variant key", _with(("variants", 1, "colour"), "red"), ["variants[1].colour", "unknown field"]),
+    ("variant without a name", _with(("variants", 0, "name"), None, delete=True), ["variants[0].name", "missing"]),
+    ("duplicate variant name", _with(("variants", 1, "name"), "with_force_feedback"), ["variants[1].name", "duplicate"]),
+    ("wrong type: bool as text", _with(("variants", 0, "controller", "force_feedback"), "yes"),
+     ["variants[0].controller.force_feedback", "true/false"]),
+    ("wrong type: text for a number", _with(("trajectory",), {"circle": {"radius_m": "10 cm"}}),
+     ["trajectory.circle.radius_m", "10 cm"]),
+    ("wrong type: number for a list", _with(("controller",), {"K": 65.67}), ["controller.K", "list"]),
+    ("wrong type: fraction for a count", _with(("rig",), {"adc": {"pot_bits": 12.5}}), ["rig.adc.pot_bits", "whole number"]),
+    ("list of the wrong length", _with(("controller",), {"K": [1.0, 2.0, 3.0]}), ["controller", "K"]),
+    ("value a node would refuse", _with(("rig",), {"joystick": {"stiffness_npm": -1.0}}), ["rig", "joystick.stiffness_npm"]),
+    ("negative stiffness matrix", _with(("variants", 1, "controller", "K"), [-5.0, 0.0, 0.0, -5.0]),
+     ["variants[1].controller", "K"]),
+    ("not a mapping", ["name", "mode"], ["mapping"]),
+]
+
+
+@pytest.mark.parametrize("what,data,words", BAD, ids=[b[0] for b in BAD])
+def test_bad_scenario_refused_naming_the_field(what, data, words):
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario(data, "bad.yaml")
+    for w in words:
+        assert w in str(exc.value), f"{what}: {w!r} not in {str(exc.value)!r}"
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario(tmp_path / "nope.yaml")
+    p = tmp_path / "broken.yaml"
+    p.write_text("name: [unclosed\n")
+    with pytest.raises(ScenarioError, match="not valid YAML"):
+        load_scenario(p)
+
+
+def test_variant_overrides_common_section():
+    d = _with(("controller",), {"B": [5.0, 0.0, 0.0, 5.0]})
+    d["variants"][1]["controller"]["B"] = [1.0, 0.0, 0.0, 1.0]
+    sc = parse_scenario(d)
+    assert sc.variants[0].controller["B"] == [5.0, 0.0, 0.0, 5.0]
+    assert sc.variants[1].controller["B"] == [1.0, 0.0, 0.0, 1.0]
+
+
+# --------------------------------------------------------------------------- the CLIs
+
+CLI_BAD = [
+    ("duration with a unit", _with(("duration_s",), "5 s"), "duration_s"),
+    ("unknown node parameter", _with(("variants", 0, "controller", "Kp"), 1.0), "variants[0].controller.Kp"),
+]
+
+
+@pytest.mark.parametrize("cli", ["hogan-run", "hogan-paper"])
+@pytest.mark.parametrize("what,data,field", CLI_BAD, ids=[b[0] for b in CLI_BAD])
+def test_cli_refuses_bad_scenario_before_starting_anything(tmp_path, child_env, cli, what, data, field):
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(yaml.safe_dump(data))
+    out, bags = tmp_path / "out", tmp_path / "bags"
+    argv = [str(VENV_BIN / cli)]
+    argv += [str(scenario)] if cli == "hogan-run" else ["--scenario", str(scenario)]
+    argv += ["--out", str(out), "--bags", str(bags), "--quiet"]
+    p = subprocess.run(argv, env=child_env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, f"{cli}: exit {p.returncode}\n{p.stdout}\n{p.stderr}"
+    assert field in p.stderr and "bad scenario" in p.stderr, p.stderr
+    assert not out.exists(), f"{cli} created {out} for a refused scenario"
+    assert not bags.exists(), f"{cli} created {bags} for a refused scenario"
