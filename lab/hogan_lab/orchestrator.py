@@ -152,10 +152,14 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
         from rig_sim.config import RigConfig
         from rig_sim.mechanism import absolute_inertias
 
-        rc = RigConfig.from_params(variant.rig) if hasattr(RigConfig, "from_params") else None
-        if rc is not None:
-            cfg["rig_derived"] = dict(zip(("i11_kgm2", "i22_kgm2", "i12_kgm2"), map(float, absolute_inertias(rc))))
-    except Exception as e:  # noqa: BLE001 - derived numbers are a convenience, not the record
+        known = set(RigConfig.default().to_dict())
+        rc = RigConfig.from_dict({k: v for k, v in variant.rig.items() if k in known})
+        names = ("i11_kgm2", "i22_kgm2", "i12_kgm2")
+        cfg["rig_derived"] = {
+            "absolute_inertias": dict(zip(names, map(float, absolute_inertias(rc)))),
+            "absolute_inertias_with_tip": dict(zip(names, map(float, absolute_inertias(rc, include_tip=True)))),
+        }
+    except (ImportError, ValueError) as e:  # derived numbers are a convenience, not the record
         cfg["rig_derived_error"] = repr(e)
     return cfg
 
@@ -189,10 +193,12 @@ class _GraphWatcher:
     def spin(self, timeout_s: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=timeout_s)
 
-    def missing_links(self) -> list[str]:
+    def missing_links(self, lockstep: bool = True) -> list[str]:
         """Graph edges not yet in place (publisher node -> subscriber node on a topic)."""
         missing = []
         for topic, (pub, subs) in GRAPH.items():
+            if topic == "/clock" and not lockstep:
+                continue  # realtime: nobody publishes /clock
             pubs = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
             got = {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
             if pub not in pubs:
@@ -318,8 +324,8 @@ def run_variant(
             watcher = _GraphWatcher(lease.domain_id)
             deadline = time.monotonic() + CONNECT_TIMEOUT_S
             while True:
-                _check_alive(procs)
-                missing = watcher.missing_links()
+                _check_alive(procs, bag=bag)
+                missing = watcher.missing_links(lockstep)
                 if not missing and ready.exists():
                     break
                 if time.monotonic() > deadline:
@@ -335,12 +341,14 @@ def run_variant(
             while procs["rig_sim"].alive():
                 watcher.spin(0.05)
                 bar.update(watcher.sim_t if lockstep else time.monotonic() - t_start)
-                _check_alive(procs, exclude=("rig_sim",))
+                _check_alive(procs, exclude=("rig_sim",), bag=bag)
                 if time.monotonic() > run_deadline:
                     raise OrchestratorError(f"run did not finish within {limit:.0f} s of wall time")
             rc = procs["rig_sim"].returncode
             if rc != 0:
-                raise OrchestratorError(f"rig_sim exited with code {rc}:\n{procs['rig_sim'].tail()}")
+                how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
+                raise OrchestratorError(f"rig_sim {how} during the run; last lines of "
+                                        f"{procs['rig_sim'].log_path}:\n{procs['rig_sim'].tail()}")
             bar.done(scenario.duration_s)
             drain = time.monotonic() + DRAIN_S  # let the recorder take the last messages off the wire
             while time.monotonic() < drain:
@@ -353,23 +361,31 @@ def run_variant(
                 n = next(iter(bad))
                 raise OrchestratorError(f"{n} exited with code {bad[n]} when stopped:\n{procs[n].tail()}")
         finally:
-            for n, p in procs.items():
-                if p.alive():
-                    codes.setdefault(n, p.stop())
+            # Producers first, the recorder last: it must take every message they sent (SIGINT, errors).
+            for n in ("rig_sim", "trajectory_virtual", "impedance_controller", "recorder"):
+                if procs[n].alive():
+                    codes.setdefault(n, procs[n].stop())
+                else:
+                    procs[n].stop()  # closes its log file
             if watcher is not None:
                 watcher.close()
     return RunRecord(variant.name, bag, run_dir, {n: p.log_path for n, p in procs.items()}, codes,
                      time.monotonic() - t_start, lease.domain_id)
 
 
-def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = ()) -> None:
+def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = (), bag: Path | None = None) -> None:
     for n, p in procs.items():
         if n in exclude:
             continue
         rc = p.returncode
         if rc is not None:
             how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
-            raise OrchestratorError(f"{n} {how} during the run; last lines of {p.log_path}:\n{p.tail()}")
+            hint = ""
+            if n == "recorder" and bag is not None:  # its bag has no footer: say how to get the data back
+                from .recorder import RECOVER_HINT
+
+                hint = f"\nthe bag recorded so far is recoverable: {RECOVER_HINT.format(bag=bag)}"
+            raise OrchestratorError(f"{n} {how} during the run; last lines of {p.log_path}:\n{p.tail()}{hint}")
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bool = True) -> dict[str, RunRecord]:

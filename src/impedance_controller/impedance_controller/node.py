@@ -72,6 +72,10 @@ class ImpedanceControllerNode(Node):
         defaults = default_params()
         for name, value in defaults.items():
             self.declare_parameter(name, value, _descriptor(name, value))
+        # rclpy silently ignores overrides of undeclared names: a typo would run on the default.
+        unknown = sorted(set(self._parameter_overrides) - set(self._parameters))
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults)}")
         self._values = {n: self._plain(self.get_parameter(n).value) for n in defaults}
         self.cfg = ControllerConfig.from_params(self._values)  # ValueError on bad start-up values
         self._vel = BackwardDifference(self.cfg.velocity_period_s)
@@ -312,7 +316,11 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run impedance_controller impedance_controller [--ros-args ...]."""
     # Own signal handling: rclpy's would shut the context down before the final stats go out.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
+        print(f"impedance_controller: bad arguments: {exc}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None
     try:

@@ -24,16 +24,19 @@ giving the unit and its range; they are fixed for a run (changes are refused wit
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import time
 from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -77,6 +80,10 @@ class RigNode(Node):
         meta = RigConfig.describe()
         for name, value in defaults.to_dict().items():
             self.declare_parameter(name, value, _descriptor(name, value, meta[name]))
+        # rclpy silently ignores overrides of undeclared names: a typo would run on the default.
+        unknown = sorted(set(self._parameter_overrides) - set(self._parameters))
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults.to_dict())}")
         flat = {name: self.get_parameter(name).value for name in defaults.to_dict()}
         self.cfg = RigConfig.from_dict(flat)  # ValueError naming the parameter on bad values
         self.add_on_set_parameters_callback(self._refuse_changes)
@@ -255,9 +262,23 @@ class RigNode(Node):
         self._publish_sample()
 
 
+INTERRUPT_FLUSH_S = 3.0  # wall time, on SIGINT/SIGTERM, for readers to acknowledge what was sent
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script `rig_sim`."""
-    rclpy.init(args=args)
+    # Own signal handling: rclpy's would shut the context down before the last samples and the
+    # final stats reach the recorder (a SIGINT-stopped run must lose nothing).
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
+        print(f"rig_sim: bad arguments: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None
     code = 0
     try:
@@ -270,14 +291,16 @@ def main(args: list[str] | None = None) -> int:
             ex.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
+    except (ValueError, ParameterException) as exc:  # rclpy's parameter errors are not ValueErrors
         print(f"rig_sim: bad configuration: {exc}", file=sys.stderr)
         code = 2
     finally:
         if node is not None:
             try:
                 node.publish_stats()
-            except Exception:  # noqa: BLE001 - the context may already be shut down (SIGINT)
+                if not node.done and rclpy.ok():  # interrupted: a finished run has flushed already
+                    node.flush(INTERRUPT_FLUSH_S)
+            except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal: go now
                 pass
             node.get_logger().info(f"shutdown: {conv.stats(node.stats()).data}")
             node.destroy_node()

@@ -102,6 +102,10 @@ class TrajectoryVirtualNode(Node):
         for name, value in defaults.items():
             desc, extra = DESCRIPTORS.get(name, ("", {}))
             self.declare_parameter(name, value, ParameterDescriptor(description=desc, **extra))
+        # rclpy silently ignores overrides of undeclared names: a typo would run on the default.
+        unknown = sorted(set(self._parameter_overrides) - set(self._parameters))
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults)}")
         self._values = {name: self.get_parameter(name).value for name in defaults}
         built = build_profiles(self._values)  # ValueError on bad start-up values
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
@@ -197,7 +201,11 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run trajectory_virtual trajectory_virtual [--ros-args ...]."""
     # Own signal handling: rclpy's would shut the context down before the final stats go out.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
+        print(f"trajectory_virtual: bad arguments: {exc}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None
     rc = 0

@@ -1,0 +1,505 @@
+"""The node graph across hosts: network namespaces on this machine joined by veth pairs.
+
+Layout (hogan_lab.netns, three namespaces and a bridge in a fourth, 192.0.2.0/24 = TEST-NET-1):
+
+    rig (192.0.2.1): rig_sim, the recorder, the start/graph coordinator
+    ctl (192.0.2.2): impedance_controller
+    trj (192.0.2.3): trajectory_virtual
+
+so every topic the controller reads or writes crosses a veth. Processes in the namespaces run
+with a Fast DDS profile that has the UDPv4 transport only: Fast DDS would otherwise use its
+shared-memory transport between processes of one machine (/dev/shm is common to all
+namespaces) and the "network" would carry discovery only. The interface counters prove that
+the data went over the veths.
+
+1. lockstep, 1.5 s simulated, once on one host (root namespace, loopback, shared memory: the
+   project's normal run) and once across the namespaces (discovery ROS_AUTOMATIC_DISCOVERY_RANGE
+   =SUBNET, i.e. multicast across the bridge): the sampled data are equal bit for bit.
+2. realtime, 10 s at 111 Hz, both ways (across the namespaces with LOCALHOST + ROS_STATIC_PEERS,
+   the fallback for networks without multicast): the sample-to-torque latency seen on the rig's
+   host, p50/p99, is printed (no timing threshold: the machine is shared).
+3. tc netem (delay and loss) where the kernel has it; skipped with the reason where not.
+
+Needs root and `ip netns`; skipped with the reason otherwise. Run by hand:
+
+    sudo .venv/bin/python -m pytest tests/test_multihost.py -s
+
+The module is also the coordinator run inside the rig's namespace (`python test_multihost.py
+coordinate ...`): it waits for the graph, then calls /rig_sim/start when told to.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hogan_lab import netns
+from hogan_lab.rosenv import lease_domain, ros_env
+
+VENV_PY = Path(sys.executable)
+CYCLE_S = 0.009  # the rig's default cycle T (rig_sim.yaml timing.cycle_s)
+LOCKSTEP_S = 1.5  # simulated s: 167 samples, free motion; enough to compare, short enough to run twice
+REALTIME_S = 10.0  # wall s at 111 Hz: ~1100 samples, enough for a p99 of ~11 samples above it
+NETEM_S = 5.0
+NETEM_DELAY_MS = 20.0  # one way, controller -> rig: a lower bound of the sample-to-torque latency
+NETEM_LOSS_PCT = 2.0
+CONNECT_TIMEOUT_S = 60.0  # 5 processes start on 2 shared cores, then discovery
+DRAIN_S = 1.0
+STOP_TIMEOUT_S = 10.0
+PLACEMENT = {"rig_sim": "rig", "recorder": "rig", "coordinator": "rig",
+             "impedance_controller": "ctl", "trajectory_virtual": "trj"}
+# Who must see whom before the rig may start: topic -> (publisher, subscribers).
+EDGES = {
+    "/clock": ("rig_sim", ("trajectory_virtual", "impedance_controller")),
+    "/rig/joint_pots": ("rig_sim", ("impedance_controller", "hogan_recorder")),
+    "/rig/joystick": ("rig_sim", ("impedance_controller", "hogan_recorder")),
+    "/virtual_position": ("trajectory_virtual", ("impedance_controller", "hogan_recorder")),
+    "/rig/torque_cmd": ("impedance_controller", ("rig_sim", "hogan_recorder")),
+    "/impedance_controller/state": ("impedance_controller", ("hogan_recorder",)),
+}
+# Fast DDS with UDPv4 only (no shared memory): the default participant profile.
+UDP_ONLY_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>hogan_udp_only</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="hogan_udp_only" is_default_profile="true">
+    <rtps>
+      <userTransports><transport_id>hogan_udp_only</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+SAMPLED = ("/rig/joint_pots", "/rig/joystick", "/rig/torque_cmd", "/virtual_position")
+
+
+# ============================================================================== pure parts (no root)
+
+def test_plan_gives_each_host_an_address_of_the_test_range_and_a_bridge_for_three():
+    t = netns.plan(("rig", "ctl", "trj"), prefix="hgmh42")
+    assert [h.netns for h in t.hosts] == ["hgmh42-rig", "hgmh42-ctl", "hgmh42-trj"]
+    assert [h.address for h in t.hosts] == ["192.0.2.1", "192.0.2.2", "192.0.2.3"]
+    assert t.switch == "hgmh42-sw"
+    assert t.static_peers("ctl") == "192.0.2.1;192.0.2.3"
+    assert t.host("rig").exec_argv(["x", "-y"]) == ["ip", "netns", "exec", "hgmh42-rig", "x", "-y"]
+    assert netns.plan(("a", "b"), prefix="hgmh1").switch is None  # two hosts: one veth pair
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"subnet": "10.200.1.0/24"}, "subnet"),  # private: could collide with a real network
+    ({"subnet": "192.168.7.0/24"}, "subnet"),
+    ({"subnet": "192.0.2.1/24"}, "subnet"),  # host bits set
+    ({"subnet": "192.0.2.0/31"}, "subnet"),  # too few addresses for 3 hosts
+    ({"hosts": ("rig",)}, "hosts"),
+    ({"hosts": ("rig", "rig")}, "hosts"),
+    ({"hosts": ("rig", "Ctl")}, "hosts"),
+    ({"hosts": ("rig", "controller1")}, "hosts"),  # 'v-controller1' > 15 chars
+    ({"prefix": "hogan-1"}, "prefix"),
+])
+def test_plan_refuses_bad_input_naming_it(kw, match):
+    with pytest.raises(ValueError, match=match):
+        netns.plan(**{"hosts": ("rig", "ctl", "trj"), "prefix": "hgmh1", **kw})
+
+
+def test_link_local_subnet_is_accepted():
+    t = netns.plan(("a", "b"), prefix="hgmh1", subnet="169.254.77.0/24")
+    assert [h.address for h in t.hosts] == ["169.254.77.1", "169.254.77.2"]
+
+
+# ============================================================================== the launcher
+
+@dataclass
+class Run:
+    """One run of the graph: its bag, per-host interface counter deltas, logs."""
+
+    bag: Path
+    logs: dict[str, Path]
+    traffic: dict[str, dict[str, int]] = field(default_factory=dict)  # host -> counter deltas during the run
+    wall_s: float = 0.0
+
+
+def _tail(path: Path, n: int = 25) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+    except OSError:
+        return "(no log)"
+
+
+def _node_params(mode: str, duration_s: float) -> dict[str, dict[str, Any]]:
+    lockstep = mode == "lockstep"
+    return {
+        "rig_sim": {"mode": mode, "duration_s": duration_s, "autostart": False, "exit_when_done": True,
+                    "use_sim_time": False},  # the rig owns /clock
+        "trajectory_virtual": {"use_sim_time": lockstep},
+        "impedance_controller": {"mode": mode, "use_sim_time": lockstep},
+    }
+
+
+def host_env(domain: int, topo: netns.Topology | None, host: str | None, discovery: str,
+             profile: Path | None) -> dict[str, str]:
+    """Environment of a process on `host`: one host = the project's loopback default; else SUBNET or static peers."""
+    env = ros_env(domain)
+    if topo is None:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        return env
+    if discovery == "subnet":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+        env.pop("ROS_STATIC_PEERS", None)
+    elif discovery == "static":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # no multicast at all: peers by address
+        env["ROS_STATIC_PEERS"] = topo.static_peers(host)
+    else:
+        raise ValueError(f"discovery: {discovery!r} is not 'subnet' or 'static'")
+    if profile is not None:
+        env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)  # the name older Fast DDS reads
+    env.pop("RMW_FASTRTPS_USE_QOS_FROM_XML", None)
+    return env
+
+
+def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | None,
+              discovery: str = "subnet") -> Run:
+    """Start the graph (placed on `topo`'s hosts, or all in this namespace), run it, return the bag.
+
+    The rig starts only when every edge of EDGES is matched (seen from the rig's host) and the
+    recorder is ready, so that no sample is lost to discovery (lockstep must be reproducible).
+    """
+    from hogan_lab.orchestrator import NodeProcess, _bin, recorder_argv
+    from hogan_lab.pkgconfig import write_params_file
+
+    work.mkdir(parents=True, exist_ok=True)
+    lockstep = mode == "lockstep"
+    params = _node_params(mode, duration_s)
+    pfiles = {n: write_params_file(n, p, work / "params" / f"{n}.yaml") for n, p in params.items()}
+    cfg = work / "run_config.json"
+    cfg.write_text(json.dumps({"rig": params["rig_sim"], "trajectory": params["trajectory_virtual"],
+                               "controller": params["impedance_controller"],
+                               "multihost": {"placement": PLACEMENT if topo else "one host",
+                                             "discovery": discovery if topo else "localhost",
+                                             "subnet": topo.subnet if topo else None}}))
+    profile = work / "fastdds_udp_only.xml"
+    profile.write_text(UDP_ONLY_PROFILE)
+    ready = work / "recorder.ready"
+    bag = work / "bag"
+    argv = {n: [_bin(n), "--ros-args", "--params-file", str(pfiles[n])] for n in pfiles}
+    argv["recorder"] = recorder_argv(bag, ready, cfg, lockstep)
+    argv["coordinator"] = [str(VENV_PY), str(Path(__file__).resolve()), "coordinate", "--ready", str(ready),
+                           "--mode", mode, "--timeout", str(CONNECT_TIMEOUT_S)]
+    run = Run(bag, {n: work / "logs" / f"{n}.log" for n in argv})
+    with lease_domain() as lease:
+        procs: dict[str, NodeProcess] = {}
+        coord: subprocess.Popen | None = None
+        try:
+            for n in ("recorder", "rig_sim", "impedance_controller", "trajectory_virtual"):
+                h = PLACEMENT[n]
+                env = host_env(lease.domain_id, topo, h, discovery, profile)
+                cmd = topo.host(h).exec_argv(argv[n]) if topo else argv[n]
+                procs[n] = NodeProcess(n, cmd, run.logs[n], env)
+                procs[n].start()
+            h = PLACEMENT["coordinator"]
+            cmd = topo.host(h).exec_argv(argv["coordinator"]) if topo else argv["coordinator"]
+            run.logs["coordinator"].parent.mkdir(parents=True, exist_ok=True)
+            with open(run.logs["coordinator"], "wb") as clog:
+                coord = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=clog,
+                                         env=host_env(lease.domain_id, topo, h, discovery, profile),
+                                         start_new_session=True)
+            _expect(coord, "connected", CONNECT_TIMEOUT_S + 10.0, procs, run.logs["coordinator"])
+            before = {h.name: netns.counters(h) for h in topo.hosts} if topo else {}
+            t0 = time.monotonic()
+            coord.stdin.write(b"go\n")
+            coord.stdin.flush()
+            _expect(coord, "started", CONNECT_TIMEOUT_S, procs, run.logs["coordinator"])
+            limit = 60.0 + 20.0 * duration_s if lockstep else 30.0 + 2.0 * duration_s
+            while procs["rig_sim"].alive():
+                _check_alive(procs, exclude=("rig_sim",))
+                if time.monotonic() - t0 > limit:
+                    raise AssertionError(f"rig_sim did not finish in {limit:.0f} s of wall time:\n"
+                                         f"{procs['rig_sim'].tail()}")
+                time.sleep(0.1)  # polling a child's exit, not waiting for discovery
+            run.wall_s = time.monotonic() - t0
+            assert procs["rig_sim"].returncode == 0, f"rig_sim exited {procs['rig_sim'].returncode}:\n" \
+                                                     f"{procs['rig_sim'].tail()}"
+            time.sleep(DRAIN_S)  # as the orchestrator does: the recorder takes the last messages off the wire
+            if topo:
+                after = {h.name: netns.counters(h) for h in topo.hosts}
+                run.traffic = {h: {k: after[h][k] - before[h][k] for k in after[h]} for h in after}
+            for n in ("impedance_controller", "trajectory_virtual", "recorder"):
+                rc = procs[n].stop(STOP_TIMEOUT_S)
+                assert rc == 0, f"{n} exited {rc} when stopped:\n{procs[n].tail()}"
+        finally:
+            if coord is not None and coord.poll() is None:
+                coord.kill()
+                coord.wait(5)
+            for p in procs.values():
+                if p.alive():
+                    p.stop(3.0)
+    return run
+
+
+def _check_alive(procs: dict, exclude: tuple[str, ...] = ()) -> None:
+    for n, p in procs.items():
+        if n not in exclude and p.returncode is not None:
+            raise AssertionError(f"{n} exited {p.returncode} during the run:\n{p.tail()}")
+
+
+def _expect(coord: subprocess.Popen, word: str, timeout_s: float, procs: dict, log: Path) -> str:
+    """The coordinator's next stdout line, which must start with `word`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        _check_alive(procs, exclude=("rig_sim",) if word == "started" else ())
+        r, _, _ = select.select([coord.stdout], [], [], 0.2)
+        if r:
+            line = coord.stdout.readline().decode(errors="replace").strip()
+            if line.startswith(word):
+                return line
+            raise AssertionError(f"coordinator said {line!r}, expected {word!r}:\n{_tail(log)}")
+        if coord.poll() is not None:
+            raise AssertionError(f"coordinator exited {coord.returncode} before {word!r}:\n{_tail(log)}")
+    raise AssertionError(f"coordinator: no {word!r} within {timeout_s:.0f} s:\n{_tail(log)}")
+
+
+def coordinate(argv: list[str]) -> int:
+    """Inside the rig's namespace: wait for every edge and the recorder, say so, start the rig on 'go'."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ready", required=True)
+    ap.add_argument("--mode", required=True)
+    ap.add_argument("--timeout", type=float, required=True)
+    a = ap.parse_args(argv)
+    from hogan_lab.orchestrator import _GraphWatcher
+
+    w = _GraphWatcher(int(os.environ["ROS_DOMAIN_ID"]))
+    try:
+        edges = {t: e for t, e in EDGES.items() if a.mode == "lockstep" or t != "/clock"}
+        deadline = time.monotonic() + a.timeout
+        while True:
+            missing = []
+            for topic, (pub, subs) in edges.items():
+                pubs = {i.node_name for i in w.node.get_publishers_info_by_topic(topic)}
+                got = {i.node_name for i in w.node.get_subscriptions_info_by_topic(topic)}
+                missing += [f"{topic}: no publisher {pub}"] * (pub not in pubs)
+                missing += [f"{topic}: no subscriber {s}" for s in subs if s not in got]
+            if not missing and Path(a.ready).exists():
+                break
+            if time.monotonic() > deadline:
+                print(f"failed: graph not connected: {'; '.join(missing) or 'recorder not ready'}", flush=True)
+                return 1
+            w.spin(0.05)
+        print("connected", flush=True)
+        sys.stdin.readline()
+        print(f"started {w.call_start(a.timeout)}", flush=True)
+        return 0
+    finally:
+        w.close()
+
+
+# ============================================================================== bag analysis
+
+def sampled_data(bag_path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """The sampled data of a lockstep bag: one entry per stamp (the rig's resends carry the same data).
+
+    A resent sample whose data differ from the first is an error: it would make "the first" arbitrary.
+    """
+    from hogan_lab.bagio import open_bag
+
+    bag = open_bag(bag_path)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for topic in SAMPLED:
+        a = bag.to_arrays(topic)
+        fields = {"/rig/joint_pots": ("position",), "/rig/joystick": ("force", "torque_z"),
+                  "/virtual_position": ("xy",), "/rig/torque_cmd": ("data",)}[topic]
+        if "stamp_ns" not in a:  # the torque has no stamp: the controller answers each sample once
+            out[topic] = {f: a[f] for f in fields}
+            continue
+        _, first = np.unique(a["stamp_ns"], return_index=True)
+        first.sort()
+        for f in fields:
+            by_stamp = dict(zip(a["stamp_ns"][first].tolist(), a[f][first]))
+            for s, v in zip(a["stamp_ns"].tolist(), a[f]):
+                assert np.array_equal(v, by_stamp[s]), f"{bag_path}: {topic} resent stamp {s} ns with other {f}"
+        out[topic] = {"stamp_ns": a["stamp_ns"][first], **{f: a[f][first] for f in fields}}
+    return out
+
+
+def _first_difference(a: np.ndarray, b: np.ndarray) -> str:
+    if a.shape != b.shape:
+        return f"shapes {a.shape} vs {b.shape}"
+    i = int(np.argwhere(a != b)[0][0])
+    return f"first at row {i}: {a[i]!r} vs {b[i]!r}"
+
+
+def realtime_latency(bag_path: Path) -> dict[str, float]:
+    """Sample-to-torque latency on the rig's host, from the recorder's receive times (log_time, wall ns).
+
+    Each torque is paired with the state message the controller published with it (same order,
+    one each per answer); the state's stamp is the A/D sample's stamp, which names the pots
+    message. Latency = torque received - that pots message received, both at the recorder on the
+    rig's host. Watchdog answers (stamped with the controller's clock, no such sample) drop out.
+    """
+    from hogan_lab.bagio import open_bag
+
+    bag = open_bag(bag_path)
+    pots, tau = bag.to_arrays("/rig/joint_pots"), bag.to_arrays("/rig/torque_cmd")
+    state = bag.to_arrays("/impedance_controller/state")
+    n = min(len(tau["log_time"]), len(state["log_time"]))
+    assert abs(len(tau["log_time"]) - len(state["log_time"])) <= 1, "torque and state counts differ (lost messages?)"
+    st_ns = np.round(state["columns"]["stamp"][:n] * 1e9).astype(np.int64)  # float s: ~0.25 us resolution
+    order = np.argsort(pots["stamp_ns"])
+    ps, pl = pots["stamp_ns"][order], pots["log_time"][order]
+    i = np.clip(np.searchsorted(ps, st_ns), 1, len(ps) - 1)
+    i = np.where(np.abs(ps[i - 1] - st_ns) < np.abs(ps[i] - st_ns), i - 1, i)
+    ok = np.abs(ps[i] - st_ns) < 1000  # 1 us: far below the 9 ms between samples, above the float rounding
+    lat = (tau["log_time"][:n][ok] - pl[i[ok]]) * 1e-6
+    stale = state["columns"]["stale"][:n]
+    return {"n": int(ok.sum()), "answers": int(n), "samples": int(len(ps)), "stale": int(np.nansum(stale)),
+            "p50_ms": float(np.percentile(lat, 50)), "p99_ms": float(np.percentile(lat, 99)),
+            "max_ms": float(lat.max()), "min_ms": float(lat.min())}
+
+
+def last_stats(bag_path: Path, topic: str) -> dict[str, Any]:
+    from hogan_lab.bagio import open_bag
+
+    msgs = list(open_bag(bag_path).messages(topic))
+    return json.loads(msgs[-1][1].data) if msgs else {}
+
+
+# ============================================================================== fixtures
+
+def _skip_reason() -> str | None:
+    if sys.platform != "linux":
+        return "network namespaces are Linux only"
+    return netns.unavailable_reason()
+
+
+@pytest.fixture(scope="module")
+def hosts():
+    """Three host namespaces and a bridge (made for this module, removed after it, even on failure)."""
+    why = _skip_reason()
+    if why:
+        pytest.skip(f"multi-host test needs network namespaces: {why}")
+    with netns.namespaces(("rig", "ctl", "trj")) as topo:
+        for h in topo.hosts:
+            # Nothing may leave: only lo and eth0, no default route, only the test subnet and multicast.
+            assert netns.interfaces(h.netns) == ["lo", h.ifname], f"{h.netns}: unexpected interfaces"
+            dsts = {r["dst"] for r in netns.routes(h.netns)}
+            assert dsts == {topo.subnet, "224.0.0.0/4"}, f"{h.netns}: routes {dsts}"
+        yield topo
+
+
+def _report(capsys, text: str) -> None:
+    with capsys.disabled():
+        print("\n" + text)
+
+
+# ============================================================================== the graph across hosts
+
+@pytest.mark.graph
+@pytest.mark.timeout(300)
+def test_lockstep_across_namespaces_equals_one_host_bit_for_bit(hosts, tmp_path, capsys):
+    multicast = all(netns.multicast_on(h) for h in hosts.hosts)
+    discovery = "subnet" if multicast else "static"  # multicast across the bridge, else peers by address
+    one = run_graph(tmp_path / "one_host", "lockstep", LOCKSTEP_S, None)
+    multi = run_graph(tmp_path / "multi_host", "lockstep", LOCKSTEP_S, hosts, discovery)
+    a, b = sampled_data(one.bag), sampled_data(multi.bag)
+    n = len(a["/rig/joint_pots"]["stamp_ns"])
+    # a run that reached its duration holds every sample t_k = k T <= duration_s
+    assert n >= int(LOCKSTEP_S / CYCLE_S), f"one-host run has {n} samples"
+    assert len(a["/rig/torque_cmd"]["data"]) >= n - 1, "the controller answered too few samples"
+    for topic in SAMPLED:
+        for f in a[topic]:
+            assert np.array_equal(a[topic][f], b[topic][f]), \
+                f"{topic} {f}: one host vs across namespaces differ, {_first_difference(a[topic][f], b[topic][f])}"
+    # The data crossed the veths: the rig's host received every torque and every controller
+    # state (one datagram each at least: separate writers, synchronous publication), the
+    # controller's host every pots, joystick and x0 sample. Discovery and heartbeats alone
+    # send a few packets per second, far below 2-3 per 9 ms cycle.
+    tr = multi.traffic
+    n_tau = len(b["/rig/torque_cmd"]["data"])
+    assert tr["rig"]["rx_packets"] >= 2 * n_tau, f"rig host received {tr['rig']['rx_packets']} packets for {n_tau} torques"
+    assert tr["ctl"]["rx_packets"] >= 3 * n, f"controller host received {tr['ctl']['rx_packets']} packets for {n} samples"
+    assert tr["ctl"]["tx_packets"] >= 2 * n_tau, f"controller host sent {tr['ctl']['tx_packets']} packets"
+    rows = [f"lockstep {LOCKSTEP_S:g} s simulated, {n} samples, {n_tau} torques: equal bit for bit "
+            f"({', '.join(SAMPLED)})",
+            f"  one host: {one.wall_s:.1f} s wall; across namespaces ({discovery} discovery, UDPv4 only): "
+            f"{multi.wall_s:.1f} s wall",
+            "  veth traffic during the run (host: rx packets/bytes, tx packets/bytes):"]
+    rows += [f"    {h}: {t['rx_packets']}/{t['rx_bytes']}  {t['tx_packets']}/{t['tx_bytes']}" for h, t in tr.items()]
+    _report(capsys, "\n".join(rows))
+
+
+def _latency_rows(label: str, lat: dict[str, float], rig: dict, ctl: dict) -> str:
+    return (f"  {label:<34} {lat['p50_ms']:7.2f} {lat['p99_ms']:7.2f} {lat['max_ms']:7.2f}  "
+            f"{lat['n']:5d}/{lat['samples']:<5d} stale {lat['stale']:3d}  "
+            f"rig missed {rig.get('commands_missed', rig.get('missed', '?'))}")
+
+
+@pytest.mark.graph
+@pytest.mark.timeout(300)
+def test_realtime_latency_added_by_the_link_is_reported(hosts, tmp_path, capsys):
+    one = run_graph(tmp_path / "one_host", "realtime", REALTIME_S, None)
+    multi = run_graph(tmp_path / "multi_host", "realtime", REALTIME_S, hosts, "static")
+    res = {}
+    for label, run in (("one host (loopback, SHM)", one), ("across namespaces (static peers)", multi)):
+        lat = realtime_latency(run.bag)
+        # Every realtime sample must have been answered: ~111 per s, and most within the run.
+        assert lat["n"] >= 0.9 * lat["samples"], f"{label}: only {lat['n']} of {lat['samples']} samples answered"
+        assert lat["min_ms"] > 0.0, f"{label}: a torque received before its sample ({lat['min_ms']} ms)"
+        res[label] = (lat, last_stats(run.bag, "/rig_sim/stats"), last_stats(run.bag, "/impedance_controller/stats"))
+    tr = multi.traffic
+    n = res["across namespaces (static peers)"][0]["n"]
+    assert tr["rig"]["rx_packets"] >= n, f"rig host received {tr['rig']['rx_packets']} packets for {n} torques"
+    d50 = res["across namespaces (static peers)"][0]["p50_ms"] - res["one host (loopback, SHM)"][0]["p50_ms"]
+    d99 = res["across namespaces (static peers)"][0]["p99_ms"] - res["one host (loopback, SHM)"][0]["p99_ms"]
+    rows = [f"realtime {REALTIME_S:g} s at 111 Hz: sample-to-torque latency at the rig's host, ms",
+            f"  {'':<34} {'p50':>7} {'p99':>7} {'max':>7}  answered/samples"]
+    rows += [_latency_rows(k, *v) for k, v in res.items()]
+    rows.append(f"  added by the link: p50 {d50:+.2f} ms, p99 {d99:+.2f} ms")
+    rows.append(f"  rig stats (across): {json.dumps(res['across namespaces (static peers)'][1])}")
+    _report(capsys, "\n".join(rows))
+
+
+@pytest.mark.graph
+@pytest.mark.timeout(300)
+def test_netem_delay_and_loss_on_the_controller_link(hosts, tmp_path, capsys):
+    ctl = hosts.host("ctl")
+    why = netns.netem_unavailable_reason(ctl)
+    if why:
+        pytest.skip(f"tc netem part skipped: {why} (this kernel has no sch_netem)")
+    netns.netem(ctl, ["delay", f"{NETEM_DELAY_MS:g}ms", "loss", f"{NETEM_LOSS_PCT:g}%"])
+    try:
+        run = run_graph(tmp_path / "netem", "realtime", NETEM_S, hosts, "static")
+    finally:
+        subprocess.run(ctl.exec_argv(["tc", "qdisc", "del", "dev", ctl.ifname, "root"]), capture_output=True)
+    lat = realtime_latency(run.bag)
+    rig, ctl_stats = last_stats(run.bag, "/rig_sim/stats"), last_stats(run.bag, "/impedance_controller/stats")
+    # netem holds every packet the controller sends for the delay: no torque can arrive sooner.
+    assert lat["min_ms"] >= NETEM_DELAY_MS, f"torque {lat['min_ms']:.2f} ms after its sample, netem delay {NETEM_DELAY_MS} ms"
+    from hogan_lab.bagio import open_bag
+
+    tau = open_bag(run.bag).to_arrays("/rig/torque_cmd")["data"]
+    assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 8.5), "torque not finite or outside the D/A range"
+    _report(capsys, "\n".join([
+        f"netem on the controller's link: delay {NETEM_DELAY_MS:g} ms, loss {NETEM_LOSS_PCT:g} %, realtime {NETEM_S:g} s",
+        f"  latency p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms; "
+        f"{lat['n']}/{lat['samples']} samples answered, {lat['stale']} stale answers",
+        f"  rig stats: {json.dumps(rig)}",
+        f"  controller stats: {json.dumps(ctl_stats)}"]))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "coordinate":
+        sys.exit(coordinate(sys.argv[2:]))
+    sys.exit(f"usage: {sys.argv[0]} coordinate --ready FILE --mode lockstep|realtime --timeout S")
