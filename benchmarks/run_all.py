@@ -273,8 +273,9 @@ def markdown(report: dict[str, Any]) -> str:
           "## Targets", "", "| target | value | goal | met | what limits it |", "|---|---|---|---|---|"]
     for t in report["targets"]:
         unit = "" if t["unit"] == "s" else f" {t['unit']}"
-        L.append(f"| {t['name']} | {_fmt(t['value'], t['unit'])}{unit} | {t['target']} | "
-                 f"{'yes' if t['met'] else '**no**'} | {t['limited_by']} |")
+        esc = lambda x: str(x).replace("|", "\\|")  # noqa: E731 - a pipe would end the table cell
+        L.append(f"| {esc(t['name'])} | {_fmt(t['value'], t['unit'])}{unit} | {esc(t['target'])} | "
+                 f"{'yes' if t['met'] else '**no**'} | {esc(t['limited_by'])} |")
     S = report["sections"]
     law = S.get("law", {}).get("figures", {})
     if "impedance_law" in law and "arithmetic_floor" in law:

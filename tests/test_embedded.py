@@ -140,3 +140,16 @@ def test_embedded_labels_match_analysis(ff, K, B, ratio, want):
     v = classify(run, BARRIER, M, B, K, run.error)
     assert predicted_label(m_n, M, K, B, ff)[0] == want
     assert v.label == want, v.to_dict()
+
+
+def test_classify_short_sustained_window():
+    # a contact whose sustained part is shorter than the 0.1 s trend window (found by the sweep:
+    # an ideal that touches late); must be judged, not crash
+    t = np.arange(0.0, 2.0, T)
+    depth0 = np.where(t > 1.0, 0.05, -0.05)
+    x0 = np.column_stack([np.zeros_like(t), 0.40 + depth0])
+    x = np.column_stack([np.zeros_like(t), np.full_like(t, 0.40)])
+    F = np.column_stack([np.zeros_like(t), 65.67 * np.maximum(depth0, 0.0)])
+    run = SimpleNamespace(t=t[:170], x=x[:170], x0=x0[:170], force=F[:170], contact_force=F[:170])
+    v = classify(run, BARRIER, 0.8, 3.0, 65.67)
+    assert v.label in ("stable", "chattering", "divergent")

@@ -130,6 +130,8 @@ class Run:
     logs: dict[str, Path]
     traffic: dict[str, dict[str, int]] = field(default_factory=dict)  # host -> counter deltas during the run
     wall_s: float = 0.0
+    probe: dict[str, list] = field(default_factory=dict)  # the coordinator's probe records (see coordinate)
+    idle: dict[str, dict[str, int]] = field(default_factory=dict)  # host -> counter deltas, graph connected, rig idle
 
 
 def _tail(path: Path, n: int = 25) -> str:
@@ -172,13 +174,16 @@ def host_env(domain: int, topo: netns.Topology | None, host: str | None, discove
 
 
 def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | None,
-              discovery: str = "subnet") -> Run:
+              discovery: str = "subnet", udp_only: bool = True, idle_s: float = 0.0) -> Run:
     """Start the graph (placed on `topo`'s hosts, or all in this namespace), run it, return the bag.
 
     The rig starts only when every edge of EDGES is matched (seen from the rig's host) and the
     recorder is ready, so that no sample is lost to discovery (lockstep must be reproducible).
+    udp_only=False leaves Fast DDS its default transports (shared memory allowed). idle_s > 0:
+    the connected graph is left idle that long first, and the veth traffic of that wait (discovery
+    and heartbeats only) goes into run.idle: the background the data must stand out from.
     """
-    from hogan_lab.orchestrator import NodeProcess, _bin, recorder_argv
+    from hogan_lab.orchestrator import RECORDED_TOPICS, NodeProcess, _bin
     from hogan_lab.pkgconfig import write_params_file
 
     work.mkdir(parents=True, exist_ok=True)
@@ -191,14 +196,19 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
                                "multihost": {"placement": PLACEMENT if topo else "one host",
                                              "discovery": discovery if topo else "localhost",
                                              "subnet": topo.subnet if topo else None}}))
-    profile = work / "fastdds_udp_only.xml"
-    profile.write_text(UDP_ONLY_PROFILE)
+    profile = work / "fastdds_udp_only.xml" if udp_only else None
+    if profile is not None:
+        profile.write_text(UDP_ONLY_PROFILE)
     ready = work / "recorder.ready"
     bag = work / "bag"
     argv = {n: [_bin(n), "--ros-args", "--params-file", str(pfiles[n])] for n in pfiles}
-    argv["recorder"] = recorder_argv(bag, ready, cfg, lockstep)
+    # The recorder is ready once every topic it records is matched: no /clock in realtime.
+    topics = [t for t in RECORDED_TOPICS if lockstep or t != "/clock"]
+    argv["recorder"] = [_bin("hogan-record"), "-o", str(bag), "--ready-file", str(ready), "--config-json", str(cfg),
+                        "--topics", *topics, *(["--use-sim-time"] if lockstep else [])]
     argv["coordinator"] = [str(VENV_PY), str(Path(__file__).resolve()), "coordinate", "--ready", str(ready),
-                           "--mode", mode, "--timeout", str(CONNECT_TIMEOUT_S)]
+                           "--mode", mode, "--timeout", str(CONNECT_TIMEOUT_S),
+                           "--probe-out", str(work / "probe.json")]
     run = Run(bag, {n: work / "logs" / f"{n}.log" for n in argv})
     with lease_domain() as lease:
         procs: dict[str, NodeProcess] = {}
@@ -219,6 +229,11 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
                                          start_new_session=True)
             _expect(coord, "connected", CONNECT_TIMEOUT_S + 10.0, procs, run.logs["coordinator"])
             before = {h.name: netns.counters(h) for h in topo.hosts} if topo else {}
+            if idle_s > 0 and topo:
+                time.sleep(idle_s)  # a measurement window, not a wait for discovery
+                after = {h.name: netns.counters(h) for h in topo.hosts}
+                run.idle = {h: {k: after[h][k] - before[h][k] for k in after[h]} for h in after}
+                before = after
             t0 = time.monotonic()
             coord.stdin.write(b"go\n")
             coord.stdin.flush()
@@ -234,6 +249,10 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
             assert procs["rig_sim"].returncode == 0, f"rig_sim exited {procs['rig_sim'].returncode}:\n" \
                                                      f"{procs['rig_sim'].tail()}"
             time.sleep(DRAIN_S)  # as the orchestrator does: the recorder takes the last messages off the wire
+            coord.stdin.write(b"stop\n")
+            coord.stdin.flush()
+            _expect(coord, "done", 30.0, procs, run.logs["coordinator"])
+            run.probe = json.loads((work / "probe.json").read_text())
             if topo:
                 after = {h.name: netns.counters(h) for h in topo.hosts}
                 run.traffic = {h: {k: after[h][k] - before[h][k] for k in after[h]} for h in after}
@@ -260,7 +279,7 @@ def _expect(coord: subprocess.Popen, word: str, timeout_s: float, procs: dict, l
     """The coordinator's next stdout line, which must start with `word`."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        _check_alive(procs, exclude=("rig_sim",) if word == "started" else ())
+        _check_alive(procs, exclude=() if word == "connected" else ("rig_sim",))
         r, _, _ = select.select([coord.stdout], [], [], 0.2)
         if r:
             line = coord.stdout.readline().decode(errors="replace").strip()
@@ -273,25 +292,57 @@ def _expect(coord: subprocess.Popen, word: str, timeout_s: float, procs: dict, l
 
 
 def coordinate(argv: list[str]) -> int:
-    """Inside the rig's namespace: wait for every edge and the recorder, say so, start the rig on 'go'."""
+    """Inside the rig's namespace: the graph check, the start call, and the latency probe.
+
+    Waits for every edge, the recorder and its own probe readers; says 'connected'; on 'go'
+    starts the rig and says 'started'; records what the probe sees until 'stop', then writes
+    --probe-out (JSON) and says 'done'.
+
+    The probe (as in benchmarks/bench_graph.py) takes the middleware's MessageInfo:
+    received_timestamp (when DDS handed the sample to this process, on the system clock that
+    every namespace shares) and source_timestamp (when the publisher wrote it), so the
+    executor's own delays do not enter the numbers.
+    """
     ap = argparse.ArgumentParser()
     ap.add_argument("--ready", required=True)
     ap.add_argument("--mode", required=True)
     ap.add_argument("--timeout", type=float, required=True)
+    ap.add_argument("--probe-out", required=True)
     a = ap.parse_args(argv)
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
     from hogan_lab.orchestrator import _GraphWatcher
 
     w = _GraphWatcher(int(os.environ["ROS_DOMAIN_ID"]))
+    rec: dict[str, list] = {"pots": [], "torque": [], "state": []}
+    qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
+
+    def on_pots(m, info) -> None:
+        st = m.header.stamp
+        rec["pots"].append((st.sec * 1_000_000_000 + st.nanosec, info["source_timestamp"], info["received_timestamp"]))
+
+    def on_torque(m, info) -> None:
+        rec["torque"].append((info["source_timestamp"], info["received_timestamp"]))
+
+    def on_state(m, info) -> None:  # data[0] is the stamp of the sample answered, s
+        rec["state"].append((float(m.data[0]) if len(m.data) else float("nan"), info["source_timestamp"]))
+
+    subs = [w.node.create_subscription(JointState, "/rig/joint_pots", on_pots, qos),
+            w.node.create_subscription(Float64MultiArray, "/rig/torque_cmd", on_torque, qos),
+            w.node.create_subscription(Float64MultiArray, "/impedance_controller/state", on_state, qos)]
     try:
         edges = {t: e for t, e in EDGES.items() if a.mode == "lockstep" or t != "/clock"}
         deadline = time.monotonic() + a.timeout
         while True:
             missing = []
-            for topic, (pub, subs) in edges.items():
+            for topic, (pub, readers) in edges.items():
                 pubs = {i.node_name for i in w.node.get_publishers_info_by_topic(topic)}
                 got = {i.node_name for i in w.node.get_subscriptions_info_by_topic(topic)}
                 missing += [f"{topic}: no publisher {pub}"] * (pub not in pubs)
-                missing += [f"{topic}: no subscriber {s}" for s in subs if s not in got]
+                missing += [f"{topic}: no subscriber {r}" for r in readers if r not in got]
+            missing += [f"probe reader {s.topic_name} unmatched" for s in subs if s.get_publisher_count() == 0]
             if not missing and Path(a.ready).exists():
                 break
             if time.monotonic() > deadline:
@@ -301,6 +352,15 @@ def coordinate(argv: list[str]) -> int:
         print("connected", flush=True)
         sys.stdin.readline()
         print(f"started {w.call_start(a.timeout)}", flush=True)
+        while True:
+            w.spin(0.02)
+            if select.select([sys.stdin], [], [], 0.0)[0] and sys.stdin.readline().startswith("stop"):
+                break
+        end = time.monotonic() + 0.5  # what DDS already delivered
+        while time.monotonic() < end:
+            w.spin(0.02)
+        Path(a.probe_out).write_text(json.dumps(rec))
+        print("done", flush=True)
         return 0
     finally:
         w.close()
@@ -341,32 +401,48 @@ def _first_difference(a: np.ndarray, b: np.ndarray) -> str:
     return f"first at row {i}: {a[i]!r} vs {b[i]!r}"
 
 
-def realtime_latency(bag_path: Path) -> dict[str, float]:
-    """Sample-to-torque latency on the rig's host, from the recorder's receive times (log_time, wall ns).
+def realtime_latency(probe: dict[str, list]) -> dict[str, float]:
+    """Sample-to-torque latency at the rig's host, ms, from the probe's DDS time stamps (see coordinate).
 
-    Each torque is paired with the state message the controller published with it (same order,
-    one each per answer); the state's stamp is the A/D sample's stamp, which names the pots
-    message. Latency = torque received - that pots message received, both at the recorder on the
-    rig's host. Watchdog answers (stamped with the controller's clock, no such sample) drop out.
+    Each torque is paired with the state message the controller published right after it (one
+    thread, torque then state per answer): in the merged order of source time stamps, a state
+    pairs with the message just before it when that is a torque (a reader matched later than
+    the other misses some first messages, so counting would shift the pairs). The state's stamp
+    is the stamp of the A/D sample answered, which names the pots message. total = torque
+    received by the probe on the rig's host - pots written by the rig; out = torque written by
+    the controller - pots written (the way out and the controller's cycle); back = torque
+    received - torque written (the way back). All on the one system clock. The pots' own
+    receive time at the probe is not the reference: on a loaded machine the probe's DDS thread
+    takes a sample up to several ms after the controller has answered it (measured: -7 ms).
+    Watchdog answers (stamped with the controller's clock, no such sample) drop out.
     """
-    from hogan_lab.bagio import open_bag
-
-    bag = open_bag(bag_path)
-    pots, tau = bag.to_arrays("/rig/joint_pots"), bag.to_arrays("/rig/torque_cmd")
-    state = bag.to_arrays("/impedance_controller/state")
-    n = min(len(tau["log_time"]), len(state["log_time"]))
-    assert abs(len(tau["log_time"]) - len(state["log_time"])) <= 1, "torque and state counts differ (lost messages?)"
-    st_ns = np.round(state["columns"]["stamp"][:n] * 1e9).astype(np.int64)  # float s: ~0.25 us resolution
-    order = np.argsort(pots["stamp_ns"])
-    ps, pl = pots["stamp_ns"][order], pots["log_time"][order]
+    pots = np.array(probe["pots"], dtype=np.int64).reshape(-1, 3)
+    tau = np.array(probe["torque"], dtype=np.int64).reshape(-1, 2)
+    st_stamp = np.array([r[0] for r in probe["state"]], dtype=np.float64)  # s (as the controller sends it)
+    st_src = np.array([r[1] for r in probe["state"]], dtype=np.int64)  # ns: int, float64 would round to 256 ns
+    assert len(pots) > 1 and len(tau) > 0 and len(st_src) > 0, f"probe saw {len(pots)} samples, {len(tau)} torques"
+    tau = tau[np.argsort(tau[:, 0], kind="stable")]
+    o = np.argsort(st_src, kind="stable")
+    st_stamp, st_src = st_stamp[o], st_src[o]
+    prev = np.concatenate(([np.iinfo(np.int64).min], st_src[:-1]))
+    j = np.searchsorted(tau[:, 0], st_src, side="right") - 1  # the last torque written before each state
+    paired = (j >= 0) & (tau[np.maximum(j, 0), 0] > prev)  # and no other state in between
+    tau, st_stamp = tau[j[paired]], st_stamp[paired]
+    n = len(st_stamp)
+    st_ns = np.round(st_stamp * 1e9).astype(np.int64)  # float s: ~0.25 us resolution at today's epoch
+    order = np.argsort(pots[:, 0])
+    ps, written = pots[order, 0], pots[order, 1]
     i = np.clip(np.searchsorted(ps, st_ns), 1, len(ps) - 1)
     i = np.where(np.abs(ps[i - 1] - st_ns) < np.abs(ps[i] - st_ns), i - 1, i)
     ok = np.abs(ps[i] - st_ns) < 1000  # 1 us: far below the 9 ms between samples, above the float rounding
-    lat = (tau["log_time"][:n][ok] - pl[i[ok]]) * 1e-6
-    stale = state["columns"]["stale"][:n]
-    return {"n": int(ok.sum()), "answers": int(n), "samples": int(len(ps)), "stale": int(np.nansum(stale)),
-            "p50_ms": float(np.percentile(lat, 50)), "p99_ms": float(np.percentile(lat, 99)),
-            "max_ms": float(lat.max()), "min_ms": float(lat.min())}
+    total = (tau[:n, 1][ok] - written[i[ok]]) * 1e-6
+    out = (tau[:n, 0][ok] - written[i[ok]]) * 1e-6
+    back = (tau[:n, 1][ok] - tau[:n, 0][ok]) * 1e-6
+    res: dict[str, float] = {"n": int(ok.sum()), "answers": int(n), "samples": int(len(ps))}
+    for k, v in (("total", total), ("out", out), ("back", back)):
+        res.update({f"{k}_p50_ms": float(np.percentile(v, 50)), f"{k}_p99_ms": float(np.percentile(v, 99)),
+                    f"{k}_min_ms": float(v.min()), f"{k}_max_ms": float(v.max())})
+    return res
 
 
 def last_stats(bag_path: Path, topic: str) -> dict[str, Any]:
@@ -440,10 +516,21 @@ def test_lockstep_across_namespaces_equals_one_host_bit_for_bit(hosts, tmp_path,
     _report(capsys, "\n".join(rows))
 
 
-def _latency_rows(label: str, lat: dict[str, float], rig: dict, ctl: dict) -> str:
-    return (f"  {label:<34} {lat['p50_ms']:7.2f} {lat['p99_ms']:7.2f} {lat['max_ms']:7.2f}  "
-            f"{lat['n']:5d}/{lat['samples']:<5d} stale {lat['stale']:3d}  "
-            f"rig missed {rig.get('commands_missed', rig.get('missed', '?'))}")
+def _stale_answers(bag_path: Path) -> int:
+    """Zero-torque answers for stale inputs while the rig ran (the controller's watchdog also
+    answers at 111 Hz before the rig starts; those are not counted)."""
+    from hogan_lab.bagio import open_bag
+
+    bag = open_bag(bag_path)
+    ps = bag.to_arrays("/rig/joint_pots")["stamp"]
+    col = bag.to_arrays("/impedance_controller/state")["columns"]
+    during = (col["stamp"] >= ps.min()) & (col["stamp"] <= ps.max())
+    return int(np.nansum(col["stale"][during]))
+
+
+def _latency_row(label: str, lat: dict[str, float]) -> str:
+    return (f"  {label:<34} {lat['total_p50_ms']:6.2f} {lat['total_p99_ms']:6.2f} {lat['total_max_ms']:7.2f}"
+            f"   {lat['out_p50_ms']:6.2f} {lat['back_p50_ms']:6.2f}   {lat['n']:5d}/{lat['samples']}")
 
 
 @pytest.mark.graph
@@ -453,21 +540,27 @@ def test_realtime_latency_added_by_the_link_is_reported(hosts, tmp_path, capsys)
     multi = run_graph(tmp_path / "multi_host", "realtime", REALTIME_S, hosts, "static")
     res = {}
     for label, run in (("one host (loopback, SHM)", one), ("across namespaces (static peers)", multi)):
-        lat = realtime_latency(run.bag)
-        # Every realtime sample must have been answered: ~111 per s, and most within the run.
+        lat = realtime_latency(run.probe)
+        # The controller answers each sample it receives; at 111 Hz on a loaded machine a few
+        # may be overtaken by the next (the rig holds the newest command): 90 % is the floor.
         assert lat["n"] >= 0.9 * lat["samples"], f"{label}: only {lat['n']} of {lat['samples']} samples answered"
-        assert lat["min_ms"] > 0.0, f"{label}: a torque received before its sample ({lat['min_ms']} ms)"
-        res[label] = (lat, last_stats(run.bag, "/rig_sim/stats"), last_stats(run.bag, "/impedance_controller/stats"))
-    tr = multi.traffic
-    n = res["across namespaces (static peers)"][0]["n"]
-    assert tr["rig"]["rx_packets"] >= n, f"rig host received {tr['rig']['rx_packets']} packets for {n} torques"
-    d50 = res["across namespaces (static peers)"][0]["p50_ms"] - res["one host (loopback, SHM)"][0]["p50_ms"]
-    d99 = res["across namespaces (static peers)"][0]["p99_ms"] - res["one host (loopback, SHM)"][0]["p99_ms"]
-    rows = [f"realtime {REALTIME_S:g} s at 111 Hz: sample-to-torque latency at the rig's host, ms",
-            f"  {'':<34} {'p50':>7} {'p99':>7} {'max':>7}  answered/samples"]
-    rows += [_latency_rows(k, *v) for k, v in res.items()]
-    rows.append(f"  added by the link: p50 {d50:+.2f} ms, p99 {d99:+.2f} ms")
-    rows.append(f"  rig stats (across): {json.dumps(res['across namespaces (static peers)'][1])}")
+        # Causality on one clock: a torque cannot be written before its sample, nor received before written.
+        assert lat["out_min_ms"] > 0.0 and lat["back_min_ms"] > 0.0, f"{label}: acausal time stamps {lat}"
+        res[label] = lat
+    n = res["across namespaces (static peers)"]["n"]
+    assert multi.traffic["rig"]["rx_packets"] >= n, f"rig host received {multi.traffic['rig']['rx_packets']} packets"
+    a, b = res["one host (loopback, SHM)"], res["across namespaces (static peers)"]
+    rows = [f"realtime {REALTIME_S:g} s at 111 Hz: sample-to-torque latency at the rig's host, ms "
+            "(probe: DDS receive/source time stamps)",
+            f"  {'':<34} {'p50':>6} {'p99':>6} {'max':>7}   {'out50':>6} {'back50':>6}   answered/samples"]
+    rows += [_latency_row(k, v) for k, v in res.items()]
+    rows.append(f"  added by the link: p50 {b['total_p50_ms'] - a['total_p50_ms']:+.2f} ms, "
+                f"p99 {b['total_p99_ms'] - a['total_p99_ms']:+.2f} ms")
+    for label, run in (("one host", one), ("across", multi)):
+        st = last_stats(run.bag, "/rig_sim/stats")
+        rows.append(f"  {label}: rig cycles {st.get('cycles')}, D/A instants without a new command "
+                    f"{st.get('commands_missed')}, late {st.get('commands_late')}, watchdog trips "
+                    f"{st.get('watchdog_trips')}; controller stale answers while running {_stale_answers(run.bag)}")
     _report(capsys, "\n".join(rows))
 
 
@@ -483,18 +576,19 @@ def test_netem_delay_and_loss_on_the_controller_link(hosts, tmp_path, capsys):
         run = run_graph(tmp_path / "netem", "realtime", NETEM_S, hosts, "static")
     finally:
         subprocess.run(ctl.exec_argv(["tc", "qdisc", "del", "dev", ctl.ifname, "root"]), capture_output=True)
-    lat = realtime_latency(run.bag)
+    lat = realtime_latency(run.probe)
     rig, ctl_stats = last_stats(run.bag, "/rig_sim/stats"), last_stats(run.bag, "/impedance_controller/stats")
     # netem holds every packet the controller sends for the delay: no torque can arrive sooner.
-    assert lat["min_ms"] >= NETEM_DELAY_MS, f"torque {lat['min_ms']:.2f} ms after its sample, netem delay {NETEM_DELAY_MS} ms"
+    assert lat["back_min_ms"] >= NETEM_DELAY_MS, \
+        f"torque received {lat['back_min_ms']:.2f} ms after it was written, netem delay {NETEM_DELAY_MS} ms"
     from hogan_lab.bagio import open_bag
 
     tau = open_bag(run.bag).to_arrays("/rig/torque_cmd")["data"]
     assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 8.5), "torque not finite or outside the D/A range"
     _report(capsys, "\n".join([
         f"netem on the controller's link: delay {NETEM_DELAY_MS:g} ms, loss {NETEM_LOSS_PCT:g} %, realtime {NETEM_S:g} s",
-        f"  latency p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms; "
-        f"{lat['n']}/{lat['samples']} samples answered, {lat['stale']} stale answers",
+        f"  latency p50 {lat['total_p50_ms']:.2f} ms, p99 {lat['total_p99_ms']:.2f} ms, max {lat['total_max_ms']:.2f} ms; "
+        f"{lat['n']}/{lat['samples']} samples answered, {_stale_answers(run.bag)} stale answers",
         f"  rig stats: {json.dumps(rig)}",
         f"  controller stats: {json.dumps(ctl_stats)}"]))
 

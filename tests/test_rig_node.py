@@ -246,14 +246,28 @@ def test_realtime_mode_runs_on_the_wall_clock(inproc_ros, child_env):
         stamps.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
         pub.publish(Float64MultiArray(data=[0.3, -0.2]))
 
-    node.create_subscription(JointState, "/rig/joint_pots", on_pots, QOS)
-    node.create_subscription(JointState, "/rig/truth/joints", lambda m: efforts.append(tuple(m.effort)), QOS)
+    subs = [node.create_subscription(JointState, "/rig/joint_pots", on_pots, QOS),
+            node.create_subscription(JointState, "/rig/truth/joints", lambda m: efforts.append(tuple(m.effort)), QOS)]
     node.create_subscription(Clock, "/clock", lambda m: clocks.append(1), QOS)
     t_wall = time.time()
-    proc = subprocess.Popen([str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "mode:=realtime", "-p", "autostart:=true",
+    proc = subprocess.Popen([str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "mode:=realtime", "-p", "autostart:=false",
                              "-p", "duration_s:=1.0"],
                             env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
+        # A 1 s realtime run is over before a slow discovery (1-3 s under load) completes:
+        # start the rig only once both ways are matched.
+        from std_srvs.srv import Trigger
+
+        t0 = time.monotonic()
+        while (any(s.get_publisher_count() == 0 for s in subs) or pub.get_subscription_count() == 0) \
+                and time.monotonic() - t0 < 30:
+            ex.spin_once(timeout_sec=0.05)
+        cli = node.create_client(Trigger, "/rig_sim/start")
+        assert cli.wait_for_service(timeout_sec=30), "no /rig_sim/start service"
+        fut = cli.call_async(Trigger.Request())
+        while not fut.done() and time.monotonic() - t0 < 30:
+            ex.spin_once(timeout_sec=0.05)
+        assert fut.done() and fut.result().success
         t0 = time.monotonic()
         while proc.poll() is None and time.monotonic() - t0 < 30:
             ex.spin_once(timeout_sec=0.005)

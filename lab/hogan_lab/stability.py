@@ -92,7 +92,11 @@ class Verdict:
 
 def _moving_average(t: np.ndarray, r: np.ndarray, window_s: float) -> np.ndarray:
     dt = float(np.median(np.diff(t))) if t.size > 1 else window_s
-    half = max(int(round(0.5 * window_s / dt)), 1)
+    # a window shorter than the kernel: shrink the kernel (np.convolve 'same' would return the
+    # kernel's length); unchanged for windows of at least 2 half + 1 samples
+    half = min(max(int(round(0.5 * window_s / dt)), 1), (r.size - 1) // 2)
+    if half < 1:
+        return np.full_like(r, float(np.mean(r)) if r.size else 0.0)
     kernel = np.ones(2 * half + 1)
     return np.convolve(r, kernel, mode="same") / np.convolve(np.ones_like(r), kernel, mode="same")
 

@@ -62,9 +62,20 @@ def virtual_position(msg: PointStamped) -> np.ndarray:
     return _finite2("virtual_position.point", float(msg.point.x), float(msg.point.y))
 
 
-def torque_cmd(tau: Sequence[float]) -> Float64MultiArray:
-    """[tau1, tau2] N m -> /rig/torque_cmd (plain data, the ros2_control effort-command convention)."""
-    return Float64MultiArray(data=[float(tau[0]), float(tau[1])])
+SAMPLE_STAMP_LABEL = "sample_stamp_ns="
+
+
+def torque_cmd(tau: Sequence[float], sample_stamp_ns: int | None = None) -> Float64MultiArray:
+    """[tau1, tau2] N m -> /rig/torque_cmd (the ros2_control effort-command convention).
+
+    The stamp of the sample the command answers goes into the layout's label
+    (``sample_stamp_ns=<int>``), so that the rig can tell a late answer from the answer to
+    its current sample; the data stay the plain two torques.
+    """
+    msg = Float64MultiArray(data=[float(tau[0]), float(tau[1])])
+    if sample_stamp_ns is not None:
+        msg.layout.dim = [MultiArrayDimension(label=f"{SAMPLE_STAMP_LABEL}{int(sample_stamp_ns)}", size=2, stride=2)]
+    return msg
 
 
 def state_msg(values: Mapping[str, float]) -> Float64MultiArray:

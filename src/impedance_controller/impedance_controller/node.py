@@ -35,6 +35,7 @@ from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
@@ -44,6 +45,14 @@ from . import conversions as conv
 from .law import BackwardDifference, DomainError, impedance_law
 from .params import DESCRIPTIONS, NODE_NAME, ControllerConfig, default_params
 
+# No default QoS-event handlers on the data publishers: each adds to every executor wait
+# (about a third of a lockstep cycle, benchmarks/bench_graph.py); subscriptions keep
+# theirs, so an incompatible QoS is still reported.
+NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+# Realtime inputs: a short queue. A controller that falls behind must act on the newest
+# sample, not work through a backlog of stale ones. Lockstep keeps every input (QOS).
+# Chosen by the mode at start-up; a later mode change keeps the queues it started with.
+REALTIME_SUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
 # Deep history: a recorder that falls behind (lockstep runs faster than real time) still
 # gets every sample as long as it is less than 1000 messages behind on a topic.
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
@@ -91,12 +100,13 @@ class ImpedanceControllerNode(Node):
             "samples_skipped": 0,  # lockstep: samples passed over unanswered
         }
         self._reset_inputs()
-        self._pub_tau = self.create_publisher(Float64MultiArray, TORQUE, QOS)
-        self._pub_state = self.create_publisher(Float64MultiArray, STATE, QOS)
-        self._pub_stats = self.create_publisher(String, STATS, QOS)
-        self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), QOS)
-        self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), QOS)
-        self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), QOS)
+        self._pub_tau = self.create_publisher(Float64MultiArray, TORQUE, QOS, event_callbacks=NO_EVENTS)
+        self._pub_state = self.create_publisher(Float64MultiArray, STATE, QOS, event_callbacks=NO_EVENTS)
+        self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
+        sub_qos = REALTIME_SUB_QOS if self.cfg.mode == "realtime" else QOS
+        self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), sub_qos)
+        self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), sub_qos)
+        self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), sub_qos)
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._watchdog = None
         self._stats_timer = None
@@ -267,7 +277,7 @@ class ImpedanceControllerNode(Node):
             )
         if cfg.mode == "lockstep":
             self._answered = (s, held)
-        self._pub_tau.publish(conv.torque_cmd(tau))
+        self._pub_tau.publish(conv.torque_cmd(tau, s))
         self.counts["published"][TORQUE] += 1
         self._pub_state.publish(conv.state_msg(state))
         self.counts["published"][STATE] += 1

@@ -87,9 +87,22 @@ def contact_force(tr: Truth, st: Time) -> WrenchStamped:
     return m
 
 
-def torque_cmd(msg: Float64MultiArray) -> list[float]:
-    """The raw [tau1, tau2] of /rig/torque_cmd (validated by the core, not here)."""
-    return list(msg.data)
+SAMPLE_STAMP_LABEL = "sample_stamp_ns="
+
+
+def torque_cmd(msg: Float64MultiArray) -> tuple[list[float], int | None]:
+    """The raw [tau1, tau2] of /rig/torque_cmd (validated by the core, not here), and the
+    stamp of the sample it answers (ns) when the sender put one in the layout's label
+    (``sample_stamp_ns=<int>``); None for a plain ros2_control-style command."""
+    stamp = None
+    if msg.layout.dim:
+        label = msg.layout.dim[0].label
+        if label.startswith(SAMPLE_STAMP_LABEL):
+            try:
+                stamp = int(label[len(SAMPLE_STAMP_LABEL):])
+            except ValueError:
+                stamp = None
+    return list(msg.data), stamp
 
 
 def torque_msg(tau: Any) -> Float64MultiArray:

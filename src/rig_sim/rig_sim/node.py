@@ -35,6 +35,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from geometry_msgs.msg import PointStamped, WrenchStamped
@@ -48,6 +49,10 @@ from .config import NODE_NAME, RigConfig
 from .interface import DomainError
 from .rig import Rig
 
+# No default QoS-event handlers on the data publishers: each adds to every executor wait
+# (about a third of a lockstep cycle, benchmarks/bench_graph.py); subscriptions keep
+# theirs, so an incompatible QoS is still reported.
+NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 # Deep history: a recorder that falls behind (lockstep runs faster than real time) still
 # gets every sample as long as it is less than 1000 messages behind on a topic.
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
@@ -90,19 +95,19 @@ class RigNode(Node):
 
         self.rig = Rig(self.cfg)
         self._pubs = {
-            POTS: self.create_publisher(JointState, POTS, QOS),
-            JOY: self.create_publisher(WrenchStamped, JOY, QOS),
-            CLIPPED: self.create_publisher(Bool, CLIPPED, QOS),
-            T_JOINTS: self.create_publisher(JointState, T_JOINTS, QOS),
-            T_TIP: self.create_publisher(PointStamped, T_TIP, QOS),
-            T_CONTACT: self.create_publisher(WrenchStamped, T_CONTACT, QOS),
+            POTS: self.create_publisher(JointState, POTS, QOS, event_callbacks=NO_EVENTS),
+            JOY: self.create_publisher(WrenchStamped, JOY, QOS, event_callbacks=NO_EVENTS),
+            CLIPPED: self.create_publisher(Bool, CLIPPED, QOS, event_callbacks=NO_EVENTS),
+            T_JOINTS: self.create_publisher(JointState, T_JOINTS, QOS, event_callbacks=NO_EVENTS),
+            T_TIP: self.create_publisher(PointStamped, T_TIP, QOS, event_callbacks=NO_EVENTS),
+            T_CONTACT: self.create_publisher(WrenchStamped, T_CONTACT, QOS, event_callbacks=NO_EVENTS),
         }
         self.lockstep = self.cfg.mode == "lockstep"
         if self.lockstep:
-            self._pubs[CLOCK] = self.create_publisher(Clock, CLOCK, QOS)
+            self._pubs[CLOCK] = self.create_publisher(Clock, CLOCK, QOS, event_callbacks=NO_EVENTS)
         self._stats_pub = self.create_publisher(String, STATS, STATS_QOS)
         self.counts: dict[str, int] = {t: 0 for t in self._pubs}
-        self.counters = {"commands_received": 0, "commands_refused": 0, "commands_missed": 0,
+        self.counters = {"commands_received": 0, "commands_refused": 0, "commands_missed": 0, "commands_late": 0,
                          "watchdog_trips": 0, "resends": 0, "cycles": 0}
         self._inbox: list[list[float]] = []
         self._sub = self.create_subscription(Float64MultiArray, TORQUE, self._on_torque, QOS)
@@ -130,7 +135,15 @@ class RigNode(Node):
 
     def _on_torque(self, msg: Float64MultiArray) -> None:
         self.counters["commands_received"] += 1
-        self._inbox.append(conv.torque_cmd(msg))
+        tau, stamp = conv.torque_cmd(msg)
+        if self.lockstep and stamp is not None and stamp != self.rig.t_ns:
+            # The answer to a sample the rig has given up on (or a resend's duplicate):
+            # taking it would shift every later command by one sample.
+            self.counters["commands_late"] += 1
+            self.get_logger().warn(f"dropped a command for sample t={stamp * 1e-9:.3f} s while at "
+                                   f"t={self.rig.t:.3f} s", throttle_duration_sec=1.0)
+            return
+        self._inbox.append(tau)
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = not self.done

@@ -30,6 +30,7 @@ from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
@@ -40,6 +41,10 @@ from .conversions import clock_seconds, point_stamped
 from .params import NODE_NAME, default_params
 from .profiles import PROFILE_KINDS, ProfileStream, profile_from_params
 
+# No default QoS-event handlers on the data publishers: each adds to every executor wait
+# (about a third of a lockstep cycle, benchmarks/bench_graph.py); subscriptions keep
+# theirs, so an incompatible QoS is still reported.
+NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 # Deep history: a recorder that falls behind (lockstep runs faster than real time) still
 # gets every sample as long as it is less than 1000 messages behind on a topic.
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
@@ -113,8 +118,8 @@ class TrajectoryVirtualNode(Node):
         self._t_last = 0.0  # stream time of the last x0 published, s
         self._t_origin: float | None = None  # clock (lockstep) or monotonic (realtime) time of t = 0
         self.counts = {"clock_received": 0, "x0_published": 0, "profile_changes": 0, "parameter_refusals": 0}
-        self._pub = self.create_publisher(PointStamped, "/virtual_position", QOS)
-        self._pub_stats = self.create_publisher(String, "/trajectory_virtual/stats", QOS)
+        self._pub = self.create_publisher(PointStamped, "/virtual_position", QOS, event_callbacks=NO_EVENTS)
+        self._pub_stats = self.create_publisher(String, "/trajectory_virtual/stats", QOS, event_callbacks=NO_EVENTS)
         self._stats_timer = self.create_timer(
             float(self._values["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
         )
