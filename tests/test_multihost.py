@@ -120,6 +120,31 @@ def test_link_local_subnet_is_accepted():
     assert [h.address for h in t.hosts] == ["169.254.77.1", "169.254.77.2"]
 
 
+def _synthetic_probe(named: bool) -> dict[str, list]:
+    """10 samples 9 ms apart; each answered 1.0 ms after it was written, received 0.5 ms later;
+    one watchdog answer in between (stamped with a time that is no sample's)."""
+    t0, ms = 1_700_000_000_000_000_000, 1_000_000
+    pots, tau, state = [], [], []
+    for k in range(10):
+        st = t0 + 9 * k * ms
+        pots.append((st, st + 20_000, st + 300_000))  # written 20 us after the stamp
+        w = st + 20_000 + ms
+        tau.append((w, w + ms // 2, st if named else -1))
+        state.append((st * 1e-9, w + 5_000))
+        if k == 4:  # a watchdog answer
+            tau.append((w + 3 * ms, w + 4 * ms, w + 3 * ms if named else -1))
+            state.append(((w + 3 * ms) * 1e-9, w + 3 * ms + 5_000))
+    return {"pots": pots, "torque": tau[::-1], "state": state}  # order of arrival must not matter
+
+
+@pytest.mark.parametrize("named", [True, False])
+def test_realtime_latency_pairs_each_torque_with_its_sample(named):
+    lat = realtime_latency(_synthetic_probe(named))
+    assert lat["n"] == 10 and lat["samples"] == 10  # the watchdog answer names no sample: dropped
+    for part, want in (("out", 1.0), ("back", 0.5), ("total", 1.5)):
+        assert lat[f"{part}_min_ms"] == pytest.approx(want) and lat[f"{part}_max_ms"] == pytest.approx(want)
+
+
 # ============================================================================== the launcher
 
 @dataclass
@@ -323,8 +348,11 @@ def coordinate(argv: list[str]) -> int:
         st = m.header.stamp
         rec["pots"].append((st.sec * 1_000_000_000 + st.nanosec, info["source_timestamp"], info["received_timestamp"]))
 
-    def on_torque(m, info) -> None:
-        rec["torque"].append((info["source_timestamp"], info["received_timestamp"]))
+    def on_torque(m, info) -> None:  # the sample it answers, if the controller names it (-1: not named)
+        label = m.layout.dim[0].label if m.layout.dim else ""
+        named = label.startswith("sample_stamp_ns=") and label[len("sample_stamp_ns="):].isdigit()
+        rec["torque"].append((info["source_timestamp"], info["received_timestamp"],
+                              int(label[len("sample_stamp_ns="):]) if named else -1))
 
     def on_state(m, info) -> None:  # data[0] is the stamp of the sample answered, s
         rec["state"].append((float(m.data[0]) if len(m.data) else float("nan"), info["source_timestamp"]))
@@ -404,7 +432,8 @@ def _first_difference(a: np.ndarray, b: np.ndarray) -> str:
 def realtime_latency(probe: dict[str, list]) -> dict[str, float]:
     """Sample-to-torque latency at the rig's host, ms, from the probe's DDS time stamps (see coordinate).
 
-    Each torque is paired with the state message the controller published right after it (one
+    A torque whose layout label names its sample (``sample_stamp_ns=``, docs/architecture.md)
+    is paired by that stamp. Otherwise it is paired with the state message the controller published right after it (one
     thread, torque then state per answer): in the merged order of source time stamps, a state
     pairs with the message just before it when that is a torque (a reader matched later than
     the other misses some first messages, so counting would shift the pairs). The state's stamp
@@ -417,19 +446,23 @@ def realtime_latency(probe: dict[str, list]) -> dict[str, float]:
     Watchdog answers (stamped with the controller's clock, no such sample) drop out.
     """
     pots = np.array(probe["pots"], dtype=np.int64).reshape(-1, 3)
-    tau = np.array(probe["torque"], dtype=np.int64).reshape(-1, 2)
+    tau = np.array(probe["torque"], dtype=np.int64).reshape(-1, 3)
     st_stamp = np.array([r[0] for r in probe["state"]], dtype=np.float64)  # s (as the controller sends it)
     st_src = np.array([r[1] for r in probe["state"]], dtype=np.int64)  # ns: int, float64 would round to 256 ns
     assert len(pots) > 1 and len(tau) > 0 and len(st_src) > 0, f"probe saw {len(pots)} samples, {len(tau)} torques"
     tau = tau[np.argsort(tau[:, 0], kind="stable")]
-    o = np.argsort(st_src, kind="stable")
-    st_stamp, st_src = st_stamp[o], st_src[o]
-    prev = np.concatenate(([np.iinfo(np.int64).min], st_src[:-1]))
-    j = np.searchsorted(tau[:, 0], st_src, side="right") - 1  # the last torque written before each state
-    paired = (j >= 0) & (tau[np.maximum(j, 0), 0] > prev)  # and no other state in between
-    tau, st_stamp = tau[j[paired]], st_stamp[paired]
-    n = len(st_stamp)
-    st_ns = np.round(st_stamp * 1e9).astype(np.int64)  # float s: ~0.25 us resolution at today's epoch
+    if np.any(tau[:, 2] >= 0):
+        tau = tau[tau[:, 2] >= 0]
+        st_ns = tau[:, 2]
+    else:  # an older controller: pair each state with the torque written just before it
+        o = np.argsort(st_src, kind="stable")
+        st_stamp, st_src = st_stamp[o], st_src[o]
+        prev = np.concatenate(([np.iinfo(np.int64).min], st_src[:-1]))
+        j = np.searchsorted(tau[:, 0], st_src, side="right") - 1  # the last torque written before each state
+        paired = (j >= 0) & (tau[np.maximum(j, 0), 0] > prev)  # and no other state in between
+        tau, st_stamp = tau[j[paired]], st_stamp[paired]
+        st_ns = np.round(st_stamp * 1e9).astype(np.int64)  # float s: ~0.25 us resolution at today's epoch
+    n = len(st_ns)
     order = np.argsort(pots[:, 0])
     ps, written = pots[order, 0], pots[order, 1]
     i = np.clip(np.searchsorted(ps, st_ns), 1, len(ps) - 1)
@@ -473,6 +506,26 @@ def hosts():
             dsts = {r["dst"] for r in netns.routes(h.netns)}
             assert dsts == {topo.subnet, "224.0.0.0/4"}, f"{h.netns}: routes {dsts}"
         yield topo
+
+
+def test_stale_namespaces_of_a_dead_run_are_removed_and_live_ones_kept():
+    """A killed run leaves '<prefix>-*' behind: the next run removes them, never a live run's."""
+    why = _skip_reason()
+    if why:
+        pytest.skip(f"needs network namespaces: {why}")
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # its pid is free now (reuse within this test is as unlikely as it is harmless)
+    stale, live = f"{netns.NAME_ROOT}{dead.pid}-rig", f"{netns.NAME_ROOT}{os.getppid()}-rig"
+    for ns in (stale, live):
+        subprocess.run(["ip", "netns", "add", ns], check=True)
+    try:
+        removed = netns.cleanup_stale()
+        left = netns.list_namespaces()
+        assert stale in removed and stale not in left
+        assert live in left, "the namespace of a live process was removed"
+    finally:
+        for ns in (stale, live):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
 def _report(capsys, text: str) -> None:
@@ -530,7 +583,8 @@ def _stale_answers(bag_path: Path) -> int:
 
 def _latency_row(label: str, lat: dict[str, float]) -> str:
     return (f"  {label:<34} {lat['total_p50_ms']:6.2f} {lat['total_p99_ms']:6.2f} {lat['total_max_ms']:7.2f}"
-            f"   {lat['out_p50_ms']:6.2f} {lat['back_p50_ms']:6.2f}   {lat['n']:5d}/{lat['samples']}")
+            f"   {lat['out_p50_ms']:6.2f} {lat['out_p99_ms']:6.2f} {lat['back_p50_ms']:6.2f} {lat['back_p99_ms']:6.2f}"
+            f"   {lat['n']:5d}/{lat['samples']}")
 
 
 @pytest.mark.graph
@@ -552,7 +606,8 @@ def test_realtime_latency_added_by_the_link_is_reported(hosts, tmp_path, capsys)
     a, b = res["one host (loopback, SHM)"], res["across namespaces (static peers)"]
     rows = [f"realtime {REALTIME_S:g} s at 111 Hz: sample-to-torque latency at the rig's host, ms "
             "(probe: DDS receive/source time stamps)",
-            f"  {'':<34} {'p50':>6} {'p99':>6} {'max':>7}   {'out50':>6} {'back50':>6}   answered/samples"]
+            f"  {'':<34} {'p50':>6} {'p99':>6} {'max':>7}   {'out50':>6} {'out99':>6} {'back50':>6} {'back99':>6}"
+            "   answered/samples"]
     rows += [_latency_row(k, v) for k, v in res.items()]
     rows.append(f"  added by the link: p50 {b['total_p50_ms'] - a['total_p50_ms']:+.2f} ms, "
                 f"p99 {b['total_p99_ms'] - a['total_p99_ms']:+.2f} ms")

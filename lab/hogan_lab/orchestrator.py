@@ -267,8 +267,10 @@ class Progress:
 
 
 def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool) -> list[str]:
+    # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever
+    topics = [t for t in RECORDED_TOPICS if use_sim_time or t != "/clock"]
     argv = [_bin("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
-            "--config-json", str(config_file), "--topics", *RECORDED_TOPICS]
+            "--config-json", str(config_file), "--topics", *topics]
     if use_sim_time:
         argv.append("--use-sim-time")
     return argv
