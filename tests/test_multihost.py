@@ -253,10 +253,10 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
                                          env=host_env(lease.domain_id, topo, h, discovery, profile),
                                          start_new_session=True)
             _expect(coord, "connected", CONNECT_TIMEOUT_S + 10.0, procs, run.logs["coordinator"])
-            before = {h.name: netns.counters(h) for h in topo.hosts} if topo else {}
+            before = {h.name: netns.counters_all(h) for h in topo.hosts} if topo else {}
             if idle_s > 0 and topo:
                 time.sleep(idle_s)  # a measurement window, not a wait for discovery
-                after = {h.name: netns.counters(h) for h in topo.hosts}
+                after = {h.name: netns.counters_all(h) for h in topo.hosts}
                 run.idle = {h: {k: after[h][k] - before[h][k] for k in after[h]} for h in after}
                 before = after
             t0 = time.monotonic()
@@ -279,7 +279,7 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
             _expect(coord, "done", 30.0, procs, run.logs["coordinator"])
             run.probe = json.loads((work / "probe.json").read_text())
             if topo:
-                after = {h.name: netns.counters(h) for h in topo.hosts}
+                after = {h.name: netns.counters_all(h) for h in topo.hosts}
                 run.traffic = {h: {k: after[h][k] - before[h][k] for k in after[h]} for h in after}
             for n in ("impedance_controller", "trajectory_virtual", "recorder"):
                 rc = procs[n].stop(STOP_TIMEOUT_S)
@@ -611,6 +611,9 @@ def test_realtime_latency_added_by_the_link_is_reported(hosts, tmp_path, capsys)
     rows += [_latency_row(k, v) for k, v in res.items()]
     rows.append(f"  added by the link: p50 {b['total_p50_ms'] - a['total_p50_ms']:+.2f} ms, "
                 f"p99 {b['total_p99_ms'] - a['total_p99_ms']:+.2f} ms")
+    rows.append("  UDP datagrams dropped on receipt during the run (host: in_errors/rcvbuf_errors, veth rx_dropped): "
+                + ", ".join(f"{h} {t['udp_in_errors']}/{t['udp_rcvbuf_errors']}, {t['rx_dropped']}"
+                            for h, t in multi.traffic.items()))
     for label, run in (("one host", one), ("across", multi)):
         st = last_stats(run.bag, "/rig_sim/stats")
         rows.append(f"  {label}: rig cycles {st.get('cycles')}, D/A instants without a new command "

@@ -105,7 +105,6 @@ def test_realtime_soak_nothing_lost_memory_flat_no_watchdog(tmp_path):
     assert all(seqs[t][0] == 1 for t in rig["published"]), "the rig published before the recording began"
     n_expected = int(np.ceil(SOAK_S / 0.009 - 1e-9))  # 111.1 Hz for SOAK_S of the rig's time
     assert rig["published"]["/rig/joint_pots"] == n_expected, rig
-    assert rig["watchdog_trips"] == 0 and rig["commands_refused"] == 0, rig
     slopes = {}
     for n, series in rss.items():
         t, mb = np.array(series).T
@@ -116,3 +115,5 @@ def test_realtime_soak_nothing_lost_memory_flat_no_watchdog(tmp_path):
     print("RSS slopes, MB/min:", {n: round(s, 3) for n, s in slopes.items()},
           "first/last MB:", {n: (round(v[0][1], 1), round(v[-1][1], 1)) for n, v in rss.items()})
     assert all(s < RSS_SLOPE_MAX_MB_PER_MIN for s in slopes.values()), slopes
+    # last, so that a failure still shows the memory figures above
+    assert rig["watchdog_trips"] == 0 and rig["commands_refused"] == 0, rig

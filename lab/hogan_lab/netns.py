@@ -256,7 +256,22 @@ def counters(host: Host) -> dict[str, int]:
     """{rx_bytes, rx_packets, tx_bytes, tx_packets} of the host's interface (since it was made)."""
     st = link_info(host)["stats64"]
     return {"rx_bytes": int(st["rx"]["bytes"]), "rx_packets": int(st["rx"]["packets"]),
-            "tx_bytes": int(st["tx"]["bytes"]), "tx_packets": int(st["tx"]["packets"])}
+            "tx_bytes": int(st["tx"]["bytes"]), "tx_packets": int(st["tx"]["packets"]),
+            "rx_dropped": int(st["rx"].get("dropped", 0))}
+
+
+def counters_all(host: Host) -> dict[str, int]:
+    """`counters` and `udp_errors` together."""
+    return {**counters(host), **udp_errors(host)}
+
+
+def udp_errors(host: Host) -> dict[str, int]:
+    """The namespace's UDP counters of datagrams dropped on receipt (/proc/net/snmp: InErrors, RcvbufErrors)."""
+    lines = [l.split() for l in _run(host.exec_argv(["cat", "/proc/net/snmp"])).stdout.splitlines() if l.startswith("Udp:")]
+    if len(lines) < 2:
+        raise NetnsError(f"{host.netns}: no Udp lines in /proc/net/snmp")
+    row = dict(zip(lines[0][1:], map(int, lines[1][1:])))
+    return {"udp_in_errors": row.get("InErrors", 0), "udp_rcvbuf_errors": row.get("RcvbufErrors", 0)}
 
 
 def multicast_on(host: Host) -> bool:
