@@ -270,6 +270,7 @@ def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_p
             procs[victim].proc.send_signal(signal.SIGKILL)
             procs[victim].proc.wait(10.0)
             t_kill = time.monotonic()
+            probe.spin_for(0.5)  # the probe may lag the rig (loaded machine): take its backlog first
             k_kill = probe.k_max
             if victim == "rig_sim":
                 probe.spin_for(0.3)  # what was on the wire at the kill arrives
@@ -389,7 +390,11 @@ def test_sigint_to_the_orchestrator_stops_every_node_and_loses_nothing(tmp_path,
     trj = last_stats(bag, "/trajectory_virtual/stats")
     assert "total" in (logs / "recorder.log").read_text()  # the recorder printed its summary: clean exit
     # nothing lost: every message each node says it published is in the bag
-    lost = {t: (n, counts.get(t, 0)) for t, n in rig["published"].items() if counts.get(t, 0) != n}
+    # rig_sim counts a message after publishing it: a SIGINT between the two leaves one message in
+    # the bag that its counter misses (seen once in ~10 runs). Lost would be fewer in the bag.
+    extra = {t: counts.get(t, 0) - n for t, n in rig["published"].items() if counts.get(t, 0) != n}
+    assert len(extra) <= 1 and all(d == 1 for d in extra.values()), extra
+    lost = {}
     lost.update({t: (n, counts.get(t, 0)) for t, n in ctl["published"].items() if counts.get(t, 0) != n})
     if counts.get("/virtual_position", 0) != trj["x0_published"]:
         lost["/virtual_position"] = (trj["x0_published"], counts.get("/virtual_position", 0))

@@ -323,10 +323,21 @@ def _rig_setup(g: Graph) -> None:
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     # the rig waits for us: 30 s before a sample's command is given up, no resend in between
-    g = _graph(tmp_path_factory, "rig_sim", ["-p", "autostart:=true", "-p", "lockstep.timeout_s:=30.0",
+    g = _graph(tmp_path_factory, "rig_sim", ["-p", "autostart:=false", "-p", "lockstep.timeout_s:=30.0",
                                              "-p", "lockstep.resend_s:=30.0"], _rig_setup)
     try:
-        spin_until(g.ex, lambda: g.pubs["tau"].get_subscription_count() >= 1, 60.0, "rig_sim", g.proc)
+        from std_srvs.srv import Trigger
+
+        # started only once we see its samples: sample 0 must not go out before we listen
+        spin_until(g.ex, lambda: g.pubs["tau"].get_subscription_count() >= 1
+                   and g.node.count_publishers(POTS) >= 1 and g.node.count_publishers("/rig/truth/joints") >= 1
+                   and all(s.get_publisher_count() >= 1 for s in g.node.subscriptions if s.topic_name != "/rig_sim/stats"),
+                   60.0, "rig_sim", g.proc)
+        cli = g.node.create_client(Trigger, "/rig_sim/start")
+        spin_until(g.ex, cli.service_is_ready, 30.0, "/rig_sim/start", g.proc)
+        fut = cli.call_async(Trigger.Request())
+        spin_until(g.ex, fut.done, 10.0, "the start answer", g.proc)
+        assert fut.result().success, fut.result().message
         yield g
     finally:
         rc = _close(g)

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .pkgconfig import write_params_file
-from .rosenv import lease_domain, ros_env
+from .rosenv import ensure_local_discovery, lease_domain, ros_env
 from .scenario import Scenario, ScenarioError, Variant, load_scenario
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -172,9 +172,14 @@ class _GraphWatcher:
         from rclpy.node import Node
 
         self._rclpy = rclpy
+        ensure_local_discovery()
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
-        self.node = Node("hogan_orchestrator", context=self.ctx)
+        try:
+            self.node = Node("hogan_orchestrator", context=self.ctx)
+        except Exception:
+            rclpy.try_shutdown(context=self.ctx)
+            raise
         from rclpy.executors import SingleThreadedExecutor
 
         self.executor = SingleThreadedExecutor(context=self.ctx)

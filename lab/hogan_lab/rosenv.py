@@ -50,6 +50,11 @@ def lease_domain(rng: random.Random | None = None) -> DomainLease:
     raise RuntimeError(f"no free ROS_DOMAIN_ID in {DOMAIN_RANGE} (locks in {LOCK_DIR})")
 
 
+def ensure_local_discovery() -> None:
+    """Keep this process's own ROS participants on loopback unless the user chose otherwise."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
 def ros_env(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
     """An environment for a child ROS process: loopback discovery, the given domain."""
     env = dict(os.environ if base is None else base)
