@@ -39,7 +39,7 @@ import numpy as np
 from common import RssSampler, count_figure, figure, period_figure, scalar
 from hogan_lab.orchestrator import GRAPH, NODE_NAMES, NodeProcess, OrchestratorError, _bin, _GraphWatcher
 from hogan_lab.pkgconfig import write_params_file
-from hogan_lab.rosenv import lease_domain, ros_env
+from hogan_lab.rosenv import ensure_local_discovery, lease_domain, ros_env
 
 CONNECT_TIMEOUT_S = 40.0  # processes start in 2-10 s on a loaded 2-core machine, then discovery
 
@@ -345,6 +345,7 @@ def profile_lockstep(sim_s: float, top: int = 25) -> dict[str, Any]:
 
     with lease_domain() as lease:
         ctx = rclpy.context.Context()
+        ensure_local_discovery()
         rclpy.init(context=ctx, domain_id=lease.domain_id)
         nodes = []
         try:
@@ -425,6 +426,7 @@ def lockstep_inprocess(sim_s: float, default_event_handlers: bool = True) -> flo
     try:
         with lease_domain() as lease:
             ctx = rclpy.context.Context()
+            ensure_local_discovery()
             rclpy.init(context=ctx, domain_id=lease.domain_id)
             nodes = []
             try:

@@ -7,8 +7,8 @@ cd "$here"
 PY="${PYTHON:-python3}"
 venv="$here/.venv"
 
-if ! "$PY" -c 'import sys; assert (3, 10) <= sys.version_info[:2] <= (3, 13)' 2>/dev/null; then
-  echo "setup: need CPython 3.10 to 3.13 (ROS 2 Jazzy wheels); found: $("$PY" --version 2>&1)" >&2
+if ! "$PY" -c 'import sys; assert (3, 11) <= sys.version_info[:2] <= (3, 13)' 2>/dev/null; then
+  echo "setup: need CPython 3.11 to 3.13 (the ROS 2 Jazzy wheels and the pinned numpy/scipy); found: $("$PY" --version 2>&1)" >&2
   exit 1
 fi
 if [ ! -x "$venv/bin/python" ]; then

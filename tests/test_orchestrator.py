@@ -94,5 +94,7 @@ def test_clean_run_then_reanalysis_from_the_bag_alone(tmp_path, child_env):
 def test_analyze_refuses_what_is_not_a_bag(tmp_path, child_env):
     p = subprocess.run([str(VENV_BIN / "hogan-analyze"), str(tmp_path / "nothing"), "--out", str(tmp_path / "a")],
                        env=child_env, capture_output=True, text=True, timeout=60)
-    assert p.returncode != 0
+    assert p.returncode == 1, p.stderr
     assert "nothing" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr, p.stderr  # a clear message, not a crash
+    assert not (tmp_path / "a").exists(), "nothing may be written for a bag that is not there"

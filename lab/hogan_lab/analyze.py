@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from .bagio import open_bag
+from .recorder import BagError
 from .ideal import Barrier, IdealResult, ideal_for_task
 from .metrics import RunData, compute_metrics, format_table
 from .pkgconfig import default_params
@@ -176,8 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     for b in args.bags:
         out = Path(args.out) / Path(b).name if args.out else Path(b) / "analysis"
         try:
+            open_bag(b)  # refuse what is not a finished bag before writing anything
             results[Path(b).name] = analyze_bag(b, out)
-        except (ValueError, KeyError, FileNotFoundError) as e:
+        except (BagError, ValueError, KeyError, FileNotFoundError) as e:
             print(f"hogan-analyze: {b}: {e}", file=sys.stderr)
             return 1
         print(f"{b}: metrics {out / 'metrics.json'}, figure {results[Path(b).name]['figure']}")

@@ -165,14 +165,16 @@ def _in_intervals(t: np.ndarray, intervals: Iterable[tuple[float, float]], t_end
     return m
 
 
-def _high_pass(t: np.ndarray, r: np.ndarray, window_s: float) -> np.ndarray:
-    """r minus its centred moving average over window_s (window shrinks at the ends)."""
+def moving_average(t: np.ndarray, r: np.ndarray, window_s: float) -> np.ndarray:
+    """Centred moving average of r over window_s (the window shrinks at the ends, and to the
+    series' length when the series is shorter than the window)."""
     dt = float(np.median(np.diff(t))) if t.size > 1 else window_s
-    half = max(int(round(0.5 * window_s / dt)), 1)
+    # np.convolve 'same' returns the kernel's length for a series shorter than the kernel
+    half = min(max(int(round(0.5 * window_s / dt)), 1), (r.size - 1) // 2)
+    if half < 1:
+        return np.full_like(r, float(np.mean(r)) if r.size else 0.0)
     kernel = np.ones(2 * half + 1)
-    total = np.convolve(r, kernel, mode="same")
-    count = np.convolve(np.ones_like(r), kernel, mode="same")
-    return r - total / count
+    return np.convolve(r, kernel, mode="same") / np.convolve(np.ones_like(r), kernel, mode="same")
 
 
 def contact_episodes(t: np.ndarray, fn: np.ndarray, on_n: float, off_n: float,
@@ -373,7 +375,8 @@ def compute_metrics(
         if m1.sum() >= MIN_HALF_SAMPLES and m2.sum() >= MIN_HALF_SAMPLES:
             msus = (t >= a) & (t < b)
             osc = np.zeros_like(fn)
-            osc[msus] = _high_pass(t[msus], fn[msus] - fni[msus], OSC_TREND_S)
+            r = fn[msus] - fni[msus]
+            osc[msus] = r - moving_average(t[msus], r, OSC_TREND_S)
             rms1 = _rms(osc[m1]) or 0.0
             rms2 = _rms(osc[m2]) or 0.0
             if rms2 > on_thr or rms1 > on_thr:  # else both halves are at noise level: no ratio

@@ -1,7 +1,7 @@
 """The main job: the paper's test task with and without force feedback, figs. 2-4, the metrics.
 
 Runs the scenario (default: the paper's, in lockstep) on the real node graph, records a
-bag per variant, analyses each bag alone, and writes under results/paper_<stamp>/:
+bag per variant, analyses each bag alone, and writes under results/<scenario name>_<stamp>/:
 fig2_ideal.png, one folder per variant (figure.png, metrics.json), side_by_side.png,
 metrics.json (all runs and the ideal) and metrics.md (the terminal table).
 """
@@ -18,6 +18,7 @@ from typing import Any
 from .analyze import analyze_bag, ideal_for, load_run
 from .metrics import RunData, format_table, ideal_metrics
 from .orchestrator import REPO_ROOT, OrchestratorError, run_variant
+from .recorder import BagError
 from .scenario import ScenarioError, load_scenario
 
 
@@ -80,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OrchestratorError as e:
         print(f"hogan-paper: run failed: {e}", file=sys.stderr)
+        return 1
+    except (BagError, ValueError, KeyError) as e:
+        print(f"hogan-paper: the runs finished but their analysis failed: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("hogan-paper: interrupted; every node was stopped, the bags written so far are kept", file=sys.stderr)

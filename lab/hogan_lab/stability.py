@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .ideal import Barrier
-from .metrics import contact_episodes
+from .metrics import MIN_GAP_S, _num, _rms, contact_episodes, moving_average
 
 __all__ = ["Verdict", "classify", "normal_ideal", "LABELS"]
 
@@ -65,7 +65,6 @@ F_SUSTAINED_MIN_N = 0.5
 # Contact on/off on the true barrier force: 0.1 N / 0.05 N (10 / 5 joystick LSB, as metrics.py).
 CONTACT_ON_N = 0.1
 CONTACT_OFF_N = 0.05
-MIN_GAP_S = 0.010
 # Two losses of contact while the ideal presses make a pattern (one can be a last settling bounce).
 MIN_LOSSES = 2
 # A quiet contact has a force ripple of a few % of its mean (quantisation, the slide); a contact
@@ -88,17 +87,6 @@ class Verdict:
 
     def to_dict(self) -> dict[str, Any]:
         return {"label": self.label, "reasons": list(self.reasons), **self.numbers}
-
-
-def _moving_average(t: np.ndarray, r: np.ndarray, window_s: float) -> np.ndarray:
-    dt = float(np.median(np.diff(t))) if t.size > 1 else window_s
-    # a window shorter than the kernel: shrink the kernel (np.convolve 'same' would return the
-    # kernel's length); unchanged for windows of at least 2 half + 1 samples
-    half = min(max(int(round(0.5 * window_s / dt)), 1), (r.size - 1) // 2)
-    if half < 1:
-        return np.full_like(r, float(np.mean(r)) if r.size else 0.0)
-    kernel = np.ones(2 * half + 1)
-    return np.convolve(r, kernel, mode="same") / np.convolve(np.ones_like(r), kernel, mode="same")
 
 
 def normal_ideal(t: np.ndarray, depth0: np.ndarray, m_kg: float, b_nspm: float, k_npm: float,
@@ -144,17 +132,6 @@ def normal_ideal(t: np.ndarray, depth0: np.ndarray, m_kg: float, b_nspm: float, 
     return on, lam
 
 
-def _num(v: Any) -> float | None:
-    if v is None:
-        return None
-    f = float(v)
-    return f if math.isfinite(f) else None
-
-
-def _rms(a: np.ndarray) -> float | None:
-    return float(np.sqrt(np.mean(np.square(a)))) if a.size else None
-
-
 def classify(run: Any, barrier: Barrier, m_kg: float, b_nspm: float, k_npm: float,
              error: str = "") -> Verdict:
     """Label one run (isotropic target M = m_kg, B, K) against the barrier (normal INTO it)."""
@@ -189,7 +166,7 @@ def classify(run: Any, barrier: Barrier, m_kg: float, b_nspm: float, k_npm: floa
         g = int(math.ceil(FREE_GUARD_S / dt))
         near = np.convolve(on.astype(float), np.ones(2 * g + 1), mode="same") > 0
         free &= ~near
-    hp = np.column_stack([x[:, j] - _moving_average(t, x[:, j], TREND_S) for j in range(2)])
+    hp = np.column_stack([x[:, j] - moving_average(t, x[:, j], TREND_S) for j in range(2)])
     osc_free = _rms(np.linalg.norm(hp[free], axis=1)) if free.sum() >= MIN_WINDOW_SAMPLES else None
     nums.update({
         "ideal_touch_s": _num(t_touch),
@@ -223,7 +200,7 @@ def classify(run: Any, barrier: Barrier, m_kg: float, b_nspm: float, k_npm: floa
         idx = np.flatnonzero(sustained)
         seg = slice(idx[0], idx[-1] + 1)  # the window's span (contiguous for both tasks)
         ts, fs = t[seg], fn_meas[seg]
-        r = fs - _moving_average(ts, fs, TREND_S)
+        r = fs - moving_average(ts, fs, TREND_S)
         mean_ideal = float(np.mean(lam[seg]))
         fosc = (_rms(r) or 0.0) / mean_ideal if mean_ideal > 0 else None
         if r.size >= 16:

@@ -78,10 +78,13 @@ def torque_cmd(tau: Sequence[float], sample_stamp_ns: int | None = None) -> Floa
     return msg
 
 
+_STATE_LABEL = ",".join(STATE_FIELDS)
+
+
 def state_msg(values: Mapping[str, float]) -> Float64MultiArray:
     """Named values -> /impedance_controller/state in the layout of docs/architecture.md (missing = NaN)."""
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=",".join(STATE_FIELDS), size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]
+    msg.layout.dim = [MultiArrayDimension(label=_STATE_LABEL, size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]
     msg.data = [float(values.get(k, math.nan)) for k in STATE_FIELDS]
     return msg
 

@@ -194,7 +194,8 @@ class ImpedanceControllerNode(Node):
         if len(slot) == 3:
             del self._slots[s]
             self._skipped_in_row = 0
-            self._set_stale(False, f"all inputs present for stamp {s} ns")
+            if self.stale:
+                self._set_stale(False, f"all inputs present for stamp {s} ns")
             self._answer(s, slot)
         elif self.stale and topic in (POTS, JOY):
             del self._slots[s]
@@ -223,7 +224,8 @@ class ImpedanceControllerNode(Node):
             if v is not None and now - v[1] <= window:
                 held[t] = v[0]
         missing = [t for t in (JOY, X0) if t not in held]
-        self._set_stale(bool(missing), f"no fresh {', '.join(missing)}" if missing else "fresh joystick and x0")
+        if bool(missing) != self.stale:
+            self._set_stale(bool(missing), f"no fresh {', '.join(missing)}" if missing else "fresh joystick and x0")
         self._answer(s, held)
 
     def _on_watchdog(self) -> None:

@@ -17,9 +17,13 @@ The coupler's two pivots are taken as frictionless.
 Joystick: a tip body (small circle, the only shape that touches the world; its rotation locked
 to link 2 by a GearJoint) tied to link 2's end by two DampedSprings, one per axis of link 2's
 frame. Each spring is long (spring_length_m, anchored that far behind the tip along its axis),
-so it acts along its axis to first order; the reading is the exact vector sum of the two spring
-forces (stiffness x deflection + damping x deflection rate) on the tip, in link 2's frame, which
-in statics is the force the tip exerts on the environment.
+so it acts along its axis to first order; the reading is the vector sum of the two spring
+forces (stiffness x deflection + damping x deflection rate) at the end of the step, in link 2's
+frame, which in statics is the force the tip exerts on the environment. It is what an ideal
+sensor would read, not exactly the force pymunk applied during the step (Chipmunk applies the
+spring force from the start-of-step length and the damping implicitly): in steady contact the
+two agree to about 2 mN; in the impact cycles they differ by up to about 1 N at a 15 N peak,
+an error of the 0.25 ms step that shrinks with it (tests/test_rig_core.py, convergence).
 
 Elbow stops: a rigid RotaryLimitJoint keeps q2 - q1 within [elbow_min_rad, elbow_max_rad], away
 from the parallelogram's change points (0, pi) where it could flip.

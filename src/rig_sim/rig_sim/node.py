@@ -143,7 +143,10 @@ class RigNode(Node):
             self.get_logger().warn(f"dropped a command for sample t={stamp * 1e-9:.3f} s while at "
                                    f"t={self.rig.t:.3f} s", throttle_duration_sec=1.0)
             return
-        self._inbox.append(tau)
+        if self.lockstep:
+            self._inbox.append(tau)
+        else:
+            self._inbox[:] = [tau]  # realtime: only the newest command counts (and none piles up before start)
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = not self.done
