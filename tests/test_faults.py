@@ -259,9 +259,17 @@ def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_p
     seen: dict[str, orch.NodeProcess] = {}
     obs: dict = {}
 
+    def connect_probe(procs):
+        # Before the rig starts: a lockstep run can be over before a late probe is discovered.
+        probe = _Probe(int(procs["rig_sim"].env["ROS_DOMAIN_ID"]))
+        obs["probe"] = probe
+        end = time.monotonic() + 30.0
+        while probe.sub.get_publisher_count() == 0 and time.monotonic() < end:
+            probe.ex.spin_once(timeout_sec=0.05)
+
     def kill_mid_run(procs):
         seen.update(procs)
-        probe = _Probe(int(procs["rig_sim"].env["ROS_DOMAIN_ID"]))
+        probe = obs.pop("probe")
         try:
             spin_until(probe.ex, lambda: probe.k_max >= KILL_AFTER_K, 60.0, f"sample {KILL_AFTER_K}")
             obs["k_seen"] = probe.k_max
@@ -285,7 +293,8 @@ def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_p
         finally:
             probe.close()
 
-    monkeypatch.setattr(orch, "run_variant", functools.partial(_REAL_RUN_VARIANT, on_started=kill_mid_run))
+    monkeypatch.setattr(orch, "run_variant", functools.partial(_REAL_RUN_VARIANT, on_started=kill_mid_run,
+                                                                before_start=connect_probe))
     sc_file = tmp_path / "kill.yaml"
     sc_file.write_text(json.dumps(short_scenario("kill_test", 5.0, {"name": "ff"}, FAST_MISS)))
     out, bags = tmp_path / "out", tmp_path / "bags"

@@ -78,6 +78,13 @@ BAD = [
     ("negative stiffness matrix", _with(("variants", 1, "controller", "K"), [-5.0, 0.0, 0.0, -5.0]),
      ["variants[1].controller", "K"]),
     ("not a mapping", ["name", "mode"], ["mapping"]),
+    ("out of a descriptor's range", _with(("controller",), {"torque_limit_nm": 5000.0}),
+     ["controller", "torque_limit_nm", "5000"]),
+    ("a profile not selected but invalid", _with(("trajectory",), {"profile": "line", "circle": {"radius_m": -1.0}}),
+     ["trajectory", "circle.radius_m"]),
+    ("zero trajectory rate", _with(("trajectory",), {"rate_hz": 0.0}), ["trajectory", "rate_hz"]),
+    ("rig cycle the controller does not know", _with(("rig",), {"timing": {"cycle_s": 0.0108, "delay_s": 0.0108}}),
+     ["velocity_period_s", "cycle_s"]),
 ]
 
 

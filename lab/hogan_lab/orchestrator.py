@@ -289,8 +289,13 @@ def run_variant(
     progress: bool = True,
     wall_timeout_s: float | None = None,
     on_started: Callable[[dict[str, NodeProcess]], None] | None = None,
+    before_start: Callable[[dict[str, NodeProcess]], None] | None = None,
 ) -> RunRecord:
-    """Run one variant on the node graph; returns where the bag and logs are."""
+    """Run one variant on the node graph; returns where the bag and logs are.
+
+    before_start(procs) runs once the graph is connected and before the rig starts (e.g. to
+    connect an observer of one's own first); on_started(procs) runs just after the start.
+    """
     run_dir = Path(run_dir)
     bag = Path(bag_dir)
     if bag.exists():
@@ -339,6 +344,8 @@ def run_variant(
                     why = "; ".join(missing) if missing else "the recorder never reported ready"
                     raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: {why}")
                 watcher.spin(0.05)
+            if before_start:
+                before_start(procs)
             watcher.call_start(CONNECT_TIMEOUT_S)
             if on_started:
                 on_started(procs)

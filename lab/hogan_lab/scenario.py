@@ -107,14 +107,24 @@ def _check_with_cores(where: str, params: dict[str, dict[str, Any]]) -> None:
     value a node would refuse at start-up is refused here, before any process starts."""
     from impedance_controller.params import ControllerConfig
     from rig_sim.config import RigConfig
-    from trajectory_virtual.profiles import profile_from_params
+    from trajectory_virtual.params import build_profiles
 
-    for sec, check in (("rig", RigConfig.from_dict), ("trajectory", profile_from_params),
+    built = {}
+    for sec, check in (("rig", RigConfig.from_dict), ("trajectory", build_profiles),
                        ("controller", ControllerConfig.from_params)):
         try:
-            check(params[sec])
+            built[sec] = check(params[sec])
         except (ValueError, TypeError, KeyError) as e:
             raise ScenarioError(f"{where}.{sec}: {e}") from None
+    # The LSI-11 divides the angle difference by its own cycle: a rig cycle the controller does
+    # not know would scale every velocity (and so B) wrongly, without any error.
+    cycle = built["rig"].timing.cycle_s
+    period = built["controller"].velocity_period_s
+    if abs(period - cycle) > 1e-12 * cycle:
+        raise ScenarioError(
+            f"{where}.controller.velocity_period_s: {period:g} s differs from the rig's timing.cycle_s "
+            f"{cycle:g} s; set both (velocity_period_s = cycle_s)"
+        )
 
 
 def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:

@@ -110,6 +110,12 @@ class ControllerConfig:
     @classmethod
     def from_params(cls, values: Mapping[str, Any]) -> "ControllerConfig":
         """Validate and build; ValueError (or the core's DomainError, a ValueError) naming the parameter."""
+        for name, (_, rng) in DESCRIPTIONS.items():  # the descriptors' ranges, so the node's parameter
+            if rng is None or name not in values:    # service and a scenario check refuse the same values
+                continue
+            v = values[name]
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and not (rng[0] <= v <= rng[1]):
+                raise ValueError(f"{name}: must be in [{rng[0]:g}, {rng[1]:g}], got {v!r}")
         mode = values["mode"]
         if mode not in MODES:
             raise ValueError(f"mode: must be one of {list(MODES)}, got {mode!r}")

@@ -13,7 +13,6 @@ profile from the last published t without a jump (profiles.ProfileStream).
 from __future__ import annotations
 
 import json
-import math
 import signal
 import sys
 import time
@@ -38,8 +37,8 @@ from geometry_msgs.msg import PointStamped
 from rosgraph_msgs.msg import Clock
 
 from .conversions import clock_seconds, point_stamped
-from .params import NODE_NAME, default_params
-from .profiles import PROFILE_KINDS, ProfileStream, profile_from_params
+from .params import NODE_NAME, build_profiles, default_params
+from .profiles import ProfileStream
 
 # No default QoS-event handlers on the data publishers: each adds to every executor wait
 # (about a third of a lockstep cycle, benchmarks/bench_graph.py); subscriptions keep
@@ -78,24 +77,6 @@ DESCRIPTORS: dict[str, tuple[str, dict[str, Any]]] = {
     "line.start_m": ("line start [x, y] (x0 when the line starts), m, base frame", {}),
     "line.velocity_mps": ("line velocity [vx, vy], m/s", {}),
 }
-
-
-def build_profiles(values: dict[str, Any]) -> dict[str, Any]:
-    """Validate every profile's fields (ValueError naming the field); return the selected profile and all."""
-    built = {kind: profile_from_params(values, kind) for kind in PROFILE_KINDS}
-    kind = values["profile"]
-    if kind not in PROFILE_KINDS:
-        raise ValueError(f"profile: must be one of {sorted(PROFILE_KINDS)}, got {kind!r}")
-    r = float(values["rate_hz"])
-    if not (math.isfinite(r) and r > 0.0):
-        raise ValueError(f"rate_hz: must be > 0 Hz, got {values['rate_hz']!r}")
-    sp = float(values["stats_period_s"])
-    if not (math.isfinite(sp) and sp > 0.0):
-        raise ValueError(f"stats_period_s: must be > 0 s, got {values['stats_period_s']!r}")
-    b = float(values["blend_s"])
-    if not (math.isfinite(b) and b >= 0.0):
-        raise ValueError(f"blend_s: must be >= 0 s, got {values['blend_s']!r}")
-    return built
 
 
 class TrajectoryVirtualNode(Node):

@@ -1,11 +1,14 @@
 """Where the package's default parameters live (config/trajectory_virtual.yaml), and reading them (no rclpy)."""
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from .profiles import PROFILE_KINDS, profile_from_params
 
 PACKAGE = "trajectory_virtual"
 NODE_NAME = "trajectory_virtual"
@@ -47,3 +50,21 @@ def default_params(path: Path | None = None) -> dict[str, Any]:
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{path}: no '{NODE_NAME}: ros__parameters:' section") from exc
     return _flatten(section)
+
+
+def build_profiles(values: dict[str, Any]) -> dict[str, Any]:
+    """Validate every profile's fields and the node's own numbers (ValueError naming the field); return the selected profile and all."""
+    built = {kind: profile_from_params(values, kind) for kind in PROFILE_KINDS}
+    kind = values["profile"]
+    if kind not in PROFILE_KINDS:
+        raise ValueError(f"profile: must be one of {sorted(PROFILE_KINDS)}, got {kind!r}")
+    r = float(values["rate_hz"])
+    if not (math.isfinite(r) and r > 0.0):
+        raise ValueError(f"rate_hz: must be > 0 Hz, got {values['rate_hz']!r}")
+    sp = float(values["stats_period_s"])
+    if not (math.isfinite(sp) and sp > 0.0):
+        raise ValueError(f"stats_period_s: must be > 0 s, got {values['stats_period_s']!r}")
+    b = float(values["blend_s"])
+    if not (math.isfinite(b) and b >= 0.0):
+        raise ValueError(f"blend_s: must be >= 0 s, got {values['blend_s']!r}")
+    return built
