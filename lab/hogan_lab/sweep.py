@@ -428,6 +428,10 @@ def _floats(s: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {s!r}") from None
 
 
+def _frac(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hogan-sweep", description=__doc__.split("\n\n")[0])
     ap.add_argument("--grid", choices=("default", "small"), default="default", help="preset grid (overridden by --k/--b/--ratio)")
@@ -465,7 +469,7 @@ def main(argv: list[str] | None = None) -> int:
     for g, v in s.items():
         if isinstance(v, dict):
             print(f"  {g:<18} stable {v['n_stable']:4d}  chattering {v['n_chattering']:4d}  divergent {v['n_divergent']:4d}"
-                  f"  error {v['n_error']:3d}  agree {v['agree_3way']:.3f} (stable/not {v['agree_stable_or_not']:.3f})")
+                  f"  error {v['n_error']:3d}  agree {_frac(v['agree_3way'])} (stable/not {_frac(v['agree_stable_or_not'])})")
     for name, p in paths.items():
         print(f"{name}: {p}")
     return 0
