@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-from .profiles import PROFILE_KINDS, profile_from_params
+from .profiles import PROFILE_KINDS, _flatten, profile_from_params
 
 PACKAGE = "trajectory_virtual"
 NODE_NAME = "trajectory_virtual"
@@ -29,16 +29,6 @@ def config_path() -> Path:
         if c.is_file():
             return c
     raise FileNotFoundError(f"{PACKAGE}: no default config; looked in " + ", ".join(map(str, candidates)))
-
-
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def default_params(path: Path | None = None) -> dict[str, Any]:
