@@ -199,7 +199,7 @@ def targets(report: dict[str, Any]) -> list[dict[str, Any]]:
         "commands later than the next D/A instant: CPU contention on the shared machine (see latency max)")
     l111 = g("realtime_111hz.latency", "p99")
     add("111 Hz: p99 sample-to-torque latency", l111, "s", f"< {LATENCY_111_P99_S * 1e3:g} ms", l111 < LATENCY_111_P99_S,
-        "two DDS hops and the controller's three input callbacks in Python, on a loaded CPU")
+        "two DDS hops and the controller's three input callbacks in Python (the tail grows with the machine's load)")
     f1k = g("realtime_1khz.missed", "fraction")
     rf = g("realtime_1khz.realtime_factor", "value")
     add("1 kHz: missed cycles", f1k, "fraction", f"< {MISSED_1K_FRACTION * 100:g} %", f1k < MISSED_1K_FRACTION,
@@ -268,8 +268,11 @@ def markdown(report: dict[str, Any]) -> str:
          "## Machine", "", "| | |", "|---|---|"]
     for k, v in m.items():
         L.append(f"| {k} | {v} |")
-    L += ["", "The machine was shared with other jobs while this ran (see the load average): timing figures, "
-              "the realtime ones above all, are noisier than on an idle machine.", "",
+    load = (m.get("load_avg_1_5_15") or [0.0])[0]
+    busy = load > 1.0  # more runnable work than one of the two cores: someone else was running
+    L += ["", (f"The machine was busy while this ran (1-minute load {load:.2f} on {m.get('cpus')} cores): timing "
+               "figures, the realtime ones above all, are noisier than on an idle machine." if busy else
+               f"The machine was otherwise idle when this started (1-minute load {load:.2f})."), "",
           "## Targets", "", "| target | value | goal | met | what limits it |", "|---|---|---|---|---|"]
     for t in report["targets"]:
         unit = "" if t["unit"] == "s" else f" {t['unit']}"
