@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -459,10 +459,3 @@ def ideal_for_task(
     if not callable(getattr(profile, "position", None)):
         raise ValueError(f"profile: expected an object with position(t), got {profile!r}")
     return simulate_ideal(M, B, K, profile.position, barrier, t_end_s, t_eval)
-
-
-def default_task_ideal(t_eval: Sequence[float] | np.ndarray | None = None, t_end_s: float = 5.0) -> IdealResult:
-    """The fig. 2 ideal of rig-reference.md: M = 0.8 kg, B = 3 N s/m, K = 65.67 N/m, the default circle."""
-    from trajectory_virtual.profiles import CircleProfile  # a core (pure); imported late to keep this module light
-
-    return ideal_for_task(0.8, 3.0, 65.67, CircleProfile(), DEFAULT_BARRIER, t_end_s, t_eval)

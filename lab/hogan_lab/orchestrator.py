@@ -26,7 +26,6 @@ from .scenario import Scenario, ScenarioError, Variant, load_scenario
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 NODE_NAMES = ("rig_sim", "trajectory_virtual", "impedance_controller")
-RECORDER_NODE = "hogan_recorder"
 
 # Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes).
 GRAPH = {

@@ -105,11 +105,6 @@ def torque_cmd(msg: Float64MultiArray) -> tuple[list[float], int | None]:
     return list(msg.data), stamp
 
 
-def torque_msg(tau: Any) -> Float64MultiArray:
-    """A /rig/torque_cmd message (for responders and tests)."""
-    return Float64MultiArray(data=[float(x) for x in tau])
-
-
 def stats(counts: Mapping[str, Any]) -> String:
     """/rig_sim/stats: JSON counters."""
     return String(data=json.dumps(dict(counts), sort_keys=True))

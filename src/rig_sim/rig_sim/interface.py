@@ -19,11 +19,6 @@ class DomainError(ValueError):
     """A value outside the domain of a function; the message names the input."""
 
 
-def wrap_angle(q: np.ndarray) -> np.ndarray:
-    """Angles wrapped to [-pi, pi), rad."""
-    return (np.asarray(q, dtype=float) + math.pi) % TWO_PI - math.pi
-
-
 @dataclass(frozen=True)
 class AdcReading:
     """One A/D conversion: integer counts, values on the grid, clipped flag."""

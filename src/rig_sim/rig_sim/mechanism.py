@@ -294,10 +294,6 @@ class Mechanism:
         """(q1, q2) rad, continuous."""
         return np.array((self.link1.angle, self.link2.angle))
 
-    def spring_force_on_tip(self) -> np.ndarray:
-        """Sum of the two joystick springs' forces on the tip, base frame, N (k dL + c dL/dt per spring)."""
-        return np.array(self._spring_force())
-
     def _spring_force(self) -> tuple[float, float]:
         # plain floats: this runs at every sample and pymunk's Vec2d arithmetic is slow
         joy = self.cfg.joystick

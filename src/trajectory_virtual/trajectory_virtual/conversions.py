@@ -12,12 +12,6 @@ def time_to_seconds(stamp: Time) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def seconds_to_time(t: float) -> Time:
-    """s -> builtin_interfaces/Time (rounded to the nearest ns)."""
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
 def clock_seconds(msg: Clock) -> float:
     """rosgraph_msgs/Clock -> s."""
     return time_to_seconds(msg.clock)
