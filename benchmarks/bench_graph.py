@@ -21,6 +21,7 @@ the A/D sample); the probe stands in for the rig as a reader of /rig/torque_cmd.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import io
 import json
@@ -333,8 +334,9 @@ def analyse_realtime(run: GraphRun) -> dict[str, Any]:
             "controller_stats": run.stats.get("impedance_controller", {})}
 
 
-def profile_lockstep(sim_s: float, top: int = 25) -> dict[str, Any]:
-    """cProfile of the lockstep loop: the three nodes in this process on one executor, sim_s simulated."""
+@contextlib.contextmanager
+def _inprocess_graph(sim_s: float):
+    """The three nodes in this process on one executor, lockstep for sim_s simulated; yields (rig, executor)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -357,17 +359,23 @@ def profile_lockstep(sim_s: float, top: int = 25) -> dict[str, Any]:
             ex = SingleThreadedExecutor(context=ctx)
             for n in nodes:
                 ex.add_node(n)
-            prof = cProfile.Profile()
-            t0 = time.perf_counter()
-            prof.enable()
-            rig.run(ex)
-            prof.disable()
-            wall = time.perf_counter() - t0
-            cycles = rig.counters["cycles"]
+            yield rig, ex
         finally:
             for n in nodes:
                 n.destroy_node()
             rclpy.try_shutdown(context=ctx)
+
+
+def profile_lockstep(sim_s: float, top: int = 25) -> dict[str, Any]:
+    """cProfile of the lockstep loop: the three nodes in this process on one executor, sim_s simulated."""
+    with _inprocess_graph(sim_s) as (rig, ex):
+        prof = cProfile.Profile()
+        t0 = time.perf_counter()
+        prof.enable()
+        rig.run(ex)
+        prof.disable()
+        wall = time.perf_counter() - t0
+        cycles = rig.counters["cycles"]
     st = pstats.Stats(prof)
     rows = []
     for (fn, line, name), (cc, nc, tt, ct, _) in st.stats.items():  # type: ignore[attr-defined]
@@ -403,15 +411,8 @@ def lockstep_inprocess(sim_s: float, default_event_handlers: bool = True) -> flo
     executor wait has fewer waitables to build and poll (the nodes' code is not changed: the
     defaults of Node.create_publisher / create_subscription are patched for this call only).
     """
-    import rclpy
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
-
-    from impedance_controller.node import ImpedanceControllerNode
-    from rig_sim.node import RigNode
-    from trajectory_virtual.node import TrajectoryVirtualNode
 
     orig = Node.create_publisher, Node.create_subscription
     if not default_event_handlers:
@@ -424,27 +425,10 @@ def lockstep_inprocess(sim_s: float, default_event_handlers: bool = True) -> flo
             return orig[1](self, *a, **kw)
         Node.create_publisher, Node.create_subscription = pub, sub
     try:
-        with lease_domain() as lease:
-            ctx = rclpy.context.Context()
-            ensure_local_discovery()
-            rclpy.init(context=ctx, domain_id=lease.domain_id)
-            nodes = []
-            try:
-                sim = Parameter("use_sim_time", value=True)
-                rig = RigNode(context=ctx, parameter_overrides=[Parameter("autostart", value=True),
-                                                                Parameter("duration_s", value=float(sim_s))])
-                nodes = [rig, TrajectoryVirtualNode(context=ctx, parameter_overrides=[sim]),
-                         ImpedanceControllerNode(context=ctx, parameter_overrides=[sim])]
-                ex = SingleThreadedExecutor(context=ctx)
-                for n in nodes:
-                    ex.add_node(n)
-                t0 = time.perf_counter()
-                rig.run(ex)
-                return (time.perf_counter() - t0) / max(rig.counters["cycles"], 1)
-            finally:
-                for n in nodes:
-                    n.destroy_node()
-                rclpy.try_shutdown(context=ctx)
+        with _inprocess_graph(sim_s) as (rig, ex):
+            t0 = time.perf_counter()
+            rig.run(ex)
+            return (time.perf_counter() - t0) / max(rig.counters["cycles"], 1)
     finally:
         Node.create_publisher, Node.create_subscription = orig
 

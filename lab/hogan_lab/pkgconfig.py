@@ -1,8 +1,7 @@
 """The node packages' default parameters (their config/*.yaml), flattened to dotted names."""
 from __future__ import annotations
 
-import importlib.util
-import sys
+import importlib
 from pathlib import Path
 from typing import Any
 
@@ -12,22 +11,15 @@ NODE_PACKAGES = ("rig_sim", "trajectory_virtual", "impedance_controller")
 
 
 def config_path(pkg: str) -> Path:
-    """Where the package's default YAML is: colcon share dir, pip share dir, or the source tree."""
-    candidates = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    """Where the package's default YAML is, found by the package itself (colcon share dir, pip
+    share dir, or the source tree)."""
+    if pkg == "rig_sim":
+        from rig_sim.config import RigConfig
 
-        candidates.append(Path(get_package_share_directory(pkg)) / "config" / f"{pkg}.yaml")
-    except Exception:  # not in an ament index: a pip or editable install
-        pass
-    candidates.append(Path(sys.prefix) / "share" / pkg / "config" / f"{pkg}.yaml")
-    spec = importlib.util.find_spec(pkg)
-    if spec is not None and spec.origin:
-        candidates.append(Path(spec.origin).resolve().parent.parent / "config" / f"{pkg}.yaml")
-    for c in candidates:
-        if c.is_file():
-            return c
-    raise FileNotFoundError(f"no default config for {pkg}; looked in: " + ", ".join(map(str, candidates)))
+        return RigConfig.default_yaml_path()
+    if pkg in ("trajectory_virtual", "impedance_controller"):
+        return importlib.import_module(f"{pkg}.params").config_path()
+    raise ValueError(f"unknown node package {pkg!r} (known: {', '.join(NODE_PACKAGES)})")
 
 
 def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
