@@ -43,3 +43,30 @@ def inproc_ros(ros_domain, monkeypatch):
         yield ctx
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def busy_machine():
+    """HOGAN_BUSY=N: N CPU-bound `python -c 'while True: pass'` processes beside the whole session.
+
+    The suite must pass on a loaded machine: realtime tests assert what holds under load, the
+    zero-miss figures of an idle machine are the benchmark's (benchmarks/run_all.py). Killed at the end.
+    """
+    import subprocess
+
+    raw = os.environ.get("HOGAN_BUSY", "0").strip() or "0"
+    try:
+        n = int(raw)
+    except ValueError:
+        raise pytest.UsageError(f"HOGAN_BUSY={raw!r}: expected a whole number of busy processes") from None
+    if n < 0:
+        raise pytest.UsageError(f"HOGAN_BUSY={n}: expected >= 0 busy processes")
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
+             for _ in range(n)]
+    try:
+        yield n
+    finally:
+        for p in procs:
+            p.kill()
+        for p in procs:
+            p.wait(10)
