@@ -179,5 +179,5 @@ def test_bad_inputs_and_table(ideal, ideal9):
     # An ideal-only entry (as paper.py passes) fills the ideal column, not a column of its own.
     t2 = format_table({"ideal": ideal_metrics(ideal), "fig3": m})
     assert t2.splitlines()[0].split() == ["metric", "ideal", "fig3"]
-    row = next(line for line in t2.splitlines() if line.startswith("impact impulse"))
+    row = next(line for line in t2.splitlines() if line.startswith("excess impulse over ideal f_n"))
     assert f"{ideal.impacts[0][1]:.4f}" in row

@@ -202,6 +202,17 @@ def contact_episodes(t: np.ndarray, fn: np.ndarray, on_n: float, off_n: float,
     return [(a, float(t[-1]) if b == math.inf else b) for a, b in eps]
 
 
+def _ideal_window_impulse(ideal: IdealResult) -> float | None:
+    """The ideal's impulse on the barrier over its first SETTLE_S of contact, N s: the first
+    impact's delta plus the integral of its continuous normal force over that window."""
+    iv = ideal.contact_intervals
+    if not iv or not ideal.impacts:
+        return None
+    w = (ideal.t >= iv[0][0]) & (ideal.t <= iv[0][0] + SETTLE_S)
+    cont = float(np.trapezoid(ideal.normal_force[w], ideal.t[w])) if w.sum() >= 2 else 0.0
+    return _num(ideal.impacts[0][1] + cont)
+
+
 def ideal_metrics(ideal: IdealResult) -> dict[str, Any]:
     """The ideal's own numbers (keys prefixed "ideal_"), on its own grid."""
     iv = ideal.contact_intervals
@@ -212,6 +223,7 @@ def ideal_metrics(ideal: IdealResult) -> dict[str, Any]:
         "ideal_n_impacts": len(ideal.impacts),
         "ideal_n_extra_impacts": max(len(ideal.impacts) - 1, 0),
         "ideal_impact_impulse_Ns": _num(ideal.impacts[0][1]) if ideal.impacts else None,
+        "ideal_impact_window_impulse_Ns": _ideal_window_impulse(ideal),
         "ideal_first_contact_s": _num(iv[0][0]) if iv else None,
         "ideal_last_liftoff_s": _num(iv[-1][1]) if iv else None,
         "ideal_peak_normal_force_sustained_N": _num(fn[sus].max()) if sus.any() else None,
@@ -248,7 +260,13 @@ def compute_metrics(
       n_contacts - 1 (>= 0): the separate impacts after the first contact.
     - peak_impact_force_N: max f_n over [first counted rise, + SETTLE_S].
     - impact_excess_impulse_Ns: integral of (f_n - ideal f_n) over one sample before that
-      rise to SETTLE_S after it: the run's counterpart of the ideal's delta impulse.
+      rise to SETTLE_S after it: the run's counterpart of the ideal's delta impulse (the
+      impulse above the ideal's continuous force; not the impact's impulse, and negative
+      when the run pushes less than the ideal over the window, as without force feedback).
+    - impact_impulse_Ns: integral of f_n over the same window: the impulse the barrier
+      received in the first SETTLE_S of contact; the ideal's counterpart
+      (ideal_impact_window_impulse_Ns) is its delta plus its continuous force over its
+      first SETTLE_S of contact.
     - sustained contact: every ideal interval minus its first SETTLE_S.
       force_rms_error_N = RMS |F - F_ideal| there; normal_force_rms_error_N = RMS (f_n - ideal f_n);
       peak_normal_force_sustained_N = max f_n there.
@@ -334,9 +352,11 @@ def compute_metrics(
         i1 = int(np.searchsorted(t, r0 + SETTLE_S, side="right"))
         ex = fn[i0:i1] - fni[i0:i1]
         out["impact_excess_impulse_Ns"] = _num(np.trapezoid(ex, t[i0:i1])) if i1 - i0 >= 2 else None
+        out["impact_impulse_Ns"] = _num(np.trapezoid(fn[i0:i1], t[i0:i1])) if i1 - i0 >= 2 else None
     else:
         out["peak_impact_force_N"] = None
         out["impact_excess_impulse_Ns"] = None
+        out["impact_impulse_Ns"] = None
 
     # Sustained contact.
     sus_iv = [(a + SETTLE_S, b) for a, b in iv if b > a + SETTLE_S]
@@ -407,7 +427,10 @@ _ROWS: list[tuple[str, str, Any, float, str]] = [
     ("first contact [s]", "first_contact_s", "ideal_first_contact_s", 1.0, ".3f"),
     ("last lift-off [s]", "last_liftoff_s", "ideal_last_liftoff_s", 1.0, ".3f"),
     ("peak impact force [N]", "peak_impact_force_N", None, 1.0, ".3f"),
-    ("impact impulse [N s]", "impact_excess_impulse_Ns", "ideal_impact_impulse_Ns", 1.0, ".4f"),
+    (f"impulse, first {SETTLE_S:g} s of contact [N s]", "impact_impulse_Ns", "ideal_impact_window_impulse_Ns", 1.0, ".4f"),
+    # Not the impact's impulse: what the run pushed above the ideal's continuous force over that
+    # window; its ideal counterpart is the ideal's delta impulse.
+    ("excess impulse over ideal f_n [N s]", "impact_excess_impulse_Ns", "ideal_impact_impulse_Ns", 1.0, ".4f"),
     ("peak sustained f_n [N]", "peak_normal_force_sustained_N", "ideal_peak_normal_force_sustained_N", 1.0, ".3f"),
     ("RMS force error [N]", "force_rms_error_N", 0.0, 1.0, ".3f"),
     ("RMS normal force error [N]", "normal_force_rms_error_N", 0.0, 1.0, ".3f"),
