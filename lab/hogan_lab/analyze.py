@@ -3,7 +3,10 @@
 Everything needed comes out of the bag: the samples, and the configuration that produced
 them (rig, trajectory and controller parameters), which the orchestrator's recorder stores
 in it. A bag recorded by hand without that configuration is analysed with the nodes'
-default parameters, and the report says so.
+default parameters, and the report says so (force feedback is then reported as unknown,
+null in metrics.json). A bag without /impedance_controller/state (another controller) is
+analysed from the rig's own topics; metrics.json's "analysis_parts" lists what could be
+done, how, and what not and why.
 """
 from __future__ import annotations
 
@@ -34,11 +37,13 @@ class LoadedRun:
     barrier: Barrier
     impedance: tuple[np.ndarray, np.ndarray, np.ndarray]  # M kg, B N s/m, K N/m
     profile: Any
-    force_feedback: bool
+    force_feedback: bool | None  # None: unknown (the bag does not say)
     duration_s: float
     config_from_bag: bool
     arrays: dict[str, dict[str, Any]] = field(default_factory=dict, repr=False)
     notes: list[str] = field(default_factory=list)
+    parts: list[dict[str, Any]] = field(default_factory=list)  # what the analysis could do, how, or why not
+    extra: dict[str, Any] = field(default_factory=dict)  # numbers beyond the metrics (answered samples, ...)
 
 
 def _mat(v: Any) -> np.ndarray:
@@ -68,51 +73,202 @@ def rot(theta: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
-def load_run(bag_path: str | Path) -> LoadedRun:
-    """Read a bag of the test task into a RunData on the controller's cycles."""
-    from impedance_controller.arm_model import ArmModel
+@dataclass
+class RunSetup:
+    """What produced a bag, from its configuration (the packages' defaults where it is silent)."""
+
+    config: dict[str, Any]  # the bag's configuration as recorded ({} if none)
+    rig: dict[str, Any]  # rig_sim parameters (dotted names, SI)
+    traj: dict[str, Any]  # trajectory_virtual parameters
+    ctrl: dict[str, Any]  # impedance_controller parameters
+    from_bag: tuple[str, ...]  # which of "rig", "trajectory", "controller" the bag carried
+    barrier: Barrier  # the rig's barrier, normal into the barrier (the ideal's convention)
+    impedance: tuple[np.ndarray, np.ndarray, np.ndarray]  # M kg, B N s/m, K N/m
+    profile: Any  # x0(t) of the trajectory parameters
+    force_feedback: bool | None  # None: the bag does not say (another controller, or no config)
+    impedance_from_bag: bool  # False: M, B, K are impedance_controller's defaults (assumed)
+    notes: list[str] = field(default_factory=list)
+
+
+SECTIONS = {"rig": "rig_sim", "trajectory": "trajectory_virtual", "controller": "impedance_controller"}
+
+
+def run_setup(bag: Any, bag_path: str | Path) -> RunSetup:
+    """The configuration of an opened bag: each section from the bag, else the package's defaults
+    (with a note saying so). Read by the analysis and by hogan-animate."""
     from trajectory_virtual.profiles import profile_from_params
 
-    bag = open_bag(bag_path)
-    notes: list[str] = []
     cfg = bag.config() or {}
-    from_bag = all(k in cfg for k in ("rig", "trajectory", "controller"))
-    if not from_bag:
+    notes: list[str] = []
+    found = tuple(k for k in SECTIONS if isinstance(cfg.get(k), dict) and cfg[k])
+    missing = [k for k in SECTIONS if k not in found]
+    if len(missing) == len(SECTIONS):
         notes.append("the bag carries no run configuration: the nodes' default parameters were assumed")
-    rig = cfg.get("rig") or default_params("rig_sim")
-    traj = cfg.get("trajectory") or default_params("trajectory_virtual")
-    ctrl = cfg.get("controller") or default_params("impedance_controller")
+    elif missing:
+        notes.append("the bag's configuration has no " + ", ".join(missing)
+                     + " section: those nodes' default parameters were assumed")
+    rig = cfg["rig"] if "rig" in found else default_params("rig_sim")
+    traj = cfg["trajectory"] if "trajectory" in found else default_params("trajectory_virtual")
+    ctrl = cfg["controller"] if "controller" in found else default_params("impedance_controller")
+    if "controller" in found and "force_feedback" in ctrl:
+        ff: bool | None = bool(ctrl["force_feedback"])
+    else:
+        ff = None
+        notes.append("force feedback: unknown (the bag's configuration does not say what the controller did)")
+    imp_from_bag = "controller" in found and all(k in ctrl for k in ("M", "B", "K"))
+    if not imp_from_bag:
+        notes.append("the ideal uses impedance_controller's default target impedance M, B, K: "
+                     "the bag does not say which impedance the controller aimed for")
+        ctrl = {**default_params("impedance_controller"), **ctrl}
+    # The rig's barrier: a point of the line and its outward normal (towards the arm);
+    # the ideal's normal points into the barrier.
+    point = np.asarray(rig.get("barrier.point_m", [0.0, 0.40]), float)
+    normal_out = np.asarray(rig.get("barrier.normal", [0.0, -1.0]), float)
+    barrier = Barrier(point_m=tuple(point), normal=tuple(-normal_out))
+    return RunSetup(cfg, rig, traj, ctrl, found, barrier, (_mat(ctrl["M"]), _mat(ctrl["B"]), _mat(ctrl["K"])),
+                    profile_from_params(traj), ff, imp_from_bag, notes)
+
+
+REQUIRED_TOPICS = ("/rig/joint_pots", "/rig/joystick", "/virtual_position")
+CONTROLLER_STATE = "/impedance_controller/state"
+TORQUE_TOPIC = "/rig/torque_cmd"
+SAMPLE_STAMP_LABEL = "sample_stamp_ns="  # how a command names the sample it answers (architecture.md)
+
+
+def _hold(ref_ns: np.ndarray, stamp_ns: np.ndarray, values: np.ndarray, what: str) -> np.ndarray:
+    """values at the reference stamps: the newest message stamped at or before each (realtime
+    stamps are wall times of their own). ValueError if a reference precedes every message."""
+    order = np.argsort(stamp_ns, kind="stable")
+    s, v = stamp_ns[order], values[order]
+    i = np.searchsorted(s, ref_ns, side="right") - 1
+    if np.any(i < 0):
+        raise ValueError(f"{what}: no message at or before {int(ref_ns[i < 0][0]) * 1e-9:.3f} s")
+    return v[i]
+
+
+def _torque_commands(bag: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, 2) torques of /rig/torque_cmd and the sample stamp (ns) each names, None if any is unlabelled."""
+    taus, stamps = [], []
+    for _t, m in bag.messages(TORQUE_TOPIC):
+        taus.append(list(m.data)[:2])
+        label = m.layout.dim[0].label if m.layout.dim else ""
+        stamps.append(int(label[len(SAMPLE_STAMP_LABEL):]) if label.startswith(SAMPLE_STAMP_LABEL) else None)
+    tau = np.asarray(taus, dtype=float).reshape(-1, 2)
+    if not stamps or any(s is None for s in stamps):
+        return tau, None
+    return tau, np.asarray(stamps, dtype=np.int64)
+
+
+def _part(parts: list[dict[str, Any]], name: str, done: bool, how: str) -> None:
+    parts.append({"part": name, "done": bool(done), ("how" if done else "why_not"): how})
+
+
+def load_run(bag_path: str | Path) -> LoadedRun:
+    """Read a bag of the test task into a RunData on the run's sample instants.
+
+    With /impedance_controller/state the instants are the controller's cycles (its k-th
+    command answers sample stamp[k]); without it (another controller) they are the rig's
+    samples (/rig/joint_pots), and what could not be done is listed in `notes` and in the
+    `parts` of the analysis.
+    """
+    bag = open_bag(bag_path)
+    setup = run_setup(bag, bag_path)
+    notes = list(setup.notes)
+    parts: list[dict[str, Any]] = []
+    rig, ctrl = setup.rig, setup.ctrl
 
     topics = bag.topics()
-    for t in ("/rig/joint_pots", "/rig/joystick", "/virtual_position", "/rig/torque_cmd", "/impedance_controller/state"):
+    for t in REQUIRED_TOPICS:
         if t not in topics:
             raise ValueError(f"{bag_path}: topic {t} is not in the bag; cannot analyse the run")
     pots = bag.to_arrays("/rig/joint_pots")
     joy = bag.to_arrays("/rig/joystick")
     x0m = bag.to_arrays("/virtual_position")
-    tau = bag.to_arrays("/rig/torque_cmd")
-    state = bag.to_arrays("/impedance_controller/state")
-    cols = state["columns"]
-    if "stamp" not in cols:
-        raise ValueError(f"{bag_path}: /impedance_controller/state has no 'stamp' column (labels {state['labels']})")
-    if tau["data"].shape[0] != state["data"].shape[0]:
-        raise ValueError(
-            f"{bag_path}: {tau['data'].shape[0]} torque commands but {state['data'].shape[0]} controller states; "
-            "the k-th command answers the k-th state's sample, so they must pair up"
-        )
-    # The controller's cycles define the run's instants; its k-th command answers sample stamp[k].
-    ref_ns = np.round(cols["stamp"] * 1e9).astype(np.int64)
-    keep = _unique_by_stamp(ref_ns)
-    ref_ns = ref_ns[keep]
-    torque = tau["data"][keep, :2]
-    q = _align(ref_ns, pots["stamp_ns"], pots["position"][:, :2], "/rig/joint_pots")
-    f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], "/rig/joystick")
-    x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], "/virtual_position")
+    arrays: dict[str, dict[str, Any]] = {"pots": pots, "joystick": joy, "x0": x0m}
+    if CONTROLLER_STATE in topics:
+        if TORQUE_TOPIC not in topics:
+            raise ValueError(f"{bag_path}: topic {TORQUE_TOPIC} is not in the bag; cannot analyse the run")
+        tau = bag.to_arrays(TORQUE_TOPIC)
+        state = bag.to_arrays(CONTROLLER_STATE)
+        arrays.update(torque=tau, state=state)
+        cols = state["columns"]
+        if "stamp" not in cols:
+            raise ValueError(f"{bag_path}: {CONTROLLER_STATE} has no 'stamp' column (labels {state['labels']})")
+        if tau["data"].shape[0] != state["data"].shape[0]:
+            raise ValueError(
+                f"{bag_path}: {tau['data'].shape[0]} torque commands but {state['data'].shape[0]} controller states; "
+                "the k-th command answers the k-th state's sample, so they must pair up"
+            )
+        # The controller's cycles define the run's instants; its k-th command answers sample stamp[k].
+        ref_ns = np.round(cols["stamp"] * 1e9).astype(np.int64)
+        keep = _unique_by_stamp(ref_ns)
+        ref_ns = ref_ns[keep]
+        torque = tau["data"][keep, :2]
+        q = _align(ref_ns, pots["stamp_ns"], pots["position"][:, :2], "/rig/joint_pots")
+        f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], "/rig/joystick")
+        x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], "/virtual_position")
+        from impedance_controller.arm_model import ArmModel
+
+        model = ArmModel.from_dict({k.split(".", 1)[1]: v for k, v in ctrl.items() if k.startswith("model.")})
+        x_meas = np.array([model.tip_position(qi) for qi in q])
+        _part(parts, "sample instants", True, f"the controller's cycles ({CONTROLLER_STATE} stamps)")
+        _part(parts, "motor torques", True, f"{TORQUE_TOPIC}, the k-th command with the k-th controller state")
+        _part(parts, "end-point path x", True, "L(q) of the pots with the controller's arm model")
+        extra = {}
+        for col, key in (("singular", "controller_singular_cycles"), ("stale", "controller_stale_cycles")):
+            if col in cols:
+                extra[key] = int(np.count_nonzero(cols[col][keep] > 0.5))
+        _part(parts, "controller's own view", True,
+              f"{CONTROLLER_STATE}: singular and stale cycles")
+    else:
+        extra = {}
+        _part(parts, "controller's own view", False,
+              f"no {CONTROLLER_STATE} in the bag (a controller other than impedance_controller?): its end-point, "
+              "force, M_actual, gain G, compute time and singular/stale flags are unknown")
+        notes.append(f"no {CONTROLLER_STATE}: analysed from the rig's own topics")
+        # Every sample the rig took is an instant of the run (resends repeat a stamp).
+        ref_ns = pots["stamp_ns"][_unique_by_stamp(pots["stamp_ns"])]
+        _part(parts, "sample instants", True, "the rig's samples (/rig/joint_pots stamps)")
+        q = pots["position"][_unique_by_stamp(pots["stamp_ns"]), :2]
+        f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], "/rig/joystick")
+        try:
+            x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], "/virtual_position")
+        except ValueError:  # realtime: x0 has stamps of its own; take the newest at each sample
+            x0 = _hold(ref_ns, x0m["stamp_ns"], x0m["xy"], "/virtual_position")
+            notes.append("x0 stamps differ from the samples' (realtime?): x0 is the newest at or before each sample")
+        torque = None
+        if TORQUE_TOPIC not in topics:
+            _part(parts, "motor torques", False, f"no {TORQUE_TOPIC} in the bag")
+        else:
+            tau_all, named = _torque_commands(bag)
+            arrays["torque"] = {"data": tau_all, "sample_stamp_ns": named}
+            if named is not None:
+                first = _unique_by_stamp(named)
+                lookup = {int(s): i for s, i in zip(named[first], first)}
+                answered = np.array([int(s) in lookup for s in ref_ns])
+                extra["samples_answered"] = int(answered.sum())
+                extra["samples_total"] = int(ref_ns.size)
+                if answered.all():
+                    torque = tau_all[[lookup[int(s)] for s in ref_ns]]
+                    _part(parts, "motor torques", True, f"{TORQUE_TOPIC}, each command on the sample it names")
+                else:
+                    _part(parts, "motor torques", False,
+                          f"{int((~answered).sum())} of {ref_ns.size} samples have no command naming them "
+                          f"(answered: {int(answered.sum())})")
+            elif tau_all.shape[0] == ref_ns.size:
+                torque = tau_all
+                _part(parts, "motor torques", True,
+                      f"{TORQUE_TOPIC} without sample stamps: the k-th command taken as the answer to sample k")
+            else:
+                _part(parts, "motor torques", False,
+                      f"{tau_all.shape[0]} commands name no sample and do not pair with the {ref_ns.size} samples")
+        # The rig's geometry is the truth; a foreign controller's model is unknown.
+        l1, l2 = float(rig["arm.l1_m"]), float(rig["arm.l2_m"])
+        x_meas = np.column_stack([l1 * np.cos(q[:, 0]) + l2 * np.cos(q[:, 1]),
+                                  l1 * np.sin(q[:, 0]) + l2 * np.sin(q[:, 1])])
+        _part(parts, "end-point path x", True, "L(q) of the pots with the rig's link lengths")
     force = np.einsum("nij,nj->ni", rot(q[:, 1]), f_js)  # F = R(q2) f, as the controller does
 
-    model = ArmModel.from_dict({k.split(".", 1)[1]: v for k, v in ctrl.items() if k.startswith("model.")})
-    x_meas = np.array([model.tip_position(qi) for qi in q])
-    arrays = {"pots": pots, "joystick": joy, "x0": x0m, "torque": tau, "state": state}
     tip_true = contact = None
     if "/rig/truth/tip" in topics:
         tr = bag.to_arrays("/rig/truth/tip")
@@ -122,18 +278,22 @@ def load_run(bag_path: str | Path) -> LoadedRun:
         cf = bag.to_arrays("/rig/truth/contact_force")
         contact = _align(ref_ns, cf["stamp_ns"], cf["force"], "/rig/truth/contact_force")
         arrays["truth_contact"] = cf
-    ff = bool(ctrl.get("force_feedback", True))
+    _part(parts, "true tip path", tip_true is not None, "/rig/truth/tip" if tip_true is not None
+          else "no /rig/truth/tip in the bag")
+    _part(parts, "metrics on the true contact force", contact is not None, "/rig/truth/contact_force"
+          if contact is not None else "no /rig/truth/contact_force in the bag")
+    imp_src = "the bag's controller configuration" if setup.impedance_from_bag else "impedance_controller's defaults (assumed)"
+    _part(parts, "contact, force and tracking metrics against the ideal", True,
+          f"pots, joystick and x0; the ideal's M, B, K from {imp_src}")
+    _part(parts, "force feedback", setup.force_feedback is not None,
+          "from the bag's controller configuration" if setup.force_feedback is not None
+          else "the bag's configuration does not say: reported as unknown")
     t = (ref_ns - ref_ns[0]) * 1e-9 + ref_ns[0] * 1e-9
-    label = (cfg.get("variant") or {}).get("name") or Path(bag_path).name
+    label = (setup.config.get("variant") or {}).get("name") or Path(bag_path).name
     run = RunData(t=t, x=x_meas, force=force, x0=x0, torque=torque, contact_force=contact, tip_true=tip_true, label=label)
-    # The rig's barrier: a point of the line and its outward normal (towards the arm);
-    # the ideal's normal points into the barrier.
-    point = np.asarray(rig.get("barrier.point_m", [0.0, 0.40]), float)
-    normal_out = np.asarray(rig.get("barrier.normal", [0.0, -1.0]), float)
-    barrier = Barrier(point_m=tuple(point), normal=tuple(-normal_out))
-    duration = float((cfg.get("scenario") or {}).get("duration_s", t[-1]))
-    return LoadedRun(run, cfg, barrier, (_mat(ctrl["M"]), _mat(ctrl["B"]), _mat(ctrl["K"])),
-                     profile_from_params(traj), ff, duration, from_bag, arrays, notes)
+    duration = float((setup.config.get("scenario") or {}).get("duration_s", t[-1]))
+    return LoadedRun(run, setup.config, setup.barrier, setup.impedance, setup.profile, setup.force_feedback,
+                     duration, len(setup.from_bag) == len(SECTIONS), arrays, notes, parts, extra)
 
 
 def ideal_for(loaded: LoadedRun, fine_dt_s: float = 0.001) -> tuple[IdealResult, IdealResult]:
@@ -157,6 +317,8 @@ def analyze_bag(bag_path: str | Path, out_dir: str | Path, title: str | None = N
     m["force_feedback"] = loaded.force_feedback
     m["bag"] = str(bag_path)
     m["config_from_bag"] = loaded.config_from_bag
+    m.update(loaded.extra)
+    m["analysis_parts"] = loaded.parts
     if loaded.notes:
         m["notes"] = loaded.notes
     if loaded.run.contact_force is not None:
@@ -182,7 +344,13 @@ def main(argv: list[str] | None = None) -> int:
         except (BagError, ValueError, KeyError, FileNotFoundError) as e:
             print(f"hogan-analyze: {b}: {e}", file=sys.stderr)
             return 1
-        print(f"{b}: metrics {out / 'metrics.json'}, figure {results[Path(b).name]['figure']}")
+        m = results[Path(b).name]
+        print(f"{b}: metrics {out / 'metrics.json'}, figure {m['figure']}")
+        if not all(p["done"] for p in m["analysis_parts"]) or m.get("notes"):
+            for p in m["analysis_parts"]:
+                print(f"  {'done' if p['done'] else 'NOT done'}: {p['part']}: {p.get('how') or p.get('why_not')}")
+            for n in m.get("notes", []):
+                print(f"  note: {n}")
     print(format_table(results))
     return 0
 

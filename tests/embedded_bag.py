@@ -1,0 +1,108 @@
+"""A small bag of the test task without DDS, for the analysis and animation tests.
+
+The rig and controller cores run in one process (hogan_lab.embedded, the lockstep path the
+nodes take, bit for bit); every sample is written with the project's recorder writer
+(BagWriter) as the rig, trajectory and controller nodes publish it (docs/architecture.md):
+the same topics, types, stamps and frames. Options leave out the controller's state (a bag
+of another controller) or the configuration (a bag recorded by hand without it).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from hogan_lab.embedded import configs, run_embedded
+from hogan_lab.pkgconfig import default_params
+from hogan_lab.recorder import BagWriter
+
+TYPES = {
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/rig/joint_pots": "sensor_msgs/msg/JointState",
+    "/rig/joystick": "geometry_msgs/msg/WrenchStamped",
+    "/virtual_position": "geometry_msgs/msg/PointStamped",
+    "/rig/torque_cmd": "std_msgs/msg/Float64MultiArray",
+    "/rig/truth/joints": "sensor_msgs/msg/JointState",
+    "/rig/truth/tip": "geometry_msgs/msg/PointStamped",
+    "/rig/truth/contact_force": "geometry_msgs/msg/WrenchStamped",
+    "/impedance_controller/state": "std_msgs/msg/Float64MultiArray",
+}
+STATE_LABELS = ("stamp,x,y,xdot,ydot,fx,fy,ma11,ma12,ma21,ma22,g11,g12,g21,g22,compute_time,singular,stale")
+
+
+def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str, Any] | None = None,
+                       with_state: bool = True, with_config: bool = True,
+                       drop: tuple[str, ...] = ()) -> Path:
+    """Run the test task embedded for duration_s (s) and write it as a rosbag2 folder at path.
+
+    controller: overrides of impedance_controller parameters (e.g. {"force_feedback": False}).
+    with_state: write /impedance_controller/state (x, F and flags only; M_actual and G zero).
+    with_config: write the run configuration (rig, trajectory, controller, scenario) as the
+    orchestrator does; without it the bag is one recorded by hand. drop: topics left out.
+    """
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PointStamped, WrenchStamped
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    ctrl_over = dict(controller or {})
+    rig_cfg, ctrl_cfg, profile = configs(None, ctrl_over, None)
+    truths: list[Any] = []
+    emb = run_embedded(rig_cfg, ctrl_cfg, profile, duration_s, on_cycle=lambda rig, k: truths.append(rig.truth()))
+    assert not emb.error, emb.error
+    config = None
+    if with_config:
+        config = {"rig": rig_cfg.to_dict(), "trajectory": default_params("trajectory_virtual"),
+                  "controller": {**default_params("impedance_controller"), **ctrl_over},
+                  "scenario": {"duration_s": duration_s, "mode": "lockstep", "name": "embedded"},
+                  "variant": {"name": "embedded"}}
+    w = BagWriter(path, config, {"log_time_clock": "test (embedded)"})
+    topics = [t for t in TYPES if t not in drop and (with_state or t != "/impedance_controller/state")]
+    for t in topics:
+        w.add_topic(t, TYPES[t])
+
+    def stamp(t_ns: int) -> Time:
+        return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+
+    def put(topic: str, msg: Any, log_ns: int) -> None:
+        if topic in topics:
+            w.write(topic, serialize_message(msg), log_ns)
+
+    for k, tr in enumerate(truths):
+        t_ns = tr.t_ns
+        st = stamp(t_ns)
+        log = 10**9 + t_ns  # the recorder's clock: any increasing time will do
+        put("/clock", Clock(clock=st), log)
+        pots = JointState(name=["q1", "q2"], position=[float(v) for v in emb.q[k]])
+        pots.header.stamp = st
+        put("/rig/joint_pots", pots, log + 1)
+        joy = WrenchStamped()
+        joy.header.stamp, joy.header.frame_id = st, "joystick"
+        joy.wrench.force.x, joy.wrench.force.y = (float(v) for v in emb.f_joystick[k])
+        put("/rig/joystick", joy, log + 2)
+        truth_j = JointState(name=["q1", "q2"], position=[float(v) for v in tr.q], velocity=[float(v) for v in tr.qd],
+                             effort=[float(v) for v in tr.applied_torque])
+        truth_j.header.stamp = st
+        put("/rig/truth/joints", truth_j, log + 3)
+        tip = PointStamped()
+        tip.header.stamp, tip.header.frame_id = st, "base"
+        tip.point.x, tip.point.y = (float(v) for v in tr.tip)
+        put("/rig/truth/tip", tip, log + 4)
+        cf = WrenchStamped()
+        cf.header.stamp, cf.header.frame_id = st, "base"
+        cf.wrench.force.x, cf.wrench.force.y = (float(v) for v in tr.contact_force)
+        put("/rig/truth/contact_force", cf, log + 5)
+        x0 = PointStamped()
+        x0.header.stamp, x0.header.frame_id = st, "base"
+        x0.point.x, x0.point.y = (float(v) for v in emb.x0[k])
+        put("/virtual_position", x0, log + 6)
+        tau = Float64MultiArray(data=[float(v) for v in emb.torque[k]])
+        tau.layout.dim = [MultiArrayDimension(label=f"sample_stamp_ns={t_ns}", size=2, stride=2)]
+        put("/rig/torque_cmd", tau, log + 7)
+        row = [t_ns * 1e-9, *emb.x[k], 0.0, 0.0, *emb.force[k]] + [0.0] * 8 + [0.0, 0.0, 0.0]
+        state = Float64MultiArray(data=[float(v) for v in row])
+        state.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=len(row), stride=len(row))]
+        put("/impedance_controller/state", state, log + 8)
+    w.close()
+    return Path(path)
