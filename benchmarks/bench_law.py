@@ -25,7 +25,7 @@ LSI11_CYCLE_S = 9e-3  # the paper's computational cycle, s
 
 
 def eq23_numpy(q, qd, f_joy, x0, imp: Impedance, model: ArmModel, force_feedback: bool) -> np.ndarray:
-    """Baseline: eq. 23 as paper-notes.md prints it, transcribed directly with numpy 2x2 arrays."""
+    """Baseline: eq. 23 as docs/paper.md writes it (errata fixed), transcribed directly with numpy 2x2 arrays."""
     l1, l2 = model.l1_m, model.l2_m
     s1, c1, s2, c2 = np.sin(q[0]), np.cos(q[0]), np.sin(q[1]), np.cos(q[1])
     J = np.array([[-l1 * s1, -l2 * s2], [l1 * c1, l2 * c2]])

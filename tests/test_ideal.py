@@ -11,7 +11,7 @@ from scipy.optimize import brentq
 from hogan_lab.ideal import DEFAULT_BARRIER, Barrier, ideal_for_task, simulate_ideal
 from trajectory_virtual.profiles import CircleProfile
 
-# The test task of rig-reference.md.
+# The test task of docs/rig-reference.md.
 M_KG, B_NSPM, K_NPM = 0.8, 3.0, 65.67
 CIRCLE = CircleProfile(center_m=(0.0, 0.35), radius_m=0.1, direction=+1, lap_time_s=4.0,
                        start_phase_rad=-math.pi / 2, ramp_s=0.5)
@@ -59,7 +59,7 @@ def test_task_contact_force_is_k_times_depth_of_x0(task):
     assert on.sum() > 1000  # about 1.3 s of the 5 s run
     expected = K_NPM * DEFAULT_BARRIER.depth(task.x0[on])
     assert np.abs(task.normal_force[on] - expected).max() < 1e-9
-    # The middle of the chord: x0 5 cm beyond the face, K * 0.05 m = 3.28 N (rig-reference.md).
+    # The middle of the chord: x0 5 cm beyond the face, K * 0.05 m = 3.28 N (docs/rig-reference.md).
     assert task.normal_force.max() == pytest.approx(K_NPM * 0.05, rel=1e-6)
     # The force is along the normal only (frictionless barrier).
     assert np.all(task.force[:, 0] == 0.0)

@@ -15,7 +15,7 @@ from impedance_controller.law import BackwardDifference, DomainError, Impedance,
 
 MODEL = ArmModel()
 ODD = ArmModel(l1_m=0.35, l2_m=0.22, i11_kgm2=0.09, i22_kgm2=0.02, i12_kgm2=-0.03)
-FIG3 = Impedance.isotropic(0.8, 3.0, 65.67)  # rig-reference.md, fig. 3
+FIG3 = Impedance.isotropic(0.8, 3.0, 65.67)  # docs/rig-reference.md, fig. 3
 
 
 def rot(a: float) -> np.ndarray:
@@ -24,7 +24,7 @@ def rot(a: float) -> np.ndarray:
 
 
 def ik(x, model: ArmModel = MODEL) -> np.ndarray:
-    """Joint angles of tip position x, elbow on the q2 > q1 side (rig-reference.md start)."""
+    """Joint angles of tip position x, elbow on the q2 > q1 side (the start of docs/rig-reference.md)."""
     l1, l2 = model.l1_m, model.l2_m
     c = (x[0] ** 2 + x[1] ** 2 - l1 * l1 - l2 * l2) / (2 * l1 * l2)
     d = math.acos(c)
@@ -33,7 +33,7 @@ def ik(x, model: ArmModel = MODEL) -> np.ndarray:
 
 
 def eq23_numpy(q, qd, f_joy, x0, imp: Impedance, model: ArmModel) -> np.ndarray:
-    """Eq. 23 exactly as paper-notes.md prints it after the errata, transcribed with numpy."""
+    """Eq. 23 exactly as docs/paper.md writes it after the errata, transcribed with numpy."""
     J = model.jacobian(q)
     I = model.inertia(q)
     W = J @ np.linalg.inv(I) @ J.T

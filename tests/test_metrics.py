@@ -20,7 +20,7 @@ from hogan_lab.metrics import (
 )
 from trajectory_virtual.profiles import CircleProfile
 
-T_CYCLE_S = 0.009  # the controller's sample period (rig-reference.md)
+T_CYCLE_S = 0.009  # the controller's sample period (docs/rig-reference.md)
 N = DEFAULT_BARRIER.n
 
 

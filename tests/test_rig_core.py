@@ -73,7 +73,7 @@ def test_bad_config_names_the_field(cfg, override, field):
 
 def test_absolute_inertias_match_rig_reference(cfg):
     i11, i22, i12 = absolute_inertias(cfg)
-    # rig-reference.md gives 0.0765, 0.0258, 0.0263 (rounded to 0.1 g m^2)
+    # docs/rig-reference.md: 0.0765, 0.025795, 0.02625; 0.0765, 0.0258, 0.0263 rounded to 0.1 g m^2
     assert i11 == pytest.approx(0.0765, abs=5e-5)
     assert i22 == pytest.approx(0.0258, abs=5e-5)
     assert i12 == pytest.approx(0.0263, abs=5e-5)

@@ -32,7 +32,7 @@ def test_default_scenario_is_the_papers_task():
     assert names == ["with_force_feedback", "without_force_feedback"]
     ff, noff = sc.variants
     assert ff.controller["force_feedback"] is True and noff.controller["force_feedback"] is False
-    # Everything else comes from the nodes' own defaults (rig-reference.md): K = 4.5 lbf/ft, the barrier.
+    # Everything else comes from the nodes' own defaults (docs/rig-reference.md): K = 4.5 lbf/ft, the barrier.
     assert ff.controller["K"] == noff.controller["K"] == [65.67, 0.0, 0.0, 65.67]
     assert ff.rig["barrier.point_m"] == [0.0, 0.4] and ff.trajectory["circle.radius_m"] == 0.1
 

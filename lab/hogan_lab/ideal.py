@@ -1,7 +1,7 @@
 """The ideal of fig. 2: the target impedance against a rigid, frictionless barrier (pure).
 
 The end-point obeys the target impedance (eq. 11 with the sign fixed, see
-docs/paper-notes.md)
+docs/paper.md)
 
     M x'' + B x' + K (x - x0(t)) = -F_ext,          F_ext = lambda n,  lambda >= 0,
 
@@ -161,7 +161,7 @@ class Barrier:
         return {"point_m": list(self.point_m), "normal": list(self.normal)}
 
 
-DEFAULT_BARRIER = Barrier()  # rig-reference.md: the face y = 0.40 m, the arm on y < 0.40 m
+DEFAULT_BARRIER = Barrier()  # docs/rig-reference.md: the face y = 0.40 m, the arm on y < 0.40 m
 
 
 @dataclass(frozen=True, eq=False)

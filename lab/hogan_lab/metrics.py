@@ -31,7 +31,7 @@ __all__ = [
 
 # --- thresholds (each with its reason) ---------------------------------------------------------
 
-# 12-bit A/D over +-20 N (rig-reference.md): 1 LSB = 40 N / 4096 = 9.77 mN.
+# 12-bit A/D over +-20 N (docs/rig-reference.md): 1 LSB = 40 N / 4096 = 9.77 mN.
 SENSOR_LSB_N = 40.0 / 4096.0
 SENSOR_FULL_SCALE_N = 20.0
 # Contact is "on" above max(CONTACT_ON_LSB LSB, NOISE_SIGMAS sigma of the free-motion

@@ -50,7 +50,7 @@ __all__ = [
     "predicted_label",
 ]
 
-# Joystick of rig-reference.md: 700 lbf/ft, 20 N s/m, 20 g tip.
+# Joystick of docs/rig-reference.md: 700 lbf/ft, 20 N s/m, 20 g tip.
 K_JOYSTICK_NPM = 10216.0
 B_JOYSTICK_NSPM = 20.0
 TIP_MASS_KG = 0.02

@@ -1,4 +1,4 @@
-# The test task of Hogan (1987), figures 3 and 4 (rig-reference.md): x0 goes once round
+# The test task of Hogan (1987), figures 3 and 4 (docs/rig-reference.md): x0 goes once round
 # a 0.10 m circle in 4 s (after a 0.5 s speed ramp); a rigid barrier at y = 0.40 m cuts it 5 cm deep.
 # Target impedance M = 0.8 kg, B = 3 N s/m, K = 65.67 N/m (4.5 lbf/ft), from the nodes' default YAML.
 name: paper_test_task

@@ -1,6 +1,6 @@
 """The rig's mechanism in pymunk: parallelogram arm, two-axis force joystick, rigid barrier.
 
-Geometry (rig-reference.md, absolute angles q1, q2 from the base x axis, u_i = (cos q_i, sin q_i)):
+Geometry (docs/conventions.md; absolute angles q1, q2 from the base x axis, u_i = (cos q_i, sin q_i)):
 shoulder at the origin, elbow at l1 u1, link 2's end at l1 u1 + l2 u2. The crank on motor 2
 turns about the origin and points away from link 2 (its tip at -a u2); link 2 has a rear
 extension to l1 u1 - a u2; the coupler bar (length l1) joins the two: a parallelogram, so

@@ -1,5 +1,5 @@
 # Defaults of the trajectory_virtual node (ROS params-file format): the circle of the
-# test task of rig-reference.md. SI units. Override with --params-file or -p name:=value.
+# test task of docs/rig-reference.md. SI units. Override with --params-file or -p name:=value.
 # Lockstep when use_sim_time is true (x0 published on every /clock), else realtime at rate_hz.
 trajectory_virtual:
   ros__parameters:
