@@ -1,13 +1,14 @@
 """The embedded path: the rig core and the controller core in one process, no DDS.
 
-Per cycle it does exactly what the nodes do in lockstep (docs/architecture.md):
+Per cycle it does exactly what the nodes do in lockstep (docs/architecture.md), with the
+controller's own cycle object (impedance_controller.cycle.ControllerCycle, which the node drives
+too), so the cycle logic exists once:
 
     s = rig.sample(); rig.truth()                           rig_sim publishes sample k (and truth)
     x0 = profile.position(sec + nanosec * 1e-9)             trajectory_virtual answers /clock = t_k
-    qd = BackwardDifference(velocity_period_s).update(s.q)  impedance_controller, one cycle:
-    out = impedance_law(s.q, qd, s.f, x0, imp, ff, model)
-    tau = clip(out.torque, +-torque_limit_nm)
-    rig.command(tau, sample_t=s.t); rig.advance_cycle()     rig_sim applies it (out at t_k + delay)
+    cycle.offer(POTS, t_k, s.q); cycle.offer(JOY, t_k, s.f) impedance_controller pairs them by
+    [answer] = cycle.offer(X0, t_k, x0)                     stamp and runs one cycle (velocity, eq. 23, clip)
+    rig.command(answer.torque, sample_t=s.t); rig.advance_cycle()   rig_sim applies it (out at t_k + delay)
 
 for every t_k < duration_s (the rig node stops when t >= duration_s). The message conversions
 on the ROS path are float64 both ways, so the two paths give the same torques bit for bit
@@ -18,13 +19,14 @@ stream (its profiles are circle, fixed and line), and the configuration helpers.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from impedance_controller.law import BackwardDifference, impedance_law
+from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
 from impedance_controller.params import ControllerConfig, default_params as controller_defaults
 from rig_sim.config import RigConfig
 from rig_sim.rig import Rig
@@ -165,9 +167,11 @@ def run_embedded(
     d = float(duration_s)
     if not (math.isfinite(d) and d > 0.0):
         raise ValueError(f"duration_s: must be finite and > 0 s, got {duration_s!r}")
+    if ctrl.mode != "lockstep":
+        ctrl = dataclasses.replace(ctrl, mode="lockstep")  # the embedded path is lockstep by construction
     rig = Rig(rig_cfg)
-    vel = BackwardDifference(ctrl.velocity_period_s)
-    imp, ff, model, lim = ctrl.impedance, ctrl.force_feedback, ctrl.model, ctrl.torque_limit_nm
+    law_errors: list[str] = []
+    cycle = ControllerCycle(ctrl, log=lambda level, msg, _t: law_errors.append(msg) if level == "error" else None)
     dur_ns = int(round(d * 1e9))
     n_max = -(-dur_ns // rig_cfg.cycle_ns)
     cols = {k: np.full((n_max, 2), np.nan) for k in
@@ -182,15 +186,19 @@ def run_embedded(
             s = rig.sample()
             tr = rig.truth()
             x0 = profile.position(_stream_time(s.t_ns))
-            qd = vel.update(s.q)
-            out = impedance_law(s.q, qd, s.f, x0, imp, ff, model)
-            tau = np.clip(out.torque, -lim, lim)
+            cycle.offer(POTS, s.t_ns, s.q)
+            cycle.offer(JOY, s.t_ns, s.f)
+            (ans,) = cycle.offer(X0, s.t_ns, x0)
+            if cycle.counts["law_errors"]:  # the law refused its inputs (DomainError): the run is lost
+                error = f"DomainError at t={rig.t:.3f} s: {law_errors[-1] if law_errors else 'law error'}"
+                break
+            tau = ans.torque
             t[k] = s.t
             cols["q"][k] = s.q
             cols["f"][k] = s.f
             cols["x0"][k] = x0
             cols["tau"][k] = tau
-            cols["x"][k] = out.x
+            cols["x"][k] = (ans.state["x"], ans.state["y"])
             c2, s2 = math.cos(s.q[1]), math.sin(s.q[1])
             cols["F"][k] = (c2 * s.f[0] - s2 * s.f[1], s2 * s.f[0] + c2 * s.f[1])
             cols["cf"][k] = tr.contact_force
@@ -198,7 +206,7 @@ def run_embedded(
             cols["le"][k] = tr.link_end
             cols["qd"][k] = tr.qd
             jclip[k] = s.clipped
-            tclip[k] = bool(np.any(tau != out.torque))
+            tclip[k] = ans.clipped
             k += 1
             rig.command(tau, sample_t=s.t)
             if on_cycle is not None:

@@ -3,10 +3,12 @@
 # Every parameter may be changed while the node runs; it takes effect at the next cycle.
 impedance_controller:
   ros__parameters:
-    mode: lockstep             # lockstep (inputs keyed by stamp) | realtime (newest inputs, wall time)
+    mode: lockstep             # lockstep (the rig waits for each answer) | realtime (wall clock); inputs paired by stamp
     rate_hz: 111.1             # Hz, A/D sampling rate (the LSI-11's 9 ms cycle)
     velocity_period_s: 0.009   # s, T dividing the backward difference: the LSI-11 cycle (rig_sim cycle_s); 0 = 1 / rate_hz
-    stale_cycles: 3            # cycles without an input before commanding zero torque
+    stale_cycles: 3            # samples given up in a row before commanding zero torque
+    input_deadline_s: 0.005    # s, realtime: wait for a sample's other inputs at most this long after its first
+    realtime_priority: 0       # SCHED_FIFO priority asked for at start (1-99); 0 = normal scheduling
     torque_limit_nm: 8.5       # N m, |tau| clip before publishing (the D/A range)
     force_feedback: true       # false: the joystick reading is replaced by zero (fig. 4)
     stats_period_s: 1.0        # s, period of /impedance_controller/stats (wall time)

@@ -17,7 +17,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 STATE_FIELDS = (
     "stamp", "x", "y", "xdot", "ydot", "fx", "fy", "ma11", "ma12", "ma21", "ma22",
-    "g11", "g12", "g21", "g22", "compute_time", "singular", "stale",
+    "g11", "g12", "g21", "g22", "compute_time", "singular", "skipped", "stale",
 )
 JOINT_NAMES = ("q1", "q2")
 

@@ -1,33 +1,41 @@
-"""impedance_controller node: eq. 23 (law.impedance_law) once per A/D sample.
+"""impedance_controller node: read -> cycle.ControllerCycle -> publish, in both modes.
 
 Inputs: /rig/joint_pots (JointState), /rig/joystick (WrenchStamped), /virtual_position
 (PointStamped). Outputs: /rig/torque_cmd (Float64MultiArray [tau1, tau2], N m, clipped to
-+-torque_limit_nm), /impedance_controller/state (one per answer, layout of
++-torque_limit_nm, label sample_stamp_ns=<t_k> naming the sample it answers),
+/impedance_controller/state (one per answered or given-up sample, layout of
 docs/architecture.md; fields the law did not compute are NaN), /impedance_controller/stats
 (JSON counters, every stats_period_s and at shutdown).
 
-lockstep: inputs are keyed by stamp. A sample is answered once, when pots, joystick and x0
-with its stamp are all held; repeats of an answered stamp are ignored. A newer stamp means
-the rig gave up on the older pending ones (counted as skipped). After stale_cycles skipped
-samples in a row the controller is stale: it answers each new A/D sample at once with zero
-torque (stale = 1), and leaves that state when all three inputs are again present for one
-stamp.
+The cycle is the pure core `cycle.ControllerCycle` (the embedded path drives the same object);
+its docstring and docs/architecture.md state the rules. In short, in both modes:
+- inputs are paired by sample stamp: a torque answers one sample and uses exactly that sample's
+  pots, joystick and x0 (the first valid message of each with its stamp), never a mix;
+- lockstep: the rig waits for each answer; a newer stamp means the rig gave up on older pending
+  samples (skipped, no state message);
+- realtime: a sample is waited for at most input_deadline_s of steady time from the arrival of
+  its first input (a one-shot timer), or until a newer sample is answered; then it is given up:
+  no torque (the rig's D/A holds), a state message with skipped = 1, counted in
+  samples_incomplete / samples_superseded;
+- after stale_cycles samples given up in a row: zero torque answered at once (stale = 1) until a
+  sample is complete again; realtime also commands zero torque each cycle (a wall timer at
+  rate_hz) while no valid pots arrive;
+- velocity: wrap(q_k - q_p) / velocity_period_s, p the previous complete sample, if its stamp is
+  t_k - T within T / 2, else 0; never the stamps' difference (the LSI-11 divided by its nominal T).
+So every torque can be recomputed from a bag: the answered samples' inputs, that rule and the
+bag's configuration.
 
-realtime: a cycle on each new pots sample with the newest joystick and x0; an input older
-than stale_cycles / rate_hz of wall time is stale, and a wall timer at rate_hz commands zero
-torque while pots are stale.
-
-Velocity: BackwardDifference with T = velocity_period_s (0 = 1 / rate_hz), never the stamps'
-difference: the LSI-11 divided by its nominal T. It restarts (q' = 0 once) after a gap.
+realtime_priority > 0 asks for SCHED_FIFO at that priority for every thread of the process at
+start (and on a change); what the OS granted is logged and in the stats; refused, it runs on.
 """
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
 from typing import Any
 
-import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -42,7 +50,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from . import conversions as conv
-from .law import BackwardDifference, DomainError, impedance_law
+from .cycle import JOY as K_JOY, POTS as K_POTS, X0 as K_X0, Answer, ControllerCycle
 from .params import DESCRIPTIONS, NODE_NAME, ControllerConfig, default_params
 
 # No default QoS-event handlers on the data publishers: each adds to every executor wait
@@ -59,6 +67,38 @@ QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.K
 POTS, JOY, X0 = "/rig/joint_pots", "/rig/joystick", "/virtual_position"
 TORQUE, STATE, STATS = "/rig/torque_cmd", "/impedance_controller/state", "/impedance_controller/stats"
 _READERS = {POTS: conv.joint_pots, JOY: conv.joystick, X0: conv.virtual_position}
+_KIND = {POTS: K_POTS, JOY: K_JOY, X0: K_X0}  # topic -> the core's input kind
+
+
+def apply_realtime_priority(priority: int) -> tuple[int, str]:
+    """Ask for SCHED_FIFO at `priority` (1-99) for every thread of this process (the DDS threads
+    deliver the inputs), or normal scheduling for 0. Returns (priority granted, 0 = none; a line
+    for the log). Never raises: a refusal (no CAP_SYS_NICE / RLIMIT_RTPRIO) is reported."""
+    if not hasattr(os, "sched_setscheduler"):
+        return 0, "realtime_priority: this OS has no sched_setscheduler; normal scheduling"
+    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
+    try:
+        tids = sorted(int(t) for t in os.listdir("/proc/self/task"))
+    except OSError:
+        tids = [0]
+    try:
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, policy, os.sched_param(priority))
+            except ProcessLookupError:  # a thread that has ended meanwhile
+                pass
+    except OSError as exc:
+        if priority > 0:
+            try:  # back to normal for the threads already changed
+                for tid in tids:
+                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
+        return 0, f"realtime_priority {priority}: SCHED_FIFO refused by the OS ({exc}); normal scheduling"
+    if priority == 0:
+        return 0, "realtime_priority 0: normal scheduling"
+    got = os.sched_getparam(0).sched_priority if os.sched_getscheduler(0) == os.SCHED_FIFO else 0
+    return got, f"realtime_priority {priority}: SCHED_FIFO priority {got} granted for {len(tids)} threads"
 
 
 def _descriptor(name: str, value: Any) -> ParameterDescriptor:
@@ -74,7 +114,7 @@ def _descriptor(name: str, value: Any) -> ParameterDescriptor:
 
 
 class ImpedanceControllerNode(Node):
-    """Thin node around law.impedance_law: read, call the core, write."""
+    """Thin node around cycle.ControllerCycle: read, call the core, write."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -87,19 +127,12 @@ class ImpedanceControllerNode(Node):
             raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults)}")
         self._values = {n: self._plain(self.get_parameter(n).value) for n in defaults}
         self.cfg = ControllerConfig.from_params(self._values)  # ValueError on bad start-up values
-        self._vel = BackwardDifference(self.cfg.velocity_period_s)
-        self._last_q: np.ndarray | None = None  # q fed to the velocity estimate last
-        self.counts: dict[str, Any] = {
+        self.core = ControllerCycle(self.cfg, log=self._log)
+        self._io_counts: dict[str, Any] = {
             "topics": {t: {"received": 0, "refused": 0} for t in _READERS},
             "published": {TORQUE: 0, STATE: 0},
-            "cycles": 0,  # law evaluations
-            "zero_torque_stale": 0,  # answers with zero torque because an input was stale
-            "clipped": 0,  # cycles with a torque clipped to the limit
-            "law_errors": 0,  # the core refused the inputs (answered with zero torque)
-            "repeats_ignored": 0,  # lockstep: messages for an already answered stamp
-            "samples_skipped": 0,  # lockstep: samples passed over unanswered
+            "realtime_priority_granted": 0,  # SCHED_FIFO priority the OS gave (0 = none)
         }
-        self._reset_inputs()
         self._pub_tau = self.create_publisher(Float64MultiArray, TORQUE, QOS, event_callbacks=NO_EVENTS)
         self._pub_state = self.create_publisher(Float64MultiArray, STATE, QOS, event_callbacks=NO_EVENTS)
         self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
@@ -110,12 +143,17 @@ class ImpedanceControllerNode(Node):
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._watchdog = None
         self._stats_timer = None
+        # Realtime deadline: one timer, re-armed for the oldest pending sample's deadline.
+        self._deadline_timer = self.create_timer(1.0, self._on_deadline, clock=self._steady, autostart=False)
+        self._armed_for: float | None = None  # steady time the deadline timer is armed for, s
         self._make_timers()
+        self._apply_priority()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         c = self.cfg
         self.get_logger().info(
             f"{c.mode}: M={c.impedance.M.ravel().tolist()} kg, B={c.impedance.B.ravel().tolist()} N s/m, "
             f"K={c.impedance.K.ravel().tolist()} N/m, force_feedback={c.force_feedback}, T={c.velocity_period_s:.6g} s"
+            + (f", input deadline {c.input_deadline_s * 1e3:g} ms" if c.mode == "realtime" else "")
         )
 
     @staticmethod
@@ -123,16 +161,32 @@ class ImpedanceControllerNode(Node):
         """rclpy array values (array.array) as lists."""
         return list(v) if hasattr(v, "tolist") and not isinstance(v, (str, bytes)) else v
 
-    # ---- state -----------------------------------------------------------------------------------
-    def _reset_inputs(self) -> None:
-        self._slots: dict[int, dict[str, np.ndarray]] = {}  # lockstep: stamp ns -> valid inputs
-        self._answered: tuple[int, dict[str, np.ndarray]] | None = None  # last answered stamp and its inputs
-        self._skipped_in_row = 0
-        self.stale = False
-        self._latest: dict[str, tuple[np.ndarray, float]] = {}  # realtime: topic -> (value, monotonic s)
-        self._rt_last_pots_ns: int | None = None
-        self._vel.reset()
-        self._last_q = None
+    @property
+    def counts(self) -> dict[str, Any]:
+        """All counters: the node's (per topic, published) and the core's."""
+        return {**self._io_counts, **self.core.counts}
+
+    @property
+    def stale(self) -> bool:
+        return self.core.stale
+
+    def _log(self, level: str, message: str, throttle: bool) -> None:
+        """The core's log lines; repeating ones (every cycle) at most once a second."""
+        log = self.get_logger()
+        if level == "error":
+            log.error(message, throttle_duration_sec=1.0) if throttle else log.error(message)
+        elif level == "warning":
+            log.warning(message, throttle_duration_sec=1.0) if throttle else log.warning(message)
+        else:
+            log.info(message)
+
+    def _apply_priority(self) -> None:
+        got, line = apply_realtime_priority(self.cfg.realtime_priority)
+        self._io_counts["realtime_priority_granted"] = got
+        if self.cfg.realtime_priority > 0 and got == 0:
+            self.get_logger().warning(line)
+        elif self.cfg.realtime_priority > 0 or got != 0:
+            self.get_logger().info(line)
 
     def _make_timers(self) -> None:
         if self._watchdog is not None:
@@ -144,145 +198,52 @@ class ImpedanceControllerNode(Node):
             self.destroy_timer(self._stats_timer)
         self._stats_timer = self.create_timer(self.cfg.stats_period_s, self.publish_stats, clock=self._steady)
 
-    def _set_stale(self, stale: bool, why: str) -> None:
-        if stale != self.stale:
-            self.stale = stale
-            if stale:
-                self.get_logger().warning(f"inputs stale ({why}): commanding zero torque")
-            else:
-                self.get_logger().info(f"inputs back ({why}): control resumed")
-
     # ---- inputs ----------------------------------------------------------------------------------
     def _on_input(self, topic: str, msg: Any) -> None:
-        counts = self.counts["topics"][topic]
+        counts = self._io_counts["topics"][topic]
         counts["received"] += 1
         s = conv.stamp_ns(msg.header.stamp)
         try:
-            value: np.ndarray | None = _READERS[topic](msg)
+            value = _READERS[topic](msg)
         except (ValueError, TypeError) as exc:
             counts["refused"] += 1
             self.get_logger().warning(f"refused {topic} (treated as missing): {exc}", throttle_duration_sec=1.0)
             value = None
-        if self.cfg.mode == "lockstep":
-            self._lockstep_input(topic, s, value)
-        else:
-            self._realtime_input(topic, s, value)
+        self._publish(self.core.offer(_KIND[topic], s, value, time.monotonic()))
+        if self.cfg.mode == "realtime":
+            self._arm_deadline()
 
-    def _lockstep_input(self, topic: str, s: int, value: np.ndarray | None) -> None:
-        if self._answered is not None and s <= self._answered[0]:
-            s_ans, held = self._answered
-            if s == s_ans and value is not None and topic not in held:
-                held[topic] = value  # a late input for a sample answered stale: is the data back?
-                if self.stale and len(held) == 3:
-                    self._skipped_in_row = 0
-                    self._set_stale(False, f"all inputs present for stamp {s} ns")
-            else:
-                self.counts["repeats_ignored"] += 1
+    def _arm_deadline(self) -> None:
+        """Realtime: the deadline timer fires at the oldest pending sample's deadline (or not at all)."""
+        due = self.core.next_deadline()
+        if due == self._armed_for:
             return
-        older = [k for k in self._slots if k < s]
-        for k in older:  # the rig has moved on: those samples go unanswered
-            del self._slots[k]
-            self.counts["samples_skipped"] += 1
-            self._skipped_in_row += 1
-            self._vel.reset()
-            self._last_q = None
-        if older and self._skipped_in_row >= self.cfg.stale_cycles:
-            self._set_stale(True, f"{self._skipped_in_row} samples in a row without all of pots, joystick, x0")
-        slot = self._slots.setdefault(s, {})
-        if value is not None:
-            slot.setdefault(topic, value)  # a resent sample carries the same data: keep the first
-        if len(slot) == 3:
-            del self._slots[s]
-            self._skipped_in_row = 0
-            if self.stale:
-                self._set_stale(False, f"all inputs present for stamp {s} ns")
-            self._answer(s, slot)
-        elif self.stale and topic in (POTS, JOY):
-            del self._slots[s]
-            self._answer(s, slot)  # at once, with zero torque, so that the rig is not blocked
+        self._armed_for = due
+        if due is None:
+            self._deadline_timer.cancel()
+            return
+        left = max(due - time.monotonic(), 1e-5)
+        self._deadline_timer.timer_period_ns = int(left * 1e9)
+        self._deadline_timer.reset()
 
-    def _realtime_input(self, topic: str, s: int, value: np.ndarray | None) -> None:
-        if value is None:
-            return
-        now = time.monotonic()
-        if topic != POTS:
-            self._latest[topic] = (value, now)
-            return
-        if s == self._rt_last_pots_ns:
-            self.counts["repeats_ignored"] += 1
-            return
-        prev = self._latest.get(POTS)
-        window = self.cfg.stale_cycles / self.cfg.rate_hz
-        if prev is not None and now - prev[1] > window:
-            self._vel.reset()  # a gap: do not difference across it
-            self._last_q = None
-        self._latest[POTS] = (value, now)
-        self._rt_last_pots_ns = s
-        held = {POTS: value}
-        for t in (JOY, X0):
-            v = self._latest.get(t)
-            if v is not None and now - v[1] <= window:
-                held[t] = v[0]
-        missing = [t for t in (JOY, X0) if t not in held]
-        if bool(missing) != self.stale:
-            self._set_stale(bool(missing), f"no fresh {', '.join(missing)}" if missing else "fresh joystick and x0")
-        self._answer(s, held)
+    def _on_deadline(self) -> None:
+        self._armed_for = None
+        self._publish(self.core.expire(time.monotonic()))
+        self._arm_deadline()
 
     def _on_watchdog(self) -> None:
         """Realtime: zero torque each cycle while no valid A/D sample arrives."""
-        pots = self._latest.get(POTS)
-        if pots is None or time.monotonic() - pots[1] > self.cfg.stale_cycles / self.cfg.rate_hz:
-            self._set_stale(True, f"no valid {POTS} for {self.cfg.stale_cycles} cycles")
-            self._answer(self.get_clock().now().nanoseconds, {})
+        self._publish(self.core.watchdog(time.monotonic(), self.get_clock().now().nanoseconds))
 
-    # ---- one cycle -------------------------------------------------------------------------------
-    def _answer(self, s: int, held: dict[str, np.ndarray]) -> None:
-        """Publish the torque and state answering sample stamp s (ns) from the inputs held."""
-        cfg = self.cfg
-        state: dict[str, float] = {"stamp": s * 1e-9, "stale": 0.0}
-        tau = np.zeros(2)
-        q = held.get(POTS)
-        qd = None
-        if q is not None:
-            qd = self._vel.update(q)
-            self._last_q = q
-        else:
-            self._vel.reset()
-            self._last_q = None
-        if len(held) == 3:
-            t0 = time.perf_counter()
-            try:
-                out = impedance_law(q, qd, held[JOY], held[X0], cfg.impedance, cfg.force_feedback, cfg.model)
-            except DomainError as exc:
-                self.counts["law_errors"] += 1
-                self.get_logger().error(f"law refused inputs, zero torque: {exc}", throttle_duration_sec=1.0)
-                out = None
-            dt = time.perf_counter() - t0
-            if out is not None:
-                self.counts["cycles"] += 1
-                tau = np.clip(out.torque, -cfg.torque_limit_nm, cfg.torque_limit_nm)
-                if np.any(tau != out.torque):
-                    self.counts["clipped"] += 1
-                ma, g = out.m_actual, out.ff_gain
-                state.update(
-                    x=out.x[0], y=out.x[1], xdot=out.xdot[0], ydot=out.xdot[1],
-                    fx=out.force_base[0], fy=out.force_base[1],
-                    ma11=ma[0, 0], ma12=ma[0, 1], ma21=ma[1, 0], ma22=ma[1, 1],
-                    g11=g[0, 0], g12=g[0, 1], g21=g[1, 0], g22=g[1, 1],
-                    compute_time=dt, singular=float(out.singular),
-                )
-        else:
-            state["stale"] = 1.0
-            self.counts["zero_torque_stale"] += 1
-            self.get_logger().warning(
-                f"stale inputs for stamp {s} ns (have {sorted(held)}): zero torque", throttle_duration_sec=1.0
-            )
-        if cfg.mode == "lockstep":
-            self._answered = (s, held)
-        self._pub_tau.publish(conv.torque_cmd(tau, s))
-        self.counts["published"][TORQUE] += 1
-        self._pub_state.publish(conv.state_msg(state))
-        self.counts["published"][STATE] += 1
+    def _publish(self, answers: list[Answer]) -> None:
+        """The torque (if any) and the state of each answer, in order."""
+        published = self._io_counts["published"]
+        for a in answers:
+            if a.torque is not None:
+                self._pub_tau.publish(conv.torque_cmd(a.torque, a.stamp_ns))
+                published[TORQUE] += 1
+            self._pub_state.publish(conv.state_msg(a.state))
+            published[STATE] += 1
 
     # ---- parameters and stats --------------------------------------------------------------------
     def _on_set_parameters(self, params: list) -> SetParametersResult:
@@ -296,14 +257,16 @@ class ImpedanceControllerNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         old = self.cfg
         self._values, self.cfg = new, cfg
-        if cfg.velocity_period_s != old.velocity_period_s:
-            self._vel = BackwardDifference(cfg.velocity_period_s)
-            if self._last_q is not None:
-                self._vel.update(self._last_q)  # keep the previous sample: no q' = 0 glitch
-        if cfg.mode != old.mode:
-            self._reset_inputs()
+        self.core.set_config(cfg)  # takes effect at the next cycle; a mode change starts afresh
+        if cfg.mode != old.mode or cfg.input_deadline_s != old.input_deadline_s:
+            self._armed_for = None
+            self._deadline_timer.cancel()
+            if cfg.mode == "realtime":
+                self._arm_deadline()
         if (cfg.mode, cfg.rate_hz, cfg.stats_period_s) != (old.mode, old.rate_hz, old.stats_period_s):
             self._make_timers()
+        if cfg.realtime_priority != old.realtime_priority:
+            self._apply_priority()
         self.get_logger().info("parameters changed: " + ", ".join(f"{p.name}={p.value!r}" for p in params))
         return SetParametersResult(successful=True)
 

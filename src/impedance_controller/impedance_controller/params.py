@@ -23,10 +23,17 @@ MODEL_KEYS = ("l1_m", "l2_m", "i11_kgm2", "i22_kgm2", "i12_kgm2", "singular_sigm
 
 # name -> (description with unit, (lo, hi) range for scalars or None)
 DESCRIPTIONS: dict[str, tuple[str, tuple[float, float] | None]] = {
-    "mode": ("lockstep: inputs keyed by stamp, one answer per sample; realtime: newest inputs, wall-time staleness", None),
+    "mode": ("lockstep: the rig waits for each answer; realtime: wall clock, each sample waited for at most "
+             "input_deadline_s (both: inputs paired by sample stamp, one answer per sample)", None),
     "rate_hz": ("A/D sampling rate, Hz (staleness in realtime; T of the velocity when velocity_period_s = 0)", (0.1, 100000.0)),
     "velocity_period_s": ("period T dividing the backward difference of the angles, s; 0 = 1 / rate_hz", (0.0, 10.0)),
-    "stale_cycles": ("cycles without an A/D sample or x0 before commanding zero torque", (1, 100000)),
+    "stale_cycles": ("samples given up in a row (or cycles without a valid A/D sample, realtime) before "
+                     "commanding zero torque", (1, 100000)),
+    "input_deadline_s": ("realtime: longest wait, s of steady time from the arrival of a sample's first input, "
+                         "for the rest of its pots, joystick and x0; then the sample gets no torque (the rig's "
+                         "D/A holds) and a state message with skipped = 1", (1e-4, 10.0)),
+    "realtime_priority": ("SCHED_FIFO priority asked for at start for the node's threads (1-99); 0 = normal "
+                          "scheduling; refused by the OS: logged, and the node runs on without it", (0, 99)),
     "torque_limit_nm": ("clip of each published motor torque, N m (the D/A range)", (0.0, 1000.0)),
     "force_feedback": ("use the joystick force in eq. 23 (false: the reading is replaced by zero)", None),
     "stats_period_s": ("period of the JSON counters on /impedance_controller/stats, s (wall time)", (0.01, 3600.0)),
@@ -103,7 +110,9 @@ class ControllerConfig:
     mode: str  # "lockstep" | "realtime"
     rate_hz: float  # A/D rate, Hz
     velocity_period_s: float  # T of the backward difference, s (resolved: never 0)
-    stale_cycles: int  # cycles without input before zero torque
+    stale_cycles: int  # samples given up in a row before zero torque
+    input_deadline_s: float  # realtime: longest wait for a sample's inputs, s (steady time)
+    realtime_priority: int  # SCHED_FIFO priority asked for, 0 = none
     torque_limit_nm: float  # published |tau| clip, N m
     stats_period_s: float  # stats period, s
 
@@ -128,6 +137,12 @@ class ControllerConfig:
         stale = values["stale_cycles"]
         if isinstance(stale, bool) or not isinstance(stale, int) or stale < 1:
             raise ValueError(f"stale_cycles: must be an integer >= 1, got {stale!r}")
+        deadline = _number(values, "input_deadline_s")
+        if deadline <= 0.0:
+            raise ValueError(f"input_deadline_s: must be > 0 s, got {deadline!r}")
+        prio = values["realtime_priority"]
+        if isinstance(prio, bool) or not isinstance(prio, int) or not 0 <= prio <= 99:
+            raise ValueError(f"realtime_priority: must be an integer in [0, 99] (0 = off), got {prio!r}")
         limit = _number(values, "torque_limit_nm")
         if limit < 0.0:
             raise ValueError(f"torque_limit_nm: must be >= 0 N m, got {limit!r}")
@@ -148,5 +163,5 @@ class ControllerConfig:
         return cls(
             impedance=impedance, model=model, force_feedback=ff, mode=mode, rate_hz=rate,
             velocity_period_s=period if period > 0.0 else 1.0 / rate, stale_cycles=int(stale),
-            torque_limit_nm=limit, stats_period_s=stats,
+            input_deadline_s=deadline, realtime_priority=int(prio), torque_limit_nm=limit, stats_period_s=stats,
         )

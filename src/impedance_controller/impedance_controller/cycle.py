@@ -1,0 +1,301 @@
+"""One controller cycle, the pure core of impedance_controller: no rclpy, no clock of its own.
+
+`ControllerCycle` takes the inputs of the A/D samples as they arrive (pots, joystick, x0, each
+with its sample stamp) and returns the answers: the torque and the state of each sample. The node
+(lockstep and realtime) and the embedded path (hogan_lab.embedded) all drive this one object.
+
+Pairing. Inputs are keyed by the sample stamp t_k (integer ns). A sample is answered once, when
+the first valid pots, joystick and x0 carrying its stamp are all held; it never uses another
+sample's readings. An input for a stamp already answered or given up is ignored (counted in
+`repeats_ignored`), except that it may complete a sample answered stale (see Stale).
+
+Giving up (a sample gets no torque: the rig's D/A holds its last value):
+  lockstep: an input with a newer stamp means the rig gave up on the older pending samples
+    (counted in `samples_skipped`); no state message (the rig timed out on them).
+  realtime: a pending sample is given up when `input_deadline_s` of steady time has passed since
+    the arrival of its first input (`samples_incomplete`), or when a newer sample completes or is
+    answered first (`samples_superseded`). Both count in `samples_skipped` too, and each gives a
+    state message for its stamp with skipped = 1 (and no torque message).
+
+Stale. After `stale_cycles` samples in a row given up, the controller is stale: each new sample
+is answered at once with zero torque (stale = 1) when its pots or joystick arrive, so that the
+rig is not left waiting; it leaves that state when one sample holds all three inputs again (also
+an already answered one, filled by late inputs). Realtime also has a watchdog
+(`watchdog(now_s, stamp_ns)`, called once per cycle by the node): no valid pots for stale_cycles /
+rate_hz of steady time -> zero torque stamped with the caller's clock.
+
+Velocity (one rule, both modes; recomputable from a bag): the law is evaluated at the complete
+samples only (state stale = 0, skipped = 0), and only those feed the estimate.
+q'_k = wrap(q_k - q_p) / T, T = velocity_period_s, where p is the previous complete sample, if
+|t_k - t_p - T| <= T / 2 (integer ns); else q'_k = 0 (start, or a restart after a gap).
+
+Clip: each torque to +-torque_limit_nm after the law (`clipped` counts the cycles clipped).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .law import BackwardDifference, DomainError, impedance_law
+from .params import ControllerConfig
+
+POTS, JOY, X0 = "pots", "joystick", "x0"
+KINDS = (POTS, JOY, X0)
+
+# level ("info" | "warning" | "error"), message, throttle (a message that may repeat every cycle)
+LogFn = Callable[[str, str, bool], None]
+
+
+def _no_log(level: str, message: str, throttle: bool) -> None:
+    pass
+
+
+@dataclass(frozen=True, eq=False)
+class Answer:
+    """What the controller publishes for one sample."""
+
+    stamp_ns: int  # the sample's t_k, ns (the watchdog's: the caller's clock)
+    torque: np.ndarray | None  # (2,) N m, clipped; None: the sample was given up (no command)
+    state: dict[str, float] = field(default_factory=dict)  # conversions.STATE_FIELDS (absent = NaN)
+    clipped: bool = False  # the law's torque exceeded torque_limit_nm
+
+
+class _Pending:
+    __slots__ = ("first_s", "inputs")
+
+    def __init__(self, first_s: float) -> None:
+        self.first_s = first_s  # steady time of the first input's arrival, s
+        self.inputs: dict[str, np.ndarray] = {}  # kind -> the first valid value
+
+
+def new_counts() -> dict[str, int]:
+    """The core's counters (the node adds per-topic and publish counts)."""
+    return {
+        "cycles": 0,  # law evaluations
+        "zero_torque_stale": 0,  # answers with zero torque because an input was stale
+        "clipped": 0,  # cycles with a torque clipped to the limit
+        "law_errors": 0,  # the core refused the inputs (answered with zero torque)
+        "repeats_ignored": 0,  # inputs for a sample already answered or given up
+        "samples_skipped": 0,  # samples given up unanswered (both modes)
+        "samples_incomplete": 0,  # realtime: given up at input_deadline_s without all three inputs
+        "samples_superseded": 0,  # realtime: given up because a newer sample was answered first
+    }
+
+
+class ControllerCycle:
+    """The controller cycle for one stream of samples; see the module docstring for the rules."""
+
+    def __init__(self, cfg: ControllerConfig, log: LogFn | None = None) -> None:
+        if not isinstance(cfg, ControllerConfig):
+            raise ValueError(f"cfg: expected a ControllerConfig, got {type(cfg).__name__}")
+        self._cfg = cfg
+        self._log = log or _no_log
+        self.counts = new_counts()
+        self._stale = False  # stale_cycles samples given up in a row (both modes)
+        self._no_pots = False  # realtime watchdog: no valid pots for stale_cycles / rate_hz
+        self.reset()
+
+    # ---- configuration ---------------------------------------------------------------------------
+    @property
+    def cfg(self) -> ControllerConfig:
+        return self._cfg
+
+    @property
+    def stale(self) -> bool:
+        """True while the controller answers with zero torque (stale inputs)."""
+        return self._stale or self._no_pots
+
+    def set_config(self, cfg: ControllerConfig) -> None:
+        """Take new parameters at the next cycle. A mode change starts the pairing afresh; a new
+        velocity_period_s keeps the previous sample (no q' = 0 glitch)."""
+        if not isinstance(cfg, ControllerConfig):
+            raise ValueError(f"cfg: expected a ControllerConfig, got {type(cfg).__name__}")
+        old, self._cfg = self._cfg, cfg
+        if cfg.mode != old.mode:
+            self.reset()
+        elif cfg.velocity_period_s != old.velocity_period_s:
+            self._vel = BackwardDifference(cfg.velocity_period_s)
+            if self._vel_q is not None:
+                self._vel.update(self._vel_q)
+        self._vel_period_ns = int(round(cfg.velocity_period_s * 1e9))
+
+    def reset(self) -> None:
+        """Forget every pending sample, the answered ones and the velocity estimate."""
+        self._pending: dict[int, _Pending] = {}  # stamp ns -> inputs so far
+        self._answered: tuple[int, dict[str, np.ndarray]] | None = None  # last answered stamp, its inputs
+        self._closed: int | None = None  # newest stamp answered or given up
+        self._skipped_in_row = 0
+        self._last_pots_s: float | None = None  # steady time of the last valid pots (watchdog)
+        self._set_stale(False, "reset")
+        self._set_no_pots(False)
+        self._vel = BackwardDifference(self._cfg.velocity_period_s)
+        self._vel_period_ns = int(round(self._cfg.velocity_period_s * 1e9))
+        self._vel_stamp: int | None = None  # stamp of the previous complete sample
+        self._vel_q: np.ndarray | None = None  # and its q
+
+    # ---- inputs ----------------------------------------------------------------------------------
+    def offer(self, kind: str, stamp_ns: int, value: np.ndarray | None, now_s: float = 0.0) -> list[Answer]:
+        """One input of sample stamp_ns (ns): kind POTS/JOY/X0, value (2,) or None for a refused
+        message (it counts as the sample's arrival but not as the reading). now_s: steady time of
+        arrival, s (realtime deadlines; unused in lockstep). Returns the answers it settles, in
+        stamp order."""
+        if kind not in KINDS:
+            raise ValueError(f"kind: expected one of {list(KINDS)}, got {kind!r}")
+        s = int(stamp_ns)
+        realtime = self._cfg.mode == "realtime"
+        out = self.expire(now_s) if realtime and self._pending else []
+        if kind == POTS and value is not None:
+            self._last_pots_s = now_s
+            self._set_no_pots(False)
+        if self._closed is not None and s <= self._closed:
+            ans = self._answered
+            if ans is not None and s == ans[0] and value is not None and kind not in ans[1]:
+                ans[1][kind] = value  # a late input for a sample answered stale: is the data back?
+                if self._stale and len(ans[1]) == 3:
+                    self._skipped_in_row = 0
+                    self._set_stale(False, f"all inputs present for stamp {s} ns")
+            else:
+                self.counts["repeats_ignored"] += 1
+            return out
+        if not realtime:  # the rig has moved on: the older pending samples go unanswered
+            older = [k for k in self._pending if k < s]
+            for k in older:
+                self._give_up(k, None)
+            if older and self._skipped_in_row >= self._cfg.stale_cycles:
+                self._set_stale(True, f"{self._skipped_in_row} samples in a row without all of pots, joystick, x0")
+        slot = self._pending.get(s)
+        if slot is None:
+            slot = self._pending[s] = _Pending(now_s)
+        if value is not None:
+            slot.inputs.setdefault(kind, value)  # a resent sample carries the same data: keep the first
+        if len(slot.inputs) == 3:
+            out += self._supersede(s)
+            del self._pending[s]
+            self._skipped_in_row = 0
+            self._set_stale(False, f"all inputs present for stamp {s} ns")
+            out.append(self._cycle(s, slot.inputs))
+        elif self._stale and kind in (POTS, JOY):
+            out += self._supersede(s)
+            del self._pending[s]
+            out.append(self._cycle(s, slot.inputs))  # at once, with zero torque, so that the rig is not blocked
+        return out
+
+    def expire(self, now_s: float) -> list[Answer]:
+        """Realtime: give up the samples pending for input_deadline_s or more at steady time now_s
+        (and any older one still pending). Returns their state-only answers; [] in lockstep."""
+        if self._cfg.mode != "realtime" or not self._pending:
+            return []
+        dl = self._cfg.input_deadline_s
+        late = [k for k, p in self._pending.items() if now_s >= p.first_s + dl]  # as next_deadline()
+        if not late:
+            return []
+        newest = max(late)
+        out = [self._give_up(k, "samples_incomplete") for k in sorted(self._pending) if k <= newest]
+        if self._skipped_in_row >= self._cfg.stale_cycles:
+            self._set_stale(True, f"{self._skipped_in_row} samples in a row incomplete within "
+                                  f"{dl * 1e3:g} ms (pots, joystick, x0)")
+        return out
+
+    def next_deadline(self) -> float | None:
+        """Steady time (s) at which the oldest pending sample expires; None if none (or lockstep)."""
+        if self._cfg.mode != "realtime" or not self._pending:
+            return None
+        return min(p.first_s for p in self._pending.values()) + self._cfg.input_deadline_s
+
+    def watchdog(self, now_s: float, stamp_ns: int) -> list[Answer]:
+        """Realtime, once per cycle: zero torque stamped stamp_ns while no valid pots came for
+        stale_cycles / rate_hz of steady time (now_s, s). [] otherwise and in lockstep."""
+        cfg = self._cfg
+        if cfg.mode != "realtime":
+            return []
+        if self._last_pots_s is None or now_s > self._last_pots_s + cfg.stale_cycles / cfg.rate_hz:
+            self._set_no_pots(True)
+            return [self._cycle(int(stamp_ns), {}, track=False)]
+        return []
+
+    # ---- internals -------------------------------------------------------------------------------
+    def _supersede(self, s: int) -> list[Answer]:
+        """Realtime: sample s is answered first, so the older pending samples are given up."""
+        if self._cfg.mode != "realtime":
+            return []
+        return [self._give_up(k, "samples_superseded") for k in sorted(self._pending) if k < s]
+
+    def _give_up(self, k: int, reason: str | None) -> Answer:
+        del self._pending[k]
+        self.counts["samples_skipped"] += 1
+        if reason is not None:
+            self.counts[reason] += 1
+        self._skipped_in_row += 1
+        self._closed = k if self._closed is None else max(self._closed, k)
+        return Answer(k, None, {"stamp": k * 1e-9, "skipped": 1.0, "stale": 0.0})
+
+    def _velocity(self, s: int, q: np.ndarray) -> np.ndarray:
+        """q' at complete sample s (the rule of the module docstring), rad/s."""
+        p = self._vel_stamp
+        if p is None or 2 * abs(s - p - self._vel_period_ns) > self._vel_period_ns:
+            self._vel.reset()
+        self._vel_stamp, self._vel_q = s, q
+        return self._vel.update(q)
+
+    def _cycle(self, s: int, held: dict[str, np.ndarray], track: bool = True) -> Answer:
+        """Answer sample s from the inputs held: the law if all three, else zero torque (stale)."""
+        cfg = self._cfg
+        state: dict[str, float] = {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0}
+        tau = np.zeros(2)
+        clipped = False
+        if len(held) == 3:
+            q = held[POTS]
+            qd = self._velocity(s, q)
+            t0 = time.perf_counter()
+            try:
+                out = impedance_law(q, qd, held[JOY], held[X0], cfg.impedance, cfg.force_feedback, cfg.model)
+            except DomainError as exc:
+                self.counts["law_errors"] += 1
+                self._log("error", f"law refused inputs, zero torque: {exc}", True)
+                out = None
+            dt = time.perf_counter() - t0
+            if out is not None:
+                self.counts["cycles"] += 1
+                tau = np.clip(out.torque, -cfg.torque_limit_nm, cfg.torque_limit_nm)
+                clipped = bool(np.any(tau != out.torque))
+                if clipped:
+                    self.counts["clipped"] += 1
+                ma, g = out.m_actual, out.ff_gain
+                state.update(
+                    x=out.x[0], y=out.x[1], xdot=out.xdot[0], ydot=out.xdot[1],
+                    fx=out.force_base[0], fy=out.force_base[1],
+                    ma11=ma[0, 0], ma12=ma[0, 1], ma21=ma[1, 0], ma22=ma[1, 1],
+                    g11=g[0, 0], g12=g[0, 1], g21=g[1, 0], g22=g[1, 1],
+                    compute_time=dt, singular=float(out.singular),
+                )
+        else:
+            state["stale"] = 1.0
+            self.counts["zero_torque_stale"] += 1
+            self._log("warning", f"stale inputs for stamp {s} ns (have {sorted(held)}): zero torque", True)
+        if track:
+            self._answered = (s, held)
+            self._closed = s if self._closed is None else max(self._closed, s)
+        return Answer(s, tau, state, clipped)
+
+    def _set_stale(self, stale: bool, why: str) -> None:
+        if stale != self._stale:
+            self._stale = stale
+            if stale:
+                self._log("warning", f"inputs stale ({why}): commanding zero torque", False)
+            else:
+                self._log("info", f"inputs back ({why}): control resumed", False)
+
+    def _set_no_pots(self, no_pots: bool) -> None:
+        if no_pots != self._no_pots:
+            self._no_pots = no_pots
+            if no_pots:
+                self._log("warning", f"no valid A/D sample for {self._cfg.stale_cycles} cycles: "
+                                     "commanding zero torque", False)
+            else:
+                self._log("info", "A/D samples back", False)
+
+
+__all__ = ["Answer", "ControllerCycle", "JOY", "KINDS", "POTS", "X0", "new_counts"]
