@@ -106,33 +106,60 @@ def test_lockstep_parameter_change_is_smooth_and_bad_one_refused(lockstep_graph)
     np.testing.assert_allclose(p[-1], [0.05, 0.3], atol=1e-12)  # settled on the new profile
 
 
-def test_realtime_streams_on_wall_timer(inproc_ros):
+def test_realtime_answers_each_sample_with_its_stamp_from_the_rigs_start(inproc_ros):
+    """realtime: one x0 per /rig/joint_pots sample, stamped t_k, x0 = profile(t_k - t_0) with t_0 from
+    the latched /rig/run_start; samples that come before t_0 is known are answered once it is."""
+    from builtin_interfaces.msg import Time
     from geometry_msgs.msg import PointStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
+    from sensor_msgs.msg import JointState
 
-    from trajectory_virtual.node import QOS, TrajectoryVirtualNode
+    from trajectory_virtual.node import QOS, RUN_START_QOS, TrajectoryVirtualNode
+    from trajectory_virtual.params import build_profiles, default_params
 
     ctx = inproc_ros
     node = TrajectoryVirtualNode(context=ctx)
     probe = Node("probe", context=ctx)
     got: list[PointStamped] = []
     probe.create_subscription(PointStamped, "/virtual_position", got.append, QOS)
+    pots = probe.create_publisher(JointState, "/rig/joint_pots", QOS)
+    start = probe.create_publisher(Time, "/rig/run_start", RUN_START_QOS)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(probe)
+    t0 = 1_765_000_000_123_456_789  # ns, a wall time
+    T = 9_000_000
+    sent = [t0 + k * T for k in (0, 1, 2, 3, 4, 7, 8)]  # an overrun skipped 5 and 6
+
+    def send(s_ns: int) -> None:
+        m = JointState(name=["q1", "q2"], position=[0.1, 2.0])
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(s_ns, 1_000_000_000)
+        pots.publish(m)
+
     try:
-        assert _spin_until(ex, lambda: len(got) >= 30, 15.0)
-        stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in got])
-        assert np.all(np.diff(stamps) > 0)
-        p = np.array([[m.point.x, m.point.y] for m in got])
-        np.testing.assert_allclose(np.linalg.norm(p - [0.0, 0.35], axis=1), 0.10, atol=1e-12)
-        # Mean period near 1 / 111.1 s; loose (2 shared cores): within a factor of 3.
-        assert 0.009 / 3 < np.mean(np.diff(stamps)) < 0.009 * 3
+        assert _spin_until(ex, lambda: pots.get_subscription_count() >= 1 and start.get_subscription_count() >= 1
+                           and probe.count_publishers("/virtual_position") >= 1, 15.0)
+        for s_ns in sent[:3]:  # before t_0 is known: held
+            send(s_ns)
+        assert not _spin_until(ex, lambda: len(got) > 0, 0.3)
+        start.publish(Time(sec=t0 // 1_000_000_000, nanosec=t0 % 1_000_000_000))
+        assert _spin_until(ex, lambda: len(got) >= 3, 10.0)
+        send(t0 - T)  # an older run's sample: ignored
+        send(sent[2])  # a repeat: ignored
+        for s_ns in sent[3:]:
+            send(s_ns)
+        assert _spin_until(ex, lambda: len(got) >= len(sent), 10.0)
+        ex.spin_once(timeout_sec=0.2)
     finally:
         ex.shutdown()
         node.destroy_node()
         probe.destroy_node()
+    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in got]
+    assert stamps == sent, "one x0 per sample, stamped with exactly the sample's stamp"
+    prof = build_profiles(default_params())["circle"]
+    for m, s_ns in zip(got, sent):
+        np.testing.assert_array_equal([m.point.x, m.point.y], np.asarray(prof.position((s_ns - t0) * 1e-9))[:2])
 
 
 def test_bad_startup_parameter_exits_nonzero(child_env):

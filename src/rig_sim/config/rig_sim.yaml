@@ -63,7 +63,13 @@ rig_sim:
     lockstep:
       resend_s: 0.2             # wall time before /clock and samples are sent again
       timeout_s: 1.0            # wall time before a sample's command is given up
-      start_wait_s: 10.0        # wall time to wait for a /rig/torque_cmd publisher at start
+      start_wait_s: 10.0        # wall time to wait for a /rig/torque_cmd publisher at start; longest warm-up
+                                # (no sample given up until one answer came within timeout_s)
+    start:                      # realtime: what the first sample waits for (lockstep: lockstep.start_wait_s)
+      timeout_s: 30.0           # wall time; then it starts anyway, naming what is missing
+      wait_for_readers: ""      # e.g. "trajectory_virtual": must read /rig/joint_pots and /rig/run_start
+      wait_for_recorders: ""    # e.g. "hogan_recorder": must read every topic that has a publisher
+    realtime_priority: 0        # SCHED_FIFO 1-99 for the sampling thread, 0 = off (what is granted is logged)
     watchdog_cycles: 3          # missed commands in a row before zero torque (0 = off)
     duration_s: 0.0             # simulated run length, 0 = forever
     autostart: false

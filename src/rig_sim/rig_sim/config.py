@@ -148,7 +148,36 @@ class LockstepConfig:
 
     resend_s: float = _f("wall time before /clock and the samples are published again, s", 0.0, 3600.0, lo_open=True)
     timeout_s: float = _f("wall time before the command of a sample is given up, s", 0.0, 3600.0, lo_open=True)
-    start_wait_s: float = _f("wall time to wait for a /rig/torque_cmd publisher before stepping, s", 0.0, 3600.0)
+    start_wait_s: float = _f("wall time to wait for a /rig/torque_cmd publisher before stepping; also the longest "
+                             "warm-up, during which (until one answer came within timeout_s) no sample is given up, s",
+                             0.0, 3600.0)
+
+
+@dataclass(frozen=True)
+class StartConfig:
+    """Realtime start: what the rig waits for before its first sample (a clean start by hand)."""
+
+    timeout_s: float = _f("realtime: wall time to wait for the /rig/torque_cmd publisher (matched, and its node "
+                          "reading /rig/joint_pots) and the named readers before the first sample; then it starts "
+                          "anyway, with a warning naming what is missing, s", 0.0, 3600.0)
+    wait_for_readers: str = _f("realtime: comma-separated node names that must subscribe to /rig/joint_pots and "
+                               "/rig/run_start before the first sample (e.g. 'trajectory_virtual'); '' = none")
+    wait_for_recorders: str = _f("realtime: comma-separated node names that must subscribe to every topic that has "
+                                 "a publisher before the first sample (e.g. 'hogan_recorder'); '' = none")
+
+    @property
+    def readers(self) -> tuple[str, ...]:
+        """The node names of wait_for_readers."""
+        return _names(self.wait_for_readers)
+
+    @property
+    def recorders(self) -> tuple[str, ...]:
+        """The node names of wait_for_recorders."""
+        return _names(self.wait_for_recorders)
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(n.strip().lstrip("/") for n in text.split(",") if n.strip())
 
 
 _SECTIONS = {
@@ -161,6 +190,7 @@ _SECTIONS = {
     "physics": PhysicsConfig,
     "initial": InitialConfig,
     "lockstep": LockstepConfig,
+    "start": StartConfig,
 }
 
 
@@ -177,11 +207,15 @@ class RigConfig:
     physics: PhysicsConfig
     initial: InitialConfig
     lockstep: LockstepConfig
+    start: StartConfig
     mode: str = _f("'lockstep' (owns /clock, waits for each command) or 'realtime' (wall clock)")
     watchdog_cycles: int = _f("missed commands in a row before the D/A goes to zero (0 = off)", 0, 10**9)
     duration_s: float = _f("simulated run length, s (0 = forever)", 0.0, 1e9)
     autostart: bool = _f("start stepping at once (else on the ~/start service), bool")
     exit_when_done: bool = _f("exit 0 after duration_s, bool")
+    realtime_priority: int = _f("SCHED_FIFO priority asked for the sampling thread (1-99; 0 = off, the normal "
+                                "scheduler); what the OS grants is logged and in the stats, the rig runs on "
+                                "without it, 1", 0, 99)
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
@@ -202,6 +236,12 @@ class RigConfig:
                 f"timing.delay_s={self.timing.delay_s} is not a whole number of physics steps "
                 f"({self.step_ns} ns each)"
             )
+        for key, names in (("start.wait_for_readers", self.start.readers),
+                           ("start.wait_for_recorders", self.start.recorders)):
+            bad = [x for x in names if not all(c.isalnum() or c == "_" for c in x) or x[0].isdigit()]
+            if bad:
+                raise ValueError(f"{key}: {bad} are not ROS node names (letters, digits, '_', "
+                                 "not starting with a digit)")
         n = self.barrier.normal
         if math.hypot(*n) < 1e-9:
             raise ValueError("barrier.normal must not be zero")

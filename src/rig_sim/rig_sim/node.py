@@ -10,8 +10,18 @@ physics advances to t_{k+1} in the node's loop, never on timers, so the data do 
 wall time. After watchdog_cycles misses in a row the D/A goes to zero (logged), and the next
 good command resumes.
 
-realtime: a wall timer at 1/T advances the physics one cycle with the newest command (for the
-last sample) and publishes the next sample stamped with the wall clock; no /clock.
+realtime (the converter clock, docs/architecture.md "Realtime"): once started, the rig waits
+(bounded by start.timeout_s) until the controller's /rig/torque_cmd publisher is matched and that
+node reads the pots, and until the nodes named in start.wait_for_readers /
+start.wait_for_recorders read its topics; then t_0 = the wall clock (ROS system time) now, published
+once on the latched /rig/run_start. Sample k is taken at the absolute instant t_k = t_0 + k T
+(integer ns; a loop that sleeps to each instant on the monotonic clock, never an rclpy timer), and
+every channel of sample k carries the stamp t_k exactly. At t_k the command answering sample k-1
+(the one stamped t_{k-1}) goes to the core, the physics advances to t_k, and sample k goes out. A
+wake-up at or after t_{k+1} is an overrun: it is counted with its lateness, the instants already
+passed are skipped (the physics runs over them with the D/A held; no sample, so no command is
+due: counted as instants_skipped, not as misses) and the rig serves the latest passed instant, on
+the grid; there is never a burst of catch-up samples. No /clock.
 
 Start: the ~/start service (std_srvs/Trigger) or autostart. Stop: after duration_s of simulated
 time (0 = never), then exit 0 when exit_when_done. Counters of messages published per topic,
@@ -20,16 +30,21 @@ second of wall time and at shutdown (also logged at shutdown).
 
 Parameters: every key of config/rig_sim.yaml (dotted names), declared with a description
 giving the unit and its range; they are fixed for a run (changes are refused with a reason).
+realtime_priority > 0 asks for SCHED_FIFO for the sampling thread; what was granted is logged.
 """
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import time
-from typing import Any
+from typing import Any, Callable
+
+import numpy as np
 
 import rclpy
+from rig_bus.netcheck import report_dds_bindings
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -38,6 +53,7 @@ from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -57,8 +73,13 @@ NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 # gets every sample as long as it is less than 1000 messages behind on a topic.
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 FLUSH_TIMEOUT_S = 10.0  # wall time the rig waits, when done, for readers to acknowledge everything
+# Latched: a reader that joins late still gets the last stats and the run's start.
 STATS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RUN_START_QOS = STATS_QOS
+RUN_START = "/rig/run_start"  # builtin_interfaces/Time t_0 (realtime only)
+SPIN_MARGIN_NS = 2_000_000  # the last 2 ms before an instant are slept, not spun: a callback cannot overshoot it
+START_LOG_PERIOD_S = 2.0  # how often the start wait says what it still waits for
 CLOCK, POTS, JOY, CLIPPED = "/clock", "/rig/joint_pots", "/rig/joystick", "/rig/joystick_clipped"
 T_JOINTS, T_TIP, T_CONTACT = "/rig/truth/joints", "/rig/truth/tip", "/rig/truth/contact_force"
 TORQUE, STATS = "/rig/torque_cmd", "/rig_sim/stats"
@@ -105,20 +126,32 @@ class RigNode(Node):
         self.lockstep = self.cfg.mode == "lockstep"
         if self.lockstep:
             self._pubs[CLOCK] = self.create_publisher(Clock, CLOCK, QOS, event_callbacks=NO_EVENTS)
+            self._run_start_pub = None
+        else:
+            self._run_start_pub = self.create_publisher(Time, RUN_START, RUN_START_QOS)
         self._stats_pub = self.create_publisher(String, STATS, STATS_QOS)
         self.counts: dict[str, int] = {t: 0 for t in self._pubs}
         self.counters = {"commands_received": 0, "commands_refused": 0, "commands_missed": 0, "commands_late": 0,
                          "watchdog_trips": 0, "resends": 0, "cycles": 0}
+        if not self.lockstep:
+            self.counters["commands_before_start"] = 0
         self._inbox: list[list[float]] = []
+        # realtime: the converter clock (t_0 on both clocks, ns) and its statistics
+        self._t0_ns: int | None = None  # wall (ROS system) time of t_0; the stamps are t_0 + rig.t_ns
+        self._m0_ns = 0  # monotonic time of t_0: the schedule, immune to wall-clock steps
+        self._instant_err_ns: list[int] = []  # per published sample: wall instant of the pots - t_k
+        self.rt_stats: dict[str, Any] = {"overruns": 0, "overrun_lateness_last_s": 0.0,
+                                         "overrun_lateness_max_s": 0.0, "instants_skipped": 0,
+                                         "start_wait_s": 0.0, "start_missing": []}
+        # Test hook: called with k after sample k is published (e.g. to inject a stall into the cycle).
+        self.cycle_hook: Callable[[int], None] | None = None
+        self.priority_granted = _ask_priority(self.cfg.realtime_priority, self.get_logger())
         self._sub = self.create_subscription(Float64MultiArray, TORQUE, self._on_torque, QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_timer(1.0, self.publish_stats)
         self.started = self.cfg.autostart
         self.done = False
         self._duration_ns = int(round(self.cfg.duration_s * 1e9))
-        if not self.lockstep:
-            self._rt_first = True
-            self._rt_timer = self.create_timer(self.cfg.timing.cycle_s, self._realtime_tick)
         self.get_logger().info(
             f"rig_sim ready: mode={self.cfg.mode}, T={self.cfg.timing.cycle_s * 1e3:g} ms, delay="
             f"{self.cfg.timing.delay_s * 1e3:g} ms, {self.cfg.physics.substeps} physics steps/cycle, "
@@ -136,17 +169,25 @@ class RigNode(Node):
     def _on_torque(self, msg: Float64MultiArray) -> None:
         self.counters["commands_received"] += 1
         tau, stamp = conv.torque_cmd(msg)
-        if self.lockstep and stamp is not None and stamp != self.rig.t_ns:
+        if not self.lockstep:
+            # Realtime: only the answer to the sample out now (stamped t_k) may go to the D/A; a late
+            # answer to an older sample would mix two samples' cycles. None before the start.
+            if self._t0_ns is None:
+                self.counters["commands_before_start"] += 1  # e.g. a controller's zero torque while it waits
+                return
+            if stamp is not None and stamp != self._t0_ns + self.rig.t_ns:
+                self.counters["commands_late"] += 1
+                return
+            self._inbox[:] = [tau]
+            return
+        if stamp is not None and stamp != self.rig.t_ns:
             # The answer to a sample the rig has given up on (or a resend's duplicate):
             # taking it would shift every later command by one sample.
             self.counters["commands_late"] += 1
             self.get_logger().warn(f"dropped a command for sample t={stamp * 1e-9:.3f} s while at "
                                    f"t={self.rig.t:.3f} s", throttle_duration_sec=1.0)
             return
-        if self.lockstep:
-            self._inbox.append(tau)
-        else:
-            self._inbox[:] = [tau]  # realtime: only the newest command counts (and none piles up before start)
+        self._inbox.append(tau)
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = not self.done
@@ -159,13 +200,16 @@ class RigNode(Node):
         self._pubs[topic].publish(msg)
         self.counts[topic] += 1
 
-    def _publish_sample(self, t_ns_stamp: int | None = None) -> None:
+    def _publish_sample(self, target_mono_ns: int | None = None) -> None:
+        """Sample k on every channel, one stamp: t_k (lockstep), t_0 + t_k (realtime)."""
         s, tr = self.rig.sample(), self.rig.truth()
         if self.lockstep:
             st = conv.stamp(s.t_ns)
             self._publish(CLOCK, conv.clock(s.t_ns))
         else:
-            st = self.get_clock().now().to_msg() if t_ns_stamp is None else conv.stamp(t_ns_stamp)
+            st = conv.stamp(self._t0_ns + s.t_ns)
+            if target_mono_ns is not None:
+                self._instant_err_ns.append(time.monotonic_ns() - target_mono_ns)
         self._publish(POTS, conv.joint_pots(s, st))
         self._publish(JOY, conv.joystick(s, st))
         self._publish(CLIPPED, conv.clipped(s))
@@ -175,15 +219,22 @@ class RigNode(Node):
 
     def stats(self) -> dict[str, Any]:
         """Messages published per topic and the command counters."""
-        return {"published": dict(self.counts), **self.counters, "t_s": self.rig.t,
-                "watchdog_tripped": self.rig.watchdog_tripped}
+        out = {"published": dict(self.counts), **self.counters, "t_s": self.rig.t,
+               "watchdog_tripped": self.rig.watchdog_tripped, "realtime_priority_granted": self.priority_granted}
+        if not self.lockstep:
+            err = np.asarray(self._instant_err_ns, dtype=float) * 1e-9
+            out.update(self.rt_stats, t0_ns=self._t0_ns, instant_error_s=(
+                {"n": int(err.size), "p50": float(np.percentile(err, 50)), "p99": float(np.percentile(err, 99)),
+                 "max": float(err.max())} if err.size else {"n": 0}))
+        return out
 
     def publish_stats(self) -> None:
         self._stats_pub.publish(conv.stats(self.stats()))
 
     # ---- the core ------------------------------------------------------------------------
-    def _apply(self, tau: list[float] | None) -> None:
-        """Hand the command for the current sample to the core (or none), then advance one cycle."""
+    def _apply(self, tau: list[float] | None, sampled: bool = True) -> None:
+        """Hand the command for the current sample to the core (or none), then advance one cycle
+        (sampled=False: an instant passed over by an overrun, no sample was out, no command due)."""
         if tau is not None:
             try:
                 self.rig.command(tau, sample_t=self.rig.t)
@@ -193,7 +244,7 @@ class RigNode(Node):
                                        f"({self.counters['commands_refused']} refused so far)",
                                        throttle_duration_sec=1.0)
         missed_before = self.rig.missed_total
-        self.rig.advance_cycle()
+        self.rig.advance_cycle(sampled=sampled)
         self.counters["cycles"] += 1
         if tau is None:
             self.counters["commands_missed"] += self.rig.missed_total - missed_before
@@ -238,6 +289,11 @@ class RigNode(Node):
             ex.spin_once(timeout_sec=0.02)
         self.get_logger().info(f"start: lockstep, {self._sub.get_publisher_count()} publisher(s) on {TORQUE}")
         ls = self.cfg.lockstep
+        # Warm-up: the first round trips of a fresh graph are slow (every node's first callbacks,
+        # endpoints still matching; measured under load: 64 and 140 ms for samples 0 and 1). Until
+        # one answer has come within timeout_s (and at most start_wait_s after the start) a sample
+        # is waited for without a timeout: a cold start is not a missed command.
+        t_start, warm = time.monotonic(), False
         while rclpy.ok(context=ctx):
             if self._finished():
                 self._finish()
@@ -247,7 +303,9 @@ class RigNode(Node):
             t_pub = t_last = time.monotonic()
             while rclpy.ok(context=ctx) and not self._inbox:
                 now = time.monotonic()
-                if now - t_pub >= ls.timeout_s:
+                if not warm and now - t_start >= ls.start_wait_s:
+                    warm = True
+                if warm and now - t_pub >= ls.timeout_s:
                     self.get_logger().warn(f"no torque command for t={self.rig.t:.3f} s within "
                                            f"{ls.timeout_s:g} s: holding the D/A", throttle_duration_sec=1.0)
                     break
@@ -258,24 +316,133 @@ class RigNode(Node):
                 ex.spin_once(timeout_sec=min(0.05, ls.resend_s))
             if not rclpy.ok(context=ctx):
                 return
+            if self._inbox and time.monotonic() - t_pub < ls.timeout_s:
+                warm = True
             self._apply(self._inbox.pop(0) if self._inbox else None)
 
     # ---- realtime ------------------------------------------------------------------------
-    def _realtime_tick(self) -> None:
-        if not self.started or self.done:
+    def _start_missing(self) -> list[str]:
+        """What the realtime start still waits for (empty: go)."""
+        missing = []
+        ctl = {i.node_name for i in self.get_publishers_info_by_topic(TORQUE)}
+        if self._sub.get_publisher_count() == 0 or not ctl:
+            missing.append(f"a {TORQUE} publisher (the controller)")
+        readers = {i.node_name for i in self.get_subscriptions_info_by_topic(POTS)}
+        missing += [f"{n} reading {POTS}" for n in sorted(ctl - readers)]
+        for name in self.cfg.start.readers:
+            for topic in (POTS, RUN_START):
+                if name not in {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}:
+                    missing.append(f"{name} reading {topic}")
+        if self.cfg.start.recorders:
+            for topic, _types in self.get_topic_names_and_types():
+                if not self.get_publishers_info_by_topic(topic):
+                    continue
+                readers = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
+                missing += [f"{n} reading {topic}" for n in self.cfg.start.recorders if n not in readers]
+        return missing
+
+    def _wait_for_start(self, ex: SingleThreadedExecutor) -> None:
+        """Realtime: bounded wait (start.timeout_s) for the controller and the named readers."""
+        ctx = self.context
+        t0 = time.monotonic()
+        next_log = t0
+        missing = self._start_missing()
+        if missing:
+            self.get_logger().info(f"start: waiting up to {self.cfg.start.timeout_s:g} s for: {', '.join(missing)}")
+            next_log = t0 + START_LOG_PERIOD_S
+        while missing and rclpy.ok(context=ctx):
+            now = time.monotonic()
+            if now - t0 >= self.cfg.start.timeout_s:
+                self.get_logger().warn(f"start: after {self.cfg.start.timeout_s:g} s still no {', '.join(missing)}; "
+                                       "starting anyway")
+                break
+            if now >= next_log:
+                self.get_logger().info(f"start: still waiting for: {', '.join(missing)}")
+                next_log = now + START_LOG_PERIOD_S
+            ex.spin_once(timeout_sec=0.05)
+            missing = self._start_missing()
+        self.rt_stats["start_wait_s"] = time.monotonic() - t0
+        self.rt_stats["start_missing"] = missing
+
+    def _sleep_until(self, ex: SingleThreadedExecutor, target_mono_ns: int) -> None:
+        """Serve callbacks until SPIN_MARGIN_NS before the instant, then sleep to it exactly."""
+        while True:
+            left = target_mono_ns - time.monotonic_ns()
+            if left <= 0:
+                return
+            if left > SPIN_MARGIN_NS:
+                ex.spin_once(timeout_sec=(left - SPIN_MARGIN_NS) * 1e-9)
+            else:
+                time.sleep(left * 1e-9)
+
+    def _take_commands(self) -> None:
+        """Take every command already delivered, now (the executor may not have got to them yet)."""
+        while True:
+            with self._sub.handle:
+                got = self._sub.handle.take_message(self._sub.msg_type, self._sub.raw)
+            if got is None:
+                return
+            self._on_torque(got[0])
+
+    def run_realtime(self, ex: SingleThreadedExecutor) -> None:
+        """The converter clock: sample k at t_0 + k T exactly (returns when done or on shutdown)."""
+        ctx = self.context
+        while rclpy.ok(context=ctx) and not self.started:
+            ex.spin_once(timeout_sec=0.05)
+        if not rclpy.ok(context=ctx):
             return
-        if self._rt_first:
-            self._rt_first = False
-            self.get_logger().info("start: realtime")
-            self._publish_sample()
+        self._wait_for_start(ex)
+        if not rclpy.ok(context=ctx):
             return
-        tau = self._inbox[-1] if self._inbox else None  # the newest command answers the last sample
+        period = self.cfg.cycle_ns
+        self._m0_ns, self._t0_ns = time.monotonic_ns(), time.time_ns()  # time_ns: the ROS system clock
         self._inbox.clear()
-        self._apply(tau)
-        if self._finished():
-            self._finish()
-            return
-        self._publish_sample()
+        self._run_start_pub.publish(conv.stamp(self._t0_ns))
+        self.get_logger().info(f"start: realtime, t_0 = {self._t0_ns} ns (wall), T = {period} ns, "
+                               f"SCHED_FIFO {self.priority_granted or 'not in use'}")
+        k = 0  # index of the instant served last (= rig.k)
+        self._publish_sample(self._m0_ns)
+        while rclpy.ok(context=ctx):
+            if self.cycle_hook is not None:
+                self.cycle_hook(k)
+            target = self._m0_ns + (k + 1) * period
+            self._sleep_until(ex, target)
+            late = time.monotonic_ns() - target
+            skip = late // period  # whole instants after t_{k+1} that have passed as well
+            if skip:
+                self.rt_stats["overruns"] += 1
+                self.rt_stats["overrun_lateness_last_s"] = late * 1e-9
+                self.rt_stats["overrun_lateness_max_s"] = max(self.rt_stats["overrun_lateness_max_s"], late * 1e-9)
+                self.rt_stats["instants_skipped"] += int(skip)
+                self.get_logger().warn(f"overrun: instant t={(k + 1) * period * 1e-9:.3f} s served {late * 1e-6:.1f} ms "
+                                       f"late; {skip} instant(s) skipped, back on the grid", throttle_duration_sec=1.0)
+            self._take_commands()
+            tau = self._inbox[-1] if self._inbox else None  # the answer to sample k (stamped t_k)
+            self._inbox.clear()
+            self._apply(tau)
+            for _ in range(skip):  # the instants passed over: physics on, D/A held, no sample
+                if self._finished():
+                    break
+                self._apply(None, sampled=False)
+            k = self.rig.k
+            if self._finished():
+                self._finish()
+                return
+            self._publish_sample(self._m0_ns + k * period)
+
+
+def _ask_priority(priority: int, log: Any) -> int:
+    """SCHED_FIFO at `priority` for the calling thread if > 0; returns the priority granted (0: none)."""
+    if priority <= 0:
+        return 0
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:  # not Linux, or no CAP_SYS_NICE / RLIMIT_RTPRIO
+        log.warn(f"realtime_priority={priority}: SCHED_FIFO refused ({exc}); running on the normal scheduler")
+        return 0
+    granted = os.sched_getparam(0).sched_priority if os.sched_getscheduler(0) == os.SCHED_FIFO else 0
+    log.info(f"realtime_priority: SCHED_FIFO {granted} granted (asked {priority})")
+    return granted
 
 
 INTERRUPT_FLUSH_S = 3.0  # wall time, on SIGINT/SIGTERM, for readers to acknowledge what was sent
@@ -303,6 +470,8 @@ def main(args: list[str] | None = None) -> int:
         ex.add_node(node)
         if node.lockstep:
             node.run(ex)
+        else:
+            node.run_realtime(ex)
         while rclpy.ok() and not (node.done and node.cfg.exit_when_done):
             ex.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -310,6 +479,7 @@ def main(args: list[str] | None = None) -> int:
     except (ValueError, ParameterException) as exc:  # rclpy's parameter errors are not ValueErrors
         print(f"rig_sim: bad configuration: {exc}", file=sys.stderr)
         code = 2
+    report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
     finally:
         if node is not None:
             try:

@@ -170,12 +170,15 @@ class Rig:
         return counts * self._dac_lsb
 
     # ---- physics -------------------------------------------------------------------------------
-    def advance_cycle(self, log: bool = False) -> CycleLog | None:
+    def advance_cycle(self, log: bool = False, sampled: bool = True) -> CycleLog | None:
         """Physics from t_k to t_k + T in `substeps` steps, switching the D/A at its instants.
 
-        First settles the watchdog for sample k (was it answered?).
+        First settles the watchdog for sample k (was it answered?), unless `sampled` is False:
+        an instant the realtime rig passed over without publishing a sample (an overrun) has
+        no command to wait for, so it is neither a miss nor an answer; the D/A holds.
         """
-        self._watchdog()
+        if sampled:
+            self._watchdog()
         self._answered = False
         mech = self.mech
         mech.impulse_on_barrier[:] = 0.0

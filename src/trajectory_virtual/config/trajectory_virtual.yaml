@@ -1,10 +1,11 @@
 # Defaults of the trajectory_virtual node (ROS params-file format): the circle of the
 # test task of docs/rig-reference.md. SI units. Override with --params-file or -p name:=value.
-# Lockstep when use_sim_time is true (x0 published on every /clock), else realtime at rate_hz.
+# Lockstep when use_sim_time is true (one x0 per /clock), else realtime (one x0 per /rig/joint_pots
+# sample, t = 0 at the rig's /rig/run_start).
 trajectory_virtual:
   ros__parameters:
     profile: circle            # circle | fixed | line
-    rate_hz: 111.1             # Hz, realtime publishing rate (lockstep: one x0 per /clock)
+    rate_hz: 111.1             # Hz, deprecated and ignored (x0 answers each sample of the rig)
     blend_s: 0.5               # s, a parameter change moves x0 to the new profile over this time
     frame_id: base             # frame of /virtual_position
     stats_period_s: 1.0        # s, period of the JSON counters on /trajectory_virtual/stats (wall time)

@@ -5,7 +5,13 @@ Modes (chosen by use_sim_time at start-up):
   included, stamped with exactly that clock time (docs/architecture.md, lockstep
   step 2). Stream time t = clock time - first clock time (the rig's clock starts
   at 0, so t is the simulated time).
-- realtime: a wall timer at rate_hz; stamp = wall time now; t = 0 at node start.
+- realtime (use_sim_time false): one x0 per /rig/joint_pots sample, stamped with exactly
+  that sample's stamp t_k, x0 = profile(t_k - t_0), where t_0 is the rig's start, read from
+  the latched /rig/run_start (builtin_interfaces/Time) that the realtime rig publishes before
+  its first sample. So x0 relative to the arm is the same in any start order. A sample that
+  arrives before t_0 is known waits (at most MAX_PENDING) and is answered when it is; a
+  sample stamped before t_0 (an older run) is ignored. As in lockstep, x0 is answered, not
+  streamed: the rate is the rig's converter clock, and rate_hz is ignored (deprecated).
 
 Every parameter may be changed while running; a valid change moves x0 to the new
 profile from the last published t without a jump (profiles.ProfileStream).
@@ -19,6 +25,7 @@ import time
 from typing import Any
 
 import rclpy
+from rig_bus.netcheck import report_dds_bindings
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -30,11 +37,13 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from geometry_msgs.msg import PointStamped
 from rosgraph_msgs.msg import Clock
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import JointState
 
 from .conversions import clock_seconds, point_stamped
 from .params import NODE_NAME, build_profiles, default_params
@@ -48,6 +57,12 @@ NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 # gets every sample as long as it is less than 1000 messages behind on a topic.
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 _BIG = 1e6
+# The realtime rig's start t_0 (docs/architecture.md): latched, so a node started later still has it.
+RUN_START = "/rig/run_start"
+RUN_START_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+POTS = "/rig/joint_pots"
+MAX_PENDING = 1000  # realtime samples held while t_0 is not known yet (9 s at 111 Hz)
 
 
 def _fr(lo: float, hi: float) -> list[FloatingPointRange]:
@@ -57,7 +72,8 @@ def _fr(lo: float, hi: float) -> list[FloatingPointRange]:
 # name -> (description with unit, extra descriptor fields)
 DESCRIPTORS: dict[str, tuple[str, dict[str, Any]]] = {
     "profile": ("x0 profile: circle | fixed | line", {}),
-    "rate_hz": ("realtime publishing rate, Hz (lockstep ignores it: one x0 per /clock)",
+    "rate_hz": ("deprecated and ignored, Hz: x0 answers each /clock (lockstep) or /rig/joint_pots sample "
+                "(realtime), so the rig's clock sets the rate",
                 {"floating_point_range": _fr(0.1, 10000.0)}),
     "blend_s": ("time over which a parameter change moves x0 to the new profile, s",
                 {"floating_point_range": _fr(0.0, 60.0)}),
@@ -97,30 +113,29 @@ class TrajectoryVirtualNode(Node):
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
         self._stream = ProfileStream(built[self._values["profile"]])
         self._t_last = 0.0  # stream time of the last x0 published, s
-        self._t_origin: float | None = None  # clock (lockstep) or monotonic (realtime) time of t = 0
+        self._t_origin: float | None = None  # lockstep: clock time of t = 0, s
+        self._t0_ns: int | None = None  # realtime: the rig's t_0 (wall), ns
+        self._pending: list[Time] = []  # realtime: sample stamps that came before t_0
+        self._last_stamp_ns: int | None = None
         self.counts = {"clock_received": 0, "x0_published": 0, "profile_changes": 0, "parameter_refusals": 0}
+        if not self.lockstep:
+            self.counts.update(samples_received=0, samples_before_t0=0, samples_ignored=0)
         self._pub = self.create_publisher(PointStamped, "/virtual_position", QOS, event_callbacks=NO_EVENTS)
         self._pub_stats = self.create_publisher(String, "/trajectory_virtual/stats", QOS, event_callbacks=NO_EVENTS)
         self._stats_timer = self.create_timer(
             float(self._values["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
         )
-        self._timer = None
         if self.lockstep:
             self._clock_sub = self.create_subscription(Clock, "/clock", self._on_clock, QOS)
         else:
-            self._t_origin = time.monotonic()
-            self._make_timer()
+            self.create_subscription(Time, RUN_START, self._on_run_start, RUN_START_QOS)
+            self.create_subscription(JointState, POTS, self._on_pots, QOS)
+        if self._values["rate_hz"] != defaults["rate_hz"]:
+            self.get_logger().warn("rate_hz is deprecated and ignored: x0 answers each sample of the rig "
+                                   "(/clock in lockstep, /rig/joint_pots in realtime)")
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        mode = "lockstep on /clock" if self.lockstep else f"realtime at {self._values['rate_hz']} Hz"
+        mode = "lockstep on /clock" if self.lockstep else f"realtime on {POTS}, t = 0 at the rig's {RUN_START}"
         self.get_logger().info(f"streaming {self._values['profile']} x0 on /virtual_position ({mode})")
-
-    def _make_timer(self) -> None:
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-        # Steady clock explicitly: in realtime the stream must not follow a stray /clock.
-        self._timer = self.create_timer(
-            1.0 / float(self._values["rate_hz"]), self._on_timer, clock=RosClock(clock_type=ClockType.STEADY_TIME)
-        )
 
     def _publish(self, t: float, stamp) -> None:
         self._t_last = t
@@ -149,9 +164,33 @@ class TrajectoryVirtualNode(Node):
             self._t_origin = tc
         self._publish(tc - self._t_origin, msg.clock)
 
-    def _on_timer(self) -> None:
-        t = time.monotonic() - self._t_origin
-        self._publish(t, self.get_clock().now().to_msg())
+    def _on_run_start(self, msg: Time) -> None:
+        t0 = int(msg.sec) * 1_000_000_000 + int(msg.nanosec)
+        if t0 != self._t0_ns:
+            self.get_logger().info(f"the rig started at t_0 = {t0} ns: x0 from t = 0 there")
+        self._t0_ns = t0
+        pending, self._pending = self._pending, []
+        for st in pending:
+            self._answer(st)
+
+    def _on_pots(self, msg: JointState) -> None:
+        self.counts["samples_received"] += 1
+        st = msg.header.stamp
+        if self._t0_ns is None:
+            self.counts["samples_before_t0"] += 1
+            if len(self._pending) < MAX_PENDING:
+                self._pending.append(Time(sec=st.sec, nanosec=st.nanosec))
+            return
+        self._answer(st)
+
+    def _answer(self, st: Time) -> None:
+        """One x0 for the sample stamped st: profile(t_k - t_0), stamped t_k."""
+        s = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+        if s < self._t0_ns or s == self._last_stamp_ns:  # an older run's sample, or a repeat
+            self.counts["samples_ignored"] += 1
+            return
+        self._last_stamp_ns = s
+        self._publish((s - self._t0_ns) * 1e-9, st)
 
     def _on_set_parameters(self, params: list) -> SetParametersResult:
         new = dict(self._values)
@@ -170,8 +209,6 @@ class TrajectoryVirtualNode(Node):
             self._stream.change(target, self._t_last, float(new["blend_s"]))
             self.counts["profile_changes"] += 1
             self.get_logger().info(f"profile now {new['profile']} (blend over {new['blend_s']} s from t = {self._t_last:.3f} s)")
-        if not self.lockstep and new["rate_hz"] != old["rate_hz"]:
-            self._make_timer()
         if new["stats_period_s"] != old["stats_period_s"]:
             self.destroy_timer(self._stats_timer)
             self._stats_timer = self.create_timer(
@@ -206,6 +243,7 @@ def main(args: list[str] | None = None) -> int:
                 print(f"trajectory_virtual: bad parameters: {exc}", file=sys.stderr)
                 return 2
             raise
+        report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok():
