@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from impedance_controller.arm_model import ArmModel
+from impedance_controller.cycle import ControllerCycle
 from impedance_controller.law import BackwardDifference, Impedance, impedance_law
 
 pytestmark = pytest.mark.graph
@@ -61,7 +62,9 @@ class Rig:
         self.tau: list[np.ndarray] = []
         self.state: list = []
         self.stats: list[dict] = []
-        self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", lambda m: self.tau.append(np.array(m.data)), QOS)
+        self.tau_stamps: list[int] = []
+        self.sent_stamps: set[int] = set()
+        self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", self._on_tau, QOS)
         self.probe.create_subscription(Float64MultiArray, "/impedance_controller/state", self.state.append, QOS)
         self.probe.create_subscription(String, "/impedance_controller/stats", lambda m: self.stats.append(json.loads(m.data)), QOS)
         self.ex = SingleThreadedExecutor(context=ctx)
@@ -72,6 +75,11 @@ class Rig:
                           and self.node._pub_state.get_subscription_count() >= 1)
         self.JointState, self.WrenchStamped, self.PointStamped = JointState, WrenchStamped, PointStamped
 
+    def _on_tau(self, m):
+        self.tau.append(np.array(m.data))
+        label = m.layout.dim[0].label if m.layout.dim else ""
+        self.tau_stamps.append(int(label.split("=", 1)[1]) if label.startswith("sample_stamp_ns=") else -1)
+
     def close(self):
         self.ex.shutdown()
         self.node.destroy_node()
@@ -80,6 +88,7 @@ class Rig:
     def send(self, s_ns, q=None, f=None, x0=None, order=("x0", "pots", "joy")):
         """Publish the given inputs stamped s_ns; values may be lists of any length (for bad input)."""
         sec, nsec = divmod(s_ns, 1_000_000_000)
+        self.sent_stamps.add(s_ns)
         msgs = {}
         if q is not None:
             m = self.JointState(name=["q1", "q2"][: len(q)] if len(q) <= 2 else [], position=[float(v) for v in q])
@@ -147,8 +156,9 @@ def test_lockstep_torque_is_the_core_bit_exact(rig):
     assert rig.node.counts["repeats_ignored"] == 3 * len([k for k in range(n) if k % 7 == 3])
     st = state_dict(rig.state[-1])
     assert list(st) == ("stamp,x,y,xdot,ydot,fx,fy,ma11,ma12,ma21,ma22,g11,g12,g21,g22,"
-                        "compute_time,singular,stale").split(",")
+                        "compute_time,singular,skipped,stale").split(",")
     assert st["stamp"] == (n - 1) * T_NS * 1e-9 and st["stale"] == 0.0 and st["singular"] == 0.0
+    assert st["skipped"] == 0.0
     np.testing.assert_array_equal([st["x"], st["y"]], out.x)
     np.testing.assert_array_equal([st["fx"], st["fy"]], out.force_base)
     np.testing.assert_array_equal([[st["ma11"], st["ma12"]], [st["ma21"], st["ma22"]]], out.m_actual)
@@ -284,26 +294,151 @@ def test_lockstep_stale_x0_zero_torque_then_recovery(rig):
     assert state_dict(rig.state[-1])["stale"] == 0.0
 
 
-def test_realtime_stale_and_recovery(inproc_ros):
+def _answers(rig):
+    """(stamp ns, torque or None, state dict) per state message. The state's stamp is t_k in s as a
+    float64 (about 0.1 us resolution at wall-clock epochs), so it is matched to the exact stamp of
+    a torque label or a sent sample within 1 us (samples are 9 ms apart)."""
+    tau_by_stamp = dict(zip(rig.tau_stamps, rig.tau))
+    known = sorted(set(rig.tau_stamps) | set(rig.sent_stamps))
+    out = []
+    for m in rig.state:
+        st = state_dict(m)
+        s = int(round(st["stamp"] * 1e9))
+        near = [k for k in known if abs(k - s) < 1000]
+        s = near[0] if near else s
+        out.append((s, tau_by_stamp.get(s), st))
+    return out
+
+
+def _answer_of(rig, s):
+    """Spin until sample s's state (and its torque, unless skipped) are in; return its answer."""
+    def find():
+        a = [x for x in _answers(rig) if x[0] == s]
+        return a if a and (a[0][2]["skipped"] == 1.0 or s in rig.tau_stamps) else []
+    assert spin_until(rig.ex, lambda: bool(find())), f"no answer for stamp {s}"
+    (a,) = find()
+    return a
+
+
+def _offline(mode, **cfg_overrides):
+    """The same inputs through a fresh core (the reference the node must equal)."""
+    from impedance_controller.cycle import ControllerCycle
+    from impedance_controller.params import ControllerConfig, default_params
+
+    values = default_params()
+    values.update(mode=mode, **cfg_overrides)
+    return ControllerCycle(ControllerConfig.from_params(values))
+
+
+def test_realtime_watchdog_then_same_sample_answers_by_stamp(inproc_ros):
+    """Realtime: zero torque while no pots; then each sample answered from its own pots, joystick
+    and x0 (sent with the sample's stamp, as trajectory_virtual does), in any order."""
     rig = Rig(inproc_ros, overrides=[("mode", "realtime")])
     try:
-        q, f, x0 = np.array([0.5, 2.0]), np.array([0.4, -0.2]), np.array([0.02, 0.3])
-        # No pots at all: the watchdog commands zero torque each cycle.
-        assert rig.wait_tau(3)
+        assert isinstance(rig.node.core, ControllerCycle)
+        assert rig.wait_tau(3)  # no pots at all: the watchdog commands zero torque each cycle
         assert all(np.array_equal(t, [0.0, 0.0]) for t in rig.tau)
         assert state_dict(rig.state[-1])["stale"] == 1.0
-        expected = impedance_law(q, np.zeros(2), f, x0, DEFAULT_IMP, True, MODEL).torque
-        rig.send(0, f=f, x0=x0)
-        for i in range(1, 6):  # pots at the wall rate with fresh joystick and x0
-            rig.send(i * T_NS, q, f, x0, order=("joy", "x0", "pots"))
-            n = len(rig.state)
-            assert spin_until(rig.ex, lambda: any(state_dict(s)["stamp"] == i * T_NS * 1e-9 for s in rig.state[n - 1:]))
-        answers = [(state_dict(s), t) for s, t in zip(rig.state, rig.tau) if state_dict(s)["stale"] == 0.0]
-        assert answers, "no controlled cycle with fresh inputs"
-        # q constant: q' = 0 from the second sample on; the first after the gap is 0 too (reset).
-        np.testing.assert_array_equal(answers[-1][1], expected)
+        n0 = len(rig.state)
+        orders = [("joy", "x0", "pots"), ("x0", "pots", "joy"), ("pots", "joy", "x0")]
+        vel = BackwardDifference(T_VEL)
+        base = 10**18  # wall-clock-like stamps (realtime: t_0 + k T)
+        expected = {}
+        for k in range(12):
+            q, f, x0 = inputs(k)
+            s = base + k * T_NS
+            rig.send(s, q, f, x0, order=orders[k % 3])
+            expected[s] = impedance_law(q, vel.update(q), f, x0, DEFAULT_IMP, True, MODEL).torque
+            assert spin_until(rig.ex, lambda: s in rig.tau_stamps), f"no torque for sample {k}"
+        ours = lambda: [a for a in _answers(rig) if a[0] in expected]  # noqa: E731 - not the watchdog's
+        assert spin_until(rig.ex, lambda: len(ours()) >= 12)  # the states too
+        got = {s: t for s, t, st in ours()}
+        assert sorted(got) == sorted(expected)
+        for s, tau in expected.items():
+            np.testing.assert_array_equal(got[s], tau, err_msg=f"sample {(s - base) // T_NS}")
+        c = rig.node.counts
+        assert c["cycles"] == 12 and c["samples_skipped"] == 0 and not rig.node.stale, c
     finally:
         rig.close()
+
+
+def test_realtime_deadline_superseded_stale_and_recovery(inproc_ros):
+    """Realtime: a sample missing x0 at input_deadline_s gets no torque and a state with skipped = 1;
+    its x0 later is ignored; after stale_cycles such samples zero torque at once; a sample whose
+    joystick comes after the next sample is complete is superseded, never mixed."""
+    rig = Rig(inproc_ros, overrides=[("mode", "realtime"), ("input_deadline_s", 0.05)])
+    try:
+        base = 10**18
+        q, f, x0 = np.array([0.5, 2.0]), np.array([0.4, -0.2]), np.array([0.02, 0.3])
+        s0 = base
+        rig.send(s0, q, f, x0)
+        assert _answer_of(rig, s0)[2]["stale"] == 0.0
+        for k in (1, 2, 3):  # x0 missing: each given up at the deadline
+            s = base + k * T_NS
+            rig.send(s, q, f)
+            a = _answer_of(rig, s)
+            assert a[1] is None and a[2]["skipped"] == 1.0 and a[2]["stale"] == 0.0, a
+        rig.send(base + 1 * T_NS, x0=x0)  # late x0 for a given-up sample: ignored
+        assert spin_until(rig.ex, lambda: rig.node.counts["repeats_ignored"] == 1)
+        assert rig.node.stale and rig.node.counts["samples_incomplete"] == 3
+        s4 = base + 4 * T_NS
+        rig.send(s4, q, f)  # stale: answered at once with zero torque
+        a = _answer_of(rig, s4)
+        np.testing.assert_array_equal(a[1], [0.0, 0.0])
+        assert a[2]["stale"] == 1.0 and a[2]["skipped"] == 0.0
+        rig.send(s4, x0=x0)  # its x0 after all: the data are back (sample 6 below is controlled)
+        assert spin_until(rig.ex, lambda: rig.node.counts["topics"]["/virtual_position"]["received"] == 3)
+        # sample 5 gets pots and x0; sample 6 is complete before sample 5's joystick comes
+        s5, s6 = base + 5 * T_NS, base + 6 * T_NS
+        q5, f5, x5 = inputs(5)
+        q6, f6, x6 = inputs(6)
+        rig.send(s5, q5, None, x5)
+        assert spin_until(rig.ex, lambda: rig.node.counts["topics"]["/virtual_position"]["received"] == 4)
+        rig.send(s6, q6, f6, x6)
+        a6 = _answer_of(rig, s6)
+        rig.send(s5, f=f5)
+        assert spin_until(rig.ex, lambda: rig.node.counts["repeats_ignored"] == 2)
+        a5 = _answer_of(rig, s5)
+        assert a5[1] is None and a5[2]["skipped"] == 1.0 and s5 not in rig.tau_stamps
+        ans = {s6: a6}
+        # sample 6: q' = 0 (the previous complete sample is 0, six cycles back), its own joystick
+        np.testing.assert_array_equal(ans[s6][1], impedance_law(q6, np.zeros(2), f6, x6, DEFAULT_IMP, True, MODEL).torque)
+        c = rig.node.counts
+        assert (c["samples_incomplete"], c["samples_superseded"], c["samples_skipped"]) == (3, 1, 4), c
+        assert c["cycles"] == 2 and c["zero_torque_stale"] >= 1, c
+        # the stats carry the core's counters
+        rig.node.publish_stats()
+        assert spin_until(rig.ex, lambda: rig.stats and rig.stats[-1]["samples_superseded"] == 1)
+        assert rig.stats[-1]["realtime_priority_granted"] == 0
+    finally:
+        rig.close()
+
+
+def test_lockstep_node_counters_are_the_cores(rig):
+    """Lockstep: the node's answers and counters equal a fresh core fed the same inputs."""
+    from impedance_controller.cycle import JOY, POTS, X0
+
+    ref = _offline("lockstep")
+    k = 0
+    for k in range(6):
+        q, f, x0 = inputs(k)
+        if k == 2:  # sample 2 never gets x0: the rig moves on
+            rig.send(k * T_NS, q, f)
+            ref.offer(POTS, k * T_NS, q)
+            ref.offer(JOY, k * T_NS, f)
+            rig.settle(0.1)
+            continue
+        rig.send(k * T_NS, q, f, x0)
+        want = None
+        for kind, v in ((X0, x0), (POTS, q), (JOY, f)):
+            got = ref.offer(kind, k * T_NS, v)
+            if got:
+                want = got[0]
+        assert spin_until(rig.ex, lambda: k * T_NS in rig.tau_stamps)
+        np.testing.assert_array_equal(rig.tau[rig.tau_stamps.index(k * T_NS)], want.torque)
+    rig.settle(0.1)
+    mine = {key: v for key, v in rig.node.counts.items() if key not in ("topics", "published", "realtime_priority_granted")}
+    assert mine == ref.counts and ref.counts["samples_skipped"] == 1
 
 
 def test_console_script_answers_and_publishes_final_stats(child_env, tmp_path):
@@ -364,7 +499,8 @@ class _ProbeOnly(Rig):
             "x0": self.probe.create_publisher(PointStamped, "/virtual_position", QOS),
         }
         self.tau, self.state, self.stats = [], [], []
-        self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", lambda m: self.tau.append(np.array(m.data)), QOS)
+        self.tau_stamps, self.sent_stamps = [], set()
+        self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", self._on_tau, QOS)
         self.probe.create_subscription(Float64MultiArray, "/impedance_controller/state", self.state.append, QOS)
         self.probe.create_subscription(String, "/impedance_controller/stats", lambda m: self.stats.append(json.loads(m.data)), QOS)
         self.ex = SingleThreadedExecutor(context=ctx)
@@ -378,3 +514,41 @@ class _ProbeOnly(Rig):
     def close(self):
         self.ex.shutdown()
         self.probe.destroy_node()
+
+
+def test_realtime_priority_asked_for_logged_and_reported(child_env):
+    """realtime_priority: SCHED_FIFO asked for at start; what the OS granted is logged, in effect
+    on the process's threads and in the final stats; refused, the node runs on."""
+    import os
+
+    exe = str(Path(sys.executable).parent / "impedance_controller")
+    proc = subprocess.Popen([exe, "--ros-args", "-p", "mode:=realtime", "-p", "realtime_priority:=3"],
+                            env=child_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 20.0
+        policy = None
+        while time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.2)
+            try:
+                tids = os.listdir(f"/proc/{proc.pid}/task")
+                policies = {os.sched_getscheduler(int(t)) for t in tids}
+            except (OSError, ProcessLookupError):
+                continue
+            if len(tids) > 3:  # the DDS threads are up
+                time.sleep(0.5)
+                policies = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{proc.pid}/task")}
+                policy = policies
+                break
+        assert proc.poll() is None, proc.communicate()[1]
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    stats = json.loads(err.split("impedance_controller: stats ", 1)[1].splitlines()[0])
+    if "SCHED_FIFO priority 3 granted" in err:
+        assert stats["realtime_priority_granted"] == 3 and policy == {os.SCHED_FIFO}, (policy, err)
+    else:
+        assert "SCHED_FIFO refused" in err and stats["realtime_priority_granted"] == 0, err
