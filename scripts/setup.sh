@@ -18,7 +18,7 @@ if [ ! -x "$venv/bin/python" ]; then
     exit 1
   fi
 fi
-pkgs=(src/rig_sim src/trajectory_virtual src/impedance_controller lab)
+pkgs=(src/rig_bus src/rig_sim src/trajectory_virtual src/impedance_controller lab)
 stamp_now="$(cat requirements.txt src/*/setup.py lab/pyproject.toml | sha256sum | cut -d' ' -f1)"
 stamp_file="$venv/.hogan-setup-stamp"
 if [ -f "$stamp_file" ] && [ "$(cat "$stamp_file")" = "$stamp_now" ]; then
