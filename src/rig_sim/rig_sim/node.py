@@ -466,6 +466,7 @@ def main(args: list[str] | None = None) -> int:
     code = 0
     try:
         node = RigNode()
+        report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
         ex = SingleThreadedExecutor()
         ex.add_node(node)
         if node.lockstep:
@@ -479,7 +480,6 @@ def main(args: list[str] | None = None) -> int:
     except (ValueError, ParameterException) as exc:  # rclpy's parameter errors are not ValueErrors
         print(f"rig_sim: bad configuration: {exc}", file=sys.stderr)
         code = 2
-    report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
     finally:
         if node is not None:
             try:
