@@ -13,7 +13,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
-    install_requires=["setuptools"],
+    install_requires=["setuptools", "rig_bus"],
     zip_safe=True,
     maintainer="Hogan rig maintainers",
     maintainer_email="maintainers@hogan-rig.example.org",

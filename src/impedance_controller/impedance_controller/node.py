@@ -37,6 +37,7 @@ import time
 from typing import Any
 
 import rclpy
+from rig_bus.netcheck import report_dds_bindings
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
@@ -309,6 +310,7 @@ def main(args: list[str] | None = None) -> int:
                 print(f"impedance_controller: bad parameters: {exc}", file=sys.stderr)
                 return 2
             raise
+        report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok():
