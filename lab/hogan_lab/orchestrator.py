@@ -18,10 +18,10 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from .pkgconfig import write_params_file
-from .rosenv import ensure_local_discovery, lease_domain, ros_env
+from .rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
 from .scenario import Scenario, ScenarioError, Variant, load_scenario
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -35,6 +35,12 @@ GRAPH = {
     "/virtual_position": ("trajectory_virtual", ("impedance_controller",)),
     "/rig/torque_cmd": ("impedance_controller", ("rig_sim",)),
 }
+# Realtime: trajectory_virtual answers each pots sample, from the rig's latched start event.
+GRAPH_REALTIME = {
+    "/rig/joint_pots": ("rig_sim", ("impedance_controller", "trajectory_virtual")),
+    "/rig/run_start": ("rig_sim", ("trajectory_virtual",)),
+}
+RUN_START = "/rig/run_start"  # realtime only
 RECORDED_TOPICS = (
     "/clock",
     "/rig/joint_pots",
@@ -200,9 +206,8 @@ class _GraphWatcher:
     def missing_links(self, lockstep: bool = True) -> list[str]:
         """Graph edges not yet in place (publisher node -> subscriber node on a topic)."""
         missing = []
-        for topic, (pub, subs) in GRAPH.items():
-            if topic == "/clock" and not lockstep:
-                continue  # realtime: nobody publishes /clock
+        graph = GRAPH if lockstep else {t: e for t, e in {**GRAPH, **GRAPH_REALTIME}.items() if t != "/clock"}
+        for topic, (pub, subs) in graph.items():
             pubs = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
             got = {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
             if pub not in pubs:
@@ -272,7 +277,7 @@ class Progress:
 
 def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool) -> list[str]:
     # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever
-    topics = [t for t in RECORDED_TOPICS if use_sim_time or t != "/clock"]
+    topics = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != "/clock"] + [RUN_START]
     argv = [_bin("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
             "--config-json", str(config_file), "--topics", *topics]
     if use_sim_time:
@@ -289,11 +294,14 @@ def run_variant(
     wall_timeout_s: float | None = None,
     on_started: Callable[[dict[str, NodeProcess]], None] | None = None,
     before_start: Callable[[dict[str, NodeProcess]], None] | None = None,
+    dds_interfaces: Sequence[str] = (),
 ) -> RunRecord:
     """Run one variant on the node graph; returns where the bag and logs are.
 
     before_start(procs) runs once the graph is connected and before the rig starts (e.g. to
     connect an observer of one's own first); on_started(procs) runs just after the start.
+    dds_interfaces: multi-host mode, the nodes' DDS also opened on these addresses of this
+    machine (rig_bus.dds; the profile goes to run_dir); () = loopback only.
     """
     run_dir = Path(run_dir)
     bag = Path(bag_dir)
@@ -302,6 +310,8 @@ def run_variant(
     run_dir.mkdir(parents=True, exist_ok=True)
     lockstep = scenario.mode == "lockstep"
     rig = dict(variant.rig, mode=scenario.mode, duration_s=scenario.duration_s, autostart=False, exit_when_done=True)
+    if not lockstep:  # the rig's own check, on top of the graph wait below: its first sample reaches them
+        rig["start.wait_for_readers"] = "trajectory_virtual,hogan_recorder"
     traj = dict(variant.trajectory)
     ctrl = dict(variant.controller, mode=scenario.mode)
     for p in (traj, ctrl):
@@ -321,7 +331,8 @@ def run_variant(
 
     t_start = time.monotonic()
     with lease_domain() as lease:
-        env = ros_env(lease.domain_id)
+        dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
+        env = ros_env(lease.domain_id, dds_vars=dds_vars)
         procs: dict[str, NodeProcess] = {
             "recorder": NodeProcess("recorder", recorder_argv(bag, ready, cfg_file, lockstep), run_dir / "logs" / "recorder.log", env),
         }
@@ -401,13 +412,15 @@ def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = (), b
             raise OrchestratorError(f"{n} {how} during the run; last lines of {p.log_path}:\n{p.tail()}{hint}")
 
 
-def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bool = True) -> dict[str, RunRecord]:
-    """Every variant of a scenario, one after another."""
+def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bool = True,
+                 dds_interfaces: Sequence[str] = ()) -> dict[str, RunRecord]:
+    """Every variant of a scenario, one after another (dds_interfaces: see run_variant)."""
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     records = {}
     for v in scenario.variants:
         records[v.name] = run_variant(
-            scenario, v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}", progress=progress
+            scenario, v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}", progress=progress,
+            dds_interfaces=dds_interfaces,
         )
     return records
 
@@ -418,10 +431,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(REPO_ROOT / "results"), help="folder for logs and run files")
     ap.add_argument("--bags", default=str(REPO_ROOT / "bags"), help="folder for the rosbag2 folders")
     ap.add_argument("--quiet", action="store_true", help="no progress display")
+    ap.add_argument("--dds-interfaces", default="", metavar="ADDR[,ADDR]",
+                    help="multi-host mode: also open the nodes' DDS on these addresses of this machine "
+                         "(default: loopback only; docs/multihost.md)")
     args = ap.parse_args(argv)
     try:
+        from rig_bus.dds import parse_interfaces
+
+        dds_interfaces = parse_interfaces(args.dds_interfaces or None)
+    except ValueError as e:
+        print(f"hogan-run: --dds-interfaces: {e}", file=sys.stderr)
+        return 2
+    try:
         sc = load_scenario(args.scenario)
-        recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet)
+        recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet,
+                            dds_interfaces=dds_interfaces)
     except ScenarioError as e:
         print(f"hogan-run: bad scenario: {e}", file=sys.stderr)
         return 2

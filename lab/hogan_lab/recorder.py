@@ -54,6 +54,7 @@ _DELIMITER = "=" * 80 + "\n"
 # rmw's "infinite" duration, which rosbag2 writes as sec/nsec of INT64_MAX ns.
 INFINITE_NS = 2**63 - 1
 RECOVER_HINT = "hogan-record --recover {bag}"
+NODE_PARAMS_SECTION = "node_parameters"  # config section: {node: {parameter: value}} (--all)
 
 
 class BagError(RuntimeError):
@@ -432,6 +433,15 @@ class BagWriter:
     def config(self) -> dict[str, str]:
         return dict(self._config)
 
+    def add_config(self, section: str, value: Any) -> None:
+        """Set one configuration section while recording (a new hogan/config record: the last wins)."""
+        strings = config_strings({section: value})
+        with self._lock:
+            if self._closed:
+                raise BagError(f"bag {self.path} is closed")
+            self._config.update(strings)
+            self._mcap.add_metadata(CONFIG_RECORD, dict(self._config))
+
     def add_topic(
         self,
         topic: str,
@@ -704,6 +714,7 @@ class Recorder:
         qos_depth: int = DEFAULT_QOS_DEPTH,
         node_name: str = "hogan_recorder",
         log: Callable[[str], None] | None = None,
+        node_params: bool = False,
     ) -> None:
         import rclpy
         from rclpy.node import Node
@@ -722,6 +733,10 @@ class Recorder:
         )
         self._subs: dict[str, Any] = {}
         self._warned: set[str] = set()
+        self.node_params = node_params
+        self._param_clients: dict[str, tuple[Any, Any]] = {}  # node -> (list, get) clients, until answered
+        self._param_busy: set[str] = set()
+        self.parameters: dict[str, dict[str, Any]] = {}  # node -> {parameter: value} at its discovery
         self._log = log or (lambda s: self.node.get_logger().info(s))
         self.received = 0  # all messages taken so far (drain detection)
 
@@ -765,6 +780,48 @@ class Recorder:
             )
             self._log(f"subscribed {topic} [{type_name}] {'reliable' if reliable else 'best_effort'}"
                       f"{' transient_local' if latched else ''}")
+
+    def snapshot_parameters(self) -> None:
+        """Ask every node of the graph once for all its parameters (list_parameters, get_parameters);
+        the answers go into the bag's configuration, section NODE_PARAMS_SECTION {node: {name: value}},
+        so that a bag of a graph started by hand says what produced it. Later changes: /parameter_events."""
+        from rcl_interfaces.srv import GetParameters, ListParameters
+
+        me = self.node.get_fully_qualified_name()
+        for name, ns in self.node.get_node_names_and_namespaces():
+            full = ns.rstrip("/") + "/" + name
+            if full == me or full in self.parameters or full in self._param_busy:
+                continue
+            if full not in self._param_clients:
+                self._param_clients[full] = (self.node.create_client(ListParameters, f"{full}/list_parameters"),
+                                             self.node.create_client(GetParameters, f"{full}/get_parameters"))
+            cli_l, cli_g = self._param_clients[full]
+            if not (cli_l.service_is_ready() and cli_g.service_is_ready()):
+                continue  # a request before the service is matched would be lost: next pass
+            self._param_busy.add(full)
+            fut = cli_l.call_async(ListParameters.Request())
+            fut.add_done_callback(lambda f, full=full: self._on_param_list(full, f))
+
+    def _on_param_list(self, full: str, fut: Any) -> None:
+        from rcl_interfaces.srv import GetParameters
+
+        names = sorted(fut.result().result.names)
+        g = self._param_clients[full][1].call_async(GetParameters.Request(names=names))
+        g.add_done_callback(lambda f: self._on_param_values(full, names, f))
+
+    def _on_param_values(self, full: str, names: list[str], fut: Any) -> None:
+        from rclpy.parameter import parameter_value_to_python
+
+        values = {}
+        for n, v in zip(names, fut.result().values):
+            x = parameter_value_to_python(v)
+            values[n] = list(x) if hasattr(x, "tolist") or isinstance(x, tuple) else x
+        self.parameters[full] = values
+        self._param_busy.discard(full)
+        for cli in self._param_clients.pop(full):
+            self.node.destroy_client(cli)
+        self.writer.add_config(NODE_PARAMS_SECTION, self.parameters)
+        self._log(f"parameters of {full}: {len(values)} in the bag's configuration")
 
     def _warn_once(self, topic: str, text: str) -> None:
         if topic not in self._warned:
@@ -815,6 +872,7 @@ def record(
     flush_period_s: float = 0.25,
     chunk_bytes: int = DEFAULT_CHUNK_BYTES,
     log: Callable[[str], None] = lambda s: print(s, flush=True),
+    node_params: bool = False,
 ) -> BagSummary:
     """Record until `stop` is set or `duration_s` (wall s) passed; then finish the bag.
 
@@ -843,7 +901,7 @@ def record(
     rec = None
     executor = None
     try:
-        rec = Recorder(writer, selection, context, use_sim_time, qos_depth, log=log)
+        rec = Recorder(writer, selection, context, use_sim_time, qos_depth, log=log, node_params=node_params)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(rec.node)
         log(f"recording into {bag} (if this process is killed: {RECOVER_HINT.format(bag=bag)})")
@@ -856,6 +914,8 @@ def record(
                 break
             if now >= next_discovery:
                 rec.discover()
+                if rec.node_params:
+                    rec.snapshot_parameters()
                 next_discovery = now + discovery_period_s
                 if not ready and rec.matched(required):
                     ready = True
@@ -903,6 +963,9 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="comma-separated topics that must be matched before the ready file appears")
     p.add_argument("--qos-depth", type=int, default=DEFAULT_QOS_DEPTH, help="queue depth (messages) for best-effort topics; reliable ones are KEEP_ALL")
     p.add_argument("--flush-period", type=float, default=0.25, help="flush a chunk to disk every S seconds")
+    p.add_argument("--node-params", action=argparse.BooleanOptionalAction, default=None,
+                   help="store every node's parameters (asked once per node) in the bag's configuration, "
+                        f"section {NODE_PARAMS_SECTION!r} (default: on with --all)")
     p.add_argument("--recover", metavar="BAG", help="rebuild a finished bag from one whose recorder was killed")
     return p.parse_args(argv)
 
@@ -954,6 +1017,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         summary = record(
             output, selection, config, args.duration, args.use_sim_time, args.ready_file, wait, stop,
             qos_depth=args.qos_depth, flush_period_s=args.flush_period,
+            node_params=args.all if args.node_params is None else args.node_params,
         )
     except (ValueError, BagError) as exc:
         print(f"hogan-record: {exc}", file=sys.stderr)

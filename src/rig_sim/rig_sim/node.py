@@ -79,6 +79,7 @@ STATS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPo
 RUN_START_QOS = STATS_QOS
 RUN_START = "/rig/run_start"  # builtin_interfaces/Time t_0 (realtime only)
 SPIN_MARGIN_NS = 2_000_000  # the last 2 ms before an instant are slept, not spun: a callback cannot overshoot it
+OVERRUN_LOG_MAX = 100  # overruns kept one by one in the stats (instant, lateness, instants skipped)
 START_LOG_PERIOD_S = 2.0  # how often the start wait says what it still waits for
 CLOCK, POTS, JOY, CLIPPED = "/clock", "/rig/joint_pots", "/rig/joystick", "/rig/joystick_clipped"
 T_JOINTS, T_TIP, T_CONTACT = "/rig/truth/joints", "/rig/truth/tip", "/rig/truth/contact_force"
@@ -142,7 +143,7 @@ class RigNode(Node):
         self._instant_err_ns: list[int] = []  # per published sample: wall instant of the pots - t_k
         self.rt_stats: dict[str, Any] = {"overruns": 0, "overrun_lateness_last_s": 0.0,
                                          "overrun_lateness_max_s": 0.0, "instants_skipped": 0,
-                                         "start_wait_s": 0.0, "start_missing": []}
+                                         "start_wait_s": 0.0, "start_missing": [], "overrun_log": []}
         # Test hook: called with k after sample k is published (e.g. to inject a stall into the cycle).
         self.cycle_hook: Callable[[int], None] | None = None
         self.priority_granted = _ask_priority(self.cfg.realtime_priority, self.get_logger())
@@ -414,6 +415,9 @@ class RigNode(Node):
                 self.rt_stats["overrun_lateness_last_s"] = late * 1e-9
                 self.rt_stats["overrun_lateness_max_s"] = max(self.rt_stats["overrun_lateness_max_s"], late * 1e-9)
                 self.rt_stats["instants_skipped"] += int(skip)
+                if len(self.rt_stats["overrun_log"]) < OVERRUN_LOG_MAX:
+                    self.rt_stats["overrun_log"].append({"instant_k": k + 1, "lateness_s": late * 1e-9,
+                                                         "skipped": int(skip)})
                 self.get_logger().warn(f"overrun: instant t={(k + 1) * period * 1e-9:.3f} s served {late * 1e-6:.1f} ms "
                                        f"late; {skip} instant(s) skipped, back on the grid", throttle_duration_sec=1.0)
             self._take_commands()
