@@ -1,4 +1,11 @@
-"""The environment of every ROS process the project starts: loopback only, a domain of its own."""
+"""The environment of every ROS process the project starts: loopback only, a domain of its own.
+
+Loopback only means the Fast DDS profile of `rig_bus.dds` (UDPv4 on 127.0.0.1 and shared
+memory) with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT; LOCALHOST is not enough with the
+Jazzy rmw_fastrtps (it adds a UDP transport bound to every interface: rig_bus.dds explains).
+Multi-host mode is kept only when the environment holds a complete one (HOGAN_DDS_INTERFACES
+and its profile file), i.e. a person opened it: `multihost_dds_env`, scripts/env.sh.
+"""
 from __future__ import annotations
 
 import fcntl
@@ -6,6 +13,9 @@ import os
 import random
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Mapping, MutableMapping, Sequence
+
+from rig_bus import dds
 
 LOCK_DIR = Path(os.environ.get("HOGAN_DOMAIN_LOCK_DIR", "/tmp/hogan-ros-domains"))
 # Fast DDS maps a domain to UDP ports 7400 + 250 * id; ids above 232 overflow the port range.
@@ -50,16 +60,37 @@ def lease_domain(rng: random.Random | None = None) -> DomainLease:
     raise RuntimeError(f"no free ROS_DOMAIN_ID in {DOMAIN_RANGE} (locks in {LOCK_DIR})")
 
 
-def ensure_local_discovery() -> None:
-    """Keep this process's own ROS participants on loopback unless the user chose otherwise."""
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+def _dds_vars(env: Mapping[str, str]) -> dict[str, str]:
+    """The DDS variables `env` should run with: its own complete multi-host mode, else the closed default."""
+    prof = env.get(dds.PROFILE_VARS[0], "")
+    if dds.current_interfaces(env) and prof and Path(prof).is_file():
+        return {v: prof for v in dds.PROFILE_VARS} | {dds.RANGE_VAR: env.get(dds.RANGE_VAR, dds.MULTIHOST_RANGE)} \
+            | {dds.INTERFACES_VAR: env[dds.INTERFACES_VAR]}
+    return dds.default_env()
 
 
-def ros_env(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
-    """An environment for a child ROS process: loopback discovery, the given domain."""
+def multihost_dds_env(interfaces: Sequence[str], profile: Path, peers: Sequence[str] = (),
+                      shm: bool = True) -> dict[str, str]:
+    """Multi-host mode for `interfaces` (this machine's addresses): writes `profile`, returns its variables."""
+    dds.write_profile(profile, interfaces, shm=shm)
+    return dds.multihost_env(interfaces, profile, peers)
+
+
+def ensure_local_discovery(env: MutableMapping[str, str] | None = None) -> None:
+    """Before rclpy.init in this process: the closed default, unless a person opened multi-host mode."""
+    e = os.environ if env is None else env
+    dds.apply_env(e, _dds_vars(e))
+
+
+def ros_env(domain_id: int, base: dict[str, str] | None = None,
+            dds_vars: Mapping[str, str] | None = None) -> dict[str, str]:
+    """An environment for a child ROS process: the given domain, loopback only (or `dds_vars`).
+
+    dds_vars: the variables of a DDS mode (`multihost_dds_env`); None: the closed default, or
+    the multi-host mode `base` holds already (opened by a person, e.g. with scripts/env.sh).
+    """
     env = dict(os.environ if base is None else base)
     env["ROS_DOMAIN_ID"] = str(domain_id)
-    # The user may widen discovery on purpose (multi-host runs); never by default.
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    dds.apply_env(env, dict(dds_vars) if dds_vars is not None else _dds_vars(env))
     env["PYTHONUNBUFFERED"] = "1"
     return env
