@@ -5,6 +5,8 @@ drawn over them.
     python -m hogan_lab.sweep                        # the default map, all cores
     python -m hogan_lab.sweep --grid small -j 2      # a few cells
     hogan-sweep ...                                  # the same, as a console script
+    hogan-sweep --scheduler tcp://HOST:8786          # the cells on a running Dask cluster
+    hogan-sweep --dask local:2                       # on a Dask LocalCluster of 2 workers here
 
 Each cell runs the rig and controller cores in one process (hogan_lab.embedded), is labelled by
 hogan_lab.stability.classify, and predicted by hogan_lab.sampled. Finished cells are cached as
@@ -23,14 +25,16 @@ import csv
 import hashlib
 import io
 import json
+import logging
 import math
 import multiprocessing as mp
 import os
 import sys
 import time
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -45,6 +49,8 @@ SMALL_K = (65.67, 1000.0)
 SMALL_B = (3.0,)
 SMALL_RATIO = (0.5, 2.0)
 DURATION_S = 5.0
+LOCAL_CLUSTER_PREFIX = "local:"  # scheduler spec of a LocalCluster on this machine
+CONNECT_TIMEOUT_S = 10.0  # s: default bound on reaching the scheduler and on its first worker
 
 TABLE_COLUMNS = (
     "task", "force_feedback", "k_npm", "b_nspm", "m_ratio", "m_kg", "m_n_kg", "ff_gain",
@@ -157,14 +163,19 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     return row
 
 
+def _error_row(cell: Cell, ov: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
+    """The row of a cell that raised: label 'error', the exception in the error column (either backend)."""
+    return {"task": cell.task, "force_feedback": cell.force_feedback, "k_npm": cell.k_npm,
+            "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, "label": "error",
+            "error": f"{type(exc).__name__}: {exc}", "key": cell_key(cell, ov)}
+
+
 def _worker(args: tuple[Cell, dict[str, Any] | None]) -> dict[str, Any]:
     cell, ov = args
     try:
         return run_cell(cell, ov)
     except Exception as exc:  # noqa: BLE001 - one bad cell must not kill the sweep; it is reported
-        return {"task": cell.task, "force_feedback": cell.force_feedback, "k_npm": cell.k_npm,
-                "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, "label": "error",
-                "error": f"{type(exc).__name__}: {exc}", "key": cell_key(cell, ov)}
+        return _error_row(cell, ov, exc)
 
 
 # --- the runner -----------------------------------------------------------------------------------
@@ -232,18 +243,35 @@ def load_cached(cache_dir: Path, key: str) -> dict[str, Any] | None:
 
 def run_sweep(cells: Sequence[Cell], cache_dir: str | Path, jobs: int | None = None, progress: bool = True,
               rig_overrides: dict[str, Any] | None = None, start_method: str = "spawn",
-              on_result: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+              on_result: Callable[[dict[str, Any]], None] | None = None, scheduler: str | None = None,
+              connect_timeout_s: float = CONNECT_TIMEOUT_S) -> list[dict[str, Any]]:
     """Run every cell not yet in the cache; return all rows in the order of `cells`.
 
-    jobs: worker processes (default: all cores; 1 = in this process). on_result(row) is called
-    in this process after each new row is cached (a KeyboardInterrupt from it stops the sweep
-    like Ctrl-C: finished cells stay cached).
+    jobs: worker processes of the local pool (default: all cores; 1 = in this process).
+    scheduler: run the cells on Dask distributed instead: a scheduler address ('tcp://HOST:PORT')
+    or 'local:N' (a LocalCluster of N worker processes on 127.0.0.1); connect_timeout_s bounds
+    the wait for the scheduler and its first worker, s (see dask_client). Either way the rows
+    come back to this process, which writes the cache, so a sweep started on one backend
+    resumes on the other. on_result(row) is called in this process after each new row is
+    cached (a KeyboardInterrupt from it stops the sweep like Ctrl-C: finished cells stay cached).
     """
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
+    if scheduler is not None:
+        if jobs is not None:
+            raise ValueError("jobs: sizes the local pool; with a scheduler the cluster's workers run the cells")
+        # connect first: a wrong address fails within the timeout, not after the keys of a large grid
+        with dask_client(scheduler, connect_timeout_s) as client:
+            return _sweep(cells, cache, 1, progress, rig_overrides, start_method, on_result, client)
     jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
     if jobs < 1:
         raise ValueError(f"jobs: must be >= 1, got {jobs}")
+    return _sweep(cells, cache, jobs, progress, rig_overrides, start_method, on_result, None)
+
+
+def _sweep(cells: Sequence[Cell], cache: Path, jobs: int, progress: bool, rig_overrides: dict[str, Any] | None,
+           start_method: str, on_result: Callable[[dict[str, Any]], None] | None, client: Any) -> list[dict[str, Any]]:
+    """run_sweep on the local pool (client None) or on a connected distributed.Client."""
     keys = [cell_key(c, rig_overrides) for c in cells]
     rows: dict[str, dict[str, Any]] = {}
     todo: list[tuple[Cell, str]] = []
@@ -263,7 +291,10 @@ def run_sweep(cells: Sequence[Cell], cache_dir: str | Path, jobs: int | None = N
             on_result(row)
 
     try:
-        if jobs == 1 or len(todo) <= 1:
+        if client is not None:
+            if todo:
+                _run_dask(client, todo, rig_overrides, take)
+        elif jobs == 1 or len(todo) <= 1:
             for c, _ in todo:
                 take(_worker((c, rig_overrides)))
         elif todo:
@@ -281,6 +312,156 @@ def run_sweep(cells: Sequence[Cell], cache_dir: str | Path, jobs: int | None = N
     finally:
         bar.close()
     return [rows[k] for k in keys]
+
+
+# --- the Dask distributed backend -----------------------------------------------------------------
+# The cells are the same function (_worker) on either backend; only where it runs changes. The
+# client keeps the cache: workers need no shared file system and never write a file.
+
+# The packages whose code decides a cell's result, and the libraries under them; a worker whose
+# versions (or, for the project's packages, whose sources) differ from the client's is refused.
+ENV_PACKAGES = ("hogan_lab", "rig_sim", "impedance_controller", "trajectory_virtual")
+ENV_LIBRARIES = ("pymunk", "numpy", "scipy")
+
+
+class BackendError(RuntimeError):
+    """The distributed backend cannot run the sweep (scheduler unreachable, no worker, a worker's
+    environment differs from the client's); the message is one line for the user."""
+
+
+def parse_scheduler(spec: str) -> tuple[str | None, int | None]:
+    """(address, None) for a scheduler address, (None, N) for 'local:N'; ValueError if malformed."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"scheduler: expected 'tcp://HOST:PORT' or 'local:N', got {spec!r}")
+    spec = spec.strip()
+    if spec.startswith(LOCAL_CLUSTER_PREFIX):
+        n = spec[len(LOCAL_CLUSTER_PREFIX):]
+        if not n.isdigit() or int(n) < 1:
+            raise ValueError(f"scheduler: 'local:N' needs a worker count N >= 1, got {spec!r}")
+        return None, int(n)
+    scheme, sep, rest = spec.partition("://")
+    if not sep or not rest or scheme not in ("tcp", "tls"):
+        raise ValueError(f"scheduler: expected 'tcp://HOST:PORT' (or tls://), or 'local:N', got {spec!r}")
+    return spec, None
+
+
+_ENV_CACHE: dict[str, str] | None = None
+
+
+def environment() -> dict[str, str]:
+    """Python, the libraries' versions and, per project package, its version and a SHA-256 of its
+    .py/.yaml files (computed once per process). Equal on client and workers = same results."""
+    global _ENV_CACHE
+    if _ENV_CACHE is None:
+        import importlib
+        import importlib.metadata as md
+        import platform
+
+        env = {"python": platform.python_version()}
+        for name in ENV_LIBRARIES:
+            env[name] = md.version(name)
+        for name in ENV_PACKAGES:
+            root = Path(importlib.import_module(name).__file__).resolve().parent
+            h = hashlib.sha256()
+            for f in sorted(root.rglob("*")):
+                if f.suffix in (".py", ".yaml") and "__pycache__" not in f.parts:
+                    h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+            env[name] = f"{md.version(name)} (sources {h.hexdigest()[:12]})"
+        _ENV_CACHE = env
+    return dict(_ENV_CACHE)
+
+
+def env_mismatch(client_env: dict[str, str], worker_env: dict[str, str]) -> str | None:
+    """'name: worker X, client Y; ...' for every entry that differs, or None."""
+    diffs = [f"{k}: worker {worker_env.get(k, 'missing')}, client {v}"
+             for k, v in client_env.items() if worker_env.get(k) != v]
+    return "; ".join(diffs) or None
+
+
+def _dask_cell(args: tuple[Cell, dict[str, Any] | None], client_env: dict[str, str]) -> dict[str, Any]:
+    """One cell on a Dask worker: refuse (a marker, not a row) if this worker's environment
+    differs from the client's (a worker may join after the start-up check), else _worker."""
+    diff = env_mismatch(client_env, environment())
+    if diff is not None:
+        return {"__env_mismatch__": diff}
+    return _worker(args)
+
+
+def check_workers(client: Any, client_env: dict[str, str] | None = None) -> None:
+    """BackendError naming the first worker whose environment differs from the client's."""
+    client_env = environment() if client_env is None else client_env
+    for addr, wenv in sorted(client.run(environment).items()):
+        diff = env_mismatch(client_env, wenv)
+        if diff is not None:
+            raise BackendError(f"worker {addr} runs another environment than this client ({diff}); "
+                               "install the same venv (same commit, ./scripts/setup.sh) on every machine")
+
+
+@contextmanager
+def dask_client(spec: str, timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
+    """A connected distributed.Client for spec ('tcp://HOST:PORT' or 'local:N'), with at least one
+    worker whose environment matches this process'. 'local:N' starts a LocalCluster of N
+    single-threaded worker processes bound to 127.0.0.1 only, no dashboard (closed on exit).
+    BackendError within about timeout_s (s) if the scheduler or a first worker cannot be had."""
+    address, n_local = parse_scheduler(spec)
+    if not (isinstance(timeout_s, (int, float)) and math.isfinite(timeout_s) and timeout_s > 0):
+        raise ValueError(f"connect_timeout_s: must be finite and > 0 s, got {timeout_s!r}")
+    try:
+        import distributed
+    except ImportError as exc:
+        raise BackendError(f"the Dask backend needs dask and distributed ({exc}); run ./scripts/setup.sh") from None
+    with ExitStack() as stack:
+        if n_local is not None:
+            # threads_per_worker=1: a cell is CPU-bound Python (the GIL), one per process.
+            # The scheduler's HTTP routes (health, metrics) still listen: on 127.0.0.1, any free port.
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=n_local, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                silence_logs=logging.ERROR))  # not the workers' warnings about cells cancelled on Ctrl-C
+            address = cluster.scheduler_address
+        try:
+            client = stack.enter_context(distributed.Client(address, timeout=timeout_s, set_as_default=False))
+        except (OSError, TimeoutError) as exc:
+            raise BackendError(f"cannot reach the Dask scheduler at {address} within {timeout_s:g} s "
+                               f"({type(exc).__name__}: {exc})") from None
+        try:
+            client.wait_for_workers(1, timeout=timeout_s)
+        except (OSError, TimeoutError):
+            raise BackendError(f"the Dask scheduler at {address} has no worker after {timeout_s:g} s; "
+                               f"start some with: dask worker {address} --nthreads 1") from None
+        check_workers(client)
+        yield client
+
+
+def _run_dask(client: Any, todo: Sequence[tuple[Cell, str]], rig_overrides: dict[str, Any] | None,
+              take: Callable[[dict[str, Any]], None]) -> None:
+    """Submit the cells to the cluster and take() each row as it comes back (any order)."""
+    from distributed import as_completed
+
+    env = environment()
+    # pure=False: a fresh task key per submission (no reuse of a result the cluster still holds)
+    futures = {client.submit(_dask_cell, (c, rig_overrides), env, pure=False): (c, k) for c, k in todo}
+    try:
+        for fut in as_completed(list(futures), loop=client.loop):
+            c, k = futures.pop(fut)
+            try:
+                row = fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: reported as the pool reports a raise
+                if client.status != "running":
+                    raise BackendError(f"lost the Dask scheduler at {client.scheduler.address} "
+                                       f"({type(exc).__name__}: {exc}); finished cells are cached, run again to resume"
+                                       ) from None
+                row = _error_row(c, rig_overrides, exc)
+            if "__env_mismatch__" in row:
+                raise BackendError(f"a worker runs another environment than this client "
+                                   f"({row['__env_mismatch__']}); install the same venv on every machine")
+            if row.get("key") != k:  # the environment check makes this unreachable unless it is incomplete
+                raise BackendError(f"a worker computed key {row.get('key')} for the cell whose key here is {k}: "
+                                   "its configuration differs from this client's")
+            take(row)
+    finally:
+        if futures:  # interrupted or failed: drop the cells still queued on the cluster
+            client.cancel(list(futures))
 
 
 # --- outputs --------------------------------------------------------------------------------------
@@ -441,7 +622,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tasks", default=",".join(TASKS), help="circle,probe")
     ap.add_argument("--ff", default="on,off", help="force feedback: on,off")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated run length, s")
-    ap.add_argument("-j", "--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    ap.add_argument("-j", "--jobs", type=int, default=None, help="worker processes of the local pool (default: all cores)")
+    ap.add_argument("--scheduler", "--dask", dest="scheduler", metavar="tcp://HOST:PORT|local:N", default=None,
+                    help="run the cells on Dask distributed: a running scheduler's address, or local:N for a "
+                         "LocalCluster of N worker processes on 127.0.0.1 (default: the local pool)")
+    ap.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
+                    help="with --scheduler: longest wait for the scheduler and its first worker, s")
     ap.add_argument("--cache", default=str(REPO_ROOT / "results" / "sweep_cache"), help="cache folder (one JSON per cell)")
     ap.add_argument("--out", default=str(REPO_ROOT / "results" / "sweep"), help="folder for the table and maps")
     ap.add_argument("--no-figures", action="store_true", help="table and summary only")
@@ -457,12 +643,26 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyError, ValueError) as exc:
         print(f"hogan-sweep: bad grid: {exc}", file=sys.stderr)
         return 2
+    if a.scheduler is not None:
+        try:
+            parse_scheduler(a.scheduler)
+            if a.jobs is not None:
+                raise ValueError("-j sizes the local pool; with --scheduler the cluster's workers run the cells")
+            if not (math.isfinite(a.connect_timeout) and a.connect_timeout > 0):
+                raise ValueError(f"--connect-timeout: must be finite and > 0 s, got {a.connect_timeout}")
+        except ValueError as exc:
+            print(f"hogan-sweep: {exc}", file=sys.stderr)
+            return 2
     t0 = time.monotonic()
     try:
-        rows = run_sweep(cells, a.cache, a.jobs, progress=not a.quiet)
+        rows = run_sweep(cells, a.cache, a.jobs, progress=not a.quiet, scheduler=a.scheduler,
+                         connect_timeout_s=a.connect_timeout)
     except KeyboardInterrupt:
         print("\nhogan-sweep: interrupted; finished cells are cached, run again to resume", file=sys.stderr)
         return 130
+    except BackendError as exc:
+        print(f"hogan-sweep: {exc}", file=sys.stderr)
+        return 2
     paths = write_outputs(rows, a.out, figures=not a.no_figures)
     s = summary(rows)
     print(f"{len(rows)} cells in {time.monotonic() - t0:.1f} s wall")
