@@ -281,7 +281,7 @@ class Animator:
                    Line2D([], [], ls="none", marker="o", color=TIP_COLOUR, label="joystick tip"),
                    Line2D([], [], ls="none", marker="+", mew=2, color=X0_COLOUR, label="$x_0$"),
                    Line2D([], [], color=FORCE_COLOUR, lw=2, label=f"force ({self.arrow_scale * 100:.2g} cm/N)")]
-        ax.legend(handles=handles, loc="center left", fontsize=6, frameon=False)
+        ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 0.2), fontsize=6, frameon=False)  # free of arm and path
 
     def _static_force(self, ax: Any, r: AnimRun, fmax: float) -> None:
         t_end = max(rr.t_end for rr in self.runs)
