@@ -53,6 +53,7 @@ IDEAL_DT_S = 0.001  # grid of the ideal's force trace
 MARGIN_M = 0.02  # around the mechanism in the plan view
 ARROW_MAX_M = 0.12  # the largest measured force is drawn this long at most
 ARROW_M_PER_N = 0.02  # else 2 cm per newton
+GEOMETRY_KEYS = ("arm.l1_m", "arm.l2_m", "arm.crank_a_m")  # link 1, link 2, crank lengths, m (rig_sim parameters)
 TIME_TOL_S = 1e-9  # a frame time within this of the last sample still gets a frame
 
 
@@ -123,8 +124,14 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     joy = bag.to_arrays("/rig/joystick")
     f_js = joy["force"][_hold_idx(ref_ns, joy["stamp_ns"])]
     force = np.einsum("nij,nj->ni", rot(q[:, 1]), f_js)
-    rig = setup.rig
-    l1, l2, a = float(rig["arm.l1_m"]), float(rig["arm.l2_m"]), float(rig["arm.crank_a_m"])
+    rig = dict(setup.rig)
+    missing = [k for k in GEOMETRY_KEYS if k not in rig]
+    if missing:
+        from .pkgconfig import default_params
+
+        rig.update({k: default_params("rig_sim")[k] for k in missing})
+        notes.append(f"the bag's rig configuration has no {', '.join(missing)}: rig_sim's defaults were assumed")
+    l1, l2, a = (float(rig[k]) for k in GEOMETRY_KEYS)
     if "/rig/truth/tip" in topics:
         tr = bag.to_arrays("/rig/truth/tip")
         tip = tr["xy"][_hold_idx(ref_ns, tr["stamp_ns"])]
