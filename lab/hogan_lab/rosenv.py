@@ -71,8 +71,12 @@ def _dds_vars(env: Mapping[str, str]) -> dict[str, str]:
 
 def multihost_dds_env(interfaces: Sequence[str], profile: Path, peers: Sequence[str] = (),
                       shm: bool = True) -> dict[str, str]:
-    """Multi-host mode for `interfaces` (this machine's addresses): writes `profile`, returns its variables."""
-    dds.write_profile(profile, interfaces, shm=shm)
+    """Multi-host mode for `interfaces` (this machine's addresses): writes `profile`, returns its variables.
+
+    peers: unicast discovery to exactly these addresses, no multicast; (): multicast on `interfaces`.
+    shm=False: UDP only (namespaces on one machine share /dev/shm).
+    """
+    dds.write_profile(profile, interfaces, shm=shm, peers=peers)
     return dds.multihost_env(interfaces, profile, peers)
 
 

@@ -15,10 +15,12 @@ profile's transports and discovery alone (ROS_STATIC_PEERS is then ignored: peer
 profile's).
 
 Multi-host mode (opened by a person): `HOGAN_DDS_INTERFACES` names this machine's interface
-addresses to open (IPv4, comma-separated); `multihost_profile()` writes a profile whose UDPv4
-allowlist is 127.0.0.1 plus exactly those addresses, and discovery is
-ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (multicast 239.255.0.1 joined on those interfaces only)
-plus ROS_STATIC_PEERS if given. See docs/multihost.md and docs/security.md.
+addresses to open (IPv4, comma-separated); `write_profile()` makes a profile whose UDPv4
+allowlist is 127.0.0.1 plus exactly those addresses. Discovery then is either multicast
+(ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET: group 239.255.0.1, joined on those interfaces only) or,
+when peers are named (ROS_STATIC_PEERS, IPv4), unicast to exactly those peers and no
+multicast at all (the peers go into the profile; the range stays SYSTEM_DEFAULT). See
+docs/multihost.md and docs/security.md.
 
 CLI: ``python -m rig_bus.dds profile --interfaces 192.168.1.10 [--no-shm] -o FILE`` writes a
 multi-host profile; ``python -m rig_bus.dds env [--interfaces ...] [--out-dir DIR]`` prints
@@ -74,42 +76,69 @@ def parse_interfaces(text: str | Sequence[str] | None) -> tuple[str, ...]:
     return tuple(out)
 
 
+def parse_peers(text: str | Sequence[str] | None) -> tuple[str, ...]:
+    """IPv4 peer addresses from 'a;b' (ROS_STATIC_PEERS' separator) or a sequence. ValueError naming a bad one."""
+    if text is None:
+        return ()
+    items = [x.strip() for x in (text.split(";") if isinstance(text, str) else text)]
+    out: list[str] = []
+    for x in items:
+        if not x:
+            continue
+        try:
+            a = ipaddress.IPv4Address(x)
+        except ValueError:
+            raise ValueError(f"{PEERS_VAR}: {x!r} is not an IPv4 address (multi-host mode takes peers by "
+                             "address, so that the profile names exactly whom it talks to)") from None
+        if a.is_unspecified or a.is_multicast:
+            raise ValueError(f"{PEERS_VAR}: {x} is not a host address")
+        if str(a) not in out:
+            out.append(str(a))
+    return tuple(out)
+
+
 def _locator(address: str) -> str:
     return f"<locator><udpv4><address>{address}</address></udpv4></locator>"
 
 
-def profile_xml(interfaces: Sequence[str] = (), shm: bool = True) -> str:
+def profile_xml(interfaces: Sequence[str] = (), shm: bool = True, peers: Sequence[str] = ()) -> str:
     """The Fast DDS XML profile: UDPv4 on 127.0.0.1 (+ `interfaces`), shared memory if `shm`.
 
     No interfaces: discovery by unicast to 127.0.0.1 only, no multicast locators (the shipped
-    loopback profile is exactly profile_xml()). With interfaces: the locator lists are left to
-    Fast DDS, which puts them on the allowlisted addresses (and the multicast group, joined on
-    those interfaces), and discovery is chosen in the environment (SUBNET, ROS_STATIC_PEERS).
+    loopback profile is exactly profile_xml()). Interfaces and `peers`: discovery by unicast
+    only, listening on the allowlisted addresses, announcing to 127.0.0.1 and the peers, no
+    multicast. Interfaces without peers: the locator lists are left to Fast DDS, which puts them
+    on the allowlisted addresses and the multicast group (joined on those interfaces only).
     """
     addrs = (LOOPBACK, *parse_interfaces(list(interfaces)))
+    peer_addrs = parse_peers(list(peers))
+    if peer_addrs and len(addrs) == 1:
+        raise ValueError("peers need multi-host mode: name this machine's interface addresses too")
     allow = "\n".join(f"          <interface name={quoteattr(a)}/>" for a in addrs)
     transports = ["hogan_shm", "hogan_udpv4"] if shm else ["hogan_udpv4"]
     shm_desc = ("    <transport_descriptor>\n      <transport_id>hogan_shm</transport_id>\n"
                 "      <type>SHM</type>\n    </transport_descriptor>\n") if shm else ""
-    builtin = "" if len(addrs) > 1 else (
+    listen = addrs if len(addrs) == 1 or peer_addrs else ()  # () : Fast DDS's defaults, multicast included
+    builtin = "" if not listen else (
         "      <builtin>\n"
         "        <metatrafficUnicastLocatorList>\n"
-        f"          {_locator(LOOPBACK)}\n"
-        "        </metatrafficUnicastLocatorList>\n"
+        + "".join(f"          {_locator(a)}\n" for a in listen)
+        + "        </metatrafficUnicastLocatorList>\n"
         "        <initialPeersList>\n"
-        f"          {_locator(LOOPBACK)}\n"
-        "        </initialPeersList>\n"
+        + "".join(f"          {_locator(a)}\n" for a in (LOOPBACK, *peer_addrs))
+        + "        </initialPeersList>\n"
         "      </builtin>\n")
     name = "hogan_loopback" if len(addrs) == 1 else "hogan_multihost"
     what = ("loopback only: UDPv4 on 127.0.0.1 and shared memory, discovery by unicast to 127.0.0.1"
             if len(addrs) == 1 else
-            f"multi-host: UDPv4 on {', '.join(addrs)} only{' and shared memory' if shm else ''}")
+            f"multi-host: UDPv4 on {', '.join(addrs)} only{' and shared memory' if shm else ''}, discovery "
+            + (f"by unicast to {', '.join(peer_addrs)} only" if peer_addrs else "by multicast on those interfaces"))
     users = "\n".join(f"        <transport_id>{t}</transport_id>" for t in transports)
     return (
         '<?xml version="1.0" encoding="UTF-8" ?>\n'
         f"<!-- The rig's Fast DDS profile, {what}. Generated by rig_bus.dds.profile_xml; -->\n"
-        "<!-- select it with FASTRTPS_DEFAULT_PROFILES_FILE and ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT "
-        "(multi-host: SUBNET). -->\n"
+        "<!-- select it with FASTRTPS_DEFAULT_PROFILES_FILE and ROS_AUTOMATIC_DISCOVERY_RANGE="
+        f"{MULTIHOST_RANGE if len(addrs) > 1 and not peer_addrs else DEFAULT_RANGE}. -->\n"
         '<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">\n'
         "  <transport_descriptors>\n"
         "    <transport_descriptor>\n"
@@ -137,11 +166,13 @@ def profile_xml(interfaces: Sequence[str] = (), shm: bool = True) -> str:
     )
 
 
-def write_profile(path: str | Path, interfaces: Sequence[str] = (), shm: bool = True) -> Path:
+def write_profile(path: str | Path, interfaces: Sequence[str] = (), shm: bool = True,
+                  peers: Sequence[str] = ()) -> Path:
     """profile_xml(...) written to `path` (folders made); returns the path."""
     p = Path(path)
+    text = profile_xml(interfaces, shm, peers)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(profile_xml(interfaces, shm))
+    p.write_text(text)
     return p
 
 
@@ -151,13 +182,19 @@ def default_env() -> dict[str, str]:
 
 
 def multihost_env(interfaces: Sequence[str], profile: str | Path, peers: Sequence[str] = ()) -> dict[str, str]:
-    """The variables of multi-host mode: `profile` written for `interfaces` beforehand (write_profile)."""
+    """The variables of multi-host mode: `profile` written for the same interfaces and peers (write_profile).
+
+    With peers the range is SYSTEM_DEFAULT (the profile's unicast peers, no multicast; rmw would
+    add the multicast group for SUBNET + ROS_STATIC_PEERS); ROS_STATIC_PEERS is kept to say whom.
+    """
     addrs = parse_interfaces(list(interfaces))
     if not addrs:
         raise ValueError(f"multi-host mode needs at least one interface address ({INTERFACES_VAR})")
-    env = {**{v: str(profile) for v in PROFILE_VARS}, RANGE_VAR: MULTIHOST_RANGE, INTERFACES_VAR: ",".join(addrs)}
-    if peers:
-        env[PEERS_VAR] = ";".join(peers)
+    peer_addrs = parse_peers(list(peers))
+    env = {**{v: str(profile) for v in PROFILE_VARS}, INTERFACES_VAR: ",".join(addrs),
+           RANGE_VAR: DEFAULT_RANGE if peer_addrs else MULTIHOST_RANGE}
+    if peer_addrs:
+        env[PEERS_VAR] = ";".join(peer_addrs)
     return env
 
 
@@ -202,8 +239,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             if not a.out_dir:
                 raise ValueError("--out-dir is needed for a multi-host profile")
-            prof = write_profile(Path(a.out_dir) / f"fastdds_multihost_{'_'.join(addrs)}.xml", addrs)
-            peers = [p for p in a.peers.split(";") if p.strip()]
+            peers = parse_peers(a.peers or None)
+            name = "_".join(addrs) + ("_peers_" + "_".join(peers) if peers else "")
+            prof = write_profile(Path(a.out_dir) / f"fastdds_multihost_{name}.xml", addrs, peers=peers)
             print(_shell_exports(multihost_env(addrs, prof, peers), () if peers else (PEERS_VAR,)))
     except (ValueError, OSError) as exc:
         print(f"rig_bus.dds: {exc}", file=sys.stderr)
