@@ -7,13 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from hogan_lab.rosenv import lease_domain, ros_env
+from hogan_lab.rosenv import ensure_local_discovery, lease_domain, ros_env
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 
-# In-process rclpy (tests that create nodes themselves) must also stay on loopback.
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# In-process rclpy (tests that create nodes themselves) must also stay on loopback: the
+# project's Fast DDS profile (rig_bus.dds; LOCALHOST alone binds every interface).
+ensure_local_discovery()
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
@@ -36,7 +37,9 @@ def inproc_ros(ros_domain, monkeypatch):
     import rclpy
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    for k, v in ros_env(ros_domain).items():
+        if k.startswith(("ROS_", "FASTRTPS_", "FASTDDS_")):
+            monkeypatch.setenv(k, v)
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     try:
