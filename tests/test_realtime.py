@@ -132,9 +132,14 @@ def recompute(bag, joystick_from_previous: bool = False) -> tuple[np.ndarray, np
     x0 = {_stamp(m): np.array([m.point.x, m.point.y]) for _, m in bag.messages("/virtual_position")}
     st = bag.to_arrays("/impedance_controller/state")
     cols = st["columns"]
-    law_at = {int(round(s * 1e9)) for s, stale, sk in zip(cols["stamp"], cols["stale"], cols["skipped"])
-              if stale == 0.0 and sk == 0.0}
     ordered = sorted(pots)
+    grid = np.array(ordered)
+    law_at = set()  # samples the law was evaluated at (state stamp in float s: nearest sample, < 1 us)
+    for s, stale, sk in zip(cols["stamp"], cols["stale"], cols["skipped"]):
+        if stale == 0.0 and sk == 0.0:
+            i = int(np.argmin(np.abs(grid - int(round(s * 1e9)))))
+            if abs(grid[i] - s * 1e9) < 1e3:
+                law_at.add(int(grid[i]))
     prev_of = dict(zip(ordered[1:], ordered[:-1]))
     got, want, changed = [], [], 0
     p_complete = None
@@ -206,9 +211,14 @@ def test_readme_realtime_run_any_start_order_recorded_from_the_first_sample(orde
     assert counts["/virtual_position"] == trj["x0_published"] == len(pots_stamps), (counts, trj)
     x0_stamps = sorted(_stamp(m) for _, m in bag.messages("/virtual_position"))
     assert x0_stamps == pots_stamps, "x0 answers each sample, stamped with it"
-    # no watchdog trip at start (on a loaded machine a later one is possible and is reported)
+    # a clean start: the controller answers from the first samples on, no watchdog trip at start
+    # (on a loaded machine a later one is possible: reported, and the torques are checked anyway)
+    answered = sorted(int(m.layout.dim[0].label.split("=")[1]) for _, m in bag.messages("/rig/torque_cmd")
+                      if m.layout.dim and m.layout.dim[0].label.startswith("sample_stamp_ns="))
+    first = next(s for s in answered if s >= t0)
+    assert first - t0 <= 5 * T_NS, f"the first answer is to sample {(first - t0) // T_NS}"
     trips = [float(t) for t in re.findall(r"watchdog: no torque command for \d+ cycles: D/A to zero at t=([0-9.]+)", rig_log)]
-    assert not [t for t in trips if t < 1.0], (trips, rig_log[-3000:])
+    assert not [t for t in trips if t < 0.1], (trips, rig_log[-3000:])
     assert stats["commands_received"] > 0.9 * len(pots_stamps), stats
     # every answered torque from the bag alone, that sample's readings: to 1e-9 N m
     got, want, changed = recompute(bag)

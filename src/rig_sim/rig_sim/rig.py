@@ -12,7 +12,9 @@ Time is kept as an integer count of physics steps, so every switching instant is
 
 Watchdog: a cycle that ends with no command for its sample is a missed command; after
 `watchdog_cycles` misses in a row the D/A goes to zero at the instant the missing command
-would have gone out, and the next command resumes normal output. Events (trips, recoveries,
+would have gone out, and the next command resumes normal output. It arms at the first command:
+before any, the D/A is at its initial zero anyway, and misses of a graph still warming up
+(counted) are no trip. Events (trips, recoveries,
 D/A saturation) are queued for the caller (`pop_events()`).
 
 Physics step: `physics.substeps` per cycle (default 36, 0.25 ms); chosen by the convergence
@@ -104,6 +106,7 @@ class Rig:
         self._sample: Sample | None = None
         self._contact_avg = np.zeros(2)
         self._answered = False         # a command arrived for the current sample
+        self._armed = False            # the watchdog arms at the first command
         self.missed_in_row = 0
         self.missed_total = 0
         self.saturated_total = 0
@@ -167,6 +170,7 @@ class Rig:
             self._events.append(RigEvent(self.t, "dac_saturated", f"D/A saturated: {arr.tolist()} N m"))
         self._dac.schedule(self.t_ns + self._delay_ns, counts)
         self._answered = True
+        self._armed = True
         return counts * self._dac_lsb
 
     # ---- physics -------------------------------------------------------------------------------
@@ -228,7 +232,7 @@ class Rig:
             return
         self.missed_in_row += 1
         self.missed_total += 1
-        if wd > 0 and self.missed_in_row >= wd and not self.watchdog_tripped:
+        if wd > 0 and self.missed_in_row >= wd and not self.watchdog_tripped and self._armed:
             self.watchdog_tripped = True
             self._dac.schedule(self.t_ns + self._delay_ns, np.zeros(2, dtype=np.int64))
             self._events.append(RigEvent(
