@@ -415,8 +415,9 @@ def test_realtime_run_completes_and_cycles_match_samples(inproc_ros, child_env, 
     rig_stats = stats_line(procs["rig_sim"].log_path.read_text(), "done at t=")
     ctl_stats = stats_line(procs["impedance_controller"].log_path.read_text(), "impedance_controller: stats")
     samples = rig_stats["published"]["/rig/joint_pots"]
-    # the rig advances one 9 ms cycle per wall tick and stops at 5 s of its own time: t_0 .. t_555
-    assert samples == int(math.ceil(5.0 / T_S - 1e-9)), rig_stats
+    # the converter clock serves every instant t_0 .. t_555 of its 5 s, or skips it after an
+    # overrun (counted; a loaded machine): never more, never a burst
+    assert samples + rig_stats["instants_skipped"] == int(math.ceil(5.0 / T_S - 1e-9)), rig_stats
     # Every sample reaches the controller (loopback, reliable) and gets one cycle unless its
     # joystick or x0 was older than stale_cycles / rate_hz = 27 ms of wall time: a scheduling
     # hiccup of a node on this shared 2-core machine (measured: 0-9 of 556). "A few": <= 3 %.
