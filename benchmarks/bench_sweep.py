@@ -8,7 +8,8 @@ Rows, each from an empty cache: one cell at a time in this process (the embedded
 criterion + the analysis); the pool of --jobs workers (spawn start-up included); `--dask
 local:N` as hogan-sweep runs it (LocalCluster start-up and shut-down included); a running
 LocalCluster whose workers have already imported the project (what a cluster kept up between
-sweeps gives); then a resume with every cell cached. Overhead per cell = workers x wall / cells
+sweeps gives); then a resume with every cell cached; and the round trip of a trivial task on
+the running cluster (the scheduler's and the transport's share of a cell). Overhead per cell = workers x wall / cells
 minus the mean time of one cell (its run_cell wall time, measured in the worker): the worker
 time per cell spent on anything but the cell (start-up, transport, the cache, idle workers at
 the end of the grid). The default map's wall time on --jobs cores is extrapolated from the
@@ -32,11 +33,24 @@ def _timed(cells, cache: Path, **kw):
     return rows, time.perf_counter() - t0
 
 
+def _noop_round_trip_ms(address: str, n: int) -> float:
+    """Wall ms per task of n trivial tasks (abs of an int) submitted at once and gathered: the
+    scheduling and transport cost of one task on this cluster, without a cell in it."""
+    from distributed import Client
+
+    with Client(address, set_as_default=False) as client:
+        client.gather(client.map(abs, range(-8, 0), pure=False))  # connections up
+        t0 = time.perf_counter()
+        client.gather(client.map(abs, range(-n, 0), pure=False))
+        return (time.perf_counter() - t0) / n * 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cells", type=int, default=6, help="cells per row")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes of the pool and of the LocalCluster")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated run length of a cell, s")
+    ap.add_argument("--noop-tasks", type=int, default=500, help="trivial tasks of the round-trip row")
     a = ap.parse_args()
     cells = grid(k=(65.67, 400.0, 2500.0), b=(3.0,), ratio=(0.5, 2.0), duration_s=a.duration)[: a.cells]
     n_default = len(grid())
@@ -59,6 +73,7 @@ def main() -> None:
             run_sweep(cells[: a.jobs], tmp / "warm", scheduler=cluster.scheduler_address, progress=False)
             r, dt = _timed(cells, tmp / "dask_running", scheduler=cluster.scheduler_address)
             rows.append((f"dask, running cluster ({a.jobs} w)", a.jobs, dt, r))
+            noop_ms = _noop_round_trip_ms(cluster.scheduler_address, a.noop_tasks)
         for name, _, _, rr in rows:
             assert table_csv(rr) == ref, f"{name}: another table than the serial run"
         r, dt = _timed(cells, tmp / "pool", jobs=a.jobs)
@@ -72,6 +87,7 @@ def main() -> None:
         print(f"{name:<32}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{mean_cell * 1e3:>9.0f}{over * 1e3:>18.0f}")
     name, _, dt, rr = rows[-1]
     print(f"{name:<32}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{'-':>9}{'-':>18}")
+    print(f"dask round trip of a trivial task on the running cluster: {noop_ms:.2f} ms ({a.noop_tasks} tasks)")
     if a.duration != DURATION_S:
         return  # the default map's cells are DURATION_S long
     serial_rate = len(cells) / rows[0][2]
