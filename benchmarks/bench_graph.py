@@ -89,7 +89,10 @@ class Probe:
             d["clock"].append((c.sec * 1_000_000_000 + c.nanosec, info["source_timestamp"], info["received_timestamp"]))
 
         def on_torque(msg, info) -> None:
-            d["torque"].append((0, info["source_timestamp"], info["received_timestamp"]))
+            # the sample it answers (layout label sample_stamp_ns=<t_k>), 0 if it names none
+            lab = msg.layout.dim[0].label if msg.layout.dim else ""
+            k = int(lab.split("=", 1)[1]) if lab.startswith("sample_stamp_ns=") and lab[16:].isdigit() else 0
+            d["torque"].append((k, info["source_timestamp"], info["received_timestamp"]))
 
         def on_state(msg, info) -> None:
             d["state"].append((msg.data[0], msg.data[self._ct], info["source_timestamp"]))
@@ -282,27 +285,25 @@ def analyse_lockstep(run: GraphRun) -> dict[str, Any]:
 def analyse_realtime(run: GraphRun) -> dict[str, Any]:
     """Period jitter, latency and missed cycles of a realtime run, s.
 
-    Torque i and state i are published back to back by the controller (same order), and state i
-    carries the stamp of the sample it answers: that pairs each torque with its sample even when
-    the controller falls behind and answers late.
+    Each torque names the sample it answers (its layout label sample_stamp_ns): that pairs it with
+    its sample even when the controller answers late or gives a sample up (a state, no torque).
     """
     A = run.arrays
     T = run.cycle_s
     ns = 1e-9
     pots = A["pots"][np.argsort(A["pots"][:, 1], kind="stable")]
     p_stamp, p_src = pots[:, 0], pots[:, 1]
-    tq = A["torque"][np.argsort(A["torque"][:, 1], kind="stable")]
     st = A["state"][np.argsort(A["state"][:, 2], kind="stable")]
-    n = min(len(tq), len(st))
-    tq, st = tq[:n], st[:n]
-    s_ns = np.round(st[:, 0] * 1e9).astype(np.int64)  # a float s stamp: ~240 ns resolution
-    # the pots sample whose stamp each state names (within 2 us), else -1 (a watchdog zero torque)
-    idx = np.searchsorted(p_stamp, s_ns) if p_stamp.size else np.zeros(n, np.int64)
-    best = np.full(n, -1)
-    for cand in (idx - 1, idx):
-        c = np.clip(cand, 0, max(p_stamp.size - 1, 0))
-        okc = (p_stamp.size > 0) & (np.abs(p_stamp[c] - s_ns) < 2000) & (best < 0)
-        best = np.where(okc, c, best)
+    # the pots sample each torque names, else -1 (e.g. the controller's watchdog zero torque)
+    tq = A["torque"][np.argsort(A["torque"][:, 1], kind="stable")]
+    n = len(tq)
+    order = np.argsort(p_stamp)
+    idx = np.searchsorted(p_stamp[order], tq[:, 0]) if p_stamp.size else np.zeros(n, np.int64)
+    idx = np.clip(idx, 0, max(p_stamp.size - 1, 0))
+    if p_stamp.size:
+        best = np.where(p_stamp[order][idx] == tq[:, 0], order[idx], -1)
+    else:
+        best = np.full(n, -1)
     ans = best >= 0
     first = np.zeros(p_stamp.size, bool)
     _, uniq = np.unique(best[ans], return_index=True)

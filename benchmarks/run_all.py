@@ -5,6 +5,9 @@ Markdown (with the machine it ran on).
     .venv/bin/python benchmarks/run_all.py            # full: about 7-9 minutes
     .venv/bin/python benchmarks/run_all.py --quick    # short durations, about a minute
     .venv/bin/python benchmarks/run_all.py --out DIR  # JSON and Markdown into DIR
+    .venv/bin/python benchmarks/run_all.py --only realtime [--quick]
+        # realtime 111 Hz side by side (idle / two busy processes, with / without SCHED_FIFO): about
+        # 5 minutes (--quick: 1); updates that section of docs/benchmarks.md (--quick: a file of its own)
 
 Without --out: the full run writes benchmarks/results/benchmarks.json and docs/benchmarks.md;
 --quick writes benchmarks/results/benchmarks_quick.{json,md} (it never replaces the full report).
@@ -33,6 +36,7 @@ sys.path.insert(0, str(HERE))
 import bench_graph  # noqa: E402
 import bench_law  # noqa: E402
 import bench_memory  # noqa: E402
+import bench_realtime  # noqa: E402
 import bench_rig  # noqa: E402
 from common import LSI11_CYCLE_S, check_report, machine_info, scalar  # noqa: E402
 
@@ -42,6 +46,7 @@ PLAN = {
     "rig_sim_s": (2.0, 0.3), "rig_repeats": (3, 2),
     "lockstep_sim_s": (5.0, 1.0),  # the paper's test task: 5 s simulated
     "realtime_s": (60.0, 3.0),
+    "realtime_cases_s": (60.0, 3.0),  # each of the four side-by-side cases
     "memory_s": (180.0, 5.0),
     "main_job_duration": (None, 0.5),  # None: the scenario's own 5 s
     "profile_sim_s": (3.0, 0.5),
@@ -148,6 +153,7 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
     S["realtime_111hz"] = _timed("realtime 111 Hz", realtime_111, log)
     S["realtime_1khz"] = _timed("realtime 1 kHz", lambda: bench_graph.analyse_realtime(
         bench_graph.run_graph("realtime", P["realtime_s"], bench_graph.RATE_1KHZ)), log)
+    S["realtime_side_by_side"] = _timed("realtime side by side", lambda: realtime_cases(P, log), log)
     S["main_job"] = _timed("main job", lambda: bench_main_job(P["main_job_duration"], one_variant=quick), log)
     if quick:  # no run of its own: the RSS of the 111 Hz run (a smoke test of the figures)
         S["memory"] = {"figures": rt111.get("rss", {}), "source": "the realtime 111 Hz run (--quick)",
@@ -159,6 +165,55 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
     report["targets"] = targets(report)
     report["problems"] = check_report(report)
     return report
+
+
+def realtime_cases(P: dict[str, Any], log: Callable[[str], None]) -> dict[str, Any]:
+    """bench_realtime's four cases (no figures of the common schema: a table of their own)."""
+    return {"figures": {}, **bench_realtime.measure(P["realtime_cases_s"], log=log)}
+
+
+REALTIME_BEGIN, REALTIME_END = "<!-- realtime side by side: begin -->", "<!-- realtime side by side: end -->"
+
+
+def realtime_markdown(sec: dict[str, Any], started_utc: str, load: float) -> list[str]:
+    """The side-by-side section (between markers, so that `--only realtime` can replace it alone)."""
+    if not sec.get("cases"):
+        return []
+    return [REALTIME_BEGIN, "", "## Realtime 111 Hz side by side", "",
+            f"{sec['duration_s']:g} s of wall time per case, measured {started_utc} (1-minute load at the start "
+            f"{load:.2f}); `benchmarks/bench_realtime.py` says how each figure is taken. Busy = two "
+            "`python -c 'while True: pass'` beside the graph on this machine's cores.", "",
+            *bench_realtime.table(sec), "", REALTIME_END]
+
+
+def run_realtime_only(quick: bool, out: str | None, log: Callable[[str], None]) -> int:
+    """`--only realtime`: the side-by-side cases alone; JSON, and its section of the Markdown."""
+    P = {k: v[1 if quick else 0] for k, v in PLAN.items()}
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    m = machine_info()
+    sec = _timed("realtime side by side", lambda: realtime_cases(P, log), log)
+    stem = "realtime_quick" if quick else "realtime"
+    base = Path(out) if out else HERE / "results"
+    base.mkdir(parents=True, exist_ok=True)
+    (base / f"{stem}.json").write_text(json.dumps({"started_utc": started, "machine": m, "quick": quick,
+                                                    "section": sec}, indent=1, default=float))
+    md_lines = realtime_markdown(sec, started, (m.get("load_avg_1_5_15") or [0.0])[0])
+    if quick or out:
+        md = base / f"{stem}.md"
+        md.write_text("\n".join(md_lines) + "\n")
+    else:
+        md = REPO / "docs" / "benchmarks.md"
+        text = md.read_text() if md.exists() else "# Benchmarks\n"
+        block = "\n".join(md_lines)
+        if REALTIME_BEGIN in text and REALTIME_END in text:
+            i, j = text.index(REALTIME_BEGIN), text.index(REALTIME_END) + len(REALTIME_END)
+            text = text[:i] + block + text[j:]
+        else:
+            text = text.rstrip("\n") + "\n\n" + block + "\n"
+        md.write_text(text)
+    print("\n".join(bench_realtime.table(sec)) if sec.get("cases") else sec.get("error"))
+    print(f"\nwrote {base / (stem + '.json')} and {md}")
+    return 0 if sec.get("cases") else 1
 
 
 def _get(report: dict, path: str, stat: str) -> float:
@@ -293,6 +348,9 @@ def markdown(report: dict[str, Any]) -> str:
               f"batched figure is bounded by memory traffic of NumPy temporaries; {bench_law.LAW_FLOPS} flops at "
               "1 flop/ns would be 0.3 us): the rest is CPython interpreting one float operation at a time and the "
               "argument checks."]
+    rt = S.get("realtime_side_by_side", {})
+    if rt.get("cases"):
+        L += [""] + realtime_markdown(rt, report["started_utc"], load)
     bd = S.get("lockstep", {}).get("breakdown_per_cycle_s")
     if bd:
         L += ["", "## Where a lockstep cycle goes", "", "| part | wall per cycle |", "|---|---|"]
@@ -327,7 +385,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="folder for the JSON and Markdown (default: see above)")
     ap.add_argument("--render", metavar="JSON", default=None,
                     help="only write the Markdown again from an existing report (to --out, else docs/benchmarks.md)")
+    ap.add_argument("--only", choices=["realtime"], default=None,
+                    help="run one section alone: 'realtime' = the 111 Hz side-by-side cases (docs/benchmarks.md's section)")
     args = ap.parse_args(argv)
+    if args.only == "realtime":
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        return run_realtime_only(args.quick, args.out, lambda s: print(s, file=sys.stderr, flush=True))
     if args.render:
         rep = json.loads(Path(args.render).read_text())
         md = Path(args.out) / "benchmarks.md" if args.out else REPO / "docs" / "benchmarks.md"
