@@ -246,3 +246,31 @@ def test_duration_stops_by_itself(tmp_path, child_env):
     assert r.returncode == 0, r.stderr
     with AnyReader([bag]) as reader:
         assert reader.connections == [] and reader.message_count == 0
+
+
+def test_all_stores_every_nodes_parameters_and_the_latched_run_start(tmp_path, child_env):
+    """--all (a graph started by hand): each node's parameters, asked over its parameter services, land in
+    the bag's configuration (section node_parameters), and the rig's latched /rig/run_start is recorded
+    even though it was published before the recorder subscribed."""
+    from hogan_lab.bagio import open_bag
+    from hogan_lab.recorder import NODE_PARAMS_SECTION
+
+    rig = subprocess.Popen([str(Path(sys.executable).parent / "rig_sim"), "--ros-args", "-p", "mode:=realtime",
+                            "-p", "autostart:=true", "-p", "duration_s:=0.5", "-p", "start.timeout_s:=0.0",
+                            "-p", "exit_when_done:=false", "-p", "arm.m1_kg:=0.61"],
+                           env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    bag = tmp_path / "byhand"
+    try:
+        time.sleep(2.0)  # the rig has started and published /rig/run_start before the recorder exists
+        r = subprocess.run([RECORD, "--all", "-o", str(bag), "--duration", "6"], env=child_env,
+                           capture_output=True, text=True, timeout=90)
+        assert r.returncode == 0, r.stderr + r.stdout
+    finally:
+        rig.send_signal(signal.SIGINT)
+        log = rig.communicate(timeout=30)[0]
+    b = open_bag(bag)
+    params = b.config()[NODE_PARAMS_SECTION]
+    assert params["/rig_sim"]["arm.m1_kg"] == 0.61 and params["/rig_sim"]["mode"] == "realtime", params.keys()
+    starts = [m for _, m in b.messages("/rig/run_start")]
+    assert len(starts) == 1, log
+    assert starts[0].sec > 0  # a wall time

@@ -18,7 +18,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray, String  # noqa: E402
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
 
@@ -286,3 +286,54 @@ def test_realtime_mode_runs_on_the_wall_clock(inproc_ros, child_env):
     # the newest command reaches the D/A once discovery has settled
     q = np.round(np.array([0.3, -0.2]) / DAC_LSB) * DAC_LSB
     assert any(np.allclose(e, q, atol=1e-12) for e in efforts), efforts[-5:]
+
+
+def test_lockstep_cold_start_is_not_a_miss(inproc_ros, child_env):
+    """Issue 11: under load the first round trips of a fresh graph took 64 and 140 ms, and a lockstep rig
+    with lockstep.timeout_s = 0.05 s counted them as missed commands. Until one answer has come within
+    timeout_s, the rig waits for a sample without a timeout; afterwards a silent sample is a miss again."""
+    ctx = inproc_ros
+    node = Node("rig_slow_starter", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    pub = node.create_publisher(Float64MultiArray, "/rig/torque_cmd", QOS)
+    due: list[tuple[float, int]] = []  # (monotonic time to answer, sample)
+    answered: set[int] = set()
+    SLOW, SILENT_K = (0, 1), 10  # samples 0 and 1 answered 0.2 s late (a cold start); 10 never
+
+    def on_pots(m: JointState) -> None:
+        k = _k(m.header.stamp)
+        if k in answered or k == SILENT_K or any(d[1] == k for d in due):
+            return
+        due.append((time.monotonic() + (0.2 if k in SLOW else 0.0), k))
+
+    node.create_subscription(JointState, "/rig/joint_pots", on_pots, QOS)
+    stats: dict = {}
+    node.create_subscription(String, "/rig_sim/stats", lambda m: stats.update(json.loads(m.data)), STATS_QOS)
+    proc = subprocess.Popen([str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "autostart:=true", "-p", "duration_s:=0.2",
+                             "-p", "lockstep.timeout_s:=0.05", "-p", "lockstep.resend_s:=0.02"],
+                            env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while proc.poll() is None and time.monotonic() - t0 < 60:
+            ex.spin_once(timeout_sec=0.002)
+            now = time.monotonic()
+            for d in [d for d in due if d[0] <= now]:
+                due.remove(d)
+                answered.add(d[1])
+                msg = Float64MultiArray(data=[0.1, -0.1])
+                msg.layout.dim.append(MultiArrayDimension(label=f"sample_stamp_ns={d[1] * T_NS}", size=2, stride=2))
+                pub.publish(msg)
+        t1 = time.monotonic()
+        while time.monotonic() - t1 < 0.3:
+            ex.spin_once(timeout_sec=0.02)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log = proc.communicate(timeout=10)[0]
+        ex.shutdown()
+        node.destroy_node()
+    assert proc.returncode == 0, log
+    # the slow first answers were waited for; the silent sample 10 (after warm-up) is the one miss
+    assert stats["commands_missed"] == 1 and stats["commands_late"] == 0, (stats, log)
+    assert stats["commands_received"] == stats["cycles"] - 1, stats
