@@ -7,18 +7,22 @@ Layout (hogan_lab.netns, three namespaces and a bridge in a fourth, 192.0.2.0/24
     trj (192.0.2.3): trajectory_virtual
 
 so every topic the controller reads or writes crosses a veth. Processes in the namespaces run
-with a Fast DDS profile that has the UDPv4 transport only: Fast DDS would otherwise use its
-shared-memory transport between processes of one machine (/dev/shm is common to all
-namespaces) and the "network" would carry discovery only. The interface counters prove that
-the data went over the veths.
+in the project's multi-host mode (rig_bus.dds: UDPv4 on 127.0.0.1 and the host's own address
+only) without shared memory: Fast DDS would otherwise be free to use its shared-memory
+transport between processes of one machine (/dev/shm is common to all namespaces) and the
+"network" would carry discovery only. The interface counters prove that the data went over
+the veths.
 
 1. lockstep, 1.5 s simulated, once on one host (root namespace, loopback, shared memory: the
    project's normal run) and once across the namespaces (discovery ROS_AUTOMATIC_DISCOVERY_RANGE
    =SUBNET, i.e. multicast across the bridge): the sampled data are equal bit for bit.
-2. realtime, 10 s at 111 Hz, both ways (across the namespaces with LOCALHOST + ROS_STATIC_PEERS,
-   the fallback for networks without multicast): the sample-to-torque latency seen on the rig's
+2. realtime, 10 s at 111 Hz, both ways (across the namespaces with unicast discovery to the
+   named peers only, the fallback for networks without multicast): the sample-to-torque latency seen on the rig's
    host, p50/p99, is printed (no timing threshold: the machine is shared).
 3. tc netem (delay and loss) where the kernel has it; skipped with the reason where not.
+4. exposure (issue 16): an intruder in another namespace, on the same domain with subnet
+   discovery and static peers at the bench's address, neither discovers the graph nor gets a
+   torque command in under the defaults; with the orchestrator's multi-host mode it does.
 
 Needs root and `ip netns`; skipped with the reason otherwise. Run by hand:
 
@@ -32,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import select
 import subprocess
 import sys
@@ -44,7 +49,7 @@ import numpy as np
 import pytest
 
 from hogan_lab import netns
-from hogan_lab.rosenv import lease_domain, ros_env
+from hogan_lab.rosenv import lease_domain, multihost_dds_env, ros_env
 
 VENV_PY = Path(sys.executable)
 CYCLE_S = 0.009  # the rig's default cycle T (rig_sim.yaml timing.cycle_s)
@@ -67,23 +72,6 @@ EDGES = {
     "/rig/torque_cmd": ("impedance_controller", ("rig_sim", "hogan_recorder")),
     "/impedance_controller/state": ("impedance_controller", ("hogan_recorder",)),
 }
-# Fast DDS with UDPv4 only (no shared memory): the default participant profile.
-UDP_ONLY_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>hogan_udp_only</transport_id>
-      <type>UDPv4</type>
-    </transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="hogan_udp_only" is_default_profile="true">
-    <rtps>
-      <userTransports><transport_id>hogan_udp_only</transport_id></userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports>
-    </rtps>
-  </participant>
-</profiles>
-"""
 SAMPLED = ("/rig/joint_pots", "/rig/joystick", "/rig/torque_cmd", "/virtual_position")
 
 
@@ -177,34 +165,32 @@ def _node_params(mode: str, duration_s: float) -> dict[str, dict[str, Any]]:
 
 
 def host_env(domain: int, topo: netns.Topology | None, host: str | None, discovery: str,
-             profile: Path | None) -> dict[str, str]:
-    """Environment of a process on `host`: one host = the project's loopback default; else SUBNET or static peers."""
-    env = ros_env(domain)
+             work: Path) -> dict[str, str]:
+    """Environment of a process on `host`.
+
+    One host (topo None): the project's default, loopback only with shared memory. Across the
+    namespaces: the multi-host mode of rig_bus.dds for the host's own address, UDP only (the
+    namespaces share /dev/shm; the data must cross the veths); discovery 'subnet' = multicast
+    on eth0, 'static' = unicast to the other hosts' addresses only, no multicast (the fallback
+    for networks without multicast). The profile goes to work/dds/.
+    """
     if topo is None:
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        return env
-    if discovery == "subnet":
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
-        env.pop("ROS_STATIC_PEERS", None)
-    elif discovery == "static":
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # no multicast at all: peers by address
-        env["ROS_STATIC_PEERS"] = topo.static_peers(host)
-    else:
+        return ros_env(domain)
+    if discovery not in ("subnet", "static"):
         raise ValueError(f"discovery: {discovery!r} is not 'subnet' or 'static'")
-    if profile is not None:
-        env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)  # the name older Fast DDS reads
-    env.pop("RMW_FASTRTPS_USE_QOS_FROM_XML", None)
-    return env
+    h = topo.host(host)
+    peers = topo.static_peers(host).split(";") if discovery == "static" else ()
+    dds_vars = multihost_dds_env([h.address], work / "dds" / f"{host}_{discovery}.xml", peers, shm=False)
+    return ros_env(domain, dds_vars=dds_vars)
 
 
 def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | None,
-              discovery: str = "subnet", udp_only: bool = True, idle_s: float = 0.0) -> Run:
+              discovery: str = "subnet", idle_s: float = 0.0) -> Run:
     """Start the graph (placed on `topo`'s hosts, or all in this namespace), run it, return the bag.
 
     The rig starts only when every edge of EDGES is matched (seen from the rig's host) and the
     recorder is ready, so that no sample is lost to discovery (lockstep must be reproducible).
-    udp_only=False leaves Fast DDS its default transports (shared memory allowed). idle_s > 0:
+    Across the namespaces every process runs in multi-host mode, UDP only (host_env). idle_s > 0:
     the connected graph is left idle that long first, and the veth traffic of that wait (discovery
     and heartbeats only) goes into run.idle: the background the data must stand out from.
     """
@@ -221,9 +207,6 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
                                "multihost": {"placement": PLACEMENT if topo else "one host",
                                              "discovery": discovery if topo else "localhost",
                                              "subnet": topo.subnet if topo else None}}))
-    profile = work / "fastdds_udp_only.xml" if udp_only else None
-    if profile is not None:
-        profile.write_text(UDP_ONLY_PROFILE)
     ready = work / "recorder.ready"
     bag = work / "bag"
     argv = {n: [_bin(n), "--ros-args", "--params-file", str(pfiles[n])] for n in pfiles}
@@ -241,7 +224,7 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
         try:
             for n in ("recorder", "rig_sim", "impedance_controller", "trajectory_virtual"):
                 h = PLACEMENT[n]
-                env = host_env(lease.domain_id, topo, h, discovery, profile)
+                env = host_env(lease.domain_id, topo, h, discovery, work)
                 cmd = topo.host(h).exec_argv(argv[n]) if topo else argv[n]
                 procs[n] = NodeProcess(n, cmd, run.logs[n], env)
                 procs[n].start()
@@ -250,7 +233,7 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
             run.logs["coordinator"].parent.mkdir(parents=True, exist_ok=True)
             with open(run.logs["coordinator"], "wb") as clog:
                 coord = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=clog,
-                                         env=host_env(lease.domain_id, topo, h, discovery, profile),
+                                         env=host_env(lease.domain_id, topo, h, discovery, work),
                                          start_new_session=True)
             _expect(coord, "connected", CONNECT_TIMEOUT_S + 10.0, procs, run.logs["coordinator"])
             before = {h.name: netns.counters_all(h) for h in topo.hosts} if topo else {}
@@ -651,7 +634,192 @@ def test_netem_delay_and_loss_on_the_controller_link(hosts, tmp_path, capsys):
         f"  controller stats: {json.dumps(ctl_stats)}"]))
 
 
+# ============================================================================== exposure (issue 16)
+# The graph runs in the rig's namespace (192.0.2.1) under the orchestrator; an intruder in the
+# controller's namespace (192.0.2.2, across the bridge) joins the same domain the way anyone on a
+# LAN could: subnet discovery, ROS_STATIC_PEERS=192.0.2.1, Fast DDS's default transports, no
+# profile. It tries to discover the graph and publishes torque commands on /rig/torque_cmd.
+INTRUDER_TRY_S = 8.0  # default mode: the intruder's window to find the graph (it announces every few s)
+INTRUDER_LABEL = "intruder"  # the layout label of its torque commands, to find them in the bag
+EXPOSURE_RUN_S = 0.5  # simulated s of the lockstep run while the intruder publishes
+
+
+def exposure_graph(argv: list[str]) -> int:
+    """Inside the bench's namespace: one orchestrator run; says 'domain N' when the graph is up,
+    waits for 'go' on stdin, then runs the rig and says 'done {json}'."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", required=True)
+    ap.add_argument("--dds-interfaces", default="")
+    a = ap.parse_args(argv)
+    from dataclasses import replace
+
+    from hogan_lab.orchestrator import run_variant
+    from hogan_lab.scenario import load_scenario
+
+    sc = replace(load_scenario(None), duration_s=EXPOSURE_RUN_S)
+    work = Path(a.work)
+
+    def before_start(procs) -> None:
+        print(f"domain {procs['rig_sim'].env['ROS_DOMAIN_ID']}", flush=True)
+        sys.stdin.readline()  # the test lets the intruder try first
+
+    rec = run_variant(sc, sc.variants[0], work / "run", work / "bag", progress=False, before_start=before_start,
+                      dds_interfaces=[i for i in a.dds_interfaces.split(",") if i])
+    print("done " + json.dumps({"bag": str(rec.bag), "logs": {k: str(v) for k, v in rec.logs.items()}}), flush=True)
+    return 0
+
+
+def intruder(argv: list[str]) -> int:
+    """Outside: find the graph (until --try-s, or until the rig's reader matched), say 'ready {json}',
+    publish labelled torque commands at 50 Hz until 'stop' on stdin, then say 'final {json}'."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--try-s", type=float, required=True)
+    a = ap.parse_args(argv)
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    rclpy.init()
+    node = Node("intruder")
+    pub = node.create_publisher(Float64MultiArray, "/rig/torque_cmd",
+                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    msg = Float64MultiArray(data=[0.0, 0.0])
+    msg.layout.dim = [MultiArrayDimension(label=INTRUDER_LABEL, size=2, stride=2)]
+    sent = 0
+
+    def seen() -> dict:
+        return {"nodes": sorted(node.get_node_names()), "rig_pubs": len(node.get_publishers_info_by_topic("/rig/joint_pots")),
+                "torque_readers": pub.get_subscription_count()}
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < a.try_s:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if pub.get_subscription_count() > 0 and "rig_sim" in node.get_node_names():
+            break
+    print("ready " + json.dumps({**seen(), "tried_s": round(time.monotonic() - t0, 2)}), flush=True)
+    while not select.select([sys.stdin], [], [], 0.0)[0]:
+        pub.publish(msg)
+        sent += 1
+        rclpy.spin_once(node, timeout_sec=0.02)
+    print("final " + json.dumps({**seen(), "sent": sent}), flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def _readline(proc: subprocess.Popen, word: str, timeout_s: float, log: Path) -> str:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if select.select([proc.stdout], [], [], 0.2)[0]:
+            line = proc.stdout.readline().decode(errors="replace").strip()
+            if line.startswith(word):
+                return line[len(word):].strip()
+            if line:
+                continue  # other output (e.g. a progress line)
+        if proc.poll() is not None:
+            raise AssertionError(f"{proc.args[-1]} exited {proc.returncode} before {word!r}:\n{_tail(log)}")
+    raise AssertionError(f"no {word!r} within {timeout_s:.0f} s:\n{_tail(log)}")
+
+
+def _udp_noports(host: netns.Host) -> int:
+    """The namespace's UDP datagrams that found no socket (answered port unreachable)."""
+    lines = [l.split() for l in subprocess.run(host.exec_argv(["cat", "/proc/net/snmp"]), capture_output=True,
+                                                 text=True, check=True).stdout.splitlines() if l.startswith("Udp:")]
+    return int(dict(zip(lines[0][1:], lines[1][1:]))["NoPorts"])
+
+
+def exposure_run(topo: netns.Topology, work: Path, dds_interfaces: str) -> dict[str, Any]:
+    """The graph on the rig host, the intruder on the controller host; what each side saw."""
+    bench, out = topo.host("rig"), topo.host("ctl")
+    work.mkdir(parents=True, exist_ok=True)
+    glog, ilog = work / "graph.log", work / "intruder.log"
+    script = str(Path(__file__).resolve())
+    res: dict[str, Any] = {}
+    with open(glog, "wb") as gl, open(ilog, "wb") as il:
+        graph = subprocess.Popen(bench.exec_argv([str(VENV_PY), script, "exposure-graph", "--work", str(work),
+                                                  "--dds-interfaces", dds_interfaces]),
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=gl, env=ros_env(0),
+                                 start_new_session=True)
+        intr = None
+        try:
+            domain = int(_readline(graph, "domain", CONNECT_TIMEOUT_S + 30, glog))
+            ienv = {k: v for k, v in os.environ.items()
+                    if not k.startswith(("FASTRTPS_", "FASTDDS_", "HOGAN_DDS", "ROS_"))}
+            ienv.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+                        ROS_STATIC_PEERS=bench.address, PYTHONUNBUFFERED="1")
+            noports0 = _udp_noports(bench)
+            intr = subprocess.Popen(out.exec_argv([str(VENV_PY), script, "intruder", "--try-s", str(INTRUDER_TRY_S)]),
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=il, env=ienv,
+                                    start_new_session=True)
+            res["ready"] = json.loads(_readline(intr, "ready", INTRUDER_TRY_S + 30, ilog))
+            res["noports"] = _udp_noports(bench) - noports0
+            graph.stdin.write(b"go\n")
+            graph.stdin.flush()
+            res["done"] = json.loads(_readline(graph, "done", 120, glog))
+            intr.stdin.write(b"stop\n")
+            intr.stdin.flush()
+            res["final"] = json.loads(_readline(intr, "final", 30, ilog))
+        finally:
+            for p in (intr, graph):
+                if p is not None and p.poll() is None:
+                    try:
+                        p.stdin.close()
+                    except OSError:
+                        pass
+                    try:
+                        p.wait(20)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait(5)
+    from hogan_lab.bagio import open_bag
+
+    labels = [m.layout.dim[0].label if m.layout.dim else "" for _, m, *_ in
+              open_bag(Path(res["done"]["bag"])).messages("/rig/torque_cmd")]
+    res["intruder_torques_in_bag"] = labels.count(INTRUDER_LABEL)
+    res["torques_in_bag"] = len(labels)
+    logs = {n: Path(p).read_text(errors="replace") for n, p in res["done"]["logs"].items()}
+    m = re.search(r"start: lockstep, (\d+) publisher\(s\) on /rig/torque_cmd", logs["rig_sim"])
+    res["rig_torque_publishers"] = int(m.group(1)) if m else None
+    res["node_warnings"] = {n: ("reachable beyond" in t) for n, t in logs.items() if n != "recorder"}
+    res["bindings"] = {n: re.findall(r"DDS participant bound to: (.*)", t)[:1] for n, t in logs.items() if n != "recorder"}
+    return res
+
+
+@pytest.mark.graph
+@pytest.mark.timeout(240)
+def test_outside_participant_reaches_the_graph_only_in_multihost_mode(hosts, tmp_path, capsys):
+    """Default: the intruder's packets reach the bench's host (the kernel answers 'port
+    unreachable') but it discovers nothing and no torque of its own gets in. Multi-host mode on
+    the bench's address: it discovers the graph and its torque commands reach the rig."""
+    closed = exposure_run(hosts, tmp_path / "default", "")
+    assert closed["noports"] > 0, f"the intruder's datagrams never reached the bench: the test proves nothing {closed}"
+    assert "rig_sim" not in closed["ready"]["nodes"] and closed["ready"]["rig_pubs"] == 0, closed["ready"]
+    assert closed["final"]["torque_readers"] == 0 and closed["final"]["sent"] > 0, closed["final"]
+    assert closed["intruder_torques_in_bag"] == 0 and closed["torques_in_bag"] > 0, closed
+    assert closed["rig_torque_publishers"] == 1, closed  # the controller only
+    assert not any(closed["node_warnings"].values()), closed["node_warnings"]
+
+    opened = exposure_run(hosts, tmp_path / "multihost", hosts.host("rig").address)
+    assert "rig_sim" in opened["ready"]["nodes"] and opened["ready"]["torque_readers"] >= 1, opened["ready"]
+    assert opened["rig_torque_publishers"] == 2, opened  # the controller and the intruder
+    assert opened["intruder_torques_in_bag"] > 0, opened
+    assert not any(opened["node_warnings"].values()), opened["node_warnings"]
+    rows = ["exposure: an intruder on 192.0.2.2 (subnet discovery, ROS_STATIC_PEERS=192.0.2.1, default transports)"]
+    for label, r in (("default (loopback profile)", closed), ("multi-host mode --dds-interfaces 192.0.2.1", opened)):
+        rows.append(f"  {label}: intruder saw nodes {r['ready']['nodes']} after {r['ready']['tried_s']} s; "
+                    f"rig saw {r['rig_torque_publishers']} torque publisher(s); intruder torques in the bag "
+                    f"{r['intruder_torques_in_bag']} of {r['final']['sent']} sent; bench UDP no-port datagrams "
+                    f"{r['noports']}")
+        rows.append(f"    rig_sim bound to: {r['bindings'].get('rig_sim')}")
+    _report(capsys, "\n".join(rows))
+
+
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "coordinate":
         sys.exit(coordinate(sys.argv[2:]))
+    if len(sys.argv) > 1 and sys.argv[1] == "exposure-graph":
+        sys.exit(exposure_graph(sys.argv[2:]))
+    if len(sys.argv) > 1 and sys.argv[1] == "intruder":
+        sys.exit(intruder(sys.argv[2:]))
     sys.exit(f"usage: {sys.argv[0]} coordinate --ready FILE --mode lockstep|realtime --timeout S")
