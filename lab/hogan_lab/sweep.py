@@ -14,6 +14,8 @@ one JSON per cell in the cache folder, named by a hash of the cell's full parame
 controller, task, duration, criterion version), so an interrupted sweep resumes where it
 stopped and a changed parameter never reuses a stale result. The table is written from the
 cached rows in a fixed order, so a resumed sweep writes the same table as an uninterrupted one.
+The cells run on a local process pool (default) or on Dask distributed (--scheduler); either way
+the rows come back to this process, which alone writes the cache, so the two backends share it.
 
 M is set as a ratio to m_n = 1 / (n^T Ma^-1 n), the arm's end-point inertia along the barrier
 normal at the contact configuration (0, 0.40) m (hogan_lab.embedded.reference_normal_inertia).
