@@ -79,6 +79,7 @@ STATS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPo
 RUN_START_QOS = STATS_QOS
 RUN_START = "/rig/run_start"  # builtin_interfaces/Time t_0 (realtime only)
 SPIN_MARGIN_NS = 2_000_000  # the last 2 ms before an instant are slept, not spun: a callback cannot overshoot it
+ERR_BIN_NS, ERR_BINS = 10_000, 10_000  # sample-instant error histogram: 10 us bins up to 100 ms (then one bin)
 OVERRUN_LOG_MAX = 100  # overruns kept one by one in the stats (instant, lateness, instants skipped)
 START_LOG_PERIOD_S = 2.0  # how often the start wait says what it still waits for
 CLOCK, POTS, JOY, CLIPPED = "/clock", "/rig/joint_pots", "/rig/joystick", "/rig/joystick_clipped"
@@ -140,7 +141,10 @@ class RigNode(Node):
         # realtime: the converter clock (t_0 on both clocks, ns) and its statistics
         self._t0_ns: int | None = None  # wall (ROS system) time of t_0; the stamps are t_0 + rig.t_ns
         self._m0_ns = 0  # monotonic time of t_0: the schedule, immune to wall-clock steps
-        self._instant_err_ns: list[int] = []  # per published sample: wall instant of the pots - t_k
+        # per published sample, (wall instant of the pots - t_k) in a histogram: its percentiles cost
+        # the same at any run length (the stats go out from inside the schedule)
+        self._err_hist = np.zeros(ERR_BINS + 1, dtype=np.int64)
+        self._err_max_ns = 0
         self.rt_stats: dict[str, Any] = {"overruns": 0, "overrun_lateness_last_s": 0.0,
                                          "overrun_lateness_max_s": 0.0, "instants_skipped": 0,
                                          "start_wait_s": 0.0, "start_missing": [], "overrun_log": []}
@@ -210,7 +214,9 @@ class RigNode(Node):
         else:
             st = conv.stamp(self._t0_ns + s.t_ns)
             if target_mono_ns is not None:
-                self._instant_err_ns.append(time.monotonic_ns() - target_mono_ns)
+                err = max(0, time.monotonic_ns() - target_mono_ns)
+                self._err_hist[min(err // ERR_BIN_NS, ERR_BINS)] += 1
+                self._err_max_ns = max(self._err_max_ns, err)
         self._publish(POTS, conv.joint_pots(s, st))
         self._publish(JOY, conv.joystick(s, st))
         self._publish(CLIPPED, conv.clipped(s))
@@ -223,10 +229,14 @@ class RigNode(Node):
         out = {"published": dict(self.counts), **self.counters, "t_s": self.rig.t,
                "watchdog_tripped": self.rig.watchdog_tripped, "realtime_priority_granted": self.priority_granted}
         if not self.lockstep:
-            err = np.asarray(self._instant_err_ns, dtype=float) * 1e-9
-            out.update(self.rt_stats, t0_ns=self._t0_ns, instant_error_s=(
-                {"n": int(err.size), "p50": float(np.percentile(err, 50)), "p99": float(np.percentile(err, 99)),
-                 "max": float(err.max())} if err.size else {"n": 0}))
+            n = int(self._err_hist.sum())
+            err: dict[str, Any] = {"n": n}
+            if n:
+                cum = np.cumsum(self._err_hist)
+                for name, q in (("p50", 0.5), ("p99", 0.99)):  # the upper edge of the bin holding it
+                    err[name] = float(min(int(np.searchsorted(cum, q * n)) + 1, ERR_BINS) * ERR_BIN_NS * 1e-9)
+                err["max"] = self._err_max_ns * 1e-9
+            out.update(self.rt_stats, t0_ns=self._t0_ns, instant_error_s=err)
         return out
 
     def publish_stats(self) -> None:
