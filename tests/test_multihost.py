@@ -815,6 +815,50 @@ def test_outside_participant_reaches_the_graph_only_in_multihost_mode(hosts, tmp
     _report(capsys, "\n".join(rows))
 
 
+_BIND_PROBE = """
+import json, rclpy
+from rclpy.node import Node
+from rig_bus.netcheck import bound_sockets
+rclpy.init()
+n = Node("bind_probe")
+groups, dev = {}, None
+for line in open("/proc/net/igmp").read().splitlines()[1:]:
+    if line[:1].isdigit():
+        dev = line.split()[1]
+        groups[dev] = []
+    elif line.strip():
+        groups[dev].append(line.split()[0])
+print(json.dumps({"bound": [b.address for b in bound_sockets()], "igmp": groups}))
+"""
+
+
+@pytest.mark.graph
+@pytest.mark.timeout(60)
+def test_multihost_mode_opens_the_named_interface_only(hosts, tmp_path):
+    """A host with a second interface (198.51.100.1): multi-host mode for eth0's address binds
+    nothing on the other interface and joins the discovery group (239.255.0.1) on lo and eth0 only."""
+    h, other = hosts.host("trj"), "198.51.100.1"
+    ip = ["ip", "-n", h.netns]
+    subprocess.run([*ip, "link", "add", "x1", "type", "veth", "peer", "name", "x2"], check=True, capture_output=True)
+    try:
+        for cmd in (["addr", "add", f"{other}/24", "dev", "x1"], ["link", "set", "x2", "up"],
+                    ["link", "set", "x1", "multicast", "on", "up"]):
+            subprocess.run([*ip, *cmd], check=True, capture_output=True)
+        with lease_domain() as lease:
+            env = ros_env(lease.domain_id, dds_vars=multihost_dds_env([h.address], tmp_path / "p.xml", shm=False))
+            r = subprocess.run(h.exec_argv([str(VENV_PY), "-c", _BIND_PROBE]), env=env, capture_output=True,
+                               text=True, timeout=40)
+    finally:
+        subprocess.run([*ip, "link", "del", "x1"], capture_output=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(got["bound"]) <= {"127.0.0.1", h.address, "239.255.0.1"}, got["bound"]
+    assert h.address in got["bound"] and other not in got["bound"], got["bound"]
+    group = "0100FFEF"  # 239.255.0.1 as /proc/net/igmp prints it
+    assert group in got["igmp"].get(h.ifname, []) and all(group not in got["igmp"].get(d, []) for d in ("x1", "x2")), \
+        got["igmp"]
+
+
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "coordinate":
         sys.exit(coordinate(sys.argv[2:]))
