@@ -12,8 +12,8 @@ Time is kept as an integer count of physics steps, so every switching instant is
 
 Watchdog: a cycle that ends with no command for its sample is a missed command; after
 `watchdog_cycles` misses in a row the D/A goes to zero at the instant the missing command
-would have gone out, and the next command resumes normal output. It arms at the first command:
-before any, the D/A is at its initial zero anyway, and misses of a graph still warming up
+would have gone out, and the next command resumes normal output. It arms at the first command (refused
+ones included): before any, the D/A is at its initial zero anyway, and misses of a graph still warming up
 (counted) are no trip. Events (trips, recoveries,
 D/A saturation) are queued for the caller (`pop_events()`).
 
@@ -160,6 +160,7 @@ class Rig:
         Returns the quantised torque that will go out. A second command for the same sample
         replaces the first while it is still pending.
         """
+        self._armed = True  # a controller is there (a refused command arms the watchdog too)
         arr = validate_torque(tau, "torque command")
         if sample_t is not None:
             if not math.isfinite(sample_t) or abs(sample_t * 1e9 - self.t_ns) > 0.5 * self._step_ns:
@@ -170,7 +171,6 @@ class Rig:
             self._events.append(RigEvent(self.t, "dac_saturated", f"D/A saturated: {arr.tolist()} N m"))
         self._dac.schedule(self.t_ns + self._delay_ns, counts)
         self._answered = True
-        self._armed = True
         return counts * self._dac_lsb
 
     # ---- physics -------------------------------------------------------------------------------
