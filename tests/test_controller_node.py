@@ -414,6 +414,28 @@ def test_realtime_deadline_superseded_stale_and_recovery(inproc_ros):
         rig.close()
 
 
+def test_realtime_deadline_after_a_stall_takes_what_has_arrived(inproc_ros):
+    """The controller stalls past a sample's deadline while its x0 reaches the reader: at the
+    deadline the node first takes that x0, so the sample is answered, not given up (the executor
+    would run the overdue timer before the ready subscription)."""
+    rig = Rig(inproc_ros, overrides=[("mode", "realtime")])
+    try:
+        base = 10**18
+        q, f, x0 = inputs(0)
+        rig.send(base, q, f)
+        topics = rig.node.counts["topics"]
+        assert spin_until(rig.ex, lambda: topics["/rig/joystick"]["received"] == 1
+                          and topics["/rig/joint_pots"]["received"] == 1)
+        rig.send(base, x0=x0)
+        time.sleep(0.05)  # the stall: 50 ms > input_deadline_s (6 ms) without spinning
+        a = _answer_of(rig, base)
+        assert a[2]["skipped"] == 0.0 and a[2]["stale"] == 0.0, a
+        np.testing.assert_array_equal(a[1], impedance_law(q, np.zeros(2), f, x0, DEFAULT_IMP, True, MODEL).torque)
+        assert rig.node.counts["samples_incomplete"] == 0
+    finally:
+        rig.close()
+
+
 def test_lockstep_node_counters_are_the_cores(rig):
     """Lockstep: the node's answers and counters equal a fresh core fed the same inputs."""
     from impedance_controller.cycle import JOY, POTS, X0

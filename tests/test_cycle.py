@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 T_NS = 9_000_000  # sample spacing, ns (= velocity_period_s of the YAML)
 T_S = 0.009
 LIMIT = 8.5  # N m, the YAML's torque_limit_nm
-DEADLINE = 0.005  # s, the YAML's input_deadline_s
+DEADLINE = 0.006  # s, the YAML's input_deadline_s
 MODEL = ArmModel()
 
 
@@ -166,10 +166,14 @@ def test_deadline_from_first_arrival():
     # a complete sample within the deadline is answered at once; expire has nothing to do
     out = offer_all(cy, 1, now_s=100.009)
     assert [a.stamp_ns for a in out] == [T_NS] and cy.expire(101.0) == []
-    # an overdue sample is given up by the next input too, before that input is taken
-    cy.offer(POTS, 2 * T_NS, inputs(2)[0], 100.018)
-    out = cy.offer(POTS, 3 * T_NS, inputs(3)[0], 100.027)
-    assert [(a.stamp_ns, a.torque) for a in out] == [(2 * T_NS, None)]
+    # only expire() gives up: an input that completes an overdue sample before it is taken
+    q2, f2, x2 = inputs(2)
+    assert cy.offer(POTS, 2 * T_NS, q2, 100.018) == [] and cy.offer(JOY, 2 * T_NS, f2, 100.018) == []
+    assert cy.offer(POTS, 3 * T_NS, inputs(3)[0], 100.027) == []  # sample 3 begins; 2 is overdue
+    (a,) = cy.offer(X0, 2 * T_NS, x2, 100.0275)
+    assert a.stamp_ns == 2 * T_NS and a.state["stale"] == 0.0
+    (b,) = cy.expire(100.027 + DEADLINE)  # sample 3, at its own deadline
+    assert b.stamp_ns == 3 * T_NS and b.torque is None
     # lockstep never expires anything
     lk = ControllerCycle(LOCK)
     lk.offer(POTS, 0, q, 0.0)

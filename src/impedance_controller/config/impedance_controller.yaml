@@ -7,7 +7,7 @@ impedance_controller:
     rate_hz: 111.1             # Hz, A/D sampling rate (the LSI-11's 9 ms cycle)
     velocity_period_s: 0.009   # s, T dividing the backward difference: the LSI-11 cycle (rig_sim cycle_s); 0 = 1 / rate_hz
     stale_cycles: 3            # samples given up in a row before commanding zero torque
-    input_deadline_s: 0.005    # s, realtime: wait for a sample's other inputs at most this long after its first
+    input_deadline_s: 0.006    # s, realtime: wait for a sample's other inputs at most this long after its first
     realtime_priority: 0       # SCHED_FIFO priority asked for at start (1-99); 0 = normal scheduling
     torque_limit_nm: 8.5       # N m, |tau| clip before publishing (the D/A range)
     force_feedback: true       # false: the joystick reading is replaced by zero (fig. 4)

@@ -12,9 +12,10 @@ sample's readings. An input for a stamp already answered or given up is ignored 
 Giving up (a sample gets no torque: the rig's D/A holds its last value):
   lockstep: an input with a newer stamp means the rig gave up on the older pending samples
     (counted in `samples_skipped`); no state message (the rig timed out on them).
-  realtime: a pending sample is given up when `input_deadline_s` of steady time has passed since
-    the arrival of its first input (`samples_incomplete`), or when a newer sample completes or is
-    answered first (`samples_superseded`). Both count in `samples_skipped` too, and each gives a
+  realtime: a pending sample is given up by expire(now_s) once `input_deadline_s` of steady time
+    has passed since the arrival of its first input (`samples_incomplete`; the node calls expire
+    from a timer at that deadline, after taking every input that has reached it by then), or
+    when a newer sample is answered first (`samples_superseded`). Both count in `samples_skipped` too, and each gives a
     state message for its stamp with skipped = 1 (and no torque message).
 
 Stale. After `stale_cycles` samples in a row given up, the controller is stale: each new sample
@@ -146,7 +147,8 @@ class ControllerCycle:
             raise ValueError(f"kind: expected one of {list(KINDS)}, got {kind!r}")
         s = int(stamp_ns)
         realtime = self._cfg.mode == "realtime"
-        out = self.expire(now_s) if realtime and self._pending else []
+        out: list[Answer] = []  # (deadlines are only applied by expire(): an input that completes
+        # a sample before the driver's expire() call is taken, however late)
         if kind == POTS and value is not None:
             self._last_pots_s = now_s
             self._set_no_pots(False)

@@ -14,7 +14,8 @@ its docstring and docs/architecture.md state the rules. In short, in both modes:
 - lockstep: the rig waits for each answer; a newer stamp means the rig gave up on older pending
   samples (skipped, no state message);
 - realtime: a sample is waited for at most input_deadline_s of steady time from the arrival of
-  its first input (a one-shot timer), or until a newer sample is answered; then it is given up:
+  its first input (a one-shot timer, which first takes every input already in the readers), or
+  until a newer sample is answered; then it is given up:
   no torque (the rig's D/A holds), a state message with skipped = 1, counted in
   samples_incomplete / samples_superseded;
 - after stale_cycles samples given up in a row: zero torque answered at once (stale = 1) until a
@@ -138,9 +139,11 @@ class ImpedanceControllerNode(Node):
         self._pub_state = self.create_publisher(Float64MultiArray, STATE, QOS, event_callbacks=NO_EVENTS)
         self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
         sub_qos = REALTIME_SUB_QOS if self.cfg.mode == "realtime" else QOS
-        self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), sub_qos)
-        self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), sub_qos)
-        self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), sub_qos)
+        self._subs = {
+            POTS: self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), sub_qos),
+            JOY: self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), sub_qos),
+            X0: self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), sub_qos),
+        }
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._watchdog = None
         self._stats_timer = None
@@ -228,9 +231,27 @@ class ImpedanceControllerNode(Node):
         self._deadline_timer.reset()
 
     def _on_deadline(self) -> None:
+        """Realtime: give up the samples still incomplete at their deadline. First take every input
+        that has reached this node's readers: the executor runs due timers before ready
+        subscriptions, so after a stall of this process an x0 that came in time would otherwise
+        lose to its own sample's deadline."""
         self._armed_for = None
+        self._drain_inputs()
         self._publish(self.core.expire(time.monotonic()))
         self._arm_deadline()
+
+    def _drain_inputs(self) -> None:
+        """Run _on_input for every message waiting in the input readers (as the executor would)."""
+        for topic, sub in self._subs.items():
+            while True:
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                except Exception:  # noqa: BLE001 - a reader being destroyed at shutdown: nothing to take
+                    break
+                if taken is None:
+                    break
+                self._on_input(topic, taken[0])
 
     def _on_watchdog(self) -> None:
         """Realtime: zero torque each cycle while no valid A/D sample arrives."""
