@@ -62,6 +62,8 @@ RUN_START = "/rig/run_start"
 RUN_START_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 POTS = "/rig/joint_pots"
+X0_REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 MAX_PENDING = 1000  # realtime samples held while t_0 is not known yet (9 s at 111 Hz)
 
 
@@ -120,7 +122,12 @@ class TrajectoryVirtualNode(Node):
         self.counts = {"clock_received": 0, "x0_published": 0, "profile_changes": 0, "parameter_refusals": 0}
         if not self.lockstep:
             self.counts.update(samples_received=0, samples_before_t0=0, samples_ignored=0)
-        self._pub = self.create_publisher(PointStamped, "/virtual_position", QOS, event_callbacks=NO_EVENTS)
+        # Realtime: latched history (transient_local, the last 1000), so that a reader whose match with this
+        # writer completes just after the rig's start (a recorder: the rig can see that it subscribes, not
+        # that this writer has matched it) still gets the first x0s. A volatile reader (the controller)
+        # gets no history. Lockstep keeps QOS: nothing there may replay.
+        self._pub = self.create_publisher(PointStamped, "/virtual_position", QOS if self.lockstep else X0_REALTIME_QOS,
+                                          event_callbacks=NO_EVENTS)
         self._pub_stats = self.create_publisher(String, "/trajectory_virtual/stats", QOS, event_callbacks=NO_EVENTS)
         self._stats_timer = self.create_timer(
             float(self._values["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
