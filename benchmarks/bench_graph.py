@@ -391,7 +391,7 @@ def profile_lockstep(sim_s: float, top: int = 25) -> dict[str, Any]:
     parts = {k: cum(p) for k, p in (
         ("rig advance_cycle (physics)", "rig.py:173(advance_cycle)"),
         ("rig _publish_sample (7 messages)", "(_publish_sample)"),
-        ("controller _answer (law + 2 publishes)", "(_answer)"),
+        ("controller _on_input (read, cycle core, 2 publishes)", "(_on_input)"),
         ("impedance_law", "(impedance_law)"),
         ("trajectory _on_clock", "(_on_clock)"),
         ("executor spin_once (wait + dispatch)", "(spin_once)"),
