@@ -151,7 +151,7 @@ class ImpedanceControllerNode(Node):
         self._deadline_timer = self.create_timer(1.0, self._on_deadline, clock=self._steady, autostart=False)
         self._armed_for: float | None = None  # steady time the deadline timer is armed for, s
         self._make_timers()
-        self._apply_priority()
+        self._apply_priority(at_start=True)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         c = self.cfg
         self.get_logger().info(
@@ -184,7 +184,9 @@ class ImpedanceControllerNode(Node):
         else:
             log.info(message)
 
-    def _apply_priority(self) -> None:
+    def _apply_priority(self, at_start: bool = False) -> None:
+        if at_start and self.cfg.realtime_priority == 0:
+            return  # 0 = leave the scheduling as started (e.g. under chrt): only a change resets it
         got, line = apply_realtime_priority(self.cfg.realtime_priority)
         self._io_counts["realtime_priority_granted"] = got
         if self.cfg.realtime_priority > 0 and got == 0:
