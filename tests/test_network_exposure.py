@@ -126,21 +126,23 @@ def test_peers_without_interfaces_refused():
 def test_env_defaults_close_and_drop_the_other_mode():
     from hogan_lab.rosenv import ros_env
 
-    base = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_STATIC_PEERS": "192.0.2.9",
+    base = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_STATIC_PEERS": "192.0.2.9", "ROS_LOCALHOST_ONLY": "1",
             dds.INTERFACES_VAR: "192.0.2.1", "FASTRTPS_DEFAULT_PROFILES_FILE": "/no/such/profile.xml"}
     env = ros_env(7, base)  # an incomplete multi-host mode (no profile file) is not kept
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
     assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == env["FASTDDS_DEFAULT_PROFILES_FILE"] == str(dds.LOOPBACK_PROFILE)
     assert "ROS_STATIC_PEERS" not in env and dds.INTERFACES_VAR not in env and env["ROS_DOMAIN_ID"] == "7"
+    assert "ROS_LOCALHOST_ONLY" not in env  # =1 would force LOCALHOST, and rmw's unrestricted UDP transport
 
 
 def test_env_sh_sets_the_profile(tmp_path):
     repo = Path(__file__).resolve().parents[1]
-    out = subprocess.run(["bash", "-c", f"export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; source {repo}/scripts/env.sh "
-                          "&& echo $ROS_AUTOMATIC_DISCOVERY_RANGE $FASTRTPS_DEFAULT_PROFILES_FILE"],
+    out = subprocess.run(["bash", "-c", "export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_LOCALHOST_ONLY=1; "
+                          f"source {repo}/scripts/env.sh && echo $ROS_AUTOMATIC_DISCOVERY_RANGE $FASTRTPS_DEFAULT_PROFILES_FILE "
+                          "${ROS_LOCALHOST_ONLY:-unset}"],
                          capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["SYSTEM_DEFAULT", str(dds.LOOPBACK_PROFILE)]
+    assert out.stdout.split() == ["SYSTEM_DEFAULT", str(dds.LOOPBACK_PROFILE), "unset"]
     out = subprocess.run(["bash", "-c", f"export HOGAN_DDS_INTERFACES=not-an-address; source {repo}/scripts/env.sh"],
                          capture_output=True, text=True, timeout=30)
     assert out.returncode != 0 and "not an IPv4 interface address" in out.stderr

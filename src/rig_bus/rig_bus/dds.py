@@ -41,6 +41,8 @@ PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE
 INTERFACES_VAR = "HOGAN_DDS_INTERFACES"  # multi-host mode: the interface addresses opened
 RANGE_VAR = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 PEERS_VAR = "ROS_STATIC_PEERS"
+# Deprecated in Jazzy but honoured: =1 forces LOCALHOST (and so rmw's unrestricted UDP transport).
+LOCALHOST_ONLY_VAR = "ROS_LOCALHOST_ONLY"
 DEFAULT_RANGE = "SYSTEM_DEFAULT"  # rmw leaves the profile alone (see the module docstring)
 MULTIHOST_RANGE = "SUBNET"  # multicast discovery, on the allowlisted interfaces only
 LOOPBACK = "127.0.0.1"
@@ -200,6 +202,7 @@ def multihost_env(interfaces: Sequence[str], profile: str | Path, peers: Sequenc
 
 def apply_env(env: MutableMapping[str, str], dds: Mapping[str, str]) -> MutableMapping[str, str]:
     """Put `dds` (default_env or multihost_env) into `env`, dropping what belongs to the other mode."""
+    env.pop(LOCALHOST_ONLY_VAR, None)
     if INTERFACES_VAR not in dds:
         env.pop(INTERFACES_VAR, None)
         env.pop(PEERS_VAR, None)  # ignored by rmw under SYSTEM_DEFAULT; dropped so no one thinks it applies
@@ -235,14 +238,15 @@ def main(argv: list[str] | None = None) -> int:
         if a.cmd == "profile":
             print(write_profile(a.output, addrs, shm=not a.no_shm))
         elif not addrs:
-            print(_shell_exports(default_env(), (INTERFACES_VAR, PEERS_VAR)))
+            print(_shell_exports(default_env(), (INTERFACES_VAR, PEERS_VAR, LOCALHOST_ONLY_VAR)))
         else:
             if not a.out_dir:
                 raise ValueError("--out-dir is needed for a multi-host profile")
             peers = parse_peers(a.peers or None)
             name = "_".join(addrs) + ("_peers_" + "_".join(peers) if peers else "")
             prof = write_profile(Path(a.out_dir) / f"fastdds_multihost_{name}.xml", addrs, peers=peers)
-            print(_shell_exports(multihost_env(addrs, prof, peers), () if peers else (PEERS_VAR,)))
+            print(_shell_exports(multihost_env(addrs, prof, peers),
+                                 (LOCALHOST_ONLY_VAR,) if peers else (PEERS_VAR, LOCALHOST_ONLY_VAR)))
     except (ValueError, OSError) as exc:
         print(f"rig_bus.dds: {exc}", file=sys.stderr)
         return 2
