@@ -78,7 +78,7 @@ STATS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPo
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RUN_START_QOS = STATS_QOS
 RUN_START = "/rig/run_start"  # builtin_interfaces/Time t_0 (realtime only)
-SPIN_MARGIN_NS = 2_000_000  # the last 2 ms before an instant are slept, not spun: a callback cannot overshoot it
+SPIN_MARGIN_NS = 2_000_000  # the last 2 ms (at most T/4) before an instant are slept, not spun: no callback overshoots it
 ERR_BIN_NS, ERR_BINS = 10_000, 10_000  # sample-instant error histogram: 10 us bins up to 100 ms (then one bin)
 OVERRUN_LOG_MAX = 100  # overruns kept one by one in the stats (instant, lateness, instants skipped)
 START_LOG_PERIOD_S = 2.0  # how often the start wait says what it still waits for
@@ -376,15 +376,21 @@ class RigNode(Node):
         self.rt_stats["start_missing"] = missing
 
     def _sleep_until(self, ex: SingleThreadedExecutor, target_mono_ns: int) -> None:
-        """Serve callbacks until SPIN_MARGIN_NS before the instant, then sleep to it exactly."""
+        """Serve callbacks until a margin before the instant, then sleep to it exactly; at least one
+        executor pass per cycle (stats timer, services), however short the cycle."""
+        margin = min(SPIN_MARGIN_NS, self.cfg.cycle_ns // 4)
+        spun = False
         while True:
             left = target_mono_ns - time.monotonic_ns()
             if left <= 0:
-                return
-            if left > SPIN_MARGIN_NS:
-                ex.spin_once(timeout_sec=(left - SPIN_MARGIN_NS) * 1e-9)
+                break
+            if left > margin:
+                ex.spin_once(timeout_sec=(left - margin) * 1e-9)
+                spun = True
             else:
                 time.sleep(left * 1e-9)
+        if not spun:
+            ex.spin_once(timeout_sec=0.0)
 
     def _take_commands(self) -> None:
         """Take every command already delivered, now (the executor may not have got to them yet)."""
