@@ -364,3 +364,23 @@ def test_answer_is_frozen():
     (a,) = offer_all(cy, 0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.torque = None
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_stream_restarted_from_zero_is_answered(mode):
+    """The rig restarted from t = 0 (or a stray stamp far ahead was taken): a stamp more than 1 s
+    before the newest sample starts the pairing afresh; anything less far back stays ignored."""
+    c = cfg(mode=mode)
+    cy = ControllerCycle(c)
+    n = 150  # 1.35 s of samples
+    for k in range(n):
+        (a,) = offer_all(cy, k, now_s=k * T_S)
+    late = (n - 1) * T_NS - 1_000_000_000  # exactly 1 s back: still a late input, ignored
+    assert cy.offer(POTS, late, inputs(0)[0], 2.0) == [] and cy.counts["repeats_ignored"] == 1
+    q, f, x0 = inputs(0)
+    (a,) = offer_all(cy, 0, now_s=2.0)  # a new run from t = 0
+    np.testing.assert_array_equal(a.torque, law(q, np.zeros(2), f, x0, c))  # q' restarts
+    (b,) = offer_all(cy, 1, now_s=2.009)
+    q1, f1, x1 = inputs(1)
+    np.testing.assert_array_equal(b.torque, law(q1, qd(q1, q), f1, x1, c))
+    assert cy.counts["stream_restarts"] == 1 and cy.counts["cycles"] == n + 2

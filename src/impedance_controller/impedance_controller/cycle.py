@@ -30,6 +30,10 @@ samples only (state stale = 0, skipped = 0), and only those feed the estimate.
 q'_k = wrap(q_k - q_p) / T, T = velocity_period_s, where p is the previous complete sample, if
 |t_k - t_p - T| <= T / 2 (integer ns); else q'_k = 0 (start, or a restart after a gap).
 
+New stream: an input stamped more than 1 s (STREAM_RESTART_BACK_NS) before the newest sample
+answered or given up restarts the pairing and the velocity estimate (`stream_restarts`), so a rig
+restarted from t = 0 is answered without restarting the controller.
+
 Clip: each torque to +-torque_limit_nm after the law (`clipped` counts the cycles clipped).
 """
 from __future__ import annotations
@@ -45,6 +49,11 @@ from .params import ControllerConfig
 
 POTS, JOY, X0 = "pots", "joystick", "x0"
 KINDS = (POTS, JOY, X0)
+# A stamp this far before the newest answered or given-up one starts a new stream of samples
+# (the rig restarted from t = 0 in lockstep, or a stray stamp far ahead had been taken): the
+# pairing starts afresh instead of ignoring every later sample. Far beyond any late input
+# (a lockstep resend is the same stamp; a realtime input 1 s late is useless anyway).
+STREAM_RESTART_BACK_NS = 1_000_000_000
 
 # level ("info" | "warning" | "error"), message, throttle (a message that may repeat every cycle)
 LogFn = Callable[[str, str, bool], None]
@@ -83,6 +92,7 @@ def new_counts() -> dict[str, int]:
         "samples_skipped": 0,  # samples given up unanswered (both modes)
         "samples_incomplete": 0,  # realtime: given up at input_deadline_s without all three inputs
         "samples_superseded": 0,  # realtime: given up because a newer sample was answered first
+        "stream_restarts": 0,  # a stamp far before the newest sample: pairing started afresh
     }
 
 
@@ -125,13 +135,16 @@ class ControllerCycle:
 
     def reset(self) -> None:
         """Forget every pending sample, the answered ones and the velocity estimate."""
+        self._restart_pairing()
+        self._last_pots_s: float | None = None  # steady time of the last valid pots (watchdog)
+        self._set_no_pots(False)
+
+    def _restart_pairing(self) -> None:
         self._pending: dict[int, _Pending] = {}  # stamp ns -> inputs so far
         self._answered: tuple[int, dict[str, np.ndarray]] | None = None  # last answered stamp, its inputs
         self._closed: int | None = None  # newest stamp answered or given up
         self._skipped_in_row = 0
-        self._last_pots_s: float | None = None  # steady time of the last valid pots (watchdog)
-        self._set_stale(False, "reset")
-        self._set_no_pots(False)
+        self._set_stale(False, "a new stream of samples")
         self._vel = BackwardDifference(self._cfg.velocity_period_s)
         self._vel_period_ns = int(round(self._cfg.velocity_period_s * 1e9))
         self._vel_stamp: int | None = None  # stamp of the previous complete sample
@@ -152,6 +165,11 @@ class ControllerCycle:
         if kind == POTS and value is not None:
             self._last_pots_s = now_s
             self._set_no_pots(False)
+        if self._closed is not None and s < self._closed - STREAM_RESTART_BACK_NS:
+            self._log("info", f"stamp {s} ns is {(self._closed - s) * 1e-9:.3f} s before the newest sample: "
+                              "a new stream of samples, pairing restarted", False)
+            self.counts["stream_restarts"] += 1
+            self._restart_pairing()
         if self._closed is not None and s <= self._closed:
             ans = self._answered
             if ans is not None and s == ans[0] and value is not None and kind not in ans[1]:
