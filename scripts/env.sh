@@ -1,14 +1,16 @@
 # Sourced by the run and test scripts (and by people: `source scripts/env.sh`): every ROS
 # process on loopback only, in a domain of its own.
 #
-# Loopback only = the Fast DDS profile src/rig_bus/rig_bus/fastdds_loopback.xml (UDPv4 on
-# 127.0.0.1 and shared memory, no other transport) with ROS_AUTOMATIC_DISCOVERY_RANGE=
-# SYSTEM_DEFAULT, so that rmw_fastrtps leaves the profile alone (with LOCALHOST it adds a UDP
-# transport bound to every interface; docs/security.md). This is set whatever was set before.
+# Always ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (the project's rule 1) plus the Fast DDS
+# profile src/rig_bus/rig_bus/fastdds_loopback.xml (UDPv4 on 127.0.0.1 and shared memory):
+# the RTPS listening ports are on 127.0.0.1 only; rmw_fastrtps's own UDP transport, appended
+# under LOCALHOST, still opens send sockets on every interface (docs/security.md says what
+# that allows). This is set whatever was set before.
 #
 # Multi-host mode, opened on purpose: HOGAN_DDS_INTERFACES=<this machine's address(es) on the
-# link to the other machines, comma-separated> before sourcing; the profile is generated for
-# exactly those addresses (plus loopback) and discovery is SUBNET (+ ROS_STATIC_PEERS if set).
+# link to the other machines, comma-separated> and ROS_STATIC_PEERS=<the other machines'
+# addresses, ';'-separated> before sourcing; the profile is generated for exactly those
+# addresses (plus loopback), discovery is unicast to the peers (LOCALHOST: no multicast).
 # docs/multihost.md says what is then reachable and from where.
 _hogan_here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # The variables come from rig_bus.dds (the one place that knows the profiles).

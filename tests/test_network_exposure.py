@@ -1,12 +1,16 @@
-"""Nothing from outside the machine reaches the graph by default (issue 16).
+"""What reaches the graph from outside under the defaults (issue 16, within rule 1).
+
+Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (rule 1) and the loopback
+profile. rmw_fastrtps then appends its own UDP transport (rig_bus.dds), whose send sockets are
+bound to 0.0.0.0 and the interface addresses; the RTPS listening sockets are not. So:
 
 - the socket-table reader (rig_bus.netcheck) against sockets this test binds itself;
-- the profiles (rig_bus.dds): the shipped loopback file is the generated one, bad input refused;
-- a real run of the orchestrator (three nodes and the recorder): every UDP/TCP socket of every
-  process, read from the kernel by pid while the rig runs, is bound to loopback, and each node
-  logged its bindings without a warning;
-- the control: one node started the way the project did before (ROS_AUTOMATIC_DISCOVERY_RANGE=
-  LOCALHOST, no profile) is bound beyond loopback, the check says so and the node warns.
+- the profiles and the environment (rig_bus.dds): LOCALHOST everywhere, anything else refused;
+- a real run of the orchestrator (three nodes and the recorder): every RTPS listening socket of
+  every process, read from the kernel by pid while the rig runs, is on loopback; the send
+  sockets beyond loopback are printed; each node logged its sockets without a warning;
+- a datagram sent to such a send socket is never read (it stays in the kernel's queue);
+- the control: LOCALHOST without the profile listens on 0.0.0.0, and the node warns.
 """
 from __future__ import annotations
 
@@ -105,9 +109,39 @@ def test_multihost_profile_opens_exactly_the_named_addresses():
     assert {t.text for t in root.iterfind(".//p:transport_descriptor/p:type", ns)} == {"UDPv4"}
     root = ET.fromstring(dds.profile_xml(["192.0.2.1"], peers=["192.0.2.2"]))
     assert [a.text for a in root.iterfind(".//p:initialPeersList//p:address", ns)] == ["127.0.0.1", "192.0.2.2"]
+    assert [a.text for a in root.iterfind(".//p:metatrafficUnicastLocatorList//p:address", ns)] == \
+        ["127.0.0.1", "192.0.2.1"]
+    assert root.find(".//p:metatrafficMulticastLocatorList", ns) is None
     env = dds.multihost_env(["192.0.2.1"], "/p.xml")
-    assert env[dds.RANGE_VAR] == "SUBNET" and env[dds.INTERFACES_VAR] == "192.0.2.1"
-    assert dds.multihost_env(["192.0.2.1"], "/p.xml", ["192.0.2.2"])[dds.RANGE_VAR] == "SYSTEM_DEFAULT"
+    assert env[dds.RANGE_VAR] == "LOCALHOST" and env[dds.INTERFACES_VAR] == "192.0.2.1" and dds.PEERS_VAR not in env
+    env = dds.multihost_env(["192.0.2.1"], "/p.xml", ["192.0.2.2", "192.0.2.3"])
+    assert env[dds.RANGE_VAR] == "LOCALHOST" and env[dds.PEERS_VAR] == "192.0.2.2;192.0.2.3"
+
+
+@pytest.mark.parametrize("bad", [None, "", "SYSTEM_DEFAULT", "SUBNET", "OFF", "localhost"])
+def test_every_range_but_localhost_is_refused(bad):
+    with pytest.raises(ValueError, match="rule 1"):
+        dds.check_range(bad)
+    with pytest.raises(ValueError, match="rule 1"):
+        dds.apply_env({}, {**dds.default_env(), dds.RANGE_VAR: bad})
+    from hogan_lab.rosenv import ros_env
+
+    with pytest.raises(ValueError, match="rule 1"):
+        ros_env(7, {}, dds_vars={dds.RANGE_VAR: bad})
+    assert dds.check_range("LOCALHOST") == "LOCALHOST"
+
+
+def test_rtps_ports_and_the_split_of_a_process_sockets():
+    ports = dds.rtps_ports(33)  # base 7400 + 250 * 33 = 15650
+    assert ports[15650] == "metatraffic multicast" and ports[15651] == "user multicast"
+    assert ports[15660] == "metatraffic unicast p0" and ports[15661] == "user unicast p0"
+    assert ports[15662] == "metatraffic unicast p1" and 15652 not in ports and 15900 not in ports
+    with pytest.raises(ValueError):
+        dds.rtps_ports(233)
+    b = [Binding("udp", "127.0.0.1", 15660, 1), Binding("udp", "0.0.0.0", 41684, 2),
+         Binding("udp", "192.0.2.2", 35530, 3), Binding("tcp", "0.0.0.0", 8080, 4, True)]
+    listening, other = netcheck.split_rtps(b, 33)
+    assert [x.inode for x in listening] == [1, 4] and [x.inode for x in other] == [2, 3]
 
 
 @pytest.mark.parametrize("bad", ["0.0.0.0", "127.0.0.1", "239.255.0.1", "eth0", "10.0.0.256", "::1"])
@@ -129,7 +163,7 @@ def test_env_defaults_close_and_drop_the_other_mode():
     base = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_STATIC_PEERS": "192.0.2.9", "ROS_LOCALHOST_ONLY": "1",
             dds.INTERFACES_VAR: "192.0.2.1", "FASTRTPS_DEFAULT_PROFILES_FILE": "/no/such/profile.xml"}
     env = ros_env(7, base)  # an incomplete multi-host mode (no profile file) is not kept
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == env["FASTDDS_DEFAULT_PROFILES_FILE"] == str(dds.LOOPBACK_PROFILE)
     assert "ROS_STATIC_PEERS" not in env and dds.INTERFACES_VAR not in env and env["ROS_DOMAIN_ID"] == "7"
     assert "ROS_LOCALHOST_ONLY" not in env  # =1 would force LOCALHOST, and rmw's unrestricted UDP transport
@@ -137,12 +171,12 @@ def test_env_defaults_close_and_drop_the_other_mode():
 
 def test_env_sh_sets_the_profile(tmp_path):
     repo = Path(__file__).resolve().parents[1]
-    out = subprocess.run(["bash", "-c", "export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_LOCALHOST_ONLY=1; "
+    out = subprocess.run(["bash", "-c", "export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT ROS_LOCALHOST_ONLY=1; "
                           f"source {repo}/scripts/env.sh && echo $ROS_AUTOMATIC_DISCOVERY_RANGE $FASTRTPS_DEFAULT_PROFILES_FILE "
                           "${ROS_LOCALHOST_ONLY:-unset}"],
                          capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["SYSTEM_DEFAULT", str(dds.LOOPBACK_PROFILE), "unset"]
+    assert out.stdout.split() == ["LOCALHOST", str(dds.LOOPBACK_PROFILE), "unset"]
     out = subprocess.run(["bash", "-c", f"export HOGAN_DDS_INTERFACES=not-an-address; source {repo}/scripts/env.sh"],
                          capture_output=True, text=True, timeout=30)
     assert out.returncode != 0 and "not an IPv4 interface address" in out.stderr
@@ -150,63 +184,123 @@ def test_env_sh_sets_the_profile(tmp_path):
 
 # ============================================================================== real processes
 
-def _assert_loopback_only(name: str, bindings: list[Binding]) -> None:
-    udp = [b for b in bindings if b.proto.startswith("udp")]
-    assert udp, f"{name}: no UDP socket found at all: the reader is broken, not the process safe"
-    bad = netcheck.exposed(bindings)
-    assert not bad, f"{name} is bound beyond loopback: {netcheck.describe(bad)}"
+def _split(name: str, bindings: list[Binding], domain: int) -> tuple[list[Binding], list[Binding]]:
+    listening, other = netcheck.split_rtps(bindings, domain)
+    udp = [b for b in listening if b.proto.startswith("udp")]
+    # a participant listens on its metatraffic and user unicast ports at least
+    assert len(udp) >= 2, f"{name}: no RTPS listening socket found: the reader is broken, not the process safe " \
+                          f"({netcheck.describe(bindings)})"
+    return listening, other
 
 
 @pytest.mark.graph
 @pytest.mark.timeout(240)
-def test_orchestrator_run_binds_loopback_only(tmp_path, capsys):
-    """Every socket of the three nodes and the recorder, by pid, while the rig runs."""
+def test_orchestrator_run_listens_on_loopback_only(tmp_path, capsys):
+    """Every socket of the three nodes and the recorder, by pid, while the rig runs: the RTPS
+    listening ones all on loopback; the send sockets beyond loopback are reported."""
     from hogan_lab.orchestrator import run_variant
     from hogan_lab.scenario import load_scenario
 
     sc = replace(load_scenario(None), duration_s=0.5)
     seen: dict[str, list[Binding]] = {}
+    domains: dict[str, int] = {}
 
     def on_started(procs):
         for n, p in procs.items():
             seen[n] = netcheck.bound_sockets(p.proc.pid)
+            domains[n] = int(p.env["ROS_DOMAIN_ID"])
+            assert p.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", (n, p.env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
+            assert p.env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(dds.LOOPBACK_PROFILE), n
 
     rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False, on_started=on_started)
     assert set(seen) == {"rig_sim", "trajectory_virtual", "impedance_controller", "recorder"}
+    rows, sends = [], {}
     for n, b in seen.items():
-        _assert_loopback_only(n, b)
+        listening, other = _split(n, b, domains[n])
+        bad = netcheck.exposed(listening)
+        assert not bad, f"{n} listens beyond loopback: {netcheck.describe(bad)}"
+        base = dds.PORT_BASE + dds.DOMAIN_GAIN * domains[n]
+        assert not [x for x in listening if x.port in (base, base + 1)], f"{n}: a multicast port is bound"
+        sends[n] = netcheck.exposed(other)
+        rows.append(f"  {n} (domain {domains[n]}): listening {netcheck.describe(listening)}; "
+                    f"send beyond loopback {netcheck.describe(sends[n])}; other on loopback "
+                    f"{netcheck.describe([x for x in other if x not in sends[n]])}")
     for n in ("rig_sim", "trajectory_virtual", "impedance_controller"):
         log = rec.logs[n].read_text(errors="replace")
-        assert "DDS participant bound to: 127.0.0.1:" in log and "(loopback only)" in log, f"{n} did not log its bindings"
-        assert "reachable beyond" not in log, f"{n} warned:\n{log}"
+        assert "DDS participant listening on: 127.0.0.1:" in log and "(loopback only)" in log, f"{n} did not log its sockets"
+        assert "listening beyond" not in log and "rule 1" not in log, f"{n} warned:\n{log}"
+        if sends[n]:  # the info line names what rmw's transport opened, and why
+            assert "DDS send sockets beyond loopback:" in log and "appends under" in log, log
     with capsys.disabled():
-        print("\nsockets while the rig ran (kernel table by pid):")
-        for n, b in seen.items():
-            print(f"  {n}: {netcheck.describe(b)}")
+        print("\nsockets while the rig ran (kernel table by pid, LOCALHOST + loopback profile):")
+        print("\n".join(rows))
+
+
+_NODE_SOCKETS_TIMEOUT_S = 30.0
+
+
+def _start_node(env: dict, log: Path) -> subprocess.Popen:
+    """trajectory_virtual with `env`, returned once it has logged its sockets."""
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([str(VENV_BIN / "trajectory_virtual")], env=env, stdout=fh, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + _NODE_SOCKETS_TIMEOUT_S
+    while "DDS participant listening on" not in log.read_text(errors="replace"):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError(log.read_text(errors="replace"))
+        time.sleep(0.1)  # polling a child's log, not waiting for discovery
+    return proc
 
 
 @pytest.mark.graph
 @pytest.mark.timeout(60)
-def test_localhost_range_without_the_profile_is_exposed_and_the_node_warns(child_env, tmp_path, capsys):
-    """The control: the old environment (LOCALHOST, no profile) binds 0.0.0.0 and the LAN address."""
-    env = dict(child_env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+def test_datagrams_to_a_send_socket_are_never_read(child_env, tmp_path, capsys):
+    """The send sockets that rmw's transport binds on 0.0.0.0: what arrives there stays in the
+    kernel's queue (Fast DDS has no receiver on an output socket), however long one waits."""
+    proc = _start_node(child_env, tmp_path / "node.log")
+    try:
+        _, other = netcheck.split_rtps(netcheck.bound_sockets(proc.pid), int(child_env["ROS_DOMAIN_ID"]))
+        wild = [b for b in other if b.proto == "udp" and ipaddress.ip_address(b.address).is_unspecified]
+        assert wild, f"no send socket on 0.0.0.0 (rmw's appended transport changed?): {netcheck.describe(other)}"
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for b in wild:
+                for _ in range(5):
+                    s.sendto(b"RTPS\x02\x03\x01\x0f" + b"\x00" * 92, ("127.0.0.1", b.port))
+        finally:
+            s.close()
+        queued = {}
+        for wait_s in (0.5, 2.0):
+            time.sleep(wait_s)  # time for a reader to drain the queue, were there one
+            now = {b.inode: b.rx_queue for b in netcheck.bound_sockets(proc.pid)}
+            queued[wait_s] = [now.get(b.inode, 0) for b in wild]
+    finally:
+        proc.terminate()
+        proc.wait(15)
+    assert all(q > 0 for q in queued[2.0]) and queued[2.0] == queued[0.5], queued
+    with capsys.disabled():
+        print(f"\nsend sockets {netcheck.describe(wild)}: 5 datagrams each, rx_queue after 0.5 s "
+              f"{queued[0.5]} B, after 2.5 s {queued[2.0]} B (never read)")
+
+
+@pytest.mark.graph
+@pytest.mark.timeout(60)
+def test_localhost_range_without_the_profile_listens_everywhere_and_the_node_warns(child_env, tmp_path, capsys):
+    """The control: LOCALHOST without the profile listens on 0.0.0.0 (reachable from the LAN)."""
+    env = dict(child_env)
     for v in dds.PROFILE_VARS:
         env.pop(v, None)
     log = tmp_path / "trajectory_virtual.log"
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen([str(VENV_BIN / "trajectory_virtual")], env=env, stdout=fh, stderr=subprocess.STDOUT)
+    proc = _start_node(env, log)
     try:
-        deadline = time.monotonic() + 30
-        while "DDS participant bound to" not in log.read_text(errors="replace"):
-            assert proc.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")
-            time.sleep(0.1)  # polling a child's log, not waiting for discovery
         bound = netcheck.bound_sockets(proc.pid)
     finally:
         proc.terminate()
         proc.wait(15)
-    bad = netcheck.exposed(bound)
+    listening, _ = netcheck.split_rtps(bound, int(env["ROS_DOMAIN_ID"]))
+    bad = netcheck.exposed(listening)
     assert any(ipaddress.ip_address(b.address).is_unspecified for b in bad), netcheck.describe(bound)
     text = log.read_text(errors="replace")
-    assert re.search(r"WARN.*reachable beyond loopback: .*0\.0\.0\.0:", text), text
+    assert re.search(r"WARN.*listening beyond loopback: .*0\.0\.0\.0:", text), text
     with capsys.disabled():
-        print(f"\nold environment (LOCALHOST, no profile): trajectory_virtual bound to {netcheck.describe(bound)}")
+        print(f"\nLOCALHOST, no profile: trajectory_virtual listening on {netcheck.describe(listening)}")

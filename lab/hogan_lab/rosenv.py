@@ -1,8 +1,9 @@
 """The environment of every ROS process the project starts: loopback only, a domain of its own.
 
-Loopback only means the Fast DDS profile of `rig_bus.dds` (UDPv4 on 127.0.0.1 and shared
-memory) with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT; LOCALHOST is not enough with the
-Jazzy rmw_fastrtps (it adds a UDP transport bound to every interface: rig_bus.dds explains).
+Every process: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (the project's rule 1, in both modes)
+plus the loopback-only Fast DDS profile of `rig_bus.dds` (UDPv4 on 127.0.0.1 and shared
+memory): the RTPS listening ports stay on 127.0.0.1; the send sockets of the UDP transport
+that rmw_fastrtps appends under LOCALHOST do not (rig_bus.dds, docs/security.md).
 Multi-host mode is kept only when the environment holds a complete one (HOGAN_DDS_INTERFACES
 and its profile file), i.e. a person opened it: `multihost_dds_env`, scripts/env.sh.
 """
@@ -64,8 +65,9 @@ def _dds_vars(env: Mapping[str, str]) -> dict[str, str]:
     """The DDS variables `env` should run with: its own complete multi-host mode, else the closed default."""
     prof = env.get(dds.PROFILE_VARS[0], "")
     if dds.current_interfaces(env) and prof and Path(prof).is_file():
-        return {v: prof for v in dds.PROFILE_VARS} | {dds.RANGE_VAR: env.get(dds.RANGE_VAR, dds.MULTIHOST_RANGE)} \
-            | {dds.INTERFACES_VAR: env[dds.INTERFACES_VAR]}
+        peers = dds.parse_peers(env.get(dds.PEERS_VAR) or None)
+        return {v: prof for v in dds.PROFILE_VARS} | {dds.RANGE_VAR: dds.REQUIRED_RANGE} \
+            | {dds.INTERFACES_VAR: env[dds.INTERFACES_VAR]} | ({dds.PEERS_VAR: ";".join(peers)} if peers else {})
     return dds.default_env()
 
 
@@ -73,7 +75,8 @@ def multihost_dds_env(interfaces: Sequence[str], profile: Path, peers: Sequence[
                       shm: bool = True) -> dict[str, str]:
     """Multi-host mode for `interfaces` (this machine's addresses): writes `profile`, returns its variables.
 
-    peers: unicast discovery to exactly these addresses, no multicast; (): multicast on `interfaces`.
+    peers: unicast discovery to these addresses (ROS_STATIC_PEERS too); (): only answering the
+    hosts that name this one. Never multicast (LOCALHOST).
     shm=False: UDP only (namespaces on one machine share /dev/shm).
     """
     dds.write_profile(profile, interfaces, shm=shm, peers=peers)

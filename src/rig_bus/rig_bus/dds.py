@@ -1,30 +1,31 @@
 """The Fast DDS transport profiles of the rig and the environment that selects them (pure).
 
-Default (closed): `fastdds_loopback.xml`, shipped next to this module. Every participant has
-two transports, shared memory and UDPv4 restricted to 127.0.0.1 (interface allowlist), no
-built-in transports, unicast discovery to 127.0.0.1 only and no multicast. Nothing is bound
-to an address another machine can reach.
+Every ROS process of the project runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (the
+project's rule 1; `check_range` refuses anything else) and a profile of this module, selected
+with FASTRTPS_DEFAULT_PROFILES_FILE (the name Fast DDS 2.14, the one of the ROS 2 Jazzy wheels,
+reads; FASTDDS_DEFAULT_PROFILES_FILE is set too, the name of Fast DDS 3).
 
-It is selected with FASTRTPS_DEFAULT_PROFILES_FILE (the name Fast DDS 2.14, the one of the
-ROS 2 Jazzy wheels, reads; FASTDDS_DEFAULT_PROFILES_FILE is set too, the name of Fast DDS 3)
-and ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT. Why not LOCALHOST: rmw_fastrtps (Jazzy,
-8.4) answers LOCALHOST by *appending* its own shared-memory and UDPv4 transports to the
-profile's, and that UDPv4 transport has no allowlist, so it binds sockets on 0.0.0.0 and on
-every interface address whatever the profile says. SYSTEM_DEFAULT makes rmw leave the
-profile's transports and discovery alone (ROS_STATIC_PEERS is then ignored: peers are the
-profile's).
+Default: `fastdds_loopback.xml`, shipped next to this module: shared memory and UDPv4
+restricted to 127.0.0.1 (interface allowlist), no built-in transports, discovery by unicast to
+127.0.0.1, no multicast. What LOCALHOST adds (rmw_fastrtps 8.4, Jazzy,
+rmw_fastrtps_shared_cpp/src/participant.cpp, create_participant(), case
+RMW_AUTOMATIC_DISCOVERY_RANGE_LOCALHOST): rmw *appends* its own shared-memory transport and a
+UDPv4 transport without an allowlist to the profile's transports. Measured (docs/security.md):
+the RTPS listening ports (7400 + 250 d + 10/11 + 2 p) stay on 127.0.0.1 (the profile's
+transport binds them first), but the appended transport opens *send* sockets on 0.0.0.0 and on
+each interface address (ephemeral ports). Fast DDS never reads a send socket: a datagram sent
+to one stays in its kernel queue. `rtps_listening` tells the two apart (rig_bus.netcheck).
 
 Multi-host mode (opened by a person): `HOGAN_DDS_INTERFACES` names this machine's interface
 addresses to open (IPv4, comma-separated); `write_profile()` makes a profile whose UDPv4
-allowlist is 127.0.0.1 plus exactly those addresses. Discovery then is either multicast
-(ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET: group 239.255.0.1, joined on those interfaces only) or,
-when peers are named (ROS_STATIC_PEERS, IPv4), unicast to exactly those peers and no
-multicast at all (the peers go into the profile; the range stays SYSTEM_DEFAULT). See
-docs/multihost.md and docs/security.md.
+allowlist and listening locators are 127.0.0.1 plus exactly those addresses. Discovery is
+unicast only (LOCALHOST has no multicast): to the peers named in ROS_STATIC_PEERS (IPv4,
+';'-separated; rmw adds them as initial peers), and from any host that names this one as its
+peer. See docs/multihost.md and docs/security.md.
 
 CLI: ``python -m rig_bus.dds profile --interfaces 192.168.1.10 [--no-shm] -o FILE`` writes a
-multi-host profile; ``python -m rig_bus.dds env [--interfaces ...] [--out-dir DIR]`` prints
-the shell ``export`` lines of either mode.
+multi-host profile; ``python -m rig_bus.dds env [--interfaces ...] [--peers ...] [--out-dir DIR]``
+prints the shell ``export`` lines of either mode.
 """
 from __future__ import annotations
 
@@ -43,13 +44,47 @@ RANGE_VAR = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 PEERS_VAR = "ROS_STATIC_PEERS"
 # Deprecated in Jazzy but honoured: =1 forces LOCALHOST (and so rmw's unrestricted UDP transport).
 LOCALHOST_ONLY_VAR = "ROS_LOCALHOST_ONLY"
-DEFAULT_RANGE = "SYSTEM_DEFAULT"  # rmw leaves the profile alone (see the module docstring)
-MULTIHOST_RANGE = "SUBNET"  # multicast discovery, on the allowlisted interfaces only
+# The only discovery range the project runs with, in both modes (rule 1; see the module docstring).
+REQUIRED_RANGE = "LOCALHOST"
 LOOPBACK = "127.0.0.1"
+# RTPS well-known ports (RTPS 2.2 9.6.1.1, Fast DDS's defaults): PB + DG d (+ PG p) + offset.
+PORT_BASE, DOMAIN_GAIN, PARTICIPANT_GAIN = 7400, 250, 2
+OFFSET_META_MULTICAST, OFFSET_USER_MULTICAST, OFFSET_META_UNICAST, OFFSET_USER_UNICAST = 0, 1, 10, 11
+# Participant ids whose unicast ports count as RTPS listening ports (Fast DDS gives a process
+# the lowest free id; 120 ids = 240 ports, the domain's whole 250-port block).
+MAX_PARTICIPANT_ID = 120
 # Participants found per host by unicast discovery: the ports of participant ids 0..31 are
 # tried (rmw_fastrtps uses 32 for LOCALHOST; Fast DDS's default of 4 is too few for a graph
 # of 5 processes plus tools).
 MAX_INITIAL_PEERS_RANGE = 32
+
+
+def check_range(value: str | None) -> str:
+    """`value` if it is LOCALHOST (the project's rule 1); ValueError naming the rule otherwise.
+
+    None/empty counts as not set (rclpy's default is then SUBNET): refused as well.
+    """
+    if value != REQUIRED_RANGE:
+        raise ValueError(f"{RANGE_VAR}={value or '(unset)'}: every ROS process of the project runs with "
+                         f"{RANGE_VAR}={REQUIRED_RANGE} (rule 1; docs/security.md says why not SYSTEM_DEFAULT "
+                         "or SUBNET). Use scripts/env.sh or hogan_lab.rosenv.ros_env")
+    return value
+
+
+def rtps_ports(domain_id: int) -> dict[int, str]:
+    """The RTPS well-known UDP ports of domain `domain_id` -> what each is (unicast for ids 0..119).
+
+    base = 7400 + 250 d: 'metatraffic multicast' base + 0, 'user multicast' base + 1,
+    'metatraffic unicast p<id>' base + 10 + 2 id, 'user unicast p<id>' base + 11 + 2 id.
+    """
+    if not 0 <= domain_id <= 232:
+        raise ValueError(f"ROS_DOMAIN_ID {domain_id}: not in 0..232 (UDP ports overflow above)")
+    base = PORT_BASE + DOMAIN_GAIN * domain_id
+    out = {base + OFFSET_META_MULTICAST: "metatraffic multicast", base + OFFSET_USER_MULTICAST: "user multicast"}
+    for pid in range(MAX_PARTICIPANT_ID):
+        out[base + OFFSET_META_UNICAST + PARTICIPANT_GAIN * pid] = f"metatraffic unicast p{pid}"
+        out[base + OFFSET_USER_UNICAST + PARTICIPANT_GAIN * pid] = f"user unicast p{pid}"
+    return out
 
 
 def parse_interfaces(text: str | Sequence[str] | None) -> tuple[str, ...]:
@@ -106,11 +141,10 @@ def _locator(address: str) -> str:
 def profile_xml(interfaces: Sequence[str] = (), shm: bool = True, peers: Sequence[str] = ()) -> str:
     """The Fast DDS XML profile: UDPv4 on 127.0.0.1 (+ `interfaces`), shared memory if `shm`.
 
-    No interfaces: discovery by unicast to 127.0.0.1 only, no multicast locators (the shipped
-    loopback profile is exactly profile_xml()). Interfaces and `peers`: discovery by unicast
-    only, listening on the allowlisted addresses, announcing to 127.0.0.1 and the peers, no
-    multicast. Interfaces without peers: the locator lists are left to Fast DDS, which puts them
-    on the allowlisted addresses and the multicast group (joined on those interfaces only).
+    Always: discovery by unicast, listening (metatraffic) on the allowlisted addresses only, no
+    multicast locator (LOCALHOST has none either). No interfaces: announcing to 127.0.0.1 only
+    (the shipped loopback profile is exactly profile_xml()). Interfaces: announcing to 127.0.0.1
+    and `peers`; hosts that name this one as their peer are found too.
     """
     addrs = (LOOPBACK, *parse_interfaces(list(interfaces)))
     peer_addrs = parse_peers(list(peers))
@@ -120,8 +154,8 @@ def profile_xml(interfaces: Sequence[str] = (), shm: bool = True, peers: Sequenc
     transports = ["hogan_shm", "hogan_udpv4"] if shm else ["hogan_udpv4"]
     shm_desc = ("    <transport_descriptor>\n      <transport_id>hogan_shm</transport_id>\n"
                 "      <type>SHM</type>\n    </transport_descriptor>\n") if shm else ""
-    listen = addrs if len(addrs) == 1 or peer_addrs else ()  # () : Fast DDS's defaults, multicast included
-    builtin = "" if not listen else (
+    listen = addrs  # explicit: Fast DDS's default lists would name every interface and the group
+    builtin = (
         "      <builtin>\n"
         "        <metatrafficUnicastLocatorList>\n"
         + "".join(f"          {_locator(a)}\n" for a in listen)
@@ -134,13 +168,14 @@ def profile_xml(interfaces: Sequence[str] = (), shm: bool = True, peers: Sequenc
     what = ("loopback only: UDPv4 on 127.0.0.1 and shared memory, discovery by unicast to 127.0.0.1"
             if len(addrs) == 1 else
             f"multi-host: UDPv4 on {', '.join(addrs)} only{' and shared memory' if shm else ''}, discovery "
-            + (f"by unicast to {', '.join(peer_addrs)} only" if peer_addrs else "by multicast on those interfaces"))
+            + (f"by unicast to {', '.join(peer_addrs)} and from the hosts that name this one" if peer_addrs
+               else "by unicast from the hosts that name this one as their peer"))
     users = "\n".join(f"        <transport_id>{t}</transport_id>" for t in transports)
     return (
         '<?xml version="1.0" encoding="UTF-8" ?>\n'
         f"<!-- The rig's Fast DDS profile, {what}. Generated by rig_bus.dds.profile_xml; -->\n"
         "<!-- select it with FASTRTPS_DEFAULT_PROFILES_FILE and ROS_AUTOMATIC_DISCOVERY_RANGE="
-        f"{MULTIHOST_RANGE if len(addrs) > 1 and not peer_addrs else DEFAULT_RANGE}. -->\n"
+        f"{REQUIRED_RANGE}. -->\n"
         '<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">\n'
         "  <transport_descriptors>\n"
         "    <transport_descriptor>\n"
@@ -180,32 +215,39 @@ def write_profile(path: str | Path, interfaces: Sequence[str] = (), shm: bool = 
 
 def default_env() -> dict[str, str]:
     """The variables of the closed default (apply with apply_env)."""
-    return {**{v: str(LOOPBACK_PROFILE) for v in PROFILE_VARS}, RANGE_VAR: DEFAULT_RANGE}
+    return {**{v: str(LOOPBACK_PROFILE) for v in PROFILE_VARS}, RANGE_VAR: REQUIRED_RANGE}
 
 
 def multihost_env(interfaces: Sequence[str], profile: str | Path, peers: Sequence[str] = ()) -> dict[str, str]:
     """The variables of multi-host mode: `profile` written for the same interfaces and peers (write_profile).
 
-    With peers the range is SYSTEM_DEFAULT (the profile's unicast peers, no multicast; rmw would
-    add the multicast group for SUBNET + ROS_STATIC_PEERS); ROS_STATIC_PEERS is kept to say whom.
+    The range is LOCALHOST as everywhere; the peers are in the profile and in ROS_STATIC_PEERS
+    (rmw adds them as initial peers under LOCALHOST). No peers: this host only answers the
+    hosts that name it as their peer.
     """
     addrs = parse_interfaces(list(interfaces))
     if not addrs:
         raise ValueError(f"multi-host mode needs at least one interface address ({INTERFACES_VAR})")
     peer_addrs = parse_peers(list(peers))
     env = {**{v: str(profile) for v in PROFILE_VARS}, INTERFACES_VAR: ",".join(addrs),
-           RANGE_VAR: DEFAULT_RANGE if peer_addrs else MULTIHOST_RANGE}
+           RANGE_VAR: REQUIRED_RANGE}
     if peer_addrs:
         env[PEERS_VAR] = ";".join(peer_addrs)
     return env
 
 
 def apply_env(env: MutableMapping[str, str], dds: Mapping[str, str]) -> MutableMapping[str, str]:
-    """Put `dds` (default_env or multihost_env) into `env`, dropping what belongs to the other mode."""
+    """Put `dds` (default_env or multihost_env) into `env`, dropping what belongs to the other mode.
+
+    ValueError if `dds` names a range other than LOCALHOST (check_range).
+    """
+    check_range(dds.get(RANGE_VAR))
     env.pop(LOCALHOST_ONLY_VAR, None)
     if INTERFACES_VAR not in dds:
         env.pop(INTERFACES_VAR, None)
-        env.pop(PEERS_VAR, None)  # ignored by rmw under SYSTEM_DEFAULT; dropped so no one thinks it applies
+        env.pop(PEERS_VAR, None)  # the default announces to 127.0.0.1 only: no peer may be added
+    else:
+        env.pop(PEERS_VAR, None)  # multi-host mode: exactly the peers of `dds` (none if it names none)
     env.update(dds)
     return env
 

@@ -5,16 +5,23 @@ addresses are in /proc/<pid>/net/{udp,udp6,tcp,tcp6} (the tables of the process'
 namespace), matched by inode. Nothing here imports rclpy: the nodes call
 `report_dds_bindings(node)` once at start-up, after their node (and so their DDS participant)
 exists, and the tests call `bound_sockets(pid)` on the processes of a run.
+
+`split_rtps` tells a participant's RTPS listening sockets (the well-known ports of its domain,
+rig_bus.dds.rtps_ports: where other participants send to it) from its other sockets (send
+sockets on ephemeral ports, which Fast DDS never reads). Under ROS_AUTOMATIC_DISCOVERY_RANGE=
+LOCALHOST, rmw_fastrtps's appended UDP transport opens send sockets on 0.0.0.0 and each
+interface address whatever the profile says (rig_bus.dds); only the listening ones are a
+finding.
 """
 from __future__ import annotations
 
 import ipaddress
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from .dds import INTERFACES_VAR, current_interfaces
+from .dds import INTERFACES_VAR, RANGE_VAR, check_range, current_interfaces, rtps_ports
 
 TABLES = ("udp", "udp6", "tcp", "tcp6")
 TCP_LISTEN = "0A"  # /proc/net/tcp st column
@@ -29,6 +36,7 @@ class Binding:
     port: int
     inode: int
     listening: bool = False  # TCP LISTEN (UDP sockets have no such state)
+    rx_queue: int = field(default=0, compare=False)  # bytes received and not yet read (kernel's rx_queue)
 
     def __str__(self) -> str:
         host = f"[{self.address}]" if ":" in self.address else self.address
@@ -60,7 +68,7 @@ def parse_table(text: str, proto: str) -> dict[int, Binding]:
         if inode == 0:  # e.g. TIME_WAIT: owned by no file any more
             continue
         out[inode] = Binding(proto, decode_address(addr), int(port, 16), inode,
-                             proto.startswith("tcp") and f[3] == TCP_LISTEN)
+                             proto.startswith("tcp") and f[3] == TCP_LISTEN, int(f[4].split(":")[1], 16))
     return out
 
 
@@ -117,6 +125,16 @@ def exposed(bindings: Iterable[Binding], interfaces: Sequence[str] = ()) -> list
     return out
 
 
+def split_rtps(bindings: Iterable[Binding], domain_id: int) -> tuple[list[Binding], list[Binding]]:
+    """(listening, other): UDP sockets on an RTPS well-known port of `domain_id` and TCP LISTEN
+    sockets, versus the rest (send sockets on ephemeral ports and any other socket)."""
+    ports = rtps_ports(domain_id)
+    listening, other = [], []
+    for b in bindings:
+        (listening if (b.proto.startswith("udp") and b.port in ports) or b.listening else other).append(b)
+    return listening, other
+
+
 def describe(bindings: Sequence[Binding]) -> str:
     """'127.0.0.1:7410/udp, ...' in one line (or 'none')."""
     return ", ".join(map(str, bindings)) or "none"
@@ -125,27 +143,41 @@ def describe(bindings: Sequence[Binding]) -> str:
 def report_dds_bindings(node) -> list[Binding]:
     """Log the addresses this process's sockets (its DDS participant's) are bound to; warn if exposed.
 
-    Call once, after the node is created (the participant and its sockets exist then). Outside
-    multi-host mode anything beyond loopback is a warning; in multi-host mode anything beyond
-    loopback and the opened addresses (HOGAN_DDS_INTERFACES). Returns the exposed bindings.
-    Never raises: a node must not fail to start because /proc is unreadable (it says so).
+    Call once, after the node is created (the participant and its sockets exist then). A warning
+    for an RTPS listening socket beyond loopback (multi-host mode: beyond loopback and the
+    opened addresses, HOGAN_DDS_INTERFACES), and for a range other than LOCALHOST. Send
+    sockets beyond loopback are logged at info level with the reason: rmw's appended UDP
+    transport opens them under LOCALHOST (rule 1) and Fast DDS never reads them. Returns the
+    exposed listening bindings. Never raises: a node must not fail to start because /proc is
+    unreadable (it says so).
     """
     log = node.get_logger()
     try:
+        check_range(os.environ.get(RANGE_VAR))
+    except ValueError as exc:
+        log.warning(str(exc))
+    try:
         interfaces = current_interfaces()
+        domain = int(os.environ.get("ROS_DOMAIN_ID") or 0)
         bindings = bound_sockets()
+        listening, other = split_rtps(bindings, domain)
     except (OSError, ValueError) as exc:
         log.warning(f"DDS bindings could not be read ({exc}); the exposure check did not run")
         return []
-    bad = exposed(bindings, interfaces)
+    bad = exposed(listening, interfaces)
     mode = (f"multi-host mode, {INTERFACES_VAR}={','.join(interfaces)}" if interfaces
             else "loopback only")
-    log.info(f"DDS participant bound to: {describe(bindings)} ({mode})")
+    log.info(f"DDS participant listening on: {describe(listening)} ({mode})")
+    sends = exposed(other, interfaces)
+    if sends:
+        log.info(f"DDS send sockets beyond loopback: {describe(sends)}: opened by rmw_fastrtps's UDP transport, "
+                 f"which it appends under {RANGE_VAR}=LOCALHOST whatever the profile says; Fast DDS never reads "
+                 "them (docs/security.md)")
     if bad:
+        where = "loopback and " + ",".join(interfaces) if interfaces else "loopback"
         log.warning(
-            f"DDS participant reachable beyond {'loopback and ' + ','.join(interfaces) if interfaces else 'loopback'}: "
-            f"{describe(bad)}. Any host that can reach these addresses can command the rig. Use the project's "
-            "environment (source scripts/env.sh; see docs/security.md): FASTRTPS_DEFAULT_PROFILES_FILE="
-            "<rig_bus>/fastdds_loopback.xml with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (LOCALHOST makes "
-            "rmw_fastrtps add a UDP transport bound to every interface)")
+            f"DDS participant listening beyond {where}: {describe(bad)}. Any host that can reach these "
+            "addresses can command the rig. Use the project's environment (source scripts/env.sh; see "
+            "docs/security.md): FASTRTPS_DEFAULT_PROFILES_FILE=<rig_bus>/fastdds_loopback.xml with "
+            f"{RANGE_VAR}=LOCALHOST")
     return bad
