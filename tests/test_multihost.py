@@ -13,16 +13,20 @@ transport between processes of one machine (/dev/shm is common to all namespaces
 "network" would carry discovery only. The interface counters prove that the data went over
 the veths.
 
+Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (the project's rule 1); across
+the namespaces discovery is unicast to the other hosts' addresses (ROS_STATIC_PEERS, which rmw
+adds as initial peers under LOCALHOST), never multicast.
+
 1. lockstep, 1.5 s simulated, once on one host (root namespace, loopback, shared memory: the
-   project's normal run) and once across the namespaces (discovery ROS_AUTOMATIC_DISCOVERY_RANGE
-   =SUBNET, i.e. multicast across the bridge): the sampled data are equal bit for bit.
-2. realtime, 10 s at 111 Hz, both ways (across the namespaces with unicast discovery to the
-   named peers only, the fallback for networks without multicast): the sample-to-torque latency seen on the rig's
-   host, p50/p99, is printed (no timing threshold: the machine is shared).
+   project's normal run) and once across the namespaces: the sampled data are equal bit for bit.
+2. realtime, 10 s at 111 Hz, both ways: the sample-to-torque latency seen on the rig's host,
+   p50/p99, is printed (no timing threshold: the machine is shared).
 3. tc netem (delay and loss) where the kernel has it; skipped with the reason where not.
-4. exposure (issue 16): an intruder in another namespace, on the same domain with subnet
-   discovery and static peers at the bench's address, neither discovers the graph nor gets a
-   torque command in under the defaults; with the orchestrator's multi-host mode it does.
+4. exposure (issue 16): an intruder in another namespace, on the same domain with static peers
+   at the bench's address and rmw's default transports, neither discovers the graph nor gets a
+   torque command in under the defaults, and datagrams it sends to the graph's send sockets
+   (0.0.0.0 / the bench's address, opened by rmw's transport) are never read; with the
+   orchestrator's multi-host mode it discovers the graph and its torques get in.
 
 Needs root and `ip netns`; skipped with the reason otherwise. Run by hand:
 
@@ -170,22 +174,22 @@ def host_env(domain: int, topo: netns.Topology | None, host: str | None, discove
 
     One host (topo None): the project's default, loopback only with shared memory. Across the
     namespaces: the multi-host mode of rig_bus.dds for the host's own address, UDP only (the
-    namespaces share /dev/shm; the data must cross the veths); discovery 'subnet' = multicast
-    on eth0, 'static' = unicast to the other hosts' addresses only, no multicast (the fallback
-    for networks without multicast). The profile goes to work/dds/.
+    namespaces share /dev/shm; the data must cross the veths); discovery 'static' = unicast to
+    the other hosts' addresses (LOCALHOST + ROS_STATIC_PEERS; the only one rule 1 leaves: no
+    multicast). The profile goes to work/dds/.
     """
     if topo is None:
         return ros_env(domain)
-    if discovery not in ("subnet", "static"):
-        raise ValueError(f"discovery: {discovery!r} is not 'subnet' or 'static'")
+    if discovery != "static":
+        raise ValueError(f"discovery: {discovery!r} is not 'static' (LOCALHOST has no multicast discovery)")
     h = topo.host(host)
-    peers = topo.static_peers(host).split(";") if discovery == "static" else ()
+    peers = topo.static_peers(host).split(";")
     dds_vars = multihost_dds_env([h.address], work / "dds" / f"{host}_{discovery}.xml", peers, shm=False)
     return ros_env(domain, dds_vars=dds_vars)
 
 
 def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | None,
-              discovery: str = "subnet", idle_s: float = 0.0) -> Run:
+              discovery: str = "static", idle_s: float = 0.0) -> Run:
     """Start the graph (placed on `topo`'s hosts, or all in this namespace), run it, return the bag.
 
     The rig starts only when every edge of EDGES is matched (seen from the rig's host) and the
@@ -521,8 +525,7 @@ def _report(capsys, text: str) -> None:
 @pytest.mark.graph
 @pytest.mark.timeout(300)
 def test_lockstep_across_namespaces_equals_one_host_bit_for_bit(hosts, tmp_path, capsys):
-    multicast = all(netns.multicast_on(h) for h in hosts.hosts)
-    discovery = "subnet" if multicast else "static"  # multicast across the bridge, else peers by address
+    discovery = "static"  # LOCALHOST + ROS_STATIC_PEERS: unicast to the other hosts (rule 1: no multicast)
     one = run_graph(tmp_path / "one_host", "lockstep", LOCKSTEP_S, None)
     multi = run_graph(tmp_path / "multi_host", "lockstep", LOCKSTEP_S, hosts, discovery)
     a, b = sampled_data(one.bag), sampled_data(multi.bag)
@@ -637,8 +640,11 @@ def test_netem_delay_and_loss_on_the_controller_link(hosts, tmp_path, capsys):
 # ============================================================================== exposure (issue 16)
 # The graph runs in the rig's namespace (192.0.2.1) under the orchestrator; an intruder in the
 # controller's namespace (192.0.2.2, across the bridge) joins the same domain the way anyone on a
-# LAN could: subnet discovery, ROS_STATIC_PEERS=192.0.2.1, Fast DDS's default transports, no
-# profile. It tries to discover the graph and publishes torque commands on /rig/torque_cmd.
+# LAN could within rule 1: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST with ROS_STATIC_PEERS=192.0.2.1
+# (unicast discovery to the bench's address), rmw's default transports, no profile. (Subnet
+# multicast would add nothing: the graph binds no multicast port, test_network_exposure.) It
+# tries to discover the graph and publishes torque commands on /rig/torque_cmd; then it sends
+# raw datagrams to the graph's send sockets beyond loopback, which must stay unread.
 INTRUDER_TRY_S = 8.0  # default mode: the intruder's window to find the graph (it announces every few s)
 INTRUDER_LABEL = "intruder"  # the layout label of its torque commands, to find them in the bag
 EXPOSURE_RUN_S = 0.5  # simulated s of the lockstep run while the intruder publishes
@@ -660,7 +666,8 @@ def exposure_graph(argv: list[str]) -> int:
     work = Path(a.work)
 
     def before_start(procs) -> None:
-        print(f"domain {procs['rig_sim'].env['ROS_DOMAIN_ID']}", flush=True)
+        pids = {n: p.proc.pid for n, p in procs.items()}
+        print(f"domain {procs['rig_sim'].env['ROS_DOMAIN_ID']} {json.dumps(pids)}", flush=True)
         sys.stdin.readline()  # the test lets the intruder try first
 
     rec = run_variant(sc, sc.variants[0], work / "run", work / "bag", progress=False, before_start=before_start,
@@ -729,6 +736,40 @@ def _udp_noports(host: netns.Host) -> int:
     return int(dict(zip(lines[0][1:], lines[1][1:]))["NoPorts"])
 
 
+_SEND_PROBE = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+for port in map(int, sys.argv[2:]):
+    for _ in range(5):
+        s.sendto(b"RTPS\\x02\\x03\\x01\\x0f" + bytes(92), (sys.argv[1], port))
+"""
+PROBE_WAIT_S = 2.0  # time for a reader to drain a socket's queue, were there one
+
+
+def probe_send_sockets(bench: netns.Host, out: netns.Host, pids: dict[str, int], domain: int) -> dict[str, Any]:
+    """From `out`: 5 datagrams to each send socket of the graph that `out` can address (0.0.0.0 or
+    the bench's address); their kernel queues before and PROBE_WAIT_S after. Also the graph's
+    listening sockets beyond loopback (multi-host mode has some)."""
+    from rig_bus import netcheck
+
+    targets, listening_out = {}, {}
+    for n, pid in pids.items():
+        listening, other = netcheck.split_rtps(netcheck.bound_sockets(pid), domain)
+        listening_out[n] = [str(b) for b in netcheck.exposed(listening)]
+        targets[n] = [b for b in other if b.proto == "udp" and b.address in ("0.0.0.0", bench.address)]
+    ports = [b.port for bs in targets.values() for b in bs]
+    if ports:
+        subprocess.run(out.exec_argv([str(VENV_PY), "-c", _SEND_PROBE, bench.address, *map(str, ports)]),
+                       check=True, capture_output=True, timeout=30)
+    time.sleep(PROBE_WAIT_S)
+    queued = {}
+    for n, pid in pids.items():
+        now = {b.inode: b.rx_queue for b in netcheck.bound_sockets(pid)}
+        queued[n] = {str(b): now.get(b.inode) for b in targets[n]}
+    return {"send_sockets": sum(len(v) for v in targets.values()), "queued_bytes": queued,
+            "listening_beyond_loopback": listening_out}
+
+
 def exposure_run(topo: netns.Topology, work: Path, dds_interfaces: str) -> dict[str, Any]:
     """The graph on the rig host, the intruder on the controller host; what each side saw."""
     bench, out = topo.host("rig"), topo.host("ctl")
@@ -743,10 +784,11 @@ def exposure_run(topo: netns.Topology, work: Path, dds_interfaces: str) -> dict[
                                  start_new_session=True)
         intr = None
         try:
-            domain = int(_readline(graph, "domain", CONNECT_TIMEOUT_S + 30, glog))
+            dom, _, pids = _readline(graph, "domain", CONNECT_TIMEOUT_S + 30, glog).partition(" ")
+            domain, pids = int(dom), json.loads(pids)
             ienv = {k: v for k, v in os.environ.items()
                     if not k.startswith(("FASTRTPS_", "FASTDDS_", "HOGAN_DDS", "ROS_"))}
-            ienv.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+            ienv.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                         ROS_STATIC_PEERS=bench.address, PYTHONUNBUFFERED="1")
             noports0 = _udp_noports(bench)
             intr = subprocess.Popen(out.exec_argv([str(VENV_PY), script, "intruder", "--try-s", str(INTRUDER_TRY_S)]),
@@ -754,6 +796,7 @@ def exposure_run(topo: netns.Topology, work: Path, dds_interfaces: str) -> dict[
                                     start_new_session=True)
             res["ready"] = json.loads(_readline(intr, "ready", INTRUDER_TRY_S + 30, ilog))
             res["noports"] = _udp_noports(bench) - noports0
+            res["probe"] = probe_send_sockets(bench, out, pids, domain)
             graph.stdin.write(b"go\n")
             graph.stdin.flush()
             res["done"] = json.loads(_readline(graph, "done", 120, glog))
@@ -781,8 +824,9 @@ def exposure_run(topo: netns.Topology, work: Path, dds_interfaces: str) -> dict[
     logs = {n: Path(p).read_text(errors="replace") for n, p in res["done"]["logs"].items()}
     m = re.search(r"start: lockstep, (\d+) publisher\(s\) on /rig/torque_cmd", logs["rig_sim"])
     res["rig_torque_publishers"] = int(m.group(1)) if m else None
-    res["node_warnings"] = {n: ("reachable beyond" in t) for n, t in logs.items() if n != "recorder"}
-    res["bindings"] = {n: re.findall(r"DDS participant bound to: (.*)", t)[:1] for n, t in logs.items() if n != "recorder"}
+    res["node_warnings"] = {n: ("listening beyond" in t or "rule 1" in t) for n, t in logs.items() if n != "recorder"}
+    res["bindings"] = {n: re.findall(r"DDS participant listening on: (.*)", t)[:1] for n, t in logs.items()
+                       if n != "recorder"}
     return res
 
 
@@ -790,8 +834,9 @@ def exposure_run(topo: netns.Topology, work: Path, dds_interfaces: str) -> dict[
 @pytest.mark.timeout(240)
 def test_outside_participant_reaches_the_graph_only_in_multihost_mode(hosts, tmp_path, capsys):
     """Default: the intruder's packets reach the bench's host (the kernel answers 'port
-    unreachable') but it discovers nothing and no torque of its own gets in. Multi-host mode on
-    the bench's address: it discovers the graph and its torque commands reach the rig."""
+    unreachable') but it discovers nothing and no torque of its own gets in; its datagrams to the
+    graph's send sockets (rmw's transport, 0.0.0.0 and 192.0.2.1) are queued and never read.
+    Multi-host mode on the bench's address: it discovers the graph and its torques reach the rig."""
     closed = exposure_run(hosts, tmp_path / "default", "")
     assert closed["noports"] > 0, f"the intruder's datagrams never reached the bench: the test proves nothing {closed}"
     assert "rig_sim" not in closed["ready"]["nodes"] and closed["ready"]["rig_pubs"] == 0, closed["ready"]
@@ -799,19 +844,27 @@ def test_outside_participant_reaches_the_graph_only_in_multihost_mode(hosts, tmp
     assert closed["intruder_torques_in_bag"] == 0 and closed["torques_in_bag"] > 0, closed
     assert closed["rig_torque_publishers"] == 1, closed  # the controller only
     assert not any(closed["node_warnings"].values()), closed["node_warnings"]
+    pr = closed["probe"]
+    assert not any(pr["listening_beyond_loopback"].values()), pr
+    assert pr["send_sockets"] > 0, f"no send socket beyond loopback: rmw's transport changed? {pr}"
+    assert all(q and q > 0 for qs in pr["queued_bytes"].values() for q in qs.values()), \
+        f"a datagram to a send socket was read (or never arrived): {pr}"
 
     opened = exposure_run(hosts, tmp_path / "multihost", hosts.host("rig").address)
     assert "rig_sim" in opened["ready"]["nodes"] and opened["ready"]["torque_readers"] >= 1, opened["ready"]
     assert opened["rig_torque_publishers"] == 2, opened  # the controller and the intruder
     assert opened["intruder_torques_in_bag"] > 0, opened
     assert not any(opened["node_warnings"].values()), opened["node_warnings"]
-    rows = ["exposure: an intruder on 192.0.2.2 (subnet discovery, ROS_STATIC_PEERS=192.0.2.1, default transports)"]
+    rows = ["exposure: an intruder on 192.0.2.2 (LOCALHOST, ROS_STATIC_PEERS=192.0.2.1, rmw's default transports)"]
     for label, r in (("default (loopback profile)", closed), ("multi-host mode --dds-interfaces 192.0.2.1", opened)):
         rows.append(f"  {label}: intruder saw nodes {r['ready']['nodes']} after {r['ready']['tried_s']} s; "
                     f"rig saw {r['rig_torque_publishers']} torque publisher(s); intruder torques in the bag "
                     f"{r['intruder_torques_in_bag']} of {r['final']['sent']} sent; bench UDP no-port datagrams "
                     f"{r['noports']}")
-        rows.append(f"    rig_sim bound to: {r['bindings'].get('rig_sim')}")
+        rows.append(f"    rig_sim listening on: {r['bindings'].get('rig_sim')}; graph listening beyond loopback: "
+                    f"{r['probe']['listening_beyond_loopback']}")
+        rows.append(f"    {r['probe']['send_sockets']} send sockets probed (5 datagrams each), kernel queue after "
+                    f"{PROBE_WAIT_S:g} s: {r['probe']['queued_bytes']}")
     _report(capsys, "\n".join(rows))
 
 
@@ -828,15 +881,16 @@ for line in open("/proc/net/igmp").read().splitlines()[1:]:
         groups[dev] = []
     elif line.strip():
         groups[dev].append(line.split()[0])
-print(json.dumps({"bound": [b.address for b in bound_sockets()], "igmp": groups}))
+print(json.dumps({"bound": [[b.proto, b.address, b.port] for b in bound_sockets()], "igmp": groups}))
 """
 
 
 @pytest.mark.graph
 @pytest.mark.timeout(60)
-def test_multihost_mode_opens_the_named_interface_only(hosts, tmp_path):
-    """A host with a second interface (198.51.100.1): multi-host mode for eth0's address binds
-    nothing on the other interface and joins the discovery group (239.255.0.1) on lo and eth0 only."""
+def test_multihost_mode_opens_the_named_interface_only(hosts, tmp_path, capsys):
+    """A host with a second interface (198.51.100.1): multi-host mode for eth0's address listens
+    on 127.0.0.1 and eth0's address only and joins no multicast group (LOCALHOST); the send
+    sockets that rmw's appended transport opens (on every interface) are printed."""
     h, other = hosts.host("trj"), "198.51.100.1"
     ip = ["ip", "-n", h.netns]
     subprocess.run([*ip, "link", "add", "x1", "type", "veth", "peer", "name", "x2"], check=True, capture_output=True)
@@ -845,18 +899,24 @@ def test_multihost_mode_opens_the_named_interface_only(hosts, tmp_path):
                     ["link", "set", "x1", "multicast", "on", "up"]):
             subprocess.run([*ip, *cmd], check=True, capture_output=True)
         with lease_domain() as lease:
-            env = ros_env(lease.domain_id, dds_vars=multihost_dds_env([h.address], tmp_path / "p.xml", shm=False))
+            domain = lease.domain_id
+            env = ros_env(domain, dds_vars=multihost_dds_env([h.address], tmp_path / "p.xml", shm=False))
             r = subprocess.run(h.exec_argv([str(VENV_PY), "-c", _BIND_PROBE]), env=env, capture_output=True,
                                text=True, timeout=40)
     finally:
         subprocess.run([*ip, "link", "del", "x1"], capture_output=True)
     assert r.returncode == 0, r.stderr[-2000:]
     got = json.loads(r.stdout.strip().splitlines()[-1])
-    assert set(got["bound"]) <= {"127.0.0.1", h.address, "239.255.0.1"}, got["bound"]
-    assert h.address in got["bound"] and other not in got["bound"], got["bound"]
+    from rig_bus import netcheck
+
+    bound = [netcheck.Binding(p, a, port, i) for i, (p, a, port) in enumerate(got["bound"])]
+    listening, rest = netcheck.split_rtps(bound, domain)
+    addrs = {b.address for b in listening}
+    assert addrs == {"127.0.0.1", h.address}, netcheck.describe(listening)
     group = "0100FFEF"  # 239.255.0.1 as /proc/net/igmp prints it
-    assert group in got["igmp"].get(h.ifname, []) and all(group not in got["igmp"].get(d, []) for d in ("x1", "x2")), \
-        got["igmp"]
+    assert all(group not in g for g in got["igmp"].values()), got["igmp"]
+    _report(capsys, f"multi-host mode on {h.address} (second interface {other}): listening "
+                    f"{netcheck.describe(listening)}; other sockets {netcheck.describe(rest)}")
 
 
 if __name__ == "__main__":

@@ -139,9 +139,15 @@ def test_rtps_ports_and_the_split_of_a_process_sockets():
     with pytest.raises(ValueError):
         dds.rtps_ports(233)
     b = [Binding("udp", "127.0.0.1", 15660, 1), Binding("udp", "0.0.0.0", 41684, 2),
-         Binding("udp", "192.0.2.2", 35530, 3), Binding("tcp", "0.0.0.0", 8080, 4, True)]
-    listening, other = netcheck.split_rtps(b, 33)
-    assert [x.inode for x in listening] == [1, 4] and [x.inode for x in other] == [2, 3]
+         Binding("udp", "192.0.2.2", 35530, 3), Binding("tcp", "0.0.0.0", 8080, 4, True),
+         Binding("udp", "127.0.0.1", 7001, 5), Binding("tcp", "127.0.0.1", 40000, 6)]
+    listening, other = netcheck.split_rtps(b, 33, ephemeral=(32768, 60999))
+    assert [x.inode for x in listening] == [1, 4, 5] and [x.inode for x in other] == [2, 3, 6]
+    # a domain whose RTPS ports fall inside the ephemeral range: still listening
+    assert netcheck.split_rtps([Binding("udp", "127.0.0.1", 7400 + 250 * 200 + 10, 7)], 200,
+                               ephemeral=(32768, 60999))[0]
+    lo, hi = netcheck.ephemeral_range()
+    assert 0 < lo <= hi <= 65535
 
 
 @pytest.mark.parametrize("bad", ["0.0.0.0", "127.0.0.1", "239.255.0.1", "eth0", "10.0.0.256", "::1"])
@@ -256,15 +262,17 @@ def _start_node(env: dict, log: Path) -> subprocess.Popen:
 @pytest.mark.timeout(60)
 def test_datagrams_to_a_send_socket_are_never_read(child_env, tmp_path, capsys):
     """The send sockets that rmw's transport binds on 0.0.0.0: what arrives there stays in the
-    kernel's queue (Fast DDS has no receiver on an output socket), however long one waits."""
+    kernel's queue (Fast DDS has no receiver on an output socket), however long one waits;
+    the control: the node's listening sockets on loopback are read (their queues drain)."""
     proc = _start_node(child_env, tmp_path / "node.log")
     try:
-        _, other = netcheck.split_rtps(netcheck.bound_sockets(proc.pid), int(child_env["ROS_DOMAIN_ID"]))
+        listening, other = netcheck.split_rtps(netcheck.bound_sockets(proc.pid), int(child_env["ROS_DOMAIN_ID"]))
         wild = [b for b in other if b.proto == "udp" and ipaddress.ip_address(b.address).is_unspecified]
         assert wild, f"no send socket on 0.0.0.0 (rmw's appended transport changed?): {netcheck.describe(other)}"
+        heard = [b for b in listening if b.proto == "udp"]
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            for b in wild:
+            for b in wild + heard:
                 for _ in range(5):
                     s.sendto(b"RTPS\x02\x03\x01\x0f" + b"\x00" * 92, ("127.0.0.1", b.port))
         finally:
@@ -274,13 +282,16 @@ def test_datagrams_to_a_send_socket_are_never_read(child_env, tmp_path, capsys):
             time.sleep(wait_s)  # time for a reader to drain the queue, were there one
             now = {b.inode: b.rx_queue for b in netcheck.bound_sockets(proc.pid)}
             queued[wait_s] = [now.get(b.inode, 0) for b in wild]
+            drained = [now.get(b.inode, 0) for b in heard]
     finally:
         proc.terminate()
         proc.wait(15)
     assert all(q > 0 for q in queued[2.0]) and queued[2.0] == queued[0.5], queued
+    assert drained and all(q == 0 for q in drained), f"the listening sockets were not read either: {drained}"
     with capsys.disabled():
         print(f"\nsend sockets {netcheck.describe(wild)}: 5 datagrams each, rx_queue after 0.5 s "
-              f"{queued[0.5]} B, after 2.5 s {queued[2.0]} B (never read)")
+              f"{queued[0.5]} B, after 2.5 s {queued[2.0]} B (never read); listening "
+              f"{netcheck.describe(heard)}: rx_queue {drained} B (read)")
 
 
 @pytest.mark.graph

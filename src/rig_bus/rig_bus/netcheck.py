@@ -6,9 +6,10 @@ namespace), matched by inode. Nothing here imports rclpy: the nodes call
 `report_dds_bindings(node)` once at start-up, after their node (and so their DDS participant)
 exists, and the tests call `bound_sockets(pid)` on the processes of a run.
 
-`split_rtps` tells a participant's RTPS listening sockets (the well-known ports of its domain,
-rig_bus.dds.rtps_ports: where other participants send to it) from its other sockets (send
-sockets on ephemeral ports, which Fast DDS never reads). Under ROS_AUTOMATIC_DISCOVERY_RANGE=
+`split_rtps` tells a participant's listening sockets (the RTPS well-known ports of its domain,
+rig_bus.dds.rtps_ports, where other participants send to it, and any other socket on a fixed
+port, e.g. the one Fast DDS binds near 7000 and reads) from its send sockets (port 0 at bind,
+so an ephemeral port; Fast DDS never reads them). Under ROS_AUTOMATIC_DISCOVERY_RANGE=
 LOCALHOST, rmw_fastrtps's appended UDP transport opens send sockets on 0.0.0.0 and each
 interface address whatever the profile says (rig_bus.dds); only the listening ones are a
 finding.
@@ -125,13 +126,27 @@ def exposed(bindings: Iterable[Binding], interfaces: Sequence[str] = ()) -> list
     return out
 
 
-def split_rtps(bindings: Iterable[Binding], domain_id: int) -> tuple[list[Binding], list[Binding]]:
-    """(listening, other): UDP sockets on an RTPS well-known port of `domain_id` and TCP LISTEN
-    sockets, versus the rest (send sockets on ephemeral ports and any other socket)."""
+EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+
+
+def ephemeral_range() -> tuple[int, int]:
+    """The kernel's ephemeral port range (ports it gives a socket bound to port 0), inclusive."""
+    lo, hi = EPHEMERAL_RANGE_FILE.read_text().split()
+    return int(lo), int(hi)
+
+
+def split_rtps(bindings: Iterable[Binding], domain_id: int,
+               ephemeral: tuple[int, int] | None = None) -> tuple[list[Binding], list[Binding]]:
+    """(listening, send): UDP sockets on an RTPS well-known port of `domain_id`, on any port
+    outside the ephemeral range (a port chosen on purpose: counted as listening, to be safe) and
+    TCP LISTEN sockets, versus UDP sockets on an ephemeral non-RTPS port (send sockets) and
+    unconnected TCP ones. ephemeral: (low, high), None = the kernel's."""
     ports = rtps_ports(domain_id)
+    lo, hi = ephemeral_range() if ephemeral is None else ephemeral
     listening, other = [], []
     for b in bindings:
-        (listening if (b.proto.startswith("udp") and b.port in ports) or b.listening else other).append(b)
+        udp_listening = b.proto.startswith("udp") and (b.port in ports or not lo <= b.port <= hi)
+        (listening if udp_listening or b.listening else other).append(b)
     return listening, other
 
 
