@@ -98,7 +98,7 @@ def table(res: dict[str, Any]) -> list[str]:
     for c in res["cases"]:
         ie, lat = c["instant_error_s"], c["latency_s"]
         prio = "off" if not c["priority_asked"] else f"SCHED_FIFO {c['priority_asked']} / {c['priority_granted']}"
-        machine = "idle" if not c["busy"] else f"{c['busy']} busy processes"
+        machine = "no busy processes" if not c["busy"] else f"{c['busy']} busy processes"
         L.append(f"| {machine} | {prio} | "
                  f"{c['missed']} of {c['cycles']} | {c['overruns']} ({c['instants_skipped']}) | {c['watchdog_trips']} | "
                  f"{_ms(ie['p50'])} / {_ms(ie['p99'])} / {_ms(ie['max'])} | {_ms(lat['p50'])} / {_ms(lat['p99'])} |")

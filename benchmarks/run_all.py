@@ -182,7 +182,9 @@ def realtime_markdown(sec: dict[str, Any], started_utc: str, load: float) -> lis
     return [REALTIME_BEGIN, "", "## Realtime 111 Hz side by side", "",
             f"{sec['duration_s']:g} s of wall time per case, measured {started_utc} (1-minute load at the start "
             f"{load:.2f}); `benchmarks/bench_realtime.py` says how each figure is taken. Busy = two "
-            "`python -c 'while True: pass'` beside the graph on this machine's cores.", "",
+            "`python -c 'while True: pass'` beside the graph on this machine's cores."
+            + (" The machine was not idle (load > 1: others' work beside ours): the zero-miss figure of an idle "
+               "machine needs a run on an idle one." if load > 1.0 else ""), "",
             *bench_realtime.table(sec), "", REALTIME_END]
 
 
