@@ -136,6 +136,7 @@ def test_rtps_ports_and_the_split_of_a_process_sockets():
     assert ports[15650] == "metatraffic multicast" and ports[15651] == "user multicast"
     assert ports[15660] == "metatraffic unicast p0" and ports[15661] == "user unicast p0"
     assert ports[15662] == "metatraffic unicast p1" and 15652 not in ports and 15900 not in ports
+    assert ports[7001] == "unique-flow reader" and 7400 not in dds.rtps_ports(1) and 6999 not in ports
     with pytest.raises(ValueError):
         dds.rtps_ports(233)
     b = [Binding("udp", "127.0.0.1", 15660, 1), Binding("udp", "0.0.0.0", 41684, 2),
@@ -143,6 +144,8 @@ def test_rtps_ports_and_the_split_of_a_process_sockets():
          Binding("udp", "127.0.0.1", 7001, 5), Binding("tcp", "127.0.0.1", 40000, 6)]
     listening, other = netcheck.split_rtps(b, 33, ephemeral=(32768, 60999))
     assert [x.inode for x in listening] == [1, 4, 5] and [x.inode for x in other] == [2, 3, 6]
+    # a fixed port that is no RTPS port counts as listening too (to be safe)
+    assert netcheck.split_rtps([Binding("udp", "0.0.0.0", 5000, 8)], 33, ephemeral=(32768, 60999))[0]
     # a domain whose RTPS ports fall inside the ephemeral range: still listening
     assert netcheck.split_rtps([Binding("udp", "127.0.0.1", 7400 + 250 * 200 + 10, 7)], 200,
                                ephemeral=(32768, 60999))[0]

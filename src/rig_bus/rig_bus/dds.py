@@ -53,6 +53,10 @@ OFFSET_META_MULTICAST, OFFSET_USER_MULTICAST, OFFSET_META_UNICAST, OFFSET_USER_U
 # Participant ids whose unicast ports count as RTPS listening ports (Fast DDS gives a process
 # the lowest free id; 120 ids = 240 ports, the domain's whole 250-port block).
 MAX_PARTICIPANT_ID = 120
+# Fast DDS 2.14 binds the readers that ask for unique network flows to a port of PB - 400 ..
+# PB - 1 (RTPSParticipantImpl.cpp, get_unique_flows_parameters): one such socket per process
+# here (7000 + n), read like the others.
+UNIQUE_FLOW_PORTS = range(PORT_BASE - 400, PORT_BASE)
 # Participants found per host by unicast discovery: the ports of participant ids 0..31 are
 # tried (rmw_fastrtps uses 32 for LOCALHOST; Fast DDS's default of 4 is too few for a graph
 # of 5 processes plus tools).
@@ -75,12 +79,14 @@ def rtps_ports(domain_id: int) -> dict[int, str]:
     """The RTPS well-known UDP ports of domain `domain_id` -> what each is (unicast for ids 0..119).
 
     base = 7400 + 250 d: 'metatraffic multicast' base + 0, 'user multicast' base + 1,
-    'metatraffic unicast p<id>' base + 10 + 2 id, 'user unicast p<id>' base + 11 + 2 id.
+    'metatraffic unicast p<id>' base + 10 + 2 id, 'user unicast p<id>' base + 11 + 2 id; and
+    'unique-flow reader' for 7000..7399 (any domain).
     """
     if not 0 <= domain_id <= 232:
         raise ValueError(f"ROS_DOMAIN_ID {domain_id}: not in 0..232 (UDP ports overflow above)")
     base = PORT_BASE + DOMAIN_GAIN * domain_id
-    out = {base + OFFSET_META_MULTICAST: "metatraffic multicast", base + OFFSET_USER_MULTICAST: "user multicast"}
+    out = {p: "unique-flow reader" for p in UNIQUE_FLOW_PORTS}
+    out |= {base + OFFSET_META_MULTICAST: "metatraffic multicast", base + OFFSET_USER_MULTICAST: "user multicast"}
     for pid in range(MAX_PARTICIPANT_ID):
         out[base + OFFSET_META_UNICAST + PARTICIPANT_GAIN * pid] = f"metatraffic unicast p{pid}"
         out[base + OFFSET_USER_UNICAST + PARTICIPANT_GAIN * pid] = f"user unicast p{pid}"

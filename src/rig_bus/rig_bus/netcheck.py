@@ -7,8 +7,8 @@ namespace), matched by inode. Nothing here imports rclpy: the nodes call
 exists, and the tests call `bound_sockets(pid)` on the processes of a run.
 
 `split_rtps` tells a participant's listening sockets (the RTPS well-known ports of its domain,
-rig_bus.dds.rtps_ports, where other participants send to it, and any other socket on a fixed
-port, e.g. the one Fast DDS binds near 7000 and reads) from its send sockets (port 0 at bind,
+rig_bus.dds.rtps_ports, where other participants send to it, among them Fast DDS's unique-flow
+reader port 7000 + n, and any other socket on a port outside the ephemeral range) from its send sockets (port 0 at bind,
 so an ephemeral port; Fast DDS never reads them). Under ROS_AUTOMATIC_DISCOVERY_RANGE=
 LOCALHOST, rmw_fastrtps's appended UDP transport opens send sockets on 0.0.0.0 and each
 interface address whatever the profile says (rig_bus.dds); only the listening ones are a
