@@ -146,9 +146,13 @@ def test_rtps_ports_and_the_split_of_a_process_sockets():
     assert [x.inode for x in listening] == [1, 4, 5] and [x.inode for x in other] == [2, 3, 6]
     # a fixed port that is no RTPS port counts as listening too (to be safe)
     assert netcheck.split_rtps([Binding("udp", "0.0.0.0", 5000, 8)], 33, ephemeral=(32768, 60999))[0]
-    # a domain whose RTPS ports fall inside the ephemeral range: still listening
-    assert netcheck.split_rtps([Binding("udp", "127.0.0.1", 7400 + 250 * 200 + 10, 7)], 200,
-                               ephemeral=(32768, 60999))[0]
+    # a domain whose RTPS ports fall inside the ephemeral range (base 57400): a pair is listening,
+    # a send socket that the kernel put on one RTPS port (measured: 50341 in domain 171) is not
+    base = 7400 + 250 * 200
+    pair = [Binding("udp", "127.0.0.1", base + 10, 7), Binding("udp", "127.0.0.1", base + 11, 8)]
+    lone = Binding("udp", "192.0.2.1", base + 191, 9)
+    listening, other = netcheck.split_rtps([*pair, lone], 200, ephemeral=(32768, 60999))
+    assert listening == pair and other == [lone]
     lo, hi = netcheck.ephemeral_range()
     assert 0 < lo <= hi <= 65535
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from .dds import INTERFACES_VAR, RANGE_VAR, check_range, current_interfaces, rtps_ports
+from .dds import DOMAIN_GAIN, INTERFACES_VAR, PORT_BASE, RANGE_VAR, check_range, current_interfaces, rtps_ports
 
 TABLES = ("udp", "udp6", "tcp", "tcp6")
 TCP_LISTEN = "0A"  # /proc/net/tcp st column
@@ -137,16 +137,35 @@ def ephemeral_range() -> tuple[int, int]:
 
 def split_rtps(bindings: Iterable[Binding], domain_id: int,
                ephemeral: tuple[int, int] | None = None) -> tuple[list[Binding], list[Binding]]:
-    """(listening, send): UDP sockets on an RTPS well-known port of `domain_id`, on any port
-    outside the ephemeral range (a port chosen on purpose: counted as listening, to be safe) and
-    TCP LISTEN sockets, versus UDP sockets on an ephemeral non-RTPS port (send sockets) and
-    unconnected TCP ones. ephemeral: (low, high), None = the kernel's."""
+    """(listening, send): which of a process's sockets others send to, and the rest.
+
+    Listening: TCP LISTEN; UDP on a port outside the ephemeral range (a port chosen on purpose:
+    the RTPS ports of domains below 102, the unique-flow ports 7000-7399, anything else, to be
+    safe); UDP on an RTPS port of `domain_id` inside the ephemeral range when its partner is
+    bound by the same process on the same address too (RTPS listens in pairs: multicast base +0
+    / +1, unicast +10 / +11 + 2p; a send socket that the kernel happened to put on one such
+    port has no partner). Send: the other UDP sockets (ephemeral ports: Fast DDS's output
+    sockets) and unconnected TCP ones. ephemeral: (low, high) inclusive, None = the kernel's.
+    """
     ports = rtps_ports(domain_id)
     lo, hi = ephemeral_range() if ephemeral is None else ephemeral
+    bindings = list(bindings)
+    udp = {(b.address, b.port) for b in bindings if b.proto.startswith("udp")}
+    base = PORT_BASE + DOMAIN_GAIN * domain_id
+
+    def partner(port: int) -> int:
+        # base+0 <-> base+1, base+10+2p <-> base+11+2p: the even/odd pair of a block
+        return port + 1 if (port - base) % 2 == 0 else port - 1
+
     listening, other = [], []
     for b in bindings:
-        udp_listening = b.proto.startswith("udp") and (b.port in ports or not lo <= b.port <= hi)
-        (listening if udp_listening or b.listening else other).append(b)
+        if b.proto.startswith("udp"):
+            fixed = not lo <= b.port <= hi
+            paired = b.port in ports and (b.address, partner(b.port)) in udp
+            is_listening = fixed or paired
+        else:
+            is_listening = b.listening
+        (listening if is_listening else other).append(b)
     return listening, other
 
 
