@@ -12,8 +12,9 @@ from hogan_lab.rosenv import ensure_local_discovery, lease_domain, ros_env
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 
-# In-process rclpy (tests that create nodes themselves) must also stay on loopback: the
-# project's Fast DDS profile (rig_bus.dds; LOCALHOST alone binds every interface).
+# In-process rclpy (tests that create nodes themselves) gets the same environment as the
+# children: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (rule 1) plus the project's loopback-only
+# Fast DDS profile (rig_bus.dds; LOCALHOST alone listens on every interface).
 ensure_local_discovery()
 os.environ.setdefault("MPLBACKEND", "Agg")
 
