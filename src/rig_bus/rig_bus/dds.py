@@ -71,7 +71,7 @@ def check_range(value: str | None) -> str:
     if value != REQUIRED_RANGE:
         raise ValueError(f"{RANGE_VAR}={value or '(unset)'}: every ROS process of the project runs with "
                          f"{RANGE_VAR}={REQUIRED_RANGE} (rule 1; docs/security.md says why not SYSTEM_DEFAULT "
-                         "or SUBNET). Use scripts/env.sh or hogan_lab.rosenv.ros_env")
+                         "or SUBNET). Use scripts/env.sh or ros_env of hogan_lab's rosenv")
     return value
 
 
