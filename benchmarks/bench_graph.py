@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 
 from common import RssSampler, count_figure, figure, period_figure, scalar
-from hogan_lab.orchestrator import GRAPH, NODE_NAMES, NodeProcess, OrchestratorError, _bin, _GraphWatcher
-from hogan_lab.pkgconfig import write_params_file
-from hogan_lab.rosenv import ensure_local_discovery, lease_domain, ros_env
+from hogan_lab.running.orchestrator import GRAPH, NODE_NAMES, NodeProcess, OrchestratorError, _bin, _GraphWatcher
+from hogan_lab.running.pkgconfig import write_params_file
+from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
 
 CONNECT_TIMEOUT_S = 40.0  # processes start in 2-10 s on a loaded 2-core machine, then discovery
 

@@ -13,7 +13,7 @@ the running cluster (the scheduler's and the transport's share of a cell). Overh
 minus the mean time of one cell (its run_cell wall time, measured in the worker): the worker
 time per cell spent on anything but the cell (start-up, transport, the cache, idle workers at
 the end of the grid). The default map's wall time on --jobs cores is extrapolated from the
-serial rate (target: under 10 minutes on 2 cores); `python -m hogan_lab.sweep -j 2` prints the
+serial rate (target: under 10 minutes on 2 cores); `python -m hogan_lab.stability.sweep -j 2` prints the
 real one at the end.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hogan_lab.sweep import DEFAULT_B, DEFAULT_K, DEFAULT_RATIO, DURATION_S, TASKS, grid, run_sweep, table_csv
+from hogan_lab.stability.sweep import DEFAULT_B, DEFAULT_K, DEFAULT_RATIO, DURATION_S, TASKS, grid, run_sweep, table_csv
 
 
 def _timed(cells, cache: Path, **kw):

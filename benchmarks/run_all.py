@@ -70,7 +70,7 @@ def bench_main_job(duration: float | None, one_variant: bool = False) -> dict[st
         argv = [str(Path(sys.executable).parent / "hogan-paper"), "--quiet", "--out", f"{tmp}/out", "--bags", f"{tmp}/bags"]
         if one_variant:
             import yaml
-            from hogan_lab.scenario import default_scenario_path
+            from hogan_lab.running.scenario import default_scenario_path
 
             sc = yaml.safe_load(default_scenario_path().read_text())
             sc["variants"] = sc["variants"][:1]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hogan_lab.rosenv import ensure_local_discovery, lease_domain, ros_env
+from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent

@@ -11,7 +11,7 @@ import json
 import pytest
 
 from embedded_bag import write_embedded_bag
-from hogan_lab.analyze import load_run, main
+from hogan_lab.analysis.analyze import load_run, main
 
 DURATION_S = 2.5  # through the first impact (1.64 s) and into the sustained contact
 

@@ -13,8 +13,8 @@ from matplotlib.colors import to_rgb
 from PIL import Image
 
 from embedded_bag import write_embedded_bag
-from hogan_lab import animate as an
-from hogan_lab.bagio import open_bag
+from hogan_lab.analysis import animate as an
+from hogan_lab.bags.bagio import open_bag
 
 DURATION_S = 2.0
 COLOUR_TOL = 40  # RGB distance (0-441): anti-aliased edges fall outside, the fill inside

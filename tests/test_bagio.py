@@ -1,7 +1,7 @@
 """Bag format and reading, without DDS: BagWriter -> rosbags (independent reader) and bagio.
 
 Messages are serialized by rosbags, written with the recorder's BagWriter, and read back
-both by rosbags' AnyReader and by hogan_lab.bagio (rclpy deserialization): two readers.
+both by rosbags' AnyReader and by hogan_lab.bags.bagio (rclpy deserialization): two readers.
 """
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import yaml
 
-from hogan_lab import bagio
-from hogan_lab.recorder import (
+from hogan_lab.bags import bagio
+from hogan_lab.bags.recorder import (
     INFINITE_NS,
     BagError,
     BagWriter,

@@ -324,7 +324,7 @@ def test_bad_config_refused():
 # ---- one core: the embedded path uses it; no second copy -----------------------------------------
 
 def test_embedded_path_drives_the_core(monkeypatch):
-    import hogan_lab.embedded as emb
+    import hogan_lab.stability.embedded as emb
 
     calls = []
 

@@ -46,11 +46,11 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
-from hogan_lab import orchestrator as orch  # noqa: E402
-from hogan_lab.bagio import open_bag  # noqa: E402
-from hogan_lab.embedded import configs, run_embedded  # noqa: E402
-from hogan_lab.recorder import BagError  # noqa: E402
-from hogan_lab.scenario import parse_scenario  # noqa: E402
+from hogan_lab.running import orchestrator as orch  # noqa: E402
+from hogan_lab.bags.bagio import open_bag  # noqa: E402
+from hogan_lab.stability.embedded import configs, run_embedded  # noqa: E402
+from hogan_lab.bags.recorder import BagError  # noqa: E402
+from hogan_lab.running.scenario import parse_scenario  # noqa: E402
 from impedance_controller.arm_model import _sigma_min  # noqa: E402
 
 T_NS = 9_000_000  # lockstep sample spacing, ns (rig_sim timing.cycle_s)
@@ -448,7 +448,7 @@ def test_two_experiments_at_once_do_not_see_each_other(tmp_path, child_env):
     for k, p in procs.items():
         assert p.returncode == 0, (k, outs[k])
     assert overlap, "the runs did not overlap in time"
-    from hogan_lab.analyze import load_run
+    from hogan_lab.analysis.analyze import load_run
 
     torques = {}
     for key in RUNS:

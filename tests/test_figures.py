@@ -1,4 +1,4 @@
-"""Figures (hogan_lab.figures): PNGs are written with the expected pixel size."""
+"""Figures (hogan_lab.analysis.figures): PNGs are written with the expected pixel size."""
 from __future__ import annotations
 
 import struct
@@ -6,10 +6,10 @@ import struct
 import numpy as np
 import pytest
 
-from hogan_lab.figures import DPI, FIGSIZE_COLUMN_IN, FIGSIZE_RUN_IN, figure_for_run, figure_ideal, \
+from hogan_lab.analysis.figures import DPI, FIGSIZE_COLUMN_IN, FIGSIZE_RUN_IN, figure_for_run, figure_ideal, \
     figure_side_by_side
-from hogan_lab.ideal import DEFAULT_BARRIER, ideal_for_task
-from hogan_lab.metrics import RunData
+from hogan_lab.analysis.ideal import DEFAULT_BARRIER, ideal_for_task
+from hogan_lab.analysis.metrics import RunData
 from trajectory_virtual.profiles import CircleProfile
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -42,8 +42,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
-from hogan_lab.orchestrator import NodeProcess  # noqa: E402
-from hogan_lab.rosenv import lease_domain, ros_env  # noqa: E402
+from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
+from hogan_lab.running.rosenv import lease_domain, ros_env  # noqa: E402
 
 MAX_EXAMPLES = 50  # per topic
 FUZZ = settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=False,

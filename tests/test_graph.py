@@ -2,7 +2,7 @@
 separate processes (the venv's console scripts, one log each) talking over DDS.
 
 1. lockstep, the test task, 5 s simulated: one controller cycle per sample, no NaN, torques in
-   the D/A range, free-motion tracking against the ideal (hogan_lab.ideal) within a DERIVED
+   the D/A range, free-motion tracking against the ideal (hogan_lab.analysis.ideal) within a DERIVED
    bound (see `tracking_bound`), for the default rig and for the rig without joint friction;
 2. the same run in realtime at 111 Hz: the controller's cycles match the rig's samples;
 3. a parameter set over /impedance_controller/set_parameters mid-run is used from the very
@@ -42,11 +42,11 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
-from hogan_lab.analyze import ideal_for, load_run  # noqa: E402
-from hogan_lab.ideal import ideal_for_task  # noqa: E402
-from hogan_lab.orchestrator import NodeProcess, run_variant  # noqa: E402
-from hogan_lab.pkgconfig import default_params  # noqa: E402
-from hogan_lab.scenario import load_scenario, parse_scenario  # noqa: E402
+from hogan_lab.analysis.analyze import ideal_for, load_run  # noqa: E402
+from hogan_lab.analysis.ideal import ideal_for_task  # noqa: E402
+from hogan_lab.running.orchestrator import NodeProcess, run_variant  # noqa: E402
+from hogan_lab.running.pkgconfig import default_params  # noqa: E402
+from hogan_lab.running.scenario import load_scenario, parse_scenario  # noqa: E402
 from impedance_controller.arm_model import ArmModel  # noqa: E402
 from impedance_controller.law import BackwardDifference, Impedance, impedance_law  # noqa: E402
 from impedance_controller.params import ControllerConfig  # noqa: E402
@@ -399,7 +399,7 @@ def test_lockstep_free_motion_tracks_the_ideal_within_the_derived_bound(lockstep
 
 
 # ---- 2. realtime at 111 Hz ---------------------------------------------------------------------
-# Started by hand: hogan_lab.orchestrator.run_variant waits for a /clock edge even in realtime
+# Started by hand: hogan_lab.running.orchestrator.run_variant waits for a /clock edge even in realtime
 # mode (its GRAPH), where no node has one, and so times out (reported; lab/ is not ours to edit).
 def test_realtime_run_completes_and_cycles_match_samples(inproc_ros, child_env, tmp_path):
     probe = Probe(inproc_ros, play_x0=False, grid=False)

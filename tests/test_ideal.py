@@ -1,4 +1,4 @@
-"""The ideal model of fig. 2 (hogan_lab.ideal) against closed forms and analytic events."""
+"""The ideal model of fig. 2 (hogan_lab.analysis.ideal) against closed forms and analytic events."""
 from __future__ import annotations
 
 import math
@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from hogan_lab.ideal import DEFAULT_BARRIER, Barrier, ideal_for_task, simulate_ideal
+from hogan_lab.analysis.ideal import DEFAULT_BARRIER, Barrier, ideal_for_task, simulate_ideal
 from trajectory_virtual.profiles import CircleProfile
 
 # The test task of docs/rig-reference.md.

@@ -1,4 +1,4 @@
-"""Metrics (hogan_lab.metrics) on synthetic runs with known answers."""
+"""Metrics (hogan_lab.analysis.metrics) on synthetic runs with known answers."""
 from __future__ import annotations
 
 import json
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from hogan_lab.ideal import DEFAULT_BARRIER, ideal_for_task
-from hogan_lab.metrics import (
+from hogan_lab.analysis.ideal import DEFAULT_BARRIER, ideal_for_task
+from hogan_lab.analysis.metrics import (
     MIN_GAP_S,
     SENSOR_LSB_N,
     SETTLE_S,

@@ -1,6 +1,6 @@
 """The node graph across hosts: network namespaces on this machine joined by veth pairs.
 
-Layout (hogan_lab.netns, three namespaces and a bridge in a fourth, 192.0.2.0/24 = TEST-NET-1):
+Layout (hogan_lab.running.netns, three namespaces and a bridge in a fourth, 192.0.2.0/24 = TEST-NET-1):
 
     rig (192.0.2.1): rig_sim, the recorder, the start/graph coordinator
     ctl (192.0.2.2): impedance_controller
@@ -52,8 +52,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hogan_lab import netns
-from hogan_lab.rosenv import lease_domain, multihost_dds_env, ros_env
+from hogan_lab.running import netns
+from hogan_lab.running.rosenv import lease_domain, multihost_dds_env, ros_env
 
 VENV_PY = Path(sys.executable)
 CYCLE_S = 0.009  # the rig's default cycle T (rig_sim.yaml timing.cycle_s)
@@ -198,8 +198,8 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
     the connected graph is left idle that long first, and the veth traffic of that wait (discovery
     and heartbeats only) goes into run.idle: the background the data must stand out from.
     """
-    from hogan_lab.orchestrator import RECORDED_TOPICS, NodeProcess, _bin
-    from hogan_lab.pkgconfig import write_params_file
+    from hogan_lab.running.orchestrator import RECORDED_TOPICS, NodeProcess, _bin
+    from hogan_lab.running.pkgconfig import write_params_file
 
     work.mkdir(parents=True, exist_ok=True)
     lockstep = mode == "lockstep"
@@ -325,7 +325,7 @@ def coordinate(argv: list[str]) -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from hogan_lab.orchestrator import _GraphWatcher
+    from hogan_lab.running.orchestrator import _GraphWatcher
 
     w = _GraphWatcher(int(os.environ["ROS_DOMAIN_ID"]))
     rec: dict[str, list] = {"pots": [], "torque": [], "state": []}
@@ -388,7 +388,7 @@ def sampled_data(bag_path: Path) -> dict[str, dict[str, np.ndarray]]:
 
     A resent sample whose data differ from the first is an error: it would make "the first" arbitrary.
     """
-    from hogan_lab.bagio import open_bag
+    from hogan_lab.bags.bagio import open_bag
 
     bag = open_bag(bag_path)
     out: dict[str, dict[str, np.ndarray]] = {}
@@ -466,7 +466,7 @@ def realtime_latency(probe: dict[str, list]) -> dict[str, float]:
 
 
 def last_stats(bag_path: Path, topic: str) -> dict[str, Any]:
-    from hogan_lab.bagio import open_bag
+    from hogan_lab.bags.bagio import open_bag
 
     msgs = list(open_bag(bag_path).messages(topic))
     return json.loads(msgs[-1][1].data) if msgs else {}
@@ -558,7 +558,7 @@ def test_lockstep_across_namespaces_equals_one_host_bit_for_bit(hosts, tmp_path,
 def _stale_answers(bag_path: Path) -> int:
     """Zero-torque answers for stale inputs while the rig ran (the controller's watchdog also
     answers at 111 Hz before the rig starts; those are not counted)."""
-    from hogan_lab.bagio import open_bag
+    from hogan_lab.bags.bagio import open_bag
 
     bag = open_bag(bag_path)
     ps = bag.to_arrays("/rig/joint_pots")["stamp"]
@@ -625,7 +625,7 @@ def test_netem_delay_and_loss_on_the_controller_link(hosts, tmp_path, capsys):
     # netem holds every packet the controller sends for the delay: no torque can arrive sooner.
     assert lat["back_min_ms"] >= NETEM_DELAY_MS, \
         f"torque received {lat['back_min_ms']:.2f} ms after it was written, netem delay {NETEM_DELAY_MS} ms"
-    from hogan_lab.bagio import open_bag
+    from hogan_lab.bags.bagio import open_bag
 
     tau = open_bag(run.bag).to_arrays("/rig/torque_cmd")["data"]
     assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 8.5), "torque not finite or outside the D/A range"
@@ -659,8 +659,8 @@ def exposure_graph(argv: list[str]) -> int:
     a = ap.parse_args(argv)
     from dataclasses import replace
 
-    from hogan_lab.orchestrator import run_variant
-    from hogan_lab.scenario import load_scenario
+    from hogan_lab.running.orchestrator import run_variant
+    from hogan_lab.running.scenario import load_scenario
 
     sc = replace(load_scenario(None), duration_s=EXPOSURE_RUN_S)
     work = Path(a.work)
@@ -815,7 +815,7 @@ def exposure_run(topo: netns.Topology, work: Path, dds_interfaces: str) -> dict[
                     except subprocess.TimeoutExpired:
                         p.kill()
                         p.wait(5)
-    from hogan_lab.bagio import open_bag
+    from hogan_lab.bags.bagio import open_bag
 
     labels = [m.layout.dim[0].label if m.layout.dim else "" for _, m, *_ in
               open_bag(Path(res["done"]["bag"])).messages("/rig/torque_cmd")]

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from hogan_lab import orchestrator as orch
-from hogan_lab.orchestrator import NODE_NAMES, OrchestratorError, run_variant
-from hogan_lab.scenario import parse_scenario
+from hogan_lab.running import orchestrator as orch
+from hogan_lab.running.orchestrator import NODE_NAMES, OrchestratorError, run_variant
+from hogan_lab.running.scenario import parse_scenario
 
 VENV_BIN = Path(sys.executable).parent
 SHORT_S = 1.0  # simulated s: enough for every node to start, publish and be recorded

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hogan_lab import metrics as mt
-from hogan_lab.analyze import LoadedRun, ideal_for, load_run
-from hogan_lab.bagio import open_bag
-from hogan_lab.orchestrator import RECORDED_TOPICS
+from hogan_lab.analysis import metrics as mt
+from hogan_lab.analysis.analyze import LoadedRun, ideal_for, load_run
+from hogan_lab.bags.bagio import open_bag
+from hogan_lab.running.orchestrator import RECORDED_TOPICS
 
 VENV_BIN = Path(sys.executable).parent
 STATS_TOPICS = ("/rig_sim/stats", "/impedance_controller/stats", "/trajectory_virtual/stats")
@@ -36,7 +36,7 @@ FF, NOFF = "with_force_feedback", "without_force_feedback"
 @pytest.fixture(scope="module")
 def paper(tmp_path_factory) -> dict[str, Any]:
     """The main job, full length (5 s simulated per variant), run once for the whole module."""
-    from hogan_lab.paper import run_paper
+    from hogan_lab.analysis.paper import run_paper
 
     root = tmp_path_factory.mktemp("paper")
     summary = run_paper(None, root / "results", root / "bags", progress=False)

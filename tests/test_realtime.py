@@ -36,9 +36,9 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
-from hogan_lab.bagio import open_bag  # noqa: E402
-from hogan_lab.orchestrator import NodeProcess  # noqa: E402
-from hogan_lab.pkgconfig import default_params  # noqa: E402
+from hogan_lab.bags.bagio import open_bag  # noqa: E402
+from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
+from hogan_lab.running.pkgconfig import default_params  # noqa: E402
 from impedance_controller.law import BackwardDifference, impedance_law  # noqa: E402
 from impedance_controller.params import ControllerConfig  # noqa: E402
 from rig_sim.config import RigConfig  # noqa: E402

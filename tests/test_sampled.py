@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hogan_lab.sampled import (
+from hogan_lab.stability.sampled import (
     OneDofLoop,
     closed_loop,
     continuous_roots,

@@ -1,6 +1,6 @@
 """Scenario files: a bad one is refused before anything starts, with a message naming the field.
 
-hogan_lab.scenario in-process, then the two CLIs (hogan-run, hogan-paper) as subprocesses: exit 2,
+hogan_lab.running.scenario in-process, then the two CLIs (hogan-run, hogan-paper) as subprocesses: exit 2,
 the field on stderr, and no run folder or bag folder created (the orchestrator creates the run's
 folder, its logs and the bag only after the scenario has been accepted, so their absence shows
 that no node was started).
@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 import yaml
 
-from hogan_lab.scenario import ScenarioError, default_scenario_path, load_scenario, parse_scenario
+from hogan_lab.running.scenario import ScenarioError, default_scenario_path, load_scenario, parse_scenario
 
 VENV_BIN = Path(sys.executable).parent
 

@@ -5,7 +5,7 @@ the same assertions when HOGAN_SOAK_S is set:
 
     HOGAN_SOAK_S=600 ./test.sh tests/test_soak.py
 
-The run: the orchestrator (hogan_lab.orchestrator.run_variant) in realtime mode, the paper's task
+The run: the orchestrator (hogan_lab.running.orchestrator.run_variant) in realtime mode, the paper's task
 and controller, every topic recorded. Checked:
 
 - no message lost in the bag: for every topic, the count in the bag equals the count the
@@ -31,9 +31,9 @@ import pytest
 
 pytestmark = pytest.mark.graph
 
-from hogan_lab.bagio import open_bag  # noqa: E402
-from hogan_lab.orchestrator import run_variant  # noqa: E402
-from hogan_lab.scenario import parse_scenario  # noqa: E402
+from hogan_lab.bags.bagio import open_bag  # noqa: E402
+from hogan_lab.running.orchestrator import run_variant  # noqa: E402
+from hogan_lab.running.scenario import parse_scenario  # noqa: E402
 
 SOAK_S = float(os.environ.get("HOGAN_SOAK_S", "60"))  # wall (= simulated) s of the realtime run
 WARMUP_S = min(20.0, SOAK_S / 3)  # DDS histories (KEEP_LAST 1000 at 111 Hz: 9 s) and caches fill up first

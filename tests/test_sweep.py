@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hogan_lab import sweep
-from hogan_lab.sweep import Cell, cell_key, grid, run_sweep, table_csv, write_outputs
+from hogan_lab.stability import sweep
+from hogan_lab.stability.sweep import Cell, cell_key, grid, run_sweep, table_csv, write_outputs
 
 SHORT_S = 1.0  # s: enough for the table/cache tests (labels are not what they check)
 
@@ -81,11 +81,11 @@ def test_embedded_path_reproduces_node_graph(tmp_path):
     """The same cells through the real nodes in lockstep (run_variant) and on the embedded path:
     the same torques bit for bit, hence the same labels. The probe cannot be streamed by the
     trajectory node (profiles circle, fixed, line), so the cells use the circle task."""
-    from hogan_lab.analyze import load_run
-    from hogan_lab.embedded import run_embedded
-    from hogan_lab.orchestrator import run_variant
-    from hogan_lab.scenario import parse_scenario
-    from hogan_lab.stability import classify
+    from hogan_lab.analysis.analyze import load_run
+    from hogan_lab.stability.embedded import run_embedded
+    from hogan_lab.running.orchestrator import run_variant
+    from hogan_lab.running.scenario import parse_scenario
+    from hogan_lab.stability.stability import classify
 
     variants = []
     for i, c in enumerate(ROS_CELLS):

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from hogan_lab import sweep
-from hogan_lab.sweep import BackendError, cell_key, grid, run_sweep, table_csv, write_outputs
+from hogan_lab.stability import sweep
+from hogan_lab.stability.sweep import BackendError, cell_key, grid, run_sweep, table_csv, write_outputs
 
 SHORT_S = 0.5  # s of simulated time per cell
 VENV_BIN = Path(sys.executable).parent
@@ -114,7 +114,7 @@ def test_a_cell_that_raises_on_a_worker_is_reported_as_the_pool_reports_it(clust
     from distributed import Client
 
     def inject():  # nested, so cloudpickle ships it by value to the workers
-        from hogan_lab import sweep as sw
+        from hogan_lab.stability import sweep as sw
 
         if not hasattr(sw, "_test_real_run_cell"):
             sw._test_real_run_cell = sw.run_cell
@@ -128,7 +128,7 @@ def test_a_cell_that_raises_on_a_worker_is_reported_as_the_pool_reports_it(clust
         return os.getpid()
 
     def restore():
-        from hogan_lab import sweep as sw
+        from hogan_lab.stability import sweep as sw
 
         sw.run_cell = sw.__dict__.pop("_test_real_run_cell", sw.run_cell)
 

@@ -49,7 +49,7 @@ RECORDER_RECORD = "hogan/recorder"
 CUSTOM_DATA_PREFIX = "hogan/config/"
 DEFAULT_QOS_DEPTH = 1000
 DEFAULT_CHUNK_BYTES = 64 * 1024
-LIBRARY = "hogan_lab.recorder (mcap-python)"
+LIBRARY = "hogan_lab.bags.recorder (mcap-python)"
 _DELIMITER = "=" * 80 + "\n"
 # rmw's "infinite" duration, which rosbag2 writes as sec/nsec of INT64_MAX ns.
 INFINITE_NS = 2**63 - 1
@@ -1009,7 +1009,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     # Our own handlers: rclpy's would shut the context down before the bag is finished.
-    from .rosenv import ensure_local_discovery
+    from hogan_lab.running.rosenv import ensure_local_discovery
 
     ensure_local_discovery()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

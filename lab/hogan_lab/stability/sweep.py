@@ -2,14 +2,14 @@
 on the circle task and the press-and-slide probe; table, heat maps, and the sampled-data analysis
 drawn over them.
 
-    python -m hogan_lab.sweep                        # the default map, all cores
-    python -m hogan_lab.sweep --grid small -j 2      # a few cells
+    python -m hogan_lab.stability.sweep                        # the default map, all cores
+    python -m hogan_lab.stability.sweep --grid small -j 2      # a few cells
     hogan-sweep ...                                  # the same, as a console script
     hogan-sweep --scheduler tcp://HOST:8786          # the cells on a running Dask cluster
     hogan-sweep --dask local:2                       # on a Dask LocalCluster of 2 workers here
 
-Each cell runs the rig and controller cores in one process (hogan_lab.embedded), is labelled by
-hogan_lab.stability.classify, and predicted by hogan_lab.sampled. Finished cells are cached as
+Each cell runs the rig and controller cores in one process (hogan_lab.stability.embedded), is labelled by
+hogan_lab.stability.stability.classify, and predicted by hogan_lab.stability.sampled. Finished cells are cached as
 one JSON per cell in the cache folder, named by a hash of the cell's full parameters (rig,
 controller, task, duration, criterion version), so an interrupted sweep resumes where it
 stopped and a changed parameter never reuses a stale result. The table is written from the
@@ -18,7 +18,7 @@ The cells run on a local process pool (default) or on Dask distributed (--schedu
 the rows come back to this process, which alone writes the cache, so the two backends share it.
 
 M is set as a ratio to m_n = 1 / (n^T Ma^-1 n), the arm's end-point inertia along the barrier
-normal at the contact configuration (0, 0.40) m (hogan_lab.embedded.reference_normal_inertia).
+normal at the contact configuration (0, 0.40) m (hogan_lab.stability.embedded.reference_normal_inertia).
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 # Bump when the criterion, the tasks or the runner change what a cell's result means.
 CRITERION_VERSION = "stability-1"
 TASKS = ("circle", "probe")
@@ -97,8 +97,8 @@ def grid(tasks: Sequence[str] = TASKS, ff: Sequence[bool] = (True, False), k: Se
 
 def _setup(cell: Cell, rig_overrides: dict[str, Any] | None = None):
     """(rig cfg, controller cfg, profile, barrier, m_n, M) of a cell."""
-    from .embedded import ProbeProfile, configs, reference_normal_inertia
-    from .ideal import Barrier
+    from hogan_lab.stability.embedded import ProbeProfile, configs, reference_normal_inertia
+    from hogan_lab.analysis.ideal import Barrier
 
     rig0, ctrl0, _ = configs(rig=rig_overrides)
     m_n = reference_normal_inertia(rig0, ctrl0)
@@ -134,9 +134,9 @@ def cell_key(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> str:
 
 def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run one cell on the embedded path; its table row (plain JSON types)."""
-    from .embedded import run_embedded
-    from .sampled import predicted_label
-    from .stability import classify
+    from hogan_lab.stability.embedded import run_embedded
+    from hogan_lab.stability.sampled import predicted_label
+    from hogan_lab.stability.stability import classify
 
     t0 = time.perf_counter()
     rig_cfg, ctrl_cfg, profile, barrier, m_n, M = _setup(cell, rig_overrides)
@@ -524,7 +524,7 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
-    from .sampled import OneDofLoop, radius_grid
+    from hogan_lab.stability.sampled import OneDofLoop, radius_grid
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

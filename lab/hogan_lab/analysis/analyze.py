@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from .bagio import open_bag
-from .recorder import BagError
-from .ideal import Barrier, IdealResult, ideal_for_task
-from .metrics import RunData, compute_metrics, format_table
-from .pkgconfig import default_params
+from hogan_lab.bags.bagio import open_bag
+from hogan_lab.bags.recorder import BagError
+from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
+from hogan_lab.analysis.metrics import RunData, compute_metrics, format_table
+from hogan_lab.running.pkgconfig import default_params
 
 CYCLE_TOL_S = 1e-6  # stamps of one sample instant agree to the nanosecond; 1 us is generous
 
@@ -307,7 +307,7 @@ def ideal_for(loaded: LoadedRun, fine_dt_s: float = 0.001) -> tuple[IdealResult,
 
 def analyze_bag(bag_path: str | Path, out_dir: str | Path, title: str | None = None) -> dict[str, Any]:
     """Metrics (JSON) and the figure of one bag, written into out_dir; returns the metrics."""
-    from .figures import figure_for_run
+    from hogan_lab.analysis.figures import figure_for_run
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 from mcap.reader import make_reader
 
-from hogan_lab.recorder import (
+from hogan_lab.bags.recorder import (
     CONFIG_RECORD,
     CUSTOM_DATA_PREFIX,
     RECORDER_RECORD,

@@ -18,8 +18,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from hogan_lab.ideal import Barrier, IdealResult
-from hogan_lab.metrics import RunData
+from hogan_lab.analysis.ideal import Barrier, IdealResult
+from hogan_lab.analysis.metrics import RunData
 
 __all__ = ["plot_run", "figure_for_run", "figure_ideal", "figure_side_by_side", "DPI",
            "FIGSIZE_RUN_IN", "FIGSIZE_COLUMN_IN"]

@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from .pkgconfig import default_params
+from hogan_lab.running.pkgconfig import default_params
 
 TOP_KEYS = {"name", "description", "mode", "duration_s", "rig", "trajectory", "controller", "variants"}
 REQUIRED_TOP = {"name", "mode", "duration_s", "variants"}
@@ -90,7 +90,7 @@ def _overrides(where: str, section: Any, defaults: dict[str, Any]) -> dict[str, 
         return {}
     if not isinstance(section, dict):
         raise ScenarioError(f"{where}: expected a mapping of parameter names to values")
-    from .pkgconfig import flatten
+    from hogan_lab.running.pkgconfig import flatten
 
     out = {}
     for key, value in flatten(section).items():

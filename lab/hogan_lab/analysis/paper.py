@@ -15,17 +15,17 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from .analyze import analyze_bag, ideal_for, load_run
-from .metrics import RunData, format_table, ideal_metrics
-from .orchestrator import REPO_ROOT, OrchestratorError, run_variant
-from .recorder import BagError
-from .scenario import ScenarioError, load_scenario
+from hogan_lab.analysis.analyze import analyze_bag, ideal_for, load_run
+from hogan_lab.analysis.metrics import RunData, format_table, ideal_metrics
+from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, run_variant
+from hogan_lab.bags.recorder import BagError
+from hogan_lab.running.scenario import ScenarioError, load_scenario
 
 
 def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progress: bool = True,
               duration_s: float | None = None) -> dict[str, Any]:
     """Run every variant, analyse, draw; returns a summary with every path written."""
-    from .figures import figure_ideal, figure_side_by_side
+    from hogan_lab.analysis.figures import figure_ideal, figure_side_by_side
 
     sc = load_scenario(scenario_path)
     if duration_s is not None:

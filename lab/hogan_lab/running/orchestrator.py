@@ -20,11 +20,11 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from .pkgconfig import write_params_file
-from .rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
-from .scenario import Scenario, ScenarioError, Variant, load_scenario
+from hogan_lab.running.pkgconfig import write_params_file
+from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
+from hogan_lab.running.scenario import Scenario, ScenarioError, Variant, load_scenario
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 NODE_NAMES = ("rig_sim", "trajectory_virtual", "impedance_controller")
 
 # Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes).
@@ -406,7 +406,7 @@ def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = (), b
             how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
             hint = ""
             if n == "recorder" and bag is not None:  # its bag has no footer: say how to get the data back
-                from .recorder import RECOVER_HINT
+                from hogan_lab.bags.recorder import RECOVER_HINT
 
                 hint = f"\nthe bag recorded so far is recoverable: {RECOVER_HINT.format(bag=bag)}"
             raise OrchestratorError(f"{n} {how} during the run; last lines of {p.log_path}:\n{p.tail()}{hint}")

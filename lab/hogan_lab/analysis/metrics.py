@@ -7,7 +7,7 @@ plain float / int / bool / None (None = not defined for this run), so that
 
 Conventions: forces are the force the end-point exerts ON the environment
 (what the joystick reports), in the base frame, N; the normal force is
-f_n = F . n with n the barrier normal into the barrier (`hogan_lab.ideal.Barrier`).
+f_n = F . n with n the barrier normal into the barrier (`hogan_lab.analysis.ideal.Barrier`).
 Every threshold below is a named constant with the reason for its value.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from hogan_lab.ideal import Barrier, IdealResult, ideal_for_task, simulate_ideal  # noqa: F401 (re-export)
+from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task, simulate_ideal  # noqa: F401 (re-export)
 
 __all__ = [
     "RunData",

@@ -7,7 +7,7 @@ Definitions (n = barrier normal into the barrier, p_b a point of its face, SI un
 
 - The expected contact comes from the ideal along n: the target impedance
   M y'' + B y' + K (y - y0(t)) = -lambda, y <= y_b, inelastic (`normal_ideal`). With isotropic M,
-  B, K and a frictionless face the normal motion of the 2-D ideal (hogan_lab.ideal) decouples,
+  B, K and a frictionless face the normal motion of the 2-D ideal (hogan_lab.analysis.ideal) decouples,
   so this 1-D integration gives the same touch time; once on the face it stays there while x0
   is beyond it, with lambda = K (y0 - y_b).
 - sustained window: samples where the ideal is in contact, at least SETTLE_S after its first
@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from .ideal import Barrier
-from .metrics import MIN_GAP_S, _num, _rms, contact_episodes, moving_average
+from hogan_lab.analysis.ideal import Barrier
+from hogan_lab.analysis.metrics import MIN_GAP_S, _num, _rms, contact_episodes, moving_average
 
 __all__ = ["Verdict", "classify", "normal_ideal", "LABELS"]
 

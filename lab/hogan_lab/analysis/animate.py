@@ -4,7 +4,7 @@ Each run is a column: the plan view on top (the parallelogram's link 1, link 2 w
 extension, crank and coupler from /rig/truth/joints and the rig geometry in the bag's
 configuration; the joystick tip from /rig/truth/tip; the barrier; x0 from /virtual_position;
 the measured force as an arrow at the tip) and below it the force trace |F| against the
-ideal's (hogan_lab.ideal, with its impact impulse as an arrow), both growing with time.
+ideal's (hogan_lab.analysis.ideal, with its impact impulse as an arrow), both growing with time.
 Several bags are drawn side by side on one clock.
 
     hogan-animate BAG [BAG...] [--out PATH.gif|.mp4|.png] [--fps N] [--speed X]
@@ -31,10 +31,10 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from .analyze import rot, run_setup
-from .bagio import open_bag
-from .ideal import Barrier, IdealResult, ideal_for_task
-from .recorder import BagError
+from hogan_lab.analysis.analyze import rot, run_setup
+from hogan_lab.bags.bagio import open_bag
+from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
+from hogan_lab.bags.recorder import BagError
 
 __all__ = ["AnimRun", "Animator", "AnimateError", "load_animation", "frame_times", "mechanism_segments",
            "write_gif", "write_mp4", "main", "TIP_COLOUR", "BARRIER_COLOUR"]
@@ -127,7 +127,7 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     rig = dict(setup.rig)
     missing = [k for k in GEOMETRY_KEYS if k not in rig]
     if missing:
-        from .pkgconfig import default_params
+        from hogan_lab.running.pkgconfig import default_params
 
         rig.update({k: default_params("rig_sim")[k] for k in missing})
         notes.append(f"the bag's rig configuration has no {', '.join(missing)}: rig_sim's defaults were assumed")

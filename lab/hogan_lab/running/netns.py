@@ -9,10 +9,10 @@ the namespaces. `create` / `remove` carry the plan out (root, iproute2).
 
 By hand (root):
 
-    python -m hogan_lab.netns up --hosts rig,ctl,trj     # prints the namespaces and addresses
+    python -m hogan_lab.running.netns up --hosts rig,ctl,trj     # prints the namespaces and addresses
     ip netns exec hgmh<pid>-ctl <venv>/bin/impedance_controller --ros-args ...
-    python -m hogan_lab.netns down --prefix hgmh<pid>
-    python -m hogan_lab.netns cleanup                    # namespaces of runs that are gone
+    python -m hogan_lab.running.netns down --prefix hgmh<pid>
+    python -m hogan_lab.running.netns cleanup                    # namespaces of runs that are gone
 
 Names are ``<prefix>-<host>`` with prefix ``hgmh<pid>``, so that a run's namespaces are
 found again, and those of a killed run (its pid no longer alive) are removed by the next.
@@ -184,7 +184,7 @@ def create(topo: Topology) -> None:
     existing = set(list_namespaces())
     clash = [n for n in topo.namespaces() if n in existing]
     if clash:
-        raise NetnsError(f"namespaces exist already: {clash} (remove them: python -m hogan_lab.netns down "
+        raise NetnsError(f"namespaces exist already: {clash} (remove them: python -m hogan_lab.running.netns down "
                          f"--prefix {topo.prefix})")
     try:
         for ns in topo.namespaces():
@@ -310,7 +310,7 @@ def netem_unavailable_reason(host: Host) -> str | None:
 # ------------------------------------------------------------------------------------ CLI
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hogan_lab.netns",
+    ap = argparse.ArgumentParser(prog="python -m hogan_lab.running.netns",
                                  description="Emulated hosts as network namespaces (needs root).")
     sub = ap.add_subparsers(dest="cmd", required=True)
     up = sub.add_parser("up", help="create namespaces, veths (and a bridge for 3+ hosts)")
@@ -334,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"ROS_STATIC_PEERS={topo.static_peers(h.name)}")
             if topo.switch:
                 print(f"bridge: netns {topo.switch}")
-            print(f"remove with: python -m hogan_lab.netns down --prefix {topo.prefix} --hosts {args.hosts}")
+            print(f"remove with: python -m hogan_lab.running.netns down --prefix {topo.prefix} --hosts {args.hosts}")
         elif args.cmd == "down":
             print("removed:", " ".join(remove(plan(args.hosts.split(","), args.prefix))) or "nothing")
         elif args.cmd == "cleanup":

@@ -131,7 +131,7 @@ class EmbeddedRun:
 
     def run_data(self, label: str = ""):
         """As a metrics.RunData (x = measured L(q), force = joystick in the base frame)."""
-        from .metrics import RunData
+        from hogan_lab.analysis.metrics import RunData
 
         return RunData(t=self.t, x=self.x, force=self.force, x0=self.x0, torque=self.torque,
                        contact_force=self.contact_force, tip_true=self.tip_true, label=label)
@@ -254,7 +254,7 @@ def configs(rig: Mapping[str, Any] | None = None, controller: Mapping[str, Any] 
 
 def normal_inertia(ctrl: ControllerConfig, tip_m: tuple[float, float], normal: tuple[float, float]) -> float:
     """m_n = 1 / (n^T Ma^-1 n), kg: the arm's end-point inertia along n at tip position tip_m
-    (elbow q2 > q1), from the controller's model. See hogan_lab.sampled for why this one."""
+    (elbow q2 > q1), from the controller's model. See hogan_lab.stability.sampled for why this one."""
     from rig_sim.mechanism import inverse_kinematics
 
     m = ctrl.model

@@ -1,0 +1,1 @@
+"""Running an experiment: the orchestrator, scenarios, package configs, the ROS environment, network namespaces."""

@@ -1,0 +1,1 @@
+"""Stability: the embedded (ROS-free) path, the sampled-data analysis, the criterion and the sweep."""
