@@ -13,7 +13,7 @@ from typing import Any
 
 from hogan_lab.stability.embedded import configs, run_embedded
 from hogan_lab.running.pkgconfig import default_params
-from hogan_lab.bags.recorder import BagWriter
+from hogan_lab.bags.writer import BagWriter
 
 TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",

@@ -15,19 +15,13 @@ import pytest
 import yaml
 
 from hogan_lab.bags import bagio
-from hogan_lab.bags.recorder import (
-    INFINITE_NS,
-    BagError,
-    BagWriter,
-    OfferedQos,
-    TopicSelection,
-    load_config_args,
-    message_definition,
-    qos_yaml,
-    recover_bag,
-    request_for_offers,
-    split_type_name,
-)
+from hogan_lab.bags.cli import load_config_args
+from hogan_lab.bags.format import BagError
+from hogan_lab.bags.qos import INFINITE_NS, OfferedQos, qos_yaml, request_for_offers
+from hogan_lab.bags.recorder import TopicSelection
+from hogan_lab.bags.recovery import recover_bag
+from hogan_lab.bags.schemas import message_definition, split_type_name
+from hogan_lab.bags.writer import BagWriter
 
 STATE_LABELS = "stamp,x,y,xdot,ydot,fx,fy,ma11,ma12,ma21,ma22,g11,g12,g21,g22,compute_time,singular,stale"
 CONFIG = {

@@ -49,7 +49,7 @@ from conftest import VENV_BIN  # noqa: E402
 from hogan_lab.running import orchestrator as orch  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.stability.embedded import configs, run_embedded  # noqa: E402
-from hogan_lab.bags.recorder import BagError  # noqa: E402
+from hogan_lab.bags.format import BagError  # noqa: E402
 from hogan_lab.running.scenario import parse_scenario  # noqa: E402
 from impedance_controller.arm_model import _sigma_min  # noqa: E402
 

@@ -181,7 +181,7 @@ def test_record_sigint_every_message(tmp_path, child_env, publishers):
 
 def test_sigkill_then_recover(tmp_path, child_env, publishers):
     """Killed without warning: everything flushed (every 0.1 s here) comes back with --recover."""
-    from hogan_lab.bags.recorder import recover_bag
+    from hogan_lab.bags.recovery import recover_bag
 
     node, pubs, ex = publishers
     topics = ["/rig/joint_pots", "/rig/torque_cmd"]
@@ -253,7 +253,7 @@ def test_all_stores_every_nodes_parameters_and_the_latched_run_start(tmp_path, c
     the bag's configuration (section node_parameters), and the rig's latched /rig/run_start is recorded
     even though it was published before the recorder subscribed."""
     from hogan_lab.bags.bagio import open_bag
-    from hogan_lab.bags.recorder import NODE_PARAMS_SECTION
+    from hogan_lab.bags.format import NODE_PARAMS_SECTION
 
     rig = subprocess.Popen([str(Path(sys.executable).parent / "rig_sim"), "--ros-args", "-p", "mode:=realtime",
                             "-p", "autostart:=true", "-p", "duration_s:=0.5", "-p", "start.timeout_s:=0.0",

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from hogan_lab.bags.bagio import open_bag
-from hogan_lab.bags.recorder import BagError
+from hogan_lab.bags.format import BagError
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
 from hogan_lab.analysis.metrics import RunData, compute_metrics, format_table
 from hogan_lab.running.pkgconfig import default_params

@@ -34,7 +34,7 @@ import numpy as np
 from hogan_lab.analysis.analyze import rot, run_setup
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
-from hogan_lab.bags.recorder import BagError
+from hogan_lab.bags.format import BagError
 
 __all__ = ["AnimRun", "Animator", "AnimateError", "load_animation", "frame_times", "mechanism_segments",
            "write_gif", "write_mp4", "main", "TIP_COLOUR", "BARRIER_COLOUR"]

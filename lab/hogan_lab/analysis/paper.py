@@ -18,7 +18,7 @@ from typing import Any
 from hogan_lab.analysis.analyze import analyze_bag, ideal_for, load_run
 from hogan_lab.analysis.metrics import RunData, format_table, ideal_metrics
 from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, run_variant
-from hogan_lab.bags.recorder import BagError
+from hogan_lab.bags.format import BagError
 from hogan_lab.running.scenario import ScenarioError, load_scenario
 
 

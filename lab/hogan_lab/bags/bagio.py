@@ -10,7 +10,7 @@ interface packages.
     for t_ns, msg in bag.messages("/rig/joint_pots"): ...
     a = bag.to_arrays("/impedance_controller/state"); a["columns"]["fx"]
 
-Times: ``log_time`` is the recorder's receive time (ns, its clock: see recorder.py);
+Times: ``log_time`` is the recorder's receive time (ns, its clock: see format.py);
 ``stamp`` / ``stamp_ns`` are the header stamps (s / ns), i.e. t_k in lockstep runs.
 """
 from __future__ import annotations
@@ -25,16 +25,8 @@ import numpy as np
 import yaml
 from mcap.reader import make_reader
 
-from hogan_lab.bags.recorder import (
-    CONFIG_RECORD,
-    CUSTOM_DATA_PREFIX,
-    RECORDER_RECORD,
-    RECOVER_HINT,
-    BagError,
-    message_class,
-)
-
-_MAGIC = b"\x89MCAP0\r\n"
+from hogan_lab.bags.format import CONFIG_RECORD, CUSTOM_DATA_PREFIX, MCAP_MAGIC, RECORDER_RECORD, RECOVER_HINT, BagError
+from hogan_lab.bags.schemas import message_class
 
 
 def _time_ns(t: Any) -> int:
@@ -197,12 +189,12 @@ def open_bag(path: str | os.PathLike[str]) -> Bag:
     if not mcap_path.is_file():
         raise BagError(f"bag {p}: {mcap_path.name} is missing")
     with open(mcap_path, "rb") as fh:
-        head = fh.read(len(_MAGIC))
-        fh.seek(max(0, mcap_path.stat().st_size - len(_MAGIC)))
-        tail = fh.read(len(_MAGIC))
-    if head != _MAGIC:
+        head = fh.read(len(MCAP_MAGIC))
+        fh.seek(max(0, mcap_path.stat().st_size - len(MCAP_MAGIC)))
+        tail = fh.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
         raise BagError(f"{mcap_path} is not an MCAP file")
-    if tail != _MAGIC:
+    if tail != MCAP_MAGIC:
         raise BagError(f"{mcap_path} is unfinished (no footer); recover with "
                        + RECOVER_HINT.format(bag=p if p.is_dir() else mcap_path.parent))
     return Bag(p, mcap_path)

@@ -406,7 +406,7 @@ def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = (), b
             how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
             hint = ""
             if n == "recorder" and bag is not None:  # its bag has no footer: say how to get the data back
-                from hogan_lab.bags.recorder import RECOVER_HINT
+                from hogan_lab.bags.format import RECOVER_HINT
 
                 hint = f"\nthe bag recorded so far is recoverable: {RECOVER_HINT.format(bag=bag)}"
             raise OrchestratorError(f"{n} {how} during the run; last lines of {p.log_path}:\n{p.tail()}{hint}")
