@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from common import RssSampler, count_figure, figure, period_figure, scalar
+from rig_bus import topics
 from hogan_lab.running.orchestrator import GRAPH, NODE_NAMES, NodeProcess, OrchestratorError, _bin, _GraphWatcher
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
@@ -72,7 +73,8 @@ class Probe:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, String
 
-        from impedance_controller.conversions import STATE_FIELDS
+        from rig_bus.stamp import parse_sample_label
+        from rig_bus.state_layout import STATE_FIELDS
 
         self._ct = list(STATE_FIELDS).index("compute_time")
         qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
@@ -91,7 +93,7 @@ class Probe:
         def on_torque(msg, info) -> None:
             # the sample it answers (layout label sample_stamp_ns=<t_k>), 0 if it names none
             lab = msg.layout.dim[0].label if msg.layout.dim else ""
-            k = int(lab.split("=", 1)[1]) if lab.startswith("sample_stamp_ns=") and lab[16:].isdigit() else 0
+            k = parse_sample_label(lab) or 0
             d["torque"].append((k, info["source_timestamp"], info["received_timestamp"]))
 
         def on_state(msg, info) -> None:
@@ -104,14 +106,14 @@ class Probe:
 
         n = self.node
         self.subs = [] if self.clock_only else [
-            n.create_subscription(JointState, "/rig/joint_pots", stamped("pots"), qos),
-            n.create_subscription(PointStamped, "/virtual_position", stamped("x0"), qos),
-            n.create_subscription(Float64MultiArray, "/rig/torque_cmd", on_torque, qos),
-            n.create_subscription(Float64MultiArray, "/impedance_controller/state", on_state, qos),
+            n.create_subscription(JointState, topics.JOINT_POTS, stamped("pots"), qos),
+            n.create_subscription(PointStamped, topics.VIRTUAL_POSITION, stamped("x0"), qos),
+            n.create_subscription(Float64MultiArray, topics.TORQUE_CMD, on_torque, qos),
+            n.create_subscription(Float64MultiArray, topics.CONTROLLER_STATE, on_state, qos),
         ]
         if self.lockstep:
-            self.subs.append(n.create_subscription(Clock, "/clock", on_clock, qos))
-        for name, topic in (("rig_sim", "/rig_sim/stats"), ("impedance_controller", "/impedance_controller/stats")):
+            self.subs.append(n.create_subscription(Clock, topics.CLOCK, on_clock, qos))
+        for name, topic in (("rig_sim", topics.RIG_STATS), ("impedance_controller", topics.CONTROLLER_STATS)):
             n.create_subscription(String, topic, on_stats(name), QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
 
     def matched(self) -> bool:

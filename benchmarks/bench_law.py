@@ -18,6 +18,7 @@ from typing import Callable
 
 import numpy as np
 
+from impedance_controller.params import default_model
 from impedance_controller.arm_model import ArmModel
 from impedance_controller.law import BackwardDifference, Impedance, impedance_law
 
@@ -120,7 +121,7 @@ def measure(n: int = 100_000, batch_repeats: int = 10) -> dict:
     baseline_agreement (max |torque difference| N m) and arithmetic_floor (s per evaluation of the
     batched eq. 23 over BATCH inputs, median of batch_repeats batches).
     """
-    model = ArmModel()
+    model = default_model()
     imp = Impedance.isotropic(0.8, 3.0, 65.67)  # fig. 3
     rng = np.random.default_rng(0)
     # A pool of realistic inputs around the test task (tip near (0, 0.35) m), cycled through so the

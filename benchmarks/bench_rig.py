@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rig_bus import topics
 from rig_sim.config import RigConfig
 from rig_sim.rig import Rig
 
@@ -57,7 +58,7 @@ def bench_node(sim_s: float) -> tuple[float, int]:
         ctx = rclpy.context.Context()
         rclpy.init(context=ctx)
         node = Node("bench_responder", context=ctx)
-        pub = node.create_publisher(Float64MultiArray, "/rig/torque_cmd", qos)
+        pub = node.create_publisher(Float64MultiArray, topics.TORQUE_CMD, qos)
         seen: dict[int, float] = {}
 
         def on_pots(m: JointState) -> None:
@@ -66,7 +67,7 @@ def bench_node(sim_s: float) -> tuple[float, int]:
                 seen[k] = time.perf_counter()
                 pub.publish(Float64MultiArray(data=[0.5 - 0.5 * m.position[0], 2.4 - m.position[1]]))
 
-        node.create_subscription(JointState, "/rig/joint_pots", on_pots, qos)
+        node.create_subscription(JointState, topics.JOINT_POTS, on_pots, qos)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         exe = Path(sys.executable).parent / "rig_sim"

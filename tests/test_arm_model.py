@@ -1,17 +1,19 @@
 """The controller's arm model: kinematics against finite differences, dynamics against a Lagrangian."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from impedance_controller.params import default_model
 from impedance_controller.arm_model import ArmModel, DomainError
 
-MODEL = ArmModel()
+MODEL = default_model()  # the defaults of config/impedance_controller.yaml
 # A non-default model too, so that l1 = l2 or a particular I12 cannot hide a swapped term.
-ODD = ArmModel(l1_m=0.35, l2_m=0.22, i11_kgm2=0.09, i22_kgm2=0.02, i12_kgm2=-0.03)
+ODD = ArmModel(l1_m=0.35, l2_m=0.22, i11_kgm2=0.09, i22_kgm2=0.02, i12_kgm2=-0.03, singular_sigma_m=0.02)
 
 RNG = np.random.default_rng(20240611)
 # Configurations away from the singularity (|sin(q2 - q1)| > 0.2) and random rates.
@@ -148,7 +150,7 @@ def test_endpoint_inertia_exactly_singular_raises():
 
 def test_dict_round_trip():
     assert ArmModel.from_dict(ODD.to_dict()) == ODD
-    assert ArmModel.from_dict({"l1_m": 0.4}) == ArmModel(l1_m=0.4)
+    assert ArmModel.from_dict({**MODEL.to_dict(), "l1_m": 0.4}) == dataclasses.replace(MODEL, l1_m=0.4)
     d = ODD.to_dict()
     assert all(type(v) is float for v in d.values())
 
@@ -171,14 +173,16 @@ def test_dict_round_trip():
 ])
 def test_bad_model_field_raises_naming_it(field, value, match):
     with pytest.raises(DomainError, match=match):
-        ArmModel(**{field: value})
+        dataclasses.replace(MODEL, **{field: value})
     with pytest.raises(DomainError, match=match):
-        ArmModel.from_dict({field: value})
+        ArmModel.from_dict({**MODEL.to_dict(), field: value})
 
 
 def test_from_dict_rejects_unknown_keys_and_non_mappings():
     with pytest.raises(DomainError, match="l3_m"):
-        ArmModel.from_dict({"l3_m": 0.3})
+        ArmModel.from_dict({**MODEL.to_dict(), "l3_m": 0.3})
+    with pytest.raises(DomainError, match="missing.*l2_m"):  # no defaults in code: the YAML has them
+        ArmModel.from_dict({k: v for k, v in MODEL.to_dict().items() if k != "l2_m"})
     with pytest.raises(DomainError, match="mapping"):
         ArmModel.from_dict([("l1_m", 0.3)])
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from impedance_controller.params import default_model
 from impedance_controller.arm_model import ArmModel
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
 from impedance_controller.law import BackwardDifference, impedance_law
@@ -25,7 +26,7 @@ T_NS = 9_000_000  # sample spacing, ns (= velocity_period_s of the YAML)
 T_S = 0.009
 LIMIT = 8.5  # N m, the YAML's torque_limit_nm
 DEADLINE = 0.006  # s, the YAML's input_deadline_s
-MODEL = ArmModel()
+MODEL = default_model()  # the defaults of config/impedance_controller.yaml
 
 
 def cfg(**overrides) -> ControllerConfig:

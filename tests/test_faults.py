@@ -51,7 +51,7 @@ from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.stability.embedded import configs, run_embedded  # noqa: E402
 from hogan_lab.bags.format import BagError  # noqa: E402
 from hogan_lab.running.scenario import parse_scenario  # noqa: E402
-from impedance_controller.arm_model import _sigma_min  # noqa: E402
+from impedance_controller.arm_model import jacobian_sigma_min  # noqa: E402
 
 T_NS = 9_000_000  # lockstep sample spacing, ns (rig_sim timing.cycle_s)
 DA_LIMIT_NM = 8.5  # the D/A range (rig_sim dac.full_scale_nm) and the controller's clip
@@ -326,7 +326,7 @@ def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_p
     assert all(np.all(np.isfinite(e)) and np.all(np.abs(e) <= DA_LIMIT_NM) for e in effort.values())
 
     if victim == "impedance_controller":
-        rig = json_line(rig_log, "shutdown:")
+        rig = json_line(rig_log, "rig_sim: stats")
         n_cmd = rig["commands_received"]  # lockstep: the answers to samples 0 .. n_cmd - 1
         assert n_cmd >= KILL_AFTER_K and rig["watchdog_trips"] == 1, rig
         assert "watchdog: no torque command for 3 cycles" in rig_log
@@ -348,7 +348,7 @@ def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_p
         assert obs["torques_after_kill"] == 0, obs  # the controller commands nothing without samples
         assert counts["/rig/torque_cmd"] >= KILL_AFTER_K
     else:  # recorder: the control loop never noticed (no watchdog trip, no miss)
-        rig = json_line(rig_log, "shutdown:")
+        rig = json_line(rig_log, "rig_sim: stats")
         assert rig["watchdog_trips"] == 0 and rig["commands_missed"] == 0, rig
 
 
@@ -394,7 +394,7 @@ def test_sigint_to_the_orchestrator_stops_every_node_and_loses_nothing(tmp_path,
     bag = open_bag(bag_dir)  # finished: footer and metadata.yaml
     counts = bag.counts()
     logs = out / "sigint_test" / "ff" / "logs"
-    rig = json_line((logs / "rig_sim.log").read_text(), "shutdown:")
+    rig = json_line((logs / "rig_sim.log").read_text(), "rig_sim: stats")
     ctl = json_line((logs / "impedance_controller.log").read_text(), "impedance_controller: stats")
     trj = last_stats(bag, "/trajectory_virtual/stats")
     assert "total" in (logs / "recorder.log").read_text()  # the recorder printed its summary: clean exit
@@ -493,7 +493,7 @@ def test_singular_configuration_bounded_torque_and_flagged(tmp_path):
     m, eps = ctrl.model, ctrl.model.singular_sigma_m
     ks = np.round(st["stamp"] / (T_NS * 1e-9)).astype(int)
     assert len(ks) == len(q_by_k) == len(tau) and np.all(st["stale"] == 0.0)
-    smin = np.array([_sigma_min(m.l1_m, m.l2_m, math.sin(q_by_k[k][1] - q_by_k[k][0])) for k in ks])
+    smin = np.array([jacobian_sigma_min(m.l1_m, m.l2_m, math.sin(q_by_k[k][1] - q_by_k[k][0])) for k in ks])
     # reached on purpose, and held: several samples in the band, some deep in it (10x below eps)
     assert (smin < eps).sum() >= 5 and smin.min() < eps / 10, smin.min()
     # the controller flags exactly those samples

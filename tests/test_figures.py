@@ -6,6 +6,7 @@ import struct
 import numpy as np
 import pytest
 
+from trajectory_virtual.params import default_profile
 from hogan_lab.analysis.figures import DPI, FIGSIZE_COLUMN_IN, FIGSIZE_RUN_IN, figure_for_run, figure_ideal, \
     figure_side_by_side
 from hogan_lab.analysis.ideal import DEFAULT_BARRIER, ideal_for_task
@@ -25,14 +26,14 @@ def png_size(path) -> tuple[int, int]:
 
 @pytest.fixture(scope="module")
 def ideal():
-    return ideal_for_task(0.8, 3.0, 65.67, CircleProfile(), DEFAULT_BARRIER, 5.0, np.linspace(0.0, 5.0, 1001))
+    return ideal_for_task(0.8, 3.0, 65.67, default_profile("circle"), DEFAULT_BARRIER, 5.0, np.linspace(0.0, 5.0, 1001))
 
 
 @pytest.fixture(scope="module")
 def runs(ideal):
     """Two synthetic runs: the ideal at 9 ms with noise, and one with bounces."""
     t = np.arange(0.0, 5.0, 0.009)
-    r = RunData.from_ideal(ideal_for_task(0.8, 3.0, 65.67, CircleProfile(), DEFAULT_BARRIER, 5.0, t))
+    r = RunData.from_ideal(ideal_for_task(0.8, 3.0, 65.67, default_profile("circle"), DEFAULT_BARRIER, 5.0, t))
     rng = np.random.default_rng(0)
     noisy = RunData(t=r.t, x=r.x + rng.normal(0, 3e-4, r.x.shape), force=r.force + rng.normal(0, 0.05, r.force.shape),
                     x0=r.x0, label="fig. 3")

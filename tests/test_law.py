@@ -2,6 +2,7 @@
 force feedback, defined behaviour at the singularity, the velocity estimator, and input validation."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,11 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
+from impedance_controller.params import default_model
 from impedance_controller.arm_model import ArmModel
 from impedance_controller.law import BackwardDifference, DomainError, Impedance, LawOutput, impedance_law
 
-MODEL = ArmModel()
-ODD = ArmModel(l1_m=0.35, l2_m=0.22, i11_kgm2=0.09, i22_kgm2=0.02, i12_kgm2=-0.03)
+MODEL = default_model()  # the defaults of config/impedance_controller.yaml
+ODD = ArmModel(l1_m=0.35, l2_m=0.22, i11_kgm2=0.09, i22_kgm2=0.02, i12_kgm2=-0.03, singular_sigma_m=0.02)
 FIG3 = Impedance.isotropic(0.8, 3.0, 65.67)  # docs/rig-reference.md, fig. 3
 
 
@@ -326,7 +328,7 @@ def torque_bound(q, qd, f, x0, imp, model):
             + n(J, 2) * n(F) + n(model.coriolis(q, qd)))
 
 
-@pytest.mark.parametrize("model", [MODEL, ODD, ArmModel(singular_sigma_m=0.1)])
+@pytest.mark.parametrize("model", [MODEL, ODD, dataclasses.replace(MODEL, singular_sigma_m=0.1)])
 @pytest.mark.parametrize("base", [0.0, math.pi])  # straight out and folded back
 def test_singularity_gives_bounded_torque_and_flag(base, model):
     qd = np.array([0.7, -1.1])

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from trajectory_virtual.params import default_profile
 from hogan_lab.analysis.ideal import DEFAULT_BARRIER, ideal_for_task
 from hogan_lab.analysis.metrics import (
-    MIN_GAP_S,
-    SENSOR_LSB_N,
+    MIN_GAP_CYCLES,
     SETTLE_S,
+    RigConstants,
     RunData,
     compute_metrics,
     contact_episodes,
@@ -21,20 +22,21 @@ from hogan_lab.analysis.metrics import (
 from trajectory_virtual.profiles import CircleProfile
 
 T_CYCLE_S = 0.009  # the controller's sample period (docs/rig-reference.md)
+MIN_GAP_S = MIN_GAP_CYCLES * T_CYCLE_S
 N = DEFAULT_BARRIER.n
 
 
 @pytest.fixture(scope="module")
 def ideal():
     """Fig. 2 ideal of the default task on a 1 ms grid."""
-    return ideal_for_task(0.8, 3.0, 65.67, CircleProfile(), DEFAULT_BARRIER, 5.0, np.linspace(0.0, 5.0, 5001))
+    return ideal_for_task(0.8, 3.0, 65.67, default_profile("circle"), DEFAULT_BARRIER, 5.0, np.linspace(0.0, 5.0, 5001))
 
 
 @pytest.fixture(scope="module")
 def ideal9():
     """The same ideal sampled at the 9 ms instants, not on the 1 ms grid (offset 0.4 ms)."""
     t = 0.0004 + np.arange(0, 555) * T_CYCLE_S
-    return ideal_for_task(0.8, 3.0, 65.67, CircleProfile(), DEFAULT_BARRIER, 5.0, t)
+    return ideal_for_task(0.8, 3.0, 65.67, default_profile("circle"), DEFAULT_BARRIER, 5.0, t)
 
 
 def with_normal_force(run: RunData, fn: np.ndarray) -> RunData:
@@ -124,7 +126,7 @@ def test_threshold_follows_free_motion_noise(ideal, ideal9):
     assert m["noise_sigma_N"] == pytest.approx(sigma, rel=0.15)  # ~150 samples: std error ~6 %
     assert m["contact_on_threshold_N"] == pytest.approx(3 * m["noise_sigma_N"])
     quiet = compute_metrics(run, ideal)
-    assert quiet["contact_on_threshold_N"] == pytest.approx(10 * SENSOR_LSB_N)
+    assert quiet["contact_on_threshold_N"] == pytest.approx(10 * 40.0 / 4096)  # 10 LSB of 12 bits over +-20 N
 
 
 def test_saturation_and_divergence_flagged(ideal, ideal9):
@@ -157,7 +159,7 @@ def test_contact_episodes_hysteresis_and_gap():
     eps = contact_episodes(t, f, on_n=0.8, off_n=0.5, min_gap_s=MIN_GAP_S)
     assert eps == [(t[10], t[25]), (t[40], t[60])]
     with pytest.raises(ValueError, match="off_n"):
-        contact_episodes(t, f, on_n=0.4, off_n=0.5)
+        contact_episodes(t, f, on_n=0.4, off_n=0.5, min_gap_s=MIN_GAP_S)
 
 
 def test_bad_inputs_and_table(ideal, ideal9):
@@ -181,3 +183,29 @@ def test_bad_inputs_and_table(ideal, ideal9):
     assert t2.splitlines()[0].split() == ["metric", "ideal", "fig3"]
     row = next(line for line in t2.splitlines() if line.startswith("excess impulse over ideal f_n"))
     assert f"{ideal.impacts[0][1]:.4f}" in row
+
+
+def test_rig_constants_come_from_the_rig_configuration(ideal, ideal9):
+    """The joystick LSB and full scale, the reach and T are the run's, not constants of the module."""
+    run = RunData.from_ideal(ideal9)
+    defaults = RigConstants.package_defaults()
+    assert defaults.joystick_lsb_n == 40.0 / 4096 and defaults.joystick_full_scale_n == 20.0
+    assert defaults.workspace_radius_m == pytest.approx(0.6) and defaults.cycle_s == T_CYCLE_S
+    assert compute_metrics(run, ideal)["rig_constants"]["source"] == "package defaults (rig_sim)"
+    rig = {"adc.joy_full_scale_n": 20.0, "adc.joy_bits": 8, "arm.l1_m": 0.3, "arm.l2_m": 0.3, "timing.cycle_s": 0.009}
+    coarse = compute_metrics(run, ideal, rig=RigConstants.from_rig_params(rig))
+    assert coarse["contact_on_threshold_N"] == pytest.approx(10 * 40.0 / 256)  # 10 LSB of 8 bits
+    assert coarse["rig_constants"]["source"] == "bag"
+    # A smaller full scale saturates the same force; a shorter arm is out of reach of the same path.
+    small = RigConstants.from_rig_params({**rig, "adc.joy_full_scale_n": 1.0})
+    assert "force_saturated" in compute_metrics(run, ideal, rig=small)["unstable_reasons"]
+    short = RigConstants.from_rig_params({**rig, "arm.l1_m": 0.1, "arm.l2_m": 0.1})
+    assert "beyond_reach" in compute_metrics(run, ideal, rig=short)["unstable_reasons"]
+    # A configuration lacking a key takes the package default for it and says which.
+    partial = RigConstants.from_rig_params({k: v for k, v in rig.items() if k != "adc.joy_bits"},
+                                           defaults={"adc.joy_bits": 12})
+    assert partial.joystick_lsb_n == 40.0 / 4096 and "package defaults for adc.joy_bits" in partial.source
+    with pytest.raises(ValueError, match="adc.joy_bits"):
+        RigConstants.from_rig_params({k: v for k, v in rig.items() if k != "adc.joy_bits"})
+    with pytest.raises(ValueError, match="cycle_s"):
+        RigConstants.from_rig_params({**rig, "timing.cycle_s": 0.0})

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from trajectory_virtual.params import default_params
+from trajectory_virtual.params import default_params, default_profile
 from trajectory_virtual.profiles import (
     CircleProfile,
     FixedPoint,
@@ -24,7 +24,7 @@ def sampled(src, t0: float, t1: float, dt: float = T) -> tuple[np.ndarray, np.nd
 
 
 def test_circle_defaults_are_the_test_task():
-    c = CircleProfile()
+    c = default_profile("circle")
     assert c.center_m == (0.0, 0.35) and c.radius_m == 0.10 and c.direction == 1
     assert c.lap_time_s == 4.0 and c.ramp_s == 0.5
     np.testing.assert_allclose(c.position(0.0), [0.0, 0.25], atol=1e-15)  # bottom of the circle
@@ -32,7 +32,7 @@ def test_circle_defaults_are_the_test_task():
 
 
 def test_circle_continuous_at_ramp_end():
-    c = CircleProfile()
+    c = default_profile("circle")
     eps = 1e-9
     # Phase and speed continuous at t = ramp; phase there is w_max * ramp / 2 past the start.
     w = 2 * math.pi / 4.0
@@ -44,7 +44,7 @@ def test_circle_continuous_at_ramp_end():
 
 
 def test_circle_velocity_is_derivative_of_position():
-    c = CircleProfile()
+    c = default_profile("circle")
     h = 1e-6
     for t in (0.1, 0.3, 0.49, 0.7, 2.5):
         fd = (c.position(t + h) - c.position(t - h)) / (2 * h)
@@ -52,7 +52,7 @@ def test_circle_velocity_is_derivative_of_position():
 
 
 def test_circle_lap_time_speed_and_radius():
-    c = CircleProfile()
+    c = default_profile("circle")
     # After the ramp a lap takes lap_time_s exactly: same point 4 s later.
     for t in (0.5, 1.3, 3.0):
         np.testing.assert_allclose(c.position(t + 4.0), c.position(t), atol=1e-12)
@@ -69,13 +69,13 @@ def test_circle_lap_time_speed_and_radius():
 
 
 def test_clockwise_and_no_ramp():
-    c = CircleProfile(direction=-1, ramp_s=0.0)
+    c = default_profile("circle", direction=-1, ramp_s=0.0)
     assert c.angular_velocity(0.0) == pytest.approx(-2 * math.pi / 4.0)
     assert c.phase(1.0) == pytest.approx(-math.pi / 2 - math.pi / 2)
 
 
 def test_negative_time_is_time_zero():
-    for p in (CircleProfile(), FixedPoint(), LineProfile()):
+    for p in (default_profile("circle"), default_profile("fixed"), default_profile("line")):
         np.testing.assert_array_equal(p.position(-3.0), p.position(0.0))
         np.testing.assert_array_equal(p.velocity(-3.0), p.velocity(0.0))
 
@@ -91,7 +91,7 @@ def test_fixed_and_line():
 
 def test_profile_from_params_yaml_defaults():
     d = default_params()
-    assert profile_from_params(d) == CircleProfile()
+    assert profile_from_params(d) == default_profile("circle")
     assert profile_from_params(d, "fixed") == FixedPoint((0.0, 0.25))
     nested = {"profile": "line", "line": {"start_m": [0.1, 0.2], "velocity_mps": [0.0, 0.1]}}
     assert profile_from_params(nested) == LineProfile((0.1, 0.2), (0.0, 0.1))
@@ -115,7 +115,14 @@ def test_profile_from_params_yaml_defaults():
 )
 def test_bad_params_name_the_field(params, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
-        profile_from_params(params)
+        profile_from_params({**default_params(), **params})  # the rest from the YAML (no defaults in code)
+
+
+def test_a_missing_field_is_named_no_code_default():
+    values = default_params()
+    del values["circle.ramp_s"]
+    with pytest.raises(ValueError, match=r"circle\.ramp_s: missing"):
+        profile_from_params(values)
 
 
 def max_step(p: np.ndarray) -> float:
@@ -123,16 +130,16 @@ def max_step(p: np.ndarray) -> float:
 
 
 def test_stream_without_change_is_the_profile():
-    c = CircleProfile()
+    c = default_profile("circle")
     s = ProfileStream(c)
     for t in (0.0, 0.3, 2.0):
         np.testing.assert_array_equal(s.position(t), c.position(t))
 
 
 def test_circle_change_keeps_phase_and_has_no_jump():
-    s = ProfileStream(CircleProfile())
+    s = ProfileStream(default_profile("circle"))
     t_change, h = 2.0, 0.5
-    s.change(CircleProfile(lap_time_s=2.0, radius_m=0.08, center_m=(0.02, 0.34)), t_change, h)
+    s.change(default_profile("circle", lap_time_s=2.0, radius_m=0.08, center_m=(0.02, 0.34)), t_change, h)
     ts, p = sampled(s, 0.0, 6.0)
     # Bound on a 9 ms step: the fastest the point can move, |c'| + |r'| + r_max |w|_max, times T.
     # smoothstep slope <= 1.5 / h.
@@ -140,8 +147,8 @@ def test_circle_change_keeps_phase_and_has_no_jump():
     v_bound = 1.5 / h * (dc + 0.02) + 0.10 * 2 * math.pi / 2.0
     assert max_step(p) <= v_bound * T
     # Continuity at the change instant (no jump, same velocity: it started from a settled circle).
-    np.testing.assert_allclose(s.position(t_change), CircleProfile().position(t_change), atol=1e-15)
-    np.testing.assert_allclose(s.velocity(t_change), CircleProfile().velocity(t_change), atol=1e-12)
+    np.testing.assert_allclose(s.position(t_change), default_profile("circle").position(t_change), atol=1e-15)
+    np.testing.assert_allclose(s.velocity(t_change), default_profile("circle").velocity(t_change), atol=1e-12)
     # Settled afterwards on the new circle at the new lap time.
     late = np.array([s.position(t) for t in (3.0, 4.0, 5.0)])
     np.testing.assert_allclose(np.linalg.norm(late - [0.02, 0.34], axis=1), 0.08, atol=1e-12)
@@ -149,8 +156,8 @@ def test_circle_change_keeps_phase_and_has_no_jump():
 
 
 def test_direction_reversal_is_smooth():
-    s = ProfileStream(CircleProfile())
-    s.change(CircleProfile(direction=-1), 1.0, 0.5)
+    s = ProfileStream(default_profile("circle"))
+    s.change(default_profile("circle", direction=-1), 1.0, 0.5)
     ts, p = sampled(s, 0.0, 3.0)
     assert max_step(p) <= 0.10 * 2 * math.pi / 4.0 * T * (1 + 1e-9)  # never faster than full speed
     v = s.velocity(2.0)
@@ -160,10 +167,10 @@ def test_direction_reversal_is_smooth():
 
 @pytest.mark.parametrize(
     "new",
-    [FixedPoint((0.05, 0.30)), LineProfile((0.0, 0.30), (0.05, 0.0)), CircleProfile(center_m=(0.0, 0.30))],
+    [FixedPoint((0.05, 0.30)), LineProfile((0.0, 0.30), (0.05, 0.0)), default_profile("circle", center_m=(0.0, 0.30))],
 )
 def test_any_change_has_no_jump(new):
-    old = FixedPoint((0.0, 0.25)) if isinstance(new, CircleProfile) else CircleProfile()
+    old = FixedPoint((0.0, 0.25)) if isinstance(new, CircleProfile) else default_profile("circle")
     s = ProfileStream(old)
     t_change, h = 1.7, 0.5
     s.change(new, t_change, h)
@@ -178,10 +185,10 @@ def test_any_change_has_no_jump(new):
 
 
 def test_change_during_change_has_no_jump():
-    s = ProfileStream(CircleProfile())
+    s = ProfileStream(default_profile("circle"))
     s.change(FixedPoint((0.0, 0.30)), 1.0, 0.5)
-    s.change(CircleProfile(lap_time_s=3.0), 1.2, 0.5)  # from a blend: position blend of the blend
-    s.change(CircleProfile(lap_time_s=2.0), 2.5, 0.5)  # settled circle: phase-continuous
+    s.change(default_profile("circle", lap_time_s=3.0), 1.2, 0.5)  # from a blend: position blend of the blend
+    s.change(default_profile("circle", lap_time_s=2.0), 2.5, 0.5)  # settled circle: phase-continuous
     ts, p = sampled(s, 0.0, 4.0)
     # Loose bound: the stream moves no faster than the fastest circle plus the blend sweep
     # of at most 0.2 m (the task's circle diameter) over h.
@@ -189,9 +196,9 @@ def test_change_during_change_has_no_jump():
 
 
 def test_stream_refuses_bad_change():
-    s = ProfileStream(CircleProfile())
+    s = ProfileStream(default_profile("circle"))
     with pytest.raises(ValueError, match="blend_s"):
-        s.change(FixedPoint(), 1.0, -0.5)
+        s.change(default_profile("fixed"), 1.0, -0.5)
     with pytest.raises(ValueError, match="profile"):
         s.change("circle", 1.0)  # type: ignore[arg-type]
 

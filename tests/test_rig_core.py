@@ -180,7 +180,7 @@ def test_free_motion_matches_analytic_model(cfg):
     c = cfg.replace({"barrier.enabled": False, "arm.friction_viscous_nms": 0.0, "arm.friction_coulomb_nm": 0.0,
                      "arm.speed_limit_rads": math.inf})
     i11, i22, i12 = absolute_inertias(c, include_tip=True)
-    model = ArmModel(l1_m=0.3, l2_m=0.3, i11_kgm2=i11, i22_kgm2=i22, i12_kgm2=i12)
+    model = ArmModel(l1_m=0.3, l2_m=0.3, i11_kgm2=i11, i22_kgm2=i22, i12_kgm2=i12, singular_sigma_m=0.02)
     rig = Rig(c)
     q0 = rig.truth().q
     n_cyc = int(round(2.0 / T))

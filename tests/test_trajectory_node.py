@@ -58,7 +58,7 @@ def _clock(t_ns: int):
 
 
 def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
-    from trajectory_virtual.profiles import CircleProfile
+    from trajectory_virtual.params import default_profile
 
     node, clock_pub, got, ex = lockstep_graph
     # 9 ms steps, with one repeat (the rig resends a sample) and a stamp past 1 s (sec/nanosec split).
@@ -68,7 +68,7 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
         assert _spin_until(ex, lambda: len(got) == i + 1, 5.0), f"no x0 for clock {ns} ns"
     assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in got] == stamps_ns
     assert all(m.header.frame_id == "base" for m in got)
-    c = CircleProfile()
+    c = default_profile("circle")
     for m, ns in zip(got, stamps_ns):
         t = ns // 1_000_000_000 + (ns % 1_000_000_000) * 1e-9  # as the node converts the stamp
         np.testing.assert_array_equal([m.point.x, m.point.y], c.position(t))

@@ -19,10 +19,12 @@ from typing import Any
 
 import numpy as np
 
+from rig_bus import topics
+from rig_bus.stamp import parse_sample_label
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.bags.format import BagError
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
-from hogan_lab.analysis.metrics import RunData, compute_metrics, format_table
+from hogan_lab.analysis.metrics import RigConstants, RunData, compute_metrics, format_table
 from hogan_lab.running.pkgconfig import default_params
 
 CYCLE_TOL_S = 1e-6  # stamps of one sample instant agree to the nanosecond; 1 us is generous
@@ -44,6 +46,7 @@ class LoadedRun:
     notes: list[str] = field(default_factory=list)
     parts: list[dict[str, Any]] = field(default_factory=list)  # what the analysis could do, how, or why not
     extra: dict[str, Any] = field(default_factory=dict)  # numbers beyond the metrics (answered samples, ...)
+    rig_constants: RigConstants | None = None  # the rig numbers the metrics use (None: package defaults)
 
 
 def _mat(v: Any) -> np.ndarray:
@@ -87,6 +90,7 @@ class RunSetup:
     profile: Any  # x0(t) of the trajectory parameters
     force_feedback: bool | None  # None: the bag does not say (another controller, or no config)
     impedance_from_bag: bool  # False: M, B, K are impedance_controller's defaults (assumed)
+    rig_constants: RigConstants  # joystick LSB and full scale, reach, T: the bag's rig section, else defaults
     notes: list[str] = field(default_factory=list)
 
 
@@ -125,14 +129,19 @@ def run_setup(bag: Any, bag_path: str | Path) -> RunSetup:
     point = np.asarray(rig.get("barrier.point_m", [0.0, 0.40]), float)
     normal_out = np.asarray(rig.get("barrier.normal", [0.0, -1.0]), float)
     barrier = Barrier(point_m=tuple(point), normal=tuple(-normal_out))
+    if "rig" in found:
+        rig_k = RigConstants.from_rig_params(rig, defaults=default_params("rig_sim"), source="bag")
+        if rig_k.source != "bag":
+            notes.append(f"the metrics' rig numbers: {rig_k.source}")
+    else:
+        rig_k = RigConstants.from_rig_params(rig, source="package defaults (rig_sim): the bag has no rig section")
     return RunSetup(cfg, rig, traj, ctrl, found, barrier, (_mat(ctrl["M"]), _mat(ctrl["B"]), _mat(ctrl["K"])),
-                    profile_from_params(traj), ff, imp_from_bag, notes)
+                    profile_from_params(traj), ff, imp_from_bag, rig_k, notes)
 
 
-REQUIRED_TOPICS = ("/rig/joint_pots", "/rig/joystick", "/virtual_position")
-CONTROLLER_STATE = "/impedance_controller/state"
-TORQUE_TOPIC = "/rig/torque_cmd"
-SAMPLE_STAMP_LABEL = "sample_stamp_ns="  # how a command names the sample it answers (architecture.md)
+REQUIRED_TOPICS = (topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION)
+CONTROLLER_STATE = topics.CONTROLLER_STATE
+TORQUE_TOPIC = topics.TORQUE_CMD
 
 
 def _hold(ref_ns: np.ndarray, stamp_ns: np.ndarray, values: np.ndarray, what: str) -> np.ndarray:
@@ -152,7 +161,7 @@ def _torque_commands(bag: Any) -> tuple[np.ndarray, np.ndarray | None]:
     for _t, m in bag.messages(TORQUE_TOPIC):
         taus.append(list(m.data)[:2])
         label = m.layout.dim[0].label if m.layout.dim else ""
-        stamps.append(int(label[len(SAMPLE_STAMP_LABEL):]) if label.startswith(SAMPLE_STAMP_LABEL) else None)
+        stamps.append(parse_sample_label(label))  # the sample it answers (rig_bus.stamp), None if unlabelled
     tau = np.asarray(taus, dtype=float).reshape(-1, 2)
     if not stamps or any(s is None for s in stamps):
         return tau, None
@@ -181,9 +190,9 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     for t in REQUIRED_TOPICS:
         if t not in topics:
             raise ValueError(f"{bag_path}: topic {t} is not in the bag; cannot analyse the run")
-    pots = bag.to_arrays("/rig/joint_pots")
-    joy = bag.to_arrays("/rig/joystick")
-    x0m = bag.to_arrays("/virtual_position")
+    pots = bag.to_arrays(topics.JOINT_POTS)
+    joy = bag.to_arrays(topics.JOYSTICK)
+    x0m = bag.to_arrays(topics.VIRTUAL_POSITION)
     arrays: dict[str, dict[str, Any]] = {"pots": pots, "joystick": joy, "x0": x0m}
     if CONTROLLER_STATE in topics:
         if TORQUE_TOPIC not in topics:
@@ -204,9 +213,9 @@ def load_run(bag_path: str | Path) -> LoadedRun:
         keep = _unique_by_stamp(ref_ns)
         ref_ns = ref_ns[keep]
         torque = tau["data"][keep, :2]
-        q = _align(ref_ns, pots["stamp_ns"], pots["position"][:, :2], "/rig/joint_pots")
-        f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], "/rig/joystick")
-        x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], "/virtual_position")
+        q = _align(ref_ns, pots["stamp_ns"], pots["position"][:, :2], topics.JOINT_POTS)
+        f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], topics.JOYSTICK)
+        x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
         from impedance_controller.arm_model import ArmModel
 
         model = ArmModel.from_dict({k.split(".", 1)[1]: v for k, v in ctrl.items() if k.startswith("model.")})
@@ -230,11 +239,11 @@ def load_run(bag_path: str | Path) -> LoadedRun:
         ref_ns = pots["stamp_ns"][_unique_by_stamp(pots["stamp_ns"])]
         _part(parts, "sample instants", True, "the rig's samples (/rig/joint_pots stamps)")
         q = pots["position"][_unique_by_stamp(pots["stamp_ns"]), :2]
-        f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], "/rig/joystick")
+        f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], topics.JOYSTICK)
         try:
-            x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], "/virtual_position")
+            x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
         except ValueError:  # realtime: x0 has stamps of its own; take the newest at each sample
-            x0 = _hold(ref_ns, x0m["stamp_ns"], x0m["xy"], "/virtual_position")
+            x0 = _hold(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
             notes.append("x0 stamps differ from the samples' (realtime?): x0 is the newest at or before each sample")
         torque = None
         if TORQUE_TOPIC not in topics:
@@ -270,17 +279,17 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     force = np.einsum("nij,nj->ni", rot(q[:, 1]), f_js)  # F = R(q2) f, as the controller does
 
     tip_true = contact = None
-    if "/rig/truth/tip" in topics:
-        tr = bag.to_arrays("/rig/truth/tip")
-        tip_true = _align(ref_ns, tr["stamp_ns"], tr["xy"], "/rig/truth/tip")
+    if topics.TRUTH_TIP in topics:
+        tr = bag.to_arrays(topics.TRUTH_TIP)
+        tip_true = _align(ref_ns, tr["stamp_ns"], tr["xy"], topics.TRUTH_TIP)
         arrays["truth_tip"] = tr
-    if "/rig/truth/contact_force" in topics:
-        cf = bag.to_arrays("/rig/truth/contact_force")
-        contact = _align(ref_ns, cf["stamp_ns"], cf["force"], "/rig/truth/contact_force")
+    if topics.TRUTH_CONTACT_FORCE in topics:
+        cf = bag.to_arrays(topics.TRUTH_CONTACT_FORCE)
+        contact = _align(ref_ns, cf["stamp_ns"], cf["force"], topics.TRUTH_CONTACT_FORCE)
         arrays["truth_contact"] = cf
-    _part(parts, "true tip path", tip_true is not None, "/rig/truth/tip" if tip_true is not None
+    _part(parts, "true tip path", tip_true is not None, topics.TRUTH_TIP if tip_true is not None
           else "no /rig/truth/tip in the bag")
-    _part(parts, "metrics on the true contact force", contact is not None, "/rig/truth/contact_force"
+    _part(parts, "metrics on the true contact force", contact is not None, topics.TRUTH_CONTACT_FORCE
           if contact is not None else "no /rig/truth/contact_force in the bag")
     imp_src = "the bag's controller configuration" if setup.impedance_from_bag else "impedance_controller's defaults (assumed)"
     _part(parts, "contact, force and tracking metrics against the ideal", True,
@@ -293,7 +302,8 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     run = RunData(t=t, x=x_meas, force=force, x0=x0, torque=torque, contact_force=contact, tip_true=tip_true, label=label)
     duration = float((setup.config.get("scenario") or {}).get("duration_s", t[-1]))
     return LoadedRun(run, setup.config, setup.barrier, setup.impedance, setup.profile, setup.force_feedback,
-                     duration, len(setup.from_bag) == len(SECTIONS), arrays, notes, parts, extra)
+                     duration, len(setup.from_bag) == len(SECTIONS), arrays, notes, parts, extra,
+                     rig_constants=setup.rig_constants)
 
 
 def ideal_for(loaded: LoadedRun, fine_dt_s: float = 0.001) -> tuple[IdealResult, IdealResult]:
@@ -313,7 +323,7 @@ def analyze_bag(bag_path: str | Path, out_dir: str | Path, title: str | None = N
     out.mkdir(parents=True, exist_ok=True)
     loaded = load_run(bag_path)
     ideal_s, ideal_f = ideal_for(loaded)
-    m = compute_metrics(loaded.run, ideal_s, loaded.barrier)
+    m = compute_metrics(loaded.run, ideal_s, loaded.barrier, loaded.rig_constants)
     m["force_feedback"] = loaded.force_feedback
     m["bag"] = str(bag_path)
     m["config_from_bag"] = loaded.config_from_bag
@@ -322,7 +332,7 @@ def analyze_bag(bag_path: str | Path, out_dir: str | Path, title: str | None = N
     if loaded.notes:
         m["notes"] = loaded.notes
     if loaded.run.contact_force is not None:
-        mt = compute_metrics(loaded.run, ideal_s, loaded.barrier, force_source="contact")
+        mt = compute_metrics(loaded.run, ideal_s, loaded.barrier, loaded.rig_constants, force_source="contact")
         m["truth"] = {k: v for k, v in mt.items() if isinstance(v, (int, float, bool)) or v is None}
     (out / "metrics.json").write_text(json.dumps(m, indent=2, allow_nan=False))
     fig = figure_for_run(loaded.run, ideal_f, title or loaded.run.label, out / "figure.png")

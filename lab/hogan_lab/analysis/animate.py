@@ -31,6 +31,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
+from rig_bus import topics
 from hogan_lab.analysis.analyze import rot, run_setup
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
@@ -105,14 +106,14 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     topics = bag.topics()
     setup = run_setup(bag, bag_path)
     notes = [n for n in setup.notes if "default" in n]
-    if "/rig/truth/joints" in topics:
-        joints = bag.to_arrays("/rig/truth/joints")
-    elif "/rig/joint_pots" in topics:
-        joints = bag.to_arrays("/rig/joint_pots")
+    if topics.TRUTH_JOINTS in topics:
+        joints = bag.to_arrays(topics.TRUTH_JOINTS)
+    elif topics.JOINT_POTS in topics:
+        joints = bag.to_arrays(topics.JOINT_POTS)
         notes.append("no /rig/truth/joints: the arm is drawn from the pots (/rig/joint_pots)")
     else:
         raise AnimateError(f"{bag_path}: neither /rig/truth/joints nor /rig/joint_pots is in the bag; nothing to draw the arm from")
-    if "/rig/joystick" not in topics:
+    if topics.JOYSTICK not in topics:
         raise AnimateError(f"{bag_path}: topic /rig/joystick is not in the bag; no measured force to draw")
     s_ns = joints["stamp_ns"]
     _, first = np.unique(s_ns, return_index=True)  # lockstep resends repeat a stamp
@@ -121,7 +122,7 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     if ref_ns.size < 2:
         raise AnimateError(f"{bag_path}: {ref_ns.size} joint sample(s); need at least 2")
     q = joints["position"][first, :2]
-    joy = bag.to_arrays("/rig/joystick")
+    joy = bag.to_arrays(topics.JOYSTICK)
     f_js = joy["force"][_hold_idx(ref_ns, joy["stamp_ns"])]
     force = np.einsum("nij,nj->ni", rot(q[:, 1]), f_js)
     rig = dict(setup.rig)
@@ -132,15 +133,15 @@ def load_animation(bag_path: str | Path) -> AnimRun:
         rig.update({k: default_params("rig_sim")[k] for k in missing})
         notes.append(f"the bag's rig configuration has no {', '.join(missing)}: rig_sim's defaults were assumed")
     l1, l2, a = (float(rig[k]) for k in GEOMETRY_KEYS)
-    if "/rig/truth/tip" in topics:
-        tr = bag.to_arrays("/rig/truth/tip")
+    if topics.TRUTH_TIP in topics:
+        tr = bag.to_arrays(topics.TRUTH_TIP)
         tip = tr["xy"][_hold_idx(ref_ns, tr["stamp_ns"])]
     else:
         tip = _link_end(q, l1, l2)
         notes.append("no /rig/truth/tip: the tip is drawn at L(q), the end of link 2")
     x0 = None
-    if "/virtual_position" in topics:
-        xm = bag.to_arrays("/virtual_position")
+    if topics.VIRTUAL_POSITION in topics:
+        xm = bag.to_arrays(topics.VIRTUAL_POSITION)
         x0 = xm["xy"][_hold_idx(ref_ns, xm["stamp_ns"])]
     else:
         notes.append("no /virtual_position: x0 is not drawn")

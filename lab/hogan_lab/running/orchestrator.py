@@ -20,6 +20,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from rig_bus import topics
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
 from hogan_lab.running.scenario import Scenario, ScenarioError, Variant, load_scenario
@@ -29,33 +30,19 @@ NODE_NAMES = ("rig_sim", "trajectory_virtual", "impedance_controller")
 
 # Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes).
 GRAPH = {
-    "/clock": ("rig_sim", ("trajectory_virtual",)),
-    "/rig/joint_pots": ("rig_sim", ("impedance_controller",)),
-    "/rig/joystick": ("rig_sim", ("impedance_controller",)),
-    "/virtual_position": ("trajectory_virtual", ("impedance_controller",)),
-    "/rig/torque_cmd": ("impedance_controller", ("rig_sim",)),
+    topics.CLOCK: ("rig_sim", ("trajectory_virtual",)),
+    topics.JOINT_POTS: ("rig_sim", ("impedance_controller",)),
+    topics.JOYSTICK: ("rig_sim", ("impedance_controller",)),
+    topics.VIRTUAL_POSITION: ("trajectory_virtual", ("impedance_controller",)),
+    topics.TORQUE_CMD: ("impedance_controller", ("rig_sim",)),
 }
 # Realtime: trajectory_virtual answers each pots sample, from the rig's latched start event.
 GRAPH_REALTIME = {
-    "/rig/joint_pots": ("rig_sim", ("impedance_controller", "trajectory_virtual")),
-    "/rig/run_start": ("rig_sim", ("trajectory_virtual",)),
+    topics.JOINT_POTS: ("rig_sim", ("impedance_controller", "trajectory_virtual")),
+    topics.RUN_START: ("rig_sim", ("trajectory_virtual",)),
 }
-RUN_START = "/rig/run_start"  # realtime only
-RECORDED_TOPICS = (
-    "/clock",
-    "/rig/joint_pots",
-    "/rig/joystick",
-    "/rig/joystick_clipped",
-    "/rig/torque_cmd",
-    "/virtual_position",
-    "/rig/truth/joints",
-    "/rig/truth/tip",
-    "/rig/truth/contact_force",
-    "/impedance_controller/state",
-    "/rig_sim/stats",
-    "/impedance_controller/stats",
-    "/trajectory_virtual/stats",
-)
+RUN_START = topics.RUN_START  # realtime only
+RECORDED_TOPICS = topics.RECORDED  # RUN_START added in realtime, CLOCK left out there
 CONNECT_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
 DRAIN_S = 1.0
@@ -194,7 +181,7 @@ class _GraphWatcher:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
         self.node.create_subscription(
-            Clock, "/clock", self._on_clock, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+            Clock, topics.CLOCK, self._on_clock, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         )
 
     def _on_clock(self, msg) -> None:
@@ -206,7 +193,7 @@ class _GraphWatcher:
     def missing_links(self, lockstep: bool = True) -> list[str]:
         """Graph edges not yet in place (publisher node -> subscriber node on a topic)."""
         missing = []
-        graph = GRAPH if lockstep else {t: e for t, e in {**GRAPH, **GRAPH_REALTIME}.items() if t != "/clock"}
+        graph = GRAPH if lockstep else {t: e for t, e in {**GRAPH, **GRAPH_REALTIME}.items() if t != topics.CLOCK}
         for topic, (pub, subs) in graph.items():
             pubs = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
             got = {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
@@ -220,7 +207,7 @@ class _GraphWatcher:
     def call_start(self, timeout_s: float) -> str:
         from std_srvs.srv import Trigger
 
-        cli = self.node.create_client(Trigger, "/rig_sim/start")
+        cli = self.node.create_client(Trigger, topics.RIG_START_SERVICE)
         deadline = time.monotonic() + timeout_s
         while not cli.wait_for_service(timeout_sec=0.1):
             if time.monotonic() > deadline:
@@ -277,7 +264,7 @@ class Progress:
 
 def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool) -> list[str]:
     # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever
-    topics = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != "/clock"] + [RUN_START]
+    topics = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != topics.CLOCK] + [RUN_START]
     argv = [_bin("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
             "--config-json", str(config_file), "--topics", *topics]
     if use_sim_time:

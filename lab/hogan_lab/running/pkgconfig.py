@@ -1,4 +1,9 @@
-"""The node packages' default parameters (their config/*.yaml), flattened to dotted names."""
+"""The node packages' default parameters and parameter specs, for the lab (one lookup: rig_bus.config).
+
+`config_path`, `flatten`, `read_params_file` and `default_params` are rig_bus.config's (the nodes
+use the same); `spec(pkg)` is a node's declarative parameter spec; `write_params_file` writes the
+params file a run's node is started with.
+"""
 from __future__ import annotations
 
 import importlib
@@ -6,50 +11,22 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from rig_bus.config import config_path, default_params, flatten, read_params_file
+from rig_bus.params import Spec
+
+__all__ = ["NODE_PACKAGES", "config_path", "default_params", "flatten", "read_params_file", "spec",
+           "write_params_file"]
 
 NODE_PACKAGES = ("rig_sim", "trajectory_virtual", "impedance_controller")
+_SPEC_MODULE = {"rig_sim": "rig_sim.config", "trajectory_virtual": "trajectory_virtual.params",
+                "impedance_controller": "impedance_controller.params"}
 
 
-def config_path(pkg: str) -> Path:
-    """Where the package's default YAML is, found by the package itself (colcon share dir, pip
-    share dir, or the source tree)."""
-    if pkg == "rig_sim":
-        from rig_sim.config import RigConfig
-
-        return RigConfig.default_yaml_path()
-    if pkg in ("trajectory_virtual", "impedance_controller"):
-        return importlib.import_module(f"{pkg}.params").config_path()
-    raise ValueError(f"unknown node package {pkg!r} (known: {', '.join(NODE_PACKAGES)})")
-
-
-def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested dicts to dotted keys, as ROS does with a params file."""
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
-def read_params_file(path: Path, node_name: str | None = None) -> dict[str, Any]:
-    """The ros__parameters of one node in a ROS params file, flattened."""
-    data = yaml.safe_load(Path(path).read_text()) or {}
-    if node_name is None:
-        if len(data) != 1:
-            raise ValueError(f"{path}: expected one node section, found {list(data)}")
-        node_name = next(iter(data))
-    section = data.get(node_name)
-    if not isinstance(section, dict) or "ros__parameters" not in section:
-        raise ValueError(f"{path}: no '{node_name}: ros__parameters:' section")
-    return flatten(section["ros__parameters"])
-
-
-def default_params(pkg: str) -> dict[str, Any]:
-    """The package's defaults (node name = package name)."""
-    return read_params_file(config_path(pkg), pkg)
+def spec(pkg: str) -> Spec:
+    """The node's parameter spec (read at call time, so a patched spec is the one used)."""
+    if pkg not in _SPEC_MODULE:
+        raise ValueError(f"unknown node package {pkg!r} (known: {', '.join(NODE_PACKAGES)})")
+    return importlib.import_module(_SPEC_MODULE[pkg]).SPEC
 
 
 def write_params_file(node_name: str, params: dict[str, Any], path: Path) -> Path:

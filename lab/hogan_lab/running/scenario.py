@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from hogan_lab.running.pkgconfig import default_params
+from hogan_lab.running.pkgconfig import default_params, flatten, spec
 
 TOP_KEYS = {"name", "description", "mode", "duration_s", "rig", "trajectory", "controller", "variants"}
 REQUIRED_TOP = {"name", "mode", "duration_s", "variants"}
@@ -53,52 +53,24 @@ def default_scenario_path() -> Path:
     return Path(str(resources.files("hogan_lab") / "scenarios" / "paper.yaml"))
 
 
-def _check_value(where: str, value: Any, default: Any) -> Any:
-    """The override must have the default's type (and length for lists); ints pass as floats."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{where}: expected true/false, got {value!r}")
-        return value
-    if isinstance(default, (int, float)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(
-                f"{where}: expected a number in the unit its name gives (SI), got {value!r}"
-            )
-        if isinstance(default, int) and not isinstance(default, bool) and isinstance(value, float) and not value.is_integer():
-            raise ScenarioError(f"{where}: expected a whole number, got {value!r}")
-        return type(default)(value) if isinstance(default, float) else int(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ScenarioError(f"{where}: expected a string, got {value!r}")
-        return value
-    if isinstance(default, list):
-        if not isinstance(value, list):
-            raise ScenarioError(f"{where}: expected a list, got {value!r}")
-        for i, v in enumerate(value):
-            if isinstance(v, bool) or not isinstance(v, (int, float, str)):
-                raise ScenarioError(f"{where}[{i}]: expected a number, got {v!r}")
-        if default and all(isinstance(d, (int, float)) for d in default):
-            if not all(isinstance(v, (int, float)) for v in value):
-                raise ScenarioError(f"{where}: expected numbers, got {value!r}")
-            return [float(v) for v in value]
-        return list(value)
-    return value
-
-
-def _overrides(where: str, section: Any, defaults: dict[str, Any]) -> dict[str, Any]:
+def _overrides(where: str, section: Any, defaults: dict[str, Any], pkg: str) -> dict[str, Any]:
+    """The section's values, each checked by the node's parameter spec (type, unit, range, choices: what
+    its descriptors and its validation refuse), normalised as the node will read them (ints as floats)."""
     if section is None:
         return {}
     if not isinstance(section, dict):
         raise ScenarioError(f"{where}: expected a mapping of parameter names to values")
-    from hogan_lab.running.pkgconfig import flatten
-
+    node_spec = spec(pkg)
     out = {}
     for key, value in flatten(section).items():
-        if key not in defaults:
+        if key not in defaults or key not in node_spec.names:
             near = [k for k in defaults if k.split(".")[-1] == key.split(".")[-1]]
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             raise ScenarioError(f"{where}.{key}: unknown parameter{hint}")
-        out[key] = _check_value(f"{where}.{key}", value, defaults[key])
+        try:
+            out[key] = node_spec[key].check(value)
+        except ValueError as e:
+            raise ScenarioError(f"{where}.{e}") from None
     return out
 
 
@@ -147,7 +119,7 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
     if not (0.0 < float(dur) <= MAX_DURATION_S):
         raise ScenarioError(f"duration_s: must be in (0, {MAX_DURATION_S}] s, got {dur!r}")
     defaults = {sec: default_params(pkg) for sec, pkg in SECTION_PKG.items()}
-    common = {sec: _overrides(sec, data.get(sec), defaults[sec]) for sec in SECTION_PKG}
+    common = {sec: _overrides(sec, data.get(sec), defaults[sec], pkg) for sec, pkg in SECTION_PKG.items()}
     variants_raw = data["variants"]
     if not isinstance(variants_raw, list) or not variants_raw:
         raise ScenarioError("variants: expected a non-empty list of runs")
@@ -175,7 +147,7 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
         for sec in SECTION_PKG:
             merged = dict(defaults[sec])
             merged.update(common[sec])
-            merged.update(_overrides(f"{where}.{sec}", v.get(sec), defaults[sec]))
+            merged.update(_overrides(f"{where}.{sec}", v.get(sec), defaults[sec], SECTION_PKG[sec]))
             params[sec] = merged
         _check_with_cores(where, params)
         variants.append(

@@ -1,5 +1,5 @@
 # Defaults of the impedance_controller node (ROS params-file format): the target impedance of
-# fig. 3 and the rig of rig-reference.md. SI units. Override with --params-file or -p name:=value.
+# fig. 3 and the rig of docs/rig-reference.md. SI units. Override with --params-file or -p name:=value.
 # Every parameter may be changed while the node runs; it takes effect at the next cycle.
 impedance_controller:
   ros__parameters:

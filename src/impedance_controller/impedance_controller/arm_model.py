@@ -1,4 +1,4 @@
-"""The controller's model of the parallelogram arm, in absolute angles (paper-notes.md, "The mechanism").
+"""The controller's model of the parallelogram arm, in absolute angles (docs/paper.md, "The arm in absolute angles").
 
 q = (q1, q2): absolute angles of link 1 and link 2 from the base x axis, rad.
 Both motors sit on the base and motor 2 sets the absolute angle of link 2, so
@@ -24,7 +24,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["ArmModel", "DomainError", "as_vec2"]
+__all__ = ["ArmModel", "DomainError", "KEYS", "as_vec2", "jacobian_sigma_min"]
 
 
 class DomainError(ValueError):
@@ -54,31 +54,25 @@ def as_vec2(name: str, v: Any) -> tuple[float, float]:
     return a, b
 
 
-# The dictionary keys of ArmModel.to_dict()/from_dict(), in the node's parameter naming.
-_DEFAULTS = {
-    "l1_m": 0.30,
-    "l2_m": 0.30,
-    "i11_kgm2": 0.0765,
-    "i22_kgm2": 0.0258,
-    "i12_kgm2": 0.0263,
-    "singular_sigma_m": 0.02,
-}
+# The dictionary keys of ArmModel.to_dict()/from_dict(), in the node's parameter naming (model.<key>).
+KEYS = ("l1_m", "l2_m", "i11_kgm2", "i22_kgm2", "i12_kgm2", "singular_sigma_m")
 
 
 @dataclass(frozen=True)
 class ArmModel:
     """Kinematics and rigid-body dynamics of the parallelogram arm in absolute angles.
 
-    Defaults are the rig of rig-reference.md. Validated at construction (DomainError naming the field).
+    No defaults here: those of the rig of docs/rig-reference.md are in config/impedance_controller.yaml
+    (`impedance_controller.params.default_model()`). Validated at construction (DomainError naming the field).
     """
 
-    l1_m: float = _DEFAULTS["l1_m"]  # link 1 length, shoulder to elbow, m (> 0)
-    l2_m: float = _DEFAULTS["l2_m"]  # link 2 length, elbow to tip, m (> 0)
-    i11_kgm2: float = _DEFAULTS["i11_kgm2"]  # I11, inertia seen by q1, kg m^2 (> 0)
-    i22_kgm2: float = _DEFAULTS["i22_kgm2"]  # I22, inertia seen by q2, kg m^2 (> 0)
-    i12_kgm2: float = _DEFAULTS["i12_kgm2"]  # I12, coupling, kg m^2 (I11 I22 > I12^2; sign free)
+    l1_m: float  # link 1 length, shoulder to elbow, m (> 0)
+    l2_m: float  # link 2 length, elbow to tip, m (> 0)
+    i11_kgm2: float  # I11, inertia seen by q1, kg m^2 (> 0)
+    i22_kgm2: float  # I22, inertia seen by q2, kg m^2 (> 0)
+    i12_kgm2: float  # I12, coupling, kg m^2 (I11 I22 > I12^2; sign free)
     # Smallest singular value of J, m, below which the law damps its inverse of J (see law.py).
-    singular_sigma_m: float = _DEFAULTS["singular_sigma_m"]
+    singular_sigma_m: float
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -110,13 +104,13 @@ class ArmModel:
     # ---- (de)serialisation: the node's flat parameters --------------------------------------------
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "ArmModel":
-        """Build from a dict with keys l1_m, l2_m, i11_kgm2, i22_kgm2, i12_kgm2 (and optionally
-        singular_sigma_m); missing keys take the defaults, unknown keys raise DomainError."""
+        """Build from a dict with the keys l1_m, l2_m, i11_kgm2, i22_kgm2, i12_kgm2 and singular_sigma_m;
+        a missing or unknown key raises DomainError."""
         if not isinstance(d, Mapping):
             raise DomainError(f"ArmModel.from_dict needs a mapping, got {type(d).__name__}")
-        unknown = sorted(set(d) - set(_DEFAULTS))
-        if unknown:
-            raise DomainError(f"unknown ArmModel key(s) {unknown}; expected {sorted(_DEFAULTS)}")
+        unknown, missing = sorted(set(d) - set(KEYS)), sorted(set(KEYS) - set(d))
+        if unknown or missing:
+            raise DomainError(f"ArmModel keys: unknown {unknown}, missing {missing}; expected {sorted(KEYS)}")
         return cls(**dict(d))
 
     def to_dict(self) -> dict[str, float]:
@@ -148,7 +142,7 @@ class ArmModel:
     def sigma_min(self, q: Sequence[float]) -> float:
         """Smallest singular value of J(q), m (0 where the links are parallel)."""
         q1, q2 = as_vec2("q", q)
-        return _sigma_min(self.l1_m, self.l2_m, math.sin(q2 - q1))
+        return jacobian_sigma_min(self.l1_m, self.l2_m, math.sin(q2 - q1))
 
     # ---- dynamics --------------------------------------------------------------------------------
     def inertia(self, q: Sequence[float]) -> np.ndarray:
@@ -180,7 +174,7 @@ class ArmModel:
         return 0.5 * (ma + ma.T)  # symmetric by construction; remove rounding asymmetry
 
 
-def _sigma_min(l1: float, l2: float, s21: float) -> float:
+def jacobian_sigma_min(l1: float, l2: float, s21: float) -> float:
     """Smallest singular value of J, m: trace(J J^t) = l1^2 + l2^2 and det(J J^t) = (l1 l2 s21)^2."""
     half_tr = 0.5 * (l1 * l1 + l2 * l2)
     det = (l1 * l2 * s21) ** 2

@@ -10,27 +10,15 @@ import math
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
-STATE_FIELDS = (
-    "stamp", "x", "y", "xdot", "ydot", "fx", "fy", "ma11", "ma12", "ma21", "ma22",
-    "g11", "g12", "g21", "g22", "compute_time", "singular", "skipped", "stale",
-)
+from rig_bus.stamp import sample_label, to_ns
+from rig_bus.state_layout import STATE_FIELDS, STATE_LABEL
+
 JOINT_NAMES = ("q1", "q2")
-
-
-def stamp_ns(stamp: Time) -> int:
-    """builtin_interfaces/Time -> integer ns (exact key for lockstep matching)."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def ns_to_time(ns: int) -> Time:
-    """Integer ns -> builtin_interfaces/Time."""
-    sec, nsec = divmod(int(ns), 1_000_000_000)
-    return Time(sec=sec, nanosec=nsec)
+stamp_ns = to_ns  # builtin_interfaces/Time -> integer ns (exact key for the pairing by stamp)
 
 
 def _finite2(name: str, a: float, b: float) -> np.ndarray:
@@ -62,9 +50,6 @@ def virtual_position(msg: PointStamped) -> np.ndarray:
     return _finite2("virtual_position.point", float(msg.point.x), float(msg.point.y))
 
 
-SAMPLE_STAMP_LABEL = "sample_stamp_ns="
-
-
 def torque_cmd(tau: Sequence[float], sample_stamp_ns: int | None = None) -> Float64MultiArray:
     """[tau1, tau2] N m -> /rig/torque_cmd (the ros2_control effort-command convention).
 
@@ -74,17 +59,14 @@ def torque_cmd(tau: Sequence[float], sample_stamp_ns: int | None = None) -> Floa
     """
     msg = Float64MultiArray(data=[float(tau[0]), float(tau[1])])
     if sample_stamp_ns is not None:
-        msg.layout.dim = [MultiArrayDimension(label=f"{SAMPLE_STAMP_LABEL}{int(sample_stamp_ns)}", size=2, stride=2)]
+        msg.layout.dim = [MultiArrayDimension(label=sample_label(sample_stamp_ns), size=2, stride=2)]
     return msg
-
-
-_STATE_LABEL = ",".join(STATE_FIELDS)
 
 
 def state_msg(values: Mapping[str, float]) -> Float64MultiArray:
     """Named values -> /impedance_controller/state in the layout of docs/architecture.md (missing = NaN)."""
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=_STATE_LABEL, size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]
+    msg.layout.dim = [MultiArrayDimension(label=STATE_LABEL, size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]
     msg.data = [float(values.get(k, math.nan)) for k in STATE_FIELDS]
     return msg
 

@@ -69,7 +69,7 @@ class Answer:
 
     stamp_ns: int  # the sample's t_k, ns (the watchdog's: the caller's clock)
     torque: np.ndarray | None  # (2,) N m, clipped; None: the sample was given up (no command)
-    state: dict[str, float] = field(default_factory=dict)  # conversions.STATE_FIELDS (absent = NaN)
+    state: dict[str, float] = field(default_factory=dict)  # rig_bus.state_layout.STATE_FIELDS (absent = NaN)
     clipped: bool = False  # the law's torque exceeded torque_limit_nm
 
 

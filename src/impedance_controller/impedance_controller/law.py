@@ -1,4 +1,4 @@
-"""Hogan's impedance control law, eq. 23 with the errata of paper-notes.md fixed, and its velocity estimate.
+"""Hogan's impedance control law, eq. 23 with the errata of docs/paper.md fixed, and its velocity estimate.
 
     tau = J^t Ma M^-1 {K (x0 - L(q)) - B J q'} + C q' - J^t Ma J' q' + J^t (1 - Ma M^-1) F     (eq. 23)
     Ma  = M_actual = (J I^-1 J^t)^-1                                                           (eq. 17)
@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .arm_model import ArmModel, DomainError, _sigma_min, as_vec2
+from .arm_model import ArmModel, DomainError, as_vec2, jacobian_sigma_min
 
 __all__ = ["ArmModel", "BackwardDifference", "DomainError", "Impedance", "LawOutput", "impedance_law"]
 
@@ -192,7 +192,7 @@ def impedance_law(
     at its edge, and the damped inverse singular value sigma/(sigma^2 + lambda^2) never exceeds 1/eps.
     Ma is then J^#t I J^#, bounded, and reported; the torque stays finite and singular=True.
     Inside the band the target impedance is no longer realised exactly. The C q' term is applied as
-    C q' (the identity J^t Ma J I^-1 C q' = C q' of paper-notes.md, exact for invertible J).
+    C q' (the identity J^t Ma J I^-1 C q' = C q' of docs/paper.md, exact for invertible J).
 
     Raises DomainError naming the input for NaN/inf, wrong shapes or wrong types, and (never seen with
     physical inputs) when finite but absurd inputs overflow the torque.
@@ -241,7 +241,7 @@ def impedance_law(
         g21 = -j21 / det
         g22 = j11 / det
     else:
-        smin = _sigma_min(l1, l2, s21)
+        smin = jacobian_sigma_min(l1, l2, s21)
         lam2 = eps * eps - smin * smin
         a11 = j11 * j11 + j12 * j12 + lam2
         a12 = j11 * j21 + j12 * j22
@@ -315,7 +315,7 @@ def impedance_law(
 
 
 class BackwardDifference:
-    """Joint-rate estimate q'_k = wrap(q_k - q_{k-1}) / T, rad/s (rig-reference.md: no filter).
+    """Joint-rate estimate q'_k = wrap(q_k - q_{k-1}) / T, rad/s (docs/rig-reference.md: no filter).
 
     The pots read over 2 pi and wrap at +-pi, so the difference is wrapped to [-pi, pi): a step
     across the seam is a small motion, not a 2 pi jump. The first call after construction or reset()

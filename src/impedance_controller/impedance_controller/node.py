@@ -32,42 +32,31 @@ start (and on a change); what the OS granted is logged and in the stats; refused
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import time
 from typing import Any
 
-import rclpy
-from rig_bus.netcheck import report_dds_bindings
 from geometry_msgs.msg import PointStamped, WrenchStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
+from rig_bus import runner, topics
+from rig_bus.params import descriptor
+from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from . import conversions as conv
+from . import params as P
 from .cycle import JOY as K_JOY, POTS as K_POTS, X0 as K_X0, Answer, ControllerCycle
-from .params import DESCRIPTIONS, NODE_NAME, ControllerConfig, default_params
+from .params import NODE_NAME, ControllerConfig
 
-# No default QoS-event handlers on the data publishers: each adds to every executor wait
-# (about a third of a lockstep cycle, benchmarks/bench_graph.py); subscriptions keep
-# theirs, so an incompatible QoS is still reported.
-NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
-# Realtime inputs: a short queue. A controller that falls behind must act on the newest
-# sample, not work through a backlog of stale ones. Lockstep keeps every input (QOS).
-# Chosen by the mode at start-up; a later mode change keeps the queues it started with.
-REALTIME_SUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
-# Deep history: a recorder that falls behind (lockstep runs faster than real time) still
-# gets every sample as long as it is less than 1000 messages behind on a topic.
-QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
-POTS, JOY, X0 = "/rig/joint_pots", "/rig/joystick", "/virtual_position"
-TORQUE, STATE, STATS = "/rig/torque_cmd", "/impedance_controller/state", "/impedance_controller/stats"
+# Realtime inputs: a short queue (rig_bus.qos); lockstep keeps every input (QOS). Chosen by the mode
+# at start-up; a later mode change keeps the queues it started with.
+REALTIME_SUB_QOS = REALTIME_INPUT_QOS
+POTS, JOY, X0 = topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION
+TORQUE, STATE, STATS = topics.TORQUE_CMD, topics.CONTROLLER_STATE, topics.CONTROLLER_STATS
 _READERS = {POTS: conv.joint_pots, JOY: conv.joystick, X0: conv.virtual_position}
 _KIND = {POTS: K_POTS, JOY: K_JOY, X0: K_X0}  # topic -> the core's input kind
 
@@ -103,30 +92,16 @@ def apply_realtime_priority(priority: int) -> tuple[int, str]:
     return got, f"realtime_priority {priority}: SCHED_FIFO priority {got} granted for {len(tids)} threads"
 
 
-def _descriptor(name: str, value: Any) -> ParameterDescriptor:
-    desc, rng = DESCRIPTIONS.get(name, ("", None))
-    d = ParameterDescriptor(description=desc)
-    if name in ("M", "B", "K"):
-        d.dynamic_typing = True  # accept integer lists too; validation builds the Impedance
-    elif rng is not None and isinstance(value, bool) is False and isinstance(value, int):
-        d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
-    elif rng is not None and isinstance(value, float):
-        d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]), step=0.0)]
-    return d
-
-
 class ImpedanceControllerNode(Node):
     """Thin node around cycle.ControllerCycle: read, call the core, write."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        defaults = default_params()
+        defaults = P.default_params()
+        P.SPEC.check_names(defaults, str(P.config_path()))
         for name, value in defaults.items():
-            self.declare_parameter(name, value, _descriptor(name, value))
-        # rclpy silently ignores overrides of undeclared names: a typo would run on the default.
-        unknown = sorted(set(self._parameter_overrides) - set(self._parameters))
-        if unknown:
-            raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults)}")
+            self.declare_parameter(name, value, descriptor(P.SPEC[name]))
+        runner.check_overrides(self, defaults)
         self._values = {n: self._plain(self.get_parameter(n).value) for n in defaults}
         self.cfg = ControllerConfig.from_params(self._values)  # ValueError on bad start-up values
         self.core = ControllerCycle(self.cfg, log=self._log)
@@ -135,8 +110,9 @@ class ImpedanceControllerNode(Node):
             "published": {TORQUE: 0, STATE: 0},
             "realtime_priority_granted": 0,  # SCHED_FIFO priority the OS gave (0 = none)
         }
-        self._pub_tau = self.create_publisher(Float64MultiArray, TORQUE, QOS, event_callbacks=NO_EVENTS)
-        self._pub_state = self.create_publisher(Float64MultiArray, STATE, QOS, event_callbacks=NO_EVENTS)
+        # Kept history (transient_local, rig_bus.qos): a recorder matched just after the start gets the first ones.
+        self._pub_tau = self.create_publisher(Float64MultiArray, TORQUE, KEPT_QOS, event_callbacks=NO_EVENTS)
+        self._pub_state = self.create_publisher(Float64MultiArray, STATE, KEPT_QOS, event_callbacks=NO_EVENTS)
         self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
         sub_qos = REALTIME_SUB_QOS if self.cfg.mode == "realtime" else QOS
         self._subs = {
@@ -298,6 +274,14 @@ class ImpedanceControllerNode(Node):
         """The counters as JSON on /impedance_controller/stats."""
         self._pub_stats.publish(conv.stats_msg({"mode": self.cfg.mode, "stale": self.stale, **self.counts}))
 
+    def stats(self) -> dict[str, Any]:
+        """The final counters (the runner's stats line)."""
+        return self.counts
+
+    def flush_at_exit(self) -> None:
+        """At shutdown (rig_bus.runner): the final stats out, and every reliable reader has every message."""
+        self.flush_stats()
+
     def flush_stats(self, timeout_s: float = 5.0) -> None:
         """Publish the final counters and wait (bounded) until reliable readers have them."""
         self.publish_stats()
@@ -308,48 +292,9 @@ class ImpedanceControllerNode(Node):
             pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args: list[str] | None = None) -> int:
-    """Entry point: ros2 run impedance_controller impedance_controller [--ros-args ...]."""
-    # Own signal handling: rclpy's would shut the context down before the final stats go out.
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
-        print(f"impedance_controller: bad arguments: {exc}", file=sys.stderr)
-        return 2
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    node = None
-    try:
-        try:
-            node = ImpedanceControllerNode()
-        except (ValueError, TypeError, FileNotFoundError) as exc:
-            print(f"impedance_controller: bad parameters: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # rclpy's parameter errors are not ValueError subclasses
-            if type(exc).__name__.startswith(("InvalidParameter", "ParameterUninitialized")):
-                print(f"impedance_controller: bad parameters: {exc}", file=sys.stderr)
-                return 2
-            raise
-        report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)  # bounded wait: SIGINT/SIGTERM are seen within 0.1 s
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            try:
-                if rclpy.ok():
-                    node.flush_stats()
-                print("impedance_controller: stats " + conv.stats_msg(node.counts).data, file=sys.stderr)
-            finally:
-                node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Entry point: ros2 run impedance_controller impedance_controller [--ros-args ...] (rig_bus.runner)."""
+    return runner.main(ImpedanceControllerNode, NODE_NAME, args)
 
 
 if __name__ == "__main__":

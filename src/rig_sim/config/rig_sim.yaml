@@ -3,7 +3,7 @@
 # source of defaults. SI units; every key names its unit.
 rig_sim:
   ros__parameters:
-    arm:                        # rig-reference.md, parallelogram drive, absolute angles
+    arm:                        # docs/rig-reference.md, parallelogram drive, absolute angles
       l1_m: 0.30                # link 1, shoulder to elbow
       l2_m: 0.30                # link 2, elbow to tip
       m1_kg: 0.60

@@ -4,82 +4,60 @@ The YAML (ROS params-file format, node name ``rig_sim``) is the one source of
 defaults: the dataclasses have no defaults of their own, ``RigConfig.default()``
 reads the file. ``to_dict()`` gives flat dotted keys (the node's parameter
 names) and holds every value, so a bag can carry the whole configuration.
-SI units; each field's unit is in its name and in its description.
+SI units; each field's unit is in its name; its description, unit and range are in `SPEC`,
+the one declarative spec from which the node's descriptors, the validation (every RigConfig is
+checked against it) and the table in docs/parameters.md come.
 """
 from __future__ import annotations
 
 import math
-import sys
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
+from rig_bus import config as rig_config
+from rig_bus.params import Param, Spec
 
 NODE_NAME = "rig_sim"
 PACKAGE = "rig_sim"
 
 
-def _f(desc: str, lo: float | None = None, hi: float | None = None, lo_open: bool = False) -> Any:
-    """A dataclass field with a description (with unit) and an optional range [lo, hi]."""
-    return field(metadata={"desc": desc, "lo": lo, "hi": hi, "lo_open": lo_open})
-
-
-def _check_ranges(obj: Any, prefix: str) -> None:
-    """Raise ValueError naming the dotted field when a value is outside its declared range."""
-    for f in fields(obj):
-        v = getattr(obj, f.name)
-        name = f"{prefix}{f.name}"
-        md = f.metadata
-        vals = v if isinstance(v, tuple) else (v,)
-        for x in vals:
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                continue
-            if math.isnan(x):
-                raise ValueError(f"{name} is NaN")
-            lo, hi = md.get("lo"), md.get("hi")
-            if lo is not None and (x < lo or (md.get("lo_open") and x == lo)):
-                raise ValueError(f"{name}={v!r} is below its range ({'>' if md.get('lo_open') else '>='} {lo})")
-            if hi is not None and x > hi:
-                raise ValueError(f"{name}={v!r} is above its range (<= {hi})")
-
-
 @dataclass(frozen=True)
 class ArmConfig:
-    """The parallelogram arm (rig-reference.md). Coupler length = l1_m (parallelogram)."""
+    """The parallelogram arm (docs/rig-reference.md). Coupler length = l1_m (parallelogram)."""
 
-    l1_m: float = _f("link 1 length, shoulder to elbow, m", 0.01, 5.0)
-    l2_m: float = _f("link 2 length, elbow to tip, m", 0.01, 5.0)
-    m1_kg: float = _f("link 1 mass, kg", 0.0, 100.0, lo_open=True)
-    lc1_m: float = _f("link 1 centre of mass from the shoulder, m", -5.0, 5.0)
-    ic1_kgm2: float = _f("link 1 inertia about its centre, kg m^2", 0.0, 100.0, lo_open=True)
-    m2_kg: float = _f("link 2 mass incl. joystick housing, kg", 0.0, 100.0, lo_open=True)
-    lc2_m: float = _f("link 2 centre of mass from the elbow, m", -5.0, 5.0)
-    ic2_kgm2: float = _f("link 2 inertia about its centre, kg m^2", 0.0, 100.0, lo_open=True)
-    crank_a_m: float = _f("crank length a (points away from link 2), m", 0.0, 5.0, lo_open=True)
-    crank_m_kg: float = _f("crank mass, kg", 0.0, 100.0, lo_open=True)
-    crank_lc_m: float = _f("crank centre of mass from the base axis, m", -5.0, 5.0)
-    crank_ic_kgm2: float = _f("crank inertia about its centre, kg m^2", 0.0, 100.0, lo_open=True)
-    coupler_m_kg: float = _f("coupler bar mass (length l1, centre at its middle), kg", 0.0, 100.0, lo_open=True)
-    coupler_ic_kgm2: float = _f("coupler bar inertia about its centre, kg m^2", 0.0, 100.0, lo_open=True)
-    armature1_kgm2: float = _f("motor 1 armature inertia (added to link 1), kg m^2", 0.0, 100.0)
-    armature2_kgm2: float = _f("motor 2 armature inertia (added to the crank), kg m^2", 0.0, 100.0)
-    friction_viscous_nms: float = _f("viscous friction at each joint (motor 1, motor 2, elbow), N m s/rad", 0.0, 100.0)
-    friction_coulomb_nm: float = _f("Coulomb friction at each joint (motor 1, motor 2, elbow), N m", 0.0, 100.0)
-    speed_limit_rads: float = _f("motor speed limit (back-EMF), rad/s; inf = none", 0.0, math.inf, lo_open=True)
-    elbow_min_rad: float = _f("mechanical stop: least q2 - q1 (the links would collide), rad", 0.0, math.pi)
-    elbow_max_rad: float = _f("mechanical stop: largest q2 - q1, rad", 0.0, math.pi)
+    l1_m: float
+    l2_m: float
+    m1_kg: float
+    lc1_m: float
+    ic1_kgm2: float
+    m2_kg: float
+    lc2_m: float
+    ic2_kgm2: float
+    crank_a_m: float
+    crank_m_kg: float
+    crank_lc_m: float
+    crank_ic_kgm2: float
+    coupler_m_kg: float
+    coupler_ic_kgm2: float
+    armature1_kgm2: float
+    armature2_kgm2: float
+    friction_viscous_nms: float
+    friction_coulomb_nm: float
+    speed_limit_rads: float
+    elbow_min_rad: float
+    elbow_max_rad: float
 
 
 @dataclass(frozen=True)
 class JoystickConfig:
     """The two-axis force joystick on link 2's tip (700 lbf/ft per axis)."""
 
-    stiffness_npm: float = _f("spring stiffness per axis, N/m", 0.0, 1e7, lo_open=True)
-    damping_nspm: float = _f("damping per axis, N s/m", 0.0, 1e5)
-    tip_mass_kg: float = _f("mass of the moving tip, kg", 0.0, 10.0, lo_open=True)
-    tip_radius_m: float = _f("radius of the tip's contact circle, m", 0.0, 0.1, lo_open=True)
-    spring_length_m: float = _f("rest length of each axis spring (long so it acts along its axis), m", 0.1, 1000.0)
+    stiffness_npm: float
+    damping_nspm: float
+    tip_mass_kg: float
+    tip_radius_m: float
+    spring_length_m: float
 
 
 @dataclass(frozen=True)
@@ -87,83 +65,76 @@ class BarrierConfig:
     """A rigid static barrier. `point_m` + `normal` give the line where the tip centre stops;
     the solid's face is tip_radius_m in front of it (so L(q) meets the line itself)."""
 
-    enabled: bool = _f("barrier present, bool")
-    point_m: tuple[float, float] = _f("a point of the contact line (tip centre), base frame, m", -10.0, 10.0)
-    normal: tuple[float, float] = _f("outward normal of the face, towards the arm, unit-less (normalised)", -1.0, 1.0)
-    friction: float = _f("Coulomb friction coefficient tip/barrier, 1", 0.0, 10.0)
-    half_length_m: float = _f("half length of the face, m", 0.0, 100.0, lo_open=True)
-    depth_m: float = _f("depth of the solid behind the face, m", 0.0, 100.0, lo_open=True)
+    enabled: bool
+    point_m: tuple[float, float]
+    normal: tuple[float, float]
+    friction: float
+    half_length_m: float
+    depth_m: float
 
 
 @dataclass(frozen=True)
 class AdcConfig:
     """The A/D: potentiometers over 2 pi, joystick over +- full scale."""
 
-    pot_bits: int = _f("potentiometer A/D bits", 2, 24)
-    pot_range_rad: float = _f("potentiometer A/D range, rad", 0.0, 100.0, lo_open=True)
-    joy_bits: int = _f("joystick A/D bits", 2, 24)
-    joy_full_scale_n: float = _f("joystick A/D full scale (+-), N", 0.0, 1e4, lo_open=True)
-    pot_noise_lsb: float = _f("potentiometer noise std before quantisation, LSB (0 = off)", 0.0, 1e3)
-    joy_noise_lsb: float = _f("joystick noise std before quantisation, LSB (0 = off)", 0.0, 1e3)
-    seed: int = _f("seed of the noise generator", 0, 2**63 - 1)
+    pot_bits: int
+    pot_range_rad: float
+    joy_bits: int
+    joy_full_scale_n: float
+    pot_noise_lsb: float
+    joy_noise_lsb: float
+    seed: int
 
 
 @dataclass(frozen=True)
 class DacConfig:
     """The torque D/A, one channel per motor, zero-order hold."""
 
-    bits: int = _f("D/A bits", 2, 24)
-    full_scale_nm: float = _f("D/A full scale (+-) = motor peak torque, N m", 0.0, 1e4, lo_open=True)
+    bits: int
+    full_scale_nm: float
 
 
 @dataclass(frozen=True)
 class TimingConfig:
     """The LSI-11/23 timing: sample at t_k, torque out at t_k + delay_s, held."""
 
-    cycle_s: float = _f("controller cycle T, s", 1e-5, 10.0)
-    delay_s: float = _f("delay from sample to D/A output, s", 0.0, 100.0)
+    cycle_s: float
+    delay_s: float
 
 
 @dataclass(frozen=True)
 class PhysicsConfig:
     """pymunk stepping."""
 
-    substeps: int = _f("physics steps per cycle (cycle_s must be a whole number of ns per step)", 1, 100000)
-    iterations: int = _f("pymunk solver iterations", 1, 10000)
-    collision_slop_m: float = _f("pymunk collision slop (allowed overlap), m", 0.0, 0.01)
-    joint_error_bias: float = _f("fraction of a pivot's position error left after 1 s (pymunk error_bias), 1",
-                                 0.0, 1.0, lo_open=True)
+    substeps: int
+    iterations: int
+    collision_slop_m: float
+    joint_error_bias: float
 
 
 @dataclass(frozen=True)
 class InitialConfig:
     """Initial state: at rest."""
 
-    tip_m: tuple[float, float] = _f("initial tip position (elbow on the side q2 > q1), base frame, m", -10.0, 10.0)
+    tip_m: tuple[float, float]
 
 
 @dataclass(frozen=True)
 class LockstepConfig:
     """Lockstep handshake (wall-clock waits; they never change the data)."""
 
-    resend_s: float = _f("wall time before /clock and the samples are published again, s", 0.0, 3600.0, lo_open=True)
-    timeout_s: float = _f("wall time before the command of a sample is given up, s", 0.0, 3600.0, lo_open=True)
-    start_wait_s: float = _f("wall time to wait for a /rig/torque_cmd publisher before stepping; also the longest "
-                             "warm-up, during which (until one answer came within timeout_s) no sample is given up, s",
-                             0.0, 3600.0)
+    resend_s: float
+    timeout_s: float
+    start_wait_s: float
 
 
 @dataclass(frozen=True)
 class StartConfig:
     """Realtime start: what the rig waits for before its first sample (a clean start by hand)."""
 
-    timeout_s: float = _f("realtime: wall time to wait for the /rig/torque_cmd publisher (matched, and its node "
-                          "reading /rig/joint_pots) and the named readers before the first sample; then it starts "
-                          "anyway, with a warning naming what is missing, s", 0.0, 3600.0)
-    wait_for_readers: str = _f("realtime: comma-separated node names that must subscribe to /rig/joint_pots and "
-                               "/rig/run_start before the first sample (e.g. 'trajectory_virtual'); '' = none")
-    wait_for_recorders: str = _f("realtime: comma-separated node names that must subscribe to every topic that has "
-                                 "a publisher before the first sample (e.g. 'hogan_recorder'); '' = none")
+    timeout_s: float
+    wait_for_readers: str
+    wait_for_recorders: str
 
     @property
     def readers(self) -> tuple[str, ...]:
@@ -179,6 +150,73 @@ class StartConfig:
 def _names(text: str) -> tuple[str, ...]:
     return tuple(n.strip().lstrip("/") for n in text.split(",") if n.strip())
 
+
+MODES = ("lockstep", "realtime")
+
+# The rig's parameters: name, type, unit, description, range (defaults: config/rig_sim.yaml only). All
+# are fixed for a run (the node refuses changes: physics, interface and timing define the run).
+SPEC = Spec(NODE_NAME, (
+    Param('arm.l1_m', 'float', 'm', 'link 1 length, shoulder to elbow, m', 0.01, 5.0, dynamic=False),
+    Param('arm.l2_m', 'float', 'm', 'link 2 length, elbow to tip, m', 0.01, 5.0, dynamic=False),
+    Param('arm.m1_kg', 'float', 'kg', 'link 1 mass, kg', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('arm.lc1_m', 'float', 'm', 'link 1 centre of mass from the shoulder, m', -5.0, 5.0, dynamic=False),
+    Param('arm.ic1_kgm2', 'float', 'kg m^2', 'link 1 inertia about its centre, kg m^2', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('arm.m2_kg', 'float', 'kg', 'link 2 mass incl. joystick housing, kg', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('arm.lc2_m', 'float', 'm', 'link 2 centre of mass from the elbow, m', -5.0, 5.0, dynamic=False),
+    Param('arm.ic2_kgm2', 'float', 'kg m^2', 'link 2 inertia about its centre, kg m^2', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('arm.crank_a_m', 'float', 'm', 'crank length a (points away from link 2), m', 0.0, 5.0, lo_open=True, dynamic=False),
+    Param('arm.crank_m_kg', 'float', 'kg', 'crank mass, kg', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('arm.crank_lc_m', 'float', 'm', 'crank centre of mass from the base axis, m', -5.0, 5.0, dynamic=False),
+    Param('arm.crank_ic_kgm2', 'float', 'kg m^2', 'crank inertia about its centre, kg m^2', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('arm.coupler_m_kg', 'float', 'kg', 'coupler bar mass (length l1, centre at its middle), kg', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('arm.coupler_ic_kgm2', 'float', 'kg m^2', 'coupler bar inertia about its centre, kg m^2', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('arm.armature1_kgm2', 'float', 'kg m^2', 'motor 1 armature inertia (added to link 1), kg m^2', 0.0, 100.0, dynamic=False),
+    Param('arm.armature2_kgm2', 'float', 'kg m^2', 'motor 2 armature inertia (added to the crank), kg m^2', 0.0, 100.0, dynamic=False),
+    Param('arm.friction_viscous_nms', 'float', 'N m s/rad', 'viscous friction at each joint (motor 1, motor 2, elbow), N m s/rad', 0.0, 100.0, dynamic=False),
+    Param('arm.friction_coulomb_nm', 'float', 'N m', 'Coulomb friction at each joint (motor 1, motor 2, elbow), N m', 0.0, 100.0, dynamic=False),
+    Param('arm.speed_limit_rads', 'float', 'rad/s', 'motor speed limit (back-EMF), rad/s; inf = none', 0.0, math.inf, lo_open=True, dynamic=False),
+    Param('arm.elbow_min_rad', 'float', 'rad', 'mechanical stop: least q2 - q1 (the links would collide), rad', 0.0, 3.141592653589793, dynamic=False),
+    Param('arm.elbow_max_rad', 'float', 'rad', 'mechanical stop: largest q2 - q1, rad', 0.0, 3.141592653589793, dynamic=False),
+    Param('joystick.stiffness_npm', 'float', 'N/m', 'spring stiffness per axis, N/m', 0.0, 10000000.0, lo_open=True, dynamic=False),
+    Param('joystick.damping_nspm', 'float', 'N s/m', 'damping per axis, N s/m', 0.0, 100000.0, dynamic=False),
+    Param('joystick.tip_mass_kg', 'float', 'kg', 'mass of the moving tip, kg', 0.0, 10.0, lo_open=True, dynamic=False),
+    Param('joystick.tip_radius_m', 'float', 'm', "radius of the tip's contact circle, m", 0.0, 0.1, lo_open=True, dynamic=False),
+    Param('joystick.spring_length_m', 'float', 'm', 'rest length of each axis spring (long so it acts along its axis), m', 0.1, 1000.0, dynamic=False),
+    Param('barrier.enabled', 'bool', '', 'barrier present, bool', dynamic=False),
+    Param('barrier.point_m', 'float[]', 'm', 'a point of the contact line (tip centre), base frame, m', -10.0, 10.0, lengths=(2,), dynamic=False),
+    Param('barrier.normal', 'float[]', '1', 'outward normal of the face, towards the arm, unit-less (normalised)', -1.0, 1.0, lengths=(2,), dynamic=False),
+    Param('barrier.friction', 'float', '1', 'Coulomb friction coefficient tip/barrier, 1', 0.0, 10.0, dynamic=False),
+    Param('barrier.half_length_m', 'float', 'm', 'half length of the face, m', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('barrier.depth_m', 'float', 'm', 'depth of the solid behind the face, m', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('adc.pot_bits', 'int', '1', 'potentiometer A/D bits', 2, 24, dynamic=False),
+    Param('adc.pot_range_rad', 'float', 'rad', 'potentiometer A/D range, rad', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('adc.joy_bits', 'int', '1', 'joystick A/D bits', 2, 24, dynamic=False),
+    Param('adc.joy_full_scale_n', 'float', 'N', 'joystick A/D full scale (+-), N', 0.0, 10000.0, lo_open=True, dynamic=False),
+    Param('adc.pot_noise_lsb', 'float', 'LSB', 'potentiometer noise std before quantisation, LSB (0 = off)', 0.0, 1000.0, dynamic=False),
+    Param('adc.joy_noise_lsb', 'float', 'LSB', 'joystick noise std before quantisation, LSB (0 = off)', 0.0, 1000.0, dynamic=False),
+    Param('adc.seed', 'int', '1', 'seed of the noise generator', 0, 9223372036854775807, dynamic=False),
+    Param('dac.bits', 'int', '1', 'D/A bits', 2, 24, dynamic=False),
+    Param('dac.full_scale_nm', 'float', 'N m', 'D/A full scale (+-) = motor peak torque, N m', 0.0, 10000.0, lo_open=True, dynamic=False),
+    Param('timing.cycle_s', 'float', 's', 'controller cycle T, s', 1e-05, 10.0, dynamic=False),
+    Param('timing.delay_s', 'float', 's', 'delay from sample to D/A output, s', 0.0, 100.0, dynamic=False),
+    Param('physics.substeps', 'int', '1', 'physics steps per cycle (cycle_s must be a whole number of ns per step)', 1, 100000, dynamic=False),
+    Param('physics.iterations', 'int', '1', 'pymunk solver iterations', 1, 10000, dynamic=False),
+    Param('physics.collision_slop_m', 'float', 'm', 'pymunk collision slop (allowed overlap), m', 0.0, 0.01, dynamic=False),
+    Param('physics.joint_error_bias', 'float', '1', "fraction of a pivot's position error left after 1 s (pymunk error_bias), 1", 0.0, 1.0, lo_open=True, dynamic=False),
+    Param('initial.tip_m', 'float[]', 'm', 'initial tip position (elbow on the side q2 > q1), base frame, m', -10.0, 10.0, lengths=(2,), dynamic=False),
+    Param('lockstep.resend_s', 'float', 's', 'wall time before /clock and the samples are published again, s', 0.0, 3600.0, lo_open=True, dynamic=False),
+    Param('lockstep.timeout_s', 'float', 's', 'wall time before the command of a sample is given up, s', 0.0, 3600.0, lo_open=True, dynamic=False),
+    Param('lockstep.start_wait_s', 'float', 's', 'wall time to wait for a /rig/torque_cmd publisher before stepping; also the longest warm-up, during which (until one answer came within timeout_s) no sample is given up, s', 0.0, 3600.0, dynamic=False),
+    Param('start.timeout_s', 'float', 's', 'realtime: wall time to wait for the /rig/torque_cmd publisher (matched, and its node reading /rig/joint_pots) and the named readers before the first sample; then it starts anyway, with a warning naming what is missing, s', 0.0, 3600.0, dynamic=False),
+    Param('start.wait_for_readers', 'str', '', "realtime: comma-separated node names that must subscribe to /rig/joint_pots and /rig/run_start before the first sample (e.g. 'trajectory_virtual'); '' = none", dynamic=False),
+    Param('start.wait_for_recorders', 'str', '', "realtime: comma-separated node names that must subscribe to every topic that has a publisher before the first sample (e.g. 'hogan_recorder'); '' = none", dynamic=False),
+    Param('mode', 'str', '', "'lockstep' (owns /clock, waits for each command) or 'realtime' (wall clock)", choices=MODES, dynamic=False),
+    Param('watchdog_cycles', 'int', '1', 'missed commands in a row before the D/A goes to zero (0 = off)', 0, 1000000000, dynamic=False),
+    Param('duration_s', 'float', 's', 'simulated run length, s (0 = forever)', 0.0, 1000000000.0, dynamic=False),
+    Param('autostart', 'bool', '', 'start stepping at once (else on the ~/start service), bool', dynamic=False),
+    Param('exit_when_done', 'bool', '', 'exit 0 after duration_s, bool', dynamic=False),
+    Param('realtime_priority', 'int', '1', 'SCHED_FIFO priority asked for the sampling thread (1-99; 0 = off, the normal scheduler); what the OS grants is logged and in the stats, the rig runs on without it, 1', 0, 99, dynamic=False),
+))
 
 _SECTIONS = {
     "arm": ArmConfig,
@@ -208,23 +246,18 @@ class RigConfig:
     initial: InitialConfig
     lockstep: LockstepConfig
     start: StartConfig
-    mode: str = _f("'lockstep' (owns /clock, waits for each command) or 'realtime' (wall clock)")
-    watchdog_cycles: int = _f("missed commands in a row before the D/A goes to zero (0 = off)", 0, 10**9)
-    duration_s: float = _f("simulated run length, s (0 = forever)", 0.0, 1e9)
-    autostart: bool = _f("start stepping at once (else on the ~/start service), bool")
-    exit_when_done: bool = _f("exit 0 after duration_s, bool")
-    realtime_priority: int = _f("SCHED_FIFO priority asked for the sampling thread (1-99; 0 = off, the normal "
-                                "scheduler); what the OS grants is logged and in the stats, the rig runs on "
-                                "without it, 1", 0, 99)
+    mode: str
+    watchdog_cycles: int
+    duration_s: float
+    autostart: bool
+    exit_when_done: bool
+    realtime_priority: int
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name} must be a {cls.__name__}")
-            _check_ranges(getattr(self, name), name + ".")
-        _check_ranges(self, "")
-        if self.mode not in ("lockstep", "realtime"):
-            raise ValueError(f"mode={self.mode!r} must be 'lockstep' or 'realtime'")
+        SPEC.check(self.to_dict())  # types, ranges, choices (the descriptors' own), however it was built
         cyc = self.cycle_ns
         if cyc % self.physics.substeps:
             raise ValueError(
@@ -291,19 +324,8 @@ class RigConfig:
     # ---- construction -----------------------------------------------------------------
     @staticmethod
     def default_yaml_path() -> Path:
-        """config/rig_sim.yaml: ament index (colcon), else sys.prefix/share (pip), else the source tree."""
-        try:
-            from ament_index_python.packages import get_package_share_directory
-
-            p = Path(get_package_share_directory(PACKAGE)) / "config" / "rig_sim.yaml"
-            if p.is_file():
-                return p
-        except Exception:  # noqa: BLE001 - not installed through colcon: fall through
-            pass
-        p = Path(sys.prefix) / "share" / PACKAGE / "config" / "rig_sim.yaml"
-        if p.is_file():
-            return p
-        return Path(__file__).resolve().parent.parent / "config" / "rig_sim.yaml"
+        """config/rig_sim.yaml (rig_bus.config: ament index, else sys.prefix/share, else the source tree)."""
+        return rig_config.config_path(PACKAGE)
 
     @classmethod
     def default(cls) -> "RigConfig":
@@ -314,16 +336,7 @@ class RigConfig:
     def from_yaml(cls, path: str | Path, base: "RigConfig | None" = None) -> "RigConfig":
         """Read a params file (`rig_sim: ros__parameters: {...}`, or `/**:`); missing keys from `base`
         (or from the default YAML when `path` is not itself the default)."""
-        with open(path, encoding="utf-8") as fh:
-            doc = yaml.safe_load(fh) or {}
-        params = None
-        for key in (NODE_NAME, "/" + NODE_NAME, "/**"):
-            if isinstance(doc.get(key), Mapping) and "ros__parameters" in doc[key]:
-                params = doc[key]["ros__parameters"]
-                break
-        if params is None:
-            raise ValueError(f"{path}: no '{NODE_NAME}: ros__parameters:' section")
-        flat = _flatten(params)
+        flat = rig_config.read_params_file(path, NODE_NAME)
         if base is None and Path(path).resolve() != cls.default_yaml_path().resolve():
             base = cls.default()
         if base is not None:
@@ -387,29 +400,6 @@ class RigConfig:
             else:
                 raise ValueError(f"unknown parameter {k!r}")
         return RigConfig.from_dict(flat)
-
-    @staticmethod
-    def describe() -> dict[str, dict[str, Any]]:
-        """Dotted name -> {'desc', 'lo', 'hi'} for every parameter (for the node's descriptors)."""
-        out: dict[str, dict[str, Any]] = {}
-        for f in fields(RigConfig):
-            if f.name in _SECTIONS:
-                for g in fields(_SECTIONS[f.name]):
-                    out[f"{f.name}.{g.name}"] = dict(g.metadata)
-            else:
-                out[f.name] = dict(f.metadata)
-        return out
-
-
-def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, Mapping):
-            out.update(_flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
 
 
 def _coerce(key: str, v: Any, typ: Any) -> Any:

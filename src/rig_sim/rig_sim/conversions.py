@@ -8,6 +8,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from rig_bus.stamp import parse_sample_label, split_ns, to_ns
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from .rig import Sample, Truth
@@ -19,12 +20,11 @@ BASE_FRAME = "base"
 
 def stamp(t_ns: int) -> Time:
     """builtin_interfaces/Time from integer nanoseconds (exact)."""
-    return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+    sec, nsec = split_ns(t_ns)
+    return Time(sec=sec, nanosec=nsec)
 
 
-def stamp_ns(t: Time) -> int:
-    """Integer nanoseconds from builtin_interfaces/Time."""
-    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+stamp_ns = to_ns  # integer nanoseconds from builtin_interfaces/Time
 
 
 def clock(t_ns: int) -> Clock:
@@ -87,21 +87,11 @@ def contact_force(tr: Truth, st: Time) -> WrenchStamped:
     return m
 
 
-SAMPLE_STAMP_LABEL = "sample_stamp_ns="
-
-
 def torque_cmd(msg: Float64MultiArray) -> tuple[list[float], int | None]:
     """The raw [tau1, tau2] of /rig/torque_cmd (validated by the core, not here), and the
     stamp of the sample it answers (ns) when the sender put one in the layout's label
     (``sample_stamp_ns=<int>``); None for a plain ros2_control-style command."""
-    stamp = None
-    if msg.layout.dim:
-        label = msg.layout.dim[0].label
-        if label.startswith(SAMPLE_STAMP_LABEL):
-            try:
-                stamp = int(label[len(SAMPLE_STAMP_LABEL):])
-            except ValueError:
-                stamp = None
+    stamp = parse_sample_label(msg.layout.dim[0].label) if msg.layout.dim else None
     return list(msg.data), stamp
 
 

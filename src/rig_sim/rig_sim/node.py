@@ -34,9 +34,7 @@ realtime_priority > 0 asks for SCHED_FIFO for the sampling thread; what was gran
 """
 from __future__ import annotations
 
-import math
 import os
-import signal
 import sys
 import time
 from typing import Any, Callable
@@ -44,59 +42,36 @@ from typing import Any, Callable
 import numpy as np
 
 import rclpy
-from rig_bus.netcheck import report_dds_bindings
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.duration import Duration
-from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rig_bus import runner, topics
+from rig_bus.params import descriptor
+from rig_bus.qos import LATCHED_QOS, NO_EVENTS, QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from . import config as C
 from . import conversions as conv
 from .config import NODE_NAME, RigConfig
 from .interface import DomainError
 from .rig import Rig
 
-# No default QoS-event handlers on the data publishers: each adds to every executor wait
-# (about a third of a lockstep cycle, benchmarks/bench_graph.py); subscriptions keep
-# theirs, so an incompatible QoS is still reported.
-NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
-# Deep history: a recorder that falls behind (lockstep runs faster than real time) still
-# gets every sample as long as it is less than 1000 messages behind on a topic.
-QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 FLUSH_TIMEOUT_S = 10.0  # wall time the rig waits, when done, for readers to acknowledge everything
-# Latched: a reader that joins late still gets the last stats and the run's start.
-STATS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RUN_START_QOS = STATS_QOS
-RUN_START = "/rig/run_start"  # builtin_interfaces/Time t_0 (realtime only)
+INTERRUPT_FLUSH_S = 3.0  # wall time, on SIGINT/SIGTERM, for readers to acknowledge what was sent
+STATS_QOS = RUN_START_QOS = LATCHED_QOS  # a reader that joins late still gets the last stats and the run's start
 SPIN_MARGIN_NS = 2_000_000  # the last 2 ms (at most T/4) before an instant are slept, not spun: no callback overshoots it
 ERR_BIN_NS, ERR_BINS = 10_000, 10_000  # sample-instant error histogram: 10 us bins up to 100 ms (then one bin)
 OVERRUN_LOG_MAX = 100  # overruns kept one by one in the stats (instant, lateness, instants skipped)
 START_LOG_PERIOD_S = 2.0  # how often the start wait says what it still waits for
-CLOCK, POTS, JOY, CLIPPED = "/clock", "/rig/joint_pots", "/rig/joystick", "/rig/joystick_clipped"
-T_JOINTS, T_TIP, T_CONTACT = "/rig/truth/joints", "/rig/truth/tip", "/rig/truth/contact_force"
-TORQUE, STATS = "/rig/torque_cmd", "/rig_sim/stats"
-
-
-def _descriptor(name: str, value: Any, meta: dict[str, Any]) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=meta.get("desc", ""), read_only=False)
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if isinstance(value, bool) or lo is None or hi is None:
-        return d
-    if isinstance(value, int):
-        d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(min(hi, 2**62)), step=1)]
-    elif isinstance(value, float) and math.isfinite(hi):
-        d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
-    return d
+CLOCK, POTS, JOY, CLIPPED = topics.CLOCK, topics.JOINT_POTS, topics.JOYSTICK, topics.JOYSTICK_CLIPPED
+T_JOINTS, T_TIP, T_CONTACT = topics.TRUTH_JOINTS, topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE
+TORQUE, STATS, RUN_START = topics.TORQUE_CMD, topics.RIG_STATS, topics.RUN_START
 
 
 class RigNode(Node):
@@ -104,15 +79,12 @@ class RigNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        defaults = RigConfig.default()
-        meta = RigConfig.describe()
-        for name, value in defaults.to_dict().items():
-            self.declare_parameter(name, value, _descriptor(name, value, meta[name]))
-        # rclpy silently ignores overrides of undeclared names: a typo would run on the default.
-        unknown = sorted(set(self._parameter_overrides) - set(self._parameters))
-        if unknown:
-            raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults.to_dict())}")
-        flat = {name: self.get_parameter(name).value for name in defaults.to_dict()}
+        defaults = RigConfig.default().to_dict()
+        C.SPEC.check_names(defaults, str(RigConfig.default_yaml_path()))
+        for name, value in defaults.items():
+            self.declare_parameter(name, value, descriptor(C.SPEC[name]))
+        runner.check_overrides(self, defaults)
+        flat = {name: self.get_parameter(name).value for name in defaults}
         self.cfg = RigConfig.from_dict(flat)  # ValueError naming the parameter on bad values
         self.add_on_set_parameters_callback(self._refuse_changes)
 
@@ -164,7 +136,8 @@ class RigNode(Node):
 
     # ---- callbacks ---------------------------------------------------------------------
     def _refuse_changes(self, params: list) -> SetParametersResult:
-        names = [p.name for p in params if p.name != "use_sim_time"]
+        fixed = set(C.SPEC.fixed())
+        names = [p.name for p in params if p.name in fixed]
         if names:
             return SetParametersResult(successful=False, reason=(
                 f"rig_sim parameters are fixed for a run (physics, interface, timing): {names}; "
@@ -290,6 +263,25 @@ class RigNode(Node):
 
     # ---- lockstep ------------------------------------------------------------------------
     def run(self, ex: SingleThreadedExecutor) -> None:
+        """The run of the configured mode (rig_bus.runner calls it): `run_lockstep` or `run_realtime`."""
+        if self.lockstep:
+            self.run_lockstep(ex)
+        else:
+            self.run_realtime(ex)
+
+    @property
+    def exit_requested(self) -> bool:
+        """The run is done and the node exits when done (rig_bus.runner ends the process)."""
+        return self.done and self.cfg.exit_when_done
+
+    def flush_at_exit(self) -> None:
+        """At shutdown (rig_bus.runner): the last stats out; interrupted, the readers get what was sent
+        (a finished run has flushed already)."""
+        self.publish_stats()
+        if not self.done:
+            self.flush(INTERRUPT_FLUSH_S)
+
+    def run_lockstep(self, ex: SingleThreadedExecutor) -> None:
         """The lockstep loop (returns when done or on shutdown)."""
         ctx = self.context
         while rclpy.ok(context=ctx) and not self.started:
@@ -465,53 +457,9 @@ def _ask_priority(priority: int, log: Any) -> int:
     return granted
 
 
-INTERRUPT_FLUSH_S = 3.0  # wall time, on SIGINT/SIGTERM, for readers to acknowledge what was sent
-
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args: list[str] | None = None) -> int:
-    """Console script `rig_sim`."""
-    # Own signal handling: rclpy's would shut the context down before the last samples and the
-    # final stats reach the recorder (a SIGINT-stopped run must lose nothing).
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
-        print(f"rig_sim: bad arguments: {exc}", file=sys.stderr)
-        return 2
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    node = None
-    code = 0
-    try:
-        node = RigNode()
-        report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
-        if node.lockstep:
-            node.run(ex)
-        else:
-            node.run_realtime(ex)
-        while rclpy.ok() and not (node.done and node.cfg.exit_when_done):
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as exc:  # rclpy's parameter errors are not ValueErrors
-        print(f"rig_sim: bad configuration: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            try:
-                node.publish_stats()
-                if not node.done and rclpy.ok():  # interrupted: a finished run has flushed already
-                    node.flush(INTERRUPT_FLUSH_S)
-            except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal: go now
-                pass
-            node.get_logger().info(f"shutdown: {conv.stats(node.stats()).data}")
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    """Console script `rig_sim` (rig_bus.runner; the lockstep or realtime loop is `RigNode.run`)."""
+    return runner.main(RigNode, NODE_NAME, args)
 
 
 if __name__ == "__main__":

@@ -19,82 +19,32 @@ profile from the last published t without a jump (profiles.ProfileStream).
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import time
 from typing import Any
 
-import rclpy
-from rig_bus.netcheck import report_dds_bindings
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
-from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.clock import Clock as RosClock, ClockType
-from rclpy.node import Node
-from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
-from std_msgs.msg import String
-from geometry_msgs.msg import PointStamped
-from rosgraph_msgs.msg import Clock
 from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock as RosClock, ClockType
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rig_bus import runner, topics
+from rig_bus.params import descriptor
+from rig_bus.qos import KEPT_QOS, LATCHED_QOS, NO_EVENTS, QOS
+from rig_bus.stamp import to_ns
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
+from . import params as P
 from .conversions import clock_seconds, point_stamped
-from .params import NODE_NAME, build_profiles, default_params
+from .params import NODE_NAME, build_profiles
 from .profiles import ProfileStream
 
-# No default QoS-event handlers on the data publishers: each adds to every executor wait
-# (about a third of a lockstep cycle, benchmarks/bench_graph.py); subscriptions keep
-# theirs, so an incompatible QoS is still reported.
-NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
-# Deep history: a recorder that falls behind (lockstep runs faster than real time) still
-# gets every sample as long as it is less than 1000 messages behind on a topic.
-QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
-_BIG = 1e6
-# The realtime rig's start t_0 (docs/architecture.md): latched, so a node started later still has it.
-RUN_START = "/rig/run_start"
-RUN_START_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-POTS = "/rig/joint_pots"
-X0_REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RUN_START, POTS, X0, STATS = topics.RUN_START, topics.JOINT_POTS, topics.VIRTUAL_POSITION, topics.TRAJECTORY_STATS
+RUN_START_QOS = LATCHED_QOS  # the realtime rig's t_0: latched, so a node started later still has it
 MAX_PENDING = 1000  # realtime samples held while t_0 is not known yet (9 s at 111 Hz)
-
-
-def _fr(lo: float, hi: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
-
-
-# name -> (description with unit, extra descriptor fields)
-DESCRIPTORS: dict[str, tuple[str, dict[str, Any]]] = {
-    "profile": ("x0 profile: circle | fixed | line", {}),
-    "rate_hz": ("deprecated and ignored, Hz: x0 answers each /clock (lockstep) or /rig/joint_pots sample "
-                "(realtime), so the rig's clock sets the rate",
-                {"floating_point_range": _fr(0.1, 10000.0)}),
-    "blend_s": ("time over which a parameter change moves x0 to the new profile, s",
-                {"floating_point_range": _fr(0.0, 60.0)}),
-    "frame_id": ("frame_id of /virtual_position", {}),
-    "stats_period_s": ("period of the JSON counters on /trajectory_virtual/stats, s (wall time)",
-                       {"floating_point_range": _fr(0.01, 3600.0)}),
-    "circle.center_m": ("circle centre [x, y], m, base frame", {}),
-    "circle.radius_m": ("circle radius, m", {"floating_point_range": _fr(1e-6, 10.0)}),
-    "circle.direction": ("circle direction: +1 counter-clockwise, -1 clockwise",
-                         {"integer_range": [IntegerRange(from_value=-1, to_value=1, step=2)]}),
-    "circle.lap_time_s": ("time of one lap at full speed, s", {"floating_point_range": _fr(1e-3, 1e6)}),
-    "circle.start_phase_rad": ("phase at t = 0, rad from the base x axis (-pi/2 = bottom)",
-                               {"floating_point_range": _fr(-_BIG, _BIG)}),
-    "circle.ramp_s": ("angular speed ramps linearly from 0 to full over this time, s",
-                      {"floating_point_range": _fr(0.0, 1e6)}),
-    "fixed.point_m": ("fixed x0 [x, y], m, base frame", {}),
-    "line.start_m": ("line start [x, y] (x0 when the line starts), m, base frame", {}),
-    "line.velocity_mps": ("line velocity [vx, vy], m/s", {}),
-}
 
 
 class TrajectoryVirtualNode(Node):
@@ -102,14 +52,11 @@ class TrajectoryVirtualNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        defaults = default_params()
+        defaults = P.default_params()
+        P.SPEC.check_names(defaults, str(P.config_path()))
         for name, value in defaults.items():
-            desc, extra = DESCRIPTORS.get(name, ("", {}))
-            self.declare_parameter(name, value, ParameterDescriptor(description=desc, **extra))
-        # rclpy silently ignores overrides of undeclared names: a typo would run on the default.
-        unknown = sorted(set(self._parameter_overrides) - set(self._parameters))
-        if unknown:
-            raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults)}")
+            self.declare_parameter(name, value, descriptor(P.SPEC[name]))
+        runner.check_overrides(self, defaults)
         self._values = {name: self.get_parameter(name).value for name in defaults}
         built = build_profiles(self._values)  # ValueError on bad start-up values
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
@@ -122,18 +69,17 @@ class TrajectoryVirtualNode(Node):
         self.counts = {"clock_received": 0, "x0_published": 0, "profile_changes": 0, "parameter_refusals": 0}
         if not self.lockstep:
             self.counts.update(samples_received=0, samples_before_t0=0, samples_ignored=0)
-        # Realtime: latched history (transient_local, the last 1000), so that a reader whose match with this
-        # writer completes just after the rig's start (a recorder: the rig can see that it subscribes, not
-        # that this writer has matched it) still gets the first x0s. A volatile reader (the controller)
-        # gets no history. Lockstep keeps QOS: nothing there may replay.
-        self._pub = self.create_publisher(PointStamped, "/virtual_position", QOS if self.lockstep else X0_REALTIME_QOS,
-                                          event_callbacks=NO_EVENTS)
-        self._pub_stats = self.create_publisher(String, "/trajectory_virtual/stats", QOS, event_callbacks=NO_EVENTS)
+        # Kept history (transient_local, the last 1000; rig_bus.qos), both modes: a reader whose match with
+        # this writer completes just after the rig's start (a recorder: the rig can see that it subscribes,
+        # not that this writer has matched it) still gets the first x0s. A volatile reader (the controller)
+        # gets no history.
+        self._pub = self.create_publisher(PointStamped, X0, KEPT_QOS, event_callbacks=NO_EVENTS)
+        self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
         self._stats_timer = self.create_timer(
             float(self._values["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
         )
         if self.lockstep:
-            self._clock_sub = self.create_subscription(Clock, "/clock", self._on_clock, QOS)
+            self._clock_sub = self.create_subscription(Clock, topics.CLOCK, self._on_clock, QOS)
         else:
             self.create_subscription(Time, RUN_START, self._on_run_start, RUN_START_QOS)
             self.create_subscription(JointState, POTS, self._on_pots, QOS)
@@ -142,7 +88,7 @@ class TrajectoryVirtualNode(Node):
                                    "(/clock in lockstep, /rig/joint_pots in realtime)")
         self.add_on_set_parameters_callback(self._on_set_parameters)
         mode = "lockstep on /clock" if self.lockstep else f"realtime on {POTS}, t = 0 at the rig's {RUN_START}"
-        self.get_logger().info(f"streaming {self._values['profile']} x0 on /virtual_position ({mode})")
+        self.get_logger().info(f"streaming {self._values['profile']} x0 on {X0} ({mode})")
 
     def _publish(self, t: float, stamp) -> None:
         self._t_last = t
@@ -151,9 +97,15 @@ class TrajectoryVirtualNode(Node):
 
     def publish_stats(self) -> None:
         """The counters as JSON on /trajectory_virtual/stats."""
-        self._pub_stats.publish(String(data=json.dumps(
-            {"mode": "lockstep" if self.lockstep else "realtime", "profile": self._values["profile"], **self.counts},
-            sort_keys=True)))
+        self._pub_stats.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+
+    def stats(self) -> dict[str, Any]:
+        """The final counters (the runner's stats line)."""
+        return {"mode": "lockstep" if self.lockstep else "realtime", "profile": self._values["profile"], **self.counts}
+
+    def flush_at_exit(self) -> None:
+        """At shutdown (rig_bus.runner): the final stats out, and every reliable reader has every message."""
+        self.flush_stats()
 
     def flush_stats(self, timeout_s: float = 5.0) -> None:
         """Publish the final counters and wait (bounded) until reliable readers have them."""
@@ -172,7 +124,7 @@ class TrajectoryVirtualNode(Node):
         self._publish(tc - self._t_origin, msg.clock)
 
     def _on_run_start(self, msg: Time) -> None:
-        t0 = int(msg.sec) * 1_000_000_000 + int(msg.nanosec)
+        t0 = to_ns(msg)
         if t0 != self._t0_ns:
             self.get_logger().info(f"the rig started at t_0 = {t0} ns: x0 from t = 0 there")
         self._t0_ns = t0
@@ -192,7 +144,7 @@ class TrajectoryVirtualNode(Node):
 
     def _answer(self, st: Time) -> None:
         """One x0 for the sample stamped st: profile(t_k - t_0), stamped t_k."""
-        s = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+        s = to_ns(st)
         if s < self._t0_ns or s == self._last_stamp_ns:  # an older run's sample, or a repeat
             self.counts["samples_ignored"] += 1
             return
@@ -224,48 +176,9 @@ class TrajectoryVirtualNode(Node):
         return SetParametersResult(successful=True)
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args: list[str] | None = None) -> int:
-    """Entry point: ros2 run trajectory_virtual trajectory_virtual [--ros-args ...]."""
-    # Own signal handling: rclpy's would shut the context down before the final stats go out.
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
-        print(f"trajectory_virtual: bad arguments: {exc}", file=sys.stderr)
-        return 2
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    node = None
-    rc = 0
-    try:
-        try:
-            node = TrajectoryVirtualNode()
-        except (ValueError, TypeError, FileNotFoundError) as exc:
-            print(f"trajectory_virtual: bad parameters: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # rclpy's parameter-type errors are not ValueError subclasses
-            if type(exc).__name__.startswith(("InvalidParameter", "ParameterUninitialized")):
-                print(f"trajectory_virtual: bad parameters: {exc}", file=sys.stderr)
-                return 2
-            raise
-        report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)  # bounded wait: SIGINT/SIGTERM are seen within 0.1 s
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            try:
-                if rclpy.ok():
-                    node.flush_stats()
-            finally:
-                node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    """Entry point: ros2 run trajectory_virtual trajectory_virtual [--ros-args ...] (rig_bus.runner)."""
+    return runner.main(TrajectoryVirtualNode, NODE_NAME, args)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping, Union
 
 import numpy as np
+from rig_bus.config import flatten
 
 __all__ = [
     "CircleProfile",
@@ -76,12 +77,12 @@ class CircleProfile:
     it one lap takes exactly lap_time_s.
     """
 
-    center_m: tuple[float, float] = (0.0, 0.35)  # circle centre, base frame, m
-    radius_m: float = 0.10  # m, > 0
-    direction: int = +1  # +1 counter-clockwise, -1 clockwise
-    lap_time_s: float = 4.0  # s per lap at full speed, > 0
-    start_phase_rad: float = -math.pi / 2  # rad from the base x axis; -pi/2 = bottom of the circle
-    ramp_s: float = 0.5  # s to reach full angular speed from rest, >= 0 (0 = start at full speed)
+    center_m: tuple[float, float]  # circle centre, base frame, m
+    radius_m: float  # m, > 0
+    direction: int  # +1 counter-clockwise, -1 clockwise
+    lap_time_s: float  # s per lap at full speed, > 0
+    start_phase_rad: float  # rad from the base x axis; -pi/2 = bottom of the circle
+    ramp_s: float  # s to reach full angular speed from rest, >= 0 (0 = start at full speed)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center_m", _vec2(self.center_m, "circle.center_m"))
@@ -115,13 +116,6 @@ class CircleProfile:
             return self.full_speed_radps * t / self.ramp_s
         return self.full_speed_radps
 
-    def angular_acceleration(self, t: float) -> float:
-        """phase''(t), rad/s^2 (w_max / ramp during the ramp, else 0)."""
-        t = float(t)
-        if 0.0 <= t < self.ramp_s:
-            return self.full_speed_radps / self.ramp_s
-        return 0.0
-
     def phase(self, t: float) -> float:
         """Phase angle at t, rad (integral of the angular speed, exact)."""
         t = max(float(t), 0.0)
@@ -145,7 +139,7 @@ class CircleProfile:
 class FixedPoint:
     """x0 held at one point."""
 
-    point_m: tuple[float, float] = (0.0, 0.25)  # base frame, m
+    point_m: tuple[float, float]  # base frame, m
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "point_m", _vec2(self.point_m, "fixed.point_m"))
@@ -163,8 +157,8 @@ class FixedPoint:
 class LineProfile:
     """x0 on a straight line at constant velocity: x0(t) = start + v t (t clipped at 0)."""
 
-    start_m: tuple[float, float] = (0.0, 0.25)  # base frame, m
-    velocity_mps: tuple[float, float] = (0.0, 0.05)  # m/s
+    start_m: tuple[float, float]  # base frame, m
+    velocity_mps: tuple[float, float]  # m/s
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "start_m", _vec2(self.start_m, "line.start_m"))
@@ -183,35 +177,27 @@ Profile = Union[CircleProfile, FixedPoint, LineProfile]
 PROFILE_KINDS: dict[str, type] = {"circle": CircleProfile, "fixed": FixedPoint, "line": LineProfile}
 
 
-def _flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested YAML mapping -> dotted keys ({'circle': {'radius_m': r}} -> {'circle.radius_m': r})."""
-    out: dict[str, Any] = {}
-    for key, value in params.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            out.update(_flatten(value, name + "."))
-        else:
-            out[name] = value
-    return out
-
-
 def profile_from_params(params: Mapping[str, Any], kind: str | None = None) -> Profile:
     """Build the profile named by params['profile'] (or `kind`) from its keys.
 
     `params` holds the keys of config/trajectory_virtual.yaml, nested or dotted
-    (``circle.radius_m``); a missing field takes the dataclass default. Raises
-    ValueError naming the bad field.
+    (``circle.radius_m``); every field of the profile is needed (the defaults are in the YAML
+    only). Raises ValueError naming the bad or missing field.
     """
-    flat = _flatten(params)
-    kind = flat.get("profile", "circle") if kind is None else kind
+    flat = flatten(params)
+    if kind is None:
+        if "profile" not in flat:
+            raise ValueError("profile: missing parameter")
+        kind = flat["profile"]
     if kind not in PROFILE_KINDS:
         raise ValueError(f"profile: must be one of {sorted(PROFILE_KINDS)}, got {kind!r}")
     cls = PROFILE_KINDS[kind]
     kwargs = {}
     for f in fields(cls):
         key = f"{kind}.{f.name}"
-        if key in flat:
-            kwargs[f.name] = flat[key]
+        if key not in flat:
+            raise ValueError(f"{key}: missing parameter")
+        kwargs[f.name] = flat[key]
     return cls(**kwargs)
 
 

@@ -1,0 +1,90 @@
+"""One `main()` for a node process, with one error policy (the three nodes' console scripts).
+
+- rclpy.init with the node's own signal handling: rclpy's would shut the context down before the
+  final stats (and, for the rig, the last samples) reach the recorder; SIGTERM is turned into
+  KeyboardInterrupt like SIGINT.
+- bad arguments (a params file that is not valid YAML) or bad parameters (an unknown override, a
+  wrong type, a value the node's validation refuses): one line `<node>: bad parameters: ...` on
+  stderr, exit 2, no traceback.
+- then: the node's bound addresses are logged, `node.run(executor)` (the rig's loops; other nodes
+  have none) and a spin_once loop (bounded waits: a signal is seen within 0.1 s) until shutdown or
+  `node.exit_requested`.
+- at shutdown: `node.flush_at_exit()` (final stats, wait for the reliable readers) unless the node
+  says it has flushed already, then `<node>: stats {json}` on stderr, then the node is destroyed.
+
+The node class gives NODE_NAME, `stats() -> dict` and `flush_at_exit()`; optionally `run(executor)`
+and `exit_requested` (True: exit 0 now).
+"""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+from typing import Any, Callable
+
+BAD_PARAMETER_ERRORS = ("InvalidParameter", "ParameterUninitialized", "ParameterNotDeclared",
+                        "ParameterAlreadyDeclared", "ParameterImmutable")
+
+
+def check_overrides(node: Any, names: Any) -> None:
+    """rclpy silently ignores overrides of undeclared names (a typo would run on the default): refuse them."""
+    unknown = sorted(set(node._parameter_overrides) - set(node._parameters))
+    if unknown:
+        raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(names)}")
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _is_bad_parameters(exc: BaseException) -> bool:
+    # rclpy's parameter errors are not ValueError subclasses
+    return isinstance(exc, (ValueError, TypeError, FileNotFoundError)) or \
+        type(exc).__name__.startswith(BAD_PARAMETER_ERRORS)
+
+
+def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None) -> int:
+    """Run one node process; returns the exit code (0, or 2 for bad arguments or parameters)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from .netcheck import report_dds_bindings
+
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
+        print(f"{name}: bad arguments: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    node = None
+    code = 0
+    try:
+        try:
+            node = make_node()
+        except Exception as exc:  # noqa: BLE001 - sorted below: bad parameters or a real error
+            if not _is_bad_parameters(exc):
+                raise
+            print(f"{name}: bad parameters: {exc}", file=sys.stderr)
+            return 2
+        report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        run = getattr(node, "run", None)
+        if run is not None:
+            run(executor)
+        while rclpy.ok() and not getattr(node, "exit_requested", False):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            try:
+                if rclpy.ok():
+                    node.flush_at_exit()
+            except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal, or a context gone: go now
+                pass
+            print(f"{name}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
