@@ -186,16 +186,16 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     parts: list[dict[str, Any]] = []
     rig, ctrl = setup.rig, setup.ctrl
 
-    topics = bag.topics()
+    in_bag = bag.topics()  # not `topics`: that is rig_bus.topics
     for t in REQUIRED_TOPICS:
-        if t not in topics:
+        if t not in in_bag:
             raise ValueError(f"{bag_path}: topic {t} is not in the bag; cannot analyse the run")
     pots = bag.to_arrays(topics.JOINT_POTS)
     joy = bag.to_arrays(topics.JOYSTICK)
     x0m = bag.to_arrays(topics.VIRTUAL_POSITION)
     arrays: dict[str, dict[str, Any]] = {"pots": pots, "joystick": joy, "x0": x0m}
-    if CONTROLLER_STATE in topics:
-        if TORQUE_TOPIC not in topics:
+    if CONTROLLER_STATE in in_bag:
+        if TORQUE_TOPIC not in in_bag:
             raise ValueError(f"{bag_path}: topic {TORQUE_TOPIC} is not in the bag; cannot analyse the run")
         tau = bag.to_arrays(TORQUE_TOPIC)
         state = bag.to_arrays(CONTROLLER_STATE)
@@ -246,7 +246,7 @@ def load_run(bag_path: str | Path) -> LoadedRun:
             x0 = _hold(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
             notes.append("x0 stamps differ from the samples' (realtime?): x0 is the newest at or before each sample")
         torque = None
-        if TORQUE_TOPIC not in topics:
+        if TORQUE_TOPIC not in in_bag:
             _part(parts, "motor torques", False, f"no {TORQUE_TOPIC} in the bag")
         else:
             tau_all, named = _torque_commands(bag)
@@ -279,11 +279,11 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     force = np.einsum("nij,nj->ni", rot(q[:, 1]), f_js)  # F = R(q2) f, as the controller does
 
     tip_true = contact = None
-    if topics.TRUTH_TIP in topics:
+    if topics.TRUTH_TIP in in_bag:
         tr = bag.to_arrays(topics.TRUTH_TIP)
         tip_true = _align(ref_ns, tr["stamp_ns"], tr["xy"], topics.TRUTH_TIP)
         arrays["truth_tip"] = tr
-    if topics.TRUTH_CONTACT_FORCE in topics:
+    if topics.TRUTH_CONTACT_FORCE in in_bag:
         cf = bag.to_arrays(topics.TRUTH_CONTACT_FORCE)
         contact = _align(ref_ns, cf["stamp_ns"], cf["force"], topics.TRUTH_CONTACT_FORCE)
         arrays["truth_contact"] = cf

@@ -103,17 +103,17 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     if not bag_path.exists():
         raise BagError(f"{bag_path}: no such bag")
     bag = open_bag(bag_path)
-    topics = bag.topics()
+    in_bag = bag.topics()  # not `topics`: that is rig_bus.topics
     setup = run_setup(bag, bag_path)
     notes = [n for n in setup.notes if "default" in n]
-    if topics.TRUTH_JOINTS in topics:
+    if topics.TRUTH_JOINTS in in_bag:
         joints = bag.to_arrays(topics.TRUTH_JOINTS)
-    elif topics.JOINT_POTS in topics:
+    elif topics.JOINT_POTS in in_bag:
         joints = bag.to_arrays(topics.JOINT_POTS)
         notes.append("no /rig/truth/joints: the arm is drawn from the pots (/rig/joint_pots)")
     else:
         raise AnimateError(f"{bag_path}: neither /rig/truth/joints nor /rig/joint_pots is in the bag; nothing to draw the arm from")
-    if topics.JOYSTICK not in topics:
+    if topics.JOYSTICK not in in_bag:
         raise AnimateError(f"{bag_path}: topic /rig/joystick is not in the bag; no measured force to draw")
     s_ns = joints["stamp_ns"]
     _, first = np.unique(s_ns, return_index=True)  # lockstep resends repeat a stamp
@@ -133,14 +133,14 @@ def load_animation(bag_path: str | Path) -> AnimRun:
         rig.update({k: default_params("rig_sim")[k] for k in missing})
         notes.append(f"the bag's rig configuration has no {', '.join(missing)}: rig_sim's defaults were assumed")
     l1, l2, a = (float(rig[k]) for k in GEOMETRY_KEYS)
-    if topics.TRUTH_TIP in topics:
+    if topics.TRUTH_TIP in in_bag:
         tr = bag.to_arrays(topics.TRUTH_TIP)
         tip = tr["xy"][_hold_idx(ref_ns, tr["stamp_ns"])]
     else:
         tip = _link_end(q, l1, l2)
         notes.append("no /rig/truth/tip: the tip is drawn at L(q), the end of link 2")
     x0 = None
-    if topics.VIRTUAL_POSITION in topics:
+    if topics.VIRTUAL_POSITION in in_bag:
         xm = bag.to_arrays(topics.VIRTUAL_POSITION)
         x0 = xm["xy"][_hold_idx(ref_ns, xm["stamp_ns"])]
     else:

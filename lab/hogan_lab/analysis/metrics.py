@@ -22,6 +22,7 @@ from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task, simul
 
 __all__ = [
     "RunData",
+    "RigConstants",
     "compute_metrics",
     "ideal_metrics",
     "contact_episodes",
@@ -31,9 +32,8 @@ __all__ = [
 
 # --- thresholds (each with its reason) ---------------------------------------------------------
 
-# 12-bit A/D over +-20 N (docs/rig-reference.md): 1 LSB = 40 N / 4096 = 9.77 mN.
-SENSOR_LSB_N = 40.0 / 4096.0
-SENSOR_FULL_SCALE_N = 20.0
+# The rig's own numbers (joystick A/D resolution and full scale, reach, sample period) are
+# not constants here: `RigConstants` takes them from the run's rig_sim configuration.
 # Contact is "on" above max(CONTACT_ON_LSB LSB, NOISE_SIGMAS sigma of the free-motion
 # normal force): 10 LSB (0.1 N) is well above quantisation (+-0.5 LSB) and far below the
 # 3.3 N of sustained contact; 3 sigma keeps noise alone from crossing it (p ~ 1e-3 a sample).
@@ -42,9 +42,10 @@ NOISE_SIGMAS = 3.0
 # "Off" below half of "on": hysteresis, so that noise on a force near the threshold
 # does not chop one contact into several.
 CONTACT_OFF_FRACTION = 0.5
-# Two episodes closer than this are one: a single sample (9 ms) under "off" is not
-# a bounce; two or more (>= 18 ms apart) are.
-MIN_GAP_S = 0.010
+# Two episodes closer than MIN_GAP_CYCLES sample periods T are one: a single sample under
+# "off" (a gap of T) is not a bounce; two or more (a gap >= 2 T) are. 1.5 T lies midway, so
+# that stamp jitter of up to T/2 does not change the count.
+MIN_GAP_CYCLES = 1.5
 # Settling after the ideal's first contact of an interval, excluded from "sustained
 # contact": the impact transient of a real run lasts a few joystick periods
 # (2 pi sqrt(0.5 kg / 10216 N/m) ~ 45 ms) plus the ~0.1 s of the target impedance's
@@ -64,8 +65,7 @@ MIN_NOISE_SAMPLES = 10  # below this, no noise estimate (sigma = 0): the LSB flo
 #   (20 N full scale / 10216 N/m = 2 mm) plus pot quantisation (0.3 m * 1.5 mrad = 0.5 mm);
 #   5 mm beyond the face means the tip went through the barrier model.
 PENETRATION_MAX_M = 0.005
-# - the arm cannot reach farther than l1 + l2 = 0.6 m from the shoulder.
-WORKSPACE_RADIUS_M = 0.6
+# - the arm cannot reach farther than l1 + l2 from the shoulder (RigConstants.workspace_radius_m).
 # - "force below full scale most of the time": at most 5 % of samples at >= 99 % of full scale.
 SATURATION_LEVEL = 0.99
 SATURATION_FRACTION_MAX = 0.05
@@ -98,6 +98,57 @@ def _arr(value: Any, name: str, cols: int | None) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise ValueError(f"RunData.{name}: must be finite (found NaN or inf)")
     return a
+
+
+# The rig_sim parameters (flat dotted names) RigConstants is made of.
+RIG_KEYS = ("adc.joy_full_scale_n", "adc.joy_bits", "arm.l1_m", "arm.l2_m", "timing.cycle_s")
+
+
+@dataclass(frozen=True)
+class RigConstants:
+    """The rig's numbers the metrics depend on, from a rig_sim configuration (SI)."""
+
+    joystick_lsb_n: float  # one count of the joystick force A/D, N (2 full scale / 2^bits)
+    joystick_full_scale_n: float  # +- full scale of the joystick force A/D, N
+    workspace_radius_m: float  # reach of the arm, l1 + l2, m
+    cycle_s: float  # sample period T, s
+    source: str = "bag"  # where the numbers came from (reported with the metrics)
+
+    def __post_init__(self) -> None:
+        for name in ("joystick_lsb_n", "joystick_full_scale_n", "workspace_radius_m", "cycle_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"RigConstants.{name}: must be a finite number > 0, got {v!r}")
+
+    @classmethod
+    def from_rig_params(cls, rig: Mapping[str, Any], defaults: Mapping[str, Any] | None = None,
+                        source: str = "bag") -> "RigConstants":
+        """From rig_sim parameters (dotted names). A key `rig` lacks is taken from `defaults` (the
+        package's defaults), and `source` then names it; ValueError if neither has it."""
+        missing = [k for k in RIG_KEYS if k not in rig]
+        absent = [k for k in missing if defaults is None or k not in defaults]
+        if absent:
+            raise ValueError(f"rig parameters: {', '.join(absent)} missing (needed for the metrics)")
+        p = {k: (rig[k] if k in rig else defaults[k]) for k in RIG_KEYS}  # type: ignore[index]
+        full_scale = float(p["adc.joy_full_scale_n"])
+        bits = p["adc.joy_bits"]
+        if isinstance(bits, bool) or not isinstance(bits, int) or bits < 1:
+            raise ValueError(f"rig parameter adc.joy_bits: must be an integer >= 1, got {bits!r}")
+        if missing:
+            source = f"{source}; package defaults for {', '.join(missing)}"
+        return cls(2.0 * full_scale / 2.0**bits, full_scale, float(p["arm.l1_m"]) + float(p["arm.l2_m"]),
+                   float(p["timing.cycle_s"]), source)
+
+    @classmethod
+    def package_defaults(cls) -> "RigConstants":
+        """From rig_sim's default parameters (its config YAML): for a run whose configuration is unknown."""
+        from hogan_lab.running.pkgconfig import default_params
+
+        return cls.from_rig_params(default_params("rig_sim"), source="package defaults (rig_sim)")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"joystick_lsb_N": self.joystick_lsb_n, "joystick_full_scale_N": self.joystick_full_scale_n,
+                "workspace_radius_m": self.workspace_radius_m, "cycle_s": self.cycle_s, "source": self.source}
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,7 +196,7 @@ class RunData:
 # --- helpers ------------------------------------------------------------------------------------
 
 
-def _num(v: Any) -> float | None:
+def num(v: Any) -> float | None:
     """A plain float, or None if not finite / missing."""
     if v is None:
         return None
@@ -153,7 +204,8 @@ def _num(v: Any) -> float | None:
     return f if math.isfinite(f) else None
 
 
-def _rms(a: np.ndarray) -> float | None:
+def rms(a: np.ndarray) -> float | None:
+    """Root mean square of a, None if a is empty."""
     return float(np.sqrt(np.mean(np.square(a)))) if a.size else None
 
 
@@ -178,7 +230,7 @@ def moving_average(t: np.ndarray, r: np.ndarray, window_s: float) -> np.ndarray:
 
 
 def contact_episodes(t: np.ndarray, fn: np.ndarray, on_n: float, off_n: float,
-                     min_gap_s: float = MIN_GAP_S) -> list[tuple[float, float]]:
+                     min_gap_s: float) -> list[tuple[float, float]]:
     """Contact episodes (t_rise, t_fall) of a normal-force history fn(t) [N] with hysteresis.
 
     An episode starts at the first sample with fn > on_n and ends at the first
@@ -210,7 +262,7 @@ def _ideal_window_impulse(ideal: IdealResult) -> float | None:
         return None
     w = (ideal.t >= iv[0][0]) & (ideal.t <= iv[0][0] + SETTLE_S)
     cont = float(np.trapezoid(ideal.normal_force[w], ideal.t[w])) if w.sum() >= 2 else 0.0
-    return _num(ideal.impacts[0][1] + cont)
+    return num(ideal.impacts[0][1] + cont)
 
 
 def ideal_metrics(ideal: IdealResult) -> dict[str, Any]:
@@ -222,13 +274,13 @@ def ideal_metrics(ideal: IdealResult) -> dict[str, Any]:
     return {
         "ideal_n_impacts": len(ideal.impacts),
         "ideal_n_extra_impacts": max(len(ideal.impacts) - 1, 0),
-        "ideal_impact_impulse_Ns": _num(ideal.impacts[0][1]) if ideal.impacts else None,
+        "ideal_impact_impulse_Ns": num(ideal.impacts[0][1]) if ideal.impacts else None,
         "ideal_impact_window_impulse_Ns": _ideal_window_impulse(ideal),
-        "ideal_first_contact_s": _num(iv[0][0]) if iv else None,
-        "ideal_last_liftoff_s": _num(iv[-1][1]) if iv else None,
-        "ideal_peak_normal_force_sustained_N": _num(fn[sus].max()) if sus.any() else None,
-        "ideal_mean_normal_force_sustained_N": _num(fn[sus].mean()) if sus.any() else None,
-        "ideal_chord_rms_m": _rms(depth[sus]) if sus.any() else None,
+        "ideal_first_contact_s": num(iv[0][0]) if iv else None,
+        "ideal_last_liftoff_s": num(iv[-1][1]) if iv else None,
+        "ideal_peak_normal_force_sustained_N": num(fn[sus].max()) if sus.any() else None,
+        "ideal_mean_normal_force_sustained_N": num(fn[sus].mean()) if sus.any() else None,
+        "ideal_chord_rms_m": rms(depth[sus]) if sus.any() else None,
     }
 
 
@@ -239,22 +291,21 @@ def compute_metrics(
     run: RunData,
     ideal: IdealResult,
     barrier: Barrier | None = None,
-    sensor_lsb_n: float = SENSOR_LSB_N,
-    full_scale_n: float = SENSOR_FULL_SCALE_N,
+    rig: RigConstants | None = None,
     *,
     force_source: str = "interface",
-    workspace_radius_m: float = WORKSPACE_RADIUS_M,
 ) -> dict[str, Any]:
     """Metrics of `run` against `ideal` (the ideal is linearly interpolated onto run.t).
 
-    barrier: default ideal.barrier. sensor_lsb_n: force A/D resolution, N.
-    full_scale_n: force A/D full scale, N. force_source: "interface" (run.force,
+    barrier: default ideal.barrier. rig: the rig's joystick LSB and full scale, reach and
+    sample period T from the run's configuration (None: rig_sim's package defaults, and the
+    output's "rig_constants" says so). force_source: "interface" (run.force,
     what the paper plots) or "contact" (run.contact_force, the truth).
 
     Definitions (f_n = F . n, N; the ideal's contact intervals [on, off)):
     - contact_on_threshold_N = max(CONTACT_ON_LSB * lsb, NOISE_SIGMAS * sigma), sigma the
       std of f_n over run samples before (ideal first contact - NOISE_GUARD_S);
-      off threshold = CONTACT_OFF_FRACTION of it. Episodes: `contact_episodes`, MIN_GAP_S.
+      off threshold = CONTACT_OFF_FRACTION of it. Episodes: `contact_episodes`, gaps < MIN_GAP_CYCLES T merged.
     - n_contacts: episodes rising within [ideal first on - IMPACT_MARGIN_S, ideal last off +
       IMPACT_MARGIN_S] (the whole run if the ideal never touches); n_extra_impacts =
       n_contacts - 1 (>= 0): the separate impacts after the first contact.
@@ -292,10 +343,9 @@ def compute_metrics(
     barrier = ideal.barrier if barrier is None else barrier
     if not isinstance(barrier, Barrier):
         raise ValueError(f"barrier: expected a Barrier, got {barrier!r}")
-    for name, v in (("sensor_lsb_n", sensor_lsb_n), ("full_scale_n", full_scale_n),
-                    ("workspace_radius_m", workspace_radius_m)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+    rig = RigConstants.package_defaults() if rig is None else rig
+    if not isinstance(rig, RigConstants):
+        raise ValueError(f"rig: expected a RigConstants, got {rig!r}")
     if force_source == "interface":
         F = run.force
     elif force_source == "contact":
@@ -320,9 +370,9 @@ def compute_metrics(
     t_first_ideal = iv[0][0] if iv else t_end
     quiet = t < t_first_ideal - NOISE_GUARD_S
     sigma = float(np.std(fn[quiet])) if quiet.sum() >= MIN_NOISE_SAMPLES else 0.0
-    on_thr = max(CONTACT_ON_LSB * sensor_lsb_n, NOISE_SIGMAS * sigma)
+    on_thr = max(CONTACT_ON_LSB * rig.joystick_lsb_n, NOISE_SIGMAS * sigma)
     off_thr = CONTACT_OFF_FRACTION * on_thr
-    episodes = contact_episodes(t, fn, on_thr, off_thr, MIN_GAP_S)
+    episodes = contact_episodes(t, fn, on_thr, off_thr, MIN_GAP_CYCLES * rig.cycle_s)
     if iv:
         w0, w1 = iv[0][0] - IMPACT_MARGIN_S, iv[-1][1] + IMPACT_MARGIN_S
     else:
@@ -333,26 +383,26 @@ def compute_metrics(
         "label": run.label,
         "force_source": force_source,
         "n_samples": int(t.size),
-        "noise_sigma_N": _num(sigma),
-        "contact_on_threshold_N": _num(on_thr),
-        "contact_off_threshold_N": _num(off_thr),
+        "noise_sigma_N": num(sigma),
+        "contact_on_threshold_N": num(on_thr),
+        "contact_off_threshold_N": num(off_thr),
         "n_episodes_total": len(episodes),
         "n_contacts": len(counted),
         "n_extra_impacts": max(len(counted) - 1, 0),
-        "first_contact_s": _num(counted[0][0]) if counted else None,
-        "last_liftoff_s": _num(counted[-1][1]) if counted else None,
+        "first_contact_s": num(counted[0][0]) if counted else None,
+        "last_liftoff_s": num(counted[-1][1]) if counted else None,
     }
 
     # Impact.
     if counted:
         r0 = counted[0][0]
         win = (t >= r0) & (t <= r0 + SETTLE_S)
-        out["peak_impact_force_N"] = _num(fn[win].max())
+        out["peak_impact_force_N"] = num(fn[win].max())
         i0 = max(int(np.searchsorted(t, r0)) - 1, 0)
         i1 = int(np.searchsorted(t, r0 + SETTLE_S, side="right"))
         ex = fn[i0:i1] - fni[i0:i1]
-        out["impact_excess_impulse_Ns"] = _num(np.trapezoid(ex, t[i0:i1])) if i1 - i0 >= 2 else None
-        out["impact_impulse_Ns"] = _num(np.trapezoid(fn[i0:i1], t[i0:i1])) if i1 - i0 >= 2 else None
+        out["impact_excess_impulse_Ns"] = num(np.trapezoid(ex, t[i0:i1])) if i1 - i0 >= 2 else None
+        out["impact_impulse_Ns"] = num(np.trapezoid(fn[i0:i1], t[i0:i1])) if i1 - i0 >= 2 else None
     else:
         out["peak_impact_force_N"] = None
         out["impact_excess_impulse_Ns"] = None
@@ -363,28 +413,28 @@ def compute_metrics(
     sus = _in_intervals(t, sus_iv, max(t_end, ideal.t_end_s))
     path_depth = np.asarray(barrier.depth(run.x))
     out["n_sustained_samples"] = int(sus.sum())
-    out["force_rms_error_N"] = _rms(np.linalg.norm(F[sus] - Fi[sus], axis=1))
-    out["normal_force_rms_error_N"] = _rms(fn[sus] - fni[sus])
-    out["peak_normal_force_sustained_N"] = _num(fn[sus].max()) if sus.any() else None
-    out["chord_rms_m"] = _rms(path_depth[sus])
-    out["chord_max_abs_m"] = _num(np.abs(path_depth[sus]).max()) if sus.any() else None
+    out["force_rms_error_N"] = rms(np.linalg.norm(F[sus] - Fi[sus], axis=1))
+    out["normal_force_rms_error_N"] = rms(fn[sus] - fni[sus])
+    out["peak_normal_force_sustained_N"] = num(fn[sus].max()) if sus.any() else None
+    out["chord_rms_m"] = rms(path_depth[sus])
+    out["chord_max_abs_m"] = num(np.abs(path_depth[sus]).max()) if sus.any() else None
 
     # Free motion.
     free = ~ideal_on
     err = np.linalg.norm(run.x - xi, axis=1)
-    out["free_rms_error_m"] = _rms(err[free])
-    out["approach_rms_error_m"] = _rms(err[free & (t < t_first_ideal)])
+    out["free_rms_error_m"] = rms(err[free])
+    out["approach_rms_error_m"] = rms(err[free & (t < t_first_ideal)])
     final = free & (t >= t_end - FINAL_WINDOW_S)
-    out["final_free_rms_error_m"] = _rms(err[final])
+    out["final_free_rms_error_m"] = rms(err[final])
 
     # Stability.
     reasons: list[str] = []
     r_max = float(np.linalg.norm(run.x, axis=1).max())
-    if r_max > workspace_radius_m:
+    if r_max > rig.workspace_radius_m:
         reasons.append("beyond_reach")
     if float(path_depth.max()) > PENETRATION_MAX_M:
         reasons.append("through_barrier")
-    sat_frac = float(np.mean(np.linalg.norm(F, axis=1) >= SATURATION_LEVEL * full_scale_n))
+    sat_frac = float(np.mean(np.linalg.norm(F, axis=1) >= SATURATION_LEVEL * rig.joystick_full_scale_n))
     if sat_frac > SATURATION_FRACTION_MAX:
         reasons.append("force_saturated")
     growth = None
@@ -397,8 +447,8 @@ def compute_metrics(
             osc = np.zeros_like(fn)
             r = fn[msus] - fni[msus]
             osc[msus] = r - moving_average(t[msus], r, OSC_TREND_S)
-            rms1 = _rms(osc[m1]) or 0.0
-            rms2 = _rms(osc[m2]) or 0.0
+            rms1 = rms(osc[m1]) or 0.0
+            rms2 = rms(osc[m2]) or 0.0
             if rms2 > on_thr or rms1 > on_thr:  # else both halves are at noise level: no ratio
                 growth = rms2 / rms1 if rms1 > 0.0 else math.inf
                 if growth > GROWTH_RATIO_MAX and rms2 > on_thr:
@@ -406,12 +456,13 @@ def compute_metrics(
     final_err = out["final_free_rms_error_m"]
     if final_err is not None and final_err > FINAL_TRACKING_MAX_M:
         reasons.append("final_tracking_error")
-    out["max_radius_m"] = _num(r_max)
-    out["max_penetration_m"] = _num(path_depth.max())
-    out["saturated_fraction"] = _num(sat_frac)
+    out["max_radius_m"] = num(r_max)
+    out["max_penetration_m"] = num(path_depth.max())
+    out["saturated_fraction"] = num(sat_frac)
     out["growth_ratio"] = None if growth is None or not math.isfinite(growth) else float(growth)
     out["stable"] = not reasons
     out["unstable_reasons"] = reasons
+    out["rig_constants"] = rig.as_dict()
 
     out.update(ideal_metrics(ideal))
     return out

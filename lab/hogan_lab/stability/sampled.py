@@ -32,7 +32,9 @@ delayed commands; stability is the spectral radius of the closed-loop matrix (< 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from typing import Any, Callable, Mapping
 
 import numpy as np
 from scipy.linalg import expm
@@ -48,13 +50,29 @@ __all__ = [
     "continuous_roots",
     "radius_grid",
     "predicted_label",
+    "rig_loop_params",
 ]
 
-# Joystick of docs/rig-reference.md: 700 lbf/ft, 20 N s/m, 20 g tip.
-K_JOYSTICK_NPM = 10216.0
-B_JOYSTICK_NSPM = 20.0
-TIP_MASS_KG = 0.02
-PERIOD_S = 0.009
+
+def rig_loop_params(rig: Mapping[str, Any], ctrl: Mapping[str, Any]) -> dict[str, float]:
+    """The rig's side of the loop from rig_sim and impedance_controller parameters (dotted
+    names, SI): joystick stiffness k_s_npm and damping b_s_nspm, tip_mass_kg, sample period
+    period_s, D/A delay delay_s, and the controller's velocity_period_s."""
+    return {"k_s_npm": float(rig["joystick.stiffness_npm"]), "b_s_nspm": float(rig["joystick.damping_nspm"]),
+            "tip_mass_kg": float(rig["joystick.tip_mass_kg"]), "period_s": float(rig["timing.cycle_s"]),
+            "delay_s": float(rig["timing.delay_s"]), "velocity_period_s": float(ctrl["velocity_period_s"])}
+
+
+@lru_cache(maxsize=1)
+def _package_defaults() -> dict[str, float]:
+    """rig_loop_params of the packages' default parameters (their config YAML: one source)."""
+    from hogan_lab.running.pkgconfig import default_params
+
+    return rig_loop_params(default_params("rig_sim"), default_params("impedance_controller"))
+
+
+def _default(key: str) -> Callable[[], float]:
+    return lambda: _package_defaults()[key]
 
 
 def _pos(name: str, v: float, allow_zero: bool = False) -> float:
@@ -76,12 +94,14 @@ class OneDofLoop:
     b_nspm: float                 # target damping B, N s/m
     force_feedback: bool          # use the joystick force (G F term)
     contact: bool                 # True: tip pinned on the barrier; False: free motion
-    k_s_npm: float = K_JOYSTICK_NPM    # joystick stiffness, N/m
-    b_s_nspm: float = B_JOYSTICK_NSPM  # joystick damping, N s/m
+    # The rig's numbers default to the packages' defaults (rig_sim, impedance_controller YAML);
+    # a run of another configuration passes rig_loop_params(its rig, its controller).
+    k_s_npm: float = field(default_factory=_default("k_s_npm"))    # joystick stiffness, N/m
+    b_s_nspm: float = field(default_factory=_default("b_s_nspm"))  # joystick damping, N s/m
     tip_mass_kg: float = 0.0      # free motion only: joystick tip mass, kg (0 = massless: F = 0)
-    period_s: float = PERIOD_S    # sampling period T, s
-    delay_s: float = PERIOD_S     # sample-to-D/A delay d, s
-    velocity_period_s: float = PERIOD_S  # T_v dividing the backward difference, s
+    period_s: float = field(default_factory=_default("period_s"))  # sampling period T, s
+    delay_s: float = field(default_factory=_default("delay_s"))    # sample-to-D/A delay d, s
+    velocity_period_s: float = field(default_factory=_default("velocity_period_s"))  # T_v of the backward difference, s
 
     def __post_init__(self) -> None:
         _pos("m_actual_kg", self.m_actual_kg)
@@ -292,9 +312,12 @@ def radius_grid(base: OneDofLoop, k_values: np.ndarray, b_values: np.ndarray) ->
 
 
 def predicted_label(m_actual_kg: float, m_target_kg: float, k_npm: float, b_nspm: float,
-                    force_feedback: bool, tip_mass_kg: float = TIP_MASS_KG, **kw: float) -> tuple[str, float, float]:
+                    force_feedback: bool, tip_mass_kg: float | None = None, **kw: float) -> tuple[str, float, float]:
     """(label, free-motion radius, contact radius): 'divergent' if free motion is unstable,
-    else 'chattering' if the pinned contact is unstable, else 'stable'."""
+    else 'chattering' if the pinned contact is unstable, else 'stable'. tip_mass_kg None: the
+    joystick tip of rig_sim's defaults; **kw: OneDofLoop's rig fields (rig_loop_params)."""
+    if tip_mass_kg is None:
+        tip_mass_kg = _package_defaults()["tip_mass_kg"]
     free = OneDofLoop(m_actual_kg, m_target_kg, k_npm, b_nspm, force_feedback, False, tip_mass_kg=tip_mass_kg, **kw)
     cont = OneDofLoop(m_actual_kg, m_target_kg, k_npm, b_nspm, force_feedback, True, **kw)
     rf, rc = spectral_radius(free), spectral_radius(cont)

@@ -17,7 +17,7 @@ Definitions (n = barrier normal into the barrier, p_b a point of its face, SI un
 - osc_free_rms_m: RMS over the free window of the measured end-point L(q) minus its centred
   moving average over TREND_S (both axes): the oscillation, not the slow tracking.
 - contact episodes of the TRUE barrier force (cycle average), hysteresis CONTACT_ON_N /
-  CONTACT_OFF_N, gaps < MIN_GAP_S merged. losses_sustained = episodes that end inside the
+  CONTACT_OFF_N, gaps < MIN_GAP_CYCLES sample periods merged. losses_sustained = episodes that end inside the
   sustained window (the tip left the barrier while the ideal presses).
 - force_osc_ratio: RMS over the sustained window of the joystick normal force minus its
   TREND_S moving average, divided by the mean ideal normal force there.
@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from hogan_lab.analysis.ideal import Barrier
-from hogan_lab.analysis.metrics import MIN_GAP_S, _num, _rms, contact_episodes, moving_average
+from hogan_lab.analysis.metrics import MIN_GAP_CYCLES, contact_episodes, moving_average, num, rms
 
 __all__ = ["Verdict", "classify", "normal_ideal", "LABELS"]
 
@@ -167,14 +167,14 @@ def classify(run: Any, barrier: Barrier, m_kg: float, b_nspm: float, k_npm: floa
         near = np.convolve(on.astype(float), np.ones(2 * g + 1), mode="same") > 0
         free &= ~near
     hp = np.column_stack([x[:, j] - moving_average(t, x[:, j], TREND_S) for j in range(2)])
-    osc_free = _rms(np.linalg.norm(hp[free], axis=1)) if free.sum() >= MIN_WINDOW_SAMPLES else None
+    osc_free = rms(np.linalg.norm(hp[free], axis=1)) if free.sum() >= MIN_WINDOW_SAMPLES else None
     nums.update({
-        "ideal_touch_s": _num(t_touch),
+        "ideal_touch_s": num(t_touch),
         "n_free_samples": int(free.sum()),
         "n_sustained_samples": int(sustained.sum()),
-        "osc_free_rms_m": _num(osc_free),
-        "max_radius_m": _num(np.linalg.norm(x, axis=1).max()),
-        "max_depth_m": _num(np.asarray(barrier.depth(x)).max()),
+        "osc_free_rms_m": num(osc_free),
+        "max_radius_m": num(np.linalg.norm(x, axis=1).max()),
+        "max_depth_m": num(np.asarray(barrier.depth(x)).max()),
     })
     # contact episodes of the true barrier force
     losses = None
@@ -182,7 +182,7 @@ def classify(run: Any, barrier: Barrier, m_kg: float, b_nspm: float, k_npm: floa
     no_contact = False
     if cf is not None:
         fn_true = cf @ n
-        eps = contact_episodes(t, fn_true, CONTACT_ON_N, CONTACT_OFF_N, MIN_GAP_S)
+        eps = contact_episodes(t, fn_true, CONTACT_ON_N, CONTACT_OFF_N, MIN_GAP_CYCLES * dt_of(t))
         n_episodes = len(eps)
         if sustained.sum() >= MIN_WINDOW_SAMPLES:
             ts = t[sustained]
@@ -202,7 +202,7 @@ def classify(run: Any, barrier: Barrier, m_kg: float, b_nspm: float, k_npm: floa
         ts, fs = t[seg], fn_meas[seg]
         r = fs - moving_average(ts, fs, TREND_S)
         mean_ideal = float(np.mean(lam[seg]))
-        fosc = (_rms(r) or 0.0) / mean_ideal if mean_ideal > 0 else None
+        fosc = (rms(r) or 0.0) / mean_ideal if mean_ideal > 0 else None
         if r.size >= 16:
             spec = np.abs(np.fft.rfft(r * np.hanning(r.size))) ** 2
             freqs = np.fft.rfftfreq(r.size, dt_of(ts))
@@ -211,11 +211,11 @@ def classify(run: Any, barrier: Barrier, m_kg: float, b_nspm: float, k_npm: floa
             f_peak = float(freqs[i])
             tot = float(spec.sum())
             peak_share = float(spec[max(i - 1, 0):i + 2].sum() / tot) if tot > 0 else None
-        nums["sustained_mean_force_N"] = _num(mean_ideal)
-        nums["sustained_force_rms_N"] = _num(_rms(r))
-    nums["force_osc_ratio"] = _num(fosc)
-    nums["force_peak_hz"] = _num(f_peak)
-    nums["force_peak_share"] = _num(peak_share)
+        nums["sustained_mean_force_N"] = num(mean_ideal)
+        nums["sustained_force_rms_N"] = num(rms(r))
+    nums["force_osc_ratio"] = num(fosc)
+    nums["force_peak_hz"] = num(f_peak)
+    nums["force_peak_share"] = num(peak_share)
     reasons: list[str] = []
     if osc_free is not None and osc_free > OSC_FREE_MAX_M:
         reasons.append("free_oscillation")

@@ -524,7 +524,12 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
-    from hogan_lab.stability.sampled import OneDofLoop, radius_grid
+    from hogan_lab.running.pkgconfig import default_params
+    from hogan_lab.stability.sampled import OneDofLoop, radius_grid, rig_loop_params
+
+    # the analysis' boundaries are drawn for the packages' default rig and controller cycle
+    loop_kw = rig_loop_params(default_params("rig_sim"), default_params("impedance_controller"))
+    tip_mass_kg = loop_kw.pop("tip_mass_kg")
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -561,8 +566,9 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                 r0 = next(r for r in rs if r["m_ratio"] == ratio)
                 m_n, M = r0["m_n_kg"], r0["m_kg"]
                 if len(ks) > 1 and len(bs) > 1:
-                    free = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=0.02), kf, bf)
-                    cont = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, True), kf, bf)
+                    free = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=tip_mass_kg, **loop_kw),
+                                       kf, bf)
+                    cont = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, True, **loop_kw), kf, bf)
                     X, Y = np.meshgrid(kx, by)
                     ax.contour(X, Y, free, levels=[1.0], colors="k", linestyles="--", linewidths=1.2)
                     ax.contour(X, Y, cont, levels=[1.0], colors="b", linestyles="-", linewidths=1.2)
