@@ -58,7 +58,7 @@ def test_run_embedded_refuses_bad_input():
 def test_reference_normal_inertia():
     rc, cc, _ = configs()
     m_n = reference_normal_inertia(rc, cc)
-    # 1 / (n^T Ma^-1 n) <= n^T Ma n (Cauchy-Schwarz), and the rig-reference arm gives ~0.41 kg
+    # 1 / (n^T Ma^-1 n) <= n^T Ma n (Cauchy-Schwarz), and the default arm (docs/rig-reference.md) gives ~0.41 kg
     q = np.array([0.7297276562269663, 2.4118649973628266])  # IK of (0, 0.40), elbow q2 > q1
     ma = cc.model.endpoint_inertia(q)
     assert m_n < ma[1, 1]

@@ -42,7 +42,6 @@ from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rig_bus import runner, topics
-from rig_bus.params import descriptor
 from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -97,12 +96,7 @@ class ImpedanceControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        defaults = P.default_params()
-        P.SPEC.check_names(defaults, str(P.config_path()))
-        for name, value in defaults.items():
-            self.declare_parameter(name, value, descriptor(P.SPEC[name]))
-        runner.check_overrides(self, defaults)
-        self._values = {n: self._plain(self.get_parameter(n).value) for n in defaults}
+        self._values = runner.declare_parameters(self, P.SPEC, P.default_params(), str(P.config_path()))
         self.cfg = ControllerConfig.from_params(self._values)  # ValueError on bad start-up values
         self.core = ControllerCycle(self.cfg, log=self._log)
         self._io_counts: dict[str, Any] = {
@@ -135,11 +129,6 @@ class ImpedanceControllerNode(Node):
             f"K={c.impedance.K.ravel().tolist()} N/m, force_feedback={c.force_feedback}, T={c.velocity_period_s:.6g} s"
             + (f", input deadline {c.input_deadline_s * 1e3:g} ms" if c.mode == "realtime" else "")
         )
-
-    @staticmethod
-    def _plain(v: Any) -> Any:
-        """rclpy array values (array.array) as lists."""
-        return list(v) if hasattr(v, "tolist") and not isinstance(v, (str, bytes)) else v
 
     @property
     def counts(self) -> dict[str, Any]:
@@ -250,7 +239,7 @@ class ImpedanceControllerNode(Node):
         new = dict(self._values)
         for p in params:
             if p.name in new:
-                new[p.name] = self._plain(p.value)
+                new[p.name] = runner.plain(p.value)
         try:
             cfg = ControllerConfig.from_params(new)
         except (ValueError, TypeError) as exc:

@@ -26,11 +26,24 @@ BAD_PARAMETER_ERRORS = ("InvalidParameter", "ParameterUninitialized", "Parameter
                         "ParameterAlreadyDeclared", "ParameterImmutable")
 
 
-def check_overrides(node: Any, names: Any) -> None:
-    """rclpy silently ignores overrides of undeclared names (a typo would run on the default): refuse them."""
+def declare_parameters(node: Any, spec: Any, defaults: dict[str, Any], source: str) -> dict[str, Any]:
+    """Declare every parameter of `spec` with its YAML default and its descriptor; refuse a default
+    without a spec entry (or the reverse) and an override of an undeclared name (rclpy silently
+    ignores those: a typo would run on the default). Returns the values, arrays as lists."""
+    from .params import descriptor
+
+    spec.check_names(defaults, source)
+    for name, value in defaults.items():
+        node.declare_parameter(name, value, descriptor(spec[name]))
     unknown = sorted(set(node._parameter_overrides) - set(node._parameters))
     if unknown:
-        raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(names)}")
+        raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults)}")
+    return {name: plain(node.get_parameter(name).value) for name in defaults}
+
+
+def plain(v: Any) -> Any:
+    """rclpy array values (array.array) as lists."""
+    return list(v) if hasattr(v, "tolist") and not isinstance(v, (str, bytes)) else v
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

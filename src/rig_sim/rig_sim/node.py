@@ -49,7 +49,6 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rig_bus import runner, topics
-from rig_bus.params import descriptor
 from rig_bus.qos import LATCHED_QOS, NO_EVENTS, QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -79,12 +78,7 @@ class RigNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        defaults = RigConfig.default().to_dict()
-        C.SPEC.check_names(defaults, str(RigConfig.default_yaml_path()))
-        for name, value in defaults.items():
-            self.declare_parameter(name, value, descriptor(C.SPEC[name]))
-        runner.check_overrides(self, defaults)
-        flat = {name: self.get_parameter(name).value for name in defaults}
+        flat = runner.declare_parameters(self, C.SPEC, RigConfig.default().to_dict(), str(RigConfig.default_yaml_path()))
         self.cfg = RigConfig.from_dict(flat)  # ValueError naming the parameter on bad values
         self.add_on_set_parameters_callback(self._refuse_changes)
 

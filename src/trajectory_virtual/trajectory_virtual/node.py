@@ -30,7 +30,6 @@ from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rig_bus import runner, topics
-from rig_bus.params import descriptor
 from rig_bus.qos import KEPT_QOS, LATCHED_QOS, NO_EVENTS, QOS
 from rig_bus.stamp import to_ns
 from rosgraph_msgs.msg import Clock
@@ -53,11 +52,7 @@ class TrajectoryVirtualNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         defaults = P.default_params()
-        P.SPEC.check_names(defaults, str(P.config_path()))
-        for name, value in defaults.items():
-            self.declare_parameter(name, value, descriptor(P.SPEC[name]))
-        runner.check_overrides(self, defaults)
-        self._values = {name: self.get_parameter(name).value for name in defaults}
+        self._values = runner.declare_parameters(self, P.SPEC, defaults, str(P.config_path()))
         built = build_profiles(self._values)  # ValueError on bad start-up values
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
         self._stream = ProfileStream(built[self._values["profile"]])
