@@ -684,13 +684,17 @@ def intruder(argv: list[str]) -> int:
     a = ap.parse_args(argv)
     import rclpy
     from rclpy.node import Node
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
     rclpy.init()
     node = Node("intruder")
     pub = node.create_publisher(Float64MultiArray, "/rig/torque_cmd",
-                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+                                # reliable + transient local: compatible with every reader QoS (the
+                                # recorder asks for transient local when every publisher it saw first
+                                # offers it, rosbag2's rule: a volatile intruder would miss the bag)
+                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
     msg = Float64MultiArray(data=[0.0, 0.0])
     msg.layout.dim = [MultiArrayDimension(label=INTRUDER_LABEL, size=2, stride=2)]
     sent = 0
