@@ -3,14 +3,12 @@ from __future__ import annotations
 
 import os
 import sys
-from pathlib import Path
 
 import pytest
 
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
 
-REPO = Path(__file__).resolve().parents[1]
-VENV_BIN = Path(sys.executable).parent
+from helpers import REPO, VENV_BIN  # noqa: E402,F401 (some tests import them from conftest)
 
 # In-process rclpy (tests that create nodes themselves) gets the same environment as the
 # children: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (rule 1) plus the project's loopback-only

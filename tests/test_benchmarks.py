@@ -9,11 +9,10 @@ import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import REPO  # noqa: E402
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from common import REQUIRED_FIGURES, check_report, figure  # noqa: E402

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from impedance_controller.params import default_model
-from impedance_controller.arm_model import ArmModel
 from impedance_controller.cycle import ControllerCycle
 from impedance_controller.law import BackwardDifference, Impedance, impedance_law
+from helpers import spin_until
 
 pytestmark = pytest.mark.graph
 
@@ -27,15 +27,6 @@ T_NS = 9_000_000  # lockstep sample spacing, ns (the stamps only key the inputs)
 T_VEL = 0.009  # s, YAML velocity_period_s: T of the backward difference
 DEFAULT_IMP = Impedance.from_lists([0.8, 0.0, 0.0, 0.8], [3.0, 0.0, 0.0, 3.0], [65.67, 0.0, 0.0, 65.67])
 MODEL = default_model()  # the defaults of config/impedance_controller.yaml
-
-
-def spin_until(ex, cond, timeout_s: float = 10.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        ex.spin_once(timeout_sec=0.02)
-    return cond()
 
 
 class Rig:

@@ -10,18 +10,16 @@ import dataclasses
 import itertools
 import math
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from impedance_controller.params import default_model
-from impedance_controller.arm_model import ArmModel
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
 from impedance_controller.law import BackwardDifference, impedance_law
 from impedance_controller.params import ControllerConfig, default_params
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import REPO  # noqa: E402
 T_NS = 9_000_000  # sample spacing, ns (= velocity_period_s of the YAML)
 T_S = 0.009
 LIMIT = 8.5  # N m, the YAML's torque_limit_nm

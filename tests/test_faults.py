@@ -27,7 +27,6 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -46,6 +45,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
+from helpers import json_line, spin_until  # noqa: E402
 from hogan_lab.running import orchestrator as orch  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.stability.embedded import configs, run_embedded  # noqa: E402
@@ -57,21 +57,6 @@ T_NS = 9_000_000  # lockstep sample spacing, ns (rig_sim timing.cycle_s)
 DA_LIMIT_NM = 8.5  # the D/A range (rig_sim dac.full_scale_nm) and the controller's clip
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 FAST_MISS = {"lockstep": {"timeout_s": 0.05, "resend_s": 0.02}}  # a missed command costs 0.05 s wall
-
-
-def spin_until(ex, cond, timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        ex.spin_once(timeout_sec=0.01)
-
-
-def json_line(log: str, marker: str) -> dict:
-    """The JSON a node logs at exit on the last line holding `marker`."""
-    lines = [ln for ln in log.splitlines() if marker in ln]
-    assert lines, f"no line with {marker!r} in the log:\n{log[-2000:]}"
-    return json.loads(lines[-1][lines[-1].index("{", lines[-1].index(marker)):])
 
 
 def last_stats(bag, topic: str) -> dict:

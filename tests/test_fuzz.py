@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import time
 from dataclasses import dataclass, field
 
@@ -42,6 +41,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
+from helpers import spin_until  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
 from hogan_lab.running.rosenv import lease_domain, ros_env  # noqa: E402
 
@@ -92,16 +92,6 @@ def xy_ok(value) -> bool:
 
 
 # ---- plumbing -----------------------------------------------------------------------------------------
-def spin_until(ex, cond, timeout_s: float, what: str, proc: NodeProcess | None = None) -> None:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        if proc is not None and not proc.alive():
-            raise AssertionError(f"{proc.name} died (exit {proc.returncode}) waiting for {what}:\n{proc.tail(30)}")
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        ex.spin_once(timeout_sec=0.005)
-
-
 def set_stamp(msg, ns: int) -> None:
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
 

@@ -19,11 +19,8 @@ trajectory_virtual. No fixed sleeps for discovery: matched endpoints or the grap
 """
 from __future__ import annotations
 
-import json
 import math
-import re
 import signal
-import time
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +39,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
+from helpers import json_line, spin_until  # noqa: E402
 from hogan_lab.analysis.analyze import ideal_for, load_run  # noqa: E402
 from hogan_lab.analysis.ideal import ideal_for_task  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess, run_variant  # noqa: E402
@@ -177,14 +175,6 @@ def tracking_bound(rig: RigConfig, t_end_s: float, dt: float = 0.0005) -> tuple[
 
 
 # ---- helpers -----------------------------------------------------------------------------------
-def spin_until(ex, cond, timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        ex.spin_once(timeout_sec=0.01)
-
-
 def k_of(stamp, grid: bool = True) -> int:
     """The sample index of a lockstep stamp (or, grid=False, the stamp in ns: realtime)."""
     ns = stamp.sec * 1_000_000_000 + stamp.nanosec
@@ -198,13 +188,6 @@ def start_node(name: str, args: list[str], tmp_path: Path, env: dict[str, str]) 
     p = NodeProcess(name, [str(VENV_BIN / name), "--ros-args", *args], tmp_path / f"{name}.log", env)
     p.start()
     return p
-
-
-def stats_line(log: str, marker: str) -> dict:
-    """The JSON counters a node logs at the end (the last line holding `marker`)."""
-    lines = [ln for ln in log.splitlines() if marker in ln]
-    assert lines, f"no line with {marker!r} in the log:\n{log[-2000:]}"
-    return json.loads(lines[-1][lines[-1].index("{"):])
 
 
 class Probe:
@@ -358,8 +341,8 @@ def test_lockstep_one_cycle_per_sample_no_nan_torque_in_range(lockstep_run):
     assert abs(len(np.unique(pots_k)) - n_samples) <= 1
     np.testing.assert_array_equal(st_k, np.unique(pots_k))
     assert a["torque"]["data"].shape == (len(st_k), 2)
-    rig_stats = stats_line(rec.logs["rig_sim"].read_text(), "done at t=")
-    ctl_stats = stats_line(rec.logs["impedance_controller"].read_text(), "impedance_controller: stats")
+    rig_stats = json_line(rec.logs["rig_sim"].read_text(), "done at t=")
+    ctl_stats = json_line(rec.logs["impedance_controller"].read_text(), "impedance_controller: stats")
     assert rig_stats["commands_received"] == rig_stats["cycles"] == len(st_k), rig_stats
     assert rig_stats["commands_missed"] == rig_stats["commands_refused"] == rig_stats["watchdog_trips"] == 0
     assert ctl_stats["cycles"] == len(st_k) and ctl_stats["samples_skipped"] == 0, ctl_stats
@@ -412,8 +395,8 @@ def test_realtime_run_completes_and_cycles_match_samples(inproc_ros, child_env, 
         for p in procs.values():
             p.stop()
         probe.close()
-    rig_stats = stats_line(procs["rig_sim"].log_path.read_text(), "done at t=")
-    ctl_stats = stats_line(procs["impedance_controller"].log_path.read_text(), "impedance_controller: stats")
+    rig_stats = json_line(procs["rig_sim"].log_path.read_text(), "done at t=")
+    ctl_stats = json_line(procs["impedance_controller"].log_path.read_text(), "impedance_controller: stats")
     samples = rig_stats["published"]["/rig/joint_pots"]
     # the converter clock serves every instant t_0 .. t_555 of its 5 s, or skips it after an
     # overrun (counted; a loaded machine): never more, never a burst
@@ -520,7 +503,7 @@ def test_controller_killed_watchdog_zeroes_torque_and_rig_runs_on(inproc_ros, ch
             p.stop()
         probe.close()
     log = procs["rig_sim"].log_path.read_text()
-    stats = stats_line(log, "done at t=")
+    stats = json_line(log, "done at t=")
     # the rig went on to the end, one sample per cycle, timing out on each command after the kill
     assert sorted(probe.effort) == list(range(n_samples))
     assert stats["commands_received"] == K_KILL and stats["commands_missed"] == n_samples - K_KILL, stats
@@ -611,8 +594,8 @@ def test_bad_inputs_never_give_nan_or_torque_outside_the_da_range(inproc_ros, ch
     assert len(probe.torques) == len(probe.states) + sent_bad_tau
     for s in probe.states:  # stale answers (zero torque) leave the law's fields NaN by design
         assert np.isfinite(s[0]) and (s[-1] == 1.0 or np.all(np.isfinite(s))), s
-    ctl = stats_line(procs["impedance_controller"].log_path.read_text(), "impedance_controller: stats")
-    rig = stats_line(procs["rig_sim"].log_path.read_text(), "done at t=")
+    ctl = json_line(procs["impedance_controller"].log_path.read_text(), "impedance_controller: stats")
+    rig = json_line(procs["rig_sim"].log_path.read_text(), "done at t=")
     for topic in ("/rig/joint_pots", "/rig/joystick", "/virtual_position"):
         assert ctl["topics"][topic]["refused"] == len(done), (topic, ctl)  # each bad one seen and refused
     # Each sample is answered once, or passed over: a command of ours that reached the rig first

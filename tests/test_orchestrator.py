@@ -11,8 +11,6 @@ import functools
 import json
 import signal
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -20,7 +18,7 @@ from hogan_lab.running import orchestrator as orch
 from hogan_lab.running.orchestrator import NODE_NAMES, OrchestratorError, run_variant
 from hogan_lab.running.scenario import parse_scenario
 
-VENV_BIN = Path(sys.executable).parent
+from helpers import VENV_BIN  # noqa: E402
 SHORT_S = 1.0  # simulated s: enough for every node to start, publish and be recorded
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +23,7 @@ from hogan_lab.analysis.analyze import LoadedRun, ideal_for, load_run
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.running.orchestrator import RECORDED_TOPICS
 
-VENV_BIN = Path(sys.executable).parent
+from helpers import VENV_BIN  # noqa: E402
 STATS_TOPICS = ("/rig_sim/stats", "/impedance_controller/stats", "/trajectory_virtual/stats")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FF, NOFF = "with_force_feedback", "without_force_feedback"

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import copy
 import subprocess
-import sys
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -18,7 +16,7 @@ import yaml
 
 from hogan_lab.running.scenario import ScenarioError, default_scenario_path, load_scenario, parse_scenario
 
-VENV_BIN = Path(sys.executable).parent
+from helpers import VENV_BIN  # noqa: E402
 
 
 def paper_data() -> dict[str, Any]:

@@ -34,6 +34,7 @@ pytestmark = pytest.mark.graph
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.running.orchestrator import run_variant  # noqa: E402
 from hogan_lab.running.scenario import parse_scenario  # noqa: E402
+from helpers import json_line  # noqa: E402
 
 SOAK_S = float(os.environ.get("HOGAN_SOAK_S", "60"))  # wall (= simulated) s of the realtime run
 WARMUP_S = min(20.0, SOAK_S / 3)  # DDS histories (KEEP_LAST 1000 at 111 Hz: 9 s) and caches fill up first
@@ -52,12 +53,6 @@ def _rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
-
-
-def _json_line(log: str, marker: str) -> dict:
-    lines = [ln for ln in log.splitlines() if marker in ln]
-    assert lines, f"no line with {marker!r} in the log:\n{log[-2000:]}"
-    return json.loads(lines[-1][lines[-1].index("{", lines[-1].index(marker)):])
 
 
 @pytest.mark.timeout(int(SOAK_S) + 240)
@@ -88,8 +83,8 @@ def test_realtime_soak_nothing_lost_memory_flat_no_watchdog(tmp_path):
     assert all(c == 0 for c in rec.exit_codes.values()), rec.exit_codes
     bag = open_bag(rec.bag)
     counts = bag.counts()
-    rig = _json_line(rec.logs["rig_sim"].read_text(), "done at t=")
-    ctl = _json_line(rec.logs["impedance_controller"].read_text(), "impedance_controller: stats")
+    rig = json_line(rec.logs["rig_sim"].read_text(), "done at t=")
+    ctl = json_line(rec.logs["impedance_controller"].read_text(), "impedance_controller: stats")
     trj = json.loads(list(bag.messages("/trajectory_virtual/stats"))[-1][1].data)
     published = {**rig["published"], **ctl["published"], "/virtual_position": trj["x0_published"]}
     # In realtime the controller (zero torque while stale) and trajectory_virtual publish from their

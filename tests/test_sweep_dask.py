@@ -11,7 +11,6 @@ import logging
 import os
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from hogan_lab.stability import sweep
 from hogan_lab.stability.sweep import BackendError, cell_key, grid, run_sweep, table_csv, write_outputs
 
 SHORT_S = 0.5  # s of simulated time per cell
-VENV_BIN = Path(sys.executable).parent
+from helpers import VENV_BIN  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -3,21 +3,12 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
+from helpers import spin_until
 
 pytestmark = pytest.mark.graph
-
-
-def _spin_until(executor, cond, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        executor.spin_once(timeout_sec=0.02)
-    return cond()
 
 
 @pytest.fixture
@@ -40,9 +31,9 @@ def lockstep_graph(inproc_ros):
     ex.add_node(node)
     ex.add_node(probe)
     # Discovery both ways before the first message: the node sees our /clock, we see its x0.
-    assert _spin_until(ex, lambda: clock_pub.get_subscription_count() >= 1
+    assert spin_until(ex, lambda: clock_pub.get_subscription_count() >= 1
                        and probe.count_publishers("/virtual_position") >= 1, 10.0)
-    assert _spin_until(ex, lambda: node._pub.get_subscription_count() >= 1, 10.0)
+    assert spin_until(ex, lambda: node._pub.get_subscription_count() >= 1, 10.0)
     yield node, clock_pub, got, ex
     ex.shutdown()
     node.destroy_node()
@@ -65,7 +56,7 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
     stamps_ns = [0, 9_000_000, 9_000_000, 18_000_000, 1_000_000_000 + 7, 1_009_000_007]
     for i, ns in enumerate(stamps_ns):
         clock_pub.publish(_clock(ns))
-        assert _spin_until(ex, lambda: len(got) == i + 1, 5.0), f"no x0 for clock {ns} ns"
+        assert spin_until(ex, lambda: len(got) == i + 1, 5.0), f"no x0 for clock {ns} ns"
     assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in got] == stamps_ns
     assert all(m.header.frame_id == "base" for m in got)
     c = default_profile("circle")
@@ -88,7 +79,7 @@ def test_lockstep_parameter_change_is_smooth_and_bad_one_refused(lockstep_graph)
         for _ in range(n):
             clock_pub.publish(_clock(k * T_ns))
             k += 1
-            assert _spin_until(ex, lambda: len(got) == k, 5.0)
+            assert spin_until(ex, lambda: len(got) == k, 5.0)
 
     step(100)
     res = node.set_parameters([Parameter("circle.radius_m", value=-0.1)])
@@ -138,18 +129,18 @@ def test_realtime_answers_each_sample_with_its_stamp_from_the_rigs_start(inproc_
         pots.publish(m)
 
     try:
-        assert _spin_until(ex, lambda: pots.get_subscription_count() >= 1 and start.get_subscription_count() >= 1
+        assert spin_until(ex, lambda: pots.get_subscription_count() >= 1 and start.get_subscription_count() >= 1
                            and probe.count_publishers("/virtual_position") >= 1, 15.0)
         for s_ns in sent[:3]:  # before t_0 is known: held
             send(s_ns)
-        assert not _spin_until(ex, lambda: len(got) > 0, 0.3)
+        assert not spin_until(ex, lambda: len(got) > 0, 0.3)
         start.publish(Time(sec=t0 // 1_000_000_000, nanosec=t0 % 1_000_000_000))
-        assert _spin_until(ex, lambda: len(got) >= 3, 10.0)
+        assert spin_until(ex, lambda: len(got) >= 3, 10.0)
         send(t0 - T)  # an older run's sample: ignored
         send(sent[2])  # a repeat: ignored
         for s_ns in sent[3:]:
             send(s_ns)
-        assert _spin_until(ex, lambda: len(got) >= len(sent), 10.0)
+        assert spin_until(ex, lambda: len(got) >= len(sent), 10.0)
         ex.spin_once(timeout_sec=0.2)
     finally:
         ex.shutdown()

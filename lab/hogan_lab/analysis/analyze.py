@@ -27,8 +27,6 @@ from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
 from hogan_lab.analysis.metrics import RigConstants, RunData, compute_metrics, format_table
 from hogan_lab.running.pkgconfig import default_params
 
-CYCLE_TOL_S = 1e-6  # stamps of one sample instant agree to the nanosecond; 1 us is generous
-
 
 @dataclass
 class LoadedRun:

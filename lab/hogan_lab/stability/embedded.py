@@ -129,13 +129,6 @@ class EmbeddedRun:
     torque_clipped: np.ndarray  # (N,) bool, the law's torque exceeded the limit
     error: str = ""            # non-empty if the run stopped early (e.g. the physics failed)
 
-    def run_data(self, label: str = ""):
-        """As a metrics.RunData (x = measured L(q), force = joystick in the base frame)."""
-        from hogan_lab.analysis.metrics import RunData
-
-        return RunData(t=self.t, x=self.x, force=self.force, x0=self.x0, torque=self.torque,
-                       contact_force=self.contact_force, tip_true=self.tip_true, label=label)
-
 
 def _stream_time(t_ns: int) -> float:
     """The trajectory node's stream time for /clock = t_ns: sec + nanosec * 1e-9 minus the first
