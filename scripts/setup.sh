@@ -19,7 +19,7 @@ if [ ! -x "$venv/bin/python" ]; then
   fi
 fi
 pkgs=(src/rig_bus src/rig_sim src/trajectory_virtual src/impedance_controller lab)
-stamp_now="$(cat requirements.txt src/*/setup.py lab/pyproject.toml | sha256sum | cut -d' ' -f1)"
+stamp_now="$(cat requirements.txt src/*/setup.py src/*/setup.cfg lab/pyproject.toml | sha256sum | cut -d' ' -f1)"
 stamp_file="$venv/.hogan-setup-stamp"
 if [ -f "$stamp_file" ] && [ "$(cat "$stamp_file")" = "$stamp_now" ]; then
   exit 0

@@ -36,6 +36,7 @@ from typing import Any, Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from trajectory_virtual.profiles import vec2
 
 __all__ = [
     "Barrier",
@@ -87,16 +88,8 @@ def _matrix(value: ArrayLike, name: str) -> np.ndarray:
 
 
 def _vec2(value: ArrayLike, name: str) -> np.ndarray:
-    """A finite 2-vector of floats, or ValueError naming `name`."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected 2 numbers, got {value!r}") from exc
-    if arr.shape != (2,):
-        raise ValueError(f"{name}: expected 2 numbers, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: must be finite, got {arr.tolist()}")
-    return arr.copy()
+    """A finite 2-vector of floats (a new array), or ValueError naming `name` (the profiles' check)."""
+    return np.array(vec2(value, name))
 
 
 @dataclass(frozen=True)

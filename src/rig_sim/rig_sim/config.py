@@ -26,38 +26,38 @@ PACKAGE = "rig_sim"
 class ArmConfig:
     """The parallelogram arm (docs/rig-reference.md). Coupler length = l1_m (parallelogram)."""
 
-    l1_m: float
-    l2_m: float
-    m1_kg: float
-    lc1_m: float
-    ic1_kgm2: float
-    m2_kg: float
-    lc2_m: float
-    ic2_kgm2: float
-    crank_a_m: float
-    crank_m_kg: float
-    crank_lc_m: float
-    crank_ic_kgm2: float
-    coupler_m_kg: float
-    coupler_ic_kgm2: float
-    armature1_kgm2: float
-    armature2_kgm2: float
-    friction_viscous_nms: float
-    friction_coulomb_nm: float
-    speed_limit_rads: float
-    elbow_min_rad: float
-    elbow_max_rad: float
+    l1_m: float  # m
+    l2_m: float  # m
+    m1_kg: float  # kg
+    lc1_m: float  # m
+    ic1_kgm2: float  # kg m^2
+    m2_kg: float  # kg
+    lc2_m: float  # m
+    ic2_kgm2: float  # kg m^2
+    crank_a_m: float  # m
+    crank_m_kg: float  # kg
+    crank_lc_m: float  # m
+    crank_ic_kgm2: float  # kg m^2
+    coupler_m_kg: float  # kg
+    coupler_ic_kgm2: float  # kg m^2
+    armature1_kgm2: float  # kg m^2
+    armature2_kgm2: float  # kg m^2
+    friction_viscous_nms: float  # N m s/rad
+    friction_coulomb_nm: float  # N m
+    speed_limit_rads: float  # rad/s
+    elbow_min_rad: float  # rad
+    elbow_max_rad: float  # rad
 
 
 @dataclass(frozen=True)
 class JoystickConfig:
     """The two-axis force joystick on link 2's tip (700 lbf/ft per axis)."""
 
-    stiffness_npm: float
-    damping_nspm: float
-    tip_mass_kg: float
-    tip_radius_m: float
-    spring_length_m: float
+    stiffness_npm: float  # N/m
+    damping_nspm: float  # N s/m
+    tip_mass_kg: float  # kg
+    tip_radius_m: float  # m
+    spring_length_m: float  # m
 
 
 @dataclass(frozen=True)
@@ -65,76 +65,76 @@ class BarrierConfig:
     """A rigid static barrier. `point_m` + `normal` give the line where the tip centre stops;
     the solid's face is tip_radius_m in front of it (so L(q) meets the line itself)."""
 
-    enabled: bool
-    point_m: tuple[float, float]
-    normal: tuple[float, float]
-    friction: float
-    half_length_m: float
-    depth_m: float
+    enabled: bool  # true/false
+    point_m: tuple[float, float]  # m
+    normal: tuple[float, float]  # 1
+    friction: float  # 1
+    half_length_m: float  # m
+    depth_m: float  # m
 
 
 @dataclass(frozen=True)
 class AdcConfig:
     """The A/D: potentiometers over 2 pi, joystick over +- full scale."""
 
-    pot_bits: int
-    pot_range_rad: float
-    joy_bits: int
-    joy_full_scale_n: float
-    pot_noise_lsb: float
-    joy_noise_lsb: float
-    seed: int
+    pot_bits: int  # 1
+    pot_range_rad: float  # rad
+    joy_bits: int  # 1
+    joy_full_scale_n: float  # N
+    pot_noise_lsb: float  # LSB
+    joy_noise_lsb: float  # LSB
+    seed: int  # 1
 
 
 @dataclass(frozen=True)
 class DacConfig:
     """The torque D/A, one channel per motor, zero-order hold."""
 
-    bits: int
-    full_scale_nm: float
+    bits: int  # 1
+    full_scale_nm: float  # N m
 
 
 @dataclass(frozen=True)
 class TimingConfig:
     """The LSI-11/23 timing: sample at t_k, torque out at t_k + delay_s, held."""
 
-    cycle_s: float
-    delay_s: float
+    cycle_s: float  # s
+    delay_s: float  # s
 
 
 @dataclass(frozen=True)
 class PhysicsConfig:
     """pymunk stepping."""
 
-    substeps: int
-    iterations: int
-    collision_slop_m: float
-    joint_error_bias: float
+    substeps: int  # 1
+    iterations: int  # 1
+    collision_slop_m: float  # m
+    joint_error_bias: float  # 1
 
 
 @dataclass(frozen=True)
 class InitialConfig:
     """Initial state: at rest."""
 
-    tip_m: tuple[float, float]
+    tip_m: tuple[float, float]  # m
 
 
 @dataclass(frozen=True)
 class LockstepConfig:
     """Lockstep handshake (wall-clock waits; they never change the data)."""
 
-    resend_s: float
-    timeout_s: float
-    start_wait_s: float
+    resend_s: float  # s
+    timeout_s: float  # s
+    start_wait_s: float  # s
 
 
 @dataclass(frozen=True)
 class StartConfig:
     """Realtime start: what the rig waits for before its first sample (a clean start by hand)."""
 
-    timeout_s: float
-    wait_for_readers: str
-    wait_for_recorders: str
+    timeout_s: float  # s
+    wait_for_readers: str  # text
+    wait_for_recorders: str  # text
 
     @property
     def readers(self) -> tuple[str, ...]:
@@ -246,12 +246,12 @@ class RigConfig:
     initial: InitialConfig
     lockstep: LockstepConfig
     start: StartConfig
-    mode: str
-    watchdog_cycles: int
-    duration_s: float
-    autostart: bool
-    exit_when_done: bool
-    realtime_priority: int
+    mode: str  # text
+    watchdog_cycles: int  # 1
+    duration_s: float  # s
+    autostart: bool  # true/false
+    exit_when_done: bool  # true/false
+    realtime_priority: int  # 1
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():

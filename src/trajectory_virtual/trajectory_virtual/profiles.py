@@ -25,10 +25,11 @@ __all__ = [
     "PROFILE_KINDS",
     "profile_from_params",
     "smoothstep",
+    "vec2",
 ]
 
 
-def _vec2(value: Any, name: str) -> tuple[float, float]:
+def vec2(value: Any, name: str) -> tuple[float, float]:
     """A finite 2-vector as a tuple of floats, or ValueError naming `name`."""
     try:
         arr = np.asarray(value, dtype=float)
@@ -85,7 +86,7 @@ class CircleProfile:
     ramp_s: float  # s to reach full angular speed from rest, >= 0 (0 = start at full speed)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "center_m", _vec2(self.center_m, "circle.center_m"))
+        object.__setattr__(self, "center_m", vec2(self.center_m, "circle.center_m"))
         r = _real(self.radius_m, "circle.radius_m")
         if r <= 0.0:
             raise ValueError(f"circle.radius_m: must be > 0 m, got {self.radius_m!r}")
@@ -142,7 +143,7 @@ class FixedPoint:
     point_m: tuple[float, float]  # base frame, m
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "point_m", _vec2(self.point_m, "fixed.point_m"))
+        object.__setattr__(self, "point_m", vec2(self.point_m, "fixed.point_m"))
 
     def position(self, t: float) -> np.ndarray:
         """x0(t) = point, m."""
@@ -161,8 +162,8 @@ class LineProfile:
     velocity_mps: tuple[float, float]  # m/s
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "start_m", _vec2(self.start_m, "line.start_m"))
-        object.__setattr__(self, "velocity_mps", _vec2(self.velocity_mps, "line.velocity_mps"))
+        object.__setattr__(self, "start_m", vec2(self.start_m, "line.start_m"))
+        object.__setattr__(self, "velocity_mps", vec2(self.velocity_mps, "line.velocity_mps"))
 
     def position(self, t: float) -> np.ndarray:
         """x0(t), m."""
