@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
-# Set everything up, then run the whole test suite (cores, node graph, the paper's claims).
+# Set everything up, lint (ruff), then run the whole test suite (cores, node graph, the paper's claims).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 "$here/scripts/setup.sh"
 source "$here/scripts/env.sh"
 cd "$here"
+# Lint first (ruff.toml). src/ is not yet clean (line length): the lint covers lab, tests and benchmarks.
+"$here/.venv/bin/ruff" check lab tests benchmarks
 set +e
 "$here/.venv/bin/python" -m pytest "$@"
 rc=$?

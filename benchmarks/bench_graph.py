@@ -39,7 +39,7 @@ import numpy as np
 
 from common import RssSampler, count_figure, figure, period_figure, scalar
 from rig_bus import topics
-from hogan_lab.running.orchestrator import GRAPH, NODE_NAMES, NodeProcess, OrchestratorError, _bin, _GraphWatcher
+from hogan_lab.running.orchestrator import NODE_NAMES, NodeProcess, OrchestratorError, _bin, _GraphWatcher
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
 
@@ -83,7 +83,8 @@ class Probe:
         def stamped(key: str):
             def cb(msg, info) -> None:
                 st = msg.header.stamp
-                d[key].append((st.sec * 1_000_000_000 + st.nanosec, info["source_timestamp"], info["received_timestamp"]))
+                d[key].append((st.sec * 1_000_000_000 + st.nanosec, info["source_timestamp"],
+                               info["received_timestamp"]))
             return cb
 
         def on_clock(msg, info) -> None:
@@ -114,7 +115,8 @@ class Probe:
         if self.lockstep:
             self.subs.append(n.create_subscription(Clock, topics.CLOCK, on_clock, qos))
         for name, topic in (("rig_sim", topics.RIG_STATS), ("impedance_controller", topics.CONTROLLER_STATS)):
-            n.create_subscription(String, topic, on_stats(name), QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            n.create_subscription(String, topic, on_stats(name),
+                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
 
     def matched(self) -> bool:
         return all(s.get_publisher_count() > 0 for s in self.subs)
@@ -141,7 +143,8 @@ def _params(mode: str, over: dict[str, dict[str, Any]], duration_s: float) -> di
     lockstep = mode == "lockstep"
     # realtime: the rig runs until stopped, and the run lasts duration_s of wall time (a rig that
     # cannot keep up must not stretch the suite)
-    rig = {**over.get("rig", {}), "mode": mode, "duration_s": float(duration_s) if lockstep else 0.0, "autostart": False,
+    rig = {**over.get("rig", {}), "mode": mode, "duration_s": float(duration_s) if lockstep else 0.0,
+           "autostart": False,
            "exit_when_done": True, "use_sim_time": False}
     traj = {**over.get("trajectory", {}), "use_sim_time": lockstep}
     ctrl = {**over.get("controller", {}), "mode": mode, "use_sim_time": lockstep}
@@ -270,7 +273,8 @@ def analyse_lockstep(run: GraphRun) -> dict[str, Any]:
                           label="simulated time / wall time, first to last /clock (probe attached)"),
         "cycle": figure((c_src[1:] - c_src[:-1]) * ns, "s", label="/clock to next /clock (wall)"),
         "rig_publish": figure((p_src - c_src) * ns, "s", label="/clock publish to /rig/joint_pots publish (rig)"),
-        "clock_to_x0": figure((x_src - c_src) * ns, "s", label="/clock to /virtual_position publish (DDS + trajectory)"),
+        "clock_to_x0": figure((x_src - c_src) * ns, "s",
+                              label="/clock to /virtual_position publish (DDS + trajectory)"),
         "x0_to_torque": figure((t_src[k] - inputs[k]) * ns, "s",
                                label="last input published to /rig/torque_cmd publish (DDS + controller)"),
         "torque_to_clock": figure((c_src[k + 1] - t_src[k]) * ns, "s",

@@ -152,9 +152,11 @@ def measure(n: int = 100_000, batch_repeats: int = 10) -> dict:
         "impedance_law": ("impedance_law, ndarray inputs",
                           lambda k: impedance_law(qs[idx(k)], qds[idx(k)], fs[idx(k)], x0s[idx(k)], imp, True, model)),
         "impedance_law_tuple": ("impedance_law, tuple inputs",
-                                lambda k: impedance_law(tq[idx(k)], tqd[idx(k)], tf[idx(k)], tx0[idx(k)], imp, True, model)),
+                                lambda k: impedance_law(tq[idx(k)], tqd[idx(k)], tf[idx(k)], tx0[idx(k)],
+                                                        imp, True, model)),
         "impedance_law_no_ff": ("impedance_law, force feedback off",
-                                lambda k: impedance_law(qs[idx(k)], qds[idx(k)], fs[idx(k)], x0s[idx(k)], imp, False, model)),
+                                lambda k: impedance_law(qs[idx(k)], qds[idx(k)], fs[idx(k)], x0s[idx(k)],
+                                                        imp, False, model)),
         "numpy_baseline": ("NumPy transcription of eq. 23",
                            lambda k: eq23_numpy(qs[idx(k)], qds[idx(k)], fs[idx(k)], x0s[idx(k)], imp, model, True)),
         "backward_difference": ("BackwardDifference.update", lambda k: est.update(qs[idx(k)])),
@@ -193,7 +195,8 @@ def main() -> None:
     for key in ("impedance_law", "impedance_law_tuple", "impedance_law_no_ff", "numpy_baseline",
                 "backward_difference", "timer_overhead"):
         r = res[key]
-        print(f"| {r['label']:36s} | {r['median'] * 1e6:10.2f} | {r['p99'] * 1e6:9.2f} | {LSI11_CYCLE_S / r['median']:13.0f} |")
+        print(f"| {r['label']:36s} | {r['median'] * 1e6:10.2f} | {r['p99'] * 1e6:9.2f} | "
+              f"{LSI11_CYCLE_S / r['median']:13.0f} |")
     fl = res["arithmetic_floor"]["value"]
     print(f"| {'eq. 23 batched (arithmetic floor)':36s} | {fl * 1e6:10.3f} | {'':>9s} | {LSI11_CYCLE_S / fl:13.0f} |")
     print(f"# ~{LAW_FLOPS} flops per evaluation; the per-call law costs "

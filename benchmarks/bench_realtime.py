@@ -70,7 +70,8 @@ def one_case(duration_s: float, busy: int, priority: int) -> dict[str, Any]:
         "overruns": int(rig.get("overruns", 0)), "instants_skipped": int(rig.get("instants_skipped", 0)),
         "overrun_lateness_max_s": float(rig.get("overrun_lateness_max_s", 0.0)),
         "watchdog_trips": int(rig.get("watchdog_trips", 0)),
-        "instant_error_s": {"p50": _pct(inst, 50), "p99": _pct(inst, 99), "max": float(inst.max()) if inst.size else float("nan")},
+        "instant_error_s": {"p50": _pct(inst, 50), "p99": _pct(inst, 99),
+                            "max": float(inst.max()) if inst.size else float("nan")},
         "latency_s": {"p50": f["latency"].get("median", float("nan")), "p99": f["latency"].get("p99", float("nan"))},
         "rig_stats_instant_error_s": rig.get("instant_error_s", {}),
     }
@@ -100,7 +101,8 @@ def table(res: dict[str, Any]) -> list[str]:
         prio = "off" if not c["priority_asked"] else f"SCHED_FIFO {c['priority_asked']} / {c['priority_granted']}"
         machine = "no busy processes" if not c["busy"] else f"{c['busy']} busy processes"
         L.append(f"| {machine} | {prio} | "
-                 f"{c['missed']} of {c['cycles']} | {c['overruns']} ({c['instants_skipped']}) | {c['watchdog_trips']} | "
+                 f"{c['missed']} of {c['cycles']} | {c['overruns']} ({c['instants_skipped']}) | "
+                 f"{c['watchdog_trips']} | "
                  f"{_ms(ie['p50'])} / {_ms(ie['p99'])} / {_ms(ie['max'])} | {_ms(lat['p50'])} / {_ms(lat['p99'])} |")
     return L
 

@@ -92,7 +92,8 @@ def main() -> None:
         return  # the default map's cells are DURATION_S long
     serial_rate = len(cells) / rows[0][2]
     est = n_default / (serial_rate * a.jobs)
-    print(f"default map: {n_default} cells ({len(DEFAULT_K)} K x {len(DEFAULT_B)} B x {len(DEFAULT_RATIO)} M/m_n x 2 ff x "
+    print(f"default map: {n_default} cells ({len(DEFAULT_K)} K x {len(DEFAULT_B)} B x "
+          f"{len(DEFAULT_RATIO)} M/m_n x 2 ff x "
           f"{len(TASKS)} tasks); at {a.jobs} x the serial rate: {est / 60:.1f} min (target < 10 min)")
 
 

@@ -67,7 +67,8 @@ def bench_main_job(duration: float | None, one_variant: bool = False) -> dict[st
     one_variant (--quick): the paper's scenario cut to its first variant, to keep the smoke test short.
     """
     with tempfile.TemporaryDirectory(prefix="hogan-bench-paper-") as tmp:
-        argv = [str(Path(sys.executable).parent / "hogan-paper"), "--quiet", "--out", f"{tmp}/out", "--bags", f"{tmp}/bags"]
+        argv = [str(Path(sys.executable).parent / "hogan-paper"), "--quiet", "--out", f"{tmp}/out",
+                "--bags", f"{tmp}/bags"]
         if one_variant:
             import yaml
             from hogan_lab.running.scenario import default_scenario_path
@@ -128,9 +129,9 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
         bare = bench_graph.run_graph("lockstep", P["lockstep_sim_s"], probe="clock")
         clk = bench_graph._first_per_stamp(bare.arrays["clock"])
         span = (clk[-1, 1] - clk[0, 1]) * 1e-9 if len(clk) > 1 else math.nan
-        out["figures"]["speedup_no_probe"] = scalar((len(clk) - 1) * LSI11_CYCLE_S / span, "sim s / wall s",
-                                                    max(len(clk) - 1, 0),
-                                                    label="simulated / wall time, first to last /clock, /clock reader only")
+        out["figures"]["speedup_no_probe"] = scalar(
+            (len(clk) - 1) * LSI11_CYCLE_S / span, "sim s / wall s", max(len(clk) - 1, 0),
+            label="simulated / wall time, first to last /clock, /clock reader only")
         sp = out["figures"]["speedup"]["value"]
         phys = S["rig"].get("figures", {}).get("physics_per_cycle", {}).get("median", math.nan)
         law = out["figures"]["law_in_node"].get("median", math.nan)
@@ -255,7 +256,8 @@ def targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     add("111 Hz: no missed cycle", m111, "cycles", "0", m111 == 0,
         "commands later than the next D/A instant: CPU contention on the shared machine (see latency max)")
     l111 = g("realtime_111hz.latency", "p99")
-    add("111 Hz: p99 sample-to-torque latency", l111, "s", f"< {LATENCY_111_P99_S * 1e3:g} ms", l111 < LATENCY_111_P99_S,
+    add("111 Hz: p99 sample-to-torque latency", l111, "s", f"< {LATENCY_111_P99_S * 1e3:g} ms",
+        l111 < LATENCY_111_P99_S,
         "two DDS hops and the controller's three input callbacks in Python (the tail grows with the machine's load)")
     f1k = g("realtime_1khz.missed", "fraction")
     rf = g("realtime_1khz.realtime_factor", "value")
@@ -265,7 +267,8 @@ def targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     for n in ("rig_sim", "trajectory_virtual", "impedance_controller"):
         sl = g(f"memory.{n}", "slope_kb_per_min")
         add(f"memory flat: {n}", sl, "kB/min", f"abs(slope) < {bench_memory.FLAT_SLOPE_KB_PER_MIN:g} kB/min",
-            abs(sl) < bench_memory.FLAT_SLOPE_KB_PER_MIN, "growth during the run; a soak test would tell a leak from warm-up")
+            abs(sl) < bench_memory.FLAT_SLOPE_KB_PER_MIN,
+            "growth during the run; a soak test would tell a leak from warm-up")
     wall = float(report.get("wall_s", math.nan))
     add("suite wall time", wall, "s", f"< {SUITE_LIMIT_S:g} s", wall < SUITE_LIMIT_S, "the fixed durations of the runs")
     return out
@@ -298,7 +301,8 @@ def figure_rows(report: dict[str, Any]) -> list[tuple[str, str, int, str, str]]:
                      if k in f and not (k == "p50" and "median" in f)]
             if "values" in f:
                 stats.append(", ".join(f"{k} {_fmt(v, unit)}" for k, v in f["values"].items()))
-            rows.append((sec, name, int(f.get("n_samples", 0)), "; ".join(stats) + ("" if unit == "s" else f" [{unit}]"),
+            rows.append((sec, name, int(f.get("n_samples", 0)),
+                         "; ".join(stats) + ("" if unit == "s" else f" [{unit}]"),
                          f.get("label", "")))
     return rows
 
@@ -388,7 +392,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--render", metavar="JSON", default=None,
                     help="only write the Markdown again from an existing report (to --out, else docs/benchmarks.md)")
     ap.add_argument("--only", choices=["realtime"], default=None,
-                    help="run one section alone: 'realtime' = the 111 Hz side-by-side cases (docs/benchmarks.md's section)")
+                    help="run one section alone: 'realtime' = the 111 Hz side-by-side cases "
+                         "(docs/benchmarks.md's section)")
     args = ap.parse_args(argv)
     if args.only == "realtime":
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -323,7 +323,8 @@ def test_ros2msg_definition_matches_rosbag2_layout():
     lines = text.split("\n")
     # dependencies once each, sorted per level, depth first, names as written in the .msg
     assert [l for l in lines if l.startswith("MSG: ")] == [
-        "MSG: geometry_msgs/Wrench", "MSG: geometry_msgs/Vector3", "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
+        "MSG: geometry_msgs/Wrench", "MSG: geometry_msgs/Vector3", "MSG: std_msgs/Header",
+        "MSG: builtin_interfaces/Time"]
     for i, l in enumerate(lines):
         if l.startswith("MSG: "):
             assert lines[i - 1] == "=" * 80

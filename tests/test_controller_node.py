@@ -58,7 +58,8 @@ class Rig:
         self.sent_stamps: set[int] = set()
         self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", self._on_tau, QOS)
         self.probe.create_subscription(Float64MultiArray, "/impedance_controller/state", self.state.append, QOS)
-        self.probe.create_subscription(String, "/impedance_controller/stats", lambda m: self.stats.append(json.loads(m.data)), QOS)
+        self.probe.create_subscription(String, "/impedance_controller/stats",
+                                       lambda m: self.stats.append(json.loads(m.data)), QOS)
         self.ex = SingleThreadedExecutor(context=ctx)
         self.ex.add_node(self.node)
         self.ex.add_node(self.probe)
@@ -241,7 +242,8 @@ def test_bad_inputs_never_give_nan_or_out_of_range_torque(rig):
         q, f, x0 = inputs(k)
         rig.send(k * T_NS, q, f, x0 + (1e3 if i % 2 else 0.0))  # 1 km from the tip: torque clipped
         k += 1
-    assert spin_until(rig.ex, lambda: sum(c["refused"] for c in rig.node.counts["topics"].values()) == 2 * len(BAD_INPUTS)
+    assert spin_until(rig.ex, lambda: sum(c["refused"] for c in rig.node.counts["topics"].values())
+                      == 2 * len(BAD_INPUTS)
                       and rig.node.counts["samples_skipped"] + len(rig.tau) >= k - 1)
     rig.settle(0.3)
     taus = np.array(rig.tau)
@@ -331,7 +333,6 @@ def test_realtime_watchdog_then_same_sample_answers_by_stamp(inproc_ros):
         assert rig.wait_tau(3)  # no pots at all: the watchdog commands zero torque each cycle
         assert all(np.array_equal(t, [0.0, 0.0]) for t in rig.tau)
         assert state_dict(rig.state[-1])["stale"] == 1.0
-        n0 = len(rig.state)
         orders = [("joy", "x0", "pots"), ("x0", "pots", "joy"), ("pots", "joy", "x0")]
         vel = BackwardDifference(T_VEL)
         base = 10**18  # wall-clock-like stamps (realtime: t_0 + k T)
@@ -394,7 +395,8 @@ def test_realtime_deadline_superseded_stale_and_recovery(inproc_ros):
         assert a5[1] is None and a5[2]["skipped"] == 1.0 and s5 not in rig.tau_stamps
         ans = {s6: a6}
         # sample 6: q' = 0 (the previous complete sample is 0, six cycles back), its own joystick
-        np.testing.assert_array_equal(ans[s6][1], impedance_law(q6, np.zeros(2), f6, x6, DEFAULT_IMP, True, MODEL).torque)
+        np.testing.assert_array_equal(ans[s6][1],
+                                      impedance_law(q6, np.zeros(2), f6, x6, DEFAULT_IMP, True, MODEL).torque)
         c = rig.node.counts
         assert (c["samples_incomplete"], c["samples_superseded"], c["samples_skipped"]) == (3, 1, 4), c
         assert c["cycles"] == 2 and c["zero_torque_stale"] >= 1, c
@@ -451,7 +453,8 @@ def test_lockstep_node_counters_are_the_cores(rig):
         assert spin_until(rig.ex, lambda: k * T_NS in rig.tau_stamps)
         np.testing.assert_array_equal(rig.tau[rig.tau_stamps.index(k * T_NS)], want.torque)
     rig.settle(0.1)
-    mine = {key: v for key, v in rig.node.counts.items() if key not in ("topics", "published", "realtime_priority_granted")}
+    mine = {key: v for key, v in rig.node.counts.items()
+            if key not in ("topics", "published", "realtime_priority_granted")}
     assert mine == ref.counts and ref.counts["samples_skipped"] == 1
 
 
@@ -516,7 +519,8 @@ class _ProbeOnly(Rig):
         self.tau_stamps, self.sent_stamps = [], set()
         self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", self._on_tau, QOS)
         self.probe.create_subscription(Float64MultiArray, "/impedance_controller/state", self.state.append, QOS)
-        self.probe.create_subscription(String, "/impedance_controller/stats", lambda m: self.stats.append(json.loads(m.data)), QOS)
+        self.probe.create_subscription(String, "/impedance_controller/stats",
+                                       lambda m: self.stats.append(json.loads(m.data)), QOS)
         self.ex = SingleThreadedExecutor(context=ctx)
         self.ex.add_node(self.probe)
         assert spin_until(self.ex, lambda: all(p.get_subscription_count() >= 1 for p in self.pub.values())

@@ -11,7 +11,6 @@ from hogan_lab.analysis.figures import DPI, FIGSIZE_COLUMN_IN, FIGSIZE_RUN_IN, f
     figure_side_by_side
 from hogan_lab.analysis.ideal import DEFAULT_BARRIER, ideal_for_task
 from hogan_lab.analysis.metrics import RunData
-from trajectory_virtual.profiles import CircleProfile
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

@@ -321,7 +321,8 @@ def rig(tmp_path_factory):
         # started only once we see its samples: sample 0 must not go out before we listen
         spin_until(g.ex, lambda: g.pubs["tau"].get_subscription_count() >= 1
                    and g.node.count_publishers(POTS) >= 1 and g.node.count_publishers("/rig/truth/joints") >= 1
-                   and all(s.get_publisher_count() >= 1 for s in g.node.subscriptions if s.topic_name != "/rig_sim/stats"),
+                   and all(s.get_publisher_count() >= 1 for s in g.node.subscriptions
+                           if s.topic_name != "/rig_sim/stats"),
                    60.0, "rig_sim", g.proc)
         cli = g.node.create_client(Trigger, "/rig_sim/start")
         spin_until(g.ex, cli.service_is_ready, 30.0, "/rig_sim/start", g.proc)

@@ -90,7 +90,8 @@ def _back_sup(y: np.ndarray, dt: float, lo_s: float, hi_s: float) -> np.ndarray:
     return out
 
 
-def tracking_bound(rig: RigConfig, t_end_s: float, dt: float = 0.0005) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+def tracking_bound(rig: RigConfig, t_end_s: float,
+                   dt: float = 0.0005) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """A bound on |x_tip_true(t) - x_ideal(t)| in free motion, m, derived from the configs only.
 
     The real loop is the target impedance with a disturbance force d(t) (N, in the units of
@@ -322,7 +323,8 @@ def lockstep_run(request, tmp_path_factory):
     if request.param == "no_friction":
         sc = parse_scenario({**sc.raw, "rig": NO_FRICTION, "variants": [sc.raw["variants"][0]]}, "no_friction")
         variant = sc.variants[0]
-        rig_cfg = RigConfig.from_dict({**RIG.to_dict(), "arm.friction_coulomb_nm": 0.0, "arm.friction_viscous_nms": 0.0})
+        rig_cfg = RigConfig.from_dict({**RIG.to_dict(), "arm.friction_coulomb_nm": 0.0,
+                                       "arm.friction_viscous_nms": 0.0})
     d = tmp_path_factory.mktemp(request.param)
     rec = run_variant(sc, variant, d / "run", d / "bag", progress=False)
     return request.param, rig_cfg, sc, rec, load_run(rec.bag)
@@ -334,7 +336,6 @@ def test_lockstep_one_cycle_per_sample_no_nan_torque_in_range(lockstep_run):
     n_samples = int(round(sc.duration_s / T_S))  # 5 s / 9 ms = 555.6 -> samples t_0 .. t_555
     a = loaded.arrays
     pots_k = a["pots"]["stamp_ns"] // T_NS
-    state = a["state"]["data"]
     st_k = np.round(a["state"]["columns"]["stamp"] * 1e9).astype(np.int64) // T_NS
     # exactly one cycle per sample: every sample answered once, in order, no resends needed
     np.testing.assert_array_equal(np.unique(pots_k), np.arange(len(np.unique(pots_k))))

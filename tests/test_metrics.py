@@ -19,7 +19,6 @@ from hogan_lab.analysis.metrics import (
     format_table,
     ideal_metrics,
 )
-from trajectory_virtual.profiles import CircleProfile
 
 T_CYCLE_S = 0.009  # the controller's sample period (docs/rig-reference.md)
 MIN_GAP_S = MIN_GAP_CYCLES * T_CYCLE_S

@@ -543,8 +543,10 @@ def test_lockstep_across_namespaces_equals_one_host_bit_for_bit(hosts, tmp_path,
     # send a few packets per second, far below 2-3 per 9 ms cycle.
     tr = multi.traffic
     n_tau = len(b["/rig/torque_cmd"]["data"])
-    assert tr["rig"]["rx_packets"] >= 2 * n_tau, f"rig host received {tr['rig']['rx_packets']} packets for {n_tau} torques"
-    assert tr["ctl"]["rx_packets"] >= 3 * n, f"controller host received {tr['ctl']['rx_packets']} packets for {n} samples"
+    assert tr["rig"]["rx_packets"] >= 2 * n_tau, \
+        f"rig host received {tr['rig']['rx_packets']} packets for {n_tau} torques"
+    assert tr["ctl"]["rx_packets"] >= 3 * n, \
+        f"controller host received {tr['ctl']['rx_packets']} packets for {n} samples"
     assert tr["ctl"]["tx_packets"] >= 2 * n_tau, f"controller host sent {tr['ctl']['tx_packets']} packets"
     rows = [f"lockstep {LOCKSTEP_S:g} s simulated, {n} samples, {n_tau} torques: equal bit for bit "
             f"({', '.join(SAMPLED)})",
@@ -630,8 +632,10 @@ def test_netem_delay_and_loss_on_the_controller_link(hosts, tmp_path, capsys):
     tau = open_bag(run.bag).to_arrays("/rig/torque_cmd")["data"]
     assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 8.5), "torque not finite or outside the D/A range"
     _report(capsys, "\n".join([
-        f"netem on the controller's link: delay {NETEM_DELAY_MS:g} ms, loss {NETEM_LOSS_PCT:g} %, realtime {NETEM_S:g} s",
-        f"  latency p50 {lat['total_p50_ms']:.2f} ms, p99 {lat['total_p99_ms']:.2f} ms, max {lat['total_max_ms']:.2f} ms; "
+        f"netem on the controller's link: delay {NETEM_DELAY_MS:g} ms, loss {NETEM_LOSS_PCT:g} %, "
+        f"realtime {NETEM_S:g} s",
+        f"  latency p50 {lat['total_p50_ms']:.2f} ms, p99 {lat['total_p99_ms']:.2f} ms, "
+        f"max {lat['total_max_ms']:.2f} ms; "
         f"{lat['n']}/{lat['samples']} samples answered, {_stale_answers(run.bag)} stale answers",
         f"  rig stats: {json.dumps(rig)}",
         f"  controller stats: {json.dumps(ctl_stats)}"]))
@@ -700,7 +704,8 @@ def intruder(argv: list[str]) -> int:
     sent = 0
 
     def seen() -> dict:
-        return {"nodes": sorted(node.get_node_names()), "rig_pubs": len(node.get_publishers_info_by_topic("/rig/joint_pots")),
+        return {"nodes": sorted(node.get_node_names()),
+                "rig_pubs": len(node.get_publishers_info_by_topic("/rig/joint_pots")),
                 "torque_readers": pub.get_subscription_count()}
 
     t0 = time.monotonic()

@@ -185,7 +185,8 @@ def test_env_defaults_close_and_drop_the_other_mode():
 def test_env_sh_sets_the_profile(tmp_path):
     repo = Path(__file__).resolve().parents[1]
     out = subprocess.run(["bash", "-c", "export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT ROS_LOCALHOST_ONLY=1; "
-                          f"source {repo}/scripts/env.sh && echo $ROS_AUTOMATIC_DISCOVERY_RANGE $FASTRTPS_DEFAULT_PROFILES_FILE "
+                          f"source {repo}/scripts/env.sh && echo $ROS_AUTOMATIC_DISCOVERY_RANGE "
+                          "$FASTRTPS_DEFAULT_PROFILES_FILE "
                           "${ROS_LOCALHOST_ONLY:-unset}"],
                          capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
@@ -240,7 +241,8 @@ def test_orchestrator_run_listens_on_loopback_only(tmp_path, capsys):
                     f"{netcheck.describe([x for x in other if x not in sends[n]])}")
     for n in ("rig_sim", "trajectory_virtual", "impedance_controller"):
         log = rec.logs[n].read_text(errors="replace")
-        assert "DDS participant listening on: 127.0.0.1:" in log and "(loopback only)" in log, f"{n} did not log its sockets"
+        assert "DDS participant listening on: 127.0.0.1:" in log and "(loopback only)" in log, \
+            f"{n} did not log its sockets"
         assert "listening beyond" not in log and "rule 1" not in log, f"{n} warned:\n{log}"
         if sends[n]:  # the info line names what rmw's transport opened, and why
             assert "DDS send sockets beyond loopback:" in log and "appends under" in log, log

@@ -55,7 +55,8 @@ def _read_with_rosbags(bag: str | Path) -> dict[str, list[tuple[int, Any]]]:
         for conn, t_ns, raw in reader.messages():
             out.setdefault(conn.topic, []).append((t_ns, reader.deserialize(raw, conn.msgtype)))
     for topic, n in meta_counts.items():  # metadata.yaml's counts agree with the messages themselves
-        assert len(out.get(topic, [])) == n, f"{bag}: metadata.yaml says {n} messages on {topic}, read {len(out.get(topic, []))}"
+        assert len(out.get(topic, [])) == n, \
+            f"{bag}: metadata.yaml says {n} messages on {topic}, read {len(out.get(topic, []))}"
     return out
 
 
@@ -125,7 +126,8 @@ def force_error_bound(loaded: LoadedRun) -> dict[str, float]:
         "compliance": r["K_n"] * f_peak / r["k_js"],
         "quant_x": r["K_n"] * jf * r["q_lsb"] * math.sqrt(2.0 / 12.0),
         "quant_v": r["B_n"] * jf * r["q_lsb"] * math.sqrt(4.0 / 12.0) / r["T"],
-        "impact": a0 * math.exp(-sigma * mt.SETTLE_S) * math.sqrt((1.0 - math.exp(-2.0 * sigma * span)) / (2.0 * sigma * span)),
+        "impact": a0 * math.exp(-sigma * mt.SETTLE_S)
+        * math.sqrt((1.0 - math.exp(-2.0 * sigma * span)) / (2.0 * sigma * span)),
     }
     terms["total"] = sum(terms.values())
     terms["ideal_peak"] = f_peak
@@ -170,7 +172,8 @@ def test_bags_open_in_rosbags_with_every_topic_and_every_message_sent(paper):
         expected = math.ceil(duration / float(paper["loaded"][name].config["rig"]["timing.cycle_s"]) - 1e-9)
         # (A lockstep resend, when a command is slow in wall time, publishes a sample again: count stamps.)
         stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in msgs["/rig/joint_pots"]}
-        assert len(stamps) == rig["cycles"] == expected, f"{name}: {len(stamps)} samples, {rig['cycles']} cycles in {duration} s"
+        assert len(stamps) == rig["cycles"] == expected, \
+            f"{name}: {len(stamps)} samples, {rig['cycles']} cycles in {duration} s"
         assert sent["/rig/joint_pots"] == expected + rig["resends"], f"{name}: rig stats {rig}"
         assert rig["commands_missed"] == 0 and rig["watchdog_trips"] == 0, f"{name}: rig stats {rig}"
         assert ctrl["zero_torque_stale"] == 0 and ctrl["law_errors"] == 0, f"{name}: controller stats {ctrl}"
@@ -253,7 +256,8 @@ def test_every_torque_recomputed_from_the_bag_alone(paper, variant):
         for s in d["stamps"]
     ])
     err = np.abs(mine - d["tau"])
-    assert err.max() <= 17.0 / 4096.0, f"worst torque mismatch {err.max():.3g} N m at sample {int(err.max(axis=1).argmax())}"
+    assert err.max() <= 17.0 / 4096.0, \
+        f"worst torque mismatch {err.max():.3g} N m at sample {int(err.max(axis=1).argmax())}"
     assert np.abs(d["tau"]).max() > 0.1, "the commands are not trivially zero"
 
 
@@ -327,11 +331,16 @@ def test_with_force_feedback_single_impact_as_in_fig3(paper):
         half = math.pi * math.sqrt(m_n / r["k_js"])
         pytest.xfail(
             f"with force feedback the simulated arm bounces {m['n_extra_impacts']} time(s) after the first impact "
-            f"(first contact {r0:.3f} s, peak {m['peak_impact_force_N']:.2f} N, {n_off} samples = {n_off * r['T'] * 1e3:.0f} ms "
-            f"below {m['contact_off_threshold_N']:.3f} N within {mt.SETTLE_S} s); the paper's fig. 3 shows a single impulse. "
-            f"Likely cause: the arm's own end-point inertia along the normal ({m_n:.2f} kg) on the joystick spring rebounds "
-            f"within half a period, pi sqrt(m_n / k) = {half * 1e3:.0f} ms, about {half / r['T']:.1f} cycles, while the torque "
-            f"answering a sample acts {r['delay'] * 1e3:.0f} ms later: the force feedback cannot shape the impact itself. "
+            f"(first contact {r0:.3f} s, peak {m['peak_impact_force_N']:.2f} N, {n_off} samples = "
+            f"{n_off * r['T'] * 1e3:.0f} ms "
+            f"below {m['contact_off_threshold_N']:.3f} N within {mt.SETTLE_S} s); "
+            "the paper's fig. 3 shows a single impulse. "
+            f"Likely cause: the arm's own end-point inertia along the normal ({m_n:.2f} kg) "
+            "on the joystick spring rebounds "
+            f"within half a period, pi sqrt(m_n / k) = {half * 1e3:.0f} ms, about {half / r['T']:.1f} cycles, "
+            "while the torque "
+            f"answering a sample acts {r['delay'] * 1e3:.0f} ms later: "
+            "the force feedback cannot shape the impact itself. "
             "Nothing was tuned to hide it."
         )
     assert m["n_extra_impacts"] == 0
@@ -424,7 +433,8 @@ def _last_rise(loaded: LoadedRun, m: dict[str, Any]) -> float:
 def test_cli_prints_the_table_and_every_path(tmp_path, child_env):
     """`hogan-paper --duration 2.0`: exit 0, the table and the paths on stdout, every path real."""
     out, bags = tmp_path / "results", tmp_path / "bags"
-    p = subprocess.run([str(VENV_BIN / "hogan-paper"), "--duration", "2.0", "--quiet", "--out", str(out), "--bags", str(bags)],
+    p = subprocess.run([str(VENV_BIN / "hogan-paper"), "--duration", "2.0", "--quiet", "--out", str(out),
+                        "--bags", str(bags)],
                        env=child_env, capture_output=True, text=True, timeout=240)
     assert p.returncode == 0, f"exit {p.returncode}\n{p.stdout}\n{p.stderr[-3000:]}"
     for row in ("metric", "stable", "extra impacts after first", "RMS force error [N]", FF, NOFF):

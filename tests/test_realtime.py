@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import signal
 import time
 from pathlib import Path
 
@@ -217,7 +216,8 @@ def test_readme_realtime_run_any_start_order_recorded_from_the_first_sample(orde
                       if m.layout.dim and m.layout.dim[0].label.startswith("sample_stamp_ns="))
     first = next(s for s in answered if s >= t0)
     assert first - t0 <= 5 * T_NS, f"the first answer is to sample {(first - t0) // T_NS}"
-    trips = [float(t) for t in re.findall(r"watchdog: no torque command for \d+ cycles: D/A to zero at t=([0-9.]+)", rig_log)]
+    trips = [float(t) for t in
+             re.findall(r"watchdog: no torque command for \d+ cycles: D/A to zero at t=([0-9.]+)", rig_log)]
     assert not [t for t in trips if t < 0.1], (trips, rig_log[-3000:])
     assert stats["commands_received"] > 0.9 * len(pots_stamps), stats
     # every answered torque from the bag alone, that sample's readings: to 1e-9 N m

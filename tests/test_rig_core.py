@@ -150,7 +150,8 @@ def test_initial_state_at_rest_with_tip_placed(cfg):
     assert np.all(s.f == 0.0) and not s.clipped
     q1, q2 = inverse_kinematics(0.3, 0.3, (0.1, 0.3))
     assert q2 > q1
-    assert (0.3 * math.cos(q1) + 0.3 * math.cos(q2), 0.3 * math.sin(q1) + 0.3 * math.sin(q2)) == pytest.approx((0.1, 0.3))
+    assert (0.3 * math.cos(q1) + 0.3 * math.cos(q2),
+            0.3 * math.sin(q1) + 0.3 * math.sin(q2)) == pytest.approx((0.1, 0.3))
 
 
 def test_samples_and_applied_torque_on_grids(cfg):
@@ -356,7 +357,8 @@ def test_torque_step_goes_out_delay_after_its_sample_and_is_held(cfg, delay_s):
     dac = np.concatenate([lg.dac_torque for lg in logs])
     on = k_step * c.cycle_ns + c.delay_ns
     off = (k_step + 1) * c.cycle_ns + c.delay_ns  # the next sample's command replaces it
-    expected = np.where(((t_ns >= on) & (t_ns < off))[:, None], np.round(np.array([1.0, -0.5]) / DAC_LSB) * DAC_LSB, 0.0)
+    expected = np.where(((t_ns >= on) & (t_ns < off))[:, None],
+                        np.round(np.array([1.0, -0.5]) / DAC_LSB) * DAC_LSB, 0.0)
     np.testing.assert_array_equal(dac, expected)
 
 

@@ -72,7 +72,8 @@ def run_rig(ctx, env, extra: list[str] | None = None, timeout_s: float = 40.0) -
 
     node.create_subscription(JointState, "/rig/joint_pots", on_pots, QOS)
     node.create_subscription(WrenchStamped, "/rig/joystick",
-                             lambda m: run.joy.__setitem__(_k(m.header.stamp), (m.wrench.force.x, m.wrench.force.y)), QOS)
+                             lambda m: run.joy.__setitem__(_k(m.header.stamp),
+                                                           (m.wrench.force.x, m.wrench.force.y)), QOS)
     node.create_subscription(JointState, "/rig/truth/joints",
                              lambda m: run.truth.__setitem__(_k(m.header.stamp), (tuple(m.position), tuple(m.velocity),
                                                                                    tuple(m.effort))), QOS)

@@ -93,7 +93,8 @@ def test_fractional_delay_between_zero_and_one_cycle():
 
 def test_more_delay_is_less_stable():
     # a physical sanity check: at fixed gains a longer delay never lowers the spectral radius here
-    rs = [spectral_radius(OneDofLoop(M_N, 0.8, 300.0, 3.0, False, False, delay_s=d)) for d in (0.0, 0.0045, 0.009, 0.018)]
+    rs = [spectral_radius(OneDofLoop(M_N, 0.8, 300.0, 3.0, False, False, delay_s=d))
+          for d in (0.0, 0.0045, 0.009, 0.018)]
     assert all(b > a for a, b in zip(rs, rs[1:]))
 
 

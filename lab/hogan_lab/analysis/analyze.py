@@ -64,7 +64,8 @@ def _align(ref_ns: np.ndarray, stamp_ns: np.ndarray, values: np.ndarray, what: s
     lookup = {int(s): i for s, i in zip(stamp_ns[idx], idx)}
     missing = [int(s) for s in ref_ns if int(s) not in lookup]
     if missing:
-        raise ValueError(f"{what}: no message for {len(missing)} of {len(ref_ns)} sample stamps (first at {missing[0] * 1e-9:.3f} s)")
+        raise ValueError(f"{what}: no message for {len(missing)} of {len(ref_ns)} sample stamps "
+                         f"(first at {missing[0] * 1e-9:.3f} s)")
     return values[[lookup[int(s)] for s in ref_ns]]
 
 
@@ -289,7 +290,8 @@ def load_run(bag_path: str | Path) -> LoadedRun:
           else "no /rig/truth/tip in the bag")
     _part(parts, "metrics on the true contact force", contact is not None, topics.TRUTH_CONTACT_FORCE
           if contact is not None else "no /rig/truth/contact_force in the bag")
-    imp_src = "the bag's controller configuration" if setup.impedance_from_bag else "impedance_controller's defaults (assumed)"
+    imp_src = ("the bag's controller configuration" if setup.impedance_from_bag
+               else "impedance_controller's defaults (assumed)")
     _part(parts, "contact, force and tracking metrics against the ideal", True,
           f"pots, joystick and x0; the ideal's M, B, K from {imp_src}")
     _part(parts, "force feedback", setup.force_feedback is not None,
@@ -297,7 +299,8 @@ def load_run(bag_path: str | Path) -> LoadedRun:
           else "the bag's configuration does not say: reported as unknown")
     t = (ref_ns - ref_ns[0]) * 1e-9 + ref_ns[0] * 1e-9
     label = (setup.config.get("variant") or {}).get("name") or Path(bag_path).name
-    run = RunData(t=t, x=x_meas, force=force, x0=x0, torque=torque, contact_force=contact, tip_true=tip_true, label=label)
+    run = RunData(t=t, x=x_meas, force=force, x0=x0, torque=torque, contact_force=contact, tip_true=tip_true,
+                  label=label)
     duration = float((setup.config.get("scenario") or {}).get("duration_s", t[-1]))
     return LoadedRun(run, setup.config, setup.barrier, setup.impedance, setup.profile, setup.force_feedback,
                      duration, len(setup.from_bag) == len(SECTIONS), arrays, notes, parts, extra,
@@ -339,7 +342,9 @@ def analyze_bag(bag_path: str | Path, out_dir: str | Path, title: str | None = N
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="hogan-analyze", description="Re-analyse recorded bags of the test task (metrics and figures from the bag alone).")
+    ap = argparse.ArgumentParser(
+        prog="hogan-analyze",
+        description="Re-analyse recorded bags of the test task (metrics and figures from the bag alone).")
     ap.add_argument("bags", nargs="+", help="rosbag2 folders (or .mcap files)")
     ap.add_argument("--out", default=None, help="output folder (default: <bag>/analysis)")
     args = ap.parse_args(argv)

@@ -112,7 +112,8 @@ def load_animation(bag_path: str | Path) -> AnimRun:
         joints = bag.to_arrays(topics.JOINT_POTS)
         notes.append("no /rig/truth/joints: the arm is drawn from the pots (/rig/joint_pots)")
     else:
-        raise AnimateError(f"{bag_path}: neither /rig/truth/joints nor /rig/joint_pots is in the bag; nothing to draw the arm from")
+        raise AnimateError(f"{bag_path}: neither /rig/truth/joints nor /rig/joint_pots is in the bag; "
+                           "nothing to draw the arm from")
     if topics.JOYSTICK not in in_bag:
         raise AnimateError(f"{bag_path}: topic /rig/joystick is not in the bag; no measured force to draw")
     s_ns = joints["stamp_ns"]
@@ -289,7 +290,8 @@ class Animator:
                    Line2D([], [], ls="none", marker="o", color=TIP_COLOUR, label="joystick tip"),
                    Line2D([], [], ls="none", marker="+", mew=2, color=X0_COLOUR, label="$x_0$"),
                    Line2D([], [], color=FORCE_COLOUR, lw=2, label=f"force ({self.arrow_scale * 100:.2g} cm/N)")]
-        ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 0.2), fontsize=6, frameon=False)  # free of arm and path
+        # free of arm and path
+        ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 0.2), fontsize=6, frameon=False)
 
     def _static_force(self, ax: Any, r: AnimRun, fmax: float) -> None:
         t_end = max(rr.t_end for rr in self.runs)
@@ -468,7 +470,8 @@ def animate(bags: Sequence[str | Path], out: str | Path, fps: float = 25.0, spee
         for n in r.notes:
             (warn or _warn)(f"{b}: {n}")
     t_last = max(r.t_end for r in runs)
-    times = frame_times(0.0 if start_s is None else start_s, t_last if end_s is None else min(end_s, t_last), fps, speed)
+    times = frame_times(0.0 if start_s is None else start_s, t_last if end_s is None else min(end_s, t_last),
+                        fps, speed)
     anim = Animator(runs, dpi=dpi, speed=speed)
     bar = Progress(len(times), "frames", enabled=progress)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -332,7 +332,8 @@ def compute_metrics(
       SATURATION_FRACTION_MAX), not growing (growth_ratio = RMS of the oscillation, (f_n - ideal f_n) less its
       OSC_TREND_S moving average, over the second half of the first sustained interval /
       that over the first half <= GROWTH_RATIO_MAX, or the
-      second half's RMS below the on threshold; growth_ratio None when both halves are below it), final_free_rms_error_m <= FINAL_TRACKING_MAX_M
+      second half's RMS below the on threshold; growth_ratio None when both halves are below it),
+      final_free_rms_error_m <= FINAL_TRACKING_MAX_M
       (if defined). unstable_reasons lists the failed criteria.
     The ideal's own numbers are included (keys "ideal_...").
     """
@@ -478,7 +479,8 @@ _ROWS: list[tuple[str, str, Any, float, str]] = [
     ("first contact [s]", "first_contact_s", "ideal_first_contact_s", 1.0, ".3f"),
     ("last lift-off [s]", "last_liftoff_s", "ideal_last_liftoff_s", 1.0, ".3f"),
     ("peak impact force [N]", "peak_impact_force_N", None, 1.0, ".3f"),
-    (f"impulse, first {SETTLE_S:g} s of contact [N s]", "impact_impulse_Ns", "ideal_impact_window_impulse_Ns", 1.0, ".4f"),
+    (f"impulse, first {SETTLE_S:g} s of contact [N s]", "impact_impulse_Ns", "ideal_impact_window_impulse_Ns",
+     1.0, ".4f"),
     # Not the impact's impulse: what the run pushed above the ideal's continuous force over that
     # window; its ideal counterpart is the ideal's delta impulse.
     ("excess impulse over ideal f_n [N s]", "impact_excess_impulse_Ns", "ideal_impact_impulse_Ns", 1.0, ".4f"),

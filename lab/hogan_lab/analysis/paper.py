@@ -51,7 +51,8 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
         metrics[v.name] = m
         if ideal_fine is None:
             _, ideal_fine = ideal_for(loaded)
-        summary["runs"][v.name] = {"bag": str(rec.bag), "figure": m["figure"], "metrics": str(out / v.name / "metrics.json"),
+        summary["runs"][v.name] = {"bag": str(rec.bag), "figure": m["figure"],
+                                   "metrics": str(out / v.name / "metrics.json"),
                                    "logs": str(rec.run_dir / "logs"), "wall_s": round(rec.wall_s, 2)}
     ideal_m = ideal_metrics(ideal_fine)
     metrics_all = {"ideal": ideal_m, **metrics}

@@ -79,7 +79,8 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--ready-file", help="written (JSON) once the listed topics are subscribed and matched")
     p.add_argument("--wait-topics", default="", metavar="T1,T2",
                    help="comma-separated topics that must be matched before the ready file appears")
-    p.add_argument("--qos-depth", type=int, default=DEFAULT_QOS_DEPTH, help="queue depth (messages) for best-effort topics; reliable ones are KEEP_ALL")
+    p.add_argument("--qos-depth", type=int, default=DEFAULT_QOS_DEPTH,
+                   help="queue depth (messages) for best-effort topics; reliable ones are KEEP_ALL")
     p.add_argument("--flush-period", type=float, default=0.25, help="flush a chunk to disk every S seconds")
     p.add_argument("--node-params", action=argparse.BooleanOptionalAction, default=None,
                    help="store every node's parameters (asked once per node) in the bag's configuration, "

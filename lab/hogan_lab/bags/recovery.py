@@ -62,7 +62,7 @@ def recover_bag(bag_dir: str | os.PathLike[str]) -> RecoverReport:
                 # the tail of a killed writer: a half-written record or chunk
                 reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 break
-            except Exception as exc:  # struct.error, zstd errors: also a damaged tail
+            except Exception as exc:  # noqa: BLE001 - struct.error, zstd errors: also a damaged tail
                 reason = f"{type(exc).__name__}: {exc}"
                 break
             if isinstance(rec, Schema):

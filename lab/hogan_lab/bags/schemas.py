@@ -32,7 +32,7 @@ def interface_share_dirs(package: str) -> list[Path]:
         from ament_index_python.packages import get_package_share_directory
 
         dirs.append(Path(get_package_share_directory(package)))
-    except Exception:  # no AMENT_PREFIX_PATH (pip install) or package not indexed
+    except Exception:  # noqa: BLE001 - no AMENT_PREFIX_PATH (pip install) or package not indexed
         pass
     dirs.append(Path(sys.prefix) / "share" / package)
     return dirs

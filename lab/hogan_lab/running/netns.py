@@ -267,7 +267,8 @@ def counters_all(host: Host) -> dict[str, int]:
 
 def udp_errors(host: Host) -> dict[str, int]:
     """The namespace's UDP counters of datagrams dropped on receipt (/proc/net/snmp: InErrors, RcvbufErrors)."""
-    lines = [l.split() for l in _run(host.exec_argv(["cat", "/proc/net/snmp"])).stdout.splitlines() if l.startswith("Udp:")]
+    lines = [l.split() for l in _run(host.exec_argv(["cat", "/proc/net/snmp"])).stdout.splitlines()
+             if l.startswith("Udp:")]
     if len(lines) < 2:
         raise NetnsError(f"{host.netns}: no Udp lines in /proc/net/snmp")
     row = dict(zip(lines[0][1:], map(int, lines[1][1:])))
@@ -316,7 +317,8 @@ def main(argv: list[str] | None = None) -> int:
     up = sub.add_parser("up", help="create namespaces, veths (and a bridge for 3+ hosts)")
     up.add_argument("--hosts", default="rig,ctl,trj", help="comma-separated host names (default rig,ctl,trj)")
     up.add_argument("--prefix", default=None, help=f"name prefix, {NAME_ROOT}<pid> (default: this pid)")
-    up.add_argument("--subnet", default=DEFAULT_SUBNET, help=f"IPv4 test or link-local subnet (default {DEFAULT_SUBNET})")
+    up.add_argument("--subnet", default=DEFAULT_SUBNET,
+                    help=f"IPv4 test or link-local subnet (default {DEFAULT_SUBNET})")
     down = sub.add_parser("down", help="remove the namespaces of a prefix")
     down.add_argument("--prefix", required=True)
     down.add_argument("--hosts", default="rig,ctl,trj")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -248,7 +247,8 @@ class Progress:
             if now - self._last < 0.1 and frac < 1.0:
                 return
             bar = "#" * int(30 * frac)
-            self.stream.write(f"\r  {self.label:<26} [{bar:<30}] {t:6.2f}/{self.total:.2f} s sim  {now - self._t0:5.1f} s wall")
+            self.stream.write(f"\r  {self.label:<26} [{bar:<30}] {t:6.2f}/{self.total:.2f} s sim  "
+                              f"{now - self._t0:5.1f} s wall")
             self.stream.flush()
         elif now - self._last >= 5.0 or frac >= 1.0:
             self.stream.write(f"  {self.label}: {t:.2f}/{self.total:.2f} s simulated ({now - self._t0:.1f} s wall)\n")
@@ -306,8 +306,10 @@ def run_variant(
     rig["use_sim_time"] = False  # the rig owns /clock
     params = {
         "rig_sim": write_params_file("rig_sim", rig, run_dir / "params" / "rig_sim.yaml"),
-        "trajectory_virtual": write_params_file("trajectory_virtual", traj, run_dir / "params" / "trajectory_virtual.yaml"),
-        "impedance_controller": write_params_file("impedance_controller", ctrl, run_dir / "params" / "impedance_controller.yaml"),
+        "trajectory_virtual": write_params_file("trajectory_virtual", traj,
+                                                run_dir / "params" / "trajectory_virtual.yaml"),
+        "impedance_controller": write_params_file("impedance_controller", ctrl,
+                                                  run_dir / "params" / "impedance_controller.yaml"),
     }
     cfg = run_config(scenario, variant)
     cfg["rig"], cfg["trajectory"], cfg["controller"] = rig, traj, ctrl
@@ -321,10 +323,12 @@ def run_variant(
         dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
         procs: dict[str, NodeProcess] = {
-            "recorder": NodeProcess("recorder", recorder_argv(bag, ready, cfg_file, lockstep), run_dir / "logs" / "recorder.log", env),
+            "recorder": NodeProcess("recorder", recorder_argv(bag, ready, cfg_file, lockstep),
+                                    run_dir / "logs" / "recorder.log", env),
         }
         for n in NODE_NAMES:
-            procs[n] = NodeProcess(n, [_bin(n), "--ros-args", "--params-file", str(params[n])], run_dir / "logs" / f"{n}.log", env)
+            procs[n] = NodeProcess(n, [_bin(n), "--ros-args", "--params-file", str(params[n])],
+                                   run_dir / "logs" / f"{n}.log", env)
         watcher = None
         codes: dict[str, int | None] = {}
         try:
@@ -406,7 +410,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bo
     records = {}
     for v in scenario.variants:
         records[v.name] = run_variant(
-            scenario, v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}", progress=progress,
+            scenario, v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}",
+            progress=progress,
             dds_interfaces=dds_interfaces,
         )
     return records

@@ -76,7 +76,8 @@ class ProbeProfile:
         for name in ("approach_s", "hold_s", "slide_ramp_s"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0.0 or (name == "approach_s" and v == 0.0):
-                raise ValueError(f"probe.{name}: must be finite and {'> 0' if name == 'approach_s' else '>= 0'} s, got {v!r}")
+                bound = "> 0" if name == "approach_s" else ">= 0"
+                raise ValueError(f"probe.{name}: must be finite and {bound} s, got {v!r}")
             object.__setattr__(self, name, v)
 
     def _slide_distance(self, ts: float) -> float:

@@ -214,7 +214,8 @@ def closed_loop(loop: OneDofLoop) -> tuple[np.ndarray, list[str]]:
         Acl[n + 1] = u_row                  # u_{k} becomes the newest stored command
         for j in range(2, L + 1):
             Acl[n + j, n + j - 1] = 1.0
-    names = (["x_a", "v_a"] if n == 2 else ["x_a", "v_a", "x_t", "v_t"]) + ["x_prev"] + [f"u_k-{j}" for j in range(1, L + 1)]
+    names = ((["x_a", "v_a"] if n == 2 else ["x_a", "v_a", "x_t", "v_t"]) + ["x_prev"]
+             + [f"u_k-{j}" for j in range(1, L + 1)])
     return Acl, names
 
 

@@ -550,7 +550,8 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
         b_lo = 0.5 * min([b for b in bs if b > 0] or [0.1])
         bf = np.concatenate([[0.0], np.geomspace(b_lo, max(max(bs), b_lo) * 1.25, analysis_points)])
         # axis coordinates: cell index, interpolated in log K and in B (piecewise linear)
-        kx = np.interp(np.log(kf), np.log(ks), np.arange(len(ks)), left=-0.5, right=len(ks) - 0.5) if len(ks) > 1 else np.zeros_like(kf)
+        kx = (np.interp(np.log(kf), np.log(ks), np.arange(len(ks)), left=-0.5, right=len(ks) - 0.5)
+              if len(ks) > 1 else np.zeros_like(kf))
         by = np.interp(bf, bs, np.arange(len(bs)), left=-0.5, right=len(bs) - 0.5) if len(bs) > 1 else np.zeros_like(bf)
         for i, ff in enumerate(ffs):
             for j, ratio in enumerate(ratios):
@@ -623,20 +624,23 @@ def _frac(v: float | None) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hogan-sweep", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--grid", choices=("default", "small"), default="default", help="preset grid (overridden by --k/--b/--ratio)")
+    ap.add_argument("--grid", choices=("default", "small"), default="default",
+                    help="preset grid (overridden by --k/--b/--ratio)")
     ap.add_argument("--k", type=_floats, help="K values, N/m, comma-separated")
     ap.add_argument("--b", type=_floats, help="B values, N s/m, comma-separated")
     ap.add_argument("--ratio", type=_floats, help="M / m_n values, comma-separated")
     ap.add_argument("--tasks", default=",".join(TASKS), help="circle,probe")
     ap.add_argument("--ff", default="on,off", help="force feedback: on,off")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated run length, s")
-    ap.add_argument("-j", "--jobs", type=int, default=None, help="worker processes of the local pool (default: all cores)")
+    ap.add_argument("-j", "--jobs", type=int, default=None,
+                    help="worker processes of the local pool (default: all cores)")
     ap.add_argument("--scheduler", "--dask", dest="scheduler", metavar="tcp://HOST:PORT|local:N", default=None,
                     help="run the cells on Dask distributed: a running scheduler's address, or local:N for a "
                          "LocalCluster of N worker processes on 127.0.0.1 (default: the local pool)")
     ap.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
                     help="with --scheduler: longest wait for the scheduler and its first worker, s")
-    ap.add_argument("--cache", default=str(REPO_ROOT / "results" / "sweep_cache"), help="cache folder (one JSON per cell)")
+    ap.add_argument("--cache", default=str(REPO_ROOT / "results" / "sweep_cache"),
+                    help="cache folder (one JSON per cell)")
     ap.add_argument("--out", default=str(REPO_ROOT / "results" / "sweep"), help="folder for the table and maps")
     ap.add_argument("--no-figures", action="store_true", help="table and summary only")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
@@ -676,8 +680,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(rows)} cells in {time.monotonic() - t0:.1f} s wall")
     for g, v in s.items():
         if isinstance(v, dict):
-            print(f"  {g:<18} stable {v['n_stable']:4d}  chattering {v['n_chattering']:4d}  divergent {v['n_divergent']:4d}"
-                  f"  error {v['n_error']:3d}  agree {_frac(v['agree_3way'])} (stable/not {_frac(v['agree_stable_or_not'])})")
+            print(f"  {g:<18} stable {v['n_stable']:4d}  chattering {v['n_chattering']:4d}  "
+                  f"divergent {v['n_divergent']:4d}"
+                  f"  error {v['n_error']:3d}  agree {_frac(v['agree_3way'])} "
+                  f"(stable/not {_frac(v['agree_stable_or_not'])})")
     for name, p in paths.items():
         print(f"{name}: {p}")
     return 0
