@@ -39,7 +39,7 @@ import numpy as np
 
 from common import RssSampler, count_figure, figure, period_figure, scalar
 from rig_bus import topics
-from hogan_lab.running.orchestrator import NODE_NAMES, NodeProcess, OrchestratorError, _bin, _GraphWatcher
+from hogan_lab.running.orchestrator import NODE_NAMES, NodeProcess, OrchestratorError, console_script, GraphWatcher
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
 
@@ -168,14 +168,14 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
     try:
         with lease_domain() as lease:
             env = ros_env(lease.domain_id)
-            procs = {n: NodeProcess(n, [_bin(n), "--ros-args", "--params-file",
+            procs = {n: NodeProcess(n, [console_script(n), "--ros-args", "--params-file",
                                         str(write_params_file(n, params[n], wd / "params" / f"{n}.yaml"))],
                                     wd / "logs" / f"{n}.log", env) for n in NODE_NAMES}
             watcher = None
             try:
                 for p in procs.values():
                     p.start()
-                watcher = _GraphWatcher(lease.domain_id)
+                watcher = GraphWatcher(lease.domain_id)
                 pr = Probe(watcher.node, mode == "lockstep", clock_only=probe == "clock") if probe else None
                 deadline = time.monotonic() + CONNECT_TIMEOUT_S
                 lockstep = mode == "lockstep"
@@ -225,7 +225,7 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
             tmp.cleanup()
 
 
-def missing_links(watcher: _GraphWatcher, lockstep: bool) -> list[str]:
+def missing_links(watcher: GraphWatcher, lockstep: bool) -> list[str]:
     """The orchestrator's graph check; in realtime there is no /clock, so its edges are not expected."""
     return [m for m in watcher.missing_links() if lockstep or not m.startswith("/clock:")]
 

@@ -198,7 +198,7 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
     the connected graph is left idle that long first, and the veth traffic of that wait (discovery
     and heartbeats only) goes into run.idle: the background the data must stand out from.
     """
-    from hogan_lab.running.orchestrator import RECORDED_TOPICS, NodeProcess, _bin
+    from hogan_lab.running.orchestrator import RECORDED_TOPICS, NodeProcess, console_script
     from hogan_lab.running.pkgconfig import write_params_file
 
     work.mkdir(parents=True, exist_ok=True)
@@ -213,11 +213,11 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
                                              "subnet": topo.subnet if topo else None}}))
     ready = work / "recorder.ready"
     bag = work / "bag"
-    argv = {n: [_bin(n), "--ros-args", "--params-file", str(pfiles[n])] for n in pfiles}
+    argv = {n: [console_script(n), "--ros-args", "--params-file", str(pfiles[n])] for n in pfiles}
     # The recorder is ready once every topic it records is matched: no /clock in realtime.
     topics = [t for t in RECORDED_TOPICS if lockstep or t != "/clock"]
-    argv["recorder"] = [_bin("hogan-record"), "-o", str(bag), "--ready-file", str(ready), "--config-json", str(cfg),
-                        "--topics", *topics, *(["--use-sim-time"] if lockstep else [])]
+    argv["recorder"] = [console_script("hogan-record"), "-o", str(bag), "--ready-file", str(ready),
+                        "--config-json", str(cfg), "--topics", *topics, *(["--use-sim-time"] if lockstep else [])]
     argv["coordinator"] = [str(VENV_PY), str(Path(__file__).resolve()), "coordinate", "--ready", str(ready),
                            "--mode", mode, "--timeout", str(CONNECT_TIMEOUT_S),
                            "--probe-out", str(work / "probe.json")]
@@ -325,9 +325,9 @@ def coordinate(argv: list[str]) -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from hogan_lab.running.orchestrator import _GraphWatcher
+    from hogan_lab.running.orchestrator import GraphWatcher
 
-    w = _GraphWatcher(int(os.environ["ROS_DOMAIN_ID"]))
+    w = GraphWatcher(int(os.environ["ROS_DOMAIN_ID"]))
     rec: dict[str, list] = {"pots": [], "torque": [], "state": []}
     qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 

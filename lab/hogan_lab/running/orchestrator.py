@@ -51,7 +51,7 @@ class OrchestratorError(RuntimeError):
     """A run that failed; the message says which node and why."""
 
 
-def _bin(name: str) -> str:
+def console_script(name: str) -> str:
     """A console script of this environment (the venv's), so nodes start with the venv's Python."""
     cand = Path(sys.executable).parent / name
     if cand.exists():
@@ -155,7 +155,7 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
     return cfg
 
 
-class _GraphWatcher:
+class GraphWatcher:
     """An rclpy node of the orchestrator's own, in the run's domain: graph checks, start, progress."""
 
     def __init__(self, domain_id: int):
@@ -265,7 +265,7 @@ class Progress:
 def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool) -> list[str]:
     # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever
     topics = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != topics.CLOCK] + [RUN_START]
-    argv = [_bin("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
+    argv = [console_script("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
             "--config-json", str(config_file), "--topics", *topics]
     if use_sim_time:
         argv.append("--use-sim-time")
@@ -327,14 +327,14 @@ def run_variant(
                                     run_dir / "logs" / "recorder.log", env),
         }
         for n in NODE_NAMES:
-            procs[n] = NodeProcess(n, [_bin(n), "--ros-args", "--params-file", str(params[n])],
+            procs[n] = NodeProcess(n, [console_script(n), "--ros-args", "--params-file", str(params[n])],
                                    run_dir / "logs" / f"{n}.log", env)
         watcher = None
         codes: dict[str, int | None] = {}
         try:
             for p in procs.values():
                 p.start()
-            watcher = _GraphWatcher(lease.domain_id)
+            watcher = GraphWatcher(lease.domain_id)
             deadline = time.monotonic() + CONNECT_TIMEOUT_S
             while True:
                 _check_alive(procs, bag=bag)
