@@ -133,7 +133,8 @@ def tracking_bound(rig: RigConfig, t_end_s: float,
 
     arm = rig.arm
     i11, i22, i12 = absolute_inertias(rig)
-    true = ArmModel.from_dict(dict(l1_m=arm.l1_m, l2_m=arm.l2_m, i11_kgm2=i11, i22_kgm2=i22, i12_kgm2=i12))
+    true = ArmModel.from_dict(dict(l1_m=arm.l1_m, l2_m=arm.l2_m, i11_kgm2=i11, i22_kgm2=i22, i12_kgm2=i12,
+                                   singular_sigma_m=CTRL.model.singular_sigma_m))
     model = CTRL.model
     m_tip = rig.joystick.tip_mass_kg if CTRL.force_feedback else 0.0
     pot_lsb = rig.adc.pot_range_rad / 2 ** rig.adc.pot_bits
@@ -150,7 +151,8 @@ def tracking_bound(rig: RigConfig, t_end_s: float,
         ma_t, ma_m = true.endpoint_inertia(q), model.endpoint_inertia(q)
         if not CTRL.force_feedback:  # the tip is then an unmodelled part of the arm
             ma_t = ArmModel.from_dict(dict(l1_m=arm.l1_m, l2_m=arm.l2_m, **dict(zip(
-                ("i11_kgm2", "i22_kgm2", "i12_kgm2"), absolute_inertias(rig, include_tip=True))))).endpoint_inertia(q)
+                ("i11_kgm2", "i22_kgm2", "i12_kgm2"), absolute_inertias(rig, include_tip=True))),
+                singular_sigma_m=CTRL.model.singular_sigma_m)).endpoint_inertia(q)
         d2[i] = np.linalg.norm(M * (np.linalg.solve(ma_t, ma_m) - np.eye(2)) @ acc[i]) + m_tip * np.linalg.norm(acc[i])
         ce = cc + cv * abs(qd[1] - qd[0])
         tau_f = np.array([cc + cv * abs(qd[0]) + ce + dac_lsb / 2, cc + cv * abs(qd[1]) + ce + dac_lsb / 2])
