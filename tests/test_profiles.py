@@ -200,7 +200,7 @@ def test_stream_refuses_bad_change():
     with pytest.raises(ValueError, match="blend_s"):
         s.change(default_profile("fixed"), 1.0, -0.5)
     with pytest.raises(ValueError, match="profile"):
-        s.change("circle", 1.0)  # type: ignore[arg-type]
+        s.change("circle", 1.0, 0.5)  # type: ignore[arg-type]
 
 
 from hypothesis import given, settings, strategies as st  # noqa: E402

@@ -324,7 +324,7 @@ class _Blend:
 class ProfileStream:
     """The current x0 source; `change` switches profile without a jump in x0.
 
-    Rules of a change at stream time t_now with blend time h (default 0.5 s):
+    Rules of a change at stream time t_now with blend time h (the node's blend_s):
     - circle -> circle: the phase stays continuous. The new circle's
       start_phase_rad and ramp_s are not used (the circle is already running);
       centre and radius move from their values at t_now to the new ones and the
@@ -353,7 +353,7 @@ class ProfileStream:
         if not isinstance(profile, tuple(PROFILE_KINDS.values())):
             raise ValueError(f"profile: expected one of CircleProfile, FixedPoint, LineProfile, got {profile!r}")
 
-    def change(self, new_profile: Profile, t_now: float, blend_s: float = 0.5) -> None:
+    def change(self, new_profile: Profile, t_now: float, blend_s: float) -> None:
         """Switch to `new_profile` from stream time t_now (s), blending over blend_s (s, >= 0)."""
         self._check(new_profile)
         t_now = _real(t_now, "t_now")
