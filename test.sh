@@ -5,8 +5,8 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 "$here/scripts/setup.sh"
 source "$here/scripts/env.sh"
 cd "$here"
-# Lint first (ruff.toml). src/ is not yet clean (line length): the lint covers lab, tests and benchmarks.
-"$here/.venv/bin/ruff" check lab tests benchmarks
+# Lint first (ruff.toml): the whole repository (git-ignored folders and .venv excluded).
+"$here/.venv/bin/ruff" check "$here"
 set +e
 "$here/.venv/bin/python" -m pytest "$@"
 rc=$?

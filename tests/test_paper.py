@@ -421,7 +421,8 @@ def test_without_force_feedback_the_arm_shows_its_own_inertia_eq24(paper):
 def _last_rise(loaded: LoadedRun, m: dict[str, Any]) -> float:
     """Start of the run's last counted contact episode (the last impact), s."""
     fn, _, _ = _normal_force(loaded)
-    eps = mt.contact_episodes(loaded.run.t, fn, m["contact_on_threshold_N"], m["contact_off_threshold_N"])
+    eps = mt.contact_episodes(loaded.run.t, fn, m["contact_on_threshold_N"], m["contact_off_threshold_N"],
+                              mt.MIN_GAP_CYCLES * loaded.rig_constants.cycle_s)
     rises = [a for a, _ in eps if a <= m["last_liftoff_s"]]
     return rises[-1]
 

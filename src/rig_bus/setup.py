@@ -18,6 +18,7 @@ setup(
     zip_safe=False,
     maintainer="Hogan rig maintainers",
     maintainer_email="maintainers@hogan-rig.example.org",
-    description="What the rig's nodes share about the bus: topics, QoS, stamp codec, state layout, config lookup, node runner, parameter specs, Fast DDS profiles and the bound-address check",
+    description=("What the rig's nodes share about the bus: topics, QoS, stamp codec, state layout, config lookup, "
+                 "node runner, parameter specs, Fast DDS profiles and the bound-address check"),
     license="Apache-2.0",
 )

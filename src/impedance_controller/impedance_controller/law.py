@@ -91,7 +91,8 @@ class Impedance:
         b = _symmetric("B", "N s/m", _matrix("B", "N s/m", self.B))
         k = _symmetric("K", "N/m", _matrix("K", "N/m", self.K))
         if _min_eig(m) <= 0.0:
-            raise DomainError(f"M (kg) must be positive definite, got {m.tolist()} (smallest eigenvalue {_min_eig(m):.6g})")
+            raise DomainError(f"M (kg) must be positive definite, got {m.tolist()} "
+                              f"(smallest eigenvalue {_min_eig(m):.6g})")
         for name, unit, a in (("B", "N s/m", b), ("K", "N/m", k)):
             lo = _min_eig(a)
             # Tolerance: rounding of the eigenvalue formula, ~1e-12 of the largest entry.

@@ -91,7 +91,8 @@ class ControllerConfig:
         """Validate and build; ValueError (or the core's DomainError, a ValueError) naming the parameter."""
         v = SPEC.check(values)  # types, ranges, choices, none missing or unknown (the descriptors' own)
         mode, rate, period, stale = v["mode"], v["rate_hz"], v["velocity_period_s"], v["stale_cycles"]
-        deadline, prio, limit, stats = v["input_deadline_s"], v["realtime_priority"], v["torque_limit_nm"], v["stats_period_s"]
+        deadline, prio = v["input_deadline_s"], v["realtime_priority"]
+        limit, stats = v["torque_limit_nm"], v["stats_period_s"]
         ff = v["force_feedback"]
         try:
             impedance = Impedance.from_lists(v["M"], v["B"], v["K"])

@@ -135,7 +135,9 @@ class Spec:
             raise ValueError(f"{self.node}: missing parameter(s) {missing} in {what}")
 
     def check(self, values: Mapping[str, Any]) -> dict[str, Any]:
-        """Every parameter present and valid, none unknown: the values, normalised (ValueError naming the first bad one)."""
+        """Every parameter present and valid, none unknown: the values, normalised.
+
+        ValueError names the first bad one."""
         self.check_names(values, "the values")
         return {p.name: p.check(values[p.name]) for p in self.params}
 

@@ -64,7 +64,8 @@ from .rig import Rig
 FLUSH_TIMEOUT_S = 10.0  # wall time the rig waits, when done, for readers to acknowledge everything
 INTERRUPT_FLUSH_S = 3.0  # wall time, on SIGINT/SIGTERM, for readers to acknowledge what was sent
 STATS_QOS = RUN_START_QOS = LATCHED_QOS  # a reader that joins late still gets the last stats and the run's start
-SPIN_MARGIN_NS = 2_000_000  # the last 2 ms (at most T/4) before an instant are slept, not spun: no callback overshoots it
+# The last 2 ms (at most T/4) before an instant are slept, not spun: no callback overshoots it.
+SPIN_MARGIN_NS = 2_000_000
 ERR_BIN_NS, ERR_BINS = 10_000, 10_000  # sample-instant error histogram: 10 us bins up to 100 ms (then one bin)
 OVERRUN_LOG_MAX = 100  # overruns kept one by one in the stats (instant, lateness, instants skipped)
 START_LOG_PERIOD_S = 2.0  # how often the start wait says what it still waits for
@@ -78,7 +79,8 @@ class RigNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        flat = runner.declare_parameters(self, C.SPEC, RigConfig.default().to_dict(), str(RigConfig.default_yaml_path()))
+        flat = runner.declare_parameters(self, C.SPEC, RigConfig.default().to_dict(),
+                                         str(RigConfig.default_yaml_path()))
         self.cfg = RigConfig.from_dict(flat)  # ValueError naming the parameter on bad values
         self.add_on_set_parameters_callback(self._refuse_changes)
 
@@ -420,8 +422,9 @@ class RigNode(Node):
                 if len(self.rt_stats["overrun_log"]) < OVERRUN_LOG_MAX:
                     self.rt_stats["overrun_log"].append({"instant_k": k + 1, "lateness_s": late * 1e-9,
                                                          "skipped": int(skip)})
-                self.get_logger().warn(f"overrun: instant t={(k + 1) * period * 1e-9:.3f} s served {late * 1e-6:.1f} ms "
-                                       f"late; {skip} instant(s) skipped, back on the grid", throttle_duration_sec=1.0)
+                self.get_logger().warn(f"overrun: instant t={(k + 1) * period * 1e-9:.3f} s served "
+                                       f"{late * 1e-6:.1f} ms late; {skip} instant(s) skipped, back on the grid",
+                                       throttle_duration_sec=1.0)
             self._take_commands()
             tau = self._inbox[-1] if self._inbox else None  # the answer to sample k (stamped t_k)
             self._inbox.clear()

@@ -237,7 +237,8 @@ class Rig:
             self._dac.schedule(self.t_ns + self._delay_ns, np.zeros(2, dtype=np.int64))
             self._events.append(RigEvent(
                 self.t, "watchdog_trip",
-                f"no torque command for {self.missed_in_row} cycles: D/A to zero at t={(self.t_ns + self._delay_ns) * 1e-9:.3f} s"))
+                f"no torque command for {self.missed_in_row} cycles: D/A to zero at "
+                f"t={(self.t_ns + self._delay_ns) * 1e-9:.3f} s"))
 
     def pop_events(self) -> list[RigEvent]:
         """Events since the last call, oldest first."""

@@ -162,7 +162,8 @@ class TrajectoryVirtualNode(Node):
         if target != self._stream.profile:  # a change of an unused profile's fields or of blend_s alone is none
             self._stream.change(target, self._t_last, float(new["blend_s"]))
             self.counts["profile_changes"] += 1
-            self.get_logger().info(f"profile now {new['profile']} (blend over {new['blend_s']} s from t = {self._t_last:.3f} s)")
+            self.get_logger().info(f"profile now {new['profile']} (blend over {new['blend_s']} s "
+                                   f"from t = {self._t_last:.3f} s)")
         if new["stats_period_s"] != old["stats_period_s"]:
             self.destroy_timer(self._stats_timer)
             self._stats_timer = self.create_timer(
