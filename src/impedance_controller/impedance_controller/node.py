@@ -36,12 +36,13 @@ import sys
 import time
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rig_bus import runner, topics
+from rig_bus import diagnostics, runner, topics
 from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -58,6 +59,11 @@ POTS, JOY, X0 = topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION
 TORQUE, STATE, STATS = topics.TORQUE_CMD, topics.CONTROLLER_STATE, topics.CONTROLLER_STATS
 _READERS = {POTS: conv.joint_pots, JOY: conv.joystick, X0: conv.virtual_position}
 _KIND = {POTS: K_POTS, JOY: K_JOY, X0: K_X0}  # topic -> the core's input kind
+DIAG = topics.DIAGNOSTICS
+# /diagnostics levels from the stats' counters (rig_bus.diagnostics; dotted keys for the nested ones)
+DIAG_ERROR = ("stale", "law_errors")
+DIAG_WARN = ("samples_skipped", "samples_incomplete", "samples_superseded", "zero_torque_stale", "clipped",
+             *(f"topics.{t}.refused" for t in _READERS))
 
 
 def apply_realtime_priority(priority: int) -> tuple[int, str]:
@@ -108,6 +114,7 @@ class ImpedanceControllerNode(Node):
         self._pub_tau = self.create_publisher(Float64MultiArray, TORQUE, KEPT_QOS, event_callbacks=NO_EVENTS)
         self._pub_state = self.create_publisher(Float64MultiArray, STATE, KEPT_QOS, event_callbacks=NO_EVENTS)
         self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
+        self._pub_diag = self.create_publisher(DiagnosticArray, DIAG, QOS, event_callbacks=NO_EVENTS)
         sub_qos = REALTIME_SUB_QOS if self.cfg.mode == "realtime" else QOS
         self._subs = {
             POTS: self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), sub_qos),
@@ -261,7 +268,10 @@ class ImpedanceControllerNode(Node):
 
     def publish_stats(self) -> None:
         """The counters as JSON on /impedance_controller/stats."""
-        self._pub_stats.publish(conv.stats_msg({"mode": self.cfg.mode, "stale": self.stale, **self.counts}))
+        st = {"mode": self.cfg.mode, "stale": self.stale, **self.counts}
+        self._pub_stats.publish(conv.stats_msg(st))
+        self._pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), diagnostics.status(
+            NODE_NAME, "inputs, samples, law", st, DIAG_WARN, DIAG_ERROR)))
 
     def stats(self) -> dict[str, Any]:
         """The final counters (the runner's stats line)."""
@@ -276,14 +286,14 @@ class ImpedanceControllerNode(Node):
         self.publish_stats()
         # Every reliable reader (the recorder) must have every message before the node goes.
         deadline = time.monotonic() + timeout_s
-        for pub in (self._pub_tau, self._pub_state, self._pub_stats):
+        for pub in (self._pub_tau, self._pub_state, self._pub_stats, self._pub_diag):
             left = max(0.0, deadline - time.monotonic())
             pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run impedance_controller impedance_controller [--ros-args ...] (rig_bus.runner)."""
-    return runner.main(ImpedanceControllerNode, NODE_NAME, args)
+    return runner.main(ImpedanceControllerNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0])
 
 
 if __name__ == "__main__":

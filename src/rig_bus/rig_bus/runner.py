@@ -14,6 +14,10 @@
 
 The node class gives NODE_NAME, `stats() -> dict` and `flush_at_exit()`; optionally `run(executor)`
 and `exit_requested` (True: exit 0 now).
+
+`-h`/`--help` (before any `--ros-args`): the usage and every parameter of the node's spec (type,
+unit, default from the package YAML, allowed values), printed before rclpy.init, so no ROS
+participant is created; exit 0.
 """
 from __future__ import annotations
 
@@ -56,8 +60,69 @@ def _is_bad_parameters(exc: BaseException) -> bool:
         type(exc).__name__.startswith(BAD_PARAMETER_ERRORS)
 
 
-def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None) -> int:
-    """Run one node process; returns the exit code (0, or 2 for bad arguments or parameters)."""
+def wants_help(argv: list[str]) -> bool:
+    """-h or --help among the process's own arguments (those before --ros-args; ROS's come after)."""
+    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    return any(a in ("-h", "--help") for a in own)
+
+
+def _value_text(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value_text(x) for x in v) + "]"
+    return f"{v!r}"
+
+
+def help_text(name: str, spec: Any, summary: str = "") -> str:
+    """The usage and the parameter table of one node (from its spec and its package's default YAML)."""
+    import textwrap
+
+    from .config import config_path, default_params
+
+    try:
+        where, defaults = str(config_path(name)), default_params(name)
+    except (FileNotFoundError, ValueError) as exc:  # the table still helps without the defaults
+        where, defaults = f"not found ({exc})", {}
+    lines = [f"usage: {name} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r FROM:=TO ...]]", ""]
+    if summary:
+        lines += [summary, ""]
+    lines += [
+        "Parameters are ROS parameters: set one with `--ros-args -p name:=value` (YAML syntax for the",
+        "value: -p model.l1_m:=0.3, -p profile:=circle, -p k_diag:=[100.0,100.0]), or many with",
+        f"`--ros-args --params-file FILE` (the ROS params-file format, section `{name}: ros__parameters:`).",
+        "An unknown name or a refused value: one line on stderr, exit 2. ROS's own parameters",
+        "(use_sim_time, default false) are accepted too; a node whose spec has no `mode` takes",
+        "lockstep or realtime from use_sim_time (true: lockstep).",
+        f"Defaults: {where}.",
+        "",
+        f"Parameters of {name} (SI units; 'fixed': not changeable while running):",
+    ]
+    for p in spec.params:
+        head = f"  {p.name}  ({p.type}"
+        if p.lengths:
+            head += f", {' or '.join(map(str, p.lengths))} values"
+        head += f", {p.unit})" if p.unit else ")"
+        extra = [f"default {_value_text(defaults[p.name])}" if p.name in defaults else "no default"]
+        if p.range_text():
+            extra.append(f"allowed {p.range_text()}")
+        if not p.dynamic:
+            extra.append("fixed")
+        lines.append(head + "  " + "; ".join(extra))
+        lines += textwrap.wrap(p.description, width=96, initial_indent="      ", subsequent_indent="      ")
+    return "\n".join(lines) + "\n"
+
+
+def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None, spec: Any = None,
+         summary: str = "") -> int:
+    """Run one node process; returns the exit code (0, or 2 for bad arguments or parameters).
+
+    With `spec`, -h/--help prints `help_text` and returns 0 without initialising ROS."""
+    if spec is not None and wants_help(list(sys.argv if args is None else args)):
+        sys.stdout.write(help_text(name, spec, summary))
+        return 0
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions

@@ -43,22 +43,25 @@ import numpy as np
 
 import rclpy
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rig_bus import runner, topics
+from rig_bus import diagnostics, runner, topics
 from rig_bus.qos import LATCHED_QOS, NO_EVENTS, QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from . import config as C
 from . import conversions as conv
 from .config import NODE_NAME, RigConfig
 from .interface import DomainError
+from .markers import RigMarkers
 from .rig import Rig
 
 FLUSH_TIMEOUT_S = 10.0  # wall time the rig waits, when done, for readers to acknowledge everything
@@ -72,6 +75,10 @@ START_LOG_PERIOD_S = 2.0  # how often the start wait says what it still waits fo
 CLOCK, POTS, JOY, CLIPPED = topics.CLOCK, topics.JOINT_POTS, topics.JOYSTICK, topics.JOYSTICK_CLIPPED
 T_JOINTS, T_TIP, T_CONTACT = topics.TRUTH_JOINTS, topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE
 TORQUE, STATS, RUN_START = topics.TORQUE_CMD, topics.RIG_STATS, topics.RUN_START
+MARKERS, DIAG = topics.RIG_MARKERS, topics.DIAGNOSTICS
+# /diagnostics levels from the stats' counters (rig_bus.diagnostics): a trip in force is an error
+DIAG_WARN = ("commands_missed", "commands_late", "commands_refused", "watchdog_trips", "overruns", "instants_skipped")
+DIAG_ERROR = ("watchdog_tripped",)
 
 
 class RigNode(Node):
@@ -99,7 +106,12 @@ class RigNode(Node):
             self._run_start_pub = None
         else:
             self._run_start_pub = self.create_publisher(Time, RUN_START, RUN_START_QOS)
+        # markers: the truth drawn (markers.py); built once, only the points change per sample
+        self._markers = RigMarkers(self.cfg) if self.cfg.markers else None
+        if self._markers is not None:
+            self._pubs[MARKERS] = self.create_publisher(MarkerArray, MARKERS, QOS, event_callbacks=NO_EVENTS)
         self._stats_pub = self.create_publisher(String, STATS, STATS_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAG, QOS, event_callbacks=NO_EVENTS)
         self.counts: dict[str, int] = {t: 0 for t in self._pubs}
         self.counters = {"commands_received": 0, "commands_refused": 0, "commands_missed": 0, "commands_late": 0,
                          "watchdog_trips": 0, "resends": 0, "cycles": 0}
@@ -192,6 +204,8 @@ class RigNode(Node):
         self._publish(T_JOINTS, conv.truth_joints(tr, st))
         self._publish(T_TIP, conv.truth_tip(tr, st))
         self._publish(T_CONTACT, conv.contact_force(tr, st))
+        if self._markers is not None:
+            self._publish(MARKERS, self._markers.update(st, tr.q, tr.tip, s.f))
 
     def stats(self) -> dict[str, Any]:
         """Messages published per topic and the command counters."""
@@ -209,7 +223,11 @@ class RigNode(Node):
         return out
 
     def publish_stats(self) -> None:
-        self._stats_pub.publish(conv.stats(self.stats()))
+        """The counters as JSON on /rig_sim/stats and, the same values, on /diagnostics."""
+        st = self.stats()
+        self._stats_pub.publish(conv.stats(st))
+        self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), diagnostics.status(
+            NODE_NAME, "commands, overruns, watchdog", st, DIAG_WARN, DIAG_ERROR)))
 
     # ---- the core ------------------------------------------------------------------------
     def _apply(self, tau: list[float] | None, sampled: bool = True) -> None:
@@ -250,7 +268,7 @@ class RigNode(Node):
         """Wait (bounded) until every reliable reader has acknowledged every message."""
         deadline = time.monotonic() + timeout_s
         ok = True
-        for pub in [*self._pubs.values(), self._stats_pub]:
+        for pub in [*self._pubs.values(), self._stats_pub, self._diag_pub]:
             left = max(0.0, deadline - time.monotonic())
             ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
         if not ok:
@@ -456,7 +474,7 @@ def _ask_priority(priority: int, log: Any) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Console script `rig_sim` (rig_bus.runner; the lockstep or realtime loop is `RigNode.run`)."""
-    return runner.main(RigNode, NODE_NAME, args)
+    return runner.main(RigNode, NODE_NAME, args, spec=C.SPEC, summary=__doc__.splitlines()[0])
 
 
 if __name__ == "__main__":

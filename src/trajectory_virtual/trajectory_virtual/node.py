@@ -24,17 +24,19 @@ import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rig_bus import runner, topics
+from rig_bus import diagnostics, runner, topics
 from rig_bus.qos import KEPT_QOS, LATCHED_QOS, NO_EVENTS, QOS
 from rig_bus.stamp import to_ns
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import ColorRGBA, String
+from visualization_msgs.msg import Marker
 
 from . import params as P
 from .conversions import clock_seconds, point_stamped
@@ -44,6 +46,9 @@ from .profiles import ProfileStream
 RUN_START, POTS, X0, STATS = topics.RUN_START, topics.JOINT_POTS, topics.VIRTUAL_POSITION, topics.TRAJECTORY_STATS
 RUN_START_QOS = LATCHED_QOS  # the realtime rig's t_0: latched, so a node started later still has it
 MAX_PENDING = 1000  # realtime samples held while t_0 is not known yet (9 s at 111 Hz)
+X0_MARKER, DIAG = topics.VIRTUAL_POSITION_MARKER, topics.DIAGNOSTICS
+X0_MARKER_DIAMETER_M = 0.012  # the x0 sphere on /virtual_position/marker, m
+DIAG_WARN = ("parameter_refusals", "samples_ignored")  # /diagnostics level (rig_bus.diagnostics)
 
 
 class TrajectoryVirtualNode(Node):
@@ -70,6 +75,13 @@ class TrajectoryVirtualNode(Node):
         # gets no history.
         self._pub = self.create_publisher(PointStamped, X0, KEPT_QOS, event_callbacks=NO_EVENTS)
         self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
+        self._pub_diag = self.create_publisher(DiagnosticArray, DIAG, QOS, event_callbacks=NO_EVENTS)
+        # x0 drawn (RViz2, Foxglove): one sphere, built once, moved with every x0 (kept like x0 itself)
+        self._pub_marker = self.create_publisher(Marker, X0_MARKER, KEPT_QOS, event_callbacks=NO_EVENTS)
+        self._marker = Marker(ns="x0", id=0, type=Marker.SPHERE, action=Marker.ADD,
+                              color=ColorRGBA(r=0.1, g=0.7, b=0.2, a=1.0))
+        self._marker.pose.orientation.w = 1.0
+        self._marker.scale.x = self._marker.scale.y = self._marker.scale.z = X0_MARKER_DIAMETER_M
         self._stats_timer = self.create_timer(
             float(self._values["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
         )
@@ -87,12 +99,19 @@ class TrajectoryVirtualNode(Node):
 
     def _publish(self, t: float, stamp) -> None:
         self._t_last = t
-        self._pub.publish(point_stamped(self._stream.position(t), stamp, self._values["frame_id"]))
+        msg = point_stamped(self._stream.position(t), stamp, self._values["frame_id"])
+        self._pub.publish(msg)
         self.counts["x0_published"] += 1
+        self._marker.header = msg.header
+        self._marker.pose.position = msg.point
+        self._pub_marker.publish(self._marker)
 
     def publish_stats(self) -> None:
         """The counters as JSON on /trajectory_virtual/stats."""
-        self._pub_stats.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+        st = self.stats()
+        self._pub_stats.publish(String(data=json.dumps(st, sort_keys=True)))
+        self._pub_diag.publish(diagnostics.array(self.get_clock().now().to_msg(), diagnostics.status(
+            NODE_NAME, "x0 stream, parameter changes", st, DIAG_WARN)))
 
     def stats(self) -> dict[str, Any]:
         """The final counters (the runner's stats line)."""
@@ -107,7 +126,7 @@ class TrajectoryVirtualNode(Node):
         self.publish_stats()
         # Every reliable reader (the recorder) must have every message before the node goes.
         deadline = time.monotonic() + timeout_s
-        for pub in (self._pub, self._pub_stats):
+        for pub in (self._pub, self._pub_stats, self._pub_diag, self._pub_marker):
             left = max(0.0, deadline - time.monotonic())
             pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
@@ -174,7 +193,7 @@ class TrajectoryVirtualNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run trajectory_virtual trajectory_virtual [--ros-args ...] (rig_bus.runner)."""
-    return runner.main(TrajectoryVirtualNode, NODE_NAME, args)
+    return runner.main(TrajectoryVirtualNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0])
 
 
 if __name__ == "__main__":
