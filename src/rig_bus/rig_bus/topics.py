@@ -19,9 +19,12 @@ CONTROLLER_STATE = "/impedance_controller/state"  # std_msgs/Float64MultiArray: 
 RIG_STATS = "/rig_sim/stats"  # std_msgs/String, JSON counters (latched)
 CONTROLLER_STATS = "/impedance_controller/stats"  # std_msgs/String, JSON counters
 TRAJECTORY_STATS = "/trajectory_virtual/stats"  # std_msgs/String, JSON counters
+RIG_MARKERS = "/rig/markers"  # visualization_msgs/MarkerArray, rig_sim: mechanism, tip, barrier, force arrow (base)
+VIRTUAL_POSITION_MARKER = "/virtual_position/marker"  # visualization_msgs/Marker, trajectory_virtual: x0 sphere
+DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray, every node: its counters (rig_bus.diagnostics)
 RIG_START_SERVICE = "/rig_sim/start"  # std_srvs/Trigger: starts a rig not on autostart
 
 STATS_TOPICS = (RIG_STATS, CONTROLLER_STATS, TRAJECTORY_STATS)
 # Everything a run records (RUN_START only in realtime, CLOCK only in lockstep).
 RECORDED = (CLOCK, JOINT_POTS, JOYSTICK, JOYSTICK_CLIPPED, TORQUE_CMD, VIRTUAL_POSITION, TRUTH_JOINTS, TRUTH_TIP,
-            TRUTH_CONTACT_FORCE, CONTROLLER_STATE, *STATS_TOPICS)
+            TRUTH_CONTACT_FORCE, CONTROLLER_STATE, *STATS_TOPICS, RIG_MARKERS, VIRTUAL_POSITION_MARKER, DIAGNOSTICS)

@@ -216,6 +216,7 @@ SPEC = Spec(NODE_NAME, (
     Param('autostart', 'bool', '', 'start stepping at once (else on the ~/start service), bool', dynamic=False),
     Param('exit_when_done', 'bool', '', 'exit 0 after duration_s, bool', dynamic=False),
     Param('realtime_priority', 'int', '1', 'SCHED_FIFO priority asked for the sampling thread (1-99; 0 = off, the normal scheduler); what the OS grants is logged and in the stats, the rig runs on without it, 1', 0, 99, dynamic=False),
+    Param('markers', 'bool', '', 'publish /rig/markers (visualization_msgs/MarkerArray of the true mechanism, tip, barrier and measured force, frame base) with every sample, bool; no effect on the physics', dynamic=False),
 ))
 
 _SECTIONS = {
@@ -252,6 +253,7 @@ class RigConfig:
     autostart: bool  # true/false
     exit_when_done: bool  # true/false
     realtime_priority: int  # 1
+    markers: bool  # true/false: /rig/markers with every sample
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
