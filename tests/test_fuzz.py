@@ -195,7 +195,9 @@ def _check_controller(g: Graph) -> None:
         [t for t in taus if len(t) != 2 or not all(math.isfinite(v) and abs(v) <= DA_LIMIT_NM for v in t)][:3]
     stamps = [s[0] for s in g.data["state"]]
     assert all(math.isfinite(s) for s in stamps)
-    assert all(b > a for a, b in zip(stamps, stamps[1:])), "a stamp answered twice or out of order"
+    bad = [(i, a, b) for i, (a, b) in enumerate(zip(stamps, stamps[1:])) if not b > a]
+    assert not bad, (f"a stamp answered twice or out of order: {bad[:3]} "
+                     f"(around: {stamps[max(0, bad[0][0] - 3):bad[0][0] + 4]})" if bad else "")
     for s in g.data["state"]:
         computed = s[-1] == 0.0 and math.isfinite(s[1])  # stale = 0 and the law ran
         assert not computed or np.all(np.isfinite(s)), s
