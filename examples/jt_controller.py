@@ -19,6 +19,7 @@ import sys
 
 import rclpy
 from geometry_msgs.msg import PointStamped
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -51,7 +52,7 @@ class JTController(Node):
         for name, (default, desc, ok, want) in PARAMS.items():
             try:
                 v = self.declare_parameter(name, default).value
-            except Exception as e:  # e.g. an int where a float is declared
+            except ParameterException as e:  # e.g. an int where a float is declared
                 raise ValueError(f"parameter {name} ({desc}): {e}") from None
             if not isinstance(v, float) or not math.isfinite(v) or not ok(v):
                 raise ValueError(f"parameter {name} ({desc}) = {v!r}: must be a finite float {want}")
