@@ -141,3 +141,24 @@ def test_foxglove_layout_parses_and_names_recorded_topics():
     for t in (topics.RIG_MARKERS, topics.VIRTUAL_POSITION_MARKER, topics.JOYSTICK, topics.TRUTH_CONTACT_FORCE,
               topics.TRUTH_TIP, topics.VIRTUAL_POSITION):
         assert t in text and t in topics.RECORDED, t
+
+
+@pytest.mark.graph
+def test_markers_off_leaves_every_sample_bit_identical(bag, tmp_path):
+    """markers:=false: no /rig/markers, and the run's data are the same to the last bit (markers read
+    the truth, they never touch the physics)."""
+    sc = parse_scenario({
+        "name": "watch_test", "mode": "lockstep", "duration_s": 1.0,
+        "variants": [{"name": "ff", "controller": {"force_feedback": True}, "rig": {"markers": False}}],
+    }, "test_watch")
+    rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False)
+    assert rec.exit_codes == {n: 0 for n in ("recorder", *NODE_NAMES)}, rec.exit_codes
+    off = open_bag(rec.bag)
+    assert topics.RIG_MARKERS not in off.topics() and topics.RIG_MARKERS in bag.topics()
+    for t, fields in ((topics.TRUTH_JOINTS, ("position", "velocity", "effort")), (topics.JOYSTICK, ("force",)),
+                      (topics.TORQUE_CMD, ("data",)), (topics.TRUTH_CONTACT_FORCE, ("force",))):
+        a, b = bag.to_arrays(t), off.to_arrays(t)
+        if "stamp_ns" in a:  # a resend (wall-time, load-dependent) repeats a sample: keep each sample's first
+            a, b = ({f: x[f][np.unique(x["stamp_ns"], return_index=True)[1]] for f in fields} for x in (a, b))
+        for f in fields:
+            assert a[f].shape == b[f].shape and a[f].tobytes() == b[f].tobytes(), (t, f)

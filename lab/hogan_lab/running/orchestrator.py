@@ -262,11 +262,15 @@ class Progress:
                 self.stream.write("\n")
 
 
-def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool) -> list[str]:
-    # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever
-    topics = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != topics.CLOCK] + [RUN_START]
+def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool,
+                  markers: bool = True) -> list[str]:
+    # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever;
+    # the same for /rig/markers with the rig's markers:=false. (`names`, not `topics`: that is the module.)
+    names = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != topics.CLOCK] + [RUN_START]
+    if not markers:
+        names.remove(topics.RIG_MARKERS)
     argv = [console_script("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
-            "--config-json", str(config_file), "--topics", *topics]
+            "--config-json", str(config_file), "--topics", *names]
     if use_sim_time:
         argv.append("--use-sim-time")
     return argv
@@ -323,7 +327,8 @@ def run_variant(
         dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
         procs: dict[str, NodeProcess] = {
-            "recorder": NodeProcess("recorder", recorder_argv(bag, ready, cfg_file, lockstep),
+            "recorder": NodeProcess("recorder",
+                                    recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True))),
                                     run_dir / "logs" / "recorder.log", env),
         }
         for n in NODE_NAMES:
