@@ -9,7 +9,7 @@ nothing of this project. It pairs each sample's pots (/rig/joint_pots) and x0
 naming it in layout.dim[0].label = "sample_stamp_ns=<t_k>". The same code serves lockstep and
 realtime (it keys on stamps, so use_sim_time is not needed).
 
-    python3 examples/jt_controller.py --ros-args -p K_npm:=200.0 -p B_nspm:=12.0
+    python3 examples/jt_controller.py --ros-args -p K_npm:=200.0 -p B_nspm:=10.0
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 # name: (default, unit and meaning, check, what the check wants)
 PARAMS = {
     "K_npm": (200.0, "Cartesian stiffness K, N/m (isotropic)", lambda v: v >= 0.0, ">= 0"),
-    "B_nspm": (12.0, "Cartesian damping B, N s/m (isotropic)", lambda v: v >= 0.0, ">= 0"),
+    "B_nspm": (10.0, "Cartesian damping B, N s/m (isotropic)", lambda v: v >= 0.0, ">= 0"),
     "l1_m": (0.30, "length of link 1, m", lambda v: v > 0.0, "> 0"),
     "l2_m": (0.30, "length of link 2, m", lambda v: v > 0.0, "> 0"),
     "period_s": (0.009, "nominal sample period T of the velocity estimate, s", lambda v: v > 0.0, "> 0"),
