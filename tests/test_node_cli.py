@@ -3,7 +3,7 @@ and SIGTERM in every state (before the first /clock or sample, mid-run, after th
 from __future__ import annotations
 
 import importlib
-import os
+import json
 import signal
 import subprocess
 import time
@@ -87,3 +87,148 @@ def test_help_only_before_ros_args():
     assert wants_help(["rig_sim", "--help"]) and wants_help(["-h", "--ros-args", "-p", "a:=1"])
     assert not wants_help(["rig_sim", "--ros-args", "-r", "__node:=-h"])
     assert not wants_help(["rig_sim"])
+
+
+# ---- the running graph: SIGTERM in every state, and hogan-rig ------------------------------------
+TERM_LIMIT_S = 2.0
+
+
+def _start(name: str, argv: list[str], env: dict, tmp_path) -> tuple[subprocess.Popen, object]:
+    log = open(tmp_path / f"{name}.log", "w")
+    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                            start_new_session=True), log
+
+
+def _graph(env: dict, tmp_path, duration_s: float, realtime_idle: bool = False) -> dict[str, subprocess.Popen]:
+    b = VENV_BIN
+    argv = {
+        "rig_sim": [str(b / "rig_sim"), "--ros-args", "-p", f"duration_s:={duration_s}", "-p", "exit_when_done:=false"],
+        "trajectory_virtual": [str(b / "trajectory_virtual"), "--ros-args", "-p", "use_sim_time:=true"],
+        "impedance_controller": [str(b / "impedance_controller")],
+    }
+    if realtime_idle:  # realtime nodes without a realtime rig: no sample ever; the controller's watchdog runs
+        argv["trajectory_rt"] = [str(b / "trajectory_virtual"), "--ros-args", "-r", "__node:=trajectory_rt"]
+        argv["controller_rt"] = [str(b / "impedance_controller"), "--ros-args", "-p", "mode:=realtime",
+                                 "-r", "__node:=controller_rt"]
+    procs = {}
+    for name, a in argv.items():
+        procs[name], _ = _start(name, a, env, tmp_path)
+    return procs
+
+
+def _wait_nodes(ex, probe, names, procs, timeout_s: float = 30.0) -> None:
+    def up():
+        for n, p in procs.items():
+            assert p.poll() is None, f"{n} exited early ({p.returncode})"
+        return {f"/{n}" for n in names} <= _graph_names(probe)
+    spin_until(ex, up, timeout_s, what=f"the nodes {sorted(names)} in the graph")
+
+
+def _term_all(procs: dict[str, subprocess.Popen], tmp_path) -> dict[str, tuple[int | None, float]]:
+    """SIGTERM every process at once; each one's exit code and seconds to exit (None: still alive)."""
+    t0 = time.monotonic()
+    for p in procs.values():
+        p.send_signal(signal.SIGTERM)
+    out: dict[str, tuple[int | None, float]] = {}
+    while len(out) < len(procs) and time.monotonic() - t0 < 10.0:
+        for n, p in procs.items():
+            if n not in out and p.poll() is not None:
+                out[n] = (p.returncode, time.monotonic() - t0)
+        time.sleep(0.01)
+    for n, p in procs.items():
+        if n not in out:
+            out[n] = (None, time.monotonic() - t0)
+            p.kill()
+            p.wait(5)
+    return out
+
+
+def _rig(env: dict, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([str(VENV_BIN / "hogan-rig"), *args], env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("state", ["before", "mid", "after"])
+def test_sigterm_ends_every_node_within_2s(state, inproc_ros, child_env, tmp_path):
+    """before: nothing started (the lockstep trajectory never gets a /clock; realtime nodes without a rig
+    beside them); mid: the lockstep run going; after: the run done (exit_when_done false)."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rig_bus.qos import QOS
+    from rosgraph_msgs.msg import Clock
+
+    probe = Node("term_probe", context=inproc_ros)
+    clocks: list = []
+    probe.create_subscription(Clock, "/clock", clocks.append, QOS)
+    ex = SingleThreadedExecutor(context=inproc_ros)
+    ex.add_node(probe)
+    procs = _graph(child_env, tmp_path, duration_s=60.0 if state == "mid" else 0.3, realtime_idle=state == "before")
+    try:
+        _wait_nodes(ex, probe, procs, procs)
+        if state == "before":
+            spin_until(ex, lambda: False, 2.0)  # idle a while: timers and watchdogs running
+            assert not clocks
+        else:
+            r = _rig(child_env, "start", "--timeout", "30")
+            assert r.returncode == 0, r.stderr
+            if state == "mid":
+                spin_until(ex, lambda: len(clocks) >= 30, 60.0, what="30 /clock messages")
+            else:
+                r = _rig(child_env, "wait", "--timeout", "120")
+                assert r.returncode == 0, r.stdout + r.stderr
+                spin_until(ex, lambda: False, 1.0)
+        ended = _term_all(procs, tmp_path)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+        ex.shutdown()
+        probe.destroy_node()
+    logs = {n: (tmp_path / f"{n}.log").read_text() for n in procs}
+    for n, (rc, dt) in ended.items():
+        assert rc is not None, f"{n} ({state}) still running {dt:.1f} s after SIGTERM:\n{logs[n][-1500:]}"
+        assert dt < TERM_LIMIT_S, f"{n} ({state}) took {dt:.2f} s to exit after SIGTERM"
+        assert rc == 0, f"{n} ({state}) exit {rc} after SIGTERM:\n{logs[n][-1500:]}"
+        assert ": stats {" in logs[n], f"{n} ({state}) printed no final stats"
+    if state == "before":
+        assert '"clock_received": 0' in logs["trajectory_virtual"]
+
+
+def test_hogan_rig_against_a_lockstep_rig(inproc_ros, child_env, tmp_path):
+    """hogan-rig start / wait / status / topics on a real graph (rig autostart false), and its errors."""
+    r = _rig(child_env, "status", "--timeout", "1")
+    assert r.returncode == 1 and "no /rig_sim/stats" in r.stderr, r
+    r = _rig(child_env, "start", "--timeout", "1")
+    assert r.returncode == 1 and "no rig found" in r.stderr, r
+    assert _rig(child_env, "start", "--timeout", "0").returncode == 2  # bad argument
+    procs = _graph(child_env, tmp_path, duration_s=0.5)
+    try:
+        r = _rig(child_env, "status", "--timeout", "30")
+        assert r.returncode == 0, r.stderr
+        assert "state       not started" in r.stdout and "mode        lockstep" in r.stdout, r.stdout
+        r = _rig(child_env, "start", "--timeout", "30")
+        assert r.returncode == 0 and "rig start: ok" in r.stdout, r
+        r = _rig(child_env, "wait", "--timeout", "120")
+        assert r.returncode == 0 and "run ended at t = 0.50" in r.stdout, r
+        r = _rig(child_env, "status", "--json")
+        assert r.returncode == 0, r.stderr
+        st = json.loads(r.stdout.splitlines()[-1])
+        assert st["cycles"] == 56 and st["commands_received"] == 56 and st["commands_missed"] == 0, st
+        assert "state       done" in r.stdout and "cycles      56" in r.stdout, r.stdout
+        assert "received 56, missed 0, late 0, refused 0" in r.stdout and "trips 0" in r.stdout, r.stdout
+        r = _rig(child_env, "topics")
+        assert r.returncode == 0, r.stderr
+        listed = dict(ln.split(" [", 1) for ln in r.stdout.splitlines())
+        for topic, typ in (("/clock", "rosgraph_msgs/msg/Clock"), ("/rig/joint_pots", "sensor_msgs/msg/JointState"),
+                           ("/rig/torque_cmd", "std_msgs/msg/Float64MultiArray"),
+                           ("/rig_sim/stats", "std_msgs/msg/String")):
+            assert listed.get(topic) == typ + "]", (topic, r.stdout)
+        # the rig's own end-of-run line agrees with what status showed
+        _term_all(procs, tmp_path)
+        assert '"cycles": 56' in (tmp_path / "rig_sim.log").read_text()
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)

@@ -31,6 +31,7 @@ start (and on a change); what the OS granted is logged and in the stats; refused
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -55,6 +56,7 @@ from .params import NODE_NAME, ControllerConfig
 # Realtime inputs: a short queue (rig_bus.qos); lockstep keeps every input (QOS). Chosen by the mode
 # at start-up; a later mode change keeps the queues it started with.
 REALTIME_SUB_QOS = REALTIME_INPUT_QOS
+LOG_THROTTLE_S = 1.0  # a repeating log line (every cycle) at most this often per level, s
 POTS, JOY, X0 = topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION
 TORQUE, STATE, STATS = topics.TORQUE_CMD, topics.CONTROLLER_STATE, topics.CONTROLLER_STATS
 _READERS = {POTS: conv.joint_pots, JOY: conv.joystick, X0: conv.virtual_position}
@@ -104,6 +106,7 @@ class ImpedanceControllerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._values = runner.declare_parameters(self, P.SPEC, P.default_params(), str(P.config_path()))
         self.cfg = ControllerConfig.from_params(self._values)  # ValueError on bad start-up values
+        self._log_due: dict[str, float] = {}  # level -> monotonic time the next throttled line may go, s
         self.core = ControllerCycle(self.cfg, log=self._log)
         self._io_counts: dict[str, Any] = {
             "topics": {t: {"received": 0, "refused": 0} for t in _READERS},
@@ -147,12 +150,21 @@ class ImpedanceControllerNode(Node):
         return self.core.stale
 
     def _log(self, level: str, message: str, throttle: bool) -> None:
-        """The core's log lines; repeating ones (every cycle) at most once a second."""
+        """The core's log lines; repeating ones (every cycle) at most once a second per level.
+
+        Throttled here, not with rclpy's throttle_duration_sec: rclpy inspects the caller's frame
+        (inspect.getframeinfo, file stats) on every call, dropped or not, which was most of an idle
+        realtime controller's CPU (a stale-input warning each 9 ms cycle)."""
+        if throttle:
+            now = time.monotonic()
+            if now < self._log_due.get(level, -math.inf):
+                return
+            self._log_due[level] = now + LOG_THROTTLE_S
         log = self.get_logger()
         if level == "error":
-            log.error(message, throttle_duration_sec=1.0) if throttle else log.error(message)
+            log.error(message)
         elif level == "warning":
-            log.warning(message, throttle_duration_sec=1.0) if throttle else log.warning(message)
+            log.warning(message)
         else:
             log.info(message)
 
@@ -277,9 +289,10 @@ class ImpedanceControllerNode(Node):
         """The final counters (the runner's stats line)."""
         return self.counts
 
-    def flush_at_exit(self) -> None:
-        """At shutdown (rig_bus.runner): the final stats out, and every reliable reader has every message."""
-        self.flush_stats()
+    def flush_at_exit(self, timeout_s: float = 5.0) -> None:
+        """At shutdown (rig_bus.runner; after SIGTERM with a short timeout_s, s): the final stats out, and
+        every reliable reader has every message."""
+        self.flush_stats(timeout_s)
 
     def flush_stats(self, timeout_s: float = 5.0) -> None:
         """Publish the final counters and wait (bounded) until reliable readers have them."""

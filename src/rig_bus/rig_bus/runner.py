@@ -3,6 +3,12 @@
 - rclpy.init with the node's own signal handling: rclpy's would shut the context down before the
   final stats (and, for the rig, the last samples) reach the recorder; SIGTERM is turned into
   KeyboardInterrupt like SIGINT.
+- SIGTERM means "end now": it also arms a kernel backstop (SIGALRM at its default action,
+  TERM_EXIT_S later), and the teardown runs with SIGTERM and SIGINT back at their default actions.
+  Why: a Python signal handler runs only when the main thread is back in the interpreter; a
+  process stuck in C (a DDS call that never returns, or spins, during the flush, the node's
+  destruction or the interpreter's exit) would otherwise take SIGTERM and never act on it (seen
+  once: trajectory_virtual at 100 % CPU after SIGINT, deaf to SIGTERM, only SIGKILL ended it).
 - bad arguments (a params file that is not valid YAML) or bad parameters (an unknown override, a
   wrong type, a value the node's validation refuses): one line `<node>: bad parameters: ...` on
   stderr, exit 2, no traceback.
@@ -12,7 +18,7 @@
 - at shutdown: `node.flush_at_exit()` (final stats, wait for the reliable readers) unless the node
   says it has flushed already, then `<node>: stats {json}` on stderr, then the node is destroyed.
 
-The node class gives NODE_NAME, `stats() -> dict` and `flush_at_exit()`; optionally `run(executor)`
+The node class gives NODE_NAME, `stats() -> dict` and `flush_at_exit(timeout_s=...)`; optionally `run(executor)`
 and `exit_requested` (True: exit 0 now).
 
 `-h`/`--help` (before any `--ros-args`): the usage and every parameter of the node's spec (type,
@@ -50,8 +56,31 @@ def plain(v: Any) -> Any:
     return list(v) if hasattr(v, "tolist") and not isinstance(v, (str, bytes)) else v
 
 
+TERM_FLUSH_S = 0.8  # wall s the node's flush_at_exit may wait for readers' acks after SIGTERM
+TERM_EXIT_S = 1.8  # wall s from SIGTERM to the kernel ending the process if the teardown has not
+_terminating = False  # a SIGTERM came: flush briefly
+
+
 def _raise_interrupt(signum: int, frame: Any) -> None:
+    global _terminating
+    if signum == signal.SIGTERM:
+        _terminating = True
+        _arm_term_backstop()
     raise KeyboardInterrupt
+
+
+def _arm_term_backstop() -> None:
+    """The process ends TERM_EXIT_S from now whatever it is doing (SIGALRM's default action is
+    to terminate; the kernel acts, no Python code needs to run). Armed once."""
+    if signal.getitimer(signal.ITIMER_REAL)[0] == 0.0:
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.setitimer(signal.ITIMER_REAL, TERM_EXIT_S)
+
+
+def _default_signals() -> None:
+    """From here on a SIGTERM or SIGINT ends the process at once, even from inside C code."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _is_bad_parameters(exc: BaseException) -> bool:
@@ -159,10 +188,15 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
         if node is not None:
             try:
                 if rclpy.ok():
-                    node.flush_at_exit()
+                    # SIGTERM: a short flush (readers that end at the same moment never ack; the
+                    # budget stays inside TERM_EXIT_S); SIGINT: the node's own, longer one
+                    node.flush_at_exit(TERM_FLUSH_S) if _terminating else node.flush_at_exit()
             except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal, or a context gone: go now
                 pass
             print(f"{name}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
+            sys.stderr.flush()
+            _default_signals()  # the stats are out: the DDS teardown may not block a signal
             node.destroy_node()
+        _default_signals()
         rclpy.try_shutdown()
     return code

@@ -288,12 +288,12 @@ class RigNode(Node):
         """The run is done and the node exits when done (rig_bus.runner ends the process)."""
         return self.done and self.cfg.exit_when_done
 
-    def flush_at_exit(self) -> None:
-        """At shutdown (rig_bus.runner): the last stats out; interrupted, the readers get what was sent
-        (a finished run has flushed already)."""
+    def flush_at_exit(self, timeout_s: float = INTERRUPT_FLUSH_S) -> None:
+        """At shutdown (rig_bus.runner; after SIGTERM with a short timeout_s, s): the last stats out;
+        interrupted, the readers get what was sent (a finished run has flushed already)."""
         self.publish_stats()
         if not self.done:
-            self.flush(INTERRUPT_FLUSH_S)
+            self.flush(timeout_s)
 
     def run_lockstep(self, ex: SingleThreadedExecutor) -> None:
         """The lockstep loop (returns when done or on shutdown)."""

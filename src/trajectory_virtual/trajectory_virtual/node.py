@@ -117,9 +117,10 @@ class TrajectoryVirtualNode(Node):
         """The final counters (the runner's stats line)."""
         return {"mode": "lockstep" if self.lockstep else "realtime", "profile": self._values["profile"], **self.counts}
 
-    def flush_at_exit(self) -> None:
-        """At shutdown (rig_bus.runner): the final stats out, and every reliable reader has every message."""
-        self.flush_stats()
+    def flush_at_exit(self, timeout_s: float = 5.0) -> None:
+        """At shutdown (rig_bus.runner; after SIGTERM with a short timeout_s, s): the final stats out, and
+        every reliable reader has every message."""
+        self.flush_stats(timeout_s)
 
     def flush_stats(self, timeout_s: float = 5.0) -> None:
         """Publish the final counters and wait (bounded) until reliable readers have them."""
