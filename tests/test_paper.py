@@ -164,7 +164,10 @@ def test_bags_open_in_rosbags_with_every_topic_and_every_message_sent(paper):
         sent = dict(rig["published"])
         sent.update(ctrl["published"])
         sent["/virtual_position"] = traj["x0_published"]
-        assert set(sent) == set(RECORDED_TOPICS) - set(STATS_TOPICS), f"{name}: stats cover {sorted(sent)}"
+        sent["/virtual_position/marker"] = traj["x0_published"]  # one x0 marker per x0
+        # /diagnostics counts no messages of its own; its content is checked against the stats below
+        assert set(sent) == set(RECORDED_TOPICS) - {*STATS_TOPICS, "/diagnostics"}, \
+            f"{name}: stats cover {sorted(sent)}"
         recorded = {t: len(msgs[t]) for t in sent}
         assert recorded == sent, f"{name}: recorded {recorded} but the publishers sent {sent}"
         # And the run is complete: the rig took one sample per cycle up to the duration, every one answered.
@@ -177,6 +180,15 @@ def test_bags_open_in_rosbags_with_every_topic_and_every_message_sent(paper):
         assert sent["/rig/joint_pots"] == expected + rig["resends"], f"{name}: rig stats {rig}"
         assert rig["commands_missed"] == 0 and rig["watchdog_trips"] == 0, f"{name}: rig stats {rig}"
         assert ctrl["zero_torque_stale"] == 0 and ctrl["law_errors"] == 0, f"{name}: controller stats {ctrl}"
+        # /diagnostics (rig_bus.diagnostics): each node's last status carries its final stats' counters
+        from rig_bus.diagnostics import flatten
+
+        last = {}
+        for _t, arr in sorted(msgs["/diagnostics"], key=lambda m: m[0]):
+            for st in arr.status:
+                last[st.name.split(":")[0]] = {kv.key: json.loads(kv.value) for kv in st.values}
+        for node, final in (("rig_sim", rig), ("impedance_controller", ctrl), ("trajectory_virtual", traj)):
+            assert last.get(node) == flatten(final), f"{name}: /diagnostics of {node} is not its final stats"
 
 
 @pytest.mark.graph
