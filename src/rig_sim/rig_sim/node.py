@@ -26,7 +26,9 @@ the grid; there is never a burst of catch-up samples. No /clock.
 Start: the ~/start service (std_srvs/Trigger) or autostart. Stop: after duration_s of simulated
 time (0 = never), then exit 0 when exit_when_done. Counters of messages published per topic,
 commands received/refused/missed and watchdog trips go out as JSON on /rig_sim/stats every
-second of wall time and at shutdown (also logged at shutdown).
+second of wall time and at shutdown (also logged at shutdown), the same counters as a
+diagnostic_msgs/DiagnosticArray on /diagnostics (rig_bus.diagnostics). With `markers` (default on),
+each sample also goes out drawn: /rig/markers (rig_sim.markers; docs/watching.md).
 
 Parameters: every key of config/rig_sim.yaml (dotted names), declared with a description
 giving the unit and its range; they are fixed for a run (changes are refused with a reason).
