@@ -68,6 +68,8 @@ class JTController(Node):
         self.pub = self.create_publisher(Float64MultiArray, "/rig/torque_cmd", QOS)
         self.create_subscription(JointState, "/rig/joint_pots", self.on_pots, QOS)
         self.create_subscription(PointStamped, "/virtual_position", self.on_x0, QOS)
+        self.get_logger().info(f"ready: K={self.K} N/m, B={self.B} N s/m, l=({self.l1}, {self.l2}) m, "
+                               f"T={self.T} s; pots + x0 -> /rig/torque_cmd")
 
     @staticmethod
     def stamp_ns(msg) -> int:

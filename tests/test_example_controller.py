@@ -38,6 +38,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -317,3 +318,21 @@ def test_example_refuses_bad_parameters(child_env):
         assert r.returncode == 2, (arg, r.returncode, r.stderr[-500:])
         assert f"bad parameter: parameter {want}" in r.stderr, r.stderr[-500:]
         assert time.monotonic() - t < 30
+
+
+def test_example_ends_on_sigterm_with_its_stats(tmp_path, child_env):
+    """SIGTERM ends the example (idle, no rig) within 2 s, exit 0, its stats line on stderr."""
+    p = _start("jt_controller", [sys.executable, str(EXAMPLE)], tmp_path, child_env)
+    try:
+        end = time.monotonic() + 20.0
+        while "ready:" not in p.log_path.read_text():
+            assert p.alive() and time.monotonic() < end, p.tail()
+            time.sleep(0.1)
+        time.sleep(0.5)  # inside spin by now
+        t = time.monotonic()
+        p.proc.send_signal(signal.SIGTERM)
+        assert p.proc.wait(5.0) == 0, p.tail()
+        assert time.monotonic() - t < 2.0
+    finally:
+        p.stop()
+    assert json_line(p.log_path.read_text(), "jt_controller: stats")["answered"] == 0
