@@ -34,6 +34,12 @@ DEFAULT_CHUNK_BYTES = 64 * 1024
 LIBRARY = "hogan_lab.bags.writer (mcap-python)"
 RECOVER_HINT = "hogan-record --recover {bag}"
 NODE_PARAMS_SECTION = "node_parameters"  # config section: {node: {parameter: value}} (--all)
+# config section: the parameter changes (not a starting node's declarations) seen on /parameter_events
+# while recording (--all), in order:
+# [{"t_ns": recorder clock (the bag's log time), "stamp_ns": the event's stamp, "node": "/name",
+#   "new": {name: value}, "changed": {name: value}, "deleted": [names]}]
+NODE_PARAM_CHANGES_SECTION = "node_parameter_changes"
+PARAMETER_EVENTS = "/parameter_events"  # rcl_interfaces/msg/ParameterEvent, every node's changes
 MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first and last 8 bytes of a finished MCAP file
 
 

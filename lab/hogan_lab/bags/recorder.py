@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from hogan_lab.bags.format import DEFAULT_CHUNK_BYTES, NODE_PARAMS_SECTION, RECOVER_HINT
+from hogan_lab.bags.format import (DEFAULT_CHUNK_BYTES, NODE_PARAM_CHANGES_SECTION, NODE_PARAMS_SECTION,
+                                   PARAMETER_EVENTS, RECOVER_HINT)
 from hogan_lab.bags.metadata import write_atomic
 from hogan_lab.bags.qos import DEFAULT_QOS_DEPTH, offered_from_rclpy, request_for_offers
 from hogan_lab.bags.schemas import lookup_type_hash, message_class, message_definition
@@ -86,6 +87,15 @@ class Recorder:
         self._param_clients: dict[str, tuple[Any, Any]] = {}  # node -> (list, get) clients, until answered
         self._param_busy: set[str] = set()
         self.parameters: dict[str, dict[str, Any]] = {}  # node -> {parameter: value} at its discovery
+        self.parameter_changes: list[dict[str, Any]] = []  # NODE_PARAM_CHANGES_SECTION, in arrival order
+        if node_params:
+            # Every change after the snapshot (or racing it) is noted with its time; the topic itself is
+            # recorded too (discover: PARAMETER_EVENTS is always selected with node_params).
+            from rcl_interfaces.msg import ParameterEvent
+            from rclpy.qos import qos_profile_parameter_events
+
+            self.node.create_subscription(ParameterEvent, PARAMETER_EVENTS, self._on_parameter_event,
+                                          qos_profile_parameter_events)
         self._log = log or (lambda s: self.node.get_logger().info(s))
         self.received = 0  # all messages taken so far (drain detection)
 
@@ -94,7 +104,7 @@ class Recorder:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         for topic, types in self.node.get_topic_names_and_types():
-            if not self.selection.selects(topic):
+            if not (self.selection.selects(topic) or (self.node_params and topic == PARAMETER_EVENTS)):
                 continue
             if topic in self._subs:
                 continue
@@ -133,7 +143,8 @@ class Recorder:
     def snapshot_parameters(self) -> None:
         """Ask every node of the graph once for all its parameters (list_parameters, get_parameters);
         the answers go into the bag's configuration, section NODE_PARAMS_SECTION {node: {name: value}},
-        so that a bag of a graph started by hand says what produced it. Later changes: /parameter_events."""
+        so that a bag of a graph started by hand says what produced it. Later changes: /parameter_events,
+        recorded as a topic and noted in NODE_PARAM_CHANGES_SECTION (_on_parameter_event)."""
         from rcl_interfaces.srv import GetParameters, ListParameters
 
         me = self.node.get_fully_qualified_name()
@@ -171,6 +182,29 @@ class Recorder:
             self.node.destroy_client(cli)
         self.writer.add_config(NODE_PARAMS_SECTION, self.parameters)
         self._log(f"parameters of {full}: {len(values)} in the bag's configuration")
+
+    def _on_parameter_event(self, ev: Any) -> None:
+        """One node's parameter change: appended to NODE_PARAM_CHANGES_SECTION with its times."""
+        from rclpy.parameter import parameter_value_to_python
+
+        if ev.node == self.node.get_fully_qualified_name():
+            return
+
+        def plain(v: Any) -> Any:
+            x = parameter_value_to_python(v)
+            return list(x) if hasattr(x, "tolist") or isinstance(x, tuple) else x
+
+        change = {"t_ns": self.node.get_clock().now().nanoseconds,
+                  "stamp_ns": ev.stamp.sec * 1_000_000_000 + ev.stamp.nanosec, "node": ev.node,
+                  "new": {p.name: plain(p.value) for p in ev.new_parameters},
+                  "changed": {p.name: plain(p.value) for p in ev.changed_parameters},
+                  "deleted": [p.name for p in ev.deleted_parameters]}
+        if not change["changed"] and not change["deleted"]:
+            return  # declarations only (a node starting): its start-up values are the snapshot's
+        self._log(f"parameters of {ev.node} changed: {change['changed']}"
+                  + (f", deleted {change['deleted']}" if change["deleted"] else ""))
+        self.parameter_changes.append(change)
+        self.writer.add_config(NODE_PARAM_CHANGES_SECTION, self.parameter_changes)
 
     def _warn_once(self, topic: str, text: str) -> None:
         if topic not in self._warned:
