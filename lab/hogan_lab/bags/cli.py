@@ -11,7 +11,7 @@ from typing import Any, Sequence
 
 import yaml
 
-from hogan_lab.bags.format import NODE_PARAMS_SECTION, BagError
+from hogan_lab.bags.format import NODE_PARAM_CHANGES_SECTION, NODE_PARAMS_SECTION, BagError
 from hogan_lab.bags.metadata import config_strings, default_bag_name
 from hogan_lab.bags.qos import DEFAULT_QOS_DEPTH
 from hogan_lab.bags.recorder import TopicSelection, record
@@ -84,7 +84,8 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--flush-period", type=float, default=0.25, help="flush a chunk to disk every S seconds")
     p.add_argument("--node-params", action=argparse.BooleanOptionalAction, default=None,
                    help="store every node's parameters (asked once per node) in the bag's configuration, "
-                        f"section {NODE_PARAMS_SECTION!r} (default: on with --all)")
+                        f"section {NODE_PARAMS_SECTION!r}, and every later change with its time in "
+                        f"{NODE_PARAM_CHANGES_SECTION!r} (/parameter_events recorded too; default: on with --all)")
     p.add_argument("--recover", metavar="BAG", help="rebuild a finished bag from one whose recorder was killed")
     return p.parse_args(argv)
 
