@@ -102,8 +102,7 @@ def test_markers_in_the_bag_agree_with_the_truth_and_geometry(bag):
                and x0m[s].header.frame_id == x0[s].header.frame_id for s in x0)
 
 
-@pytest.mark.graph
-def test_diagnostics_in_the_bag_equal_the_final_stats(bag):
+def _check_diagnostics_equal_final_stats(bag) -> dict:
     assert bag.topics()[topics.DIAGNOSTICS] == "diagnostic_msgs/msg/DiagnosticArray"
     last: dict[str, object] = {}
     for _t, arr in bag.messages(topics.DIAGNOSTICS):
@@ -117,6 +116,12 @@ def test_diagnostics_in_the_bag_equal_the_final_stats(bag):
         st = last[node]
         assert st.hardware_id == diagnostics.HARDWARE_ID
         assert diagnostics.values(st) == diagnostics.flatten(final), node
+    return last
+
+
+@pytest.mark.graph
+def test_diagnostics_in_the_bag_equal_the_final_stats(bag):
+    last = _check_diagnostics_equal_final_stats(bag)
     # a clean lockstep run: every command came, the controller answered every sample
     rig = diagnostics.values(last["rig_sim"])
     assert rig["commands_missed"] == 0 and rig["watchdog_trips"] == 0 and rig["cycles"] == 112
@@ -162,3 +167,18 @@ def test_markers_off_leaves_every_sample_bit_identical(bag, tmp_path):
             a, b = ({f: x[f][np.unique(x["stamp_ns"], return_index=True)[1]] for f in fields} for x in (a, b))
         for f in fields:
             assert a[f].shape == b[f].shape and a[f].tobytes() == b[f].tobytes(), (t, f)
+
+
+@pytest.mark.graph
+def test_realtime_bag_has_a_marker_per_sample_and_the_final_diagnostics(tmp_path):
+    sc = parse_scenario({"name": "watch_rt", "mode": "realtime", "duration_s": 1.0,
+                         "variants": [{"name": "ff", "controller": {"force_feedback": True}}]}, "test_watch")
+    rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False)
+    assert rec.exit_codes == {n: 0 for n in ("recorder", *NODE_NAMES)}, rec.exit_codes
+    b = open_bag(rec.bag)
+    counts = b.counts()
+    rig = json.loads(list(b.messages(topics.RIG_STATS))[-1][1].data)
+    assert counts[topics.RIG_MARKERS] == counts[topics.JOINT_POTS] == rig["published"][topics.RIG_MARKERS] > 0
+    marks, joints = _by_stamp(b.messages(topics.RIG_MARKERS)), _by_stamp(b.messages(topics.TRUTH_JOINTS))
+    assert set(marks) == set(joints)
+    _check_diagnostics_equal_final_stats(b)

@@ -63,8 +63,9 @@ _READERS = {POTS: conv.joint_pots, JOY: conv.joystick, X0: conv.virtual_position
 _KIND = {POTS: K_POTS, JOY: K_JOY, X0: K_X0}  # topic -> the core's input kind
 DIAG = topics.DIAGNOSTICS
 # /diagnostics levels from the stats' counters (rig_bus.diagnostics; dotted keys for the nested ones)
-DIAG_ERROR = ("stale", "law_errors")
-DIAG_WARN = ("samples_skipped", "samples_incomplete", "samples_superseded", "zero_torque_stale", "clipped",
+# stale is a WARN: at the end of every realtime run the inputs stop and the controller is stale
+DIAG_ERROR = ("law_errors",)
+DIAG_WARN = ("stale", "samples_skipped", "samples_incomplete", "samples_superseded", "zero_torque_stale", "clipped",
              *(f"topics.{t}.refused" for t in _READERS))
 
 
