@@ -232,3 +232,61 @@ def test_hogan_rig_against_a_lockstep_rig(inproc_ros, child_env, tmp_path):
             if p.poll() is None:
                 p.kill()
                 p.wait(5)
+
+
+def test_sigint_works_when_inherited_ignored_and_sigterm_cuts_a_stuck_flush(child_env, tmp_path):
+    """A node started with SIGINT ignored (`&` in a script, nohup) still stops on SIGINT; and a SIGTERM
+    that follows while the SIGINT's flush waits in C for a reader that never acks (a frozen recorder)
+    ends it at once instead of when the wait times out (5 s)."""
+    def ignore_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    tr_argv = [str(VENV_BIN / "trajectory_virtual"), "--ros-args", "-p", "use_sim_time:=true"]
+    tr = subprocess.Popen(tr_argv, stdout=open(tmp_path / "tr.log", "w"), stderr=subprocess.STDOUT, env=child_env,
+                          preexec_fn=ignore_sigint)
+    rec = subprocess.Popen([str(VENV_BIN / "hogan-record"), "--all", "-o", str(tmp_path / "bag"), "--ready-file",
+                            str(tmp_path / "ready"), "--wait-topics", "/trajectory_virtual/stats"],
+                           stdout=open(tmp_path / "rec.log", "w"), stderr=subprocess.STDOUT, env=child_env)
+    try:
+        end = time.monotonic() + 60
+        while not (tmp_path / "ready").is_file():
+            assert time.monotonic() < end and rec.poll() is None and tr.poll() is None, \
+                (tmp_path / "rec.log").read_text()
+            time.sleep(0.1)
+        rec.send_signal(signal.SIGSTOP)  # from now on it acknowledges nothing
+        time.sleep(1.5)  # a stats message (1 s period) it will never ack
+        tr.send_signal(signal.SIGINT)
+        time.sleep(0.5)
+        assert tr.poll() is None, "expected the SIGINT flush to wait for the frozen reader"
+        t0 = time.monotonic()
+        tr.send_signal(signal.SIGTERM)
+        rc = tr.wait(10)
+        dt = time.monotonic() - t0
+    finally:
+        for p in (tr, rec):
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.kill()
+                p.wait(10)
+    assert dt < 0.5, f"SIGTERM during a stuck flush took {dt:.2f} s"
+    assert rc == -signal.SIGTERM, rc  # the kernel's default action: nothing in C could hold it
+
+
+def test_sigint_inherited_ignored_still_stops_the_node(child_env, tmp_path):
+    def ignore_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    p = subprocess.Popen([str(VENV_BIN / "impedance_controller")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         env=child_env, preexec_fn=ignore_sigint, text=True)
+    try:
+        time.sleep(3.0)
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=10)
+        dt = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+    assert p.returncode == 0 and dt < TERM_LIMIT_S, (p.returncode, dt, out[-1000:])
+    assert "impedance_controller: stats {" in out

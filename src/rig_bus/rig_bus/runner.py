@@ -164,6 +164,10 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
         print(f"{name}: bad arguments: {exc}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, _raise_interrupt)
+    # SIGINT -> KeyboardInterrupt even if this process inherited SIGINT ignored (Python then keeps
+    # SIG_IGN): a node started with `&` from a non-interactive shell or script, or under nohup,
+    # would otherwise sit through every SIGINT (the orchestrator's and Ctrl-C's stop signal).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     node = None
     code = 0
     try:
@@ -185,6 +189,10 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # From the first signal on, SIGTERM acts at kernel level: a flush stuck in one C call (a reliable
+        # reader that never acks: wait_for_all_acked runs to its timeout without returning to Python)
+        # would otherwise hold a SIGTERM that follows a SIGINT until the call returns.
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
         if node is not None:
             try:
                 if rclpy.ok():
