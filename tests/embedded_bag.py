@@ -31,13 +31,17 @@ STATE_LABELS = ("stamp,x,y,xdot,ydot,fx,fy,ma11,ma12,ma21,ma22,g11,g12,g21,g22,c
 
 def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str, Any] | None = None,
                        with_state: bool = True, with_config: bool = True,
-                       drop: tuple[str, ...] = ()) -> Path:
+                       drop: tuple[str, ...] = (), epoch_ns: int | None = None,
+                       run_start: bool = True) -> Path:
     """Run the test task embedded for duration_s (s) and write it as a rosbag2 folder at path.
 
     controller: overrides of impedance_controller parameters (e.g. {"force_feedback": False}).
     with_state: write /impedance_controller/state (x, F and flags only; M_actual and G zero).
     with_config: write the run configuration (rig, trajectory, controller, scenario) as the
     orchestrator does; without it the bag is one recorded by hand. drop: topics left out.
+    epoch_ns: write the run as a realtime rig stamps it: every stamp (and sample label) shifted
+    by this wall-clock t_0 (ns), no /clock, the scenario's mode "realtime", and (run_start) t_0
+    on /rig/run_start, as the rig latches it. The samples' values are the lockstep run's.
     """
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import PointStamped, WrenchStamped
@@ -57,10 +61,17 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
                   "controller": {**default_params("impedance_controller"), **ctrl_over},
                   "scenario": {"duration_s": duration_s, "mode": "lockstep", "name": "embedded"},
                   "variant": {"name": "embedded"}}
+        if epoch_ns is not None:
+            config["scenario"]["mode"] = "realtime"
+    types = dict(TYPES)
+    if epoch_ns is not None:
+        del types["/clock"]  # the realtime rig publishes no /clock
+        if run_start:
+            types["/rig/run_start"] = "builtin_interfaces/msg/Time"
     w = BagWriter(path, config, {"log_time_clock": "test (embedded)"})
-    topics = [t for t in TYPES if t not in drop and (with_state or t != "/impedance_controller/state")]
+    topics = [t for t in types if t not in drop and (with_state or t != "/impedance_controller/state")]
     for t in topics:
-        w.add_topic(t, TYPES[t])
+        w.add_topic(t, types[t])
 
     def stamp(t_ns: int) -> Time:
         return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
@@ -69,8 +80,10 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
         if topic in topics:
             w.write(topic, serialize_message(msg), log_ns)
 
+    t0_ns = epoch_ns or 0
+    put("/rig/run_start", stamp(t0_ns), 10**9 - 1)
     for k, tr in enumerate(truths):
-        t_ns = tr.t_ns
+        t_ns = tr.t_ns + t0_ns
         st = stamp(t_ns)
         log = 10**9 + t_ns  # the recorder's clock: any increasing time will do
         put("/clock", Clock(clock=st), log)

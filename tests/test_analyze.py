@@ -7,7 +7,9 @@ and configuration and the two analyses compared.
 from __future__ import annotations
 
 import json
+import time
 
+import numpy as np
 import pytest
 
 from embedded_bag import write_embedded_bag
@@ -79,3 +81,67 @@ def test_missing_sensor_topic_is_a_clear_error(bags, tmp_path, capsys):
     assert main([str(bags["no_joystick"]), "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "/rig/joystick is not in the bag" in err[0]
+
+
+EPOCH_NS = 1_781_234_567_123_456_789  # a wall-clock t_0 (ns, 2026), not a multiple of the period
+
+
+@pytest.fixture(scope="module")
+def realtime_bags(tmp_path_factory):
+    """The same run as lockstep (t_0 = 0) and as a realtime rig stamps it (t_k = t_0 + k T, wall clock)."""
+    root = tmp_path_factory.mktemp("analyze_rt")
+    return {
+        "lockstep": write_embedded_bag(root / "lockstep", DURATION_S),
+        "realtime": write_embedded_bag(root / "realtime", DURATION_S, epoch_ns=EPOCH_NS),
+        "realtime_foreign": write_embedded_bag(root / "realtime_foreign", DURATION_S, epoch_ns=EPOCH_NS,
+                                               with_state=False, with_config=False),
+        "realtime_no_start": write_embedded_bag(root / "realtime_no_start", DURATION_S, epoch_ns=EPOCH_NS,
+                                                with_state=False, with_config=False, run_start=False),
+    }
+
+
+def _numbers(m):
+    return {k: v for k, v in m.items() if isinstance(v, (int, float, bool)) or v is None}
+
+
+def test_realtime_bag_is_analysed_on_the_runs_time_and_matches_lockstep(realtime_bags, tmp_path, capsys):
+    """Wall-clock stamps (~1.8e9 s): analysed in bounded time, t = stamp - t_0 of /rig/run_start, and
+    the metrics equal those of the same samples stamped from 0. Exactly, not to a tolerance: t_0 is
+    subtracted in integer ns before the conversion to s, so t is the same float64 in both bags (the
+    controller state's float stamp is snapped to the sample's integer stamp, within 1 us)."""
+    names = ("lockstep", "realtime", "realtime_foreign", "realtime_no_start")
+    start = time.monotonic()
+    assert main([str(realtime_bags[n]) for n in names] + ["--out", str(tmp_path)]) == 0
+    assert time.monotonic() - start < 120.0  # before the fix: an integration to t ~ 1.8e9 s, days
+    out = capsys.readouterr().out
+    m = {n: json.loads((tmp_path / n / "metrics.json").read_text()) for n in names}
+    lock, rt = _numbers(m["lockstep"]), _numbers(m["realtime"])
+    lock.pop("config_from_bag"), rt.pop("config_from_bag")
+    assert rt == lock
+    assert _numbers(m["realtime"]["truth"]) == _numbers(m["lockstep"]["truth"])
+    assert 1.0 < m["realtime"]["first_contact_s"] < DURATION_S  # on the run's time, not the epoch's
+    assert _parts(m["realtime"])["time base"]["how"] == f"t = 0 at the rig's /rig/run_start (t_0 = {EPOCH_NS} ns)"
+    assert _parts(m["lockstep"])["time base"]["how"].startswith("t = 0 at the simulated clock's origin")
+    # another controller's bag, recorded by hand: the rig's samples on the same time base
+    for n in ("realtime_foreign", "realtime_no_start"):
+        for key in ("n_samples", "n_contacts", "first_contact_s", "peak_impact_force_N", "impact_impulse_Ns",
+                    "force_rms_error_N", "chord_rms_m", "free_rms_error_m", "stable"):
+            assert m[n][key] == m["lockstep"][key], (n, key)
+    # without /rig/run_start the first sample is t = 0 (here the rig's first, so the same), and it says so
+    how = _parts(m["realtime_no_start"])["time base"]["how"]
+    assert how.startswith("t = 0 at the first /rig/joint_pots sample") and "no /rig/run_start" in how
+    assert "time base: t = 0 at the first /rig/joint_pots sample" in out
+    lr = load_run(realtime_bags["realtime"])
+    assert lr.t0_ns == EPOCH_NS and lr.run.t[0] == 0.0
+    np.testing.assert_array_equal(lr.run.t, load_run(realtime_bags["lockstep"]).run.t)
+
+
+def test_ideal_refuses_an_absurd_span_instead_of_hanging():
+    """An integration span of wall-clock size (absolute stamps taken as the run's time) is a clear error."""
+    from hogan_lab.analysis.ideal import DEFAULT_BARRIER, simulate_ideal
+
+    start = time.monotonic()
+    with pytest.raises(ValueError, match=r"t_end_s: 1\.8e\+09 s is more than 3600 s of run"):
+        simulate_ideal(1.0, 10.0, 100.0, lambda t: (0.0, 0.3), DEFAULT_BARRIER, 1.8e9)
+    assert time.monotonic() - start < 1.0
+    simulate_ideal(1.0, 10.0, 100.0, lambda t: (0.0, 0.3), DEFAULT_BARRIER, 2.0)  # a run's span is fine

@@ -45,6 +45,7 @@ class LoadedRun:
     parts: list[dict[str, Any]] = field(default_factory=list)  # what the analysis could do, how, or why not
     extra: dict[str, Any] = field(default_factory=dict)  # numbers beyond the metrics (answered samples, ...)
     rig_constants: RigConstants | None = None  # the rig numbers the metrics use (None: package defaults)
+    t0_ns: int = 0  # the run's start, ns on the bag's stamp clock: run.t = (stamp - t0_ns) * 1e-9 s
 
 
 def _mat(v: Any) -> np.ndarray:
@@ -167,6 +168,50 @@ def _torque_commands(bag: Any) -> tuple[np.ndarray, np.ndarray | None]:
     return tau, np.asarray(stamps, dtype=np.int64)
 
 
+SNAP_TOL_NS = 1000  # ns: a float64 stamp in s near 1.8e9 s resolves 2**-22 s ~ 0.24 us; samples are ms apart
+
+
+def _snap_to_samples(stamp_s: np.ndarray, sample_ns: np.ndarray) -> np.ndarray:
+    """Stamps given in float seconds (the controller state's column) -> the sample stamps (ns) they name.
+
+    A realtime stamp (wall clock, ~1.8e9 s) does not survive float seconds to the ns, so each is
+    taken as the sample stamp within SNAP_TOL_NS of it; one with none keeps its rounded value (and
+    then fails the exact alignment with a clear error). Lockstep stamps round exactly and are kept.
+    """
+    approx = np.round(np.asarray(stamp_s, dtype=float) * 1e9).astype(np.int64)
+    s = np.unique(sample_ns)
+    if s.size == 0:
+        return approx
+    i = np.searchsorted(s, approx)
+    lo, hi = s[np.clip(i - 1, 0, s.size - 1)], s[np.clip(i, 0, s.size - 1)]
+    near = np.where(np.abs(approx - lo) <= np.abs(hi - approx), lo, hi)
+    return np.where(np.abs(near - approx) <= SNAP_TOL_NS, near, approx)
+
+
+def _run_start(bag: Any, in_bag: Any, config: dict[str, Any], pots_ns: np.ndarray) -> tuple[int, str]:
+    """The run's start t_0 (ns on the bag's stamp clock) and how it was found.
+
+    Realtime stamps are wall-clock ns (t_k = t_0 + k T) and the rig publishes t_0 on the latched
+    /rig/run_start; lockstep stamps are the simulated clock's, t_k = k T from 0; a bag with neither
+    falls back to its first sample.
+    """
+    if topics.RUN_START in in_bag:
+        starts = sorted({int(m.sec) * 10**9 + int(m.nanosec) for _t, m in bag.messages(topics.RUN_START)})
+        if len(starts) > 1:
+            raise ValueError(f"{topics.RUN_START}: {len(starts)} different run starts in the bag "
+                             f"({starts[0]} .. {starts[-1]} ns): more than one run?")
+        if starts:
+            return starts[0], f"t = 0 at the rig's {topics.RUN_START} (t_0 = {starts[0]} ns)"
+    mode = (config.get("scenario") or {}).get("mode")
+    if topics.CLOCK in in_bag or mode == "lockstep":
+        return 0, f"t = 0 at the simulated clock's origin (lockstep: {topics.CLOCK} or the configuration's mode)"
+    if pots_ns.size == 0:
+        raise ValueError(f"{topics.JOINT_POTS}: no samples in the bag")
+    t0 = int(pots_ns.min())
+    return t0, (f"t = 0 at the first {topics.JOINT_POTS} sample (t_0 = {t0} ns): "
+                f"no {topics.RUN_START} in the bag")
+
+
 def _part(parts: list[dict[str, Any]], name: str, done: bool, how: str) -> None:
     parts.append({"part": name, "done": bool(done), ("how" if done else "why_not"): how})
 
@@ -208,7 +253,7 @@ def load_run(bag_path: str | Path) -> LoadedRun:
                 "the k-th command answers the k-th state's sample, so they must pair up"
             )
         # The controller's cycles define the run's instants; its k-th command answers sample stamp[k].
-        ref_ns = np.round(cols["stamp"] * 1e9).astype(np.int64)
+        ref_ns = _snap_to_samples(cols["stamp"], pots["stamp_ns"])
         keep = _unique_by_stamp(ref_ns)
         ref_ns = ref_ns[keep]
         torque = tau["data"][keep, :2]
@@ -297,14 +342,23 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     _part(parts, "force feedback", setup.force_feedback is not None,
           "from the bag's controller configuration" if setup.force_feedback is not None
           else "the bag's configuration does not say: reported as unknown")
-    t = (ref_ns - ref_ns[0]) * 1e-9 + ref_ns[0] * 1e-9
+    # The run's time base: t = stamp - t_0 for every series (all are aligned to ref_ns above), the
+    # difference taken in integer ns so that a wall-clock epoch costs no precision.
+    t0_ns, t0_how = _run_start(bag, in_bag, setup.config, pots["stamp_ns"])
+    if ref_ns.size == 0:
+        raise ValueError(f"{bag_path}: no sample instants in the bag")
+    if int(ref_ns.min()) < t0_ns:
+        raise ValueError(f"{bag_path}: a sample stamped {int(ref_ns.min())} ns precedes the run's start "
+                         f"t_0 = {t0_ns} ns ({t0_how})")
+    _part(parts, "time base", True, t0_how)
+    t = (ref_ns - np.int64(t0_ns)) * 1e-9
     label = (setup.config.get("variant") or {}).get("name") or Path(bag_path).name
     run = RunData(t=t, x=x_meas, force=force, x0=x0, torque=torque, contact_force=contact, tip_true=tip_true,
                   label=label)
     duration = float((setup.config.get("scenario") or {}).get("duration_s", t[-1]))
     return LoadedRun(run, setup.config, setup.barrier, setup.impedance, setup.profile, setup.force_feedback,
                      duration, len(setup.from_bag) == len(SECTIONS), arrays, notes, parts, extra,
-                     rig_constants=setup.rig_constants)
+                     rig_constants=setup.rig_constants, t0_ns=t0_ns)
 
 
 def ideal_for(loaded: LoadedRun, fine_dt_s: float = 0.001) -> tuple[IdealResult, IdealResult]:

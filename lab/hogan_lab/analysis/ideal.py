@@ -38,6 +38,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from trajectory_virtual.profiles import vec2
 
+MAX_SPAN_S = 3600.0  # s: the longest ideal integrated; beyond is a time-base error (runs last seconds)
+
 __all__ = [
     "Barrier",
     "IdealResult",
@@ -325,6 +327,11 @@ def simulate_ideal(
         raise ValueError(f"t_end_s: expected a number of seconds, got {t_end_s!r}") from exc
     if not (math.isfinite(t_end_s) and t_end_s > 0.0):
         raise ValueError(f"t_end_s: must be finite and > 0 s, got {t_end_s!r}")
+    if t_end_s > MAX_SPAN_S:
+        # An absurd span is a time base error (e.g. absolute wall-clock stamps, ~1.8e9 s), not a run:
+        # integrating it would take days, so say so instead of hanging.
+        raise ValueError(f"t_end_s: {t_end_s:.6g} s is more than {MAX_SPAN_S:.0f} s of run; the ideal is "
+                         "integrated from the run's start (t = 0): are the times absolute rather than since t_0?")
     grid = _grid(t_eval, t_end_s)
     x_start = _vec2(x0_fn(0.0), "x0_fn(0)")
     if x_init_m is not None:
