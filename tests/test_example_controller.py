@@ -302,11 +302,11 @@ def test_example_controller_realtime(tmp_path, child_env):
     print(f"realtime: {n} samples, {len(got)} answered, missed {rig['commands_missed']}, late "
           f"{rig['commands_late']}, overruns {rig.get('overruns')}")
     _check_tracking(*free_motion(bag), "realtime")
-    try:
-        hogan_analyze(out["bag"], tmp_path, 20.0)
-    except subprocess.TimeoutExpired:
-        pytest.xfail("hogan-analyze does not finish on a hand-recorded realtime bag: it takes the absolute wall-time "
-                     "stamps as the run's time and integrates the ideal up to t ~ 1.8e9 s (lab's analyze.load_run)")
+    # wall-clock stamps (~1.8e9 s): analysed on the run's time, t = stamp - t_0 of the latched /rig/run_start
+    metrics = hogan_analyze(out["bag"], tmp_path, 60.0)
+    how = {p["part"]: p for p in metrics["analysis_parts"]}["time base"]["how"]
+    assert how.startswith("t = 0 at the rig's /rig/run_start"), how
+    assert metrics["first_contact_s"] is not None and 0.0 < metrics["first_contact_s"] < 5.0, metrics
 
 
 def test_example_refuses_bad_parameters(child_env):
