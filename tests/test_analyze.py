@@ -145,3 +145,13 @@ def test_ideal_refuses_an_absurd_span_instead_of_hanging():
         simulate_ideal(1.0, 10.0, 100.0, lambda t: (0.0, 0.3), DEFAULT_BARRIER, 1.8e9)
     assert time.monotonic() - start < 1.0
     simulate_ideal(1.0, 10.0, 100.0, lambda t: (0.0, 0.3), DEFAULT_BARRIER, 2.0)  # a run's span is fine
+
+
+def test_animation_of_a_realtime_bag_is_on_the_same_time_base(realtime_bags):
+    """hogan-animate takes the analysis' time base: the realtime bag's frames are the lockstep run's."""
+    from hogan_lab.analysis.animate import load_animation
+
+    rt, lock = load_animation(realtime_bags["realtime"]), load_animation(realtime_bags["lockstep"])
+    assert rt.t[0] == 0.0
+    np.testing.assert_array_equal(rt.t, lock.t)
+    np.testing.assert_array_equal(rt.ideal.x, lock.ideal.x)

@@ -188,12 +188,12 @@ def _snap_to_samples(stamp_s: np.ndarray, sample_ns: np.ndarray) -> np.ndarray:
     return np.where(np.abs(near - approx) <= SNAP_TOL_NS, near, approx)
 
 
-def _run_start(bag: Any, in_bag: Any, config: dict[str, Any], pots_ns: np.ndarray) -> tuple[int, str]:
+def run_start(bag: Any, in_bag: Any, config: dict[str, Any], pots_ns: np.ndarray) -> tuple[int, str]:
     """The run's start t_0 (ns on the bag's stamp clock) and how it was found.
 
     Realtime stamps are wall-clock ns (t_k = t_0 + k T) and the rig publishes t_0 on the latched
     /rig/run_start; lockstep stamps are the simulated clock's, t_k = k T from 0; a bag with neither
-    falls back to its first sample.
+    falls back to its first sample (pots_ns: the bag's sample stamps, ns). Also hogan-animate's.
     """
     if topics.RUN_START in in_bag:
         starts = sorted({int(m.sec) * 10**9 + int(m.nanosec) for _t, m in bag.messages(topics.RUN_START)})
@@ -206,7 +206,7 @@ def _run_start(bag: Any, in_bag: Any, config: dict[str, Any], pots_ns: np.ndarra
     if topics.CLOCK in in_bag or mode == "lockstep":
         return 0, f"t = 0 at the simulated clock's origin (lockstep: {topics.CLOCK} or the configuration's mode)"
     if pots_ns.size == 0:
-        raise ValueError(f"{topics.JOINT_POTS}: no samples in the bag")
+        raise ValueError("no samples in the bag to start the run's time at")
     t0 = int(pots_ns.min())
     return t0, (f"t = 0 at the first {topics.JOINT_POTS} sample (t_0 = {t0} ns): "
                 f"no {topics.RUN_START} in the bag")
@@ -344,7 +344,7 @@ def load_run(bag_path: str | Path) -> LoadedRun:
           else "the bag's configuration does not say: reported as unknown")
     # The run's time base: t = stamp - t_0 for every series (all are aligned to ref_ns above), the
     # difference taken in integer ns so that a wall-clock epoch costs no precision.
-    t0_ns, t0_how = _run_start(bag, in_bag, setup.config, pots["stamp_ns"])
+    t0_ns, t0_how = run_start(bag, in_bag, setup.config, pots["stamp_ns"])
     if ref_ns.size == 0:
         raise ValueError(f"{bag_path}: no sample instants in the bag")
     if int(ref_ns.min()) < t0_ns:

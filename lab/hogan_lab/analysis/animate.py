@@ -32,7 +32,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from rig_bus import topics
-from hogan_lab.analysis.analyze import rot, run_setup
+from hogan_lab.analysis.analyze import rot, run_setup, run_start
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
 from hogan_lab.bags.format import BagError
@@ -146,7 +146,11 @@ def load_animation(bag_path: str | Path) -> AnimRun:
         x0 = xm["xy"][_hold_idx(ref_ns, xm["stamp_ns"])]
     else:
         notes.append("no /virtual_position: x0 is not drawn")
-    t = (ref_ns - ref_ns[0]) * 1e-9
+    t0_ns, _how = run_start(bag, in_bag, setup.config, ref_ns)  # the analysis' time base, t = 0 at t_0
+    if int(ref_ns.min()) < t0_ns:
+        raise AnimateError(f"{bag_path}: a sample stamped {int(ref_ns.min())} ns precedes the run's start "
+                           f"t_0 = {t0_ns} ns ({_how})")
+    t = (ref_ns - np.int64(t0_ns)) * 1e-9
     M, B, K = setup.impedance
     t_end = max(float(t[-1]), float((setup.config.get("scenario") or {}).get("duration_s", 0.0)))
     ideal = ideal_for_task(M, B, K, setup.profile, setup.barrier, t_end,
