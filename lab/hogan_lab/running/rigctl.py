@@ -121,26 +121,43 @@ def run_done(stats: dict[str, Any], duration_s: float) -> bool:
 
 
 def cmd_wait(s: Session, a: argparse.Namespace) -> int:
-    end = time.monotonic() + a.timeout
-    duration = float(s.rig_parameters(["duration_s"], a.timeout)["duration_s"])
+    """One loop, nothing blocking: the rig's duration_s (asked once its parameter service is up), its
+    stats (latched) and its presence in the graph. A short run can end, and the rig exit, before any
+    answer comes: gone after having been seen counts as ended."""
+    from rcl_interfaces.srv import GetParameters
     from rig_bus.qos import LATCHED_QOS
     from std_msgs.msg import String
 
     last: list[dict[str, Any]] = []
     s.node.create_subscription(String, topics.RIG_STATS, lambda m: last.append(json.loads(m.data)), LATCHED_QOS)
+    cli = s.node.create_client(GetParameters, f"/{RIG_NODE}/get_parameters")
+    fut: list[Any] = []
     seen = [False]
 
+    def duration() -> float | None:
+        if not fut and cli.service_is_ready():
+            fut.append(cli.call_async(GetParameters.Request(names=["duration_s"])))
+        if fut and fut[0].done():
+            from rclpy.parameter import parameter_value_to_python
+
+            return float(parameter_value_to_python(fut[0].result().values[0]))
+        return None
+
     def ended() -> bool:
-        if last and run_done(last[-1], duration):
+        d = duration()
+        if last and d is not None and run_done(last[-1], d):
             return True
         present = s.rig_present()
         seen[0] = seen[0] or present
         return seen[0] and not present  # the rig's process has gone (exit_when_done)
 
-    if not s.spin_until(ended, max(0.0, end - time.monotonic())):
+    if not s.spin_until(ended, a.timeout):
+        if not seen[0]:
+            raise NoRig(f"no rig found on domain {_domain()} within {a.timeout:g} s")
         where = f"t = {last[-1].get('t_s', 0.0):.3f} s" if last else "no stats yet"
-        print(f"hogan-rig: the run did not end within {a.timeout:g} s ({where}, duration_s {duration:g})",
-              file=sys.stderr)
+        d = duration()
+        print(f"hogan-rig: the run did not end within {a.timeout:g} s ({where}"
+              + (f", duration_s {d:g})" if d is not None else ")"), file=sys.stderr)
         return 1
     print("run ended" + (f" at t = {last[-1]['t_s']:.3f} s" if last else " (the rig has exited)"))
     return 0
