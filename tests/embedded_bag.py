@@ -14,6 +14,7 @@ from typing import Any
 from hogan_lab.stability.embedded import configs, run_embedded
 from hogan_lab.running.pkgconfig import default_params
 from hogan_lab.bags.writer import BagWriter
+from rig_bus.state_layout import STATE_FIELDS, STATE_INDEX, STATE_LABEL
 
 TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
@@ -26,13 +27,13 @@ TYPES = {
     "/rig/truth/contact_force": "geometry_msgs/msg/WrenchStamped",
     "/impedance_controller/state": "std_msgs/msg/Float64MultiArray",
 }
-STATE_LABELS = ("stamp,x,y,xdot,ydot,fx,fy,ma11,ma12,ma21,ma22,g11,g12,g21,g22,compute_time,singular,stale")
+WATCHDOG_STAMP_NS = 123_456_789  # ns: a watchdog command's node-clock stamp, 0.123 s after t_0 (off the 9 ms grid)
 
 
 def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str, Any] | None = None,
                        with_state: bool = True, with_config: bool = True,
                        drop: tuple[str, ...] = (), epoch_ns: int | None = None,
-                       run_start: bool = True) -> Path:
+                       run_start: bool = True, skip: tuple[int, ...] = (), watchdog_commands: int = 0) -> Path:
     """Run the test task embedded for duration_s (s) and write it as a rosbag2 folder at path.
 
     controller: overrides of impedance_controller parameters (e.g. {"force_feedback": False}).
@@ -42,6 +43,10 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
     epoch_ns: write the run as a realtime rig stamps it: every stamp (and sample label) shifted
     by this wall-clock t_0 (ns), no /clock, the scenario's mode "realtime", and (run_start) t_0
     on /rig/run_start, as the rig latches it. The samples' values are the lockstep run's.
+    skip: sample indices k written as a realtime controller gives a sample up: no torque command, a state
+    with skipped = 1 and the law's fields NaN (the other samples' values stay the run's, which answered all).
+    watchdog_commands: that many zero-torque commands labelled with a stamp of no sample (t_0 +
+    WATCHDOG_STAMP_NS + j ms), as the realtime controller's watchdog sends them.
     """
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import PointStamped, WrenchStamped
@@ -110,12 +115,28 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
         x0.header.stamp, x0.header.frame_id = st, "base"
         x0.point.x, x0.point.y = (float(v) for v in emb.x0[k])
         put("/virtual_position", x0, log + 6)
-        tau = Float64MultiArray(data=[float(v) for v in emb.torque[k]])
-        tau.layout.dim = [MultiArrayDimension(label=f"sample_stamp_ns={t_ns}", size=2, stride=2)]
-        put("/rig/torque_cmd", tau, log + 7)
-        row = [t_ns * 1e-9, *emb.x[k], 0.0, 0.0, *emb.force[k]] + [0.0] * 8 + [0.0, 0.0, 0.0]
+        if k not in skip:
+            tau = Float64MultiArray(data=[float(v) for v in emb.torque[k]])
+            tau.layout.dim = [MultiArrayDimension(label=f"sample_stamp_ns={t_ns}", size=2, stride=2)]
+            put("/rig/torque_cmd", tau, log + 7)
+        row = [0.0] * len(STATE_FIELDS)  # M_actual, G, xdot, compute time: zero (not recomputed here)
+        row[STATE_INDEX["stamp"]] = t_ns * 1e-9
+        row[STATE_INDEX["x"]:STATE_INDEX["y"] + 1] = [float(v) for v in emb.x[k]]
+        row[STATE_INDEX["fx"]:STATE_INDEX["fy"] + 1] = [float(v) for v in emb.force[k]]
+        if k in skip:  # given up: the law did not run
+            row = [float("nan")] * len(STATE_FIELDS)
+            row[STATE_INDEX["stamp"]] = t_ns * 1e-9
+            for flag in ("singular", "stale"):
+                row[STATE_INDEX[flag]] = 0.0
+            row[STATE_INDEX["skipped"]] = 1.0
         state = Float64MultiArray(data=[float(v) for v in row])
-        state.layout.dim = [MultiArrayDimension(label=STATE_LABELS, size=len(row), stride=len(row))]
+        state.layout.dim = [MultiArrayDimension(label=STATE_LABEL, size=len(row), stride=len(row))]
         put("/impedance_controller/state", state, log + 8)
+        if k == 20:  # the watchdog's zero commands, among the run's
+            for j in range(watchdog_commands):
+                wdc = Float64MultiArray(data=[0.0, 0.0])
+                wdc.layout.dim = [MultiArrayDimension(label=f"sample_stamp_ns={t0_ns + WATCHDOG_STAMP_NS + j * 10**6}",
+                                                      size=2, stride=2)]
+                put("/rig/torque_cmd", wdc, log + 9)
     w.close()
     return Path(path)

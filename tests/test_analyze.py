@@ -155,3 +155,70 @@ def test_animation_of_a_realtime_bag_is_on_the_same_time_base(realtime_bags):
     assert rt.t[0] == 0.0
     np.testing.assert_array_equal(rt.t, lock.t)
     np.testing.assert_array_equal(rt.ideal.x, lock.ideal.x)
+
+
+SKIP = (5, 50, 51, 52, 53, 150, 200)  # sample indices given up (one before, four in a row, two in contact)
+
+
+@pytest.fixture(scope="module")
+def skipped_bags(tmp_path_factory):
+    """The realtime run with samples given up (no torque, state skipped = 1) and watchdog commands."""
+    root = tmp_path_factory.mktemp("analyze_skip")
+    return {
+        "full": write_embedded_bag(root / "full", DURATION_S, epoch_ns=EPOCH_NS),
+        "skipped": write_embedded_bag(root / "skipped", DURATION_S, epoch_ns=EPOCH_NS, skip=SKIP,
+                                      watchdog_commands=2),
+        "full_foreign": write_embedded_bag(root / "full_foreign", DURATION_S, epoch_ns=EPOCH_NS, with_state=False),
+        "skipped_foreign": write_embedded_bag(root / "skipped_foreign", DURATION_S, epoch_ns=EPOCH_NS,
+                                              with_state=False, skip=SKIP, watchdog_commands=2),
+    }
+
+
+def test_realtime_bag_with_skipped_samples_reports_them_and_its_metrics_are_on_the_answered(skipped_bags, tmp_path):
+    """Before the fix: "N torque commands but M controller states". Now the commands pair with the
+    samples by their label, the skips are counted, the watchdog's commands ignored, and the metrics
+    are those of the run on its answered samples."""
+    from dataclasses import replace
+
+    from hogan_lab.analysis.analyze import ideal_for
+    from hogan_lab.analysis.metrics import RunData, compute_metrics
+
+    assert main([str(skipped_bags["skipped"]), "--out", str(tmp_path)]) == 0
+    m = json.loads((tmp_path / "skipped" / "metrics.json").read_text())
+    full = load_run(skipped_bags["full"])
+    n = full.run.t.size
+    assert (m["samples_total"], m["samples_answered"], m["samples_skipped"], m["samples_unanswered"]) == \
+        (n, n - len(SKIP), len(SKIP), 0)
+    assert m["commands_unmatched"] == 2 and m["commands_repeated"] == 0 and m["n_samples"] == n - len(SKIP)
+    assert f"{len(SKIP)} skipped" in _parts(m)["sample instants"]["how"]
+    assert "2 commands naming no sample ignored" in _parts(m)["motor torques"]["how"]
+    # expected: the full run's arrays without the skipped samples, through the same ideal and metrics
+    keep = np.setdiff1d(np.arange(n), SKIP)
+    r = full.run
+    run = RunData(t=r.t[keep], x=r.x[keep], force=r.force[keep], x0=r.x0[keep], torque=r.torque[keep],
+                  contact_force=r.contact_force[keep], tip_true=r.tip_true[keep], label=r.label)
+    lr = load_run(skipped_bags["skipped"])
+    for name in ("t", "x", "force", "x0", "torque", "contact_force", "tip_true"):
+        np.testing.assert_array_equal(getattr(lr.run, name), getattr(run, name), err_msg=name)
+    ideal_s, _ = ideal_for(replace(full, run=run))
+    want = json.loads(json.dumps(compute_metrics(run, ideal_s, full.barrier, full.rig_constants)))
+    assert _numbers(want) and {k: m[k] for k in _numbers(want)} == _numbers(want)  # every metric as expected
+    assert m["n_contacts"] >= 1 and m["first_contact_s"] is not None
+
+
+def test_foreign_realtime_bag_with_unanswered_samples_holds_the_torque_as_the_rig_does(skipped_bags):
+    """Without the controller's state the instants are the rig's samples; over an unanswered one the
+    D/A holds the previous torque, and after watchdog_cycles (3) in a row it is zero (rig_sim.rig)."""
+    full, lr = load_run(skipped_bags["full_foreign"]), load_run(skipped_bags["skipped_foreign"])
+    assert lr.config["rig"]["watchdog_cycles"] == 3
+    np.testing.assert_array_equal(lr.run.t, full.run.t)
+    assert lr.extra["samples_unanswered"] == len(SKIP) and lr.extra["commands_unmatched"] == 2
+    want = full.run.torque.copy()
+    want[5] = want[4]
+    want[50] = want[51] = want[49]
+    want[52] = want[53] = 0.0  # the third miss in a row: the watchdog's zero
+    want[150], want[200] = want[149], want[199]
+    np.testing.assert_array_equal(lr.run.torque, want)
+    assert (want[[50, 51]] != 0.0).any()  # the hold is not trivially zero
+    p = {q["part"]: q for q in lr.parts}["motor torques"]
+    assert p["done"] and f"{len(SKIP)} of {full.run.t.size} samples unanswered" in p["how"]

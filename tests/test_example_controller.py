@@ -234,14 +234,25 @@ def recompute(bag) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
     return got, want
 
 
-def hogan_analyze(bag: Path, tmp: Path, timeout_s: float) -> dict:
-    """hogan-analyze on the bag: it must succeed from the rig's own topics (no controller state)."""
+def hogan_analyze(bag: Path, tmp: Path, timeout_s: float, mode: str) -> dict:
+    """hogan-analyze on the bag: it must succeed from the rig's own topics (no controller state).
+
+    Lockstep: every sample answered, no command naming no sample. Realtime: not every sample is
+    answered by design (a sample whose inputs come late is given up and the rig's D/A holds the
+    previous torque; the watchdog's zero commands carry the node clock, no sample's), so only what
+    the rig check above asserts: more than 90 % answered, each sample counted once."""
     r = subprocess.run([str(VENV_BIN / "hogan-analyze"), str(bag), "--out", str(tmp / "analysis")],
                        capture_output=True, text=True, timeout=timeout_s)
     assert r.returncode == 0, r.stdout + r.stderr
     metrics = json.loads((tmp / "analysis" / bag.name / "metrics.json").read_text())
     parts = {p["part"]: p for p in metrics["analysis_parts"]}
     assert not parts["controller's own view"]["done"] and parts["motor torques"]["done"], parts
+    n, answered, unanswered = metrics["samples_total"], metrics["samples_answered"], metrics["samples_unanswered"]
+    assert answered + unanswered == n, metrics
+    if mode == "lockstep":
+        assert unanswered == 0 and metrics["commands_unmatched"] == 0, metrics
+    else:
+        assert answered > 0.9 * n, metrics
     return metrics
 
 
@@ -283,7 +294,7 @@ def test_example_controller_lockstep(tmp_path, child_env):
     err_nm = max(float(np.abs(got[s] - want[s]).max()) for s in got)
     assert err_nm <= TOL_NM, err_nm
     _check_tracking(*free_motion(bag), "lockstep")
-    metrics = hogan_analyze(out["bag"], tmp_path, 60.0)
+    metrics = hogan_analyze(out["bag"], tmp_path, 60.0, "lockstep")
     assert metrics["samples_answered"] == metrics["samples_total"] == len(samples), metrics
 
 
@@ -303,7 +314,7 @@ def test_example_controller_realtime(tmp_path, child_env):
           f"{rig['commands_late']}, overruns {rig.get('overruns')}")
     _check_tracking(*free_motion(bag), "realtime")
     # wall-clock stamps (~1.8e9 s): analysed on the run's time, t = stamp - t_0 of the latched /rig/run_start
-    metrics = hogan_analyze(out["bag"], tmp_path, 60.0)
+    metrics = hogan_analyze(out["bag"], tmp_path, 60.0, "realtime")
     how = {p["part"]: p for p in metrics["analysis_parts"]}["time base"]["how"]
     assert how.startswith("t = 0 at the rig's /rig/run_start"), how
     assert metrics["first_contact_s"] is not None and 0.0 < metrics["first_contact_s"] < 5.0, metrics

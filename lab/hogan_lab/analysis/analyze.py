@@ -168,6 +168,58 @@ def _torque_commands(bag: Any) -> tuple[np.ndarray, np.ndarray | None]:
     return tau, np.asarray(stamps, dtype=np.int64)
 
 
+@dataclass
+class Answers:
+    """The torque commands of a bag paired with the rig's samples by the stamp each names."""
+
+    lookup: dict[int, int]  # sample stamp (ns) -> index of the command that answers it (the last one naming it)
+    unmatched: int  # commands naming no sample of the bag (the realtime watchdog's zero torque, node clock)
+    repeated: int  # further commands naming a sample already answered (the last one is the rig's)
+
+
+def pair_commands(named: np.ndarray, sample_ns: np.ndarray) -> Answers:
+    """Commands (their named sample stamps, ns) on the samples (ns) by exact stamp.
+
+    The realtime rig puts out the last command naming the sample it serves (its inbox keeps the
+    newest) and drops one naming another stamp; a command naming no sample (the controller's
+    watchdog zero torque, stamped with the node's clock) reaches no sample's D/A output: counted, ignored.
+    """
+    samples = {int(v) for v in sample_ns}
+    lookup: dict[int, int] = {}
+    unmatched = repeated = 0
+    for i, s in enumerate(int(v) for v in named):
+        if s not in samples:
+            unmatched += 1
+            continue
+        repeated += s in lookup
+        lookup[s] = i
+    return Answers(lookup, unmatched, repeated)
+
+
+def held_torque(ref_ns: np.ndarray, answers: Answers, tau_all: np.ndarray,
+                watchdog_cycles: int) -> np.ndarray:
+    """(N, 2) D/A torque (N m) at each sample ref_ns (ns, increasing), as the rig treats the commands.
+
+    An answered sample puts its command out; an unanswered one (skipped, superseded, missed) holds
+    the previous output, and after `watchdog_cycles` (0 = off) unanswered in a row the rig's watchdog
+    puts out zero until the next command (rig_sim.rig, `_watchdog`). Zero before the first command
+    (the D/A's initial output). The D/A's quantisation is not modelled: the commands are kept as sent.
+    """
+    out = np.zeros((ref_ns.size, 2))
+    held = np.zeros(2)
+    missed = 0
+    for n, s in enumerate(int(v) for v in ref_ns):
+        i = answers.lookup.get(s)
+        if i is not None:
+            held, missed = tau_all[i, :2], 0
+        else:
+            missed += 1
+            if watchdog_cycles > 0 and missed >= watchdog_cycles:
+                held = np.zeros(2)
+        out[n] = held
+    return out
+
+
 SNAP_TOL_NS = 1000  # ns: a float64 stamp in s near 1.8e9 s resolves 2**-22 s ~ 0.24 us; samples are ms apart
 
 
@@ -219,10 +271,13 @@ def _part(parts: list[dict[str, Any]], name: str, done: bool, how: str) -> None:
 def load_run(bag_path: str | Path) -> LoadedRun:
     """Read a bag of the test task into a RunData on the run's sample instants.
 
-    With /impedance_controller/state the instants are the controller's cycles (its k-th
-    command answers sample stamp[k]); without it (another controller) they are the rig's
-    samples (/rig/joint_pots), and what could not be done is listed in `notes` and in the
-    `parts` of the analysis.
+    With /impedance_controller/state the instants are the samples the controller answered: each
+    command on the sample its label names, each state on the sample of its stamp; samples given up
+    (state skipped = 1) or not answered at all are counted (`extra`: samples_answered, _skipped,
+    _unanswered) and left out, and commands naming no sample (the realtime watchdog's) are counted
+    and ignored. Without it (another controller) the instants are the rig's samples (/rig/joint_pots),
+    an unanswered one with the torque the rig's D/A held (`held_torque`); what could not be done is
+    listed in `notes` and in the `parts` of the analysis.
     """
     bag = open_bag(bag_path)
     setup = run_setup(bag, bag_path)
@@ -247,16 +302,51 @@ def load_run(bag_path: str | Path) -> LoadedRun:
         cols = state["columns"]
         if "stamp" not in cols:
             raise ValueError(f"{bag_path}: {CONTROLLER_STATE} has no 'stamp' column (labels {state['labels']})")
-        if tau["data"].shape[0] != state["data"].shape[0]:
-            raise ValueError(
-                f"{bag_path}: {tau['data'].shape[0]} torque commands but {state['data'].shape[0]} controller states; "
-                "the k-th command answers the k-th state's sample, so they must pair up"
-            )
-        # The controller's cycles define the run's instants; its k-th command answers sample stamp[k].
-        ref_ns = _snap_to_samples(cols["stamp"], pots["stamp_ns"])
-        keep = _unique_by_stamp(ref_ns)
-        ref_ns = ref_ns[keep]
-        torque = tau["data"][keep, :2]
+        # Pair by stamp, not by count: in realtime a given-up sample has a state (skipped = 1) and no
+        # torque, and the controller's watchdog sends zero torque stamped with its node clock.
+        sample_ns = np.unique(pots["stamp_ns"])
+        st_ns = _snap_to_samples(cols["stamp"], sample_ns)
+        last_state = {int(s_): i for i, s_ in enumerate(st_ns)}  # the last state of a stamp (a stale answer refilled)
+        _tau_named, named = _torque_commands(bag)
+        if named is None:
+            # Unlabelled commands (an older controller): the k-th answers the k-th state's sample.
+            if tau["data"].shape[0] != state["data"].shape[0]:
+                raise ValueError(
+                    f"{bag_path}: {tau['data'].shape[0]} torque commands but {state['data'].shape[0]} controller "
+                    "states, and the commands name no sample (no 'sample_stamp_ns=' label): they cannot be paired")
+            keep = _unique_by_stamp(st_ns)
+            answers = Answers({int(st_ns[i]): int(i) for i in keep}, 0, 0)
+            how_tau = f"{TORQUE_TOPIC} without sample labels: the k-th command with the k-th controller state"
+        else:
+            answers = pair_commands(named, np.union1d(sample_ns, st_ns))
+            how_tau = f"{TORQUE_TOPIC}, each command on the sample its label names"
+        skipped_col = cols.get("skipped")
+        every = np.union1d(sample_ns, st_ns)  # the samples of the run (a state's stamp whose pots the bag lost too)
+        answered_ns = np.array([s_ for s_ in every if int(s_) in answers.lookup], dtype=np.int64)
+        skipped_ns = [int(s_) for s_ in every if int(s_) not in answers.lookup and int(s_) in last_state
+                      and skipped_col is not None and skipped_col[last_state[int(s_)]] > 0.5]
+        # The metrics run on the answered samples: a skipped sample's inputs were incomplete (the law did
+        # not run) and over it the rig's D/A held the previous torque, so the answered torques are the output.
+        inputs = [pots, joy, x0m] + [bag.to_arrays(t) for t in (topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE)
+                                     if t in in_bag]
+        have = np.ones(answered_ns.size, dtype=bool)
+        for arr in inputs:
+            have &= np.isin(answered_ns, arr["stamp_ns"])
+        no_state = ~np.isin(answered_ns, st_ns)
+        ref_ns = answered_ns[have & ~no_state]
+        keep = np.array([last_state[int(s_)] for s_ in ref_ns], dtype=np.int64)
+        torque = tau["data"][[answers.lookup[int(s_)] for s_ in ref_ns], :2]
+        extra = {"samples_total": int(every.size), "samples_answered": int(answered_ns.size),
+                 "samples_skipped": len(skipped_ns),
+                 "samples_unanswered": int(every.size - answered_ns.size - len(skipped_ns)),
+                 "commands_unmatched": answers.unmatched, "commands_repeated": answers.repeated}
+        if (~have).any() or no_state.any():
+            extra["samples_answered_incomplete_in_bag"] = int((~have | no_state).sum())
+            notes.append(f"{int((~have | no_state).sum())} answered samples lack an input or state message in the "
+                         "bag (the recorder lost it?): left out of the sample instants")
+        if answers.unmatched:
+            notes.append(f"{answers.unmatched} torque commands name no sample of the bag (the controller's "
+                         "realtime watchdog zero torque, node clock): ignored, as the rig drops them")
         q = _align(ref_ns, pots["stamp_ns"], pots["position"][:, :2], topics.JOINT_POTS)
         f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], topics.JOYSTICK)
         x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
@@ -264,10 +354,13 @@ def load_run(bag_path: str | Path) -> LoadedRun:
 
         model = ArmModel.from_dict({k.split(".", 1)[1]: v for k, v in ctrl.items() if k.startswith("model.")})
         x_meas = np.array([model.tip_position(qi) for qi in q])
-        _part(parts, "sample instants", True, f"the controller's cycles ({CONTROLLER_STATE} stamps)")
-        _part(parts, "motor torques", True, f"{TORQUE_TOPIC}, the k-th command with the k-th controller state")
+        _part(parts, "sample instants", True,
+              f"the answered samples: {extra['samples_answered']} of {extra['samples_total']} answered, "
+              f"{extra['samples_skipped']} skipped ({CONTROLLER_STATE} skipped = 1), "
+              f"{extra['samples_unanswered']} unanswered; over the others the rig's D/A held the previous torque")
+        _part(parts, "motor torques", True, how_tau + (f"; {answers.unmatched} commands naming no sample ignored"
+                                                       if answers.unmatched else ""))
         _part(parts, "end-point path x", True, "L(q) of the pots with the controller's arm model")
-        extra = {}
         for col, key in (("singular", "controller_singular_cycles"), ("stale", "controller_stale_cycles")):
             if col in cols:
                 extra[key] = int(np.count_nonzero(cols[col][keep] > 0.5))
@@ -296,18 +389,22 @@ def load_run(bag_path: str | Path) -> LoadedRun:
             tau_all, named = _torque_commands(bag)
             arrays["torque"] = {"data": tau_all, "sample_stamp_ns": named}
             if named is not None:
-                first = _unique_by_stamp(named)
-                lookup = {int(s): i for s, i in zip(named[first], first)}
-                answered = np.array([int(s) in lookup for s in ref_ns])
+                answers = pair_commands(named, ref_ns)
+                answered = np.array([int(s) in answers.lookup for s in ref_ns])
                 extra["samples_answered"] = int(answered.sum())
                 extra["samples_total"] = int(ref_ns.size)
-                if answered.all():
-                    torque = tau_all[[lookup[int(s)] for s in ref_ns]]
-                    _part(parts, "motor torques", True, f"{TORQUE_TOPIC}, each command on the sample it names")
-                else:
-                    _part(parts, "motor torques", False,
-                          f"{int((~answered).sum())} of {ref_ns.size} samples have no command naming them "
-                          f"(answered: {int(answered.sum())})")
+                extra["samples_unanswered"] = int((~answered).sum())
+                extra["commands_unmatched"] = answers.unmatched
+                extra["commands_repeated"] = answers.repeated
+                wd = int(rig.get("watchdog_cycles", default_params("rig_sim")["watchdog_cycles"]))
+                torque = held_torque(ref_ns, answers, tau_all, wd)
+                how = f"{TORQUE_TOPIC}, each command on the sample it names"
+                if not answered.all():
+                    how += (f"; {int((~answered).sum())} of {ref_ns.size} samples unanswered: the D/A's "
+                            f"previous torque held (zero after {wd} in a row, the rig's watchdog)")
+                if answers.unmatched:
+                    how += f"; {answers.unmatched} commands naming no sample ignored"
+                _part(parts, "motor torques", True, how)
             elif tau_all.shape[0] == ref_ns.size:
                 torque = tau_all
                 _part(parts, "motor torques", True,
