@@ -46,7 +46,7 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
     skip: sample indices k written as a realtime controller gives a sample up: no torque command, a state
     with skipped = 1 and the law's fields NaN (the other samples' values stay the run's, which answered all).
     watchdog_commands: that many zero-torque commands labelled with a stamp of no sample (t_0 +
-    WATCHDOG_STAMP_NS + j ms), as the realtime controller's watchdog sends them.
+    WATCHDOG_STAMP_NS + j ms), each with its state (stale = 1), as the realtime controller's watchdog sends them.
     """
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import PointStamped, WrenchStamped
@@ -138,5 +138,11 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
                 wdc.layout.dim = [MultiArrayDimension(label=f"sample_stamp_ns={t0_ns + WATCHDOG_STAMP_NS + j * 10**6}",
                                                       size=2, stride=2)]
                 put("/rig/torque_cmd", wdc, log + 9)
+                wds = [float("nan")] * len(STATE_FIELDS)  # its state: stale, the law's fields NaN
+                wds[STATE_INDEX["stamp"]] = (t0_ns + WATCHDOG_STAMP_NS + j * 10**6) * 1e-9
+                wds[STATE_INDEX["skipped"]], wds[STATE_INDEX["stale"]] = 0.0, 1.0
+                state = Float64MultiArray(data=wds)
+                state.layout.dim = [MultiArrayDimension(label=STATE_LABEL, size=len(wds), stride=len(wds))]
+                put("/impedance_controller/state", state, log + 10)
     w.close()
     return Path(path)

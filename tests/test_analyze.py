@@ -189,7 +189,8 @@ def test_realtime_bag_with_skipped_samples_reports_them_and_its_metrics_are_on_t
     n = full.run.t.size
     assert (m["samples_total"], m["samples_answered"], m["samples_skipped"], m["samples_unanswered"]) == \
         (n, n - len(SKIP), len(SKIP), 0)
-    assert m["commands_unmatched"] == 2 and m["commands_repeated"] == 0 and m["n_samples"] == n - len(SKIP)
+    assert m["commands_unmatched"] == 2 and m["states_unmatched"] == 2 and m["commands_repeated"] == 0
+    assert m["n_samples"] == n - len(SKIP) and m["controller_stale_cycles"] == 0  # the watchdog's states ignored
     assert f"{len(SKIP)} skipped" in _parts(m)["sample instants"]["how"]
     assert "2 commands naming no sample ignored" in _parts(m)["motor torques"]["how"]
     # expected: the full run's arrays without the skipped samples, through the same ideal and metrics

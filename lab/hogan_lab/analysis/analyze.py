@@ -303,10 +303,12 @@ def load_run(bag_path: str | Path) -> LoadedRun:
         if "stamp" not in cols:
             raise ValueError(f"{bag_path}: {CONTROLLER_STATE} has no 'stamp' column (labels {state['labels']})")
         # Pair by stamp, not by count: in realtime a given-up sample has a state (skipped = 1) and no
-        # torque, and the controller's watchdog sends zero torque stamped with its node clock.
+        # torque, and the controller's watchdog sends zero torque and a state (stale = 1) stamped with
+        # its node clock, no sample's. The run's samples are the rig's (the pots' stamps).
         sample_ns = np.unique(pots["stamp_ns"])
         st_ns = _snap_to_samples(cols["stamp"], sample_ns)
-        last_state = {int(s_): i for i, s_ in enumerate(st_ns)}  # the last state of a stamp (a stale answer refilled)
+        on_sample = np.isin(st_ns, sample_ns)
+        last_state = {int(s_): i for i, s_ in enumerate(st_ns) if on_sample[i]}  # a stale answer refilled: the last
         _tau_named, named = _torque_commands(bag)
         if named is None:
             # Unlabelled commands (an older controller): the k-th answers the k-th state's sample.
@@ -314,14 +316,14 @@ def load_run(bag_path: str | Path) -> LoadedRun:
                 raise ValueError(
                     f"{bag_path}: {tau['data'].shape[0]} torque commands but {state['data'].shape[0]} controller "
                     "states, and the commands name no sample (no 'sample_stamp_ns=' label): they cannot be paired")
-            keep = _unique_by_stamp(st_ns)
+            keep = [i for i in _unique_by_stamp(st_ns) if on_sample[i]]
             answers = Answers({int(st_ns[i]): int(i) for i in keep}, 0, 0)
             how_tau = f"{TORQUE_TOPIC} without sample labels: the k-th command with the k-th controller state"
         else:
-            answers = pair_commands(named, np.union1d(sample_ns, st_ns))
+            answers = pair_commands(named, sample_ns)
             how_tau = f"{TORQUE_TOPIC}, each command on the sample its label names"
         skipped_col = cols.get("skipped")
-        every = np.union1d(sample_ns, st_ns)  # the samples of the run (a state's stamp whose pots the bag lost too)
+        every = sample_ns
         answered_ns = np.array([s_ for s_ in every if int(s_) in answers.lookup], dtype=np.int64)
         skipped_ns = [int(s_) for s_ in every if int(s_) not in answers.lookup and int(s_) in last_state
                       and skipped_col is not None and skipped_col[last_state[int(s_)]] > 0.5]
@@ -339,7 +341,8 @@ def load_run(bag_path: str | Path) -> LoadedRun:
         extra = {"samples_total": int(every.size), "samples_answered": int(answered_ns.size),
                  "samples_skipped": len(skipped_ns),
                  "samples_unanswered": int(every.size - answered_ns.size - len(skipped_ns)),
-                 "commands_unmatched": answers.unmatched, "commands_repeated": answers.repeated}
+                 "commands_unmatched": answers.unmatched, "commands_repeated": answers.repeated,
+                 "states_unmatched": int((~on_sample).sum())}
         if (~have).any() or no_state.any():
             extra["samples_answered_incomplete_in_bag"] = int((~have | no_state).sum())
             notes.append(f"{int((~have | no_state).sum())} answered samples lack an input or state message in the "
@@ -347,6 +350,9 @@ def load_run(bag_path: str | Path) -> LoadedRun:
         if answers.unmatched:
             notes.append(f"{answers.unmatched} torque commands name no sample of the bag (the controller's "
                          "realtime watchdog zero torque, node clock): ignored, as the rig drops them")
+        if (~on_sample).any():
+            notes.append(f"{int((~on_sample).sum())} controller states name no sample of the bag (the realtime "
+                         "watchdog's, node clock; or a sample whose pots the recorder lost): ignored")
         q = _align(ref_ns, pots["stamp_ns"], pots["position"][:, :2], topics.JOINT_POTS)
         f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], topics.JOYSTICK)
         x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
