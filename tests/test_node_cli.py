@@ -290,3 +290,24 @@ def test_sigint_inherited_ignored_still_stops_the_node(child_env, tmp_path):
             p.wait(10)
     assert p.returncode == 0 and dt < TERM_LIMIT_S, (p.returncode, dt, out[-1000:])
     assert "impedance_controller: stats {" in out
+
+
+def test_hogan_rig_wait_sees_a_rig_that_exits_when_done(child_env, tmp_path):
+    """exit_when_done true (the default): a short run can end, and the rig exit, before `wait` has its
+    duration_s (or has seen the rig at all: hence `start --wait`); the rig's going counts as the end."""
+    procs = _graph(child_env, tmp_path, duration_s=0.3)
+    procs["rig_sim"].kill()
+    procs["rig_sim"].wait(10)
+    procs["rig_sim"], _ = _start("rig_sim", [str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "duration_s:=0.3"],
+                                 child_env, tmp_path)
+    try:
+        r = _rig(child_env, "start", "--wait", "--timeout", "60", timeout=90)
+        assert r.returncode == 0 and "rig start: ok" in r.stdout and "run ended" in r.stdout, r
+        assert procs["rig_sim"].wait(10) == 0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                p.wait(10)
+    r = _rig(child_env, "wait", "--timeout", "1")
+    assert r.returncode == 1 and "no rig found" in r.stderr, r

@@ -1,6 +1,7 @@
 """`hogan-rig`: drive and watch a running rig_sim without a ROS install (the pip install alone).
 
-    hogan-rig start   [--timeout S]   call /rig_sim/start (std_srvs/Trigger), waiting for the service
+    hogan-rig start   [--timeout S] [--wait]   call /rig_sim/start (std_srvs/Trigger), waiting for the
+                                    service; --wait: then wait for the end of the run
     hogan-rig wait    [--timeout S]   until the rig's run ends (its stats reach duration_s, or it exits)
     hogan-rig status  [--timeout S]   the rig's latest /rig_sim/stats, human readable
     hogan-rig topics  [--wait S]      every topic on the domain with its type (like `ros2 topic list -t`)
@@ -112,7 +113,9 @@ def cmd_start(s: Session, a: argparse.Namespace) -> int:
         raise NoRig(f"{topics.RIG_START_SERVICE} did not answer within {a.timeout:g} s")
     r = fut.result()
     print(f"rig start: {'ok' if r.success else 'refused'}{': ' + r.message if r.message else ''}")
-    return 0 if r.success else 1
+    if not r.success:
+        return 1
+    return cmd_wait(s, a, seen=True) if a.wait_end else 0
 
 
 def run_done(stats: dict[str, Any], duration_s: float) -> bool:
@@ -120,7 +123,7 @@ def run_done(stats: dict[str, Any], duration_s: float) -> bool:
     return duration_s > 0 and float(stats.get("t_s", 0.0)) >= duration_s - 1e-12
 
 
-def cmd_wait(s: Session, a: argparse.Namespace) -> int:
+def cmd_wait(s: Session, a: argparse.Namespace, seen: bool = False) -> int:
     """One loop, nothing blocking: the rig's duration_s (asked once its parameter service is up), its
     stats (latched) and its presence in the graph. A short run can end, and the rig exit, before any
     answer comes: gone after having been seen counts as ended."""
@@ -132,7 +135,7 @@ def cmd_wait(s: Session, a: argparse.Namespace) -> int:
     s.node.create_subscription(String, topics.RIG_STATS, lambda m: last.append(json.loads(m.data)), LATCHED_QOS)
     cli = s.node.create_client(GetParameters, f"/{RIG_NODE}/get_parameters")
     fut: list[Any] = []
-    seen = [False]
+    seen = [seen]  # start --wait: the rig was there (a short run may end before it is discovered again)
 
     def duration() -> float | None:
         if not fut and cli.service_is_ready():
@@ -200,24 +203,30 @@ def cmd_status(s: Session, a: argparse.Namespace) -> int:
 
 
 def cmd_topics(s: Session, a: argparse.Namespace) -> int:
-    # Endpoint discovery trickles in (a node with 15 endpoints takes seconds): listen `wait` s, then
-    # until the list is not empty and has not changed for STABLE_S (at most 3 wait in all).
+    # Discovery trickles in (other participants first, then their endpoints, for seconds on a busy
+    # machine): listen `wait` s, then until other nodes' topics are there and have not changed for
+    # STABLE_S (at most 3 wait in all).
+    own = {"/rosout", "/parameter_events"}
+    me = s.node.get_fully_qualified_name()
+
+    def others() -> list[tuple[str, tuple[str, ...]]]:
+        if not any(ns.rstrip("/") + "/" + n != me for n, ns in s.node.get_node_names_and_namespaces()):
+            return []  # nobody else yet: even /rosout is only ours
+        return sorted((n, tuple(t)) for n, t in s.node.get_topic_names_and_types()
+                      if n not in own or s.node.count_publishers(n) + s.node.count_subscribers(n) > 1)
+
     t0 = time.monotonic()
-    found, changed = [], t0
+    rows: list[tuple[str, tuple[str, ...]]] = []
+    changed = t0
     while True:
         s.ex.spin_once(timeout_sec=0.05)
-        now_found = sorted((n, tuple(t)) for n, t in s.node.get_topic_names_and_types())
-        now = time.monotonic()
-        if now_found != found:
-            found, changed = now_found, now
-        if now - t0 >= 3 * a.wait or (now - t0 >= a.wait and found and now - changed >= STABLE_S):
+        now_rows, now = others(), time.monotonic()
+        if now_rows != rows:
+            rows, changed = now_rows, now
+        if now - t0 >= 3 * a.wait or (now - t0 >= a.wait and rows and now - changed >= STABLE_S):
             break
-    own = {"/rosout", "/parameter_events"}
-    # our own node's two topics count only if another node has them too
-    mine = {t for t, _ in found if t in own and s.node.count_publishers(t) + s.node.count_subscribers(t) <= 1}
-    rows = [(name, types) for name, types in found if name not in mine]
     if not rows:
-        print(f"hogan-rig: no topics on domain {_domain()} within {3 * a.wait:g} s", file=sys.stderr)
+        print(f"hogan-rig: no topics of other nodes on domain {_domain()} within {3 * a.wait:g} s", file=sys.stderr)
         return 1
     for name, types in rows:
         print(f"{name} [{', '.join(types)}]")
@@ -236,6 +245,10 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--timeout", type=float, default=t, help=f"wall seconds (default {t:g})")
         if name == "status":
             p.add_argument("--json", action="store_true", help="also print the raw stats JSON")
+        if name == "start":
+            p.add_argument("--wait", dest="wait_end", action="store_true",
+                           help="then wait for the end of the run (as `wait`, same --timeout); a run short enough "
+                                "to end before a separate `hogan-rig wait` sees the rig needs this")
     p = sub.add_parser("topics", help="list the topics on the domain with their types")
     p.add_argument("--wait", type=float, default=DISCOVERY_S, help=f"discovery time, s (default {DISCOVERY_S:g})")
     a = ap.parse_args(argv)
