@@ -281,7 +281,12 @@ def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_p
     monkeypatch.setattr(orch, "run_variant", functools.partial(_REAL_RUN_VARIANT, on_started=kill_mid_run,
                                                                 before_start=connect_probe))
     sc_file = tmp_path / "kill.yaml"
-    sc_file.write_text(json.dumps(short_scenario("kill_test", 5.0, {"name": "ff"}, FAST_MISS)))
+    # FAST_MISS makes a missed command cheap for the cases that provoke misses; the recorder case asserts
+    # that the control loop never misses, which holds under load only with the rig's own give-up time
+    # (a dead reliable reader stretches a lockstep cycle to ~40 ms until DDS notices it, 20 s; a busy
+    # machine adds to that, past FAST_MISS's 0.05 s).
+    rig_cfg = {} if victim == "recorder" else FAST_MISS
+    sc_file.write_text(json.dumps(short_scenario("kill_test", 5.0, {"name": "ff"}, rig_cfg)))
     out, bags = tmp_path / "out", tmp_path / "bags"
     code = orch.main([str(sc_file), "--out", str(out), "--bags", str(bags), "--quiet"])
     err = capsys.readouterr().err
