@@ -41,7 +41,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rig_bus import diagnostics, runner, topics
 from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
@@ -298,11 +297,8 @@ class ImpedanceControllerNode(Node):
     def flush_stats(self, timeout_s: float = 5.0) -> None:
         """Publish the final counters and wait (bounded) until reliable readers have them."""
         self.publish_stats()
-        # Every reliable reader (the recorder) must have every message before the node goes.
-        deadline = time.monotonic() + timeout_s
-        for pub in (self._pub_tau, self._pub_state, self._pub_stats, self._pub_diag):
-            left = max(0.0, deadline - time.monotonic())
-            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        # the recorder must have every message before the node goes
+        runner.wait_all_acked((self._pub_tau, self._pub_state, self._pub_stats, self._pub_diag), timeout_s)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -15,20 +15,11 @@ from typing import Any, Iterable, Mapping
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from .config import flatten
+
 HARDWARE_ID = "hogan_rig"
 LEVEL_NAMES = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR"}
 
-
-def flatten(counters: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """{'a': {'b': 1}} -> {'a.b': 1}; lists and scalars kept as they are."""
-    out: dict[str, Any] = {}
-    for k, v in counters.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, Mapping):
-            out.update(flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
 
 
 def _raised(flat: Mapping[str, Any], keys: Iterable[str]) -> list[str]:

@@ -61,6 +61,21 @@ TERM_EXIT_S = 1.8  # wall s from SIGTERM to the kernel ending the process if the
 _terminating = False  # a SIGTERM came: flush briefly
 
 
+def wait_all_acked(publishers: Any, timeout_s: float) -> bool:
+    """Wait until every reliable reader of every publisher has acknowledged every message, at most
+    timeout_s (s) in all; True if they all did (the recorder loses nothing when a node goes)."""
+    import time
+
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    ok = True
+    for pub in publishers:
+        left = max(0.0, deadline - time.monotonic())
+        ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+    return ok
+
+
 def _raise_interrupt(signum: int, frame: Any) -> None:
     global _terminating
     if signum == signal.SIGTERM:

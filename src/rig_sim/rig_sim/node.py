@@ -48,7 +48,6 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rig_bus import diagnostics, runner, topics
@@ -268,11 +267,7 @@ class RigNode(Node):
 
     def flush(self, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
         """Wait (bounded) until every reliable reader has acknowledged every message."""
-        deadline = time.monotonic() + timeout_s
-        ok = True
-        for pub in [*self._pubs.values(), self._stats_pub, self._diag_pub]:
-            left = max(0.0, deadline - time.monotonic())
-            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+        ok = runner.wait_all_acked([*self._pubs.values(), self._stats_pub, self._diag_pub], timeout_s)
         if not ok:
             self.get_logger().warn(f"not every reader acknowledged every message within {timeout_s:.0f} s")
         return ok

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -28,7 +27,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rig_bus import diagnostics, runner, topics
 from rig_bus.qos import KEPT_QOS, LATCHED_QOS, NO_EVENTS, QOS
@@ -125,11 +123,8 @@ class TrajectoryVirtualNode(Node):
     def flush_stats(self, timeout_s: float = 5.0) -> None:
         """Publish the final counters and wait (bounded) until reliable readers have them."""
         self.publish_stats()
-        # Every reliable reader (the recorder) must have every message before the node goes.
-        deadline = time.monotonic() + timeout_s
-        for pub in (self._pub, self._pub_stats, self._pub_diag, self._pub_marker):
-            left = max(0.0, deadline - time.monotonic())
-            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        # the recorder must have every message before the node goes
+        runner.wait_all_acked((self._pub, self._pub_stats, self._pub_diag, self._pub_marker), timeout_s)
 
     def _on_clock(self, msg: Clock) -> None:
         self.counts["clock_received"] += 1
