@@ -96,3 +96,35 @@ def test_analyze_refuses_what_is_not_a_bag(tmp_path, child_env):
     assert "nothing" in p.stderr, p.stderr
     assert "Traceback" not in p.stderr, p.stderr  # a clear message, not a crash
     assert not (tmp_path / "a").exists(), "nothing may be written for a bag that is not there"
+
+
+@pytest.mark.graph
+def test_foreign_controller_run_by_the_orchestrator(tmp_path, child_env, monkeypatch):
+    """controller_executable: examples/jt_controller.py (issue 13): the orchestrator starts it instead of
+    impedance_controller, waits for it by its node name (it publishes no controller state or stats), the
+    lockstep rig has every sample answered, and hogan-analyze works on the bag."""
+    from helpers import REPO, json_line
+
+    monkeypatch.chdir(REPO)
+    sc = parse_scenario({
+        "name": "foreign_controller", "mode": "lockstep", "duration_s": 2.0,
+        "controller_executable": "examples/jt_controller.py",
+        "variants": [{"name": "jt", "controller": {"K_npm": 200.0, "B_nspm": 10.0}}],
+    }, "test_orchestrator")
+    rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False)
+    assert rec.exit_codes == {n: 0 for n in ("recorder", "rig_sim", "trajectory_virtual", "jt_controller")}
+    assert "impedance_controller" not in rec.logs
+    rig = json_line(rec.logs["rig_sim"].read_text(), "rig_sim: stats")
+    ctrl = json_line(rec.logs["jt_controller"].read_text(), "jt_controller: stats")
+    assert rig["commands_missed"] == rig["commands_late"] == rig["commands_refused"] == 0, rig
+    assert rig["commands_received"] == rig["cycles"] == ctrl["answered"] == 223, (rig, ctrl)  # ceil(2 s / 9 ms)
+    params = (tmp_path / "run" / "params" / "jt_controller.yaml").read_text()
+    assert "K_npm: 200.0" in params and "mode" not in params
+
+    out = tmp_path / "analysis"
+    p = subprocess.run([str(VENV_BIN / "hogan-analyze"), str(rec.bag), "--out", str(out)],
+                       env=child_env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, f"exit {p.returncode}\n{p.stdout}\n{p.stderr}"
+    m = json.loads((out / rec.bag.name / "metrics.json").read_text())
+    assert m["config_from_bag"] is True and m["force_feedback"] is None  # the bag's controller section says not
+    assert m["samples_total"] == m["samples_answered"] == 223 and m["commands_unmatched"] == 0, m

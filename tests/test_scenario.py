@@ -137,3 +137,81 @@ def test_cli_refuses_bad_scenario_before_starting_anything(tmp_path, child_env, 
     assert field in p.stderr and "bad scenario" in p.stderr, p.stderr
     assert not out.exists(), f"{cli} created {out} for a refused scenario"
     assert not bags.exists(), f"{cli} created {bags} for a refused scenario"
+
+
+# --------------------------------------------------------------------------- another controller (issue 13)
+
+EXAMPLE = "examples/jt_controller.py"
+
+
+def _foreign(**top: Any) -> dict[str, Any]:
+    return {"name": "foreign", "mode": "lockstep", "duration_s": 2.0, **top,
+            "variants": [{"name": "jt", "controller": {"B_nspm": 10.0}}]}
+
+
+def test_foreign_controller_accepted_and_its_section_passed_through(monkeypatch):
+    from helpers import REPO
+
+    monkeypatch.chdir(REPO)
+    # K_npm is no parameter of impedance_controller's: refused for it, passed through for the example
+    with pytest.raises(ScenarioError, match="controller.K_npm: unknown parameter"):
+        parse_scenario(_foreign(controller={"K_npm": 200.0}))
+    v = parse_scenario(_foreign(controller_executable=EXAMPLE, controller={"K_npm": 200.0})).variants[0]
+    assert v.foreign_controller and v.controller_node == "jt_controller"  # the file's stem
+    assert v.controller_argv[-1] == str(REPO / EXAMPLE) and v.controller_argv[0].endswith("python")
+    assert v.controller == {"K_npm": 200.0, "B_nspm": 10.0}  # as given: no impedance_controller defaults
+    # a console script by name, with the node name given; a variant's keys win over the top level's
+    d = _foreign(controller_executable=EXAMPLE)
+    d["variants"][0].update(controller_executable="trajectory_virtual", controller_node="other_law")
+    w = parse_scenario(d).variants[0]
+    assert w.controller_argv == (str(VENV_BIN / "trajectory_virtual"),) and w.controller_node == "other_law"
+    # without the key: impedance_controller, as before
+    u = parse_scenario(_with(("variants", 0, "controller", "force_feedback"), True)).variants[0]
+    assert not u.foreign_controller and u.controller_node == "impedance_controller" and "K" in u.controller
+
+
+FOREIGN_BAD = [
+    ("executable not found", _foreign(controller_executable="no_such_controller_xyz"),
+     ["controller_executable", "no_such_controller_xyz", "not found"]),
+    ("python file not found", _foreign(controller_executable="examples/no_such.py"),
+     ["controller_executable", "no such file"]),
+    ("variant's executable not found", {**_foreign(), "variants": [
+        {"name": "jt", "controller_executable": "./nothing_here"}]}, ["variants[0].controller_executable"]),
+    ("node name without an executable", _foreign(controller_node="jt"), ["controller_node", "only with"]),
+    ("bad node name", _foreign(controller_executable=EXAMPLE, controller_node="jt/ctl"), ["controller_node"]),
+    ("node name of another node", _foreign(controller_executable=EXAMPLE, controller_node="rig_sim"),
+     ["controller_node", "rig_sim"]),
+    ("not a parameter value", _foreign(controller_executable=EXAMPLE, controller={"K_npm": None}),
+     ["controller.K_npm", "not a ROS parameter value"]),
+]
+
+
+@pytest.mark.parametrize("what,data,words", FOREIGN_BAD, ids=[b[0] for b in FOREIGN_BAD])
+def test_foreign_controller_bad_values_refused(what, data, words, monkeypatch):
+    from helpers import REPO
+
+    monkeypatch.chdir(REPO)
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario(data, "bad.yaml")
+    for w in words:
+        assert w in str(exc.value), f"{what}: {w!r} not in {str(exc.value)!r}"
+
+
+def test_hogan_run_refuses_a_missing_executable_in_one_line(tmp_path, child_env):
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(yaml.safe_dump(_foreign(controller_executable="no_such_controller_xyz")))
+    out, bags = tmp_path / "out", tmp_path / "bags"
+    p = subprocess.run([str(VENV_BIN / "hogan-run"), str(scenario), "--out", str(out), "--bags", str(bags),
+                        "--quiet"], env=child_env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and "controller_executable" in p.stderr, p.stderr
+    assert not out.exists() and not bags.exists()
+
+
+def test_example_scenario_names_the_example_from_its_own_folder(tmp_path, monkeypatch):
+    from helpers import REPO
+
+    monkeypatch.chdir(tmp_path)  # not the repository: the path is found from the scenario file's folder
+    v = load_scenario(REPO / "examples" / "jt_scenario.yaml").variants[0]
+    assert v.controller_argv[-1] == str(REPO / "examples" / "jt_controller.py")
+    assert v.controller_node == "jt_controller" and v.controller == {"K_npm": 200.0, "B_nspm": 10.0}

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import signal
 import subprocess
 import sys
@@ -22,12 +21,14 @@ from typing import Any, Callable, Sequence
 from rig_bus import topics
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
-from hogan_lab.running.scenario import Scenario, ScenarioError, Variant, load_scenario
+from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, Scenario, ScenarioError, Variant, find_console_script,
+                                        load_scenario)
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
-NODE_NAMES = ("rig_sim", "trajectory_virtual", "impedance_controller")
+NODE_NAMES = ("rig_sim", "trajectory_virtual", BUILTIN_CONTROLLER)
 
-# Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes).
+# Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes);
+# "impedance_controller" stands for the variant's controller node (controller_node of a scenario).
 GRAPH = {
     topics.CLOCK: ("rig_sim", ("trajectory_virtual",)),
     topics.JOINT_POTS: ("rig_sim", ("impedance_controller",)),
@@ -40,8 +41,12 @@ GRAPH_REALTIME = {
     topics.JOINT_POTS: ("rig_sim", ("impedance_controller", "trajectory_virtual")),
     topics.RUN_START: ("rig_sim", ("trajectory_virtual",)),
 }
+# What another controller need not read (docs/controller-interface.md: a law without force feedback).
+OPTIONAL_FOR_FOREIGN = (topics.JOYSTICK,)
 RUN_START = topics.RUN_START  # realtime only
 RECORDED_TOPICS = topics.RECORDED  # RUN_START added in realtime, CLOCK left out there
+# impedance_controller's own topics: not recorded (nor waited for) with another controller.
+CONTROLLER_OWN_TOPICS = (topics.CONTROLLER_STATE, topics.CONTROLLER_STATS)
 CONNECT_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
 DRAIN_S = 1.0
@@ -53,10 +58,7 @@ class OrchestratorError(RuntimeError):
 
 def console_script(name: str) -> str:
     """A console script of this environment (the venv's), so nodes start with the venv's Python."""
-    cand = Path(sys.executable).parent / name
-    if cand.exists():
-        return str(cand)
-    found = shutil.which(name)
+    found = find_console_script(name)
     if not found:
         raise OrchestratorError(f"executable {name!r} not found next to {sys.executable} or on PATH")
     return found
@@ -139,6 +141,8 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
         "trajectory": variant.trajectory,
         "controller": variant.controller,
     }
+    if variant.foreign_controller:  # only then, so the impedance_controller runs' bags stay as they were
+        cfg["variant"].update(controller_argv=list(variant.controller_argv), controller_node=variant.controller_node)
     try:  # the rig's absolute inertias from its parts, so a reader need not recompute them
         from rig_sim.config import RigConfig
         from rig_sim.mechanism import absolute_inertias
@@ -189,11 +193,16 @@ class GraphWatcher:
     def spin(self, timeout_s: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=timeout_s)
 
-    def missing_links(self, lockstep: bool = True) -> list[str]:
-        """Graph edges not yet in place (publisher node -> subscriber node on a topic)."""
+    def missing_links(self, lockstep: bool = True, controller: str = BUILTIN_CONTROLLER) -> list[str]:
+        """Graph edges not yet in place (publisher node -> subscriber node on a topic); `controller`:
+        the controller's node name, in place of impedance_controller."""
         missing = []
         graph = GRAPH if lockstep else {t: e for t, e in {**GRAPH, **GRAPH_REALTIME}.items() if t != topics.CLOCK}
+        name = {BUILTIN_CONTROLLER: controller}
         for topic, (pub, subs) in graph.items():
+            if controller != BUILTIN_CONTROLLER and topic in OPTIONAL_FOR_FOREIGN:
+                subs = tuple(x for x in subs if x != BUILTIN_CONTROLLER)
+            pub, subs = name.get(pub, pub), tuple(name.get(x, x) for x in subs)
             pubs = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
             got = {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
             if pub not in pubs:
@@ -263,12 +272,14 @@ class Progress:
 
 
 def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool,
-                  markers: bool = True) -> list[str]:
+                  markers: bool = True, controller_topics: bool = True) -> list[str]:
     # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever;
     # the same for /rig/markers with the rig's markers:=false. (`names`, not `topics`: that is the module.)
     names = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != topics.CLOCK] + [RUN_START]
     if not markers:
         names.remove(topics.RIG_MARKERS)
+    if not controller_topics:  # another controller may publish neither: the recorder would never be ready
+        names = [t for t in names if t not in CONTROLLER_OWN_TOPICS]
     argv = [console_script("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
             "--config-json", str(config_file), "--topics", *names]
     if use_sim_time:
@@ -304,7 +315,9 @@ def run_variant(
     if not lockstep:  # the rig's own check, on top of the graph wait below: its first sample reaches them
         rig["start.wait_for_readers"] = "trajectory_virtual,hogan_recorder"
     traj = dict(variant.trajectory)
-    ctrl = dict(variant.controller, mode=scenario.mode)
+    cname = variant.controller_node
+    # a foreign controller gets its section as given (and use_sim_time); `mode` is impedance_controller's
+    ctrl = dict(variant.controller) if variant.foreign_controller else dict(variant.controller, mode=scenario.mode)
     for p in (traj, ctrl):
         p["use_sim_time"] = lockstep
     rig["use_sim_time"] = False  # the rig owns /clock
@@ -312,8 +325,7 @@ def run_variant(
         "rig_sim": write_params_file("rig_sim", rig, run_dir / "params" / "rig_sim.yaml"),
         "trajectory_virtual": write_params_file("trajectory_virtual", traj,
                                                 run_dir / "params" / "trajectory_virtual.yaml"),
-        "impedance_controller": write_params_file("impedance_controller", ctrl,
-                                                  run_dir / "params" / "impedance_controller.yaml"),
+        cname: write_params_file(cname, ctrl, run_dir / "params" / f"{cname}.yaml"),
     }
     cfg = run_config(scenario, variant)
     cfg["rig"], cfg["trajectory"], cfg["controller"] = rig, traj, ctrl
@@ -328,11 +340,13 @@ def run_variant(
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
         procs: dict[str, NodeProcess] = {
             "recorder": NodeProcess("recorder",
-                                    recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True))),
+                                    recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True)),
+                                                  controller_topics=not variant.foreign_controller),
                                     run_dir / "logs" / "recorder.log", env),
         }
-        for n in NODE_NAMES:
-            procs[n] = NodeProcess(n, [console_script(n), "--ros-args", "--params-file", str(params[n])],
+        for n in ("rig_sim", "trajectory_virtual", cname):
+            exe = list(variant.controller_argv) if n == cname and variant.foreign_controller else [console_script(n)]
+            procs[n] = NodeProcess(n, exe + ["--ros-args", "--params-file", str(params[n])],
                                    run_dir / "logs" / f"{n}.log", env)
         watcher = None
         codes: dict[str, int | None] = {}
@@ -343,7 +357,7 @@ def run_variant(
             deadline = time.monotonic() + CONNECT_TIMEOUT_S
             while True:
                 _check_alive(procs, bag=bag)
-                missing = watcher.missing_links(lockstep)
+                missing = watcher.missing_links(lockstep, cname)
                 if not missing and ready.exists():
                     break
                 if time.monotonic() > deadline:
@@ -374,7 +388,7 @@ def run_variant(
             while time.monotonic() < drain:
                 watcher.spin(0.05)
             codes["rig_sim"] = rc
-            for n in ("impedance_controller", "trajectory_virtual", "recorder"):
+            for n in (cname, "trajectory_virtual", "recorder"):
                 codes[n] = procs[n].stop()
             bad = {n: c for n, c in codes.items() if c != 0}
             if bad:
@@ -382,7 +396,7 @@ def run_variant(
                 raise OrchestratorError(f"{n} exited with code {bad[n]} when stopped:\n{procs[n].tail()}")
         finally:
             # Producers first, the recorder last: it must take every message they sent (SIGINT, errors).
-            for n in ("rig_sim", "trajectory_virtual", "impedance_controller", "recorder"):
+            for n in ("rig_sim", "trajectory_virtual", cname, "recorder"):
                 if procs[n].alive():
                     codes.setdefault(n, procs[n].stop())
                 else:
