@@ -534,36 +534,33 @@ class _ProbeOnly(Rig):
         self.probe.destroy_node()
 
 
-def test_realtime_priority_asked_for_logged_and_reported(child_env):
+def test_realtime_priority_asked_for_logged_and_reported(child_env, tmp_path):
     """realtime_priority: SCHED_FIFO asked for at start; what the OS granted is logged, in effect
     on the process's threads and in the final stats; refused, the node runs on."""
     import os
 
     exe = str(Path(sys.executable).parent / "impedance_controller")
-    proc = subprocess.Popen([exe, "--ros-args", "-p", "mode:=realtime", "-p", "realtime_priority:=3"],
-                            env=child_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "controller.log"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen([exe, "--ros-args", "-p", "mode:=realtime", "-p", "realtime_priority:=3"],
+                                env=child_env, stdout=subprocess.DEVNULL, stderr=fh, text=True)
     try:
-        end = time.monotonic() + 20.0
+        # Wait for the node's own word on the priority: thread counts say nothing (numpy's BLAS
+        # threads come up at import, long before the node exists and handles SIGINT).
+        end = time.monotonic() + 30.0
         policy = None
-        while time.monotonic() < end and proc.poll() is None:
-            time.sleep(0.2)
-            try:
-                tids = os.listdir(f"/proc/{proc.pid}/task")
-                policies = {os.sched_getscheduler(int(t)) for t in tids}
-            except (OSError, ProcessLookupError):
-                continue
-            if len(tids) > 3:  # the DDS threads are up
-                time.sleep(0.5)
-                policies = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{proc.pid}/task")}
-                policy = policies
-                break
-        assert proc.poll() is None, proc.communicate()[1]
+        while time.monotonic() < end and proc.poll() is None and "SCHED_FIFO" not in log.read_text():
+            time.sleep(0.1)
+        assert proc.poll() is None and "SCHED_FIFO" in log.read_text(), log.read_text()[-2000:]
+        time.sleep(0.5)  # threads made after the request (DDS) take the policy too
+        policy = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{proc.pid}/task")}
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=15)
+        proc.wait(timeout=15)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    err = log.read_text()
     assert proc.returncode == 0, err
     stats = json.loads(err.split("impedance_controller: stats ", 1)[1].splitlines()[0])
     if "SCHED_FIFO priority 3 granted" in err:
