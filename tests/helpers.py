@@ -35,3 +35,16 @@ def json_line(log: str, marker: str) -> dict:
     lines = [ln for ln in log.splitlines() if marker in ln]
     assert lines, f"no line with {marker!r} in the log:\n{log[-2000:]}"
     return json.loads(lines[-1][lines[-1].index("{", lines[-1].index(marker)):])
+
+
+def interrupt_after(n: int) -> tuple[list, "object"]:
+    """(seen, on_result) for run_sweep: on_result records each row's key and raises
+    KeyboardInterrupt at the n-th, as a Ctrl-C mid-sweep would."""
+    seen: list = []
+
+    def on_result(row: dict) -> None:
+        seen.append(row["key"])
+        if len(seen) == n:
+            raise KeyboardInterrupt
+
+    return seen, on_result

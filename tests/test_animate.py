@@ -142,7 +142,7 @@ def test_first_impact_frame_shows_the_tip_on_the_barrier(bags, tmp_path):
 
 def test_mechanism_is_the_parallelogram_of_the_rig(bags):
     r = an.load_animation(bags["run"])
-    tip_end = an._link_end(r.q, r.l1_m, r.l2_m)
+    tip_end = an.link_end(r.q, r.l1_m, r.l2_m)
     # The joystick tip is the link end deflected by the force over the joystick's stiffness (mm at most).
     assert np.max(np.linalg.norm(r.tip - tip_end, axis=1)) < 2e-3
     for k in (0, r.t.size // 2, r.t.size - 1):

@@ -6,6 +6,7 @@ import pytest
 
 from hogan_lab.stability import sweep
 from hogan_lab.stability.sweep import Cell, cell_key, grid, run_sweep, table_csv, write_outputs
+from helpers import interrupt_after
 
 SHORT_S = 1.0  # s: enough for the table/cache tests (labels are not what they check)
 
@@ -17,12 +18,7 @@ def _cells():
 def test_resume_gives_the_same_table(tmp_path):
     cells = _cells()
     full = run_sweep(cells, tmp_path / "a", jobs=1, progress=False)
-    seen = []
-
-    def stop_after_two(row):
-        seen.append(row["key"])
-        if len(seen) == 2:
-            raise KeyboardInterrupt
+    seen, stop_after_two = interrupt_after(2)
 
     with pytest.raises(KeyboardInterrupt):
         run_sweep(cells, tmp_path / "b", jobs=1, progress=False, on_result=stop_after_two)

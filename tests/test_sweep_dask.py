@@ -20,7 +20,7 @@ from hogan_lab.stability import sweep
 from hogan_lab.stability.sweep import BackendError, cell_key, grid, run_sweep, table_csv, write_outputs
 
 SHORT_S = 0.5  # s of simulated time per cell
-from helpers import VENV_BIN  # noqa: E402
+from helpers import VENV_BIN, interrupt_after  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -71,12 +71,7 @@ def test_cluster_gives_the_same_table_and_cache_as_the_pool(cluster, local, tmp_
 
 def test_interrupted_on_the_pool_resumed_on_the_cluster(cluster, local, tmp_path):
     cells = _cells()
-    seen = []
-
-    def stop_after_two(row):
-        seen.append(row["key"])
-        if len(seen) == 2:
-            raise KeyboardInterrupt
+    seen, stop_after_two = interrupt_after(2)
 
     with pytest.raises(KeyboardInterrupt):
         run_sweep(cells, tmp_path / "c", jobs=1, progress=False, on_result=stop_after_two)
@@ -90,11 +85,7 @@ def test_interrupted_on_the_pool_resumed_on_the_cluster(cluster, local, tmp_path
 
 def test_interrupted_on_the_cluster_resumed_on_the_pool(cluster, local, tmp_path):
     cells = _cells()
-    seen = []
-
-    def stop_after_one(row):
-        seen.append(row["key"])
-        raise KeyboardInterrupt
+    seen, stop_after_one = interrupt_after(1)
 
     with pytest.raises(KeyboardInterrupt):
         run_sweep(cells, tmp_path / "c", scheduler=cluster.scheduler_address, progress=False, on_result=stop_after_one)

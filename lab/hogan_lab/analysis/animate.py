@@ -32,7 +32,8 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from rig_bus import topics
-from hogan_lab.analysis.analyze import rot, run_setup, run_start
+from rig_sim.markers import joint_points
+from hogan_lab.analysis.analyze import link_end, rot, run_setup, run_start
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
 from hogan_lab.bags.format import BagError
@@ -138,7 +139,7 @@ def load_animation(bag_path: str | Path) -> AnimRun:
         tr = bag.to_arrays(topics.TRUTH_TIP)
         tip = tr["xy"][_hold_idx(ref_ns, tr["stamp_ns"])]
     else:
-        tip = _link_end(q, l1, l2)
+        tip = link_end(q, l1, l2)
         notes.append("no /rig/truth/tip: the tip is drawn at L(q), the end of link 2")
     x0 = None
     if topics.VIRTUAL_POSITION in in_bag:
@@ -158,11 +159,6 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     return AnimRun(_title(setup.config, bag_path), t, q, tip, x0, force, l1, l2, a, setup.barrier, ideal, notes)
 
 
-def _link_end(q: np.ndarray, l1: float, l2: float) -> np.ndarray:
-    return np.column_stack([l1 * np.cos(q[..., 0]) + l2 * np.cos(q[..., 1]),
-                            l1 * np.sin(q[..., 0]) + l2 * np.sin(q[..., 1])])
-
-
 def mechanism_segments(q: Sequence[float], l1_m: float, l2_m: float, crank_m: float) -> dict[str, np.ndarray]:
     """The parallelogram at absolute angles q = (q1, q2), rad: {part: (2, 2) end points, m}.
 
@@ -170,14 +166,9 @@ def mechanism_segments(q: Sequence[float], l1_m: float, l2_m: float, crank_m: fl
     l1 u1 - a u2 to its tip l1 u1 + l2 u2, the crank from the origin to -a u2 (pointing away
     from link 2), the coupler (length l1) from -a u2 to l1 u1 - a u2 (rig_sim.mechanism).
     """
-    u1 = np.array([math.cos(q[0]), math.sin(q[0])])
-    u2 = np.array([math.cos(q[1]), math.sin(q[1])])
-    o = np.zeros(2)
-    elbow = l1_m * u1
-    rear = elbow - crank_m * u2
-    crank_end = -crank_m * u2
-    return {"link1": np.array([o, elbow]), "link2": np.array([rear, elbow + l2_m * u2]),
-            "crank": np.array([o, crank_end]), "coupler": np.array([crank_end, rear])}
+    p = joint_points(l1_m, l2_m, crank_m, float(q[0]), float(q[1]))
+    return {"link1": np.array([p["shoulder"], p["elbow"]]), "link2": np.array([p["coupler_end"], p["link_end"]]),
+            "crank": np.array([p["shoulder"], p["crank_end"]]), "coupler": np.array([p["crank_end"], p["coupler_end"]])}
 
 
 def frame_times(t_start: float, t_end: float, fps: float, speed: float) -> np.ndarray:

@@ -31,9 +31,9 @@ MECHANISM_NS, JOINTS_NS, TIP_NS, BARRIER_NS = "mechanism", "joints", "tip", "bar
 FORCE_NS = f"force {FORCE_SCALE_M_PER_N:g} m/N"
 
 
-def joint_points(cfg: RigConfig, q1: float, q2: float) -> dict[str, tuple[float, float]]:
-    """The mechanism's joints at true angles (q1, q2), base frame, m."""
-    l1, l2, a = cfg.arm.l1_m, cfg.arm.l2_m, cfg.arm.crank_a_m
+def joint_points(l1: float, l2: float, a: float, q1: float, q2: float) -> dict[str, tuple[float, float]]:
+    """The parallelogram's joints at absolute angles (q1, q2), rad, base frame, m: link lengths l1, l2
+    and crank a (pointing away from link 2), m. The one drawing of the mechanism (markers, animation)."""
     c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
     elbow = (l1 * c1, l1 * s1)
     return {"shoulder": (0.0, 0.0), "elbow": elbow, "link_end": (elbow[0] + l2 * c2, elbow[1] + l2 * s2),
@@ -95,7 +95,8 @@ class RigMarkers:
                f_link2: tuple[float, float]) -> MarkerArray:
         """Sample k: stamp st, true q (rad), true tip (m), measured force in link 2's frame (N)."""
         q1, q2 = float(q[0]), float(q[1])
-        pts = joint_points(self.cfg, q1, q2)
+        arm = self.cfg.arm
+        pts = joint_points(arm.l1_m, arm.l2_m, arm.crank_a_m, q1, q2)
         for name, p in self._pts.items():
             p.x, p.y = pts[name]
         mp = self._mech.points
