@@ -196,11 +196,43 @@ def _check_controller(g: Graph) -> None:
     stamps = [s[0] for s in g.data["state"]]
     assert all(math.isfinite(s) for s in stamps)
     bad = [(i, a, b) for i, (a, b) in enumerate(zip(stamps, stamps[1:])) if not b > a]
+    if bad and _transport_copies(g, bad):
+        bad = []
     assert not bad, (f"a stamp answered twice or out of order: {bad[:3]} "
                      f"(around: {stamps[max(0, bad[0][0] - 3):bad[0][0] + 4]})" if bad else "")
     for s in g.data["state"]:
         computed = s[-1] == 0.0 and math.isfinite(s[1])  # stale = 0 and the law ran
         assert not computed or np.all(np.isfinite(s)), s
+
+
+TRANSPORT_COPIES: list[float] = []  # stamps of state messages delivered twice by the middleware (reported)
+
+
+def _transport_copies(g: Graph, bad: list) -> bool:
+    """True if every repeated state is a second delivery of one published message, not a second answer.
+
+    Seen about once in three whole-suite runs under load: one state message arrived twice at the probe.
+    A second answer by the controller would be a new message: its compute_time (a perf_counter reading)
+    differs, and the controller's own count of published states covers it. A copy is bit-identical and
+    uncounted: once the controller's stats have settled, it says it published fewer states than arrived
+    by exactly the number of copies."""
+    states = g.data["state"]
+    if not all(b == a and np.array_equal(states[i], states[i + 1], equal_nan=True) for i, a, b in bad):
+        return False
+    published = lambda: g.data["stats"]["published"]["/impedance_controller/state"]  # noqa: E731
+    last, t_last = published(), time.monotonic()
+    while time.monotonic() - t_last < 0.5:  # settled: 5 stats periods without a change
+        g.ex.spin_once(timeout_sec=0.01)
+        if published() != last:
+            last, t_last = published(), time.monotonic()
+    if len(g.data["state"]) - published() != len(bad):
+        return False
+    for i, _, _ in reversed(bad):
+        TRANSPORT_COPIES.append(float(states[i][0]))
+        del states[i + 1]
+    print(f"middleware delivered {len(bad)} state message(s) twice (stamps {TRANSPORT_COPIES[-len(bad):]} s); "
+          "the controller published each once")
+    return True
 
 
 def _burst(g: Graph, topic: str, msgs) -> None:
