@@ -55,7 +55,7 @@ LOCAL_CLUSTER_PREFIX = "local:"  # scheduler spec of a LocalCluster on this mach
 CONNECT_TIMEOUT_S = 10.0  # s: default bound on reaching the scheduler and on its first worker
 
 TABLE_COLUMNS = (
-    "task", "force_feedback", "k_npm", "b_nspm", "m_ratio", "m_kg", "m_n_kg", "ff_gain",
+    "task", "force_feedback", "env_k_npm", "k_npm", "b_nspm", "m_ratio", "m_kg", "m_n_kg", "ff_gain",
     "label", "reasons", "predicted", "agree", "rho_free", "rho_contact",
     "osc_free_rms_m", "losses_sustained", "n_contact_episodes", "force_osc_ratio",
     "force_peak_hz", "force_peak_share", "sustained_mean_force_N", "joystick_clipped_fraction",
@@ -73,6 +73,7 @@ class Cell:
     b_nspm: float           # target damping B (isotropic), N s/m
     m_ratio: float          # M / m_n, dimensionless
     duration_s: float = DURATION_S  # simulated run length, s
+    env_k_npm: float = 0.0  # environment: the barrier's mount stiffness along n, N/m; 0 (or inf) = rigid
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -84,13 +85,23 @@ class Cell:
             if isinstance(v, bool) or not math.isfinite(float(v)) or float(v) < 0 or (lo_open and float(v) == 0):
                 raise ValueError(f"{name}: must be finite and {'> 0' if lo_open else '>= 0'}, got {v!r}")
             object.__setattr__(self, name, float(v))
+        e = self.env_k_npm
+        if isinstance(e, bool) or math.isnan(float(e)) or float(e) < 0:
+            raise ValueError(f"env_k_npm: must be >= 0 N/m (0 or inf = rigid), got {e!r}")
+        object.__setattr__(self, "env_k_npm", 0.0 if math.isinf(float(e)) else float(e))
+
+    @property
+    def rigid(self) -> bool:
+        """The barrier is rigid (static), as in the paper."""
+        return self.env_k_npm == 0.0
 
 
 def grid(tasks: Sequence[str] = TASKS, ff: Sequence[bool] = (True, False), k: Sequence[float] = DEFAULT_K,
          b: Sequence[float] = DEFAULT_B, ratio: Sequence[float] = DEFAULT_RATIO,
-         duration_s: float = DURATION_S) -> list[Cell]:
-    """All cells of the product, in table order."""
-    return [Cell(tk, f, kv, bv, r, duration_s) for tk in tasks for f in ff for r in ratio for bv in b for kv in k]
+         duration_s: float = DURATION_S, env_k: Sequence[float] = (0.0,)) -> list[Cell]:
+    """All cells of the product, in table order (env_k: barrier mount stiffnesses, N/m, 0 = rigid)."""
+    return [Cell(tk, f, kv, bv, r, duration_s, ek) for ek in env_k for tk in tasks for f in ff for r in ratio
+            for bv in b for kv in k]
 
 
 # --- one cell -------------------------------------------------------------------------------------
@@ -106,6 +117,8 @@ def _setup(cell: Cell, rig_overrides: dict[str, Any] | None = None):
     ctrl = {"M": [M, 0.0, 0.0, M], "B": [cell.b_nspm, 0.0, 0.0, cell.b_nspm],
             "K": [cell.k_npm, 0.0, 0.0, cell.k_npm], "force_feedback": cell.force_feedback}
     rig = dict(rig_overrides or {})
+    if not cell.rigid:  # the mount's mass and damping: the rig's (overrides, else its YAML defaults)
+        rig["barrier.mount_stiffness_npm"] = cell.env_k_npm
     if cell.task == "probe":
         prof = ProbeProfile()
         rig["initial.tip_m"] = list(prof.start_m)
@@ -120,10 +133,15 @@ def cell_key(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> str:
     """SHA-256 (first 20 hex digits) of everything that defines the cell's result."""
     rig_cfg, ctrl_cfg, profile, barrier, m_n, M = _setup(cell, rig_overrides)
     c = ctrl_cfg
+    cell_doc, rig_doc = asdict(cell), rig_cfg.to_dict()
+    if not rig_cfg.barrier.mounted:  # rigid: the keys of the cells from before the environment axis
+        cell_doc.pop("env_k_npm")
+        for k in [k for k in rig_doc if k.startswith("barrier.mount_")]:
+            rig_doc.pop(k)
     doc = {
         "criterion": CRITERION_VERSION,
-        "cell": asdict(cell),
-        "rig": rig_cfg.to_dict(),
+        "cell": cell_doc,
+        "rig": rig_doc,
         "controller": {"M": c.impedance.to_lists(), "ff": c.force_feedback, "model": asdict(c.model),
                        "velocity_period_s": c.velocity_period_s, "torque_limit_nm": c.torque_limit_nm},
         "profile": {"type": type(profile).__name__, **{k: v for k, v in asdict(profile).items()}},
@@ -149,8 +167,9 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
                                    velocity_period_s=ctrl_cfg.velocity_period_s)
     d = v.to_dict()
     row = {
-        "task": cell.task, "force_feedback": cell.force_feedback, "k_npm": cell.k_npm, "b_nspm": cell.b_nspm,
-        "m_ratio": cell.m_ratio, "m_kg": M, "m_n_kg": m_n, "ff_gain": m_n / M - 1.0,
+        "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
+        "k_npm": cell.k_npm, "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, "m_kg": M, "m_n_kg": m_n,
+        "ff_gain": m_n / M - 1.0,
         "label": v.label, "reasons": ";".join(v.reasons), "predicted": pred, "agree": pred == v.label,
         "rho_free": rf, "rho_contact": rc,
         "joystick_clipped_fraction": float(np.mean(run.joystick_clipped)) if run.t.size else None,
@@ -167,7 +186,7 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
 
 def _error_row(cell: Cell, ov: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
     """The row of a cell that raised: label 'error', the exception in the error column (either backend)."""
-    return {"task": cell.task, "force_feedback": cell.force_feedback, "k_npm": cell.k_npm,
+    return {"task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm, "k_npm": cell.k_npm,
             "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, "label": "error",
             "error": f"{type(exc).__name__}: {exc}", "key": cell_key(cell, ov)}
 
@@ -479,9 +498,9 @@ def _fmt(v: Any) -> str:
 
 
 def table_csv(rows: Iterable[dict[str, Any]]) -> str:
-    """The table as CSV text: TABLE_COLUMNS, rows sorted by (task, ff, M/m_n, B, K)."""
-    order = sorted(rows, key=lambda r: (TASKS.index(r["task"]), not r["force_feedback"], r["m_ratio"],
-                                        r["b_nspm"], r["k_npm"]))
+    """The table as CSV text: TABLE_COLUMNS, rows sorted by (environment, task, ff, M/m_n, B, K)."""
+    order = sorted(rows, key=lambda r: (r.get("env_k_npm") or 0.0, TASKS.index(r["task"]), not r["force_feedback"],
+                                        r["m_ratio"], r["b_nspm"], r["k_npm"]))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(TABLE_COLUMNS)
@@ -632,6 +651,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tasks", default=",".join(TASKS), help="circle,probe")
     ap.add_argument("--ff", default="on,off", help="force feedback: on,off")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated run length, s")
+    ap.add_argument("--env-k", type=_floats, default=(0.0,),
+                    help="environment: barrier mount stiffnesses along the normal, N/m, comma-separated; 0 or inf = "
+                         "rigid (default); the mount's mass and damping are rig_sim's barrier.mount_* defaults")
     ap.add_argument("-j", "--jobs", type=int, default=None,
                     help="worker processes of the local pool (default: all cores)")
     ap.add_argument("--scheduler", "--dask", dest="scheduler", metavar="tcp://HOST:PORT|local:N", default=None,
@@ -651,7 +673,7 @@ def main(argv: list[str] | None = None) -> int:
         ffmap = {"on": True, "off": False}
         ffs = tuple(ffmap[f.strip()] for f in a.ff.split(",") if f.strip())
         cells = grid(tasks, ffs, a.k or (SMALL_K if small else DEFAULT_K), a.b or (SMALL_B if small else DEFAULT_B),
-                     a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration)
+                     a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration, a.env_k)
     except (KeyError, ValueError) as exc:
         print(f"hogan-sweep: bad grid: {exc}", file=sys.stderr)
         return 2

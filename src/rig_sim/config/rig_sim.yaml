@@ -38,6 +38,9 @@ rig_sim:
       friction: 0.0             # Coulomb coefficient tip/barrier
       half_length_m: 2.0
       depth_m: 0.5
+      mount_stiffness_npm: 0.0  # N/m along the normal; 0 = rigid, static (the paper's concrete block)
+      mount_damping_nspm: 2.0   # N s/m, only when mounted (zeta 0.1 at 1000 N/m with the mass below)
+      mount_mass_kg: 0.1        # kg, the moving barrier, only when mounted
     adc:
       pot_bits: 12
       pot_range_rad: 6.283185307179586

@@ -62,8 +62,10 @@ class JoystickConfig:
 
 @dataclass(frozen=True)
 class BarrierConfig:
-    """A rigid static barrier. `point_m` + `normal` give the line where the tip centre stops;
-    the solid's face is tip_radius_m in front of it (so L(q) meets the line itself)."""
+    """The barrier. `point_m` + `normal` give the line where the tip centre stops (at rest);
+    the solid's face is tip_radius_m in front of it (so L(q) meets the line itself). Rigid and
+    static by default; with mount_stiffness_npm > 0 it is a body of mount_mass_kg sliding along
+    its normal on a spring and damper (the environment stiffness axis)."""
 
     enabled: bool  # true/false
     point_m: tuple[float, float]  # m
@@ -71,6 +73,14 @@ class BarrierConfig:
     friction: float  # 1
     half_length_m: float  # m
     depth_m: float  # m
+    mount_stiffness_npm: float  # N/m; 0 = rigid (static barrier)
+    mount_damping_nspm: float  # N s/m; used only when mounted
+    mount_mass_kg: float  # kg; moving mass of the mounted barrier, used only when mounted
+
+    @property
+    def mounted(self) -> bool:
+        """True if the barrier rides on a spring and damper along its normal (mount_stiffness_npm > 0)."""
+        return self.mount_stiffness_npm > 0.0
 
 
 @dataclass(frozen=True)
@@ -152,6 +162,11 @@ def _names(text: str) -> tuple[str, ...]:
 
 
 MODES = ("lockstep", "realtime")
+# Largest omega * dt of the barrier mount (omega = sqrt(k/m), dt the physics step), rad. Chipmunk applies
+# a spring's force from the length at the start of the step (symplectic Euler): stable below 2, accurate
+# to about (omega dt)^2 / 24 in frequency. 0.5 keeps the frequency error under 1 %; the joystick's 20 g tip
+# on 10 216 N/m runs at 0.18.
+MAX_MOUNT_OMEGA_DT = 0.5
 
 # The rig's parameters: name, type, unit, description, range (defaults: config/rig_sim.yaml only). All
 # are fixed for a run (the node refuses changes: physics, interface and timing define the run).
@@ -188,6 +203,9 @@ SPEC = Spec(NODE_NAME, (
     Param('barrier.friction', 'float', '1', 'Coulomb friction coefficient tip/barrier, 1', 0.0, 10.0, dynamic=False),
     Param('barrier.half_length_m', 'float', 'm', 'half length of the face, m', 0.0, 100.0, lo_open=True, dynamic=False),
     Param('barrier.depth_m', 'float', 'm', 'depth of the solid behind the face, m', 0.0, 100.0, lo_open=True, dynamic=False),
+    Param('barrier.mount_stiffness_npm', 'float', 'N/m', 'stiffness of the spring the barrier is mounted on, along its normal, N/m; 0 = rigid (static barrier, the default)', 0.0, 1000000.0, dynamic=False),
+    Param('barrier.mount_damping_nspm', 'float', 'N s/m', 'damping of the barrier mount along its normal, N s/m (only with mount_stiffness_npm > 0)', 0.0, 100000.0, dynamic=False),
+    Param('barrier.mount_mass_kg', 'float', 'kg', 'moving mass of the mounted barrier, kg (only with mount_stiffness_npm > 0, then > 0)', 0.0, 1000.0, dynamic=False),
     Param('adc.pot_bits', 'int', '1', 'potentiometer A/D bits', 2, 24, dynamic=False),
     Param('adc.pot_range_rad', 'float', 'rad', 'potentiometer A/D range, rad', 0.0, 100.0, lo_open=True, dynamic=False),
     Param('adc.joy_bits', 'int', '1', 'joystick A/D bits', 2, 24, dynamic=False),
@@ -293,6 +311,19 @@ class RigConfig:
                 f"initial.tip_m={self.initial.tip_m} is out of the arm's reach "
                 f"(|x| in ({abs(a.l1_m - a.l2_m)}, {a.l1_m + a.l2_m}) m, strictly: the singular poses excluded)"
             )
+        b = self.barrier
+        if b.mounted:
+            if not b.mount_mass_kg > 0.0:
+                raise ValueError(f"barrier.mount_mass_kg={b.mount_mass_kg} must be > 0 kg when the barrier is mounted "
+                                 f"(barrier.mount_stiffness_npm={b.mount_stiffness_npm} N/m > 0)")
+            # the mount's spring is integrated by pymunk (explicit in its length, once per physics step):
+            # its natural frequency must stay well resolved by the step, as the joystick's is
+            w_dt = math.sqrt(b.mount_stiffness_npm / b.mount_mass_kg) * self.step_ns * 1e-9
+            if w_dt > MAX_MOUNT_OMEGA_DT:
+                raise ValueError(
+                    f"barrier mount: sqrt(mount_stiffness_npm / mount_mass_kg) x physics step = {w_dt:.3f} rad "
+                    f"exceeds {MAX_MOUNT_OMEGA_DT} (k={b.mount_stiffness_npm} N/m, m={b.mount_mass_kg} kg, "
+                    f"step {self.step_ns * 1e-9:g} s): raise the mass, lower the stiffness or add physics.substeps")
         if self.barrier.enabled:
             nx, ny = self.barrier_normal
             px, py = self.barrier.point_m

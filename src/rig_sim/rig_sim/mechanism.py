@@ -197,14 +197,20 @@ class Mechanism:
         s.add(tip_shape)
 
         self.barrier_shape = None
+        self.barrier_body: pymunk.Body | None = None  # the mounted barrier's body (None: rigid, static)
         if cfg.barrier.enabled:
             nx, ny = cfg.barrier_normal
             n = pymunk.Vec2d(nx, ny)
             t = pymunk.Vec2d(-ny, nx)
-            face = pymunk.Vec2d(*cfg.barrier.point_m) - joy.tip_radius_m * n
+            p = pymunk.Vec2d(*cfg.barrier.point_m)
+            face = p - joy.tip_radius_m * n
             h, d = cfg.barrier.half_length_m, cfg.barrier.depth_m
             verts = [face - h * t, face + h * t, face + h * t - d * n, face - h * t - d * n]
-            bar = pymunk.Poly(s.static_body, verts)
+            owner = s.static_body
+            if cfg.barrier.mounted:
+                owner = self._mount_barrier(p, n)
+                verts = [v - p for v in verts]  # body coordinates: the body sits at point_m, angle 0
+            bar = pymunk.Poly(owner, verts)
             bar.elasticity = 0.0
             bar.friction = cfg.barrier.friction
             bar.collision_type = _BARRIER_TYPE
@@ -228,6 +234,37 @@ class Mechanism:
                 self._cp_cr = self.crank._body
             except (ImportError, AttributeError):  # another pymunk: use the public API
                 self._lib = None
+
+    def _mount_barrier(self, p: pymunk.Vec2d, n: pymunk.Vec2d) -> pymunk.Body:
+        """The mounted barrier: a body of mount_mass_kg at p that cannot turn (infinite moment), held on
+        the normal line through p by a GrooveJoint, on a DampedSpring (mount stiffness and damping)
+        along that line to the static base. Both are solved by Chipmunk in C each step (the spring from
+        its start-of-step length, the damping implicitly), as the joystick's springs are."""
+        b = self.cfg.barrier
+        s = self.space
+        body = pymunk.Body(b.mount_mass_kg, math.inf)
+        body.position = p
+        s.add(body)
+        d = b.depth_m
+        # the groove's ends are stops at +-depth_m along n: far beyond any deflection the spring allows
+        groove = pymunk.GrooveJoint(s.static_body, body, p - d * n, p + d * n, (0, 0))
+        groove.error_bias = self.cfg.physics.joint_error_bias
+        # anchored 2 depth_m behind the face with that rest length: the spring lies on the groove's
+        # line, so it acts exactly along n, and it is at rest when the body is at p
+        spring = pymunk.DampedSpring(s.static_body, body, p - 2.0 * d * n, (0, 0), 2.0 * d,
+                                     b.mount_stiffness_npm, b.mount_damping_nspm)
+        s.add(groove, spring)
+        self.barrier_body = body
+        self._barrier_rest = (float(p.x), float(p.y))
+        return body
+
+    def barrier_deflection_m(self) -> float:
+        """How far the barrier has moved into itself (along -normal) from its rest place, m; 0 if rigid."""
+        if self.barrier_body is None:
+            return 0.0
+        nx, ny = self.cfg.barrier_normal
+        px, py = self.barrier_body.position
+        return (self._barrier_rest[0] - px) * nx + (self._barrier_rest[1] - py) * ny
 
     # ---- stepping ------------------------------------------------------------------------
     def _post_solve(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
