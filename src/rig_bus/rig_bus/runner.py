@@ -13,7 +13,7 @@
   wrong type, a value the node's validation refuses): one line `<node>: bad parameters: ...` on
   stderr, exit 2, no traceback.
 - then: the node's bound addresses are logged, `node.run(executor)` (the rig's loops; other nodes
-  have none) and a spin_once loop (bounded waits: a signal is seen within 0.1 s) until shutdown or
+  have none) and a loop of `Waiter.spin_once` (bounded waits: a signal is seen within 0.1 s) until shutdown or
   `node.exit_requested`.
 - at shutdown: `node.flush_at_exit()` (final stats, wait for the reliable readers) unless the node
   says it has flushed already, then `<node>: stats {json}` on stderr, then the node is destroyed.
@@ -74,6 +74,90 @@ def wait_all_acked(publishers: Any, timeout_s: float) -> bool:
         left = max(0.0, deadline - time.monotonic())
         ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
     return ok
+
+
+class Waiter:
+    """A cheaper `executor.spin_once` for the nodes of one single-threaded executor (why: the
+    executor rebuilds its whole wait set in Python on every call, about 0.2-0.3 ms for one of the
+    rig's nodes, docs/benchmarks.md; a lockstep cycle has three hops, each a wake-up).
+
+    `spin_once(timeout_s)` waits on one wait set of the nodes' subscriptions, timers and services
+    only; every ready subscription's messages are taken at once and handed to its callback in
+    this thread (as the executor would, one after another; callback groups play no part in a
+    single thread); a ready timer or service is left to `executor.spin_once(0)`, as are the rest
+    (QoS-event handlers, guard conditions) at least every `pass_s` of wall time. The nodes may
+    change their timers (parameter changes): the wait set is rebuilt from the nodes on each call.
+    """
+
+    def __init__(self, executor: Any, pass_s: float = 0.1) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+
+        self._rclpy = rclpy_implementation
+        self._ex = executor
+        self._pass_ns = int(pass_s * 1e9)
+        self._next_pass = 0
+        self.wakeups = 0  # waits that returned with something ready (instrumentation, benchmarks)
+        self.taken = 0  # messages taken and dispatched here
+        self.delegated = 0  # executor passes (timers, services, events)
+
+    def spin_once(self, timeout_s: float) -> None:
+        """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready."""
+        import time
+
+        from rclpy.exceptions import InvalidHandle
+        from rclpy.subscription import Subscription
+
+        ex = self._ex
+        now = time.monotonic_ns()
+        if now >= self._next_pass:
+            self._next_pass = now + self._pass_ns
+            self.delegated += 1
+            ex.spin_once(timeout_sec=0.0)
+        subs, timers, services = [], [], []
+        for node in ex.get_nodes():
+            subs.extend(node.subscriptions)
+            timers.extend(node.timers)
+            services.extend(node.services)
+        ctx = ex.context
+        ws = self._rclpy.WaitSet(len(subs), 0, len(timers), 0, len(services), 0, ctx.handle)
+        ws.clear_entities()
+        try:
+            for s in subs:
+                ws.add_subscription(s.handle)
+            for t in timers:
+                ws.add_timer(t.handle)
+            for v in services:
+                ws.add_service(v.handle)
+        except InvalidHandle:  # an entity destroyed meanwhile (shutdown): let the executor sort it out
+            ex.spin_once(timeout_sec=min(timeout_s, 0.01))
+            return
+        ws.wait(int(timeout_s * 1e9))
+        ready_subs = ws.get_ready_entities("subscription")
+        ready_timers = ws.get_ready_entities("timer")
+        ready_services = ws.get_ready_entities("service")
+        if not (ready_subs or ready_timers or ready_services):
+            return
+        self.wakeups += 1
+        for s in subs:
+            if s.handle.pointer not in ready_subs:
+                continue
+            while True:
+                try:
+                    with s.handle:
+                        got = s.handle.take_message(s.msg_type, s.raw)
+                except InvalidHandle:  # destroyed by an earlier callback
+                    break
+                if got is None:
+                    break
+                self.taken += 1
+                if s._callback_type is Subscription.CallbackType.MessageOnly:
+                    s.callback(got[0])
+                else:
+                    s.callback(*got)
+        # a cancelled timer may still show as ready (the executor checks it the same way)
+        if ready_services or any(t.handle.pointer in ready_timers and t.handle.is_timer_ready() for t in timers):
+            self.delegated += 1
+            ex.spin_once(timeout_sec=0.0)
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -199,8 +283,9 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
         run = getattr(node, "run", None)
         if run is not None:
             run(executor)
+        waiter = Waiter(executor)
         while rclpy.ok() and not getattr(node, "exit_requested", False):
-            executor.spin_once(timeout_sec=0.1)
+            waiter.spin_once(0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
