@@ -344,14 +344,17 @@ def test_embedded_path_drives_the_core(monkeypatch):
 
 
 def test_no_second_copy_of_the_cycle():
-    """The law and the velocity estimate are called by the core only (src/ and lab/)."""
+    """The law and the velocity estimate are called by the core only (src/ and lab/): eq. 23 by its
+    registry entry (laws.py), the velocity estimate by the cycle."""
     core = REPO / "src/impedance_controller/impedance_controller/cycle.py"
     law_py = REPO / "src/impedance_controller/impedance_controller/law.py"
+    laws_py = REPO / "src/impedance_controller/impedance_controller/laws.py"
     pattern = re.compile(r"\b(impedance_law|BackwardDifference)\s*\(")
+    assert not re.search(r"\bimpedance_law\s*\(", core.read_text())  # the cycle runs whichever law cfg names
     offenders = []
     for root in (REPO / "src", REPO / "lab"):
         for p in root.rglob("*.py"):
-            if p in (core, law_py) or "build" in p.parts or "install" in p.parts:
+            if p in (core, law_py, laws_py) or "build" in p.parts or "install" in p.parts:
                 continue
             if pattern.search(p.read_text()):
                 offenders.append(str(p.relative_to(REPO)))

@@ -34,6 +34,12 @@ New stream: an input stamped more than 1 s (STREAM_RESTART_BACK_NS) before the n
 answered or given up restarts the pairing and the velocity estimate (`stream_restarts`), so a rig
 restarted from t = 0 is answered without restarting the controller.
 
+Law (impedance_controller.laws): the one cfg.law names (eq23 by default), with its own state. The law
+state restarts with the velocity estimate (the first sample, after a gap, a new stream): after a gap the
+arm has moved unobserved, so a stateful law (admittance) starts again from the measured position. A
+parameter change keeps the state; a change of `law` starts the new law afresh (one law's state means
+nothing to another; admittance restarts bumpless at x_c = L(q)).
+
 Clip: each torque to +-torque_limit_nm after the law (`clipped` counts the cycles clipped).
 """
 from __future__ import annotations
@@ -44,7 +50,7 @@ from typing import Callable
 
 import numpy as np
 
-from .law import BackwardDifference, DomainError, impedance_law
+from .law import BackwardDifference, DomainError
 from .params import ControllerConfig
 
 POTS, JOY, X0 = "pots", "joystick", "x0"
@@ -107,12 +113,18 @@ class ControllerCycle:
         self.counts = new_counts()
         self._stale = False  # stale_cycles samples given up in a row (both modes)
         self._no_pots = False  # realtime watchdog: no valid pots for stale_cycles / rate_hz
+        self._law = cfg.make_law()  # the control law and its state
         self.reset()
 
     # ---- configuration ---------------------------------------------------------------------------
     @property
     def cfg(self) -> ControllerConfig:
         return self._cfg
+
+    @property
+    def law(self):  # -> laws.Law
+        """The control law running (its state included)."""
+        return self._law
 
     @property
     def stale(self) -> bool:
@@ -125,6 +137,8 @@ class ControllerCycle:
         if not isinstance(cfg, ControllerConfig):
             raise ValueError(f"cfg: expected a ControllerConfig, got {type(cfg).__name__}")
         old, self._cfg = self._cfg, cfg
+        # a new law starts afresh; the same law with new parameters keeps its state
+        self._law = cfg.make_law() if cfg.law != old.law else self._law.retuned(cfg)
         if cfg.mode != old.mode:
             self.reset()
         elif cfg.velocity_period_s != old.velocity_period_s:
@@ -149,6 +163,7 @@ class ControllerCycle:
         self._vel_period_ns = int(round(self._cfg.velocity_period_s * 1e9))
         self._vel_stamp: int | None = None  # stamp of the previous complete sample
         self._vel_q: np.ndarray | None = None  # and its q
+        self._law.reset()
 
     # ---- inputs ----------------------------------------------------------------------------------
     def offer(self, kind: str, stamp_ns: int, value: np.ndarray | None, now_s: float = 0.0) -> list[Answer]:
@@ -257,6 +272,7 @@ class ControllerCycle:
         p = self._vel_stamp
         if p is None or 2 * abs(s - p - self._vel_period_ns) > self._vel_period_ns:
             self._vel.reset()
+            self._law.reset()  # the law's state restarts with the velocity estimate
         self._vel_stamp, self._vel_q = s, q
         return self._vel.update(q)
 
@@ -271,7 +287,7 @@ class ControllerCycle:
             qd = self._velocity(s, q)
             t0 = time.perf_counter()
             try:
-                out = impedance_law(q, qd, held[JOY], held[X0], cfg.impedance, cfg.force_feedback, cfg.model)
+                out = self._law.step(q, qd, held[JOY], held[X0], cfg.velocity_period_s)
             except DomainError as exc:
                 self.counts["law_errors"] += 1
                 self._log("error", f"law refused inputs, zero torque: {exc}", True)

@@ -14,6 +14,7 @@ from rig_bus.params import Param, Spec
 
 from .arm_model import KEYS, ArmModel
 from .law import Impedance
+from .laws import DEFAULT_LAW, LAWS, JointPd, Law, make_law
 
 PACKAGE = "impedance_controller"
 NODE_NAME = "impedance_controller"
@@ -36,7 +37,12 @@ SPEC = Spec(NODE_NAME, (
     Param("realtime_priority", "int", "1", "SCHED_FIFO priority asked for at start for the node's threads (1-99); "
           "0 = normal scheduling; refused by the OS: logged, and the node runs on without it", 0, 99),
     Param("torque_limit_nm", "float", "N m", "clip of each published motor torque, N m (the D/A range)", 0.0, 1000.0),
-    Param("force_feedback", "bool", "", "use the joystick force in eq. 23 (false: the reading is replaced by zero)"),
+    Param("law", "str", "", "the control law (impedance_controller.laws): eq23 = Hogan's eq. 23; jt_pd = "
+          "Jacobian-transpose K and B, no inertia shaping, no force feedback (M unused); admittance = the target "
+          "M, B, K drive a reference x_c tracked by a joint PD (admittance.*). A change at run time starts the new "
+          "law afresh (its state reset: admittance from the measured position)", choices=tuple(LAWS)),
+    Param("force_feedback", "bool", "", "use the joystick force in eq. 23 and in the admittance reference "
+          "(false: the reading is replaced by zero); jt_pd never uses it"),
     Param("stats_period_s", "float", "s", "period of the JSON counters on /impedance_controller/stats, s "
           "(wall time)", 0.01, 3600.0),
     Param("M", "float[]", "kg", "target inertia, kg: 2x2 row-major list of 4, or a diagonal of 2; symmetric "
@@ -45,6 +51,11 @@ SPEC = Spec(NODE_NAME, (
           "no negative", lengths=(2, 4), any_number=True),
     Param("K", "float[]", "N/m", "target stiffness, N/m: list of 4 (row-major) or diagonal of 2; symmetric, "
           "no negative", lengths=(2, 4), any_number=True),
+    Param("admittance.kp_nm_per_rad", "float[]", "N m/rad", "law admittance: joint PD stiffness (joint 1, "
+          "joint 2), N m/rad, each > 0", 0.0, 1e6, lo_open=True, lengths=(2,), any_number=True),
+    Param("admittance.kd_nms_per_rad", "float[]", "N m s/rad", "law admittance: joint PD damping on the "
+          "backward-difference rates (joint 1, joint 2), N m s/rad, each >= 0", 0.0, 1e6, lengths=(2,),
+          any_number=True),
     Param("model.l1_m", "float", "m", "controller's model: link 1 length, m", 1e-6, 100.0),
     Param("model.l2_m", "float", "m", "controller's model: link 2 length (elbow to tip), m", 1e-6, 100.0),
     Param("model.i11_kgm2", "float", "kg m^2", "controller's model: I11, kg m^2", 1e-12, 1e6),
@@ -85,6 +96,12 @@ class ControllerConfig:
     realtime_priority: int  # SCHED_FIFO priority asked for, 0 = none
     torque_limit_nm: float  # published |tau| clip, N m
     stats_period_s: float  # stats period, s
+    law: str = DEFAULT_LAW  # the control law's registry name (laws.LAWS); by hand: eq. 23 as before
+    admittance: JointPd | None = None  # law admittance: the joint PD gains (N m/rad, N m s/rad)
+
+    def make_law(self) -> Law:
+        """The law this configuration names, with its parameters and fresh state."""
+        return make_law(self)
 
     @classmethod
     def from_params(cls, values: Mapping[str, Any]) -> "ControllerConfig":
@@ -102,8 +119,13 @@ class ControllerConfig:
             model = ArmModel.from_dict({k: v[f"model.{k}"] for k in MODEL_KEYS})
         except ValueError as exc:
             raise ValueError(f"model.{exc}") from None
+        try:
+            pd = JointPd(tuple(v["admittance.kp_nm_per_rad"]), tuple(v["admittance.kd_nms_per_rad"]))
+        except ValueError as exc:  # DomainError names admittance.kp_nm_per_rad / kd_nms_per_rad
+            raise ValueError(str(exc)) from None
         return cls(
             impedance=impedance, model=model, force_feedback=ff, mode=mode, rate_hz=rate,
             velocity_period_s=period if period > 0.0 else 1.0 / rate, stale_cycles=int(stale),
             input_deadline_s=deadline, realtime_priority=int(prio), torque_limit_nm=limit, stats_period_s=stats,
+            law=v["law"], admittance=pd,
         )
