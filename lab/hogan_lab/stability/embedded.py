@@ -19,18 +19,21 @@ stream (its profiles are circle, fixed and line), and the configuration helpers.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
-from impedance_controller.params import ControllerConfig, default_params as controller_defaults
+from impedance_controller.params import ControllerConfig, config_path as controller_yaml
+from impedance_controller.params import default_params as controller_defaults
 from rig_sim.config import RigConfig
 from rig_sim.rig import Rig
-from trajectory_virtual.params import default_params as trajectory_defaults
+from trajectory_virtual.params import config_path as trajectory_yaml, default_params as trajectory_defaults
 from trajectory_virtual.profiles import profile_from_params, smoothstep
 
 __all__ = [
@@ -38,6 +41,7 @@ __all__ = [
     "EmbeddedRun",
     "run_embedded",
     "configs",
+    "package_defaults",
     "normal_inertia",
     "reference_normal_inertia",
 ]
@@ -167,65 +171,104 @@ def run_embedded(
     law_errors: list[str] = []
     cycle = ControllerCycle(ctrl, log=lambda level, msg, _t: law_errors.append(msg) if level == "error" else None)
     dur_ns = int(round(d * 1e9))
-    n_max = -(-dur_ns // rig_cfg.cycle_ns)
-    cols = {k: np.full((n_max, 2), np.nan) for k in
-            ("q", "f", "x0", "tau", "x", "F", "cf", "tip", "le", "qd")}
-    t = np.full(n_max, np.nan)
-    jclip = np.zeros(n_max, dtype=bool)
-    tclip = np.zeros(n_max, dtype=bool)
+    # One row per cycle, appended as Python values and turned into arrays once at the end: a numpy
+    # row assignment per column per cycle cost more than the controller's law (issue 14). The values
+    # are the same float64s either way (the arrays are built from them without arithmetic).
+    t: list[float] = []
+    q: list[np.ndarray] = []
+    f: list[np.ndarray] = []
+    x0s: list[np.ndarray] = []
+    tau_: list[np.ndarray] = []
+    x: list[tuple[float, float]] = []
+    F: list[tuple[float, float]] = []
+    cf: list[np.ndarray] = []
+    tip: list[np.ndarray] = []
+    le: list[np.ndarray] = []
+    qd: list[np.ndarray] = []
+    jclip: list[bool] = []
+    tclip: list[bool] = []
     error = ""
-    k = 0
+    isfinite = math.isfinite
+    cos, sin = math.cos, math.sin
     try:
         while rig.t_ns < dur_ns:
             s = rig.sample()
             tr = rig.truth()
-            x0 = profile.position(_stream_time(s.t_ns))
-            cycle.offer(POTS, s.t_ns, s.q)
-            cycle.offer(JOY, s.t_ns, s.f)
-            (ans,) = cycle.offer(X0, s.t_ns, x0)
+            t_ns = s.t_ns
+            x0 = profile.position(_stream_time(t_ns))
+            cycle.offer(POTS, t_ns, s.q)
+            cycle.offer(JOY, t_ns, s.f)
+            (ans,) = cycle.offer(X0, t_ns, x0)
             if cycle.counts["law_errors"]:  # the law refused its inputs (DomainError): the run is lost
                 error = f"DomainError at t={rig.t:.3f} s: {law_errors[-1] if law_errors else 'law error'}"
                 break
             tau = ans.torque
-            t[k] = s.t
-            cols["q"][k] = s.q
-            cols["f"][k] = s.f
-            cols["x0"][k] = x0
-            cols["tau"][k] = tau
-            cols["x"][k] = (ans.state["x"], ans.state["y"])
-            c2, s2 = math.cos(s.q[1]), math.sin(s.q[1])
-            cols["F"][k] = (c2 * s.f[0] - s2 * s.f[1], s2 * s.f[0] + c2 * s.f[1])
-            cols["cf"][k] = tr.contact_force
-            cols["tip"][k] = tr.tip
-            cols["le"][k] = tr.link_end
-            cols["qd"][k] = tr.qd
-            jclip[k] = s.clipped
-            tclip[k] = ans.clipped
-            k += 1
+            t.append(s.t)
+            q.append(s.q)
+            f.append(s.f)
+            x0s.append(x0)
+            tau_.append(tau)
+            x.append((ans.state["x"], ans.state["y"]))
+            q2 = float(s.q[1])
+            f1, f2 = s.f.tolist()
+            c2, s2 = cos(q2), sin(q2)
+            F.append((c2 * f1 - s2 * f2, s2 * f1 + c2 * f2))
+            cf.append(tr.contact_force)
+            tip.append(tr.tip)
+            le.append(tr.link_end)
+            qd.append(tr.qd)
+            jclip.append(s.clipped)
+            tclip.append(ans.clipped)
             rig.command(tau, sample_t=s.t)
             if on_cycle is not None:
-                on_cycle(rig, k - 1)
+                on_cycle(rig, len(t) - 1)
             rig.advance_cycle()
-            st = rig.mech.state()
-            if not (np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.qd))):
+            st = rig.mech.state()  # cached: the next sample() reads the same state
+            a1, a2 = st.q.tolist()
+            w1, w2 = st.qd.tolist()
+            if not (isfinite(a1) and isfinite(a2) and isfinite(w1) and isfinite(w2)):
                 error = f"physics state not finite after t={rig.t:.3f} s"
                 break
     except (ValueError, ArithmeticError) as exc:  # DomainError is a ValueError
         error = f"{type(exc).__name__} at t={rig.t:.3f} s: {exc}"
-    sl = slice(0, k)
+
+    def rows(v: list) -> np.ndarray:
+        return np.array(v, dtype=float).reshape(-1, 2)
+
     return EmbeddedRun(
-        t=t[sl], q=cols["q"][sl], f_joystick=cols["f"][sl], joystick_clipped=jclip[sl], x0=cols["x0"][sl],
-        torque=cols["tau"][sl], x=cols["x"][sl], force=cols["F"][sl], contact_force=cols["cf"][sl],
-        tip_true=cols["tip"][sl], link_end_true=cols["le"][sl], qd_true=cols["qd"][sl],
-        torque_clipped=tclip[sl], error=error,
+        t=np.array(t, dtype=float), q=rows(q), f_joystick=rows(f), joystick_clipped=np.array(jclip, dtype=bool),
+        x0=rows(x0s), torque=rows(tau_), x=rows(x), force=rows(F), contact_force=rows(cf), tip_true=rows(tip),
+        link_end_true=rows(le), qd_true=rows(qd), torque_clipped=np.array(tclip, dtype=bool), error=error,
     )
+
+# (stamp of the three YAMLs) -> (rig, controller, trajectory) defaults
+_DEFAULTS: dict[tuple[tuple[str, int, int], ...], tuple[dict[str, Any], ...]] = {}
+
+
+def _copy_params(d: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of a flat parameter dict whose list values are copies too (callers may change them)."""
+    return {k: copy.deepcopy(v) if isinstance(v, (list, dict)) else v for k, v in d.items()}
+
+
+def package_defaults() -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """The rig's, the controller's and the trajectory node's default parameters (dotted names), from
+    their YAMLs. Parsed once per process and again only when a file changes (its path, mtime and
+    size): parsing the three YAMLs cost a sweep cell more than its controller (issue 14). Copies."""
+    paths = (RigConfig.default_yaml_path(), controller_yaml(), trajectory_yaml())
+    stamp = tuple((str(p), st.st_mtime_ns, st.st_size) for p, st in ((p, Path(p).stat()) for p in paths))
+    hit = _DEFAULTS.get(stamp)
+    if hit is None:  # the stamp was taken before the read: a file changed meanwhile is read again next time
+        hit = (RigConfig.default().to_dict(), controller_defaults(), trajectory_defaults())
+        _DEFAULTS.clear()
+        _DEFAULTS[stamp] = hit
+    return _copy_params(hit[0]), _copy_params(hit[1]), _copy_params(hit[2])
 
 
 def configs(rig: Mapping[str, Any] | None = None, controller: Mapping[str, Any] | None = None,
             trajectory: Mapping[str, Any] | None = None) -> tuple[RigConfig, ControllerConfig, Any]:
     """Core objects from node parameters (dotted names, as in a Scenario's Variant); missing
     keys take the packages' defaults. Unknown keys raise ValueError naming them."""
-    rdef = RigConfig.default().to_dict()
+    rdef, cdef, tdef = package_defaults()
     rflat = dict(rdef)
     for k, v in (rig or {}).items():
         if k == "use_sim_time":
@@ -233,7 +276,6 @@ def configs(rig: Mapping[str, Any] | None = None, controller: Mapping[str, Any] 
         if k not in rdef:
             raise ValueError(f"rig.{k}: unknown parameter")
         rflat[k] = v
-    cdef = controller_defaults()
     cflat = dict(cdef)
     for k, v in (controller or {}).items():
         if k == "use_sim_time":
@@ -241,7 +283,7 @@ def configs(rig: Mapping[str, Any] | None = None, controller: Mapping[str, Any] 
         if k not in cdef:
             raise ValueError(f"controller.{k}: unknown parameter")
         cflat[k] = v
-    tflat = dict(trajectory_defaults())
+    tflat = dict(tdef)
     tflat.update({k: v for k, v in (trajectory or {}).items() if k != "use_sim_time"})
     return RigConfig.from_dict(rflat), ControllerConfig.from_params(cflat), profile_from_params(tflat)
 
