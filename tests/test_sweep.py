@@ -35,7 +35,7 @@ def test_parallel_sweep_matches_serial(tmp_path):
     par = run_sweep(cells, tmp_path / "p", jobs=2, progress=False)
     assert table_csv(par) == table_csv(serial)
     paths = write_outputs(par, tmp_path / "out", figures=True)
-    assert paths["table"].read_text().startswith("task,force_feedback,k_npm")
+    assert paths["table"].read_text().startswith("law,task,force_feedback,env_k_npm,k_npm")
     assert (tmp_path / "out" / "map_circle.png").stat().st_size > 10_000
 
 
@@ -46,6 +46,33 @@ def test_cell_key_covers_parameters():
               Cell("circle", True, 65.68, 3.0, 1.0), Cell("circle", True, 65.67, 3.0, 1.0, 4.0)]
     keys = {cell_key(c) for c in others} | {cell_key(a, {"joystick.damping_nspm": 10.0})}
     assert cell_key(a) not in keys and len(keys) == 5
+
+
+def test_law_axis_keys_and_grid():
+    """eq. 23 cells keep the keys they had before the law axis (the caches stay valid); other laws get
+    their own; jt_pd (no M, no force feedback) is one cell per K, B (M / m_n = 1, ff off)."""
+    a = Cell("circle", True, 65.67, 3.0, 1.0)
+    assert a.law == "eq23" and cell_key(a) == cell_key(Cell("circle", True, 65.67, 3.0, 1.0, law="eq23"))
+    keys = {cell_key(Cell("circle", True, 65.67, 3.0, 1.0, law=lw)) for lw in ("eq23", "jt_pd", "admittance")}
+    assert len(keys) == 3
+    adm = Cell("circle", True, 65.67, 3.0, 1.0, law="admittance")
+    assert cell_key(adm) != cell_key(adm, {"joystick.damping_nspm": 10.0})
+    cells = grid(tasks=("circle",), k=(65.67, 100.0), b=(3.0,), ratio=(0.5, 2.0), laws=("eq23", "jt_pd", "admittance"))
+    by = {lw: [c for c in cells if c.law == lw] for lw in ("eq23", "jt_pd", "admittance")}
+    assert len(by["eq23"]) == len(by["admittance"]) == 8
+    assert [(c.force_feedback, c.m_ratio) for c in by["jt_pd"]] == [(False, 1.0)] * 2
+    with pytest.raises(ValueError, match="law"):
+        Cell("circle", True, 1.0, 1.0, 1.0, law="pid")
+
+
+def test_cli_law_column(tmp_path):
+    rc = sweep.main(["--k", "65.67", "--b", "3", "--ratio", "2", "--tasks", "circle", "--ff", "on",
+                     "--law", "eq23,jt_pd,admittance", "--duration", "0.3", "-j", "1", "--cache", str(tmp_path / "c"),
+                     "--out", str(tmp_path / "o"), "--no-figures", "--quiet"])
+    assert rc == 0
+    lines = (tmp_path / "o" / "sweep.csv").read_text().splitlines()
+    assert [ln.split(",")[0] for ln in lines] == ["law", "eq23", "jt_pd", "admittance"]
+    assert sweep.main(["--law", "pid", "--cache", str(tmp_path / "c"), "--out", str(tmp_path / "o")]) == 2
 
 
 def test_bad_cell_names_the_field():

@@ -40,6 +40,8 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from impedance_controller.laws import DEFAULT_LAW, LAWS
+
 REPO_ROOT = Path(__file__).resolve().parents[3]
 # Bump when the criterion, the tasks or the runner change what a cell's result means.
 CRITERION_VERSION = "stability-1"
@@ -54,8 +56,14 @@ DURATION_S = 5.0
 LOCAL_CLUSTER_PREFIX = "local:"  # scheduler spec of a LocalCluster on this machine
 CONNECT_TIMEOUT_S = 10.0  # s: default bound on reaching the scheduler and on its first worker
 
+# The control laws (impedance_controller.laws), in table order; eq23 is the paper's and the default.
+# jt_pd has neither a target inertia nor force feedback: grid() gives it M = m_n (ratio 1, the arm's own
+# inertia, which is what it realises) and force feedback off only, not copies of one run.
+LAW_ORDER = tuple(LAWS)
+NO_INERTIA_SHAPING = ("jt_pd",)
+
 TABLE_COLUMNS = (
-    "task", "force_feedback", "env_k_npm", "k_npm", "b_nspm", "m_ratio", "m_kg", "m_n_kg", "ff_gain",
+    "law", "task", "force_feedback", "env_k_npm", "k_npm", "b_nspm", "m_ratio", "m_kg", "m_n_kg", "ff_gain",
     "label", "reasons", "predicted", "agree", "rho_free", "rho_contact",
     "osc_free_rms_m", "losses_sustained", "n_contact_episodes", "force_osc_ratio",
     "force_peak_hz", "force_peak_share", "sustained_mean_force_N", "joystick_clipped_fraction",
@@ -74,10 +82,13 @@ class Cell:
     m_ratio: float          # M / m_n, dimensionless
     duration_s: float = DURATION_S  # simulated run length, s
     env_k_npm: float = 0.0  # environment: the barrier's mount stiffness along n, N/m; 0 (or inf) = rigid
+    law: str = DEFAULT_LAW  # the controller's law (impedance_controller.laws.LAWS)
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ValueError(f"task: must be one of {TASKS}, got {self.task!r}")
+        if self.law not in LAWS:
+            raise ValueError(f"law: must be one of {list(LAWS)}, got {self.law!r}")
         if not isinstance(self.force_feedback, bool):
             raise ValueError(f"force_feedback: expected a bool, got {self.force_feedback!r}")
         for name, lo_open in (("k_npm", False), ("b_nspm", False), ("m_ratio", True), ("duration_s", True)):
@@ -98,10 +109,16 @@ class Cell:
 
 def grid(tasks: Sequence[str] = TASKS, ff: Sequence[bool] = (True, False), k: Sequence[float] = DEFAULT_K,
          b: Sequence[float] = DEFAULT_B, ratio: Sequence[float] = DEFAULT_RATIO,
-         duration_s: float = DURATION_S, env_k: Sequence[float] = (0.0,)) -> list[Cell]:
-    """All cells of the product, in table order (env_k: barrier mount stiffnesses, N/m, 0 = rigid)."""
-    return [Cell(tk, f, kv, bv, r, duration_s, ek) for ek in env_k for tk in tasks for f in ff for r in ratio
-            for bv in b for kv in k]
+         duration_s: float = DURATION_S, env_k: Sequence[float] = (0.0,),
+         laws: Sequence[str] = (DEFAULT_LAW,)) -> list[Cell]:
+    """All cells of the product, in table order (env_k: barrier mount stiffnesses, N/m, 0 = rigid; laws:
+    registry names). A law without inertia shaping (jt_pd) gets M / m_n = 1 and force feedback off only."""
+    cells = []
+    for lw in laws:
+        lff, lratio = ((False,), (1.0,)) if lw in NO_INERTIA_SHAPING else (ff, ratio)
+        cells += [Cell(tk, f, kv, bv, r, duration_s, ek, lw) for ek in env_k for tk in tasks for f in lff
+                  for r in lratio for bv in b for kv in k]
+    return cells
 
 
 # --- one cell -------------------------------------------------------------------------------------
@@ -115,7 +132,7 @@ def _setup(cell: Cell, rig_overrides: dict[str, Any] | None = None):
     m_n = reference_normal_inertia(rig0, ctrl0)
     M = cell.m_ratio * m_n
     ctrl = {"M": [M, 0.0, 0.0, M], "B": [cell.b_nspm, 0.0, 0.0, cell.b_nspm],
-            "K": [cell.k_npm, 0.0, 0.0, cell.k_npm], "force_feedback": cell.force_feedback}
+            "K": [cell.k_npm, 0.0, 0.0, cell.k_npm], "force_feedback": cell.force_feedback, "law": cell.law}
     rig = dict(rig_overrides or {})
     if not cell.rigid:  # the mount's mass and damping: the rig's (overrides, else its YAML defaults)
         rig["barrier.mount_stiffness_npm"] = cell.env_k_npm
@@ -138,12 +155,19 @@ def cell_key(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> str:
         cell_doc.pop("env_k_npm")
         for k in [k for k in rig_doc if k.startswith("barrier.mount_")]:
             rig_doc.pop(k)
+    ctrl_doc = {"M": c.impedance.to_lists(), "ff": c.force_feedback, "model": asdict(c.model),
+                "velocity_period_s": c.velocity_period_s, "torque_limit_nm": c.torque_limit_nm}
+    if cell.law == DEFAULT_LAW:  # eq. 23: the keys of the cells from before the law axis
+        cell_doc.pop("law")
+    else:
+        ctrl_doc["law"] = c.law
+        if c.law == "admittance":
+            ctrl_doc["admittance"] = asdict(c.admittance)
     doc = {
         "criterion": CRITERION_VERSION,
         "cell": cell_doc,
         "rig": rig_doc,
-        "controller": {"M": c.impedance.to_lists(), "ff": c.force_feedback, "model": asdict(c.model),
-                       "velocity_period_s": c.velocity_period_s, "torque_limit_nm": c.torque_limit_nm},
+        "controller": ctrl_doc,
         "profile": {"type": type(profile).__name__, **{k: v for k, v in asdict(profile).items()}},
     }
     blob = json.dumps(doc, sort_keys=True, default=str).encode()
@@ -160,17 +184,21 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     rig_cfg, ctrl_cfg, profile, barrier, m_n, M = _setup(cell, rig_overrides)
     run = run_embedded(rig_cfg, ctrl_cfg, profile, cell.duration_s)
     v = classify(run, barrier, M, cell.b_nspm, cell.k_npm, run.error)
-    pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback,
-                                   tip_mass_kg=rig_cfg.joystick.tip_mass_kg,
-                                   k_s_npm=rig_cfg.joystick.stiffness_npm, b_s_nspm=rig_cfg.joystick.damping_nspm,
-                                   period_s=rig_cfg.timing.cycle_s, delay_s=rig_cfg.timing.delay_s,
-                                   velocity_period_s=ctrl_cfg.velocity_period_s)
+    pred = rf = rc = None  # the analysis is eq. 23's (sampled.py); other laws: not predicted yet
+    if cell.law == DEFAULT_LAW:
+        pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback,
+                                       tip_mass_kg=rig_cfg.joystick.tip_mass_kg,
+                                       k_s_npm=rig_cfg.joystick.stiffness_npm, b_s_nspm=rig_cfg.joystick.damping_nspm,
+                                       period_s=rig_cfg.timing.cycle_s, delay_s=rig_cfg.timing.delay_s,
+                                       velocity_period_s=ctrl_cfg.velocity_period_s)
     d = v.to_dict()
     row = {
-        "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
+        "law": cell.law, "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
         "k_npm": cell.k_npm, "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, "m_kg": M, "m_n_kg": m_n,
-        "ff_gain": m_n / M - 1.0,
-        "label": v.label, "reasons": ";".join(v.reasons), "predicted": pred, "agree": pred == v.label,
+        # G of eq. 24 (jt_pd: 0, no force feedback; admittance: none, the force acts through the reference)
+        "ff_gain": None if cell.law == "admittance" else m_n / M - 1.0,
+        "label": v.label, "reasons": ";".join(v.reasons), "predicted": pred,
+        "agree": None if pred is None else pred == v.label,
         "rho_free": rf, "rho_contact": rc,
         "joystick_clipped_fraction": float(np.mean(run.joystick_clipped)) if run.t.size else None,
         "torque_clipped_fraction": float(np.mean(run.torque_clipped)) if run.t.size else None,
@@ -186,7 +214,8 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
 
 def _error_row(cell: Cell, ov: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
     """The row of a cell that raised: label 'error', the exception in the error column (either backend)."""
-    return {"task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm, "k_npm": cell.k_npm,
+    return {"law": cell.law, "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
+            "k_npm": cell.k_npm,
             "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, "label": "error",
             "error": f"{type(exc).__name__}: {exc}", "key": cell_key(cell, ov)}
 
@@ -498,9 +527,11 @@ def _fmt(v: Any) -> str:
 
 
 def table_csv(rows: Iterable[dict[str, Any]]) -> str:
-    """The table as CSV text: TABLE_COLUMNS, rows sorted by (environment, task, ff, M/m_n, B, K)."""
-    order = sorted(rows, key=lambda r: (r.get("env_k_npm") or 0.0, TASKS.index(r["task"]), not r["force_feedback"],
-                                        r["m_ratio"], r["b_nspm"], r["k_npm"]))
+    """The table as CSV text: TABLE_COLUMNS, rows sorted by (law, environment, task, ff, M/m_n, B, K)
+    (rows cached before the law axis are eq. 23's)."""
+    rows = [{**r, "law": _law(r)} for r in rows]
+    order = sorted(rows, key=lambda r: (LAW_ORDER.index(r["law"]), r.get("env_k_npm") or 0.0, TASKS.index(r["task"]),
+                                        not r["force_feedback"], r["m_ratio"], r["b_nspm"], r["k_npm"]))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(TABLE_COLUMNS)
@@ -509,12 +540,21 @@ def table_csv(rows: Iterable[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def _law(row: dict[str, Any]) -> str:
+    """A row's law (rows cached before the law axis have none: eq. 23)."""
+    return row.get("law") or DEFAULT_LAW
+
+
 def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Counts of labels and the agreement with the analysis, per task and force feedback."""
+    """Counts of labels and the agreement with the analysis, per task and force feedback (eq. 23:
+    'task/ff=on' as before the law axis; another law: 'law:task/ff=on' and 'law:all')."""
     out: dict[str, Any] = {"cells": len(rows)}
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault(f"{r['task']}/ff={'on' if r['force_feedback'] else 'off'}", []).append(r)
+        pre = "" if _law(r) == DEFAULT_LAW else f"{_law(r)}:"
+        groups.setdefault(f"{pre}{r['task']}/ff={'on' if r['force_feedback'] else 'off'}", []).append(r)
+        if pre:
+            groups.setdefault(f"{pre}all", []).append(r)
     groups["all"] = list(rows)
     for g, rs in groups.items():
         lab = [r["label"] for r in rs]
@@ -533,8 +573,9 @@ _COLORS = {"stable": "#4daf4a", "chattering": "#ff9f1c", "divergent": "#e41a1c",
 
 
 def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_points: int = 60) -> list[Path]:
-    """One heat map per task: rows = force feedback on / off, columns = M / m_n; cells coloured by
-    the measured label; lines: the analysis' boundaries (spectral radius 1) of free motion (dashed)
+    """One heat map per law and task (map_<task>.png for eq. 23, map_<law>_<task>.png for another law):
+    rows = force feedback on / off, columns = M / m_n; cells coloured by the measured label; lines: the
+    analysis' boundaries (spectral radius 1, eq. 23's loop: drawn on its maps only) of free motion (dashed)
     and of the pinned contact (solid); x = cells where the analysis predicts another label."""
     import matplotlib
 
@@ -555,8 +596,8 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     paths = []
     names = ("stable", "chattering", "divergent", "error")
     cmap = ListedColormap([_COLORS[n] for n in names])
-    for task in TASKS:
-        rs = [r for r in rows if r["task"] == task]
+    for law, task in [(lw, tk) for lw in LAW_ORDER for tk in TASKS]:
+        rs = [r for r in rows if r["task"] == task and _law(r) == law]
         if not rs:
             continue
         ks = sorted({r["k_npm"] for r in rs})
@@ -585,7 +626,7 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                 ax.imshow(img, origin="lower", cmap=cmap, vmin=-0.5, vmax=3.5, aspect="auto", interpolation="nearest")
                 r0 = next(r for r in rs if r["m_ratio"] == ratio)
                 m_n, M = r0["m_n_kg"], r0["m_kg"]
-                if len(ks) > 1 and len(bs) > 1:
+                if len(ks) > 1 and len(bs) > 1 and law == DEFAULT_LAW:
                     free = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=tip_mass_kg, **loop_kw),
                                        kf, bf)
                     cont = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, True, **loop_kw), kf, bf)
@@ -608,9 +649,9 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                     plt.Line2D([], [], color="b", ls="-", label="analysis: contact |z|=1"),
                     plt.Line2D([], [], color="k", marker="x", ls="", label="analysis disagrees")]
         fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=7, frameon=False)
-        fig.suptitle(f"Measured stability, {task} task (embedded path, 111 Hz, 9 ms delay)", fontsize=10)
+        fig.suptitle(f"Measured stability, law {law}, {task} task (embedded path, 111 Hz, 9 ms delay)", fontsize=10)
         fig.tight_layout(rect=(0, 0.06, 1, 0.95))
-        p = out / f"map_{task}.png"
+        p = out / (f"map_{task}.png" if law == DEFAULT_LAW else f"map_{law}_{task}.png")
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
@@ -654,6 +695,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--env-k", type=_floats, default=(0.0,),
                     help="environment: barrier mount stiffnesses along the normal, N/m, comma-separated; 0 or inf = "
                          "rigid (default); the mount's mass and damping are rig_sim's barrier.mount_* defaults")
+    ap.add_argument("--law", default=DEFAULT_LAW,
+                    help=f"control laws, comma-separated, of {','.join(LAW_ORDER)} (default {DEFAULT_LAW}); jt_pd "
+                         "has no M and no force feedback: its cells are M / m_n = 1, force feedback off")
     ap.add_argument("-j", "--jobs", type=int, default=None,
                     help="worker processes of the local pool (default: all cores)")
     ap.add_argument("--scheduler", "--dask", dest="scheduler", metavar="tcp://HOST:PORT|local:N", default=None,
@@ -673,7 +717,8 @@ def main(argv: list[str] | None = None) -> int:
         ffmap = {"on": True, "off": False}
         ffs = tuple(ffmap[f.strip()] for f in a.ff.split(",") if f.strip())
         cells = grid(tasks, ffs, a.k or (SMALL_K if small else DEFAULT_K), a.b or (SMALL_B if small else DEFAULT_B),
-                     a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration, a.env_k)
+                     a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration, a.env_k,
+                     tuple(lw.strip() for lw in a.law.split(",") if lw.strip()))
     except (KeyError, ValueError) as exc:
         print(f"hogan-sweep: bad grid: {exc}", file=sys.stderr)
         return 2
