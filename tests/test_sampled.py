@@ -48,9 +48,11 @@ def test_continuous_limit_matches_analytic_roots(ff, contact):
 
 def test_contact_roots_with_force_feedback_depend_on_M_only():
     # eq. 24-25: with force feedback the contact dynamics are M s^2 + (B + b_s) s + (K + k_s):
-    # the arm's inertia must drop out (in the continuous, undelayed limit).
+    # the arm's inertia must drop out (in the continuous, undelayed limit) on the model plant, which has
+    # no joint friction (the rig's adds M b_f / m_a to the damping: continuous_roots)
     T = 1e-5
-    a = OneDofLoop(0.3, 0.8, 65.67, 3.0, True, True, period_s=T, delay_s=0.0, velocity_period_s=T)
+    a = OneDofLoop(0.3, 0.8, 65.67, 3.0, True, True, period_s=T, delay_s=0.0, velocity_period_s=T,
+                   friction_nspm=0.0)
     b = replace(a, m_actual_kg=1.2)
     assert np.allclose(_dominant(a, 2), _dominant(b, 2), rtol=2e-3)
 
@@ -110,3 +112,157 @@ def test_bad_input_names_the_field():
         OneDofLoop(M_N, 0.8, -1.0, 3.0, True, True)
     with pytest.raises(ValueError, match="force_feedback"):
         OneDofLoop(M_N, 0.8, 1.0, 3.0, "yes", True)
+
+
+# --- the three laws, with every linear element of the rig (issue 15) -----------------------------------
+
+from hogan_lab.stability.sampled import (  # noqa: E402
+    LAWS,
+    initial_state,
+    joint_friction_matrix,
+    normal_projection,
+    plant,
+    rig_loop_params,
+)
+
+ENV = {"env_k_npm": 1000.0, "env_b_nspm": 2.0, "env_mass_kg": 0.1}  # a mounted barrier (rig_sim.yaml's mass, damping)
+
+
+def _matched_error(loop: OneDofLoop) -> float:
+    """Largest relative distance between each continuous root and the nearest sampled rate log(z)/T."""
+    want = continuous_roots(loop)
+    lam = eigenvalues(loop)
+    lam = lam[np.argsort(np.abs(lam - 1.0))][:want.size]  # the slow, physical modes
+    got = list(np.log(lam.astype(complex)) / loop.period_s)
+    err = 0.0
+    for w in sorted(want, key=lambda r: -abs(r)):
+        j = int(np.argmin([abs(g - w) for g in got]))
+        err = max(err, abs(got.pop(j) - w) / abs(w))
+    return err
+
+
+@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("ff,contact,env", [(True, True, False), (False, True, False), (True, False, False),
+                                            (True, True, True), (False, True, True)])
+def test_each_law_tends_to_its_continuous_roots(law, ff, contact, env):
+    # no delay, T -> 0: every law's sampled loop (friction, joystick damper, mounted barrier included)
+    # tends to its continuous loop, at first order (the backward difference and the admittance's
+    # Euler step lag by O(T))
+    base = OneDofLoop(M_N, 0.8, 65.67, 3.0, ff, contact, tip_mass_kg=0.0, law=law, **(ENV if env else {}))
+    errs = [_matched_error(replace(base, period_s=T, delay_s=0.0, velocity_period_s=T)) for T in (1e-4, 1e-5)]
+    assert errs[1] < 1e-2
+    assert errs[1] < 0.2 * errs[0]
+
+
+def test_continuous_roots_are_the_hand_polynomials():
+    # the closed forms of continuous_roots' docstring (rigid barrier), against the loop's own matrix
+    ma, M, K, B, bf = M_N, 0.8, 65.67, 3.0, 0.15
+    kw = {"friction_nspm": bf, "tip_mass_kg": 0.0}
+    lp = OneDofLoop(ma, M, K, B, True, True, **kw)
+    ks, bs = lp.k_s_npm, lp.b_s_nspm
+    kp, kd = 187.5, 12.7
+    cases = [
+        (OneDofLoop(ma, M, K, B, True, True, **kw), [M, B + bs + M * bf / ma, K + ks]),
+        (OneDofLoop(ma, M, K, B, False, True, **kw), [ma, ma / M * B + bf + bs, ma / M * K + ks]),
+        (OneDofLoop(ma, M, K, B, True, False, **kw), [M, B + M * bf / ma, K]),
+        (OneDofLoop(ma, M, K, B, True, True, law="jt_pd", **kw), [ma, B + bf + bs, K + ks]),
+        (OneDofLoop(ma, M, K, B, True, True, law="admittance", kp_n_npm=kp, kd_n_nspm=kd, **kw),
+         np.polyadd(np.polymul([ma, kd + bf + bs, kp + ks], [M, B, K]), [kp * bs, kp * ks])),
+        (OneDofLoop(ma, M, K, B, False, True, law="admittance", kp_n_npm=kp, kd_n_nspm=kd, **kw),
+         np.polymul([ma, kd + bf + bs, kp + ks], [M, B, K])),
+    ]
+    for loop, poly in cases:
+        got = np.sort_complex(continuous_roots(loop))
+        want = np.sort_complex(np.roots(poly))
+        assert np.allclose(got, want, rtol=1e-8), (loop.law, loop.force_feedback, loop.contact)
+
+
+@pytest.mark.parametrize("law,ff,contact,env,K,B,M", [
+    ("jt_pd", False, True, False, 65.67, 3.0, 0.8),
+    ("jt_pd", False, False, False, 2500.0, 3.0, 0.8),     # stiff, lightly damped, free: unstable
+    ("admittance", True, True, False, 65.67, 3.0, 0.8),
+    ("admittance", False, False, False, 400.0, 10.0, 0.2),
+    ("admittance", True, True, True, 65.67, 3.0, 0.8),
+    ("eq23", True, True, True, 65.67, 3.0, 0.8),
+    ("eq23", True, True, True, 65.67, 3.0, 0.2),          # G = +1 against the mounted barrier
+    ("eq23", False, True, True, 1000.0, 3.0, 0.4),
+])
+def test_each_law_matches_the_direct_simulation(law, ff, contact, env, K, B, M):
+    # simulate_direct: RK4 on the ODE with each law run in plain scalars at the samples (its own
+    # state, the admittance's Euler step), nothing of closed_loop; the tip has its 20 g in free motion
+    loop = OneDofLoop(M_N, M, K, B, ff, contact, tip_mass_kg=0.0 if contact and not env else 0.02, law=law,
+                      **(ENV if env else {}))
+    n_z = plant(loop)[0].shape[0]
+    z0 = np.zeros(n_z)
+    z0[0] = 1e-3
+    n = 120
+    direct = simulate_direct(loop, z0, n)
+    pred = iterate(loop, initial_state(loop, z0), n)
+    scale = np.max(np.abs(direct[:, 0]))
+    # RK4 at h = 25 us: the positions of both masses agree to 1e-6 of full scale
+    assert np.max(np.abs(direct[:, 0] - pred[:, 0])) < 1e-6 * scale
+    if n_z == 4:
+        assert np.max(np.abs(direct[:, 2] - pred[:, 2])) < 1e-6 * scale
+    # and the growth rate of the direct simulation is the spectral radius
+    rho = spectral_radius(loop)
+    k1, k2 = 60, 120
+    amp = lambda k: np.max(np.abs(direct[k - 10:k + 1, 0]))  # noqa: E731
+    assert (amp(k2) / amp(k1)) ** (1.0 / (k2 - k1)) == pytest.approx(rho, abs=0.02)
+
+
+def test_friction_along_n_is_the_joints_dissipation():
+    # moving at 1 m/s along n, the joints dissipate c (q1'^2 + q2'^2 + (q2' - q1')^2) W: that is b_f x 1^2
+    from rig_sim.mechanism import inverse_kinematics
+
+    l1 = l2 = 0.3
+    c = 0.005
+    for tip, n in (((0.0, 0.40), (0.0, 1.0)), ((0.1, 0.35), (0.6, 0.8))):
+        q = inverse_kinematics(l1, l2, tip)
+        J = np.array([[-l1 * np.sin(q[0]), -l2 * np.sin(q[1])], [l1 * np.cos(q[0]), l2 * np.cos(q[1])]])
+        w = np.linalg.solve(J, n)
+        power = c * (w[0] ** 2 + w[1] ** 2 + (w[1] - w[0]) ** 2)
+        assert normal_projection(l1, l2, q, joint_friction_matrix(c), n) == pytest.approx(power, rel=1e-12)
+
+
+def test_rig_loop_params_of_the_defaults():
+    from hogan_lab.running.pkgconfig import default_params
+
+    rig, ctrl = default_params("rig_sim"), default_params("impedance_controller")
+    p = rig_loop_params(rig, ctrl)
+    assert p["env_k_npm"] == 0.0 and p["env_mass_kg"] == 0.0  # rigid by default
+    assert 0.1 < p["friction_nspm"] < 0.2  # 0.005 N m s/rad at 0.3 m links: ~0.15 N s/m
+    mounted = rig_loop_params({**rig, "barrier.mount_stiffness_npm": 1000.0}, ctrl)
+    assert (mounted["env_k_npm"], mounted["env_b_nspm"], mounted["env_mass_kg"]) == (
+        1000.0, rig["barrier.mount_damping_nspm"], rig["barrier.mount_mass_kg"])
+
+
+def test_admittance_pd_along_n_is_the_laws_end_point_stiffness():
+    # the reduction: the admittance law's joint PD, with its reference displaced by a small dx along n
+    # (qdot = 0), pushes the end point with J^-T tau . n = kp_n dx
+    from hogan_lab.running.pkgconfig import default_params
+    from hogan_lab.stability.embedded import configs
+    from hogan_lab.stability.sampled import contact_configuration
+    from impedance_controller.laws import AdmittanceLaw
+
+    rig, ctrl = default_params("rig_sim"), default_params("impedance_controller")
+    p = rig_loop_params(rig, ctrl)
+    q, n = contact_configuration(rig)
+    n = np.array(n)
+    _, cfg, _ = configs(controller={"law": "admittance", "force_feedback": False})
+    law = AdmittanceLaw.from_config(cfg)
+    m, T = cfg.model, cfg.velocity_period_s
+    M, K = cfg.impedance.M[0, 0], cfg.impedance.K[0, 0]
+    x = np.array(m.tip_position(q))
+    # the first step starts x_c = L(q), v_c = 0 and integrates once: x_c = x + T^2 K (x0 - x) / M,
+    # so this x0 puts the reference dx beyond x along n; q' = 0, so the PD's Kd term is zero
+    dx = 1e-6
+    out = law.step(np.array(q), np.zeros(2), np.zeros(2), x + n * dx * M / (K * T * T), T)
+    assert np.allclose(law.reference[0], x + dx * n, rtol=0, atol=1e-15)
+    f = np.linalg.solve(np.array(m.jacobian(q)).T, np.asarray(out.torque))
+    assert float(f @ n) / dx == pytest.approx(p["kp_n_npm"], rel=1e-4)
+    with pytest.raises(ValueError, match="kp_n_npm"):
+        OneDofLoop(M_N, 0.8, 65.67, 3.0, True, True, law="admittance", kp_n_npm=0.0)
+    with pytest.raises(ValueError, match="law"):
+        OneDofLoop(M_N, 0.8, 65.67, 3.0, True, True, law="pid")
+    with pytest.raises(ValueError, match="env_mass_kg"):
+        OneDofLoop(M_N, 0.8, 65.67, 3.0, True, True, env_k_npm=1000.0, env_mass_kg=0.0)

@@ -1,45 +1,59 @@
-"""Sampled-data analysis of the 1-DOF contact problem along the barrier normal (pure: numpy/scipy).
+"""Sampled-data analysis of the 1-DOF contact problem along the barrier normal, per control law (pure: numpy/scipy).
 
-The plant, along the barrier normal n (x into the barrier, m):
+The plant, along the barrier normal n (x into the barrier, m), with every linear element of the rig:
 
-    arm:   m_a x_a'' = f_act(t) - F(t)                               m_a = 1 / (n^T Ma^-1 n), kg
-    contact (tip pinned on the rigid barrier):  F = k_s x_a + b_s x_a'
-    free, massless tip:                          F = 0
-    free, tip of mass m_t on the joystick spring: m_t x_t'' = F,  F = k_s (x_a - x_t) + b_s (x_a' - x_t')
+    arm:   m_a x_a'' = f_act(t) - b_f x_a' - F(t)                   m_a = 1 / (n^T Ma^-1 n), kg
+           b_f = n^T J^-T D J^-1 n: the joints' viscous friction seen at the end point, N s/m
+           (D = c [[2, -1], [-1, 2]] in absolute angles: motor 1 turns with q1, motor 2 with q2, the
+           elbow with q2 - q1, each with c = arm.friction_viscous_nms)
+    joystick: F = k_s (x_a - x_t) + b_s (x_a' - x_t')  (its spring and damper; F is what the sensor reads,
+           the force the tip exerts on the environment)
+    contact, rigid barrier (tip pinned, x_t = 0):   F = k_s x_a + b_s x_a'
+    contact, barrier on a mount (k_e, b_e, moving mass m_e; the tip, m_t, moves with it, x_t = x_e):
+           (m_e + m_t) x_e'' = F - k_e x_e - b_e x_e'
+    free, massless tip:                           F = 0
+    free, tip of mass m_t on the joystick spring: m_t x_t'' = F
 
-F is the joystick force (what the tip exerts on the environment, what the sensor reads).
+The laws (impedance_controller.laws, names as its `law` parameter), along n, x0 = 0 in deviation
+coordinates, J' q' and C q' dropped (quadratic in the rates, they vanish in the linearisation about rest),
+v_k = (x_k - x_{k-1}) / T_v the backward difference (T_v = 9 ms):
 
-The controller (eq. 23 along n, x0 = 0 in deviation coordinates, J' q' and C q' dropped: they are
-quadratic in the rates and vanish in the linearisation about rest), with G = m_a / M - 1 (eq. 24-25):
-
-    with force feedback:     u_k = (G + 1) (-K x_k - B v_k) - G F_k
-    without force feedback:  u_k = (G + 1) (-K x_k - B v_k)
-    v_k = (x_k - x_{k-1}) / T_v                                   (backward difference, T_v = 9 ms)
+    eq23:        u_k = (G + 1) (-K x_k - B v_k) - G F_k      (G = m_a / M - 1, eq. 24-25; no G F_k without
+                                                              force feedback)
+    jt_pd:       u_k = -K x_k - B v_k                        (J^T [K e - B J q'] along n; M unused)
+    admittance:  v_c <- v_c + T_v (-F_k - B v_c - K x_c) / M,  x_c <- x_c + T_v v_c   (F_k = 0 without force
+                 feedback; semi-implicit Euler once per sample, started at x_c = x_0, v_c = 0), then the joint
+                 PD  tau = Kp (q_c - q) - Kd q'  with q_c = IK(x_c), which along n about the contact
+                 configuration is  u_k = k_p (x_c - x_k) - k_d v_k,
+                 k_p = n^T J^-T Kp J^-1 n (N/m), k_d = n^T J^-T Kd J^-1 n (N s/m)
 
 sampled at t_k = k T (T = 9 ms); u_k goes out at t_k + d (d = 9 ms: one cycle) and is held
-(zero-order hold). Quantisation and saturation are left out (the linear part).
+(zero-order hold). Quantisation, saturation and Coulomb friction are left out (the linear part).
 
 Why m_a = 1/(n^T Ma^-1 n), not n^T Ma n: with an isotropic target M and a frictionless barrier,
 the contact force is along n and eq. 23 gives  x'' = M^-1 (K e - B x' - F_{k-1}) + Ma^-1 (F_{k-1} - F);
 its n-component involves only n^T Ma^-1 n (the mobility along n), so the normal motion decouples
 exactly from the tangential one with m_a = 1 / (n^T Ma^-1 n). n^T Ma n would be the mass seen
-along n if the tangential motion were locked, which the frictionless barrier does not do.
+along n if the tangential motion were locked, which the frictionless barrier does not do. For jt_pd
+and admittance (no inertia shaping) the decoupling is not exact: the arm's mobility couples n and the
+tangent through n^T Ma^-1 t; the 1-DOF model keeps the mobility along n and the projections above.
 
 The sampled loop is exact: the plant is discretised over [t_k, t_k+1) with the D/A switching
-instant inside it (Van Loan's matrix exponential), the state augmented with x_{k-1} and the
-delayed commands; stability is the spectral radius of the closed-loop matrix (< 1 stable).
+instant inside it (Van Loan's matrix exponential), the state augmented with x_{k-1}, the law's own
+state and the delayed commands; stability is the spectral radius of the closed-loop matrix (< 1 stable).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.linalg import expm
 
 __all__ = [
+    "LAWS",
     "OneDofLoop",
     "plant",
     "closed_loop",
@@ -47,20 +61,76 @@ __all__ = [
     "spectral_radius",
     "simulate_direct",
     "iterate",
+    "initial_state",
     "continuous_roots",
     "radius_grid",
     "predicted_label",
     "rig_loop_params",
+    "joint_friction_matrix",
+    "normal_projection",
+    "contact_configuration",
 ]
+
+LAWS = ("eq23", "jt_pd", "admittance")  # impedance_controller.laws' names
+
+
+def joint_friction_matrix(c_nms: float) -> np.ndarray:
+    """The rig's viscous joint friction in absolute angles, N m s/rad: c at motor 1 (q1'), motor 2 (q2')
+    and the elbow (q2' - q1'), so the dissipation c (q1'^2 + q2'^2 + (q2' - q1')^2) = q'^T D q'."""
+    return float(c_nms) * np.array([[2.0, -1.0], [-1.0, 2.0]])
+
+
+def _jacobian(l1_m: float, l2_m: float, q: Sequence[float]) -> np.ndarray:
+    q1, q2 = float(q[0]), float(q[1])
+    return np.array([[-l1_m * math.sin(q1), -l2_m * math.sin(q2)], [l1_m * math.cos(q1), l2_m * math.cos(q2)]])
+
+
+def normal_projection(l1_m: float, l2_m: float, q: Sequence[float], joint_matrix: np.ndarray,
+                      normal: Sequence[float]) -> float:
+    """n^T J^-T X J^-1 n: a joint-space stiffness or damping X (N m/rad, N m s/rad) seen at the end
+    point along the unit normal n (N/m, N s/m), at the absolute angles q."""
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    w = np.linalg.solve(_jacobian(l1_m, l2_m, q), n)  # J^-1 n
+    return float(w @ np.asarray(joint_matrix, dtype=float) @ w)
+
+
+def contact_configuration(rig: Mapping[str, Any]) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(q, rad; n, unit, into the barrier) at the reference contact point of the rig parameters `rig`
+    (dotted names): the point of the barrier line nearest the shoulder, (p . n_out) n_out, as
+    hogan_lab.stability.embedded.reference_normal_inertia, on the elbow branch q2 > q1."""
+    from rig_sim.mechanism import inverse_kinematics
+
+    p = np.asarray(rig["barrier.point_m"], dtype=float)
+    n_out = np.asarray(rig["barrier.normal"], dtype=float)
+    n_out = n_out / np.linalg.norm(n_out)
+    foot = float(p @ n_out) * n_out
+    q = inverse_kinematics(float(rig["arm.l1_m"]), float(rig["arm.l2_m"]), (float(foot[0]), float(foot[1])))
+    return (float(q[0]), float(q[1])), (float(-n_out[0]), float(-n_out[1]))
 
 
 def rig_loop_params(rig: Mapping[str, Any], ctrl: Mapping[str, Any]) -> dict[str, float]:
     """The rig's side of the loop from rig_sim and impedance_controller parameters (dotted
     names, SI): joystick stiffness k_s_npm and damping b_s_nspm, tip_mass_kg, sample period
-    period_s, D/A delay delay_s, and the controller's velocity_period_s."""
-    return {"k_s_npm": float(rig["joystick.stiffness_npm"]), "b_s_nspm": float(rig["joystick.damping_nspm"]),
-            "tip_mass_kg": float(rig["joystick.tip_mass_kg"]), "period_s": float(rig["timing.cycle_s"]),
-            "delay_s": float(rig["timing.delay_s"]), "velocity_period_s": float(ctrl["velocity_period_s"])}
+    period_s, D/A delay delay_s, the controller's velocity_period_s; at the reference contact
+    configuration (contact_configuration): the joints' viscous friction along n, friction_nspm, and the
+    admittance law's joint PD along n, kp_n_npm and kd_n_nspm (0 if ctrl has no admittance gains);
+    the barrier mount env_k_npm, env_b_nspm, env_mass_kg (all 0 when the barrier is rigid)."""
+    l1, l2 = float(rig["arm.l1_m"]), float(rig["arm.l2_m"])
+    q, n = contact_configuration(rig)
+    out = {"k_s_npm": float(rig["joystick.stiffness_npm"]), "b_s_nspm": float(rig["joystick.damping_nspm"]),
+           "tip_mass_kg": float(rig["joystick.tip_mass_kg"]), "period_s": float(rig["timing.cycle_s"]),
+           "delay_s": float(rig["timing.delay_s"]), "velocity_period_s": float(ctrl["velocity_period_s"]),
+           "friction_nspm": normal_projection(l1, l2, q, joint_friction_matrix(rig["arm.friction_viscous_nms"]), n),
+           "kp_n_npm": 0.0, "kd_n_nspm": 0.0, "env_k_npm": 0.0, "env_b_nspm": 0.0, "env_mass_kg": 0.0}
+    if "admittance.kp_nm_per_rad" in ctrl:
+        out["kp_n_npm"] = normal_projection(l1, l2, q, np.diag(np.asarray(ctrl["admittance.kp_nm_per_rad"], float)), n)
+        out["kd_n_nspm"] = normal_projection(l1, l2, q, np.diag(np.asarray(ctrl["admittance.kd_nms_per_rad"], float)),
+                                             n)
+    if float(rig.get("barrier.mount_stiffness_npm", 0.0)) > 0.0:
+        out.update(env_k_npm=float(rig["barrier.mount_stiffness_npm"]),
+                   env_b_nspm=float(rig["barrier.mount_damping_nspm"]), env_mass_kg=float(rig["barrier.mount_mass_kg"]))
+    return out
 
 
 @lru_cache(maxsize=1)
@@ -86,22 +156,33 @@ def _pos(name: str, v: float, allow_zero: bool = False) -> float:
 
 @dataclass(frozen=True)
 class OneDofLoop:
-    """The sampled 1-DOF loop along the barrier normal. SI units."""
+    """The sampled 1-DOF loop along the barrier normal, for one law. SI units."""
 
     m_actual_kg: float            # arm end-point inertia along n, 1/(n^T Ma^-1 n), kg
-    m_target_kg: float            # target inertia M, kg
+    m_target_kg: float            # target inertia M, kg (eq23: shapes the inertia; admittance: the reference's;
+                                  # jt_pd: unused)
     k_npm: float                  # target stiffness K, N/m
     b_nspm: float                 # target damping B, N s/m
-    force_feedback: bool          # use the joystick force (G F term)
-    contact: bool                 # True: tip pinned on the barrier; False: free motion
+    force_feedback: bool          # use the joystick force (eq23: the G F term; admittance: F drives the reference;
+                                  # jt_pd: never)
+    contact: bool                 # True: tip on the barrier (pinned, or riding the mounted barrier); False: free
     # The rig's numbers default to the packages' defaults (rig_sim, impedance_controller YAML);
     # a run of another configuration passes rig_loop_params(its rig, its controller).
     k_s_npm: float = field(default_factory=_default("k_s_npm"))    # joystick stiffness, N/m
     b_s_nspm: float = field(default_factory=_default("b_s_nspm"))  # joystick damping, N s/m
-    tip_mass_kg: float = 0.0      # free motion only: joystick tip mass, kg (0 = massless: F = 0)
+    tip_mass_kg: float = 0.0      # joystick tip mass, kg: free motion (0 = massless: F = 0) and, in contact with
+                                  # a mounted barrier, added to its mass; no effect on the pinned rigid contact
     period_s: float = field(default_factory=_default("period_s"))  # sampling period T, s
     delay_s: float = field(default_factory=_default("delay_s"))    # sample-to-D/A delay d, s
-    velocity_period_s: float = field(default_factory=_default("velocity_period_s"))  # T_v of the backward difference, s
+    velocity_period_s: float = field(default_factory=_default("velocity_period_s"))  # T_v of the backward
+                                  # difference (and the admittance's integration step), s
+    law: str = "eq23"             # one of LAWS
+    friction_nspm: float = field(default_factory=_default("friction_nspm"))  # joint viscous friction along n, N s/m
+    kp_n_npm: float = field(default_factory=_default("kp_n_npm"))    # admittance: joint PD stiffness along n, N/m
+    kd_n_nspm: float = field(default_factory=_default("kd_n_nspm"))  # admittance: joint PD damping along n, N s/m
+    env_k_npm: float = 0.0        # barrier mount stiffness, N/m (0 = rigid)
+    env_b_nspm: float = 0.0       # barrier mount damping, N s/m (mounted only)
+    env_mass_kg: float = 0.0      # barrier's moving mass, kg (mounted only; the tip's is added)
 
     def __post_init__(self) -> None:
         _pos("m_actual_kg", self.m_actual_kg)
@@ -114,39 +195,60 @@ class OneDofLoop:
         _pos("period_s", self.period_s)
         _pos("delay_s", self.delay_s, True)
         _pos("velocity_period_s", self.velocity_period_s)
+        for name in ("friction_nspm", "kp_n_npm", "kd_n_nspm", "env_k_npm", "env_b_nspm", "env_mass_kg"):
+            _pos(name, getattr(self, name), True)
         if not isinstance(self.force_feedback, (bool, np.bool_)):
             raise ValueError(f"force_feedback: expected a bool, got {self.force_feedback!r}")
         if not isinstance(self.contact, (bool, np.bool_)):
             raise ValueError(f"contact: expected a bool, got {self.contact!r}")
+        if self.law not in LAWS:
+            raise ValueError(f"law: must be one of {LAWS}, got {self.law!r}")
+        if self.law == "admittance" and self.kp_n_npm <= 0.0:
+            raise ValueError(f"kp_n_npm: the admittance law's joint PD stiffness along n must be > 0 N/m, "
+                             f"got {self.kp_n_npm!r}")
+        if self.env_k_npm > 0.0 and self.env_mass_kg + self.tip_mass_kg <= 0.0:
+            raise ValueError("env_mass_kg: a mounted barrier (env_k_npm > 0) needs a moving mass > 0 kg "
+                             "(env_mass_kg + tip_mass_kg)")
 
     @property
     def ff_gain(self) -> float:
-        """G = m_a / M - 1, dimensionless (eq. 24-25)."""
+        """G = m_a / M - 1, dimensionless (eq. 24-25; the eq23 law's)."""
         return self.m_actual_kg / self.m_target_kg - 1.0
+
+    @property
+    def mounted(self) -> bool:
+        """The barrier rides on a spring (env_k_npm > 0)."""
+        return self.env_k_npm > 0.0
 
 
 def plant(loop: OneDofLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Continuous plant z' = A z + b u; x = cx z (arm position, m), F = cf z (joystick force, N).
 
-    States: contact or massless free tip: (x_a, v_a); free with tip mass: (x_a, v_a, x_t, v_t).
+    States: rigid contact or massless free tip: (x_a, v_a); free with tip mass: (x_a, v_a, x_t, v_t);
+    contact with a mounted barrier: (x_a, v_a, x_e, v_e) (the tip rides the barrier).
     """
-    ma, ks, bs = loop.m_actual_kg, loop.k_s_npm, loop.b_s_nspm
-    if loop.contact:
-        A = np.array([[0.0, 1.0], [-ks / ma, -bs / ma]])
+    ma, ks, bs, bf = loop.m_actual_kg, loop.k_s_npm, loop.b_s_nspm, loop.friction_nspm
+    if loop.contact and not loop.mounted:
+        A = np.array([[0.0, 1.0], [-ks / ma, -(bs + bf) / ma]])
         b = np.array([0.0, 1.0 / ma])
         cf = np.array([ks, bs])
-    elif loop.tip_mass_kg == 0.0:
-        A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    elif not loop.contact and loop.tip_mass_kg == 0.0:
+        A = np.array([[0.0, 1.0], [0.0, -bf / ma]])
         b = np.array([0.0, 1.0 / ma])
         cf = np.zeros(2)
     else:
-        mt = loop.tip_mass_kg
+        # two masses on the joystick spring: the tip alone (free), or the tip on the mounted barrier
+        m2 = loop.tip_mass_kg + (loop.env_mass_kg if loop.contact else 0.0)
+        k2, b2 = (loop.env_k_npm, loop.env_b_nspm) if loop.contact else (0.0, 0.0)
         cf = np.array([ks, bs, -ks, -bs])
         A = np.zeros((4, 4))
         A[0, 1] = 1.0
         A[1] = -cf / ma
+        A[1, 1] -= bf / ma
         A[2, 3] = 1.0
-        A[3] = cf / mt
+        A[3] = cf / m2
+        A[3, 2] -= k2 / m2
+        A[3, 3] -= b2 / m2
         b = np.array([0.0, 1.0 / ma, 0.0, 0.0])
     cx = np.zeros(A.shape[0])
     cx[0] = 1.0
@@ -163,23 +265,43 @@ def _zoh(A: np.ndarray, b: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     return E[:n, :n], E[:n, n]
 
 
-def _gains(loop: OneDofLoop, cx: np.ndarray, cf: np.ndarray) -> tuple[np.ndarray, float]:
-    """u_k = g_z . z_k + g_prev x_{k-1} (the law's linear part)."""
-    g1 = loop.ff_gain + 1.0
-    tv = loop.velocity_period_s
-    g_z = g1 * (-loop.k_npm * cx - loop.b_nspm / tv * cx)
-    if loop.force_feedback:
-        g_z = g_z - loop.ff_gain * cf
-    g_prev = g1 * loop.b_nspm / tv
-    return g_z, g_prev
+def _controller(loop: OneDofLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The law's linear part on y_k = (x_k, x_{k-1}, F_k): its state updates first, then the command:
+
+        c_k = Ac c_{k-1} + Bc y_k,   u_k = Cu c_k + Du y_k
+
+    (eq23, jt_pd: no state; admittance: c = (x_c, v_c) after the sample's integration step).
+    """
+    tv, K, B, M = loop.velocity_period_s, loop.k_npm, loop.b_nspm, loop.m_target_kg
+    if loop.law == "eq23":
+        g1 = loop.ff_gain + 1.0
+        g_f = -loop.ff_gain if loop.force_feedback else 0.0
+        Du = np.array([g1 * (-K - B / tv), g1 * B / tv, g_f])
+        return np.zeros((0, 0)), np.zeros((0, 3)), np.zeros(0), Du
+    if loop.law == "jt_pd":
+        return np.zeros((0, 0)), np.zeros((0, 3)), np.zeros(0), np.array([-K - B / tv, B / tv, 0.0])
+    # admittance: v' = v + tv (-F - B v - K x_c)/M; x_c' = x_c + tv v'
+    f = 1.0 if loop.force_feedback else 0.0
+    av = np.array([-tv * K / M, 1.0 - tv * B / M])           # v' on (x_c, v)
+    bv = np.array([0.0, 0.0, -f * tv / M])                     # v' on y
+    Ac = np.array([np.array([1.0, 0.0]) + tv * av, av])
+    Bc = np.array([tv * bv, bv])
+    kp, kd = loop.kp_n_npm, loop.kd_n_nspm
+    Cu = np.array([kp, 0.0])
+    Du = np.array([-kp - kd / tv, kd / tv, 0.0])
+    return Ac, Bc, Cu, Du
+
+
+def _controller_names(loop: OneDofLoop) -> list[str]:
+    return ["x_c", "v_c"] if loop.law == "admittance" else []
 
 
 def closed_loop(loop: OneDofLoop) -> tuple[np.ndarray, list[str]]:
     """The closed-loop matrix Acl of w_{k+1} = Acl w_k and the names of w's entries.
 
-    w_k = (plant state at t_k, x_{k-1}, u_{k-1}, ..., u_{k-L}) with L the largest command lag
-    needed: d = m T + d' (0 <= d' < T); over [t_k, t_k+1) the D/A holds u_{k-m-1} until t_k + d'
-    and u_{k-m} after it.
+    w_k = (plant state at t_k, x_{k-1}, the law's state before sample k, u_{k-1}, ..., u_{k-L}) with L the
+    largest command lag needed: d = m T + d' (0 <= d' < T); over [t_k, t_k+1) the D/A holds u_{k-m-1}
+    until t_k + d' and u_{k-m} after it.
     """
     A, b, cx, cf = plant(loop)
     n = A.shape[0]
@@ -197,26 +319,49 @@ def closed_loop(loop: OneDofLoop) -> tuple[np.ndarray, list[str]]:
         _, g_early = _zoh(A, b, dp)         # input from t_k to t_k + d', then free for T - d'
         lags[m + 1] = e_late @ g_early
     L = max(lags)
-    size = n + 1 + L
-    g_z, g_prev = _gains(loop, cx, cf)
-    u_row = np.zeros(size)                  # u_k as a row on w_k
-    u_row[:n] = g_z
-    u_row[n] = g_prev
+    Ac, Bc, Cu, Du = _controller(loop)
+    nc = Ac.shape[0]
+    size = n + 1 + nc + L
+    c0, u0 = n + 1, n + 1 + nc              # first index of the law's state, of the stored commands
+    Y = np.zeros((3, size))                 # y_k = Y w_k
+    Y[0, :n] = cx
+    Y[1, n] = 1.0
+    Y[2, :n] = cf
+    C = np.zeros((nc, size))                # c_k (after the update) as rows on w_k
+    if nc:
+        C[:, c0:u0] = Ac
+        C += Bc @ Y
+    u_row = Du @ Y + (Cu @ C if nc else 0.0)  # u_k as a row on w_k
     Acl = np.zeros((size, size))
     Acl[:n, :n] = Phi
     for lag, gam in lags.items():
         if lag == 0:
             Acl[:n] += np.outer(gam, u_row)
         else:
-            Acl[:n, n + lag] += gam
+            Acl[:n, u0 + lag - 1] += gam
     Acl[n, :n] = cx                         # x_{k-1} of the next step is x_k
+    if nc:
+        Acl[c0:u0] = C
     if L >= 1:
-        Acl[n + 1] = u_row                  # u_{k} becomes the newest stored command
-        for j in range(2, L + 1):
-            Acl[n + j, n + j - 1] = 1.0
-    names = ((["x_a", "v_a"] if n == 2 else ["x_a", "v_a", "x_t", "v_t"]) + ["x_prev"]
-             + [f"u_k-{j}" for j in range(1, L + 1)])
+        Acl[u0] = u_row                     # u_{k} becomes the newest stored command
+        for j in range(1, L):
+            Acl[u0 + j, u0 + j - 1] = 1.0
+    names = (["x_a", "v_a"] + ([] if n == 2 else (["x_e", "v_e"] if loop.contact else ["x_t", "v_t"]))
+             + ["x_prev"] + _controller_names(loop) + [f"u_k-{j}" for j in range(1, L + 1)])
     return Acl, names
+
+
+def initial_state(loop: OneDofLoop, z0: Sequence[float]) -> np.ndarray:
+    """w_0 for a start at rest-history z0: x_{-1} = x_0 (v_0 = 0), the law's state as at its first sample
+    (admittance: x_c = x_0, v_c = 0), no command before t = 0 (what simulate_direct does)."""
+    Acl, names = closed_loop(loop)
+    w = np.zeros(Acl.shape[0])
+    z = np.asarray(z0, dtype=float)
+    w[:z.size] = z
+    w[names.index("x_prev")] = z[0]
+    if "x_c" in names:
+        w[names.index("x_c")] = z[0]
+    return w
 
 
 def eigenvalues(loop: OneDofLoop) -> np.ndarray:
@@ -240,10 +385,35 @@ def iterate(loop: OneDofLoop, w0: np.ndarray, n_cycles: int) -> np.ndarray:
     return out
 
 
-def simulate_direct(loop: OneDofLoop, z0: np.ndarray, n_cycles: int, substeps: int = 360) -> np.ndarray:
-    """Direct time simulation (RK4 on the ODE, the D/A switching on the sub-step grid), sampled x_k.
+class _DirectLaw:
+    """The law as the controller runs it, in plain scalars (independent of _controller's matrices)."""
 
-    Independent of `closed_loop`: the controller runs at each t_k on the sampled x and F with the
+    def __init__(self, loop: OneDofLoop) -> None:
+        self.loop = loop
+        self.xc: float | None = None
+        self.vc = 0.0
+
+    def __call__(self, x: float, v: float, f: float) -> float:
+        lp = self.loop
+        K, B = lp.k_npm, lp.b_nspm
+        if lp.law == "eq23":
+            g = lp.ff_gain
+            return (g + 1.0) * (-K * x - B * v) - (g * f if lp.force_feedback else 0.0)
+        if lp.law == "jt_pd":
+            return -K * x - B * v
+        if self.xc is None:
+            self.xc, self.vc = x, 0.0
+        fu = f if lp.force_feedback else 0.0
+        T = lp.velocity_period_s
+        self.vc += T * (-fu - B * self.vc - K * self.xc) / lp.m_target_kg
+        self.xc += T * self.vc
+        return lp.kp_n_npm * (self.xc - x) - lp.kd_n_nspm * v
+
+
+def simulate_direct(loop: OneDofLoop, z0: np.ndarray, n_cycles: int, substeps: int = 360) -> np.ndarray:
+    """Direct time simulation (RK4 on the ODE, the D/A switching on the sub-step grid), sampled z.
+
+    Independent of `closed_loop`: the law runs at each t_k on the sampled x and F with the
     backward difference (x_{-1} = x_0, so v_0 = 0) and its command is applied from t_k + d on.
     Commands before t = 0 are zero. Returns the sampled states z(t_k), (n_cycles + 1, n).
     """
@@ -254,7 +424,7 @@ def simulate_direct(loop: OneDofLoop, z0: np.ndarray, n_cycles: int, substeps: i
     if abs(delay_steps - round(delay_steps)) > 1e-6:
         raise ValueError(f"substeps: delay_s={loop.delay_s} s is not on the sub-step grid of {h} s")
     ds = int(round(delay_steps))
-    g1 = loop.ff_gain + 1.0
+    law = _DirectLaw(loop)
     z = np.array(z0, dtype=float)
     x_prev = float(cx @ z)
     cmds: dict[int, float] = {}   # sub-step index -> command that starts there
@@ -268,10 +438,7 @@ def simulate_direct(loop: OneDofLoop, z0: np.ndarray, n_cycles: int, substeps: i
         x = float(cx @ z)
         v = (x - x_prev) / loop.velocity_period_s
         x_prev = x
-        u = g1 * (-loop.k_npm * x - loop.b_nspm * v)
-        if loop.force_feedback:
-            u -= loop.ff_gain * float(cf @ z)
-        cmds[k * substeps + ds] = u
+        cmds[k * substeps + ds] = law(x, v, float(cf @ z))
         for i in range(substeps):
             idx = k * substeps + i
             if idx in cmds:
@@ -285,22 +452,45 @@ def simulate_direct(loop: OneDofLoop, z0: np.ndarray, n_cycles: int, substeps: i
     return np.array(out)
 
 
+def continuous_matrix(loop: OneDofLoop) -> np.ndarray:
+    """The continuous, undelayed loop (true velocity, the admittance's reference integrated exactly)
+    as one matrix on (plant state, law state): the T -> 0, d = 0 limit of the sampled loop."""
+    A, b, cx, cf = plant(loop)
+    n = A.shape[0]
+    cv = np.zeros(n)
+    cv[1] = 1.0                                 # v_a
+    K, B, M = loop.k_npm, loop.b_nspm, loop.m_target_kg
+    if loop.law == "eq23":
+        g = loop.ff_gain
+        u = (g + 1.0) * (-K * cx - B * cv) - (g * cf if loop.force_feedback else 0.0)
+        return A + np.outer(b, u)
+    if loop.law == "jt_pd":
+        return A + np.outer(b, -K * cx - B * cv)
+    f = 1.0 if loop.force_feedback else 0.0     # admittance: states (z, x_c, v_c)
+    Af = np.zeros((n + 2, n + 2))
+    Af[:n, :n] = A + np.outer(b, -loop.kp_n_npm * cx - loop.kd_n_nspm * cv)
+    Af[:n, n] = b * loop.kp_n_npm
+    Af[n, n + 1] = 1.0
+    Af[n + 1, :n] = -f * cf / M
+    Af[n + 1, n] = -K / M
+    Af[n + 1, n + 1] = -B / M
+    return Af
+
+
 def continuous_roots(loop: OneDofLoop) -> np.ndarray:
     """Roots s (1/s) of the continuous, undelayed loop (true velocity): the T -> 0, d = 0 limit.
 
-    contact, force feedback:  M s^2 + (B + b_s) s + (K + k_s) = 0
-    contact, none:            m_a s^2 + (m_a/M B + b_s) s + (m_a/M K + k_s) = 0
-    free (massless tip):      M s^2 + B s + K = 0
+    Rigid barrier (b_f the friction along n; tests/test_sampled.py checks these against the matrix):
+      eq23, contact, force feedback:  M s^2 + (B + b_s + M b_f / m_a) s + (K + k_s) = 0
+      eq23, contact, none:            m_a s^2 + (m_a/M B + b_f + b_s) s + (m_a/M K + k_s) = 0
+      eq23, free (massless tip):      M s^2 + (B + M b_f / m_a) s + K = 0
+      jt_pd, contact:                 m_a s^2 + (B + b_f + b_s) s + (K + k_s) = 0
+      admittance, contact, ff:        [m_a s^2 + (k_d + b_f + b_s) s + k_p + k_s] (M s^2 + B s + K) + k_p (b_s s + k_s)
+    Free motion with a tip mass has no closed form here: ValueError (as before).
     """
-    ma, M = loop.m_actual_kg, loop.m_target_kg
-    K, B, ks, bs = loop.k_npm, loop.b_nspm, loop.k_s_npm, loop.b_s_nspm
-    if not loop.contact:
-        if loop.tip_mass_kg != 0.0:
-            raise ValueError("continuous_roots: free motion only with a massless tip (tip_mass_kg = 0)")
-        return np.roots([M, B, K])
-    if loop.force_feedback:
-        return np.roots([M, B + bs, K + ks])
-    return np.roots([ma, ma / M * B + bs, ma / M * K + ks])
+    if not loop.contact and loop.tip_mass_kg != 0.0:
+        raise ValueError("continuous_roots: free motion only with a massless tip (tip_mass_kg = 0)")
+    return np.linalg.eigvals(continuous_matrix(loop))
 
 
 def radius_grid(base: OneDofLoop, k_values: np.ndarray, b_values: np.ndarray) -> np.ndarray:
@@ -313,14 +503,14 @@ def radius_grid(base: OneDofLoop, k_values: np.ndarray, b_values: np.ndarray) ->
 
 
 def predicted_label(m_actual_kg: float, m_target_kg: float, k_npm: float, b_nspm: float,
-                    force_feedback: bool, tip_mass_kg: float | None = None, **kw: float) -> tuple[str, float, float]:
+                    force_feedback: bool, tip_mass_kg: float | None = None, **kw: Any) -> tuple[str, float, float]:
     """(label, free-motion radius, contact radius): 'divergent' if free motion is unstable,
-    else 'chattering' if the pinned contact is unstable, else 'stable'. tip_mass_kg None: the
-    joystick tip of rig_sim's defaults; **kw: OneDofLoop's rig fields (rig_loop_params)."""
+    else 'chattering' if the contact is unstable, else 'stable'. tip_mass_kg None: the
+    joystick tip of rig_sim's defaults; **kw: OneDofLoop's other fields (law, rig_loop_params)."""
     if tip_mass_kg is None:
         tip_mass_kg = _package_defaults()["tip_mass_kg"]
     free = OneDofLoop(m_actual_kg, m_target_kg, k_npm, b_nspm, force_feedback, False, tip_mass_kg=tip_mass_kg, **kw)
-    cont = OneDofLoop(m_actual_kg, m_target_kg, k_npm, b_nspm, force_feedback, True, **kw)
+    cont = OneDofLoop(m_actual_kg, m_target_kg, k_npm, b_nspm, force_feedback, True, tip_mass_kg=tip_mass_kg, **kw)
     rf, rc = spectral_radius(free), spectral_radius(cont)
     label = "divergent" if rf >= 1.0 else ("chattering" if rc >= 1.0 else "stable")
     return label, rf, rc
