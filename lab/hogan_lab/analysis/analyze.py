@@ -480,11 +480,17 @@ def ideal_for(loaded: LoadedRun, fine_dt_s: float = 0.001) -> tuple[IdealResult,
 
 def analyze_bag(bag_path: str | Path, out_dir: str | Path, title: str | None = None) -> dict[str, Any]:
     """Metrics (JSON) and the figure of one bag, written into out_dir; returns the metrics."""
+    return analyze_loaded(load_run(bag_path), bag_path, out_dir, title)[0]
+
+
+def analyze_loaded(loaded: LoadedRun, bag_path: str | Path, out_dir: str | Path, title: str | None = None,
+                   ) -> tuple[dict[str, Any], IdealResult]:
+    """analyze_bag on a run already loaded; also returns the ideal on the fine grid (the main job
+    draws fig. 2 and the side-by-side figure from it: computed once)."""
     from hogan_lab.analysis.figures import figure_for_run
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    loaded = load_run(bag_path)
     ideal_s, ideal_f = ideal_for(loaded)
     m = compute_metrics(loaded.run, ideal_s, loaded.barrier, loaded.rig_constants)
     m["force_feedback"] = loaded.force_feedback
@@ -500,7 +506,7 @@ def analyze_bag(bag_path: str | Path, out_dir: str | Path, title: str | None = N
     (out / "metrics.json").write_text(json.dumps(m, indent=2, allow_nan=False))
     fig = figure_for_run(loaded.run, ideal_f, title or loaded.run.label, out / "figure.png")
     m["figure"] = str(fig)
-    return m
+    return m, ideal_f
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,9 +1,11 @@
 """The main job: the paper's test task with and without force feedback, figs. 2-4, the metrics.
 
-Runs the scenario (default: the paper's, in lockstep) on the real node graph, records a
-bag per variant, analyses each bag alone, and writes under results/<scenario name>_<stamp>/:
-fig2_ideal.png, one folder per variant (figure.png, metrics.json), side_by_side.png,
-metrics.json (all runs and the ideal) and metrics.md (the terminal table).
+Runs the scenario (default: the paper's, in lockstep) on the real node graph (by default composed:
+the three nodes and the recorder in one process per variant, hogan-composed; the variants at once,
+each in a ROS domain of its own), records a bag per variant, analyses each bag alone (as soon as
+its run ends), and writes under results/<scenario name>_<stamp>/: fig2_ideal.png, one folder per
+variant (figure.png, metrics.json), side_by_side.png, metrics.json (all runs and the ideal),
+metrics.md (the terminal table) and summary.json (the paths and the timings of each phase).
 """
 from __future__ import annotations
 
@@ -15,16 +17,27 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from hogan_lab.analysis.analyze import analyze_bag, ideal_for, load_run
+from hogan_lab.analysis.analyze import analyze_loaded, load_run
 from hogan_lab.analysis.metrics import RunData, format_table, ideal_metrics
-from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, run_variant
+from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunRecord, run_variants
 from hogan_lab.bags.format import BagError
-from hogan_lab.running.scenario import ScenarioError, load_scenario
+from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
+
+
+COMPOSITION = "composed"  # the main job's default: the fastest, and the same messages as one process per node
 
 
 def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progress: bool = True,
-              duration_s: float | None = None) -> dict[str, Any]:
-    """Run every variant, analyse, draw; returns a summary with every path written."""
+              duration_s: float | None = None, composition: str | None = None,
+              parallel: bool = True, record_in_process: bool | None = None) -> dict[str, Any]:
+    """Run every variant, analyse, draw; returns a summary with every path written.
+
+    composition: None = the scenario's key, else COMPOSITION; record_in_process: run_variant's (None:
+    composed with the recorder in the same process, the fastest); parallel: the variants run at once, each
+    in a ROS domain of its own (lockstep: the same messages either way). Each run is analysed as
+    soon as it ends (while the others may still step); the summary's `timings` say where the
+    wall time went."""
+    t0 = time.monotonic()
     from hogan_lab.analysis.figures import figure_ideal, figure_side_by_side
 
     sc = load_scenario(scenario_path)
@@ -32,37 +45,55 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
         from dataclasses import replace
 
         sc = replace(sc, duration_s=float(duration_s))
+    composition = composition or sc.composition or COMPOSITION
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     out = Path(out_root) / f"{sc.name}_{stamp}"
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
-    summary: dict[str, Any] = {"scenario": sc.source, "out": str(out), "runs": {}}
-    runs: dict[str, RunData] = {}
+    timings: dict[str, Any] = {"imports_and_scenario": time.monotonic() - t0, "runs": {}, "analysis": {}}
+    summary: dict[str, Any] = {"scenario": sc.source, "out": str(out), "runs": {}, "composition": composition}
+    runs: dict[str, tuple[str, RunData]] = {}  # variant -> (figure title, the run)
     metrics: dict[str, Any] = {}
-    ideal_fine = None
-    print(f"{sc.name}: {len(sc.variants)} runs of {sc.duration_s:.1f} s simulated, mode {sc.mode}", file=sys.stderr)
-    for v in sc.variants:
-        bag = Path(bags_root) / f"{sc.name}_{v.name}_{stamp}"
-        rec = run_variant(sc, v, out / v.name, bag, progress=progress)
+    ideal_fine: dict[str, Any] = {}
+    print(f"{sc.name}: {len(sc.variants)} runs of {sc.duration_s:.1f} s simulated, mode {sc.mode}, {composition}"
+          f"{', side by side' if parallel and len(sc.variants) > 1 else ''}", file=sys.stderr)
+    figures = {v.name: v for v in sc.variants}
+
+    def analyse(rec: RunRecord) -> None:
+        ta = time.monotonic()
+        v = figures[rec.variant]
         title = f"fig. {v.figure}: {v.name.replace('_', ' ')}" if v.figure else v.name.replace('_', ' ')
-        m = analyze_bag(rec.bag, out / v.name, title=title)
         loaded = load_run(rec.bag)
-        runs[title] = loaded.run
+        m, fine = analyze_loaded(loaded, rec.bag, out / v.name, title=title)
+        runs[v.name] = (title, loaded.run)
         metrics[v.name] = m
-        if ideal_fine is None:
-            _, ideal_fine = ideal_for(loaded)
+        ideal_fine[v.name] = fine
         summary["runs"][v.name] = {"bag": str(rec.bag), "figure": m["figure"],
                                    "metrics": str(out / v.name / "metrics.json"),
                                    "logs": str(rec.run_dir / "logs"), "wall_s": round(rec.wall_s, 2)}
-    ideal_m = ideal_metrics(ideal_fine)
-    metrics_all = {"ideal": ideal_m, **metrics}
-    fig2 = figure_ideal(ideal_fine, out / "fig2_ideal.png")
-    side = figure_side_by_side(ideal_fine, runs, out / "side_by_side.png")
+        timings["runs"][v.name] = {**{k: round(x, 3) for k, x in rec.phases.items()}, "total": round(rec.wall_s, 3)}
+        timings["analysis"][v.name] = round(time.monotonic() - ta, 3)
+        if progress and parallel:
+            print(f"  {v.name}: run {rec.wall_s:.1f} s, analysed in {time.monotonic() - ta:.1f} s", file=sys.stderr)
+
+    t_runs = time.monotonic()
+    jobs = [(v, out / v.name, Path(bags_root) / f"{sc.name}_{v.name}_{stamp}") for v in sc.variants]
+    run_variants(sc, jobs, progress=progress, parallel=parallel, on_done=analyse, composition=composition,
+                 record_in_process=record_in_process)
+    timings["runs_and_analysis"] = time.monotonic() - t_runs
+    t_fig = time.monotonic()
+    first = ideal_fine[sc.variants[0].name]  # the ideal of the first variant's task (as before: fig. 2)
+    ideal_m = ideal_metrics(first)
+    metrics_all = {"ideal": ideal_m, **{v.name: metrics[v.name] for v in sc.variants}}
+    fig2 = figure_ideal(first, out / "fig2_ideal.png")
+    side = figure_side_by_side(first, dict(runs[v.name] for v in sc.variants), out / "side_by_side.png")
     table = format_table(metrics_all)
     (out / "metrics.json").write_text(json.dumps(metrics_all, indent=2, allow_nan=False))
     (out / "metrics.md").write_text("```\n" + table + "\n```\n")
+    timings["ideal_figures_and_table"] = time.monotonic() - t_fig
+    timings["total"] = time.monotonic() - t0
     summary.update({"fig2": str(fig2), "side_by_side": str(side), "metrics": str(out / "metrics.json"),
-                    "table": table, "wall_s": round(time.monotonic() - t0, 1)})
+                    "table": table, "wall_s": round(time.monotonic() - t0, 1),
+                    "timings": {k: (round(x, 3) if isinstance(x, float) else x) for k, x in timings.items()}})
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
@@ -74,9 +105,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bags", default=str(REPO_ROOT / "bags"), help="folder for the bags")
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
     ap.add_argument("--quiet", action="store_true", help="no progress display")
+    ap.add_argument("--composition", choices=COMPOSITIONS, default=None,
+                    help=f"the nodes in one process (composed) or one process per node (separate); default: the "
+                         f"scenario's key, else {COMPOSITION}")
+    ap.add_argument("--recorder-process", action="store_true",
+                    help="composed: the recorder as a process of its own (default: in the composed process)")
+    ap.add_argument("--sequential", action="store_true",
+                    help="run the variants one after another (default: at once, each in a ROS domain of its own)")
     args = ap.parse_args(argv)
     try:
-        s = run_paper(args.scenario, Path(args.out), Path(args.bags), progress=not args.quiet, duration_s=args.duration)
+        s = run_paper(args.scenario, Path(args.out), Path(args.bags), progress=not args.quiet, duration_s=args.duration,
+                      composition=args.composition, parallel=not args.sequential,
+                      record_in_process=False if args.recorder_process else None)
     except ScenarioError as e:
         print(f"hogan-paper: bad scenario: {e}", file=sys.stderr)
         return 2

@@ -240,6 +240,48 @@ class Recorder:
         self.node.destroy_node()
 
 
+class RecorderRun:
+    """The recorder's schedule, driven by whoever spins its node (record()'s own loop, or a timer on a
+    shared executor: hogan-composed): discovery passes, the ready file once every required topic is
+    matched, periodic flushes of the writer, and the drain at the end."""
+
+    def __init__(self, rec: Recorder, required: Sequence[str], ready_file: str | os.PathLike[str] | None,
+                 discovery_period_s: float, flush_period_s: float, log: Callable[[str], None]) -> None:
+        self.rec, self.required, self.log = rec, list(required), log
+        self.ready_file = Path(ready_file) if ready_file is not None else None
+        self.discovery_period_s, self.flush_period_s = discovery_period_s, flush_period_s  # s
+        self.ready = False
+        self._next_discovery = self._next_flush = 0.0  # monotonic s
+
+    def step(self, now: float) -> None:
+        """Whatever is due at monotonic time `now` (s): a discovery pass (and the ready file), a flush."""
+        rec = self.rec
+        if now >= self._next_discovery:
+            rec.discover()
+            if rec.node_params:
+                rec.snapshot_parameters()
+            self._next_discovery = now + self.discovery_period_s
+            if not self.ready and rec.matched(self.required):
+                self.ready = True
+                self.log(f"recording: {len(rec.topics)} topics")
+                if self.ready_file is not None:
+                    write_atomic(self.ready_file, json.dumps(
+                        {"pid": os.getpid(), "bag": str(rec.writer.path), "topics": rec.topics}) + "\n")
+        if now >= self._next_flush:
+            rec.writer.flush()
+            self._next_flush = now + self.flush_period_s
+
+    def drain(self, executor: Any, quiet_s: float = 0.1, max_s: float = 2.0) -> None:
+        """Take what DDS already delivered: spin until quiet_s pass without a message (at most max_s)."""
+        rec = self.rec
+        t_end = time.monotonic() + max_s
+        quiet_since, last = time.monotonic(), rec.received
+        while time.monotonic() < t_end and time.monotonic() - quiet_since < quiet_s:
+            executor.spin_once(timeout_sec=0.02)
+            if rec.received != last:
+                last, quiet_since = rec.received, time.monotonic()
+
+
 def record(
     output: str | os.PathLike[str],
     selection: TopicSelection,
@@ -288,35 +330,15 @@ def record(
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(rec.node)
         log(f"recording into {bag} (if this process is killed: {RECOVER_HINT.format(bag=bag)})")
+        run = RecorderRun(rec, required, ready_file, discovery_period_s, flush_period_s, log)
         t0 = time.monotonic()
-        next_discovery = next_flush = t0
-        ready = False
         while not stop.is_set():
             now = time.monotonic()
             if duration_s is not None and now - t0 >= duration_s:
                 break
-            if now >= next_discovery:
-                rec.discover()
-                if rec.node_params:
-                    rec.snapshot_parameters()
-                next_discovery = now + discovery_period_s
-                if not ready and rec.matched(required):
-                    ready = True
-                    log(f"recording: {len(rec.topics)} topics")
-                    if ready_file is not None:
-                        write_atomic(Path(ready_file), json.dumps(
-                            {"pid": os.getpid(), "bag": str(bag), "topics": rec.topics}) + "\n")
-            if now >= next_flush:
-                writer.flush()
-                next_flush = now + flush_period_s
+            run.step(now)
             executor.spin_once(timeout_sec=min(0.05, discovery_period_s))
-        # Drain what DDS already delivered: spin until 0.1 s pass without a message (max 2 s).
-        t_end = time.monotonic() + 2.0
-        quiet_since, last = time.monotonic(), rec.received
-        while time.monotonic() < t_end and time.monotonic() - quiet_since < 0.1:
-            executor.spin_once(timeout_sec=0.02)
-            if rec.received != last:
-                last, quiet_since = rec.received, time.monotonic()
+        run.drain(executor)
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)

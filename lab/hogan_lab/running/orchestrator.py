@@ -12,6 +12,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -21,11 +22,12 @@ from typing import Any, Callable, Sequence
 from rig_bus import topics
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
-from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, Scenario, ScenarioError, Variant, find_console_script,
-                                        load_scenario)
+from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenario, ScenarioError, Variant,
+                                        find_console_script, load_scenario)
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 NODE_NAMES = ("rig_sim", "trajectory_virtual", BUILTIN_CONTROLLER)
+COMPOSED = "composed"  # the process key (and log name) of a composed graph (hogan-composed)
 
 # Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes);
 # "impedance_controller" stands for the variant's controller node (controller_node of a scenario).
@@ -129,6 +131,10 @@ class RunRecord:
     exit_codes: dict[str, int | None]
     wall_s: float
     domain_id: int
+    composition: str = "separate"
+    # wall s of each phase: processes started to graph connected (start-up, discovery, the recorder's
+    # ready file), the rig's start call to its exit (stepping, the rig's final flush), the rest (stops)
+    phases: dict[str, float] = field(default_factory=dict)
 
 
 def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
@@ -241,9 +247,10 @@ class GraphWatcher:
 class Progress:
     """A one-line progress display: simulated time against the total."""
 
-    def __init__(self, label: str, total_s: float, stream=None, enabled: bool = True):
+    def __init__(self, label: str, total_s: float, stream=None, enabled: bool = True, tty: bool | None = None):
         self.label, self.total, self.stream, self.enabled = label, total_s, stream or sys.stderr, enabled
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        # tty=False: a line now and then, never the one-line bar (runs side by side share the terminal)
+        self.tty = (hasattr(self.stream, "isatty") and self.stream.isatty()) if tty is None else tty
         self._last = -1.0
         self._t0 = time.monotonic()
 
@@ -271,8 +278,8 @@ class Progress:
                 self.stream.write("\n")
 
 
-def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool,
-                  markers: bool = True, controller_topics: bool = True) -> list[str]:
+def recorded_topics(use_sim_time: bool, markers: bool = True, controller_topics: bool = True) -> list[str]:
+    """The topics a run records (and waits for before its start), by mode and the rig's `markers`."""
     # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever;
     # the same for /rig/markers with the rig's markers:=false. (`names`, not `topics`: that is the module.)
     names = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != topics.CLOCK] + [RUN_START]
@@ -280,6 +287,12 @@ def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: 
         names.remove(topics.RIG_MARKERS)
     if not controller_topics:  # another controller may publish neither: the recorder would never be ready
         names = [t for t in names if t not in CONTROLLER_OWN_TOPICS]
+    return names
+
+
+def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool,
+                  markers: bool = True, controller_topics: bool = True) -> list[str]:
+    names = recorded_topics(use_sim_time, markers, controller_topics)
     argv = [console_script("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
             "--config-json", str(config_file), "--topics", *names]
     if use_sim_time:
@@ -297,14 +310,31 @@ def run_variant(
     on_started: Callable[[dict[str, NodeProcess]], None] | None = None,
     before_start: Callable[[dict[str, NodeProcess]], None] | None = None,
     dds_interfaces: Sequence[str] = (),
+    composition: str | None = None,
+    record_in_process: bool | None = None,
+    cancel: threading.Event | None = None,
 ) -> RunRecord:
     """Run one variant on the node graph; returns where the bag and logs are.
+
+    composition: "composed" (hogan-composed: the nodes in one process on one executor; a foreign
+    controller stays a process of its own) or "separate" (one process per node); None: the
+    scenario's, else separate. record_in_process (composed only): the recorder joins the composed
+    process (None: yes, the faster; False: it runs as its own process beside it). cancel: set from
+    another thread, ends the run (KeyboardInterrupt here, every process stopped), for variants run
+    side by side.
 
     before_start(procs) runs once the graph is connected and before the rig starts (e.g. to
     connect an observer of one's own first); on_started(procs) runs just after the start.
     dds_interfaces: multi-host mode, the nodes' DDS also opened on these addresses of this
     machine (rig_bus.dds; the profile goes to run_dir); () = loopback only.
     """
+    composition = composition or scenario.composition or "separate"
+    if composition not in COMPOSITIONS:
+        raise OrchestratorError(f"composition {composition!r}: expected one of {COMPOSITIONS}")
+    if composition == "composed" and scenario.mode != "lockstep":
+        raise OrchestratorError("composition composed: lockstep only (scenario.py)")
+    composed = composition == "composed"
+    in_proc = composed and record_in_process is not False
     run_dir = Path(run_dir)
     bag = Path(bag_dir)
     if bag.exists():
@@ -338,24 +368,40 @@ def run_variant(
     with lease_domain() as lease:
         dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
-        procs: dict[str, NodeProcess] = {
-            "recorder": NodeProcess("recorder",
-                                    recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True)),
-                                                  controller_topics=not variant.foreign_controller),
-                                    run_dir / "logs" / "recorder.log", env),
-        }
+        rec_argv = recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True)),
+                                 controller_topics=not variant.foreign_controller)
+        procs: dict[str, NodeProcess] = {}
+        if not in_proc:
+            procs["recorder"] = NodeProcess("recorder", rec_argv, run_dir / "logs" / "recorder.log", env)
+        members = [n for n in ("rig_sim", "trajectory_virtual", cname)
+                   if not (n == cname and variant.foreign_controller)] if composed else []
+        if composed:
+            argv = [console_script("hogan-composed"), "--nodes", ",".join(members)]
+            if in_proc:  # hogan-record's options, as hogan-composed names them
+                argv += ["--record", str(bag), "--record-ready-file", str(ready), "--record-config-json",
+                         str(cfg_file), "--record-topics", *recorded_topics(
+                             lockstep, bool(rig.get("markers", True)), not variant.foreign_controller)]
+            argv.append("--ros-args")
+            for n in members:
+                argv += ["--params-file", str(params[n])]
+            procs[COMPOSED] = NodeProcess(COMPOSED, argv, run_dir / "logs" / f"{COMPOSED}.log", env)
         for n in ("rig_sim", "trajectory_virtual", cname):
+            if n in members:
+                continue
             exe = list(variant.controller_argv) if n == cname and variant.foreign_controller else [console_script(n)]
             procs[n] = NodeProcess(n, exe + ["--ros-args", "--params-file", str(params[n])],
                                    run_dir / "logs" / f"{n}.log", env)
+        rig_key = COMPOSED if composed else "rig_sim"  # the process whose exit ends the run
         watcher = None
         codes: dict[str, int | None] = {}
+        phases: dict[str, float] = {}
         try:
             for p in procs.values():
                 p.start()
             watcher = GraphWatcher(lease.domain_id)
             deadline = time.monotonic() + CONNECT_TIMEOUT_S
             while True:
+                _check_cancel(cancel)
                 _check_alive(procs, bag=bag)
                 missing = watcher.missing_links(lockstep, cname)
                 if not missing and ready.exists():
@@ -364,47 +410,67 @@ def run_variant(
                     why = "; ".join(missing) if missing else "the recorder never reported ready"
                     raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: {why}")
                 watcher.spin(0.05)
+            phases["start_to_connected"] = time.monotonic() - t_start
             if before_start:
                 before_start(procs)
             watcher.call_start(CONNECT_TIMEOUT_S)
+            t_go = time.monotonic()
             if on_started:
                 on_started(procs)
-            bar = Progress(variant.name, scenario.duration_s, enabled=progress)
+            bar = Progress(variant.name, scenario.duration_s, enabled=progress, tty=None if cancel is None else False)
             limit = wall_timeout_s if wall_timeout_s is not None else 60.0 + 20.0 * scenario.duration_s
             run_deadline = time.monotonic() + limit
-            while procs["rig_sim"].alive():
+            while procs[rig_key].alive():
+                _check_cancel(cancel)
                 watcher.spin(0.05)
                 bar.update(watcher.sim_t if lockstep else time.monotonic() - t_start)
-                _check_alive(procs, exclude=("rig_sim",), bag=bag)
+                _check_alive(procs, exclude=(rig_key,), bag=bag)
                 if time.monotonic() > run_deadline:
                     raise OrchestratorError(f"run did not finish within {limit:.0f} s of wall time")
-            rc = procs["rig_sim"].returncode
+            phases["stepping"] = time.monotonic() - t_go
+            t_stop = time.monotonic()
+            rc = procs[rig_key].returncode
             if rc != 0:
                 how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
-                raise OrchestratorError(f"rig_sim {how} during the run; last lines of "
-                                        f"{procs['rig_sim'].log_path}:\n{procs['rig_sim'].tail()}")
+                raise OrchestratorError(f"{rig_key} {how} during the run; last lines of "
+                                        f"{procs[rig_key].log_path}:\n{procs[rig_key].tail()}")
             bar.done(scenario.duration_s)
-            drain = time.monotonic() + DRAIN_S  # let the recorder take the last messages off the wire
-            while time.monotonic() < drain:
-                watcher.spin(0.05)
-            codes["rig_sim"] = rc
+            if not composed:
+                drain = time.monotonic() + DRAIN_S  # let the recorder take the last messages off the wire
+                while time.monotonic() < drain:
+                    watcher.spin(0.05)
+            # composed: the process flushed every node (all readers acknowledged) before it exited, so the
+            # recorder, stopped next, drains what it holds (until 0.1 s without a message)
+            codes[rig_key] = rc
             for n in (cname, "trajectory_virtual", "recorder"):
-                codes[n] = procs[n].stop()
+                if n in procs:
+                    codes[n] = procs[n].stop()
+            phases["stop"] = time.monotonic() - t_stop
             bad = {n: c for n, c in codes.items() if c != 0}
             if bad:
                 n = next(iter(bad))
                 raise OrchestratorError(f"{n} exited with code {bad[n]} when stopped:\n{procs[n].tail()}")
         finally:
             # Producers first, the recorder last: it must take every message they sent (SIGINT, errors).
-            for n in ("rig_sim", "trajectory_virtual", cname, "recorder"):
+            for n in (COMPOSED, "rig_sim", "trajectory_virtual", cname, "recorder"):
+                if n not in procs:
+                    continue
                 if procs[n].alive():
                     codes.setdefault(n, procs[n].stop())
                 else:
                     procs[n].stop()  # closes its log file
             if watcher is not None:
                 watcher.close()
-    return RunRecord(variant.name, bag, run_dir, {n: p.log_path for n, p in procs.items()}, codes,
-                     time.monotonic() - t_start, lease.domain_id)
+    logs = {n: p.log_path for n, p in procs.items()}
+    for n in members:  # each node's log: the composed process's (its lines carry the node's name)
+        logs[n] = procs[COMPOSED].log_path
+    return RunRecord(variant.name, bag, run_dir, logs, codes, time.monotonic() - t_start, lease.domain_id,
+                     composition, phases)
+
+
+def _check_cancel(cancel: threading.Event | None) -> None:
+    if cancel is not None and cancel.is_set():
+        raise KeyboardInterrupt  # the caller's interrupt, seen in this thread: the finally stops every process
 
 
 def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = (), bag: Path | None = None) -> None:
@@ -422,18 +488,50 @@ def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = (), b
             raise OrchestratorError(f"{n} {how} during the run; last lines of {p.log_path}:\n{p.tail()}{hint}")
 
 
+def run_variants(scenario: Scenario, jobs: Sequence[tuple[Variant, Path, Path]], progress: bool = True,
+                 parallel: bool = False, on_done: Callable[[RunRecord], None] | None = None,
+                 **kw: Any) -> dict[str, RunRecord]:
+    """Run (variant, run_dir, bag_dir) jobs: one after another, or all at once (parallel: each in a thread of
+    its own and, as every run, in a ROS domain of its own; lockstep results do not depend on it). on_done(record)
+    is called in the caller's thread as each run ends. kw: run_variant's. A failure or Ctrl-C in one run
+    stops the others (each stops its processes) and is raised here."""
+    if not parallel or len(jobs) < 2:
+        out = {}
+        for v, run_dir, bag in jobs:
+            out[v.name] = run_variant(scenario, v, run_dir, bag, progress=progress, **kw)
+            if on_done:
+                on_done(out[v.name])
+        return out
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    cancel = threading.Event()
+    out: dict[str, RunRecord] = {}
+    with ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="hogan-run") as pool:
+        futs = {pool.submit(run_variant, scenario, v, run_dir, bag, progress=progress, cancel=cancel, **kw): v.name
+                for v, run_dir, bag in jobs}
+        pending = set(futs)
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
+                for f in done:
+                    rec = f.result()  # a failed run raises here; the finally stops the others
+                    out[rec.variant] = rec
+                    if on_done:
+                        on_done(rec)
+        finally:
+            cancel.set()  # a no-op for the runs that have ended
+    return {v.name: out[v.name] for v, _, _ in jobs}
+
+
 def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bool = True,
-                 dds_interfaces: Sequence[str] = ()) -> dict[str, RunRecord]:
-    """Every variant of a scenario, one after another (dds_interfaces: see run_variant)."""
+                 dds_interfaces: Sequence[str] = (), composition: str | None = None,
+                 parallel: bool = False, record_in_process: bool | None = None) -> dict[str, RunRecord]:
+    """Every variant of a scenario (dds_interfaces, composition: see run_variant; parallel: run_variants)."""
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
-    records = {}
-    for v in scenario.variants:
-        records[v.name] = run_variant(
-            scenario, v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}",
-            progress=progress,
-            dds_interfaces=dds_interfaces,
-        )
-    return records
+    jobs = [(v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}")
+            for v in scenario.variants]
+    return run_variants(scenario, jobs, progress=progress, parallel=parallel, dds_interfaces=dds_interfaces,
+                        composition=composition, record_in_process=record_in_process)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -442,6 +540,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(REPO_ROOT / "results"), help="folder for logs and run files")
     ap.add_argument("--bags", default=str(REPO_ROOT / "bags"), help="folder for the rosbag2 folders")
     ap.add_argument("--quiet", action="store_true", help="no progress display")
+    ap.add_argument("--composition", choices=COMPOSITIONS, default=None,
+                    help="the nodes in one process on one executor (composed, lockstep only) or one process "
+                         "per node (separate); default: the scenario's key, else separate")
+    ap.add_argument("--parallel", action="store_true",
+                    help="run the scenario's variants at once, each in a ROS domain of its own")
+    ap.add_argument("--recorder-process", action="store_true",
+                    help="composed: the recorder as a process of its own (default: in the composed process)")
     ap.add_argument("--dds-interfaces", default="", metavar="ADDR[,ADDR]",
                     help="multi-host mode: also open the nodes' DDS on these addresses of this machine "
                          "(default: loopback only; docs/multihost.md)")
@@ -456,7 +561,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sc = load_scenario(args.scenario)
         recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet,
-                            dds_interfaces=dds_interfaces)
+                            dds_interfaces=dds_interfaces, composition=args.composition, parallel=args.parallel,
+                            record_in_process=False if args.recorder_process else None)
     except ScenarioError as e:
         print(f"hogan-run: bad scenario: {e}", file=sys.stderr)
         return 2

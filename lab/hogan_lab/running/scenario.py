@@ -21,13 +21,16 @@ from hogan_lab.running.pkgconfig import default_params, flatten, spec
 # controller_executable / controller_node: another controller instead of impedance_controller.
 CONTROLLER_KEYS = {"controller_executable", "controller_node"}
 TOP_KEYS = {"name", "description", "mode", "duration_s", "rig", "trajectory", "controller", "variants",
-            *CONTROLLER_KEYS}
+            "composition", *CONTROLLER_KEYS}
 REQUIRED_TOP = {"name", "mode", "duration_s", "variants"}
 VARIANT_KEYS = {"name", "figure", "description", "controller", "rig", "trajectory", *CONTROLLER_KEYS}
 BUILTIN_CONTROLLER = "impedance_controller"
 OTHER_NODES = ("rig_sim", "trajectory_virtual", "recorder", "hogan_recorder", "hogan_orchestrator")
 NODE_NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # a ROS node name without namespace
 MODES = ("lockstep", "realtime")
+# composition: the nodes of a run in one process on one executor (hogan-composed) or one process per node.
+# Absent: the tool's default (hogan-run: separate; hogan-paper, the main job: composed; orchestrator.py).
+COMPOSITIONS = ("composed", "separate")
 SECTION_PKG = {"rig": "rig_sim", "trajectory": "trajectory_virtual", "controller": "impedance_controller"}
 MAX_DURATION_S = 3600.0
 
@@ -62,6 +65,7 @@ class Scenario:
     mode: str
     duration_s: float  # simulated (lockstep) or wall (realtime) time of each run, s
     variants: tuple[Variant, ...]
+    composition: str | None = None  # "composed" | "separate" | None: the tool's default (COMPOSITIONS)
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
@@ -214,6 +218,12 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"duration_s: expected a number of seconds, got {dur!r}")
     if not (0.0 < float(dur) <= MAX_DURATION_S):
         raise ScenarioError(f"duration_s: must be in (0, {MAX_DURATION_S}] s, got {dur!r}")
+    comp = data.get("composition")
+    if comp is not None and comp not in COMPOSITIONS:
+        raise ScenarioError(f"composition: expected one of {COMPOSITIONS}, got {comp!r}")
+    if comp == "composed" and data["mode"] != "lockstep":
+        raise ScenarioError("composition: composed runs lockstep only (the realtime rig sleeps to each instant "
+                            "in the executor's thread, which the other nodes would share); use separate")
     defaults = {sec: default_params(pkg) for sec, pkg in SECTION_PKG.items()}
     base = Path(source).parent if source and not source.startswith("<") else None
     top_ctrl = (data.get("controller_executable"), data.get("controller_node"))
@@ -272,6 +282,7 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
         mode=data["mode"],
         duration_s=float(dur),
         variants=tuple(variants),
+        composition=comp,
         source=source,
         raw=copy.deepcopy(data),
     )

@@ -1,0 +1,235 @@
+"""hogan-composed: the rig's node graph in ONE process on ONE SingleThreadedExecutor, as a ROS 2
+component container holds its components.
+
+The nodes are the nodes' own classes (rig_sim.node.RigNode, trajectory_virtual.node.TrajectoryVirtualNode,
+impedance_controller.node.ImpedanceControllerNode; optionally the bag recorder,
+hogan_lab.bags.recorder.Recorder), each with its own name and parameters, in one rclpy context. They
+still talk over their DDS topics (rclpy has no intra-process delivery: every message goes through the
+RMW), so a bag and an outside observer see the same graph, node names, topics and messages as with one
+process per node. The rig's `run(executor)` drives the shared executor: while it waits for an answer
+it spins it, so the other nodes' callbacks run in the same loop; the process ends when the rig is done
+(exit_when_done), on SIGINT or on SIGTERM.
+
+Parameters: `--ros-args --params-file FILE ...` as for the nodes; each node takes its own section of
+each file (`rig_sim:`, `trajectory_virtual:`, `impedance_controller:`, or `/**:` for all), so one file
+per node, or one file with every section, works (the orchestrator writes one per node). `-p name:=value`
+would go to every node (ROS has no per-node -p): the nodes that do not have the parameter refuse it.
+
+Signals and exit codes: rig_bus.runner's policy (SIGINT and SIGTERM end the spin; SIGTERM arms the
+kernel backstop and shortens the flush), bad arguments or parameters: one line
+`hogan-composed: bad ...` on stderr, exit 2. At exit every node flushes (its final stats out, reliable
+readers acknowledged, producers first), then prints `<node>: stats {json}` on stderr, as its own process
+would; the recorder, last, drains what was delivered, closes the bag and prints its stats line too.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+PROG = "hogan-composed"
+NODE_ORDER = ("rig_sim", "trajectory_virtual", "impedance_controller")  # also the flush order: producers first
+RECORDER_NODE = "hogan_recorder"
+RECORDER_STEP_S = 0.05  # wall s between the in-process recorder's schedule checks (discovery 0.2 s, flush 0.25 s)
+
+
+def node_factories() -> dict[str, Callable[[], Any]]:
+    """The node classes by node name (imported here: --help and bad arguments need no rclpy)."""
+    from impedance_controller.node import ImpedanceControllerNode
+    from rig_sim.node import RigNode
+    from trajectory_virtual.node import TrajectoryVirtualNode
+
+    return {"rig_sim": RigNode, "trajectory_virtual": TrajectoryVirtualNode,
+            "impedance_controller": ImpedanceControllerNode}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2 (argparse's usage block would be more)
+        print(f"{PROG}: bad arguments: {message} (see {PROG} --help)", file=sys.stderr)
+        sys.exit(2)
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog=PROG, description="rig_sim, trajectory_virtual and impedance_controller (and, with --record, "
+                 "the bag recorder) as nodes of one process on one executor, talking over their DDS topics.",
+                 epilog="ROS arguments after --ros-args (e.g. --ros-args --params-file rig.yaml "
+                        "--params-file controller.yaml); each node's parameters: rig_sim --help etc.")
+    ap.add_argument("--nodes", default=",".join(NODE_ORDER), metavar="N1,N2",
+                    help=f"the nodes in this process, comma-separated, among {', '.join(NODE_ORDER)} "
+                         "(default: all three; rig_sim must be one: its loop drives the executor)")
+    ap.add_argument("--record", metavar="BAG", default=None,
+                    help="also record a bag (rosbag2 folder, mcap) with the recorder node in this process")
+    ap.add_argument("--record-topics", nargs="+", metavar="T", default=None,
+                    help="topics to record (default: what the orchestrator records for the rig's mode)")
+    ap.add_argument("--record-config-json", metavar="FILE", default=None,
+                    help="the run configuration (JSON/YAML mapping of sections) stored in the bag")
+    ap.add_argument("--record-ready-file", metavar="FILE", default=None,
+                    help="written (JSON) once every recorded topic is subscribed and matched")
+    return ap
+
+
+def _split(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    argv = list(argv)
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        return argv[:i], argv[i:]
+    return argv, []
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The composed process; returns the exit code (0, 2 for bad arguments or parameters)."""
+    own, ros = _split(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(own)
+    names = [n.strip() for n in args.nodes.split(",") if n.strip()]
+    bad = [n for n in names if n not in NODE_ORDER]
+    if bad or len(set(names)) != len(names) or "rig_sim" not in names:
+        why = f"unknown node(s) {bad}" if bad else ("a node named twice" if len(set(names)) != len(names)
+                                                     else "rig_sim missing (its loop drives the executor)")
+        print(f"{PROG}: bad arguments: --nodes {args.nodes!r}: {why}; known: {', '.join(NODE_ORDER)}",
+              file=sys.stderr)
+        return 2
+    names = [n for n in NODE_ORDER if n in names]
+    if args.record is None and (args.record_topics or args.record_config_json or args.record_ready_file):
+        print(f"{PROG}: bad arguments: --record-* options need --record BAG", file=sys.stderr)
+        return 2
+    config: dict[str, Any] = {}
+    if args.record is not None:
+        from hogan_lab.bags.cli import load_config_args
+
+        if Path(args.record).exists():
+            print(f"{PROG}: bad arguments: --record {args.record!r}: the folder exists already; nothing overwritten",
+                  file=sys.stderr)
+            return 2
+        try:
+            config = load_config_args([args.record_config_json] if args.record_config_json else [])
+        except (ValueError, TypeError) as exc:
+            print(f"{PROG}: bad arguments: {exc}", file=sys.stderr)
+            return 2
+    return _run(names, ros, args, config)
+
+
+def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dict[str, Any]) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from rig_bus import runner
+    from rig_bus.netcheck import report_dds_bindings
+
+    from hogan_lab.running.rosenv import ensure_local_discovery
+
+    ensure_local_discovery()  # loopback only, as every process the project starts (rig_bus.dds)
+    try:
+        rclpy.init(args=[PROG, *ros], signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
+        print(f"{PROG}: bad arguments: {exc}", file=sys.stderr)
+        return 2
+    # rig_bus.runner's signal policy (its docstring says why): SIGTERM -> KeyboardInterrupt plus the
+    # kernel backstop; SIGINT -> KeyboardInterrupt even when inherited ignored.
+    signal.signal(signal.SIGTERM, runner._raise_interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    nodes: dict[str, Any] = {}
+    rec = rec_run = None
+    executor = None
+    code = 0
+    try:
+        factories = node_factories()
+        for n in names:
+            try:
+                nodes[n] = factories[n]()
+            except Exception as exc:  # noqa: BLE001 - sorted below: bad parameters or a real error
+                if not runner._is_bad_parameters(exc):
+                    raise
+                print(f"{PROG}: bad parameters: {n}: {exc}", file=sys.stderr)
+                for made in nodes.values():  # nothing ran: no flush, no stats lines, only the one line above
+                    made.destroy_node()
+                nodes.clear()
+                code = 2
+                return code
+        if not nodes["rig_sim"].lockstep:
+            print(f"{PROG}: bad parameters: rig_sim: mode {nodes['rig_sim'].cfg.mode!r}: the composed graph runs "
+                  "lockstep only (the realtime rig sleeps to each instant in the executor's thread)", file=sys.stderr)
+            for made in nodes.values():
+                made.destroy_node()
+            nodes.clear()
+            code = 2
+            return code
+        executor = SingleThreadedExecutor()
+        for node in nodes.values():
+            executor.add_node(node)
+        report_dds_bindings(nodes["rig_sim"])  # one participant for the whole process: logged once
+        if args.record is not None:
+            rec, rec_run = _start_recorder(args, config, nodes["rig_sim"], executor, names)
+        rig = nodes["rig_sim"]
+        rig.run(executor)  # lockstep or realtime loop; spins the shared executor while it waits
+        while rclpy.ok() and not rig.exit_requested:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # as runner.main: from now on SIGTERM acts in the kernel
+        for n, node in nodes.items():
+            try:
+                if rclpy.ok():
+                    node.flush_at_exit(runner.TERM_FLUSH_S) if runner._terminating else node.flush_at_exit()
+            except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal, or a context gone: go on
+                pass
+            print(f"{n}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
+            sys.stderr.flush()
+        if rec is not None:
+            _finish_recorder(rec, rec_run, executor)
+        runner._default_signals()  # the stats are out: the DDS teardown may not block a signal
+        for node in nodes.values():
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _start_recorder(args: argparse.Namespace, config: dict[str, Any], rig: Any, executor: Any,
+                    names: list[str]) -> tuple[Any, Any]:
+    """The recorder node on the shared executor, its schedule (discovery, ready file, flushes) on a timer."""
+    import datetime as _dt
+
+    from hogan_lab.bags.format import RECOVER_HINT
+    from hogan_lab.bags.recorder import Recorder, RecorderRun, TopicSelection
+    from hogan_lab.bags.writer import BagWriter
+    from hogan_lab.running.orchestrator import recorded_topics
+
+    lockstep = bool(rig.lockstep)
+    topics = args.record_topics or recorded_topics(lockstep, bool(rig.cfg.markers),
+                                                   controller_topics="impedance_controller" in names)
+    info = {"argv": json.dumps(sys.argv), "started": _dt.datetime.now().astimezone().isoformat(),
+            "log_time_clock": "ros_sim_time" if lockstep else "system_time",
+            "publish_time": "dds_source_timestamp"}
+    log = lambda s: print(s, flush=True)  # noqa: E731 - the recorder's own lines, as hogan-record prints them
+    writer = BagWriter(Path(args.record), config, info)
+    rec = Recorder(writer, TopicSelection(tuple(topics)), None, lockstep, log=log, node_name=RECORDER_NODE)
+    log(f"recording into {args.record} (if this process is killed: {RECOVER_HINT.format(bag=args.record)})")
+    run = RecorderRun(rec, topics, args.record_ready_file, 0.2, 0.25, log)
+    run.step(time.monotonic())
+    rec.node.create_timer(RECORDER_STEP_S, lambda: run.step(time.monotonic()))
+    executor.add_node(rec.node)
+    return rec, run
+
+
+def _finish_recorder(rec: Any, run: Any, executor: Any) -> None:
+    """Take what was delivered, close the bag; the recorder's stats line and its table (stdout)."""
+    try:
+        run.drain(executor)
+    except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal: the bag is still closed below
+        pass
+    try:
+        executor.remove_node(rec.node)
+        rec.close()
+    finally:
+        summary = rec.writer.close()
+    print(f"{RECORDER_NODE}: stats " + json.dumps({"received": rec.received, "topics": len(summary.counts),
+                                                   "bag": str(summary.path)}, sort_keys=True), file=sys.stderr)
+    print(summary.table(), flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
