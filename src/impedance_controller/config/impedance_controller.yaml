@@ -19,7 +19,7 @@ impedance_controller:
     admittance:                # law admittance: joint PD tracking q_c = IK(x_c), tau = kp (q_c - q) - kd q'
       # kp_i = 0.03 I_ii / T^2, kd_i = 0.22 I_ii / T (I11, I22 below, T = 9 ms): omega_n = 19 rad/s,
       # zeta = 0.64 per joint; the sampled loop with its one-cycle D/A delay has spectral radius <= 0.94
-      # for every coupling I12 cos(q2 - q1) (tests/test_laws.py); stiffer gains lose it (0.05 I/T^2: > 1).
+      # for every coupling I12 cos(q2 - q1) (tests/test_laws.py); kp twice as stiff (0.06 I/T^2) is unstable.
       kp_nm_per_rad: [28.0, 9.5]   # N m/rad, joint 1, joint 2
       kd_nms_per_rad: [1.9, 0.64]  # N m s/rad
     model:                     # the controller's model of the arm (absolute angles)
