@@ -296,15 +296,21 @@ def _controller_names(loop: OneDofLoop) -> list[str]:
     return ["x_c", "v_c"] if loop.law == "admittance" else []
 
 
-def closed_loop(loop: OneDofLoop) -> tuple[np.ndarray, list[str]]:
-    """The closed-loop matrix Acl of w_{k+1} = Acl w_k and the names of w's entries.
+_PLANT_FIELDS = ("m_actual_kg", "contact", "k_s_npm", "b_s_nspm", "tip_mass_kg", "period_s", "delay_s",
+                 "friction_nspm", "env_k_npm", "env_b_nspm", "env_mass_kg")
 
-    w_k = (plant state at t_k, x_{k-1}, the law's state before sample k, u_{k-1}, ..., u_{k-L}) with L the
-    largest command lag needed: d = m T + d' (0 <= d' < T); over [t_k, t_k+1) the D/A holds u_{k-m-1}
-    until t_k + d' and u_{k-m} after it.
-    """
+
+def _plant_key(loop: OneDofLoop) -> tuple:
+    return tuple(getattr(loop, f) for f in _PLANT_FIELDS)
+
+
+@lru_cache(maxsize=256)
+def _discrete_plant(key: tuple) -> tuple[np.ndarray, dict[int, np.ndarray], np.ndarray, np.ndarray]:
+    """(Phi = e^{A T}, {command lag: its input column over one period}, cx, cf) of the plant fields `key`:
+    the law's gains do not enter, so a K x B grid discretises the plant once."""
+    # any law will do: plant() reads only the plant's fields (the admittance's kp is set to pass its check)
+    loop = OneDofLoop(**dict(zip(_PLANT_FIELDS, key)), m_target_kg=1.0, k_npm=0.0, b_nspm=0.0, force_feedback=False)
     A, b, cx, cf = plant(loop)
-    n = A.shape[0]
     T, d = loop.period_s, loop.delay_s
     m = int(math.floor(d / T + 1e-12))
     dp = d - m * T
@@ -318,6 +324,20 @@ def closed_loop(loop: OneDofLoop) -> tuple[np.ndarray, list[str]]:
     if dp > 0.0:
         _, g_early = _zoh(A, b, dp)         # input from t_k to t_k + d', then free for T - d'
         lags[m + 1] = e_late @ g_early
+    for a in (Phi, cx, cf, *lags.values()):
+        a.setflags(write=False)  # cached: shared by every loop of the same plant
+    return Phi, lags, cx, cf
+
+
+def closed_loop(loop: OneDofLoop) -> tuple[np.ndarray, list[str]]:
+    """The closed-loop matrix Acl of w_{k+1} = Acl w_k and the names of w's entries.
+
+    w_k = (plant state at t_k, x_{k-1}, the law's state before sample k, u_{k-1}, ..., u_{k-L}) with L the
+    largest command lag needed: d = m T + d' (0 <= d' < T); over [t_k, t_k+1) the D/A holds u_{k-m-1}
+    until t_k + d' and u_{k-m} after it.
+    """
+    Phi, lags, cx, cf = _discrete_plant(_plant_key(loop))
+    n = Phi.shape[0]
     L = max(lags)
     Ac, Bc, Cu, Du = _controller(loop)
     nc = Ac.shape[0]

@@ -184,13 +184,9 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     rig_cfg, ctrl_cfg, profile, barrier, m_n, M = _setup(cell, rig_overrides)
     run = run_embedded(rig_cfg, ctrl_cfg, profile, cell.duration_s)
     v = classify(run, barrier, M, cell.b_nspm, cell.k_npm, run.error)
-    pred = rf = rc = None  # the analysis is eq. 23's (sampled.py); other laws: not predicted yet
-    if cell.law == DEFAULT_LAW:
-        pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback,
-                                       tip_mass_kg=rig_cfg.joystick.tip_mass_kg,
-                                       k_s_npm=rig_cfg.joystick.stiffness_npm, b_s_nspm=rig_cfg.joystick.damping_nspm,
-                                       period_s=rig_cfg.timing.cycle_s, delay_s=rig_cfg.timing.delay_s,
-                                       velocity_period_s=ctrl_cfg.velocity_period_s)
+    # the cell's own law and rig in the sampled-data analysis (friction, joystick, mounted barrier included)
+    loop_kw = analysis_params(rig_cfg.to_dict(), ctrl_cfg)
+    pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback, law=cell.law, **loop_kw)
     d = v.to_dict()
     row = {
         "law": cell.law, "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
@@ -210,6 +206,19 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     row["key"] = cell_key(cell, rig_overrides)
     row["wall_s"] = time.perf_counter() - t0  # in the cache only, never in the table
     return row
+
+
+def analysis_params(rig: dict[str, Any], ctrl_cfg: Any) -> dict[str, Any]:
+    """sampled.rig_loop_params of a rig (dotted parameters) and a ControllerConfig (its cycle and, if it has
+    them, the admittance law's joint PD gains)."""
+    from hogan_lab.stability.sampled import rig_loop_params
+
+    ctrl = {"velocity_period_s": ctrl_cfg.velocity_period_s}
+    pd = getattr(ctrl_cfg, "admittance", None)
+    if pd is not None:
+        ctrl.update({"admittance.kp_nm_per_rad": list(pd.kp_nm_per_rad),
+                     "admittance.kd_nms_per_rad": list(pd.kd_nms_per_rad)})
+    return rig_loop_params(rig, ctrl)
 
 
 def _error_row(cell: Cell, ov: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
@@ -552,6 +561,8 @@ def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         pre = "" if _law(r) == DEFAULT_LAW else f"{_law(r)}:"
+        if r.get("env_k_npm"):  # a mounted barrier: its own groups
+            pre = f"{pre}env={r['env_k_npm']:g}:"
         groups.setdefault(f"{pre}{r['task']}/ff={'on' if r['force_feedback'] else 'off'}", []).append(r)
         if pre:
             groups.setdefault(f"{pre}all", []).append(r)
@@ -573,10 +584,11 @@ _COLORS = {"stable": "#4daf4a", "chattering": "#ff9f1c", "divergent": "#e41a1c",
 
 
 def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_points: int = 60) -> list[Path]:
-    """One heat map per law and task (map_<task>.png for eq. 23, map_<law>_<task>.png for another law):
-    rows = force feedback on / off, columns = M / m_n; cells coloured by the measured label; lines: the
-    analysis' boundaries (spectral radius 1, eq. 23's loop: drawn on its maps only) of free motion (dashed)
-    and of the pinned contact (solid); x = cells where the analysis predicts another label."""
+    """One heat map per law, environment and task (map_<task>.png for eq. 23 on the rigid barrier,
+    map_<law>_<task>.png for another law, with _envk<N/m> for a mounted barrier): rows = force feedback
+    on / off, columns = M / m_n; cells coloured by the measured label; lines: the law's sampled-data
+    analysis' boundaries (spectral radius 1) of free motion (dashed) and of contact (solid), for that
+    environment; x = cells where the analysis predicts another label."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -587,19 +599,25 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     from hogan_lab.running.pkgconfig import default_params
     from hogan_lab.stability.sampled import OneDofLoop, radius_grid, rig_loop_params
 
-    # the analysis' boundaries are drawn for the packages' default rig and controller cycle
-    loop_kw = rig_loop_params(default_params("rig_sim"), default_params("impedance_controller"))
-    tip_mass_kg = loop_kw.pop("tip_mass_kg")
+    # the analysis' boundaries are drawn for the packages' default rig and controller, in each environment
+    def env_loop_kw(env_k: float) -> dict[str, Any]:
+        rig = default_params("rig_sim")
+        if env_k:
+            rig = {**rig, "barrier.mount_stiffness_npm": env_k}
+        return rig_loop_params(rig, default_params("impedance_controller"))
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     names = ("stable", "chattering", "divergent", "error")
     cmap = ListedColormap([_COLORS[n] for n in names])
-    for law, task in [(lw, tk) for lw in LAW_ORDER for tk in TASKS]:
-        rs = [r for r in rows if r["task"] == task and _law(r) == law]
+    envs = sorted({r.get("env_k_npm") or 0.0 for r in rows})
+    for law, env_k, task in [(lw, ek, tk) for lw in LAW_ORDER for ek in envs for tk in TASKS]:
+        rs = [r for r in rows if r["task"] == task and _law(r) == law and (r.get("env_k_npm") or 0.0) == env_k]
         if not rs:
             continue
+        loop_kw = env_loop_kw(env_k)
+        tip_mass_kg = loop_kw.pop("tip_mass_kg")
         ks = sorted({r["k_npm"] for r in rs})
         bs = sorted({r["b_nspm"] for r in rs})
         ratios = sorted({r["m_ratio"] for r in rs})
@@ -626,10 +644,11 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                 ax.imshow(img, origin="lower", cmap=cmap, vmin=-0.5, vmax=3.5, aspect="auto", interpolation="nearest")
                 r0 = next(r for r in rs if r["m_ratio"] == ratio)
                 m_n, M = r0["m_n_kg"], r0["m_kg"]
-                if len(ks) > 1 and len(bs) > 1 and law == DEFAULT_LAW:
-                    free = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=tip_mass_kg, **loop_kw),
-                                       kf, bf)
-                    cont = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, True, **loop_kw), kf, bf)
+                if len(ks) > 1 and len(bs) > 1:
+                    free = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=tip_mass_kg, law=law,
+                                                  **loop_kw), kf, bf)
+                    cont = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, True, tip_mass_kg=tip_mass_kg, law=law,
+                                                  **loop_kw), kf, bf)
                     X, Y = np.meshgrid(kx, by)
                     ax.contour(X, Y, free, levels=[1.0], colors="k", linestyles="--", linewidths=1.2)
                     ax.contour(X, Y, cont, levels=[1.0], colors="b", linestyles="-", linewidths=1.2)
@@ -649,9 +668,12 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                     plt.Line2D([], [], color="b", ls="-", label="analysis: contact |z|=1"),
                     plt.Line2D([], [], color="k", marker="x", ls="", label="analysis disagrees")]
         fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=7, frameon=False)
-        fig.suptitle(f"Measured stability, law {law}, {task} task (embedded path, 111 Hz, 9 ms delay)", fontsize=10)
+        env = f"barrier on {env_k:g} N/m" if env_k else "rigid barrier"
+        fig.suptitle(f"Measured stability, law {law}, {task} task, {env} (embedded path, 111 Hz, 9 ms delay)",
+                     fontsize=10)
         fig.tight_layout(rect=(0, 0.06, 1, 0.95))
-        p = out / (f"map_{task}.png" if law == DEFAULT_LAW else f"map_{law}_{task}.png")
+        stem = f"map_{task}" if law == DEFAULT_LAW else f"map_{law}_{task}"
+        p = out / (f"{stem}_envk{env_k:g}.png" if env_k else f"{stem}.png")
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
