@@ -51,29 +51,36 @@ def adc_pots(q_rad: np.ndarray, cfg: AdcConfig, noise: np.ndarray | None = None)
     """
     lsb = pot_lsb(cfg)
     half = 1 << (cfg.pot_bits - 1)
-    vals = np.asarray(q_rad, dtype=float) / lsb
-    if noise is not None:
-        vals = vals + noise
-    # plain Python per channel: a handful of channels, and numpy's per-call overhead dominates
-    counts = np.array([(round(x) + half) % (2 * half) - half for x in vals.tolist()], dtype=np.int64)
-    return AdcReading(counts, counts * lsb, False)
+    # plain Python per channel: a handful of channels, and numpy's per-call overhead dominates (the
+    # same IEEE divisions and products as the array expressions, so the same bits)
+    if noise is None:
+        vals = [x / lsb for x in np.asarray(q_rad, dtype=float).tolist()]
+    else:
+        vals = (np.asarray(q_rad, dtype=float) / lsb + noise).tolist()
+    cl = [(round(x) + half) % (2 * half) - half for x in vals]
+    return AdcReading(np.array(cl, dtype=np.int64), np.array([c * lsb for c in cl], dtype=float), False)
 
 
 def adc_joystick(f_n: np.ndarray, cfg: AdcConfig, noise: np.ndarray | None = None) -> AdcReading:
     """Joystick: counts = clip(round(f / LSB), -2^(b-1), 2^(b-1) - 1); clipped when at a rail."""
     lsb = joy_lsb(cfg)
     half = 1 << (cfg.joy_bits - 1)
-    vals = np.asarray(f_n, dtype=float) / lsb
-    if noise is not None:
-        vals = vals + noise
-    cl = [min(max(round(x), -half), half - 1) for x in vals.tolist()]
-    counts = np.array(cl, dtype=np.int64)
+    if noise is None:  # plain Python per channel, as adc_pots
+        vals = [x / lsb for x in np.asarray(f_n, dtype=float).tolist()]
+    else:
+        vals = (np.asarray(f_n, dtype=float) / lsb + noise).tolist()
+    cl = [min(max(round(x), -half), half - 1) for x in vals]
     clipped = any(c == -half or c == half - 1 for c in cl)
-    return AdcReading(counts, counts * lsb, clipped)
+    return AdcReading(np.array(cl, dtype=np.int64), np.array([c * lsb for c in cl], dtype=float), clipped)
 
 
 def validate_torque(tau: object, name: str = "torque") -> np.ndarray:
     """A finite 2-vector of torques, N m, or DomainError naming `name`."""
+    if type(tau) is np.ndarray and tau.shape == (2,) and tau.dtype == np.float64:
+        # the usual case (every cycle): np.asarray would return this same array; two floats to check
+        a, b = tau.tolist()
+        if math.isfinite(a) and math.isfinite(b):
+            return tau
     try:
         arr = np.asarray(tau, dtype=float)
     except (TypeError, ValueError):
@@ -89,7 +96,15 @@ def dac_counts(tau_nm: np.ndarray, cfg: DacConfig) -> tuple[np.ndarray, bool]:
     """D/A: counts = clip(round(tau / LSB), -2^(b-1), 2^(b-1) - 1); also whether it saturated."""
     lsb = dac_lsb(cfg)
     half = 1 << (cfg.bits - 1)
-    raw = np.rint(np.asarray(tau_nm, dtype=float) / lsb)
+    arr = np.asarray(tau_nm, dtype=float)
+    if arr.shape == (2,):
+        u = [x / lsb for x in arr.tolist()]
+        if all(math.isfinite(x) for x in u):
+            # plain Python for two channels: round() is np.rint's round-half-to-even, as an exact int
+            raw = [round(x) for x in u]
+            cl = [min(max(r, -half), half - 1) for r in raw]
+            return np.array(cl, dtype=np.int64), raw != cl
+    raw = np.rint(arr / lsb)
     counts = np.clip(raw, -half, half - 1).astype(np.int64)
     return counts, bool(np.any(raw != counts))
 
@@ -134,10 +149,22 @@ class DacSchedule:
 
     def advance_to(self, now_ns: int) -> np.ndarray:
         """Apply every entry due at or before now_ns; return the held counts."""
+        self.apply_due(now_ns)
+        return self._held.copy()
+
+    def apply_due(self, now_ns: int) -> None:
+        """Apply every entry due at or before now_ns (advance_to without the copy it returns)."""
         while self._pending and self._pending[0][0] <= now_ns:
             self._held = self._pending.pop(0)[1]
-        return self._held.copy()
 
     def pending(self) -> list[tuple[int, np.ndarray]]:
         """Pending (t_ns, counts), in order."""
         return [(t, v.copy()) for t, v in self._pending]
+
+    def next_ns(self) -> int | None:
+        """The instant of the next pending output, ns, or None (no copies: the rig asks every cycle)."""
+        return self._pending[0][0] if self._pending else None
+
+    def held_values(self) -> list[int]:
+        """The held counts as Python ints (no array copy)."""
+        return self._held.tolist()

@@ -146,10 +146,13 @@ class Rig:
     def truth(self) -> Truth:
         """Ground truth at t_k."""
         st = self.mech.state()
-        held = self._dac.advance_to(self.t_ns) * self._dac_lsb
-        motor = np.array(self.mech.motor_torque((float(held[0]), float(held[1]))))
-        return Truth(self.t, self.t_ns, st.q, st.qd, st.tip, st.link_end, self._contact_avg.copy(), held, motor,
-                     st.joystick_link2)
+        dac, lsb = self._dac, self._dac_lsb
+        dac.apply_due(self.t_ns)
+        h1, h2 = dac.held_values()
+        held = (h1 * lsb, h2 * lsb)  # Python floats: the same products as counts * lsb in numpy
+        motor = np.array(self.mech.motor_torque(held))
+        return Truth(self.t, self.t_ns, st.q, st.qd, st.tip, st.link_end, self._contact_avg.copy(), np.array(held),
+                     motor, st.joystick_link2)
 
     # ---- D/A -----------------------------------------------------------------------------------
     def command(self, tau: object, sample_t: float | None = None) -> np.ndarray:
@@ -188,20 +191,19 @@ class Rig:
         mech.impulse_on_barrier[:] = 0.0
         dac = self._dac
         lsb = self._dac_lsb
-        pend = dac.pending()
-        next_ns = pend[0][0] if pend else None
-        held = dac.held
-        tau = (float(held[0]) * lsb, float(held[1]) * lsb)
+        next_ns = dac.next_ns()
+        h1, h2 = dac.held_values()
+        tau = (h1 * lsb, h2 * lsb)
         ts, taus, mots = ([], [], []) if log else (None, None, None)
         step0 = self._step
         i = 0
         while i < self._n:
             now = (step0 + i) * self._step_ns
             if next_ns is not None and now >= next_ns:
-                held = dac.advance_to(now)
-                tau = (float(held[0]) * lsb, float(held[1]) * lsb)
-                pend = dac.pending()
-                next_ns = pend[0][0] if pend else None
+                dac.apply_due(now)
+                h1, h2 = dac.held_values()
+                tau = (h1 * lsb, h2 * lsb)
+                next_ns = dac.next_ns()
             if log:
                 ts.append(now)
                 taus.append(tau)
@@ -215,7 +217,7 @@ class Rig:
             mech.run(run, self._dt, tau)
             i += run
         self._step = step0 + self._n
-        dac.advance_to(self.t_ns)
+        dac.apply_due(self.t_ns)
         self._contact_avg = mech.impulse_on_barrier / (self._n * self._dt)
         if log:
             return CycleLog(np.array(ts, dtype=np.int64), np.array(taus), np.array(mots))
