@@ -135,7 +135,7 @@ class ImpedanceControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         c = self.cfg
         self.get_logger().info(
-            f"{c.mode}: M={c.impedance.M.ravel().tolist()} kg, B={c.impedance.B.ravel().tolist()} N s/m, "
+            f"{c.mode}, law {c.law}: M={c.impedance.M.ravel().tolist()} kg, B={c.impedance.B.ravel().tolist()} N s/m, "
             f"K={c.impedance.K.ravel().tolist()} N/m, force_feedback={c.force_feedback}, T={c.velocity_period_s:.6g} s"
             + (f", input deadline {c.input_deadline_s * 1e3:g} ms" if c.mode == "realtime" else "")
         )
