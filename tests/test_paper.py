@@ -211,6 +211,17 @@ def test_figures_and_metrics_written_and_valid(paper):
     assert "stable" in (out / "metrics.md").read_text()
 
 
+@pytest.mark.graph
+@pytest.mark.slow
+def test_metrics_unchanged_to_the_last_digit(paper):
+    """The main job's table (composed graph, the variants side by side) is the committed one, byte for byte."""
+    from helpers import REPO
+
+    assert paper["composition"] == "composed"
+    got = (Path(paper["out"]) / "metrics.md").read_text()
+    assert got == (REPO / "docs" / "figures" / "paper_metrics.md").read_text(), got
+
+
 # ------------------------------------------------------------------------------------------ 2. torques
 
 

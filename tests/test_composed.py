@@ -1,0 +1,278 @@
+"""The composed graph (hogan-composed: the nodes in one process on one executor) against one process per node.
+
+One module-scoped set of lockstep runs of the paper's test task (fig. 3's variant, 2 s simulated: the
+first contact is at 1.64 s) through the orchestrator: separate processes, composed with the recorder in
+the same process (the main job's choice), and composed beside a recorder process. Their bags must hold
+the same messages, message by message (every header stamp and every field; the controller state's
+compute_time, a wall-clock measurement, aside), the same final counters and the same metrics, and an
+outside observer must see the same graph (node names, each topic's publishers and subscribers).
+Then the process itself: SIGINT while it steps, and bad arguments.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hogan_lab.analysis.analyze import analyze_bag
+from hogan_lab.bags.bagio import open_bag
+from hogan_lab.running.orchestrator import NodeProcess, run_variant
+from hogan_lab.running.scenario import load_scenario
+from rig_bus import topics
+from rig_bus.state_layout import STATE_FIELDS
+
+from helpers import VENV_BIN, json_line
+
+pytestmark = pytest.mark.graph
+
+DURATION_S = 2.0
+# case -> (composition, record_in_process)
+CASES = {"separate": ("separate", None), "composed": ("composed", True),
+         "composed_recorder_process": ("composed", False)}
+# Published on wall-time timers (every second) and at exit: their number and content depend on wall time.
+PERIODIC = {topics.RIG_STATS, topics.CONTROLLER_STATS, topics.TRAJECTORY_STATS, topics.DIAGNOSTICS}
+NODES = {"rig_sim", "trajectory_virtual", "impedance_controller", "hogan_recorder"}
+COMPUTE_TIME = STATE_FIELDS.index("compute_time")
+
+
+class _GraphProbe:
+    """What an outside observer sees of a run's graph: node names and each topic's endpoints' nodes."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        self._rclpy = rclpy
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = Node("graph_probe", context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def snapshot(self) -> dict[str, Any]:
+        n = self.node
+        mine = {"graph_probe", "hogan_orchestrator"}
+        graph = {}
+        for topic, types in n.get_topic_names_and_types():
+            pubs = sorted(i.node_name for i in n.get_publishers_info_by_topic(topic) if i.node_name not in mine)
+            subs = sorted(i.node_name for i in n.get_subscriptions_info_by_topic(topic) if i.node_name not in mine)
+            if pubs or subs:
+                graph[topic] = (tuple(types), tuple(pubs), tuple(subs))
+        return {"nodes": sorted(set(n.get_node_names()) - mine), "topics": graph}
+
+    def settled(self, timeout_s: float = 20.0) -> dict[str, Any]:
+        """The graph once every node is seen and two snapshots 0.3 s apart agree (endpoints come after nodes)."""
+        end = time.monotonic() + timeout_s
+        last = None
+        while time.monotonic() < end:
+            t = time.monotonic() + 0.3
+            while time.monotonic() < t:
+                self.ex.spin_once(timeout_sec=0.05)
+            snap = self.snapshot()
+            if NODES <= set(snap["nodes"]) and snap == last:
+                return snap
+            last = snap
+        raise AssertionError(f"the graph did not settle in {timeout_s:.0f} s: {last}")
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, dict[str, Any]]:
+    sc = load_scenario(None)
+    sc = replace(sc, duration_s=DURATION_S)
+    v = next(x for x in sc.variants if x.controller["force_feedback"])
+    root = tmp_path_factory.mktemp("composed")
+    out = {}
+    for case, (composition, in_proc) in CASES.items():
+        seen: dict[str, Any] = {}
+
+        def before_start(procs, seen=seen):
+            probe = _GraphProbe(int(next(iter(procs.values())).env["ROS_DOMAIN_ID"]))
+            try:
+                seen["graph"] = probe.settled()
+            finally:
+                probe.close()
+            seen["processes"] = sorted(procs)
+
+        rec = run_variant(sc, v, root / case / "run", root / case / "bag", progress=False, composition=composition,
+                          record_in_process=in_proc, before_start=before_start)
+        metrics = analyze_bag(rec.bag, root / case / "analysis")
+        out[case] = {"rec": rec, "bag": open_bag(rec.bag), "metrics": metrics, **seen}
+    return out
+
+
+def _stamp(msg: Any) -> int | None:
+    h = getattr(msg, "header", None)
+    return None if h is None else h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
+
+
+def _comparable(topic: str, msg: Any) -> Any:
+    """The message as compared: itself, but the controller state's compute_time (wall clock) set to 0."""
+    if topic == topics.CONTROLLER_STATE:
+        data = list(msg.data)
+        data[COMPUTE_TIME] = 0.0
+        return (msg.layout.dim[0].label, tuple(data))
+    return msg
+
+
+def _final_stats(bag: Any, topic: str) -> dict[str, Any]:
+    return json.loads(max(bag.messages(topic), key=lambda m: m[0])[1].data)
+
+
+def test_the_processes_are_what_each_case_says(runs):
+    assert runs["separate"]["processes"] == ["impedance_controller", "recorder", "rig_sim", "trajectory_virtual"]
+    assert runs["composed"]["processes"] == ["composed"]
+    assert runs["composed_recorder_process"]["processes"] == ["composed", "recorder"]
+    for case, r in runs.items():
+        assert all(c == 0 for c in r["rec"].exit_codes.values()), (case, r["rec"].exit_codes)
+        assert r["rec"].composition == CASES[case][0]
+
+
+def test_an_outside_observer_sees_the_same_graph(runs):
+    ref = runs["separate"]["graph"]
+    assert NODES <= set(ref["nodes"]), ref["nodes"]
+    for case in ("composed", "composed_recorder_process"):
+        assert runs[case]["graph"] == ref, f"{case}: the graph differs from one process per node"
+
+
+def test_same_messages_message_by_message(runs):
+    """Every recorded topic but the wall-timed stats: the same messages in the same order."""
+    ref_bag = runs["separate"]["bag"]
+    ref_rig = _final_stats(ref_bag, topics.RIG_STATS)
+    for case in ("composed", "composed_recorder_process"):
+        bag = runs[case]["bag"]
+        rig = _final_stats(bag, topics.RIG_STATS)
+        assert set(bag.topics()) == set(ref_bag.topics()), case
+        exact = ref_rig["resends"] == 0 and rig["resends"] == 0  # a resend repeats a sample (wall-time dependent)
+        for topic in sorted(set(ref_bag.topics()) - PERIODIC):
+            a = [_comparable(topic, m) for _, m in ref_bag.messages(topic)]
+            b = [_comparable(topic, m) for _, m in bag.messages(topic)]
+            assert a, f"{topic}: no messages"
+            if exact:
+                assert len(a) == len(b), f"{case} {topic}: {len(b)} messages, separate {len(a)}"
+                bad = [i for i, (x, y) in enumerate(zip(a, b)) if x != y]
+                assert not bad, f"{case} {topic}: {len(bad)} messages differ, first at #{bad[0]}"
+            elif _stamp(next(ref_bag.messages(topic))[1]) is not None:
+                # resends (a slow wall-clock moment) repeat a sample: per sample, the first message of each
+                # stamp, and every repeat equal to it (unstamped /rig/joystick_clipped: exact case only)
+                for msgs in (a, b):
+                    firsts: dict[int, Any] = {}
+                    for m in msgs:
+                        assert firsts.setdefault(_stamp(m), m) == m, f"{case} {topic}: a repeat differs"
+                fa = {_stamp(m): m for m in reversed(a)}
+                fb = {_stamp(m): m for m in reversed(b)}
+                assert fa == fb, f"{case} {topic}: the samples' messages differ"
+        n = len(list(bag.messages(topics.TORQUE_CMD)))
+        assert n == math.ceil(DURATION_S / 0.009 - 1e-9) == rig["cycles"], (case, n, rig)
+
+
+def test_same_final_counters(runs):
+    """The nodes' final stats: the same counts (the wall-time fields aside)."""
+    wall = {"resends", "commands_late", "compute_time_s", "compute_time"}
+    for topic in (topics.RIG_STATS, topics.CONTROLLER_STATS, topics.TRAJECTORY_STATS):
+        ref = _final_stats(runs["separate"]["bag"], topic)
+        for case in ("composed", "composed_recorder_process"):
+            got = _final_stats(runs[case]["bag"], topic)
+            strip = lambda d: {k: v for k, v in d.items() if k not in wall and not k.startswith("compute")}  # noqa: E731
+            assert strip(got) == strip(ref), f"{case} {topic}"
+            if "published" in ref:
+                assert got["published"] == ref["published"] or ref.get("resends") or got.get("resends")
+
+
+def test_same_metrics(runs):
+    drop = {"bag", "figure"}
+    ref = {k: v for k, v in runs["separate"]["metrics"].items() if k not in drop}
+    assert ref["n_contacts"] >= 1, "2 s of the test task include the first contact"
+    for case in ("composed", "composed_recorder_process"):
+        got = {k: v for k, v in runs[case]["metrics"].items() if k not in drop}
+        assert json.dumps(got, sort_keys=True) == json.dumps(ref, sort_keys=True), case
+
+
+# ---- the process ------------------------------------------------------------------------------------
+
+
+def _params(tmp: Path, **rig: Any) -> Path:
+    import yaml
+
+    p = tmp / "params.yaml"
+    p.write_text(yaml.safe_dump({
+        "rig_sim": {"ros__parameters": {"autostart": True, "exit_when_done": True, "use_sim_time": False, **rig}},
+        "trajectory_virtual": {"ros__parameters": {"use_sim_time": True}},
+        "impedance_controller": {"ros__parameters": {"use_sim_time": True}},
+    }))
+    return p
+
+
+def test_sigint_while_stepping_stops_cleanly_with_every_stats_line(tmp_path, child_env):
+    """duration_s 0 (run forever): SIGINT mid-run, exit 0, each node's stats line, the bag finished."""
+    bag = tmp_path / "bag"
+    argv = [str(VENV_BIN / "hogan-composed"), "--record", str(bag), "--ros-args", "--params-file",
+            str(_params(tmp_path, duration_s=0.0))]
+    p = NodeProcess("composed", argv, tmp_path / "composed.log", child_env)
+    p.start()
+    try:
+        end = time.monotonic() + 60.0
+        while "start: lockstep" not in p.log_path.read_text(errors="replace"):
+            assert p.alive(), p.tail(30)
+            assert time.monotonic() < end, "never started:\n" + p.tail(30)
+            time.sleep(0.05)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.5:  # some cycles
+            time.sleep(0.05)
+        p.proc.send_signal(signal.SIGINT)
+        rc = p.proc.wait(20.0)
+    finally:
+        code = p.stop()
+    log = p.log_path.read_text(errors="replace")
+    assert rc == 0 == code, log[-3000:]
+    stats = {n: json_line(log, f"{n}: stats") for n in sorted(NODES)}
+    assert stats["rig_sim"]["cycles"] > 5, stats["rig_sim"]
+    assert stats["impedance_controller"]["cycles"] >= stats["rig_sim"]["cycles"] - 1
+    assert "Traceback" not in log, log[-3000:]
+    recorded = open_bag(bag).counts()
+    # Nothing counted as sent is missing from the bag. The SIGINT lands in whichever callback runs (one
+    # thread runs them all, all the time): one message may be out but not yet counted (runner's policy:
+    # KeyboardInterrupt where the signal finds the thread).
+    for node, topic in (("impedance_controller", topics.TORQUE_CMD), ("rig_sim", topics.JOINT_POTS)):
+        sent = stats[node]["published"][topic]
+        assert 0 <= recorded[topic] - sent <= 1, (topic, recorded[topic], sent)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--nodes", "rig_sim,nope"], "bad arguments: --nodes"),
+    (["--nodes", "trajectory_virtual"], "rig_sim missing"),
+    (["--bogus"], "bad arguments: unrecognized arguments: --bogus"),
+    (["--record-topics", "/clock"], "need --record BAG"),
+    (["--ros-args", "-p", "duration_s:=-1.0"], "bad parameters: rig_sim:"),
+    (["--ros-args", "--params-file", "{realtime}"], "lockstep only"),
+    (["--ros-args", "--params-file", "{nofile}"], "bad arguments"),
+])
+def test_bad_arguments_one_line_exit_2(args, says, tmp_path, child_env):
+    subst = {"{nofile}": str(tmp_path / "missing.yaml"), "{realtime}": str(_params(tmp_path, mode="realtime"))}
+    args = [subst.get(a, a) for a in args]
+    p = subprocess.run([str(VENV_BIN / "hogan-composed"), *args], env=child_env, capture_output=True, text=True,
+                       timeout=60)
+    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("hogan-composed:")]
+    assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
+    assert len(lines) == 1 and says in lines[0], p.stderr[-2000:]
+    assert "Traceback" not in p.stderr and ": stats {" not in p.stderr, p.stderr[-2000:]
+
+
+def test_help_lists_the_options_without_ros(child_env):
+    p = subprocess.run([str(VENV_BIN / "hogan-composed"), "--help"], env=child_env, capture_output=True, text=True,
+                       timeout=30)
+    assert p.returncode == 0, p.stderr
+    for opt in ("--nodes", "--record", "--record-topics", "--record-ready-file", "--ros-args"):
+        assert opt in p.stdout, p.stdout
