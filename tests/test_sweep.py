@@ -115,7 +115,7 @@ def test_embedded_path_reproduces_node_graph(tmp_path):
         _, ctrl, _, _, _, M = sweep._setup(c)
         variants.append({"name": f"cell{i}", "controller": {
             "M": [M, 0.0, 0.0, M], "B": [c.b_nspm, 0.0, 0.0, c.b_nspm], "K": [c.k_npm, 0.0, 0.0, c.k_npm],
-            "force_feedback": c.force_feedback}})
+            "force_feedback": c.force_feedback, "law": c.law}})
     sc = parse_scenario({"name": "stability_cells", "mode": "lockstep", "duration_s": ROS_CELLS[0].duration_s,
                          "variants": variants})
     for c, v in zip(ROS_CELLS, sc.variants):
