@@ -87,39 +87,66 @@ class Waiter:
     single thread); a ready timer or service is left to `executor.spin_once(0)`, as are the rest
     (QoS-event handlers, guard conditions) at least every `pass_s` of wall time. The nodes may
     change their timers (parameter changes): the wait set is rebuilt from the nodes on each call.
+
+    The time source's /clock subscription of a use_sim_time node (rclpy's, depth 1, best effort)
+    is not waited on: it would wake the node once more per lockstep cycle for a clock that none of
+    the nodes' data depend on (the stamps come from the messages). Its latest message is taken
+    every pass_s, so the node's ROS time (stats' and /diagnostics' stamps) lags by at most that.
     """
 
     def __init__(self, executor: Any, pass_s: float = 0.1) -> None:
+        from rclpy.exceptions import InvalidHandle
         from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.subscription import Subscription
+        from rclpy.time_source import TimeSource
 
         self._rclpy = rclpy_implementation
+        self._invalid, self._message_only, self._time_source = (
+            InvalidHandle, Subscription.CallbackType.MessageOnly, TimeSource)
         self._ex = executor
         self._pass_ns = int(pass_s * 1e9)
         self._next_pass = 0
-        self.wakeups = 0  # waits that returned with something ready (instrumentation, benchmarks)
-        self.taken = 0  # messages taken and dispatched here
-        self.delegated = 0  # executor passes (timers, services, events)
+        self.counts = {"waits": 0, "wakeups": 0, "taken": 0, "executor_passes": 0}  # instrumentation
+
+    def _is_time_source(self, sub: Any) -> bool:
+        return isinstance(getattr(sub.callback, "__self__", None), self._time_source)
+
+    def _dispatch(self, sub: Any) -> None:
+        """Every message waiting in sub's reader, to its callback."""
+        with_info = sub._callback_type is not self._message_only
+        while True:
+            try:
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+            except self._invalid:  # destroyed by an earlier callback
+                return
+            if got is None:
+                return
+            self.counts["taken"] += 1
+            if with_info:
+                sub.callback(*got)
+            else:
+                sub.callback(got[0])
 
     def spin_once(self, timeout_s: float) -> None:
         """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready."""
         import time
 
-        from rclpy.exceptions import InvalidHandle
-        from rclpy.subscription import Subscription
-
         ex = self._ex
+        subs, timers, services, cold = [], [], [], []
+        for node in ex.get_nodes():
+            for sub in node.subscriptions:
+                (cold if self._is_time_source(sub) else subs).append(sub)
+            timers.extend(node.timers)
+            services.extend(node.services)
         now = time.monotonic_ns()
         if now >= self._next_pass:
             self._next_pass = now + self._pass_ns
-            self.delegated += 1
+            self.counts["executor_passes"] += 1
+            for sub in cold:
+                self._dispatch(sub)
             ex.spin_once(timeout_sec=0.0)
-        subs, timers, services = [], [], []
-        for node in ex.get_nodes():
-            subs.extend(node.subscriptions)
-            timers.extend(node.timers)
-            services.extend(node.services)
-        ctx = ex.context
-        ws = self._rclpy.WaitSet(len(subs), 0, len(timers), 0, len(services), 0, ctx.handle)
+        ws = self._rclpy.WaitSet(len(subs), 0, len(timers), 0, len(services), 0, ex.context.handle)
         ws.clear_entities()
         try:
             for s in subs:
@@ -128,35 +155,23 @@ class Waiter:
                 ws.add_timer(t.handle)
             for v in services:
                 ws.add_service(v.handle)
-        except InvalidHandle:  # an entity destroyed meanwhile (shutdown): let the executor sort it out
+        except self._invalid:  # an entity destroyed meanwhile (shutdown): let the executor sort it out
             ex.spin_once(timeout_sec=min(timeout_s, 0.01))
             return
+        self.counts["waits"] += 1
         ws.wait(int(timeout_s * 1e9))
         ready_subs = ws.get_ready_entities("subscription")
         ready_timers = ws.get_ready_entities("timer")
         ready_services = ws.get_ready_entities("service")
         if not (ready_subs or ready_timers or ready_services):
             return
-        self.wakeups += 1
+        self.counts["wakeups"] += 1
         for s in subs:
-            if s.handle.pointer not in ready_subs:
-                continue
-            while True:
-                try:
-                    with s.handle:
-                        got = s.handle.take_message(s.msg_type, s.raw)
-                except InvalidHandle:  # destroyed by an earlier callback
-                    break
-                if got is None:
-                    break
-                self.taken += 1
-                if s._callback_type is Subscription.CallbackType.MessageOnly:
-                    s.callback(got[0])
-                else:
-                    s.callback(*got)
+            if s.handle.pointer in ready_subs:
+                self._dispatch(s)
         # a cancelled timer may still show as ready (the executor checks it the same way)
         if ready_services or any(t.handle.pointer in ready_timers and t.handle.is_timer_ready() for t in timers):
-            self.delegated += 1
+            self.counts["executor_passes"] += 1
             ex.spin_once(timeout_sec=0.0)
 
 
@@ -268,6 +283,7 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
     # would otherwise sit through every SIGINT (the orchestrator's and Ctrl-C's stop signal).
     signal.signal(signal.SIGINT, signal.default_int_handler)
     node = None
+    waiter = None
     code = 0
     try:
         try:
@@ -302,6 +318,8 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
             except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal, or a context gone: go now
                 pass
             print(f"{name}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
+            if waiter is not None:
+                print(f"{name}: waiter " + json.dumps(waiter.counts, sort_keys=True), file=sys.stderr)
             sys.stderr.flush()
             _default_signals()  # the stats are out: the DDS teardown may not block a signal
             node.destroy_node()

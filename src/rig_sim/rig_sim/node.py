@@ -136,6 +136,7 @@ class RigNode(Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_timer(1.0, self.publish_stats)
         self.started = self.cfg.autostart
+        self._waiter: runner.Waiter | None = None  # the lockstep loop's (run_lockstep)
         self.done = False
         self._duration_ns = int(round(self.cfg.duration_s * 1e9))
         self.get_logger().info(
@@ -187,12 +188,14 @@ class RigNode(Node):
         self._pubs[topic].publish(msg)
         self.counts[topic] += 1
 
-    def _publish_sample(self, target_mono_ns: int | None = None) -> None:
-        """Sample k on every channel, one stamp: t_k (lockstep), t_0 + t_k (realtime)."""
+    def _publish_sample(self, target_mono_ns: int | None = None, clock: bool = True) -> None:
+        """Sample k on every channel, one stamp: t_k (lockstep, after /clock = t_k unless clock is
+        False: it went out already), t_0 + t_k (realtime)."""
         s, tr = self.rig.sample(), self.rig.truth()
         if self.lockstep:
             st = conv.stamp(s.t_ns)
-            self._publish(CLOCK, conv.clock(s.t_ns))
+            if clock:
+                self._publish(CLOCK, conv.clock(s.t_ns))
         else:
             st = conv.stamp(self._t0_ns + s.t_ns)
             if target_mono_ns is not None:
@@ -264,6 +267,8 @@ class RigNode(Node):
         self.publish_stats()
         self.flush()
         self.get_logger().info(f"done at t={self.rig.t:.3f} s: {conv.stats(self.stats()).data}")
+        if self._waiter is not None:  # wake-ups of the lockstep loop (benchmarks/bench_graph.py)
+            self.get_logger().info(f"lockstep waiter: {self._waiter.counts}")
 
     def flush(self, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
         """Wait (bounded) until every reliable reader has acknowledged every message."""
@@ -308,12 +313,14 @@ class RigNode(Node):
         # one answer has come within timeout_s (and at most start_wait_s after the start) a sample
         # is waited for without a timeout: a cold start is not a missed command.
         t_start, warm = time.monotonic(), False
+        waiter = self._waiter = runner.Waiter(ex)  # the executor's nodes' work, without its wait-set rebuild
+        clock_out = False  # /clock = t_k has gone out already (before the physics of the last cycle)
         while rclpy.ok(context=ctx):
             if self._finished():
                 self._finish()
                 return
             self._inbox.clear()
-            self._publish_sample()
+            self._publish_sample(clock=not clock_out)
             t_pub = t_last = time.monotonic()
             while rclpy.ok(context=ctx) and not self._inbox:
                 now = time.monotonic()
@@ -327,12 +334,22 @@ class RigNode(Node):
                     self._publish_sample()
                     self.counters["resends"] += 1
                     t_last = now
-                ex.spin_once(timeout_sec=min(0.05, ls.resend_s))
+                waiter.spin_once(min(0.05, ls.resend_s))
             if not rclpy.ok(context=ctx):
                 return
             if self._inbox and time.monotonic() - t_pub < ls.timeout_s:
                 warm = True
+            # /clock = t_{k+1} before the physics of this cycle, not after it: its value does not
+            # depend on the physics, and trajectory_virtual answers it with x0(t_{k+1}) while the
+            # physics runs (one DDS hop off the critical path; every message, stamp and the rig's
+            # own publishing order are unchanged). Not past the end: no /clock without its sample.
+            t_next = self.rig.t_ns + self.cfg.cycle_ns
+            clock_out = not (self._duration_ns > 0 and t_next >= self._duration_ns)
+            if clock_out:
+                self._publish(CLOCK, conv.clock(t_next))
             self._apply(self._inbox.pop(0) if self._inbox else None)
+            if self.rig.t_ns != t_next:  # the promise /clock made; a bug if broken
+                raise RuntimeError(f"rig at t={self.rig.t_ns} ns after a cycle, /clock said {t_next} ns")
 
     # ---- realtime ------------------------------------------------------------------------
     def _start_missing(self) -> list[str]:
