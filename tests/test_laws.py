@@ -448,3 +448,16 @@ def test_a_scenario_chooses_the_law_in_its_controller_section():
     with pytest.raises(ScenarioError, match=r"kd_nms_per_rad\[1\]"):
         parse_scenario({"name": "x", "mode": "lockstep", "duration_s": 1.0,
                         "variants": [{"name": "a", "controller": {"admittance.kd_nms_per_rad": [1.0, -1.0]}}]}, "t")
+
+
+@pytest.mark.parametrize("name", list(LAWS))
+def test_absurd_finite_inputs_raise_instead_of_an_infinite_torque(name):
+    law = make_law(cfg_with(law=name))
+    q = ik(XP)
+    for args in ((q, [1e300, 1e300], [0.0, 0.0], XP), (q, [0.0, 0.0], [1e308, 1e308], [1e308, -1e308])):
+        try:
+            out = law.step(*args, T)
+        except DomainError as exc:
+            assert "overflowed" in str(exc) or "out of range" in str(exc)
+        else:
+            assert np.all(np.isfinite(out.torque))

@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, ClassVar, Sequence
+from typing import Any, Callable, ClassVar, Sequence
 
 import numpy as np
 
@@ -143,14 +143,21 @@ def _endpoint_inertia(model: ArmModel, q1: float, q2: float) -> tuple[tuple[floa
     det = l1 * l2 * math.sin(q2 - q1)
     if det * det < eps * eps * (l1 * l1 + l2 * l2 - eps * eps):  # sigma_min < eps (as law.py)
         return _NAN4, True
-    ma = model.endpoint_inertia((q1, q2))
-    return (float(ma[0, 0]), float(ma[0, 1]), float(ma[1, 0]), float(ma[1, 1])), False
+    # J^-1 = [[l2 c2, l2 s2], [-l1 c1, -l1 s1]] / det (as ArmModel.endpoint_inertia), in plain floats:
+    # several times cheaper than the numpy 2x2 products per call
+    c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
+    g11, g12, g21, g22 = l2 * c2 / det, l2 * s2 / det, -l1 * c1 / det, -l1 * s1 / det
+    i11, i22, ic = model.i11_kgm2, model.i22_kgm2, model.i12_kgm2 * math.cos(q2 - q1)
+    h11, h12, h21, h22 = i11 * g11 + ic * g21, i11 * g12 + ic * g22, ic * g11 + i22 * g21, ic * g12 + i22 * g22
+    m11, m12, m22 = g11 * h11 + g21 * h21, g11 * h12 + g21 * h22, g12 * h12 + g22 * h22
+    return (m11, m12, m12, m22), False
 
 
 def _output(t1: float, t2: float, x: tuple, xd: tuple, f: tuple, ma: tuple, g: tuple, singular: bool,
-            what: str) -> LawOutput:
+            what: Callable[[], str]) -> LawOutput:
     if not (math.isfinite(t1) and math.isfinite(t2)):
-        raise DomainError(f"torque overflowed ({what}): inputs out of range")
+        # what() only here: the repr of numpy inputs costs tens of us, more than the law
+        raise DomainError(f"torque overflowed ({what()}): inputs out of range")
     buf = np.array((t1, t2, *x, *xd, *f, *ma, *g)).reshape(8, 2)
     return LawOutput(torque=buf[0], x=buf[1], xdot=buf[2], force_base=buf[3], m_actual=buf[4:6], ff_gain=buf[6:8],
                      singular=singular)
@@ -189,7 +196,7 @@ class JtPdLaw(Law):
         u2 = k12 * e1 + k22 * e2 - b12 * xd1 - b22 * xd2
         ma, singular = _endpoint_inertia(self.model, q1, q2)
         return _output(j11 * u1 + j21 * u2, j12 * u1 + j22 * u2, (x1, x2), (xd1, xd2), (0.0, 0.0), ma,
-                       (0.0, 0.0, 0.0, 0.0), singular, f"jt_pd at q={q!r}, qdot={qdot!r}, x0={x0!r}")
+                       (0.0, 0.0, 0.0, 0.0), singular, lambda: f"jt_pd at q={q!r}, qdot={qdot!r}, x0={x0!r}")
 
 
 @dataclass(frozen=True)
@@ -314,7 +321,7 @@ class AdmittanceLaw(Law):
         t2 = kp2 * wrap_angle(qc2 - q2) - kd2 * w2
         ma, singular = _endpoint_inertia(self.model, q1, q2)
         out = _output(t1, t2, (x1, x2), (xd1, xd2), (f1, f2), ma, _NAN4, singular or not reachable,
-                      f"admittance at q={q!r}, qdot={qdot!r}")
+                      lambda: f"admittance at q={q!r}, qdot={qdot!r}")
         self._xc, self._vc = (xc1, xc2), (vc1, vc2)  # committed only once the whole step succeeded
         return out
 
