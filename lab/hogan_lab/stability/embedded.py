@@ -42,6 +42,7 @@ __all__ = [
     "run_embedded",
     "configs",
     "package_defaults",
+    "defaults_stamp",
     "normal_inertia",
     "reference_normal_inertia",
 ]
@@ -243,6 +244,7 @@ def run_embedded(
 
 # (stamp of the three YAMLs) -> (rig, controller, trajectory) defaults
 _DEFAULTS: dict[tuple[tuple[str, int, int], ...], tuple[dict[str, Any], ...]] = {}
+_YAML_PATHS: tuple[Path, Path, Path] | None = None
 
 
 def _copy_params(d: Mapping[str, Any]) -> dict[str, Any]:
@@ -254,14 +256,38 @@ def package_defaults() -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """The rig's, the controller's and the trajectory node's default parameters (dotted names), from
     their YAMLs. Parsed once per process and again only when a file changes (its path, mtime and
     size): parsing the three YAMLs cost a sweep cell more than its controller (issue 14). Copies."""
-    paths = (RigConfig.default_yaml_path(), controller_yaml(), trajectory_yaml())
-    stamp = tuple((str(p), st.st_mtime_ns, st.st_size) for p, st in ((p, Path(p).stat()) for p in paths))
+    hit = _defaults_entry()[1]
+    return _copy_params(hit[0]), _copy_params(hit[1]), _copy_params(hit[2])
+
+
+def defaults_stamp() -> tuple[tuple[str, int, int], ...]:
+    """(path, mtime ns, size) of the three default YAMLs: what package_defaults() were read from.
+    A memo of anything built from the defaults keys on it (hogan_lab.stability.sweep)."""
+    return _defaults_entry()[0]
+
+
+def _defaults_entry() -> tuple[tuple[tuple[str, int, int], ...], tuple[dict[str, Any], ...]]:
+    global _YAML_PATHS
+
+    def stamp_of(paths: tuple[Path, ...]) -> tuple[tuple[str, int, int], ...]:
+        return tuple((str(p), st.st_mtime_ns, st.st_size) for p, st in ((p, Path(p).stat()) for p in paths))
+
+    def look() -> tuple[Path, Path, Path]:
+        return (RigConfig.default_yaml_path(), controller_yaml(), trajectory_yaml())
+
+    if _YAML_PATHS is None:  # where the packages are does not change in a process; looking costs 40 us each
+        _YAML_PATHS = look()
+    try:
+        stamp = stamp_of(_YAML_PATHS)
+    except OSError:  # a file went away: look again (the lookup raises naming every place if it is gone)
+        _YAML_PATHS = look()
+        stamp = stamp_of(_YAML_PATHS)
     hit = _DEFAULTS.get(stamp)
     if hit is None:  # the stamp was taken before the read: a file changed meanwhile is read again next time
         hit = (RigConfig.default().to_dict(), controller_defaults(), trajectory_defaults())
         _DEFAULTS.clear()
         _DEFAULTS[stamp] = hit
-    return _copy_params(hit[0]), _copy_params(hit[1]), _copy_params(hit[2])
+    return stamp, hit
 
 
 def configs(rig: Mapping[str, Any] | None = None, controller: Mapping[str, Any] | None = None,

@@ -123,13 +123,40 @@ def grid(tasks: Sequence[str] = TASKS, ff: Sequence[bool] = (True, False), k: Se
 
 # --- one cell -------------------------------------------------------------------------------------
 
+# (cell, rig overrides as JSON, the default YAMLs' stamp) -> _setup's tuple, per process: run_cell and
+# cell_key both need it and building the validated configs was a cell's largest fixed cost (issue 14).
+# Everything in it is frozen (configs, profile, barrier) or a float, so sharing it is safe.
+_SETUP_MEMO: dict[tuple[Any, ...], tuple[Any, ...]] = {}
+_SETUP_MEMO_MAX = 4096  # entries (a few kB each); beyond it the memo starts afresh
+
+
 def _setup(cell: Cell, rig_overrides: dict[str, Any] | None = None):
-    """(rig cfg, controller cfg, profile, barrier, m_n, M) of a cell."""
+    """(rig cfg, controller cfg, profile, barrier, m_n, M) of a cell (memoised, see _SETUP_MEMO)."""
+    from hogan_lab.stability.embedded import defaults_stamp
+
+    try:
+        memo_key = (cell, json.dumps(rig_overrides or {}, sort_keys=True), defaults_stamp())
+    except TypeError:  # an override that is not JSON: not memoised
+        return _build_setup(cell, rig_overrides)
+    hit = _SETUP_MEMO.get(memo_key)
+    if hit is None:
+        m_key = ("m_n",) + memo_key[1:]  # m_n depends on the rig overrides alone: one per sweep
+        m_n = _SETUP_MEMO.get(m_key)
+        hit = _build_setup(cell, rig_overrides, m_n)
+        if len(_SETUP_MEMO) >= _SETUP_MEMO_MAX:
+            _SETUP_MEMO.clear()
+        _SETUP_MEMO[memo_key] = hit
+        _SETUP_MEMO[m_key] = hit[4]
+    return hit
+
+
+def _build_setup(cell: Cell, rig_overrides: dict[str, Any] | None = None, m_n: float | None = None):
     from hogan_lab.stability.embedded import ProbeProfile, configs, reference_normal_inertia
     from hogan_lab.analysis.ideal import Barrier
 
-    rig0, ctrl0, _ = configs(rig=rig_overrides)
-    m_n = reference_normal_inertia(rig0, ctrl0)
+    if m_n is None:
+        rig0, ctrl0, _ = configs(rig=rig_overrides)
+        m_n = reference_normal_inertia(rig0, ctrl0)
     M = cell.m_ratio * m_n
     ctrl = {"M": [M, 0.0, 0.0, M], "B": [cell.b_nspm, 0.0, 0.0, cell.b_nspm],
             "K": [cell.k_npm, 0.0, 0.0, cell.k_npm], "force_feedback": cell.force_feedback, "law": cell.law}
