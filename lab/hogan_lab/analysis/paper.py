@@ -17,29 +17,95 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from hogan_lab.analysis.analyze import analyze_loaded, load_run
-from hogan_lab.analysis.metrics import RunData, format_table, ideal_metrics
-from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunRecord, run_variants
 from hogan_lab.bags.format import BagError
+from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunRecord, run_variants
 from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
 
-
 COMPOSITION = "composed"  # the main job's default: the fastest, and the same messages as one process per node
+# The analysis and the figures run in worker processes forked from a server that imports them (scipy,
+# matplotlib: about 1 s) while the runs start, so this process never imports them and the two runs'
+# analyses, fig. 2 and the side-by-side figure go on the machine's cores at once.
+ANALYSIS_MODULES = ["hogan_lab.analysis.analyze", "hogan_lab.analysis.figures"]
+WORKERS = 2  # analysis processes (0: everything in this process)
+
+
+def _quiet_worker() -> None:
+    """Ctrl-C reaches the whole process group: the main job stops the workers itself."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def analyse_run(bag: str, out_dir: str, title: str) -> tuple[dict[str, Any], Any, Any]:
+    """One bag: metrics.json and figure.png into out_dir; (metrics, the run's RunData, the ideal on the fine
+    grid) back to the main job (pickled: a few hundred kB)."""
+    from hogan_lab.analysis.analyze import analyze_loaded, load_run
+
+    loaded = load_run(bag)
+    m, fine = analyze_loaded(loaded, bag, out_dir, title=title)
+    return m, loaded.run, fine
+
+
+def draw_fig2_and_table(ideal: Any, out: str, metrics: dict[str, Any]) -> tuple[str, dict[str, Any], str]:
+    """Fig. 2 from the ideal, the ideal's metrics and the table of all runs: (fig. 2's path, ideal metrics, table)."""
+    from hogan_lab.analysis.figures import figure_ideal
+    from hogan_lab.analysis.metrics import format_table, ideal_metrics
+
+    ideal_m = ideal_metrics(ideal)
+    return str(figure_ideal(ideal, Path(out) / "fig2_ideal.png")), ideal_m, format_table({"ideal": ideal_m, **metrics})
+
+
+def draw_side_by_side(ideal: Any, runs: dict[str, Any], out: str) -> str:
+    """Figs. 2-4 side by side (runs: figure title -> RunData)."""
+    from hogan_lab.analysis.figures import figure_side_by_side
+
+    return str(figure_side_by_side(ideal, runs, Path(out) / "side_by_side.png"))
+
+
+class _InProcess:
+    """The pool's interface, run at once in this process (workers=0)."""
+
+    def submit(self, fn: Any, *args: Any) -> Any:
+        from concurrent.futures import Future
+
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args))
+        except Exception as exc:  # noqa: BLE001 - raised by result(), as a pool's future would
+            f.set_exception(exc)
+        return f
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        pass
+
+
+def _pool(workers: int) -> Any:
+    """Worker processes forked from a forkserver that has imported the analysis (started now, importing while
+    the runs start); workers=0: in this process."""
+    if workers <= 0:
+        return _InProcess()
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import forkserver
+
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(ANALYSIS_MODULES)
+    forkserver.ensure_running()
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_quiet_worker)
 
 
 def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progress: bool = True,
               duration_s: float | None = None, composition: str | None = None,
-              parallel: bool = True, record_in_process: bool | None = None) -> dict[str, Any]:
+              parallel: bool = True, record_in_process: bool | None = None, workers: int = WORKERS) -> dict[str, Any]:
     """Run every variant, analyse, draw; returns a summary with every path written.
 
     composition: None = the scenario's key, else COMPOSITION; record_in_process: run_variant's (None:
     composed with the recorder in the same process, the fastest); parallel: the variants run at once, each
-    in a ROS domain of its own (lockstep: the same messages either way). Each run is analysed as
-    soon as it ends (while the others may still step); the summary's `timings` say where the
-    wall time went."""
+    in a ROS domain of its own (lockstep: the same messages either way); workers: analysis processes
+    (WORKERS; 0 = in this process). Each run is analysed as soon as it ends (while the others may still
+    step); fig. 2 and the side-by-side figure use the first variant's ideal, computed once by its
+    analysis. The summary's `timings` say where the wall time went."""
     t0 = time.monotonic()
-    from hogan_lab.analysis.figures import figure_ideal, figure_side_by_side
-
     sc = load_scenario(scenario_path)
     if duration_s is not None:
         from dataclasses import replace
@@ -49,49 +115,56 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     out = Path(out_root) / f"{sc.name}_{stamp}"
     out.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, Any] = {"imports_and_scenario": time.monotonic() - t0, "runs": {}, "analysis": {}}
+    timings: dict[str, Any] = {"runs": {}, "analysis": {}}
     summary: dict[str, Any] = {"scenario": sc.source, "out": str(out), "runs": {}, "composition": composition}
-    runs: dict[str, tuple[str, RunData]] = {}  # variant -> (figure title, the run)
-    metrics: dict[str, Any] = {}
-    ideal_fine: dict[str, Any] = {}
     print(f"{sc.name}: {len(sc.variants)} runs of {sc.duration_s:.1f} s simulated, mode {sc.mode}, {composition}"
           f"{', side by side' if parallel and len(sc.variants) > 1 else ''}", file=sys.stderr)
-    figures = {v.name: v for v in sc.variants}
+    titles = {v.name: (f"fig. {v.figure}: {v.name.replace('_', ' ')}" if v.figure else v.name.replace('_', ' '))
+              for v in sc.variants}
+    pool = _pool(workers)
+    timings["scenario_and_workers"] = time.monotonic() - t0
+    futures: dict[str, Any] = {}
+    done_at: dict[str, float] = {}
 
-    def analyse(rec: RunRecord) -> None:
-        ta = time.monotonic()
-        v = figures[rec.variant]
-        title = f"fig. {v.figure}: {v.name.replace('_', ' ')}" if v.figure else v.name.replace('_', ' ')
-        loaded = load_run(rec.bag)
-        m, fine = analyze_loaded(loaded, rec.bag, out / v.name, title=title)
-        runs[v.name] = (title, loaded.run)
-        metrics[v.name] = m
-        ideal_fine[v.name] = fine
-        summary["runs"][v.name] = {"bag": str(rec.bag), "figure": m["figure"],
-                                   "metrics": str(out / v.name / "metrics.json"),
-                                   "logs": str(rec.run_dir / "logs"), "wall_s": round(rec.wall_s, 2)}
-        timings["runs"][v.name] = {**{k: round(x, 3) for k, x in rec.phases.items()}, "total": round(rec.wall_s, 3)}
-        timings["analysis"][v.name] = round(time.monotonic() - ta, 3)
-        if progress and parallel:
-            print(f"  {v.name}: run {rec.wall_s:.1f} s, analysed in {time.monotonic() - ta:.1f} s", file=sys.stderr)
+    def analyse(rec: RunRecord) -> None:  # as each run ends; the work goes to the pool
+        futures[rec.variant] = pool.submit(analyse_run, str(rec.bag), str(out / rec.variant), titles[rec.variant])
+        done_at[rec.variant] = time.monotonic()
+        summary["runs"][rec.variant] = {"bag": str(rec.bag), "metrics": str(out / rec.variant / "metrics.json"),
+                                        "logs": str(rec.run_dir / "logs"), "wall_s": round(rec.wall_s, 2)}
+        timings["runs"][rec.variant] = {**{k: round(x, 3) for k, x in rec.phases.items()},
+                                        "total": round(rec.wall_s, 3)}
 
-    t_runs = time.monotonic()
-    jobs = [(v, out / v.name, Path(bags_root) / f"{sc.name}_{v.name}_{stamp}") for v in sc.variants]
-    run_variants(sc, jobs, progress=progress, parallel=parallel, on_done=analyse, composition=composition,
-                 record_in_process=record_in_process)
-    timings["runs_and_analysis"] = time.monotonic() - t_runs
-    t_fig = time.monotonic()
-    first = ideal_fine[sc.variants[0].name]  # the ideal of the first variant's task (as before: fig. 2)
-    ideal_m = ideal_metrics(first)
-    metrics_all = {"ideal": ideal_m, **{v.name: metrics[v.name] for v in sc.variants}}
-    fig2 = figure_ideal(first, out / "fig2_ideal.png")
-    side = figure_side_by_side(first, dict(runs[v.name] for v in sc.variants), out / "side_by_side.png")
-    table = format_table(metrics_all)
+    try:
+        t_runs = time.monotonic()
+        jobs = [(v, out / v.name, Path(bags_root) / f"{sc.name}_{v.name}_{stamp}") for v in sc.variants]
+        run_variants(sc, jobs, progress=progress, parallel=parallel, on_done=analyse, composition=composition,
+                     record_in_process=record_in_process)
+        timings["runs"]["wall"] = round(time.monotonic() - t_runs, 3)
+        metrics: dict[str, Any] = {}
+        runs: dict[str, Any] = {}  # figure title -> RunData
+        ideal_fine = None
+        for v in sc.variants:
+            m, run, fine = futures[v.name].result()
+            timings["analysis"][v.name] = round(time.monotonic() - done_at[v.name], 3)  # from its run's end
+            metrics[v.name] = m
+            runs[titles[v.name]] = run
+            summary["runs"][v.name]["figure"] = m["figure"]
+            if ideal_fine is None:
+                ideal_fine = fine  # the ideal of the first variant's task: fig. 2
+        timings["analysis"]["wall_after_runs"] = round(time.monotonic() - t_runs - timings["runs"]["wall"], 3)
+        t_fig = time.monotonic()
+        f2 = pool.submit(draw_fig2_and_table, ideal_fine, str(out), metrics)
+        fs = pool.submit(draw_side_by_side, ideal_fine, runs, str(out))
+        fig2, ideal_m, table = f2.result()
+        side = fs.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    metrics_all = {"ideal": ideal_m, **metrics}
     (out / "metrics.json").write_text(json.dumps(metrics_all, indent=2, allow_nan=False))
     (out / "metrics.md").write_text("```\n" + table + "\n```\n")
     timings["ideal_figures_and_table"] = time.monotonic() - t_fig
     timings["total"] = time.monotonic() - t0
-    summary.update({"fig2": str(fig2), "side_by_side": str(side), "metrics": str(out / "metrics.json"),
+    summary.update({"fig2": fig2, "side_by_side": side, "metrics": str(out / "metrics.json"),
                     "table": table, "wall_s": round(time.monotonic() - t0, 1),
                     "timings": {k: (round(x, 3) if isinstance(x, float) else x) for k, x in timings.items()}})
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
