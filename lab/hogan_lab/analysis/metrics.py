@@ -241,7 +241,8 @@ def contact_episodes(t: np.ndarray, fn: np.ndarray, on_n: float, off_n: float,
         raise ValueError(f"off_n: must be <= on_n ({on_n} N), got {off_n} N")
     eps: list[list[float]] = []
     on = False
-    for ti, fi in zip(t, fn):
+    # Python floats (the same values), not numpy scalars: several times cheaper per sample
+    for ti, fi in zip(np.asarray(t, dtype=float).tolist(), np.asarray(fn, dtype=float).tolist()):
         if not on and fi > on_n:
             on = True
             if eps and ti - eps[-1][1] < min_gap_s:

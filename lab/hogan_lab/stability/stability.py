@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -102,24 +103,31 @@ def normal_ideal(t: np.ndarray, depth0: np.ndarray, m_kg: float, b_nspm: float, 
     lam = np.zeros(n)
     if n == 0:
         return on, lam
-    A = np.array([[0.0, 1.0], [-k_npm / m_kg, -b_nspm / m_kg]])
     dt = float(np.median(np.diff(t))) / IDEAL_SUBSTEPS if n > 1 else 1e-3
-    aug = np.zeros((3, 3))
-    aug[:2, :2] = A
-    aug[1, 2] = k_npm / m_kg
-    E = expm(aug * dt)
-    p11, p12, p21, p22, g1, g2 = E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2]
+    p11, p12, p21, p22, g1, g2 = _ideal_step(float(m_kg), float(b_nspm), float(k_npm), dt)
+    # Plain Python floats in the loop (numpy scalars cost several times more per operation): the same
+    # IEEE operations in the same order as before, so the same bits (issue 14).
+    d0 = np.asarray(depth0, dtype=float)
+    d = d0.tolist()
+    on_l = [False] * n
+    S = IDEAL_SUBSTEPS
+    halves = [j + 0.5 for j in range(S)]
+    h_first, h_last = halves[0], halves[-1]
     y, v = float(depth_start), 0.0
     contact = y >= 0.0
     for i in range(n):
-        if contact and depth0[i] <= 0.0:
+        di = d[i]
+        if contact and di <= 0.0:
             contact = False
-        on[i] = contact
-        lam[i] = k_npm * depth0[i] if contact else 0.0
+        on_l[i] = contact
         if i + 1 == n:
             break
-        for j in range(IDEAL_SUBSTEPS):
-            u = depth0[i] + (depth0[i + 1] - depth0[i]) * (j + 0.5) / IDEAL_SUBSTEPS
+        step = d[i + 1] - di
+        # u is monotonic over the sub-steps: on the face with u > 0 at both ends, it stays there
+        if contact and di + step * h_first / S > 0.0 and di + step * h_last / S > 0.0:
+            continue
+        for h in halves:
+            u = di + step * h / S
             if contact:
                 if u <= 0.0:
                     contact = False
@@ -129,7 +137,21 @@ def normal_ideal(t: np.ndarray, depth0: np.ndarray, m_kg: float, b_nspm: float, 
             if y >= 0.0:
                 y, v = 0.0, 0.0
                 contact = u > 0.0
+    on[:] = on_l
+    lam = np.where(on, k_npm * d0, 0.0)
     return on, lam
+
+
+@lru_cache(maxsize=1024)
+def _ideal_step(m_kg: float, b_nspm: float, k_npm: float, dt: float) -> tuple[float, ...]:
+    """(p11, p12, p21, p22, g1, g2): the exact step of dt s of M y'' + B y' + K y = K u, u held (the
+    matrix exponential of the augmented system); per (M, B, K, dt), as the sweep repeats them."""
+    A = np.array([[0.0, 1.0], [-k_npm / m_kg, -b_nspm / m_kg]])
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = A
+    aug[1, 2] = k_npm / m_kg
+    E = expm(aug * dt)
+    return tuple(float(E[i, j]) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1), (0, 2), (1, 2)))
 
 
 def classify(run: Any, barrier: Barrier, m_kg: float, b_nspm: float, k_npm: float,
