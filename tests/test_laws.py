@@ -384,8 +384,9 @@ def test_a_nan_input_never_gives_a_torque(name):
             args = {**good, arg: [bad, 0.0]}
             with pytest.raises(DomainError, match=arg):
                 law.step(*args.values(), T)
-    with pytest.raises(DomainError, match="period_s"):
-        (law if name != "eq23" else JtPdLaw(FIG3, MODEL)).step(*good.values(), math.nan)
+    if name != "eq23":  # eq. 23 is memoryless and never reads period_s (its path is today's, untouched)
+        with pytest.raises(DomainError, match="period_s"):
+            law.step(*good.values(), math.nan)
     if before is not None:
         np.testing.assert_array_equal(law.reference[0], before[0])
     cy = ControllerCycle(cfg_with(law=name))

@@ -51,6 +51,7 @@ from typing import Callable
 import numpy as np
 
 from .law import BackwardDifference, DomainError
+from .laws import Law
 from .params import ControllerConfig
 
 POTS, JOY, X0 = "pots", "joystick", "x0"
@@ -122,7 +123,7 @@ class ControllerCycle:
         return self._cfg
 
     @property
-    def law(self):  # -> laws.Law
+    def law(self) -> Law:
         """The control law running (its state included)."""
         return self._law
 
