@@ -296,8 +296,12 @@ class ControllerCycle:
             dt = time.perf_counter() - t0
             if out is not None:
                 self.counts["cycles"] += 1
-                tau = np.clip(out.torque, -cfg.torque_limit_nm, cfg.torque_limit_nm)
-                clipped = bool(np.any(tau != out.torque))
+                # np.clip's min(max()) in plain floats, several times cheaper for two values (issue 14)
+                lim = cfg.torque_limit_nm
+                r1, r2 = out.torque.tolist()
+                c1, c2 = min(max(r1, -lim), lim), min(max(r2, -lim), lim)
+                tau = np.array((c1, c2))
+                clipped = c1 != r1 or c2 != r2
                 if clipped:
                     self.counts["clipped"] += 1
                 ma, g = out.m_actual, out.ff_gain
