@@ -152,7 +152,8 @@ class Spec:
                 "|---|---|---|---|---|---|"]
         for p in self.params:
             lengths = f" ({' or '.join(map(str, p.lengths))} values)" if p.lengths else ""
-            rows.append(f"| `{p.name}` | {p.type}{lengths} | {p.unit or '-'} | {p.range_text() or '-'} | "
+            allowed = p.range_text().replace("|", "\\|")  # a choice list's bars are not column breaks
+            rows.append(f"| `{p.name}` | {p.type}{lengths} | {p.unit or '-'} | {allowed or '-'} | "
                         f"{'while running' if p.dynamic else 'fixed for a run'} | {p.description.replace('|', '/')} |")
         return "\n".join(rows) + "\n"
 
