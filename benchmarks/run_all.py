@@ -35,6 +35,7 @@ sys.path.insert(0, str(HERE))
 
 import bench_graph  # noqa: E402
 import bench_law  # noqa: E402
+import bench_mainjob  # noqa: E402
 import bench_memory  # noqa: E402
 import bench_realtime  # noqa: E402
 import bench_rig  # noqa: E402
@@ -156,6 +157,7 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
         bench_graph.run_graph("realtime", P["realtime_s"], bench_graph.RATE_1KHZ)), log)
     S["realtime_side_by_side"] = _timed("realtime side by side", lambda: realtime_cases(P, log), log)
     S["main_job"] = _timed("main job", lambda: bench_main_job(P["main_job_duration"], one_variant=quick), log)
+    S["main_job_breakdown"] = _timed("main job breakdown", lambda: bench_mainjob.measure(quick=quick), log)
     if quick:  # no run of its own: the RSS of the 111 Hz run (a smoke test of the figures)
         S["memory"] = {"figures": rt111.get("rss", {}), "source": "the realtime 111 Hz run (--quick)",
                        "duration_s": P["realtime_s"]}
@@ -269,6 +271,9 @@ def targets(report: dict[str, Any]) -> list[dict[str, Any]]:
         add(f"memory flat: {n}", sl, "kB/min", f"abs(slope) < {bench_memory.FLAT_SLOPE_KB_PER_MIN:g} kB/min",
             abs(sl) < bench_memory.FLAT_SLOPE_KB_PER_MIN,
             "growth during the run; a soak test would tell a leak from warm-up")
+    rs = g("main_job_breakdown.run_sh_wall", "value")
+    add("./run.sh once set up", rs, "s", f"< {bench_mainjob.TARGET_S:g} s", rs < bench_mainjob.TARGET_S,
+        "the two runs' stepping on the machine's cores and the processes' start-up (see the breakdown table)")
     wall = float(report.get("wall_s", math.nan))
     add("suite wall time", wall, "s", f"< {SUITE_LIMIT_S:g} s", wall < SUITE_LIMIT_S, "the fixed durations of the runs")
     return out
@@ -357,6 +362,11 @@ def markdown(report: dict[str, Any]) -> str:
     rt = S.get("realtime_side_by_side", {})
     if rt.get("cases"):
         L += [""] + realtime_markdown(rt, report["started_utc"], load)
+    mj = S.get("main_job_breakdown", {})
+    if mj.get("table"):
+        L += ["", "## Where ./run.sh's time goes", "",
+              "`benchmarks/bench_mainjob.py`: each column one `./run.sh` end to end, split by hogan-paper's own "
+              "phases (summary.json `timings`); side by side, the runs and analyses overlap.", "", *mj["table"]]
     bd = S.get("lockstep", {}).get("breakdown_per_cycle_s")
     if bd:
         L += ["", "## Where a lockstep cycle goes", "", "| part | wall per cycle |", "|---|---|"]

@@ -76,6 +76,7 @@ class NodeProcess:
     env: dict[str, str]
     proc: subprocess.Popen | None = None
     _log: Any = field(default=None, repr=False)
+    _interrupted: float | None = field(default=None, repr=False)  # monotonic s of interrupt()'s SIGINT
 
     def start(self) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -92,12 +93,28 @@ class NodeProcess:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
+    def interrupt(self) -> None:
+        """SIGINT now, without waiting (stop() then waits for it; nodes that end together flush together)."""
+        if self.proc is not None and self.proc.poll() is None and self._interrupted is None:
+            try:
+                self.proc.send_signal(signal.SIGINT)
+            except ProcessLookupError:
+                return
+            self._interrupted = time.monotonic()
+
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> int | None:
-        """SIGINT, then SIGTERM and SIGKILL if it will not go; returns the exit code."""
+        """SIGINT (unless interrupt() sent it: never a second one, which would cut the node's flush), then
+        SIGTERM and SIGKILL if it will not go; returns the exit code."""
         if self.proc is None:
             return None
         if self.proc.poll() is None:
             for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+                if sig == signal.SIGINT and self._interrupted is not None:
+                    try:
+                        self.proc.wait(max(0.0, self._interrupted + timeout_s - time.monotonic()))
+                        break
+                    except subprocess.TimeoutExpired:
+                        continue
                 try:
                     self.proc.send_signal(sig)
                 except ProcessLookupError:
@@ -442,7 +459,10 @@ def run_variant(
             # composed: the process flushed every node (all readers acknowledged) before it exited, so the
             # recorder, stopped next, drains what it holds (until 0.1 s without a message)
             codes[rig_key] = rc
-            for n in (cname, "trajectory_virtual", "recorder"):
+            producers = [n for n in (cname, "trajectory_virtual") if n in procs]
+            for n in producers:  # they flush to the recorder at the same time
+                procs[n].interrupt()
+            for n in (*producers, "recorder"):
                 if n in procs:
                     codes[n] = procs[n].stop()
             phases["stop"] = time.monotonic() - t_stop
