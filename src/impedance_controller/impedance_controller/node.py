@@ -44,6 +44,7 @@ from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rig_bus import diagnostics, runner, topics
 from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
@@ -124,6 +125,9 @@ class ImpedanceControllerNode(Node):
             JOY: self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), sub_qos),
             X0: self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), sub_qos),
         }
+        # lockstep with use_sim_time: the node's ROS time is the stamp of the latest pots (= the rig's
+        # /clock), not read from /clock (one reader less for the rig per cycle; rig_bus.runner)
+        self._set_ros_time = runner.own_sim_clock(self) if self.cfg.mode == "lockstep" else None
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._watchdog = None
         self._stats_timer = None
@@ -193,6 +197,8 @@ class ImpedanceControllerNode(Node):
         counts = self._io_counts["topics"][topic]
         counts["received"] += 1
         s = conv.stamp_ns(msg.header.stamp)
+        if topic == POTS and self._set_ros_time is not None and self.cfg.mode == "lockstep":
+            self._set_ros_time(Clock(clock=msg.header.stamp))
         try:
             value = _READERS[topic](msg)
         except (ValueError, TypeError) as exc:

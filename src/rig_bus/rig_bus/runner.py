@@ -175,6 +175,24 @@ class Waiter:
             ex.spin_once(timeout_sec=0.0)
 
 
+def own_sim_clock(node: Any) -> Callable[[Any], None] | None:
+    """For a use_sim_time node that reads the rig's time in its own inputs (lockstep): drops the
+    time source's /clock subscription and returns the time source's setter (rosgraph_msgs/Clock ->
+    the node's ROS time), for the node to call with each new time; None without sim time.
+
+    Why: every reader of /clock is one more delivery for the rig in each cycle, before its
+    physics (rig_sim publishes /clock first) and one more wake-up of the reading process. The
+    node's ROS time is then the time of its latest input, as the subscription would have set it.
+    A later change of use_sim_time is the time source's business again (it subscribes anew)."""
+    ts = getattr(node, "_time_source", None)
+    sub = getattr(ts, "_clock_sub", None)
+    if sub is None:
+        return None
+    node.destroy_subscription(sub)
+    ts._clock_sub = None
+    return ts.clock_callback
+
+
 def _raise_interrupt(signum: int, frame: Any) -> None:
     global _terminating
     if signum == signal.SIGTERM:

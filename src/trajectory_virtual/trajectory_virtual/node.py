@@ -83,8 +83,10 @@ class TrajectoryVirtualNode(Node):
         self._stats_timer = self.create_timer(
             float(self._values["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
         )
+        self._set_ros_time = None  # lockstep: the node's ROS time from the /clock it reads (rig_bus.runner)
         if self.lockstep:
             self._clock_sub = self.create_subscription(Clock, topics.CLOCK, self._on_clock, QOS)
+            self._set_ros_time = runner.own_sim_clock(self)
         else:
             self.create_subscription(Time, RUN_START, self._on_run_start, RUN_START_QOS)
             self.create_subscription(JointState, POTS, self._on_pots, QOS)
@@ -128,6 +130,8 @@ class TrajectoryVirtualNode(Node):
 
     def _on_clock(self, msg: Clock) -> None:
         self.counts["clock_received"] += 1
+        if self._set_ros_time is not None:
+            self._set_ros_time(msg)
         tc = clock_seconds(msg)
         if self._t_origin is None:
             self._t_origin = tc
