@@ -210,7 +210,11 @@ def _start_recorder(args: argparse.Namespace, config: dict[str, Any], rig: Any, 
     log(f"recording into {args.record} (if this process is killed: {RECOVER_HINT.format(bag=args.record)})")
     run = RecorderRun(rec, topics, args.record_ready_file, 0.2, 0.25, log)
     run.step(time.monotonic())
-    rec.node.create_timer(RECORDER_STEP_S, lambda: run.step(time.monotonic()))
+    # steady clock: the recorder's node runs on sim time (its log times), which stands still before the start
+    from rclpy.clock import Clock, ClockType
+
+    rec.node.create_timer(RECORDER_STEP_S, lambda: run.step(time.monotonic()),
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
     executor.add_node(rec.node)
     return rec, run
 
