@@ -33,7 +33,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -440,13 +440,165 @@ def lockstep_inprocess(sim_s: float, default_event_handlers: bool = True) -> flo
         Node.create_publisher, Node.create_subscription = orig
 
 
+# ---- the lockstep bench for any launcher, side by side with the rig core alone ---------------------------
+Launch = Callable[[Any], GraphRun]  # probe (True, "clock" or False) -> one lockstep run of the graph
+
+
+def separate_launcher(sim_s: float) -> Launch:
+    """The graph as three processes (the console scripts), lockstep, sim_s simulated."""
+    return lambda probe: run_graph("lockstep", sim_s, probe=probe)
+
+
+def bare_speedup(run: GraphRun) -> dict[str, Any]:
+    """Speed-up and cycle of a run with the /clock reader only (probe="clock"): the graph's own figure."""
+    clk = _first_per_stamp(run.arrays["clock"])
+    d = np.diff(clk[:, 1]) * 1e-9
+    return {"speedup_no_probe": scalar(d.size * run.cycle_s / float(d.sum()) if d.size else math.nan,
+                                       "sim s / wall s", int(d.size),
+                                       label="simulated / wall time, first to last /clock, /clock reader only"),
+            "cycle_no_probe": figure(d, "s", label="/clock to next /clock, /clock reader only")}
+
+
+def rig_core_speedup(sim_s: float = 3.0) -> float:
+    """The limit beside it: the rig core alone (benchmarks/bench_rig.py), sim s per wall s."""
+    import bench_rig
+    from rig_sim.config import RigConfig
+
+    return bench_rig.bench_core(RigConfig.default(), sim_s)
+
+
+def lockstep_bench(launch: Launch, core_sim_s: float = 3.0) -> dict[str, Any]:
+    """One lockstep measurement of a launcher: a run with the probe (the per-leg split), a run with
+    the /clock reader only (the speed-up that counts), and the rig core alone right after (its limit)."""
+    out = analyse_lockstep(launch(True))
+    out["figures"].update(bare_speedup(launch("clock")))
+    core = rig_core_speedup(core_sim_s)
+    out["figures"]["rig_core"] = scalar(core, "sim s / wall s", 1, label="the rig core alone (bench_rig), same moment")
+    out["figures"]["of_core"] = scalar(out["figures"]["speedup_no_probe"]["value"] / core, "1", 1,
+                                       label="graph speed-up (no probe) / rig core speed-up")
+    return out
+
+
+STEP_KEYS = ("speedup_no_probe", "cycle_no_probe", "speedup", "cycle", "clock_to_x0", "x0_to_torque",
+             "torque_to_clock", "rig_publish", "rig_core")
+
+
+def side_by_side(launchers: dict[str, Launch], rounds: int = 3, log: Callable[[str], None] = print,
+                 setup: dict[str, Callable[[], Any]] | None = None) -> dict[str, Any]:
+    """Every launcher measured `rounds` times, interleaved (the machine's load drifts), with the
+    1-minute load beside each; per launcher the medians over the rounds of each figure's value/median/p99."""
+    import os
+
+    rows: dict[str, list[dict[str, Any]]] = {k: [] for k in launchers}
+    for r in range(rounds):
+        for name, launch in launchers.items():
+            ctx = setup[name]() if setup and name in setup else contextlib.nullcontext()
+            with ctx:
+                load = os.getloadavg()[0]
+                f = lockstep_bench(launch)["figures"]
+            row = {"load": load}
+            for k in STEP_KEYS:
+                row[k] = f[k].get("value", f[k].get("median"))
+                if "p99" in f[k]:
+                    row[k + "_p99"] = f[k]["p99"]
+            rows[name].append(row)
+            log(f"round {r + 1}/{rounds} {name}: " + " ".join(f"{k}={v:.4g}" for k, v in row.items()))
+    summary = {name: {k: float(np.median([x[k] for x in rs])) for k in rs[0]} for name, rs in rows.items() if rs}
+    return {"rounds": rows, "median": summary}
+
+
+def step_trees(spec: list[str], root: Path) -> dict[str, Path]:
+    """Source trees for a per-step table: spec[0] is a git revision (the base: its src/ and lab/), each
+    further `+REV` adds that commit's changes under src/ to the tree before it (so the steps are one
+    change each on the same base, whatever else the repository gained meanwhile); a directory is
+    taken as it is (it must hold src/ and lab/)."""
+    import shutil
+    import subprocess
+
+    repo = Path(__file__).resolve().parent.parent
+    trees: dict[str, Path] = {}
+    prev: Path | None = None
+    for i, item in enumerate(spec):
+        dest = root / f"step{i}"
+        if Path(item).is_dir():
+            trees[f"{i}:{Path(item).name}"] = Path(item)
+            prev = Path(item)
+            continue
+        if item.startswith("+"):
+            if prev is None:
+                raise ValueError(f"{item}: a +REV step needs a base before it")
+            shutil.copytree(prev, dest)
+            patch = subprocess.run(["git", "-C", str(repo), "show", "--format=", item[1:], "--", "src"],
+                                   check=True, capture_output=True).stdout
+            subprocess.run(["patch", "-s", "-p1", "-d", str(dest)], input=patch, check=True)
+            rev = item[1:]
+        else:
+            dest.mkdir(parents=True)
+            arch = subprocess.run(["git", "-C", str(repo), "archive", item, "src", "lab"], check=True,
+                                  capture_output=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(dest)], input=arch, check=True)
+            rev = item
+        subj = subprocess.run(["git", "-C", str(repo), "log", "-1", "--format=%h %s", rev], check=True,
+                              capture_output=True, text=True).stdout.strip()
+        trees[f"{i}:{subj[:60]}"] = dest
+        prev = dest
+    return trees
+
+
+@contextlib.contextmanager
+def _python_path(tree: Path):
+    """The node processes started meanwhile take their packages from `tree` (this process keeps its own)."""
+    import os
+
+    old = os.environ.get("PYTHONPATH")
+    pkgs = [tree / "src" / p for p in ("rig_sim", "rig_bus", "impedance_controller", "trajectory_virtual")]
+    os.environ["PYTHONPATH"] = ":".join(map(str, [*pkgs, tree / "lab"])) + (f":{old}" if old else "")
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = old
+
+
+def steps_table(res: dict[str, Any]) -> list[str]:
+    """Markdown rows of a per-step table (side_by_side over step_trees)."""
+    med = res["median"]
+    first = next(iter(med.values()))
+    lines = ["| step | speed-up (no probe) | cycle median / p99 (no probe) | speed-up (probe) | clock_to_x0 | "
+             "x0_to_torque | torque_to_clock | rig core | load |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, m in med.items():
+        gain = m["speedup_no_probe"] / first["speedup_no_probe"]
+        lines.append(f"| {name} | {m['speedup_no_probe']:.2f}x ({gain:.2f}) "
+                     f"| {m['cycle_no_probe'] * 1e3:.2f} / {m['cycle_no_probe_p99'] * 1e3:.2f} ms "
+                     f"| {m['speedup']:.2f}x | {m['clock_to_x0'] * 1e3:.2f} ms | {m['x0_to_torque'] * 1e3:.2f} ms "
+                     f"| {m['torque_to_clock'] * 1e3:.2f} ms | {m['rig_core']:.1f}x | {m['load']:.2f} |")
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lockstep-s", type=float, default=5.0, help="simulated s of the lockstep run")
     ap.add_argument("--realtime-s", type=float, default=60.0, help="s of each realtime run")
-    ap.add_argument("--only", choices=("lockstep", "111hz", "1khz", "profile", "whatif"), default=None)
+    ap.add_argument("--only", choices=("lockstep", "111hz", "1khz", "profile", "whatif", "sidebyside"), default=None)
+    ap.add_argument("--steps", nargs="+", metavar="REV", default=None,
+                    help="per-step table: a base revision, then +REV for each commit added on top (step_trees)")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (--steps, --only sidebyside)")
     args = ap.parse_args()
     res = {}
+    if args.steps:
+        with tempfile.TemporaryDirectory(prefix="hogan-steps-") as tmp:
+            trees = step_trees(args.steps, Path(tmp))
+            launch = separate_launcher(args.lockstep_s)
+            out = side_by_side({n: launch for n in trees}, args.rounds,
+                               setup={n: (lambda t=t: _python_path(t)) for n, t in trees.items()})
+        print("\n".join(steps_table(out)))
+        return
+    if args.only == "sidebyside":
+        out = side_by_side({"separate": separate_launcher(args.lockstep_s)}, args.rounds)
+        print("\n".join(steps_table(out)))
+        return
     if args.only == "whatif":  # alternate, 3 pairs: the machine's load drifts
         rows = {True: [], False: []}
         for _ in range(3):
