@@ -144,6 +144,26 @@ def _stream_time(t_ns: int) -> float:
     return sec + nsec * 1e-9
 
 
+# profile -> {t_ns: x0}: the x0 of a pure profile (a frozen dataclass whose position(t) depends on t
+# alone) is the same in every run on it, and a sweep runs hundreds of cells per task (issue 14).
+_X0_MEMO: dict[Any, dict[int, np.ndarray]] = {}
+_X0_MEMO_PROFILES = 16  # profiles kept; beyond it the memo starts afresh
+
+
+def _x0_memo(profile: Any) -> dict[int, np.ndarray] | None:
+    """The x0 memo of profile, or None for a profile not known to be pure (computed every cycle)."""
+    from trajectory_virtual.profiles import CircleProfile, FixedPoint, LineProfile
+
+    if type(profile) not in (CircleProfile, FixedPoint, LineProfile, ProbeProfile):
+        return None
+    memo = _X0_MEMO.get(profile)
+    if memo is None:
+        if len(_X0_MEMO) >= _X0_MEMO_PROFILES:
+            _X0_MEMO.clear()
+        memo = _X0_MEMO[profile] = {}
+    return memo
+
+
 def run_embedded(
     rig_cfg: RigConfig,
     ctrl: ControllerConfig,
@@ -189,6 +209,7 @@ def run_embedded(
     jclip: list[bool] = []
     tclip: list[bool] = []
     error = ""
+    x0_memo = _x0_memo(profile)
     isfinite = math.isfinite
     cos, sin = math.cos, math.sin
     try:
@@ -196,7 +217,13 @@ def run_embedded(
             s = rig.sample()
             tr = rig.truth()
             t_ns = s.t_ns
-            x0 = profile.position(_stream_time(t_ns))
+            x0 = x0_memo.get(t_ns) if x0_memo is not None else None
+            if x0 is None:
+                x0 = profile.position(_stream_time(t_ns))
+                if x0_memo is not None:
+                    x0 = np.array(x0, dtype=float)
+                    x0.setflags(write=False)  # shared by the runs of this profile: nobody may change it
+                    x0_memo[t_ns] = x0
             cycle.offer(POTS, t_ns, s.q)
             cycle.offer(JOY, t_ns, s.f)
             (ans,) = cycle.offer(X0, t_ns, x0)
