@@ -266,3 +266,26 @@ def test_admittance_pd_along_n_is_the_laws_end_point_stiffness():
         OneDofLoop(M_N, 0.8, 65.67, 3.0, True, True, law="pid")
     with pytest.raises(ValueError, match="env_mass_kg"):
         OneDofLoop(M_N, 0.8, 65.67, 3.0, True, True, env_k_npm=1000.0, env_mass_kg=0.0)
+
+
+def test_jt_pd_free_motion_limit_is_the_lightest_direction():
+    # jt_pd does not shape the inertia: free motion Ma x'' + B x' + K x = 0 decouples along Ma's
+    # eigenvectors, and the lighter one (0.29 kg, against m_n = 0.41 kg along n) sets the limit; the rig
+    # agrees: K = 65.67 N/m, B = 30 N s/m is divergent (measured on the embedded path, 2 s)
+    from hogan_lab.stability.sampled import contact_configuration, principal_free_loops
+    from hogan_lab.stability.sweep import Cell, run_cell
+    from hogan_lab.running.pkgconfig import default_params
+    from hogan_lab.stability.embedded import configs
+
+    rig = default_params("rig_sim")
+    _, cfg, _ = configs()
+    q, _ = contact_configuration(rig)
+    ma = cfg.model.endpoint_inertia(q)
+    alts = principal_free_loops(rig, ma)
+    assert sorted(a["m_actual_kg"] for a in alts) == pytest.approx(sorted(np.linalg.eigvalsh(ma)), rel=1e-12)
+    assert min(a["m_actual_kg"] for a in alts) < M_N
+    normal_only = predicted_label(M_N, 1.0, 65.67, 30.0, False, law="jt_pd")
+    both = predicted_label(M_N, 1.0, 65.67, 30.0, False, law="jt_pd", free_alternatives=alts)
+    assert normal_only[1] < 1.0 < both[1]
+    row = run_cell(Cell("circle", False, 65.67, 30.0, 1.0, duration_s=2.0, law="jt_pd"))
+    assert row["label"] == "divergent" and row["predicted"] == "divergent"

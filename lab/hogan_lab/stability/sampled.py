@@ -69,6 +69,7 @@ __all__ = [
     "joint_friction_matrix",
     "normal_projection",
     "contact_configuration",
+    "principal_free_loops",
 ]
 
 LAWS = ("eq23", "jt_pd", "admittance")  # impedance_controller.laws' names
@@ -131,6 +132,22 @@ def rig_loop_params(rig: Mapping[str, Any], ctrl: Mapping[str, Any]) -> dict[str
         out.update(env_k_npm=float(rig["barrier.mount_stiffness_npm"]),
                    env_b_nspm=float(rig["barrier.mount_damping_nspm"]), env_mass_kg=float(rig["barrier.mount_mass_kg"]))
     return out
+
+
+def principal_free_loops(rig: Mapping[str, Any], endpoint_inertia: np.ndarray) -> list[dict[str, float]]:
+    """Free-motion loops along the two eigenvectors of the arm's end-point inertia Ma (kg, 2x2, at the
+    reference contact configuration): OneDofLoop overrides {m_actual_kg, friction_nspm} for each.
+
+    For jt_pd (isotropic K and B, no inertia shaping) free motion Ma x'' + B x' + K x = 0 decouples exactly
+    along these directions, so its free-motion limit is set by the lighter one (0.29 kg here, against
+    m_n = 0.41 kg along the normal); eq. 23 shapes the inertia to M in every direction, so its normal
+    loop is the whole story."""
+    l1, l2 = float(rig["arm.l1_m"]), float(rig["arm.l2_m"])
+    q, _ = contact_configuration(rig)
+    ma = np.asarray(endpoint_inertia, dtype=float)
+    w, V = np.linalg.eigh(0.5 * (ma + ma.T))
+    D = joint_friction_matrix(rig["arm.friction_viscous_nms"])
+    return [{"m_actual_kg": float(w[i]), "friction_nspm": normal_projection(l1, l2, q, D, V[:, i])} for i in range(2)]
 
 
 @lru_cache(maxsize=1)
@@ -523,14 +540,19 @@ def radius_grid(base: OneDofLoop, k_values: np.ndarray, b_values: np.ndarray) ->
 
 
 def predicted_label(m_actual_kg: float, m_target_kg: float, k_npm: float, b_nspm: float,
-                    force_feedback: bool, tip_mass_kg: float | None = None, **kw: Any) -> tuple[str, float, float]:
+                    force_feedback: bool, tip_mass_kg: float | None = None,
+                    free_alternatives: Sequence[Mapping[str, float]] = (), **kw: Any) -> tuple[str, float, float]:
     """(label, free-motion radius, contact radius): 'divergent' if free motion is unstable,
     else 'chattering' if the contact is unstable, else 'stable'. tip_mass_kg None: the
-    joystick tip of rig_sim's defaults; **kw: OneDofLoop's other fields (law, rig_loop_params)."""
+    joystick tip of rig_sim's defaults; free_alternatives: more free-motion loops (OneDofLoop overrides,
+    e.g. principal_free_loops), the free radius is the largest; **kw: OneDofLoop's other fields (law,
+    rig_loop_params)."""
     if tip_mass_kg is None:
         tip_mass_kg = _package_defaults()["tip_mass_kg"]
     free = OneDofLoop(m_actual_kg, m_target_kg, k_npm, b_nspm, force_feedback, False, tip_mass_kg=tip_mass_kg, **kw)
     cont = OneDofLoop(m_actual_kg, m_target_kg, k_npm, b_nspm, force_feedback, True, tip_mass_kg=tip_mass_kg, **kw)
     rf, rc = spectral_radius(free), spectral_radius(cont)
+    for alt in free_alternatives:
+        rf = max(rf, spectral_radius(replace(free, **alt)))
     label = "divergent" if rf >= 1.0 else ("chattering" if rc >= 1.0 else "stable")
     return label, rf, rc

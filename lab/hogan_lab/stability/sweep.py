@@ -213,7 +213,9 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     v = classify(run, barrier, M, cell.b_nspm, cell.k_npm, run.error)
     # the cell's own law and rig in the sampled-data analysis (friction, joystick, mounted barrier included)
     loop_kw = analysis_params(rig_cfg.to_dict(), ctrl_cfg)
-    pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback, law=cell.law, **loop_kw)
+    alts = free_alternatives(cell.law, rig_cfg.to_dict(), ctrl_cfg)
+    pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback, law=cell.law,
+                                   free_alternatives=alts, **loop_kw)
     d = v.to_dict()
     row = {
         "law": cell.law, "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
@@ -246,6 +248,17 @@ def analysis_params(rig: dict[str, Any], ctrl_cfg: Any) -> dict[str, Any]:
         ctrl.update({"admittance.kp_nm_per_rad": list(pd.kp_nm_per_rad),
                      "admittance.kd_nms_per_rad": list(pd.kd_nms_per_rad)})
     return rig_loop_params(rig, ctrl)
+
+
+def free_alternatives(law: str, rig: dict[str, Any], ctrl_cfg: Any) -> list[dict[str, float]]:
+    """The free-motion loops the analysis checks besides the normal one: for a law without inertia shaping
+    (jt_pd) the arm's own principal directions (sampled.principal_free_loops); none for the others."""
+    if law not in NO_INERTIA_SHAPING:
+        return []
+    from hogan_lab.stability.sampled import contact_configuration, principal_free_loops
+
+    q, _ = contact_configuration(rig)
+    return principal_free_loops(rig, ctrl_cfg.model.endpoint_inertia(q))
 
 
 def _error_row(cell: Cell, ov: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
@@ -627,6 +640,13 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     from hogan_lab.stability.sampled import OneDofLoop, radius_grid, rig_loop_params
 
     # the analysis' boundaries are drawn for the packages' default rig and controller, in each environment
+    import dataclasses
+
+    from hogan_lab.stability.embedded import configs
+
+    rig0 = default_params("rig_sim")
+    _, ctrl0, _ = configs()
+
     def env_loop_kw(env_k: float) -> dict[str, Any]:
         rig = default_params("rig_sim")
         if env_k:
@@ -649,8 +669,9 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
         bs = sorted({r["b_nspm"] for r in rs})
         ratios = sorted({r["m_ratio"] for r in rs})
         ffs = [f for f in (True, False) if any(r["force_feedback"] == f for r in rs)]
-        fig, axes = plt.subplots(len(ffs), len(ratios), figsize=(2.6 * len(ratios) + 1.0, 2.6 * len(ffs) + 0.8),
-                                 squeeze=False, sharex=True, sharey=True)
+        # at least 7.5 in wide: a one-panel map (jt_pd) keeps its title and legend
+        size = (max(2.6 * len(ratios) + 1.0, 7.5), 2.6 * len(ffs) + 0.8)
+        fig, axes = plt.subplots(len(ffs), len(ratios), figsize=size, squeeze=False, sharex=True, sharey=True)
         kf = np.geomspace(min(ks) * 0.8, max(ks) * 1.25, analysis_points)
         b_lo = 0.5 * min([b for b in bs if b > 0] or [0.1])
         bf = np.concatenate([[0.0], np.geomspace(b_lo, max(max(bs), b_lo) * 1.25, analysis_points)])
@@ -672,8 +693,10 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                 r0 = next(r for r in rs if r["m_ratio"] == ratio)
                 m_n, M = r0["m_n_kg"], r0["m_kg"]
                 if len(ks) > 1 and len(bs) > 1:
-                    free = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=tip_mass_kg, law=law,
-                                                  **loop_kw), kf, bf)
+                    free_loop = OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=tip_mass_kg, law=law, **loop_kw)
+                    free = radius_grid(free_loop, kf, bf)
+                    for alt in free_alternatives(law, rig0, ctrl0):
+                        free = np.maximum(free, radius_grid(dataclasses.replace(free_loop, **alt), kf, bf))
                     cont = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, True, tip_mass_kg=tip_mass_kg, law=law,
                                                   **loop_kw), kf, bf)
                     X, Y = np.meshgrid(kx, by)
