@@ -65,6 +65,33 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
         np.testing.assert_array_equal([m.point.x, m.point.y], c.position(t))
         assert m.point.z == 0.0
     assert node.counts["clock_received"] == len(stamps_ns) == node.counts["x0_published"]
+    # its ROS time is the /clock it read, without a second /clock reader (rig_bus.runner.own_sim_clock)
+    assert [s.topic_name for s in node.subscriptions].count("/clock") == 1
+    assert node.get_clock().now().nanoseconds == stamps_ns[-1]
+
+
+def test_waiter_takes_every_waiting_message_and_runs_timers(lockstep_graph):
+    """rig_bus.runner.Waiter (the node processes' loop): several /clock at once are all answered in
+    order after one wake-up, exactly as through the executor; a due timer still runs."""
+    import time
+
+    from rig_bus.runner import Waiter
+
+    node, clock_pub, got, ex = lockstep_graph
+    fired = []
+    timer = node.create_timer(0.01, lambda: fired.append(1))
+    waiter = Waiter(ex, pass_s=60.0)  # one executor pass (the first call), then the Waiter alone
+    stamps_ns = [k * 9_000_000 for k in range(5)]
+    for ns in stamps_ns:
+        clock_pub.publish(_clock(ns))
+    end = time.monotonic() + 10.0
+    while (len(got) < len(stamps_ns) or not fired) and time.monotonic() < end:
+        waiter.spin_once(0.05)
+    node.destroy_timer(timer)
+    assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in got] == stamps_ns
+    assert fired and node.counts["x0_published"] == len(stamps_ns)
+    # the messages came through the Waiter's own takes (its first, executor pass may run one of them)
+    assert waiter.counts["taken"] >= len(stamps_ns) and waiter.counts["wakeups"] <= waiter.counts["taken"]
 
 
 def test_lockstep_parameter_change_is_smooth_and_bad_one_refused(lockstep_graph):
