@@ -59,14 +59,16 @@ class _GraphProbe:
 
     def snapshot(self) -> dict[str, Any]:
         n = self.node
-        mine = {"graph_probe", "hogan_orchestrator"}
+        def others(names):  # not the observers (this probe, the orchestrator's watcher)
+            return sorted(x for x in names if x != "graph_probe" and not x.startswith("hogan_orchestrator"))
+
         graph = {}
         for topic, types in n.get_topic_names_and_types():
-            pubs = sorted(i.node_name for i in n.get_publishers_info_by_topic(topic) if i.node_name not in mine)
-            subs = sorted(i.node_name for i in n.get_subscriptions_info_by_topic(topic) if i.node_name not in mine)
+            pubs = others(i.node_name for i in n.get_publishers_info_by_topic(topic))
+            subs = others(i.node_name for i in n.get_subscriptions_info_by_topic(topic))
             if pubs or subs:
                 graph[topic] = (tuple(types), tuple(pubs), tuple(subs))
-        return {"nodes": sorted(set(n.get_node_names()) - mine), "topics": graph}
+        return {"nodes": others(n.get_node_names()), "topics": graph}
 
     def settled(self, timeout_s: float = 20.0) -> dict[str, Any]:
         """The graph once every node is seen and two snapshots 0.3 s apart agree (endpoints come after nodes)."""

@@ -27,6 +27,7 @@ from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenar
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 NODE_NAMES = ("rig_sim", "trajectory_virtual", BUILTIN_CONTROLLER)
+WATCHER_NODE = "hogan_orchestrator"  # the orchestrator's own node: this name and the run's domain id
 COMPOSED = "composed"  # the process key (and log name) of a composed graph (hogan-composed)
 
 # Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes);
@@ -194,7 +195,9 @@ class GraphWatcher:
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
         try:
-            self.node = Node("hogan_orchestrator", context=self.ctx)
+            # one name per domain: runs side by side share this process, and rcl's rosout keeps one
+            # publisher per node name in a process (a second one with the same name is warned about)
+            self.node = Node(f"{WATCHER_NODE}_{domain_id}", context=self.ctx)
         except Exception:
             rclpy.try_shutdown(context=self.ctx)
             raise
