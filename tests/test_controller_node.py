@@ -430,6 +430,25 @@ def test_realtime_deadline_after_a_stall_takes_what_has_arrived(inproc_ros):
         rig.close()
 
 
+def test_lockstep_sim_time_from_the_pots_not_a_clock_reader(inproc_ros):
+    """use_sim_time in lockstep: no /clock reader (rig_bus.runner.own_sim_clock); the node's ROS time
+    is the stamp of the latest pots, as the rig's /clock would have set it."""
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from impedance_controller.node import POTS, ImpedanceControllerNode
+
+    node = ImpedanceControllerNode(context=inproc_ros, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    try:
+        assert "/clock" not in [s.topic_name for s in node.subscriptions]
+        m = JointState(name=["q1", "q2"], position=[0.5, 2.0])
+        m.header.stamp.sec, m.header.stamp.nanosec = 3, 9_000_000
+        node._on_input(POTS, m)
+        assert node.get_clock().now().nanoseconds == 3_009_000_000
+    finally:
+        node.destroy_node()
+
+
 def test_lockstep_node_counters_are_the_cores(rig):
     """Lockstep: the node's answers and counters equal a fresh core fed the same inputs."""
     from impedance_controller.cycle import JOY, POTS, X0
