@@ -12,7 +12,8 @@
 - bad arguments (a params file that is not valid YAML) or bad parameters (an unknown override, a
   wrong type, a value the node's validation refuses): one line `<node>: bad parameters: ...` on
   stderr, exit 2, no traceback.
-- then: the node's bound addresses are logged, `node.run(executor)` (the rig's loops; other nodes
+- then: the node's bound addresses are logged, the objects made so far are frozen out of the
+  garbage collector's scans (gc.freeze), `node.run(executor)` (the rig's loops; other nodes
   have none) and a loop of `Waiter.spin_once` (bounded waits: a signal is seen within 0.1 s) until shutdown or
   `node.exit_requested`.
 - at shutdown: `node.flush_at_exit()` (final stats, wait for the reliable readers) unless the node
@@ -27,6 +28,7 @@ participant is created; exit 0.
 """
 from __future__ import annotations
 
+import gc
 import json
 import signal
 import sys
@@ -312,6 +314,10 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
             print(f"{name}: bad parameters: {exc}", file=sys.stderr)
             return 2
         report_dds_bindings(node)  # log the addresses DDS is bound to; warn if beyond loopback
+        # What exists now (modules, the node) lives as long as the process: out of the collector's
+        # scans, so that a full collection during the run costs microseconds, not ~10 ms of a cycle.
+        gc.collect()
+        gc.freeze()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         run = getattr(node, "run", None)

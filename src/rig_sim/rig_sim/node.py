@@ -191,7 +191,7 @@ class RigNode(Node):
     def _publish_sample(self, target_mono_ns: int | None = None, clock: bool = True) -> None:
         """Sample k on every channel, one stamp: t_k (lockstep, after /clock = t_k unless clock is
         False: it went out already), t_0 + t_k (realtime)."""
-        s, tr = self.rig.sample(), self.rig.truth()
+        s = self.rig.sample()
         if self.lockstep:
             st = conv.stamp(s.t_ns)
             if clock:
@@ -205,6 +205,7 @@ class RigNode(Node):
         self._publish(POTS, conv.joint_pots(s, st))
         self._publish(JOY, conv.joystick(s, st))
         self._publish(CLIPPED, conv.clipped(s))
+        tr = self.rig.truth()  # after what the controller waits for (the pots and the joystick) is out
         self._publish(T_JOINTS, conv.truth_joints(tr, st))
         self._publish(T_TIP, conv.truth_tip(tr, st))
         self._publish(T_CONTACT, conv.contact_force(tr, st))
