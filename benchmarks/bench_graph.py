@@ -511,7 +511,7 @@ def step_trees(spec: list[str], root: Path) -> dict[str, Path]:
     """Source trees for a per-step table: spec[0] is a git revision (the base: its src/ and lab/), each
     further `+REV` adds that commit's changes under src/ to the tree before it (so the steps are one
     change each on the same base, whatever else the repository gained meanwhile); a directory is
-    taken as it is (it must hold src/ and lab/)."""
+    measured as it is (it must hold src/ and lab/), and the next +REV builds on the last tree of revisions."""
     import shutil
     import subprocess
 
@@ -520,9 +520,8 @@ def step_trees(spec: list[str], root: Path) -> dict[str, Path]:
     prev: Path | None = None
     for i, item in enumerate(spec):
         dest = root / f"step{i}"
-        if Path(item).is_dir():
+        if Path(item).is_dir():  # an intermediate tree: shown, not built on
             trees[f"{i}:{Path(item).name}"] = Path(item)
-            prev = Path(item)
             continue
         if item.startswith("+"):
             if prev is None:
