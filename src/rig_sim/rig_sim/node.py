@@ -2,13 +2,15 @@
 
 lockstep (default, docs/architecture.md): the node owns simulated time. For each sample k it
 publishes /clock = t_k, then pots, joystick, clipped flag and truth, all stamped t_k; then it
-spins until a /rig/torque_cmd arrives (the first one after publishing answers sample k),
+waits (rig_bus.runner.Waiter: the executor's work without its wait-set rebuild) until a
+/rig/torque_cmd arrives (the first one after publishing answers sample k),
 publishing the same messages again every lockstep.resend_s of wall time, and giving up after
 lockstep.timeout_s (a missed command: the D/A holds). The command goes to the core (validated:
-NaN, inf or a wrong length is refused, counted and logged, and counts as a miss); then the
-physics advances to t_{k+1} in the node's loop, never on timers, so the data do not depend on
-wall time. After watchdog_cycles misses in a row the D/A goes to zero (logged), and the next
-good command resumes.
+NaN, inf or a wrong length is refused, counted and logged, and counts as a miss); then
+/clock = t_{k+1} goes out (before the physics, so that trajectory_virtual computes x0(t_{k+1})
+meanwhile: its value does not depend on the physics) and the physics advances to t_{k+1} in the
+node's loop, never on timers, so the data do not depend on wall time. After watchdog_cycles
+misses in a row the D/A goes to zero (logged), and the next good command resumes.
 
 realtime (the converter clock, docs/architecture.md "Realtime"): once started, the rig waits
 (bounded by start.timeout_s) until the controller's /rig/torque_cmd publisher is matched and that
