@@ -22,18 +22,11 @@ from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunReco
 from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
 
 COMPOSITION = "composed"  # the main job's default: the fastest, and the same messages as one process per node
-# The analysis and the figures run in worker processes forked from a server that imports them (scipy,
-# matplotlib: about 1 s) while the runs start, so this process never imports them and the two runs'
-# analyses, fig. 2 and the side-by-side figure go on the machine's cores at once.
+# The analysis and the figures run in worker processes that import them (scipy, matplotlib: about 1 s)
+# while the runs start, so this process never imports them and the two runs' analyses, fig. 2 and the
+# side-by-side figure go on the machine's cores at once.
 ANALYSIS_MODULES = ["hogan_lab.analysis.analyze", "hogan_lab.analysis.figures"]
 WORKERS = 2  # analysis processes (0: everything in this process)
-
-
-def _quiet_worker() -> None:
-    """Ctrl-C reaches the whole process group: the main job stops the workers itself."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def analyse_run(bag: str, out_dir: str, title: str) -> tuple[dict[str, Any], Any, Any]:
@@ -79,19 +72,106 @@ class _InProcess:
         pass
 
 
-def _pool(workers: int) -> Any:
-    """Worker processes forked from a forkserver that has imported the analysis (started now, importing while
-    the runs start); workers=0: in this process."""
-    if workers <= 0:
-        return _InProcess()
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import forkserver
+class _Workers:
+    """Analysis worker processes: each starts now (`python -c ...worker_main()`) and imports the analysis
+    while the runs start; submit(fn, *args) -> Future, one task at a time per worker (pickles over its
+    pipes; fn a module-level function of this module). Plain processes, not multiprocessing: nothing of
+    the caller's __main__ is re-imported, and nothing is forked from a process with DDS threads."""
 
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(ANALYSIS_MODULES)
-    forkserver.ensure_running()
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_quiet_worker)
+    def __init__(self, n: int) -> None:
+        import queue
+        import subprocess
+        import threading
+
+        self._tasks: "queue.Queue[Any]" = queue.Queue()
+        self._procs = [subprocess.Popen([sys.executable, "-c", "from hogan_lab.analysis.paper import worker_main; "
+                                         "worker_main()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+                       for _ in range(n)]
+        self._threads = [threading.Thread(target=self._serve, args=(p,), daemon=True) for p in self._procs]
+        for t in self._threads:
+            t.start()
+
+    def _serve(self, proc: Any) -> None:
+        import pickle
+
+        while True:
+            item = self._tasks.get()
+            if item is None:
+                return
+            fut, fn, args = item
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                data = pickle.dumps((fn.__name__, args))
+                proc.stdin.write(len(data).to_bytes(8, "little") + data)
+                proc.stdin.flush()
+                head = proc.stdout.read(8)
+                if len(head) < 8:
+                    raise RuntimeError(f"analysis worker {proc.pid} ended (exit {proc.poll()})")
+                ok, value = pickle.loads(proc.stdout.read(int.from_bytes(head, "little")))
+            except Exception as exc:  # noqa: BLE001 - handed to the caller through the future
+                fut.set_exception(exc)
+                continue
+            fut.set_result(value) if ok else fut.set_exception(value)
+
+    def submit(self, fn: Any, *args: Any) -> Any:
+        from concurrent.futures import Future
+
+        fut: Future = Future()
+        self._tasks.put((fut, fn, args))
+        return fut
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        for _ in self._threads:
+            self._tasks.put(None)
+        for p in self._procs:
+            try:
+                p.stdin.close()  # the worker ends at EOF
+            except OSError:
+                pass
+        for p in self._procs:
+            try:
+                p.wait(10.0 if wait else 0.1)
+            except Exception:  # noqa: BLE001 - a worker that will not go is killed
+                p.kill()
+                p.wait()
+
+
+def worker_main() -> None:
+    """An analysis worker: import the analysis, then (function name, args) in, (ok, result) out, until EOF.
+    stdout carries the results: anything the analysis prints goes to stderr."""
+    import importlib
+    import os
+    import pickle
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the process group: the main job ends us
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    for m in ANALYSIS_MODULES:
+        importlib.import_module(m)
+    inp = sys.stdin.buffer
+    me = sys.modules[__name__]
+    while True:
+        head = inp.read(8)
+        if len(head) < 8:
+            return
+        name, args = pickle.loads(inp.read(int.from_bytes(head, "little")))
+        try:
+            res = (True, getattr(me, name)(*args))
+        except Exception as exc:  # noqa: BLE001 - raised again in the main job
+            res = (False, exc)
+        try:
+            data = pickle.dumps(res)
+        except Exception as exc:  # noqa: BLE001 - an exception that does not pickle: its text
+            data = pickle.dumps((False, RuntimeError(f"{type(res[1]).__name__}: {res[1]} ({exc})")))
+        out.write(len(data).to_bytes(8, "little") + data)
+        out.flush()
+
+
+def _pool(workers: int) -> Any:
+    """The analysis workers (started now, importing while the runs start); workers=0: in this process."""
+    return _Workers(workers) if workers > 0 else _InProcess()
 
 
 def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progress: bool = True,
