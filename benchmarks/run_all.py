@@ -244,13 +244,17 @@ def targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     core = g("rig.core_1x", "median")
     add("rig core at the default step", core, "x real time", f">= {CORE_TARGET:g}x", core >= CORE_TARGET,
         "pymunk steps (36 per cycle) and the Python glue around each")
-    ls = g("lockstep.speedup", "value")
+    # the graph's own speed: the run with one /clock reader (the probe's readers slow every hop they watch)
+    ls = g("lockstep.speedup_no_probe", "value")
+    ls_probe = g("lockstep.speedup", "value")
     bd = S.get("lockstep", {}).get("breakdown_per_cycle_s", {})
     parts = {k: S.get("lockstep", {}).get("figures", {}).get(k, {}).get("median", math.nan)
              for k in ("clock_to_x0", "x0_to_torque", "torque_to_clock")}
     worst = max(parts, key=lambda k: parts[k] if math.isfinite(parts[k]) else -1)
-    add("lockstep graph faster than real time", ls, "x real time", f">= {LOCKSTEP_TARGET:g}x", ls >= LOCKSTEP_TARGET,
-        f"a cycle takes {bd.get('cycle (median)', math.nan) * 1e3:.2f} ms of wall time, of which physics "
+    add("lockstep graph (separate processes) faster than real time", ls, "x real time", f">= {LOCKSTEP_TARGET:g}x",
+        ls >= LOCKSTEP_TARGET,
+        f"{ls_probe:.2f}x with the probe attached; rig core alone {core:.1f}x; a cycle takes "
+        f"{bd.get('cycle (median)', math.nan) * 1e3:.2f} ms of wall time, of which physics "
         f"{bd.get('physics (rig core, same run)', math.nan) * 1e3:.2f} ms and the law "
         f"{bd.get('law (in the node)', math.nan) * 1e6:.0f} us; the rest is three DDS hops and the rclpy executors' "
         f"wake-ups (largest leg: {worst} = {parts[worst] * 1e3:.2f} ms); see the profile")
