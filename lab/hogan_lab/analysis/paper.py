@@ -237,8 +237,10 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
         fs = pool.submit(draw_side_by_side, ideal_fine, runs, str(out))
         fig2, ideal_m, table = f2.result()
         side = fs.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    except BaseException:  # a failed run, Ctrl-C: the workers' results are not wanted any more
+        pool.shutdown(wait=False)
+        raise
+    pool.shutdown(wait=True)
     metrics_all = {"ideal": ideal_m, **metrics}
     (out / "metrics.json").write_text(json.dumps(metrics_all, indent=2, allow_nan=False))
     (out / "metrics.md").write_text("```\n" + table + "\n```\n")
