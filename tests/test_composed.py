@@ -301,3 +301,16 @@ def test_foreign_controller_beside_the_composed_graph(tmp_path, monkeypatch):
     counts = open_bag(rec.bag).counts()
     assert counts[topics.TORQUE_CMD] == 112 and counts[topics.JOINT_POTS] == 112 + rig["resends"], counts
     assert topics.CONTROLLER_STATE not in counts, counts
+
+
+def test_scenario_key_composition_checked():
+    from hogan_lab.running.scenario import ScenarioError, parse_scenario
+
+    base = {"name": "c", "mode": "lockstep", "duration_s": 1.0, "variants": [{"name": "v"}]}
+    assert parse_scenario(base).composition is None  # the tool's default
+    assert parse_scenario({**base, "composition": "composed"}).composition == "composed"
+    assert parse_scenario({**base, "composition": "separate"}).composition == "separate"
+    with pytest.raises(ScenarioError, match="composition: expected one of"):
+        parse_scenario({**base, "composition": "together"})
+    with pytest.raises(ScenarioError, match="composition: composed runs lockstep only"):
+        parse_scenario({**base, "mode": "realtime", "composition": "composed"})

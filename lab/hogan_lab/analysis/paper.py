@@ -191,7 +191,9 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
         from dataclasses import replace
 
         sc = replace(sc, duration_s=float(duration_s))
-    composition = composition or sc.composition or COMPOSITION
+    composition = composition or sc.composition or (COMPOSITION if sc.mode == "lockstep" else "separate")
+    if composition == "composed" and sc.mode != "lockstep":
+        raise ScenarioError(f"composition composed: lockstep only; the scenario's mode is {sc.mode}")
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     out = Path(out_root) / f"{sc.name}_{stamp}"
     out.mkdir(parents=True, exist_ok=True)

@@ -583,6 +583,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         sc = load_scenario(args.scenario)
+        if args.composition == "composed" and sc.mode != "lockstep":
+            raise ScenarioError(f"--composition composed: lockstep only; the scenario's mode is {sc.mode}")
         recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet,
                             dds_interfaces=dds_interfaces, composition=args.composition, parallel=args.parallel,
                             record_in_process=False if args.recorder_process else None)
