@@ -33,6 +33,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
+import bench_composed  # noqa: E402
 import bench_graph  # noqa: E402
 import bench_law  # noqa: E402
 import bench_mainjob  # noqa: E402
@@ -145,6 +146,8 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
         return out
 
     S["lockstep"] = _timed("lockstep graph", lockstep, log)
+    S["composed"] = _timed("composed lockstep graph", lambda: bench_composed.measure(
+        P["lockstep_sim_s"], 1 if quick else 3), log)
     rt111: dict[str, Any] = {}
 
     def realtime_111() -> dict[str, Any]:
@@ -275,6 +278,11 @@ def targets(report: dict[str, Any]) -> list[dict[str, Any]]:
         add(f"memory flat: {n}", sl, "kB/min", f"abs(slope) < {bench_memory.FLAT_SLOPE_KB_PER_MIN:g} kB/min",
             abs(sl) < bench_memory.FLAT_SLOPE_KB_PER_MIN,
             "growth during the run; a soak test would tell a leak from warm-up")
+    cg, cc = g("composed.composed", "median"), g("composed.core", "median")
+    add("composed lockstep graph faster than real time", cg, "x real time", f">= {bench_composed.TARGET:g}x "
+        f"(the rig core alone, same run: {cc:.1f}x)", cg >= bench_composed.TARGET,
+        "one thread runs the three nodes' callbacks; each of the cycle's three messages goes through the RMW "
+        "(rclpy has no intra-process delivery) and an executor wake-up")
     rs = g("main_job_breakdown.run_sh_wall", "value")
     add("./run.sh once set up", rs, "s", f"< {bench_mainjob.TARGET_S:g} s", rs < bench_mainjob.TARGET_S,
         "the two runs' stepping on the machine's cores and the processes' start-up (see the breakdown table)")
