@@ -139,7 +139,7 @@ def test_the_processes_are_what_each_case_says(runs):
     assert runs["composed_recorder_process"]["processes"] == ["composed", "recorder"]
     for case, r in runs.items():
         assert all(c == 0 for c in r["rec"].exit_codes.values()), (case, r["rec"].exit_codes)
-        assert r["rec"].composition == CASES[case][0]
+        assert r["rec"].composition == CASES[case][0] == r["bag"].config()["graph"]["composition"]
 
 
 def test_an_outside_observer_sees_the_same_graph(runs):

@@ -379,6 +379,8 @@ def run_variant(
     }
     cfg = run_config(scenario, variant)
     cfg["rig"], cfg["trajectory"], cfg["controller"] = rig, traj, ctrl
+    cfg["graph"] = {"composition": composition,  # how the run's processes were laid out (the messages are the same)
+                    "recorder": "in the composed process" if in_proc else "a process of its own"}
     cfg_file = run_dir / "run_config.json"
     cfg_file.write_text(json.dumps(cfg, indent=2, default=str))
     ready = run_dir / "recorder.ready"
