@@ -179,8 +179,8 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
                 pass
             print(f"{n}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
             sys.stderr.flush()
-        if rec is not None:
-            _finish_recorder(rec, rec_run, executor)
+        if rec is not None:  # after SIGTERM a short drain: the bag is closed inside runner.TERM_EXIT_S
+            _finish_recorder(rec, rec_run, executor, 0.5 if runner._terminating else 2.0)
         runner._default_signals()  # the stats are out: the DDS teardown may not block a signal
         for node in nodes.values():
             node.destroy_node()
@@ -219,10 +219,10 @@ def _start_recorder(args: argparse.Namespace, config: dict[str, Any], rig: Any, 
     return rec, run
 
 
-def _finish_recorder(rec: Any, run: Any, executor: Any) -> None:
-    """Take what was delivered, close the bag; the recorder's stats line and its table (stdout)."""
+def _finish_recorder(rec: Any, run: Any, executor: Any, max_s: float) -> None:
+    """Take what was delivered (at most max_s, s), close the bag; the recorder's stats line and its table (stdout)."""
     try:
-        run.drain(executor)
+        run.drain(executor, max_s=max_s)
     except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal: the bag is still closed below
         pass
     try:
