@@ -133,3 +133,24 @@ def test_sweep_environment_axis_keeps_rigid_keys():
                                                                                                               1000.0]
     with pytest.raises(ValueError, match="env_k_npm"):
         Cell("circle", True, 65.67, 3.0, 2.0, env_k_npm=-1.0)
+
+
+def test_admittance_loses_the_stiff_mount_where_eq23_holds_it():
+    # docs/laws.md's headline cell: K = 65.67 N/m, B = 3 N s/m, M/m_n = 2, no force feedback, the barrier on
+    # 10 000 N/m: the admittance PD's delayed damping drives the oscillation the sampled analysis predicts
+    # (|z| > 1 at its frequency), eq. 23 stays quiet; 3 s cover the circle's whole contact
+    from hogan_lab.stability.sampled import OneDofLoop, eigenvalues
+    from hogan_lab.stability.sweep import Cell, _setup, analysis_params, run_cell
+
+    rows = {law: run_cell(Cell("circle", False, 65.67, 3.0, 2.0, duration_s=3.0, env_k_npm=10000.0, law=law))
+            for law in ("admittance", "eq23")}
+    assert (rows["admittance"]["label"], rows["admittance"]["predicted"]) == ("chattering", "chattering")
+    assert (rows["eq23"]["label"], rows["eq23"]["predicted"]) == ("stable", "stable")
+    rig_cfg, ctrl_cfg, _, _, m_n, M = _setup(Cell("circle", False, 65.67, 3.0, 2.0, env_k_npm=10000.0,
+                                                  law="admittance"))
+    kw = analysis_params(rig_cfg.to_dict(), ctrl_cfg)
+    lam = eigenvalues(OneDofLoop(m_n, M, 65.67, 3.0, False, True, law="admittance", **kw))[0]
+    f_pred = abs(np.angle(lam)) / (2.0 * np.pi * rig_cfg.timing.cycle_s)
+    assert abs(lam) > 1.0
+    # the measured force spectrum's peak (bins of 1/(sustained window) ~ 0.4 Hz) at the predicted mode
+    assert rows["admittance"]["force_peak_hz"] == pytest.approx(f_pred, abs=1.0)
