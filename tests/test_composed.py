@@ -217,8 +217,9 @@ def _params(tmp: Path, **rig: Any) -> Path:
     return p
 
 
-def test_sigint_while_stepping_stops_cleanly_with_every_stats_line(tmp_path, child_env):
-    """duration_s 0 (run forever): SIGINT mid-run, exit 0, each node's stats line, the bag finished."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_while_stepping_stops_cleanly_with_every_stats_line(sig, tmp_path, child_env):
+    """duration_s 0 (run forever): SIGINT or SIGTERM mid-run, exit 0, each node's stats line, the bag finished."""
     bag = tmp_path / "bag"
     argv = [str(VENV_BIN / "hogan-composed"), "--record", str(bag), "--ros-args", "--params-file",
             str(_params(tmp_path, duration_s=0.0))]
@@ -233,7 +234,7 @@ def test_sigint_while_stepping_stops_cleanly_with_every_stats_line(tmp_path, chi
         t0 = time.monotonic()
         while time.monotonic() - t0 < 0.5:  # some cycles
             time.sleep(0.05)
-        p.proc.send_signal(signal.SIGINT)
+        p.proc.send_signal(sig)
         rc = p.proc.wait(20.0)
     finally:
         code = p.stop()
