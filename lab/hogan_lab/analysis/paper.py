@@ -62,8 +62,11 @@ class _InProcess:
         from concurrent.futures import Future
 
         f: Future = Future()
+        t0 = time.monotonic()
         try:
-            f.set_result(fn(*args))
+            res = fn(*args)
+            f.ran_s = time.monotonic() - t0
+            f.set_result(res)
         except Exception as exc:  # noqa: BLE001 - raised by result(), as a pool's future would
             f.set_exception(exc)
         return f
@@ -101,6 +104,7 @@ class _Workers:
             fut, fn, args = item
             if not fut.set_running_or_notify_cancel():
                 continue
+            t0 = time.monotonic()
             try:
                 data = pickle.dumps((fn.__name__, args))
                 proc.stdin.write(len(data).to_bytes(8, "little") + data)
@@ -112,6 +116,7 @@ class _Workers:
             except Exception as exc:  # noqa: BLE001 - handed to the caller through the future
                 fut.set_exception(exc)
                 continue
+            fut.ran_s = time.monotonic() - t0  # the task's own wall time (the timings)
             fut.set_result(value) if ok else fut.set_exception(value)
 
     def submit(self, fn: Any, *args: Any) -> Any:
@@ -206,11 +211,9 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
     pool = _pool(workers)
     timings["scenario_and_workers"] = time.monotonic() - t0
     futures: dict[str, Any] = {}
-    done_at: dict[str, float] = {}
 
     def analyse(rec: RunRecord) -> None:  # as each run ends; the work goes to the pool
         futures[rec.variant] = pool.submit(analyse_run, str(rec.bag), str(out / rec.variant), titles[rec.variant])
-        done_at[rec.variant] = time.monotonic()
         summary["runs"][rec.variant] = {"bag": str(rec.bag), "metrics": str(out / rec.variant / "metrics.json"),
                                         "logs": str(rec.run_dir / "logs"), "wall_s": round(rec.wall_s, 2)}
         timings["runs"][rec.variant] = {**{k: round(x, 3) for k, x in rec.phases.items()},
@@ -227,7 +230,7 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
         ideal_fine = None
         for v in sc.variants:
             m, run, fine = futures[v.name].result()
-            timings["analysis"][v.name] = round(time.monotonic() - done_at[v.name], 3)  # from its run's end
+            timings["analysis"][v.name] = round(futures[v.name].ran_s, 3)  # the task's own wall time
             metrics[v.name] = m
             runs[titles[v.name]] = run
             summary["runs"][v.name]["figure"] = m["figure"]
