@@ -54,6 +54,7 @@ SMALL_B = (3.0,)
 SMALL_RATIO = (0.5, 2.0)
 DURATION_S = 5.0
 LOCAL_CLUSTER_PREFIX = "local:"  # scheduler spec of a LocalCluster on this machine
+POOL_CHUNK_MAX = 4  # cells per message to a pool worker, at most (a cell is ~0.1 s)
 CONNECT_TIMEOUT_S = 10.0  # s: default bound on reaching the scheduler and on its first worker
 
 # The control laws (impedance_controller.laws), in table order; eq23 is the paper's and the default.
@@ -374,11 +375,13 @@ def _sweep(cells: Sequence[Cell], cache: Path, jobs: int, progress: bool, rig_ov
     keys = [cell_key(c, rig_overrides) for c in cells]
     rows: dict[str, dict[str, Any]] = {}
     todo: list[tuple[Cell, str]] = []
+    queued: set[str] = set()  # (a set: the default map's 1080 keys made this loop quadratic)
     for c, k in zip(cells, keys):
         r = load_cached(cache, k)
         if r is not None and r.get("label") != "error":
             rows[k] = r
-        elif k not in {kk for _, kk in todo}:
+        elif k not in queued:
+            queued.add(k)
             todo.append((c, k))
     bar = _Progress(len(set(keys)), len(rows), enabled=progress)
 
@@ -398,9 +401,13 @@ def _sweep(cells: Sequence[Cell], cache: Path, jobs: int, progress: bool, rig_ov
                 take(_worker((c, rig_overrides)))
         elif todo:
             ctx = mp.get_context(start_method)
-            pool = ctx.Pool(min(jobs, len(todo)))
+            n_workers = min(jobs, len(todo))
+            pool = ctx.Pool(n_workers)
+            # a few cells per message on a large sweep (fewer round trips), few enough that the last
+            # chunks still spread over the workers and that Ctrl-C loses little finished work
+            chunk = max(1, min(POOL_CHUNK_MAX, len(todo) // (8 * n_workers)))
             try:
-                for row in pool.imap_unordered(_worker, [(c, rig_overrides) for c, _ in todo], chunksize=1):
+                for row in pool.imap_unordered(_worker, [(c, rig_overrides) for c, _ in todo], chunksize=chunk):
                     take(row)
                 pool.close()
             except BaseException:
