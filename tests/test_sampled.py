@@ -289,3 +289,17 @@ def test_jt_pd_free_motion_limit_is_the_lightest_direction():
     assert normal_only[1] < 1.0 < both[1]
     row = run_cell(Cell("circle", False, 65.67, 30.0, 1.0, duration_s=2.0, law="jt_pd"))
     assert row["label"] == "divergent" and row["predicted"] == "divergent"
+
+
+def test_undamped_admittance_reference_is_marginal_not_unstable():
+    # B = 0 without force feedback: the reference is an undamped oscillator under semi-implicit Euler,
+    # area-preserving, so two eigenvalues lie on the unit circle (to rounding); marginal is not divergent
+    from hogan_lab.stability.sampled import MARGINAL_TOL
+
+    loop = OneDofLoop(M_N, 0.8, 65.67, 0.0, False, False, tip_mass_kg=0.02, law="admittance")
+    lam = eigenvalues(loop)
+    assert abs(abs(lam[0]) - 1.0) < 1e-12 and abs(abs(lam[1]) - 1.0) < 1e-12 and abs(lam[2]) < 0.99
+    assert predicted_label(M_N, 0.8, 65.67, 0.0, False, law="admittance")[0] == "stable"
+    # a growth just above the tolerance is unstable: eq. 23 with B = 0 at K = 65.67 N/m (|z| = 1.003)
+    label, rf, _ = predicted_label(M_N, 0.8, 65.67, 0.0, False)
+    assert label == "divergent" and rf > 1.0 + 1e3 * MARGINAL_TOL

@@ -73,6 +73,11 @@ __all__ = [
 ]
 
 LAWS = ("eq23", "jt_pd", "admittance")  # impedance_controller.laws' names
+# A spectral radius within this of 1 is marginal, not unstable: e.g. the admittance law's reference with B = 0
+# and no force feedback, an undamped oscillator integrated by semi-implicit Euler (area-preserving), has
+# |z| = 1 exactly; computed, 1 +- 1e-16. It neither grows nor decays, so predicted_label does not call it
+# unstable.
+MARGINAL_TOL = 1e-9
 
 
 def joint_friction_matrix(c_nms: float) -> np.ndarray:
@@ -542,8 +547,8 @@ def radius_grid(base: OneDofLoop, k_values: np.ndarray, b_values: np.ndarray) ->
 def predicted_label(m_actual_kg: float, m_target_kg: float, k_npm: float, b_nspm: float,
                     force_feedback: bool, tip_mass_kg: float | None = None,
                     free_alternatives: Sequence[Mapping[str, float]] = (), **kw: Any) -> tuple[str, float, float]:
-    """(label, free-motion radius, contact radius): 'divergent' if free motion is unstable,
-    else 'chattering' if the contact is unstable, else 'stable'. tip_mass_kg None: the
+    """(label, free-motion radius, contact radius): 'divergent' if free motion is unstable (radius above
+    1 + MARGINAL_TOL), else 'chattering' if the contact is unstable, else 'stable'. tip_mass_kg None: the
     joystick tip of rig_sim's defaults; free_alternatives: more free-motion loops (OneDofLoop overrides,
     e.g. principal_free_loops), the free radius is the largest; **kw: OneDofLoop's other fields (law,
     rig_loop_params)."""
@@ -554,5 +559,6 @@ def predicted_label(m_actual_kg: float, m_target_kg: float, k_npm: float, b_nspm
     rf, rc = spectral_radius(free), spectral_radius(cont)
     for alt in free_alternatives:
         rf = max(rf, spectral_radius(replace(free, **alt)))
-    label = "divergent" if rf >= 1.0 else ("chattering" if rc >= 1.0 else "stable")
+    unstable = 1.0 + MARGINAL_TOL
+    label = "divergent" if rf > unstable else ("chattering" if rc > unstable else "stable")
     return label, rf, rc
