@@ -1,33 +1,239 @@
-"""Benchmark of the stability sweep: cells per second on the local pool and on Dask distributed
-(a LocalCluster on this machine), side by side, the distributed path's overhead per cell, and the
-wall time of the default map.
+"""Benchmark of the stability sweep: cells per second per core on the embedded path beside the
+physics-only rate of the same cells, the pool, Dask distributed (a LocalCluster on this machine),
+a per-part breakdown of one cell, and the wall time of the full default map.
 
-    .venv/bin/python benchmarks/bench_sweep.py [--cells 6] [--jobs 2] [--duration 5]
+    .venv/bin/python benchmarks/bench_sweep.py [--cells 24] [--jobs 2] [--duration 5] [--no-dask]
+    .venv/bin/python benchmarks/bench_sweep.py --full-map        # also the 1080-cell default map, once
+    .venv/bin/python benchmarks/bench_sweep.py --breakdown-only  # the per-part table of one cell alone
+
+Cells: --cells of the default grid, evenly spaced through it (every len/N-th cell: both tasks, force
+feedback on and off, all M/m_n; a third of the map is divergent, as in the map itself).
 
 Rows, each from an empty cache: one cell at a time in this process (the embedded path + the
-criterion + the analysis); the pool of --jobs workers (spawn start-up included); `--dask
-local:N` as hogan-sweep runs it (LocalCluster start-up and shut-down included); a running
-LocalCluster whose workers have already imported the project (what a cluster kept up between
-sweeps gives); then a resume with every cell cached; and the round trip of a trivial task on
-the running cluster (the scheduler's and the transport's share of a cell). Overhead per cell = workers x wall / cells
-minus the mean time of one cell (its run_cell wall time, measured in the worker): the worker
-time per cell spent on anything but the cell (start-up, transport, the cache, idle workers at
-the end of the grid). The default map's wall time on --jobs cores is extrapolated from the
-serial rate (target: under 10 minutes on 2 cores); `python -m hogan_lab.stability.sweep -j 2` prints the
-real one at the end.
+criterion + the analysis); the physics-only rate of the same cells: 1 / (the pymunk stepping of a
+cell, Mechanism.run, timed inside the same cells' runs), the limit the embedded path approaches;
+the pool of --jobs workers (spawn start-up included); `--dask local:N` as hogan-sweep runs it
+(LocalCluster start-up and shut-down included); a running LocalCluster whose workers have already
+imported the project; a resume with every cell cached; and the round trip of a trivial task on the
+running cluster. Overhead per cell = workers x wall / cells minus the mean time of one cell (its
+run_cell wall time, measured in the worker): the worker time per cell spent on anything but the
+cell (start-up, transport, the cache, idle workers at the end of the grid).
+
+Breakdown: one default cell (circle, ff on, K = 65.67 N/m, B = 3 N s/m, M/m_n = 2) run with a timer
+around each part, exclusive times (a part's own time without the parts it calls), the cell new to
+its process as in a sweep (its set-up and the ideal's step not memoised yet). The timers cost about
+1 us per call (a few ms per cell, in the parts' times); the untimed cell is printed beside them.
+Run it against another checkout (PYTHONPATH=<checkout's lab and src/* packages>) for a before/after.
+
+Targets (issue 14): >= 3 cells/s per core for the default grid (goal: 80 % of the physics-only
+rate); the full default map under 3 minutes on 2 cores.
 """
 from __future__ import annotations
 
 import argparse
+import functools
+import json
 import logging
+import os
+import subprocess
+import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
-from hogan_lab.stability.sweep import DEFAULT_B, DEFAULT_K, DEFAULT_RATIO, DURATION_S, TASKS, grid, run_sweep, table_csv
+from hogan_lab.stability import sweep
+from hogan_lab.stability.sweep import DURATION_S, grid, run_sweep, table_csv
+
+REPO = Path(__file__).resolve().parents[1]
+CELLS_PER_S_TARGET = 3.0   # per core, default grid (issue 14)
+PHYSICS_FRACTION_GOAL = 0.8  # of the physics-only rate (issue 14)
+FULL_MAP_TARGET_S = 180.0  # the default map on 2 cores (issue 14)
+BREAKDOWN_CELL = sweep.Cell("circle", True, 65.67, 3.0, 2.0)
 
 
-def _timed(cells, cache: Path, **kw):
+def bench_cells(n: int, duration_s: float = DURATION_S) -> list[sweep.Cell]:
+    """n cells spread evenly through the default grid (every len/n-th)."""
+    cells = grid(duration_s=duration_s)
+    step = max(len(cells) // max(n, 1), 1)
+    return cells[::step][:n]
+
+
+def _forget_cells() -> None:
+    """Drop this process' memo of cells' set-up and the ideal's steps (each cell new, as in a sweep);
+    the packages' defaults and m_n stay (a sweep reads them once). A no-op on code without them."""
+    memo = getattr(sweep, "_SETUP_MEMO", None)
+    if memo is not None:
+        for k in [k for k in memo if isinstance(k[0], sweep.Cell)]:
+            del memo[k]
+    from hogan_lab.stability import stability
+
+    step = getattr(stability, "_ideal_step", None)
+    if step is not None and hasattr(step, "cache_clear"):
+        step.cache_clear()
+
+
+class Parts:
+    """Exclusive wall time per labelled function: wrappers that subtract the wrapped callees' time."""
+
+    def __init__(self) -> None:
+        self.excl: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self._stack: list[float] = []
+        self._undo: list[tuple[Any, str, Any]] = []
+
+    def wrap(self, owner: Any, name: str, label: str) -> None:
+        f = owner.__dict__[name] if isinstance(owner, type) else getattr(owner, name)
+        stack, excl, calls = self._stack, self.excl, self.calls
+        clock = time.perf_counter
+
+        @functools.wraps(f)
+        def timed(*a: Any, **k: Any) -> Any:
+            stack.append(0.0)
+            t0 = clock()
+            try:
+                return f(*a, **k)
+            finally:
+                el = clock() - t0
+                excl[label] += el - stack.pop()
+                calls[label] += 1
+                if stack:
+                    stack[-1] += el
+
+        self._undo.append((owner, name, f))
+        setattr(owner, name, timed)
+
+    def reset(self) -> None:
+        self.excl.clear()
+        self.calls.clear()
+
+    def restore(self) -> None:
+        for owner, name, f in reversed(self._undo):
+            setattr(owner, name, f)
+        self._undo.clear()
+
+
+def _instrument(parts: Parts) -> None:
+    """Timers around each part of a cell (the names exist in the code before and after issue 14)."""
+    from hogan_lab.stability import embedded, sampled, stability
+    from impedance_controller.cycle import ControllerCycle
+    from rig_sim.mechanism import Mechanism
+    from rig_sim.rig import Rig
+    from trajectory_virtual.profiles import CircleProfile
+
+    parts.wrap(sweep, "run_cell", "run_cell rest (the row)")
+    parts.wrap(sweep, "_setup", "set-up: the cell's parameters (_setup)")
+    parts.wrap(embedded, "configs", "set-up: configs (YAML, validation)")
+    parts.wrap(sweep, "cell_key", "cell key (cell_key)")
+    parts.wrap(embedded, "run_embedded", "embedded loop rest (recording, checks)")
+    parts.wrap(Rig, "__init__", "set-up: pymunk space (Rig())")
+    parts.wrap(Mechanism, "run", "physics: pymunk stepping (Mechanism.run)")
+    parts.wrap(Mechanism, "state", "rig: mechanism state (Mechanism.state)")
+    parts.wrap(Rig, "advance_cycle", "rig: D/A switching, watchdog (advance_cycle)")
+    parts.wrap(Rig, "sample", "rig: A/D quantisation (Rig.sample)")
+    parts.wrap(Rig, "truth", "rig: truth (Rig.truth)")
+    parts.wrap(Rig, "command", "rig: D/A quantisation (Rig.command)")
+    parts.wrap(ControllerCycle, "offer", "controller cycle (offer: pairing, velocity, law, clip)")
+    parts.wrap(CircleProfile, "position", "x0 (profile)")
+    parts.wrap(embedded.ProbeProfile, "position", "x0 (profile)")
+    parts.wrap(stability, "normal_ideal", "the ideal (normal_ideal)")
+    parts.wrap(stability, "classify", "criterion (classify, without the ideal)")
+    parts.wrap(sampled, "predicted_label", "sampled analysis (predicted_label)")
+
+
+def _import_s() -> float:
+    """Wall s to import what a worker needs for a cell (a fresh interpreter)."""
+    code = ("import time; t = time.perf_counter(); import hogan_lab.stability.sweep, hogan_lab.stability.embedded, "
+            "hogan_lab.stability.stability, hogan_lab.stability.sampled; print(time.perf_counter() - t)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def _import_project(_: int) -> int:
+    import hogan_lab.stability.embedded  # noqa: F401 - the imports are what is timed
+    import hogan_lab.stability.sampled  # noqa: F401
+    import hogan_lab.stability.stability  # noqa: F401
+
+    return os.getpid()
+
+
+def _pool_start_s(jobs: int) -> float:
+    """Wall s from creating a spawn pool of `jobs` workers to each having imported the project."""
+    import multiprocessing as mp
+
+    t0 = time.perf_counter()
+    with mp.get_context("spawn").Pool(jobs) as pool:
+        pool.map(_import_project, range(jobs), chunksize=1)
+        dt = time.perf_counter() - t0
+    return dt
+
+
+def _write_s(row: dict[str, Any], n: int = 50) -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        for i in range(n):
+            sweep._write_json(Path(tmp) / f"{i}.json", row)
+        return (time.perf_counter() - t0) / n
+
+
+def breakdown(cell: sweep.Cell = BREAKDOWN_CELL, reps: int = 5) -> dict[str, Any]:
+    """Per-part exclusive wall time of one cell, s (mean of reps), and the untimed cell beside it."""
+    sweep.run_cell(cell)  # warm: imports, the packages' defaults, m_n
+    untimed = []
+    for _ in range(reps):
+        _forget_cells()
+        t0 = time.perf_counter()
+        row = sweep.run_cell(cell)
+        untimed.append(time.perf_counter() - t0)
+    parts = Parts()
+    _instrument(parts)
+    try:
+        t_all = 0.0
+        for _ in range(reps):
+            _forget_cells()
+            t0 = time.perf_counter()
+            sweep.run_cell(cell)
+            t_all += time.perf_counter() - t0
+    finally:
+        parts.restore()
+    table = {k: v / reps for k, v in parts.excl.items()}
+    calls = {k: v // reps for k, v in parts.calls.items()}
+    return {"parts_s": table, "calls": calls, "timed_total_s": t_all / reps, "untimed_min_s": min(untimed),
+            "untimed_median_s": sorted(untimed)[len(untimed) // 2], "result_write_s": _write_s(row),
+            "imports_s": _import_s(), "n_samples": int(row["n_samples"]), "reps": reps,
+            "cell": {k: getattr(cell, k) for k in ("task", "force_feedback", "k_npm", "b_nspm", "m_ratio")}}
+
+
+def physics_only(cells: list[sweep.Cell]) -> tuple[float, list[float]]:
+    """(cells per s of the pymunk stepping alone, each cell's stepping s): Mechanism.run timed inside
+    the cells' own runs (the same torques, contacts and steps as the cell)."""
+    from rig_sim.mechanism import Mechanism
+
+    spent = [0.0]
+    f = Mechanism.__dict__["run"]
+
+    @functools.wraps(f)
+    def timed(*a: Any, **k: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return f(*a, **k)
+        finally:
+            spent[0] += time.perf_counter() - t0
+
+    per_cell = []
+    Mechanism.run = timed
+    try:
+        for c in cells:
+            spent[0] = 0.0
+            sweep.run_cell(c)
+            per_cell.append(spent[0])
+    finally:
+        Mechanism.run = f
+    return len(per_cell) / sum(per_cell), per_cell
+
+
+def _timed(cells: list[sweep.Cell], cache: Path, **kw: Any) -> tuple[list[dict[str, Any]], float]:
     t0 = time.perf_counter()
     rows = run_sweep(cells, cache, progress=False, **kw)
     return rows, time.perf_counter() - t0
@@ -45,57 +251,158 @@ def _noop_round_trip_ms(address: str, n: int) -> float:
         return (time.perf_counter() - t0) / n * 1e3
 
 
+def full_map(jobs: int) -> dict[str, Any]:
+    """hogan-sweep on the default map with `jobs` workers, fresh cache, no figures (subprocess):
+    wall s, the 1-minute load before and after, and the table."""
+    with tempfile.TemporaryDirectory(prefix="hogan-bench-map-") as tmp:
+        argv = [str(Path(sys.executable).parent / "hogan-sweep"), "-j", str(jobs), "--no-figures", "--quiet",
+                "--cache", f"{tmp}/cache", "--out", f"{tmp}/out"]
+        load0 = os.getloadavg()[0]
+        t0 = time.monotonic()
+        subprocess.run(argv, check=True, capture_output=True, text=True, timeout=3600)
+        wall = time.monotonic() - t0
+        return {"wall_s": wall, "load_before": load0, "load_after": os.getloadavg()[0], "jobs": jobs,
+                "table": (Path(tmp) / "out" / "sweep.csv").read_text()}
+
+
+def measure(n_cells: int = 24, jobs: int = 2, duration_s: float = DURATION_S, reps: int = 3) -> dict[str, Any]:
+    """run_all.py's section: serial cells/s per core, the physics-only rate of the same cells, their
+    ratio, the pool's rate per core, and the breakdown of one cell (figures in run_all's schema)."""
+    from common import scalar
+
+    cells = bench_cells(n_cells, duration_s)
+    bd = breakdown(reps=reps)  # also warms this process (imports, the packages' defaults), as a worker is
+    _forget_cells()
+    with tempfile.TemporaryDirectory() as tmp:
+        serial, dt = _timed(cells, Path(tmp) / "serial", jobs=1)
+        _forget_cells()
+        phys_rate, _ = physics_only(cells)
+        pool, dt_pool = _timed(cells, Path(tmp) / "pool", jobs=jobs) if jobs > 1 else (serial, dt)
+    assert table_csv(pool) == table_csv(serial), "the pool's table differs from the serial run's"
+    rate = len(cells) / dt
+    n = len(cells)
+    figs = {
+        "cells_per_s_per_core": scalar(rate, "cells/s", n, label=f"serial, {n} cells of the default grid, "
+                                       f"{duration_s:g} s each"),
+        "physics_only_cells_per_s": scalar(phys_rate, "cells/s", n, label="the same cells' pymunk stepping alone"),
+        "fraction_of_physics": scalar(rate / phys_rate, "1", n, label="serial rate / physics-only rate"),
+        "cell_untimed": scalar(bd["untimed_min_s"], "s", bd["reps"], label="one default cell (breakdown's), min"),
+    }
+    if jobs > 1:
+        figs["pool_cells_per_s_per_core"] = scalar(len(cells) / dt_pool / jobs, "cells/s", n,
+                                                   label=f"pool of {jobs} (spawn start-up in), per core")
+    return {"figures": figs, "breakdown_s": bd["parts_s"], "cells": n, "jobs": jobs}
+
+
+def print_breakdown(bd: dict[str, Any], other: dict[str, Any] | None = None) -> None:
+    """The per-part table (ms), with a second column from another run (e.g. before) if given."""
+    keys = sorted(set(bd["parts_s"]) | set((other or {}).get("parts_s", {})),
+                  key=lambda k: -bd["parts_s"].get(k, 0.0))
+    head = f"{'part of one cell':<56}{'ms':>9}{'calls':>7}"
+    print(head + (f"{'other ms':>10}" if other else ""))
+    for k in keys:
+        line = f"{k:<56}{bd['parts_s'].get(k, 0.0) * 1e3:>9.2f}{bd['calls'].get(k, 0):>7d}"
+        if other:
+            line += f"{other['parts_s'].get(k, 0.0) * 1e3:>10.2f}"
+        print(line)
+    for name, key in (("sum (timed cell)", "timed_total_s"), ("the cell untimed, min", "untimed_min_s")):
+        print(f"{name:<56}{bd[key] * 1e3:>9.2f}{'':>7}" + (f"{other[key] * 1e3:>10.2f}" if other else ""))
+    print(f"{'per cell, outside it: result writing (parent)':<56}{bd['result_write_s'] * 1e3:>9.2f}")
+    print(f"{'per process: imports (fresh interpreter)':<56}{bd['imports_s'] * 1e3:>9.1f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cells", type=int, default=6, help="cells per row")
+    ap.add_argument("--cells", type=int, default=24, help="cells per row (spread over the default grid)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes of the pool and of the LocalCluster")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated run length of a cell, s")
     ap.add_argument("--noop-tasks", type=int, default=500, help="trivial tasks of the round-trip row")
+    ap.add_argument("--no-dask", action="store_true", help="skip the Dask rows")
+    ap.add_argument("--full-map", action="store_true", help="also run the full default map on --jobs workers")
+    ap.add_argument("--breakdown-only", action="store_true", help="the per-part table of one cell only")
+    ap.add_argument("--json", help="write the breakdown (and rows) as JSON here")
+    ap.add_argument("--compare", help="a --json file of another run: its breakdown beside this one's")
     a = ap.parse_args()
-    cells = grid(k=(65.67, 400.0, 2500.0), b=(3.0,), ratio=(0.5, 2.0), duration_s=a.duration)[: a.cells]
+    print(f"load (1 min) at the start: {os.getloadavg()[0]:.2f}")
+    bd = breakdown()
+    other = json.loads(Path(a.compare).read_text())["breakdown"] if a.compare else None
+    out: dict[str, Any] = {"breakdown": bd, "load_start": os.getloadavg()[0]}
+    print(f"\nbreakdown of one cell ({bd['cell']}, {bd['n_samples']} cycles), mean of {bd['reps']}:")
+    print_breakdown(bd, other)
+    if a.breakdown_only:
+        if a.json:
+            Path(a.json).write_text(json.dumps(out, indent=1))
+        return
+    cells = bench_cells(a.cells, a.duration)
     n_default = len(grid())
     rows = []  # (name, workers, wall s, rows)
+    _forget_cells()  # the breakdown warmed this process as a worker is warm; its cell is new again
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         r, dt = _timed(cells, tmp / "serial", jobs=1)
         rows.append(("serial, 1 process", 1, dt, r))
         ref = table_csv(r)
+        _forget_cells()
+        phys_rate, phys = physics_only(cells)
         r, dt = _timed(cells, tmp / "pool", jobs=a.jobs)
         rows.append((f"pool, {a.jobs} workers", a.jobs, dt, r))
-        r, dt = _timed(cells, tmp / "dask_local", scheduler=f"local:{a.jobs}")
-        rows.append((f"dask local:{a.jobs} (start-up in)", a.jobs, dt, r))
-        from distributed import LocalCluster
+        noop_ms = None
+        if not a.no_dask:
+            r, dt = _timed(cells, tmp / "dask_local", scheduler=f"local:{a.jobs}")
+            rows.append((f"dask local:{a.jobs} (start-up in)", a.jobs, dt, r))
+            from distributed import LocalCluster
 
-        with LocalCluster(n_workers=a.jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                          dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                          silence_logs=logging.ERROR) as cluster:
-            # warm the workers (imports, YAML) on the first cells into another cache, then time all
-            run_sweep(cells[: a.jobs], tmp / "warm", scheduler=cluster.scheduler_address, progress=False)
-            r, dt = _timed(cells, tmp / "dask_running", scheduler=cluster.scheduler_address)
-            rows.append((f"dask, running cluster ({a.jobs} w)", a.jobs, dt, r))
-            noop_ms = _noop_round_trip_ms(cluster.scheduler_address, a.noop_tasks)
+            with LocalCluster(n_workers=a.jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
+                              dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                              silence_logs=logging.ERROR) as cluster:
+                # warm the workers (imports, YAML) on the first cells into another cache, then time all
+                run_sweep(cells[: a.jobs], tmp / "warm", scheduler=cluster.scheduler_address, progress=False)
+                r, dt = _timed(cells, tmp / "dask_running", scheduler=cluster.scheduler_address)
+                rows.append((f"dask, running cluster ({a.jobs} w)", a.jobs, dt, r))
+                noop_ms = _noop_round_trip_ms(cluster.scheduler_address, a.noop_tasks)
         for name, _, _, rr in rows:
             assert table_csv(rr) == ref, f"{name}: another table than the serial run"
         r, dt = _timed(cells, tmp / "pool", jobs=a.jobs)
         rows.append(("resume, all cached", a.jobs, dt, r))
+    pool_start = _pool_start_s(a.jobs)
     cell_s = sum(r["wall_s"] for r in rows[0][3]) / len(cells)  # one cell, measured in this process
-    print(f"{len(cells)} cells of {a.duration:g} s simulated; one cell takes {cell_s * 1e3:.0f} ms (serial run)")
-    print(f"{'row':<32}{'cells':>6}{'wall s':>9}{'cells/s':>9}{'cell ms':>9}{'overhead ms/cell':>18}")
+    serial_rate = len(cells) / rows[0][2]
+    print(f"\n{len(cells)} cells of the default grid, {a.duration:g} s simulated each; one cell takes "
+          f"{cell_s * 1e3:.0f} ms (serial run), its pymunk stepping {sum(phys) / len(phys) * 1e3:.0f} ms")
+    print(f"{'row':<34}{'cells':>6}{'wall s':>9}{'cells/s':>9}{'per core':>9}{'cell ms':>9}{'overhead ms/cell':>18}")
     for name, workers, dt, rr in rows[:-1]:
         mean_cell = sum(r["wall_s"] for r in rr) / len(rr)  # as measured where the cell ran
         over = workers * dt / len(rr) - mean_cell
-        print(f"{name:<32}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{mean_cell * 1e3:>9.0f}{over * 1e3:>18.0f}")
+        print(f"{name:<34}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{len(rr) / dt / workers:>9.2f}"
+              f"{mean_cell * 1e3:>9.0f}{over * 1e3:>18.0f}")
+    print(f"{'physics only (pymunk stepping)':<34}{len(phys):>6d}{sum(phys):>9.2f}{phys_rate:>9.2f}{phys_rate:>9.2f}"
+          f"{sum(phys) / len(phys) * 1e3:>9.0f}{'-':>18}")
     name, _, dt, rr = rows[-1]
-    print(f"{name:<32}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{'-':>9}{'-':>18}")
-    print(f"dask round trip of a trivial task on the running cluster: {noop_ms:.2f} ms ({a.noop_tasks} tasks)")
-    if a.duration != DURATION_S:
-        return  # the default map's cells are DURATION_S long
-    serial_rate = len(cells) / rows[0][2]
-    est = n_default / (serial_rate * a.jobs)
-    print(f"default map: {n_default} cells ({len(DEFAULT_K)} K x {len(DEFAULT_B)} B x "
-          f"{len(DEFAULT_RATIO)} M/m_n x 2 ff x "
-          f"{len(TASKS)} tasks); at {a.jobs} x the serial rate: {est / 60:.1f} min (target < 10 min)")
+    print(f"{name:<34}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{'-':>9}{'-':>9}{'-':>18}")
+    met = "met" if serial_rate >= CELLS_PER_S_TARGET else "MISSED"
+    print(f"serial rate / physics-only rate: {serial_rate / phys_rate:.0%} (goal {PHYSICS_FRACTION_GOAL:.0%}); "
+          f"target >= {CELLS_PER_S_TARGET:g} cells/s per core: {met}")
+    print(f"pool start-up ({a.jobs} spawn workers importing the project): {pool_start:.2f} s")
+    if noop_ms is not None:
+        print(f"dask round trip of a trivial task on the running cluster: {noop_ms:.2f} ms ({a.noop_tasks} tasks)")
+    out["rows"] = [{"name": n, "workers": w, "wall_s": d, "cells": len(rr)} for n, w, d, rr in rows]
+    out.update(physics_only_cells_per_s=phys_rate, serial_cells_per_s=serial_rate, pool_start_s=pool_start)
+    if a.duration == DURATION_S:
+        est = n_default / (serial_rate * a.jobs)
+        print(f"default map: {n_default} cells; at {a.jobs} x the serial rate: {est:.0f} s "
+              f"(target < {FULL_MAP_TARGET_S:g} s on 2 cores)")
+    if a.full_map:
+        fm = full_map(a.jobs)
+        print(f"default map, hogan-sweep -j {a.jobs}, fresh cache, no figures: {fm['wall_s']:.1f} s wall "
+              f"({n_default / fm['wall_s']:.2f} cells/s; load {fm['load_before']:.2f} before, "
+              f"{fm['load_after']:.2f} after; target < {FULL_MAP_TARGET_S:g} s: "
+              f"{'met' if fm['wall_s'] < FULL_MAP_TARGET_S else 'MISSED'})")
+        out["full_map"] = {k: v for k, v in fm.items() if k != "table"}
+        out["full_map_table"] = fm["table"]
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # common.py, for measure()
     main()

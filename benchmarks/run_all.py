@@ -40,6 +40,7 @@ import bench_mainjob  # noqa: E402
 import bench_memory  # noqa: E402
 import bench_realtime  # noqa: E402
 import bench_rig  # noqa: E402
+import bench_sweep  # noqa: E402
 from common import LSI11_CYCLE_S, check_report, machine_info, scalar  # noqa: E402
 
 # Durations: (full, quick). Full: the issue's 60 s realtime runs and 3-minute memory run.
@@ -52,6 +53,7 @@ PLAN = {
     "memory_s": (180.0, 5.0),
     "main_job_duration": (None, 0.5),  # None: the scenario's own 5 s
     "profile_sim_s": (3.0, 0.5),
+    "sweep_cells": (24, 2), "sweep_jobs": (2, 1), "sweep_reps": (3, 1),  # embedded sweep: default-grid cells
 }
 SUITE_LIMIT_S = 600.0  # the issue: the command finishes in under 10 minutes
 
@@ -167,6 +169,8 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
     else:
         S["memory"] = _timed("memory", lambda: bench_memory.measure(P["memory_s"]), log)
     S["profile"] = _timed("profile", lambda: bench_graph.profile_lockstep(P["profile_sim_s"]), log)
+    S["embedded_sweep"] = _timed("embedded sweep", lambda: bench_sweep.measure(
+        P["sweep_cells"], P["sweep_jobs"], reps=P["sweep_reps"]), log)
     report["wall_s"] = round(time.monotonic() - t0, 1)
     report["targets"] = targets(report)
     report["problems"] = check_report(report)
@@ -286,6 +290,17 @@ def targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     rs = g("main_job_breakdown.run_sh_wall", "value")
     add("./run.sh once set up", rs, "s", f"< {bench_mainjob.TARGET_S:g} s", rs < bench_mainjob.TARGET_S,
         "the two runs' stepping on the machine's cores and the processes' start-up (see the breakdown table)")
+    sw = g("embedded_sweep.cells_per_s_per_core", "value")
+    add("embedded sweep: cells per second per core (default grid)", sw, "cells/s",
+        f">= {bench_sweep.CELLS_PER_S_TARGET:g}", sw >= bench_sweep.CELLS_PER_S_TARGET,
+        "the cell's pymunk stepping and the Python around it (see the sweep's breakdown)")
+    fr = g("embedded_sweep.fraction_of_physics", "value")
+    bds = S.get("embedded_sweep", {}).get("breakdown_s", {})
+    top = sorted(((v, k) for k, v in bds.items() if not k.startswith("physics")), reverse=True)[:3]
+    add("embedded sweep: share of the physics-only rate (goal)", fr, "1",
+        f">= {bench_sweep.PHYSICS_FRACTION_GOAL:g}", fr >= bench_sweep.PHYSICS_FRACTION_GOAL,
+        "per sample, the Python around the physics: " + ", ".join(f"{k} {v * 1e3:.1f} ms" for v, k in top)
+        + " per cell")
     wall = float(report.get("wall_s", math.nan))
     add("suite wall time", wall, "s", f"< {SUITE_LIMIT_S:g} s", wall < SUITE_LIMIT_S, "the fixed durations of the runs")
     return out
