@@ -129,6 +129,10 @@ class ImpedanceControllerNode(Node):
         # /clock), not read from /clock (one reader less for the rig per cycle; rig_bus.runner)
         self._set_ros_time = runner.own_sim_clock(self) if self.cfg.mode == "lockstep" else None
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        # lockstep: after an answer, the next x0 (trajectory_virtual answers the rig's next /clock, which
+        # comes before that sample's pots) need not wake this node: it is taken when the pots or the
+        # joystick wake it (waiter_quiet; rig_bus.runner.Waiter). A sample still short of inputs wakes on all.
+        self._x0_quiet = False
         self._watchdog = None
         self._stats_timer = None
         # Realtime deadline: one timer, re-armed for the oldest pending sample's deadline.
@@ -205,9 +209,18 @@ class ImpedanceControllerNode(Node):
             counts["refused"] += 1
             self.get_logger().warning(f"refused {topic} (treated as missing): {exc}", throttle_duration_sec=1.0)
             value = None
-        self._publish(self.core.offer(_KIND[topic], s, value, time.monotonic()))
+        answers = self.core.offer(_KIND[topic], s, value, time.monotonic())
+        self._publish(answers)
         if self.cfg.mode == "realtime":
             self._arm_deadline()
+        elif answers:
+            self._x0_quiet = True
+        elif topic != X0:
+            self._x0_quiet = False  # a sample waits, maybe for its x0
+
+    def waiter_quiet(self) -> list[Any]:
+        """Subscriptions rig_bus.runner.Waiter takes from at each wake-up without waiting on them."""
+        return [self._subs[X0]] if self._x0_quiet and self.cfg.mode == "lockstep" else []
 
     def _arm_deadline(self) -> None:
         """Realtime: the deadline timer fires at the oldest pending sample's deadline (or not at all)."""

@@ -94,6 +94,10 @@ class Waiter:
     is not waited on: it would wake the node once more per lockstep cycle for a clock that none of
     the nodes' data depend on (the stamps come from the messages). Its latest message is taken
     every pass_s, so the node's ROS time (stats' and /diagnostics' stamps) lags by at most that.
+
+    A node may name subscriptions not worth a wake-up of their own right now (`waiter_quiet()`,
+    e.g. the lockstep controller's x0 between an answer and the next sample's pots): they are
+    left out of the wait and taken first at every wake-up (and every pass_s).
     """
 
     def __init__(self, executor: Any, pass_s: float = 0.1) -> None:
@@ -135,17 +139,23 @@ class Waiter:
         import time
 
         ex = self._ex
-        subs, timers, services, cold = [], [], [], []
+        subs, timers, services, cold, quiet = [], [], [], [], []
         for node in ex.get_nodes():
+            q = getattr(node, "waiter_quiet", None)
+            q = q() if q is not None else ()
+            quiet.extend(q)
             for sub in node.subscriptions:
-                (cold if self._is_time_source(sub) else subs).append(sub)
+                if self._is_time_source(sub):
+                    cold.append(sub)
+                elif not any(sub is x for x in q):
+                    subs.append(sub)
             timers.extend(node.timers)
             services.extend(node.services)
         now = time.monotonic_ns()
         if now >= self._next_pass:
             self._next_pass = now + self._pass_ns
             self.counts["executor_passes"] += 1
-            for sub in cold:
+            for sub in (*cold, *quiet):
                 self._dispatch(sub)
             ex.spin_once(timeout_sec=0.0)
         ws = self._rclpy.WaitSet(len(subs), 0, len(timers), 0, len(services), 0, ex.context.handle)
@@ -168,6 +178,8 @@ class Waiter:
         if not (ready_subs or ready_timers or ready_services):
             return
         self.counts["wakeups"] += 1
+        for s in quiet:
+            self._dispatch(s)
         for s in subs:
             if s.handle.pointer in ready_subs:
                 self._dispatch(s)
