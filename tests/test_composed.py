@@ -282,8 +282,9 @@ def test_help_lists_the_options_without_ros(child_env):
 
 
 def test_foreign_controller_beside_the_composed_graph(tmp_path, monkeypatch):
-    """controller_executable (issue 13) with composition composed: the rig, trajectory_virtual and the recorder
-    in one process, the foreign controller a process of its own; every sample answered and recorded."""
+    """controller_executable (issue 13) with composition composed: the rig and trajectory_virtual in one process,
+    the foreign controller and the recorder (which must outlive it) processes of their own; every sample
+    answered and recorded."""
     from helpers import REPO
 
     from hogan_lab.running.scenario import parse_scenario
@@ -295,7 +296,7 @@ def test_foreign_controller_beside_the_composed_graph(tmp_path, monkeypatch):
         "variants": [{"name": "jt", "controller": {"K_npm": 200.0, "B_nspm": 10.0}}],
     }, "test_composed")
     rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False)
-    assert rec.exit_codes == {"composed": 0, "jt_controller": 0}, rec.exit_codes
+    assert rec.exit_codes == {"composed": 0, "jt_controller": 0, "recorder": 0}, rec.exit_codes
     rig = json_line(rec.logs["rig_sim"].read_text(), "rig_sim: stats")
     ctrl = json_line(rec.logs["jt_controller"].read_text(), "jt_controller: stats")
     assert rig["commands_received"] == rig["cycles"] == ctrl["answered"] == 112, (rig, ctrl)  # ceil(1 s / 9 ms)

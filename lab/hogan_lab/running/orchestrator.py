@@ -339,7 +339,8 @@ def run_variant(
     composition: "composed" (hogan-composed: the nodes in one process on one executor; a foreign
     controller stays a process of its own) or "separate" (one process per node); None: the
     scenario's, else separate. record_in_process (composed only): the recorder joins the composed
-    process (None: yes, the faster; False: it runs as its own process beside it). cancel: set from
+    process (None: yes, the faster, unless a foreign controller runs: the recorder must outlive it; False:
+    it runs as its own process beside it). cancel: set from
     another thread, ends the run (KeyboardInterrupt here, every process stopped), for variants run
     side by side.
 
@@ -354,7 +355,9 @@ def run_variant(
     if composition == "composed" and scenario.mode != "lockstep":
         raise OrchestratorError("composition composed: lockstep only (scenario.py)")
     composed = composition == "composed"
-    in_proc = composed and record_in_process is not False
+    # The recorder must outlive every node it records: with a foreign controller (its own process, stopped
+    # after the composed one has exited) it runs as a process of its own unless asked otherwise.
+    in_proc = composed and (record_in_process or (record_in_process is None and not variant.foreign_controller))
     run_dir = Path(run_dir)
     bag = Path(bag_dir)
     if bag.exists():
