@@ -183,6 +183,11 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
     return cfg
 
 
+# rclpy's process-wide set-up (logging, the rosout publishers by node name) is not documented as thread-safe:
+# the watchers of runs side by side create and destroy their contexts one at a time.
+_RCLPY_LIFECYCLE = threading.Lock()
+
+
 class GraphWatcher:
     """An rclpy node of the orchestrator's own, in the run's domain: graph checks, start, progress."""
 
@@ -191,16 +196,17 @@ class GraphWatcher:
         from rclpy.node import Node
 
         self._rclpy = rclpy
-        ensure_local_discovery()
-        self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx, domain_id=domain_id)
-        try:
-            # one name per domain: runs side by side share this process, and rcl's rosout keeps one
-            # publisher per node name in a process (a second one with the same name is warned about)
-            self.node = Node(f"{WATCHER_NODE}_{domain_id}", context=self.ctx)
-        except Exception:
-            rclpy.try_shutdown(context=self.ctx)
-            raise
+        with _RCLPY_LIFECYCLE:  # runs side by side: one context's init (and shutdown) at a time
+            ensure_local_discovery()
+            self.ctx = rclpy.context.Context()
+            rclpy.init(context=self.ctx, domain_id=domain_id)
+            try:
+                # one name per domain: runs side by side share this process, and rcl's rosout keeps one
+                # publisher per node name in a process (a second one with the same name is warned about)
+                self.node = Node(f"{WATCHER_NODE}_{domain_id}", context=self.ctx)
+            except Exception:
+                rclpy.try_shutdown(context=self.ctx)
+                raise
         from rclpy.executors import SingleThreadedExecutor
 
         self.executor = SingleThreadedExecutor(context=self.ctx)
@@ -257,11 +263,12 @@ class GraphWatcher:
         return res.message
 
     def close(self) -> None:
-        try:
-            self.executor.shutdown()
-            self.node.destroy_node()
-        finally:
-            self._rclpy.try_shutdown(context=self.ctx)
+        with _RCLPY_LIFECYCLE:
+            try:
+                self.executor.shutdown()
+                self.node.destroy_node()
+            finally:
+                self._rclpy.try_shutdown(context=self.ctx)
 
 
 class Progress:
