@@ -15,6 +15,7 @@ import math
 import signal
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ import pytest
 
 from hogan_lab.analysis.analyze import analyze_bag
 from hogan_lab.bags.bagio import open_bag
-from hogan_lab.running.orchestrator import NodeProcess, run_variant
+from hogan_lab.running.orchestrator import RCLPY_LIFECYCLE, NodeProcess, run_variant
 from hogan_lab.running.scenario import load_scenario
 from rig_bus import topics
 from rig_bus.state_layout import STATE_FIELDS
@@ -51,9 +52,10 @@ class _GraphProbe:
         from rclpy.node import Node
 
         self._rclpy = rclpy
-        self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx, domain_id=domain_id)
-        self.node = Node("graph_probe", context=self.ctx)
+        with RCLPY_LIFECYCLE:  # the runs go side by side (threads): one context's init at a time
+            self.ctx = rclpy.context.Context()
+            rclpy.init(context=self.ctx, domain_id=domain_id)
+            self.node = Node("graph_probe", context=self.ctx)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
 
@@ -85,9 +87,10 @@ class _GraphProbe:
         raise AssertionError(f"the graph did not settle in {timeout_s:.0f} s: {last}")
 
     def close(self) -> None:
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.ctx)
+        with RCLPY_LIFECYCLE:
+            self.ex.shutdown()
+            self.node.destroy_node()
+            self._rclpy.try_shutdown(context=self.ctx)
 
 
 @pytest.fixture(scope="module")
@@ -96,11 +99,12 @@ def runs(tmp_path_factory) -> dict[str, dict[str, Any]]:
     sc = replace(sc, duration_s=DURATION_S)
     v = next(x for x in sc.variants if x.controller["force_feedback"])
     root = tmp_path_factory.mktemp("composed")
-    out = {}
-    for case, (composition, in_proc) in CASES.items():
+
+    def one(case: str) -> dict[str, Any]:
+        composition, in_proc = CASES[case]
         seen: dict[str, Any] = {}
 
-        def before_start(procs, seen=seen):
+        def before_start(procs):
             probe = _GraphProbe(int(next(iter(procs.values())).env["ROS_DOMAIN_ID"]))
             try:
                 seen["graph"] = probe.settled()
@@ -110,9 +114,15 @@ def runs(tmp_path_factory) -> dict[str, dict[str, Any]]:
 
         rec = run_variant(sc, v, root / case / "run", root / case / "bag", progress=False, composition=composition,
                           record_in_process=in_proc, before_start=before_start)
-        metrics = analyze_bag(rec.bag, root / case / "analysis")
-        out[case] = {"rec": rec, "bag": open_bag(rec.bag), "metrics": metrics, **seen}
-    return out
+        return {"rec": rec, **seen}
+
+    # side by side, each in a domain of its own (lockstep: the messages do not depend on it); cheaper
+    with ThreadPoolExecutor(max_workers=len(CASES)) as pool:
+        done = dict(zip(CASES, pool.map(one, CASES)))
+    for case, r in done.items():
+        r["bag"] = open_bag(r["rec"].bag)
+        r["metrics"] = analyze_bag(r["rec"].bag, root / case / "analysis")
+    return done
 
 
 def _stamp(msg: Any) -> int | None:

@@ -185,7 +185,7 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
 
 # rclpy's process-wide set-up (logging, the rosout publishers by node name) is not documented as thread-safe:
 # the watchers of runs side by side create and destroy their contexts one at a time.
-_RCLPY_LIFECYCLE = threading.Lock()
+RCLPY_LIFECYCLE = threading.Lock()
 
 
 class GraphWatcher:
@@ -196,7 +196,7 @@ class GraphWatcher:
         from rclpy.node import Node
 
         self._rclpy = rclpy
-        with _RCLPY_LIFECYCLE:  # runs side by side: one context's init (and shutdown) at a time
+        with RCLPY_LIFECYCLE:  # runs side by side: one context's init (and shutdown) at a time
             ensure_local_discovery()
             self.ctx = rclpy.context.Context()
             rclpy.init(context=self.ctx, domain_id=domain_id)
@@ -263,7 +263,7 @@ class GraphWatcher:
         return res.message
 
     def close(self) -> None:
-        with _RCLPY_LIFECYCLE:
+        with RCLPY_LIFECYCLE:
             try:
                 self.executor.shutdown()
                 self.node.destroy_node()
