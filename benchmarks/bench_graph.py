@@ -1,12 +1,20 @@
 """The full node graph (rig_sim, trajectory_virtual, impedance_controller: three processes over DDS).
 
     .venv/bin/python benchmarks/bench_graph.py [--lockstep-s 5] [--realtime-s 60] [--only lockstep|111hz|1khz|profile]
+    .venv/bin/python benchmarks/bench_graph.py --only sidebyside [--rounds 3]
+    .venv/bin/python benchmarks/bench_graph.py --steps BASE_REV +REV1 +REV2 ... [--rounds 3]
 
 - lockstep: the paper's test task, wall time against simulated time, and where a cycle's wall
   time goes, from DDS source timestamps of /clock, /virtual_position and /rig/torque_cmd;
 - realtime at 111 Hz and 1 kHz: the rig's and the controller's period jitter, sample-to-torque
   latency and missed cycles;
-- profile: cProfile of the lockstep loop with the three nodes in this process (one executor).
+- profile: cProfile of the lockstep loop with the three nodes in this process (one executor);
+- sidebyside: `lockstep_bench` (a run with the probe, one with the /clock reader only, the rig core
+  alone right after) over interleaved rounds, the 1-minute load beside each; `lockstep_bench(launch)`
+  takes any launcher (probe -> GraphRun), e.g. a composed graph's;
+- --steps: the same for source trees built from a base revision plus one commit at a time (the
+  node processes run each tree's packages through PYTHONPATH): the per-step table of
+  docs/benchmarks.md.
 
 Method (the probe). An rclpy node in this process (the orchestrator's graph watcher) subscribes
 to the graph's topics with a two-argument callback, so rclpy hands it each sample's DDS
