@@ -4,7 +4,8 @@ Per cycle it does exactly what the nodes do in lockstep (docs/architecture.md), 
 controller's own cycle object (impedance_controller.cycle.ControllerCycle, which the node drives
 too), so the cycle logic exists once:
 
-    s = rig.sample(); rig.truth()                           rig_sim publishes sample k (and truth)
+    s = rig.sample(); rig.truth()                           rig_sim publishes sample k (and truth: here its
+                                                            tip, L(q), q' and contact force, read alone)
     x0 = profile.position(sec + nanosec * 1e-9)             trajectory_virtual answers /clock = t_k
     cycle.offer(POTS, t_k, s.q); cycle.offer(JOY, t_k, s.f) impedance_controller pairs them by
     [answer] = cycle.offer(X0, t_k, x0)                     stamp and runs one cycle (velocity, eq. 23, clip)
@@ -215,7 +216,7 @@ def run_embedded(
     try:
         while rig.t_ns < dur_ns:
             s = rig.sample()
-            tr = rig.truth()
+            tr = rig.mech.state()  # the truth at t_k that the run records (rig.truth()'s, without its torques)
             t_ns = s.t_ns
             x0 = x0_memo.get(t_ns) if x0_memo is not None else None
             if x0 is None:
@@ -241,7 +242,7 @@ def run_embedded(
             f1, f2 = s.f.tolist()
             c2, s2 = cos(q2), sin(q2)
             F.append((c2 * f1 - s2 * f2, s2 * f1 + c2 * f2))
-            cf.append(tr.contact_force)
+            cf.append(rig.contact_force)
             tip.append(tr.tip)
             le.append(tr.link_end)
             qd.append(tr.qd)

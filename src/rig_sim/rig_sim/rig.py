@@ -151,8 +151,13 @@ class Rig:
         h1, h2 = dac.held_values()
         held = (h1 * lsb, h2 * lsb)  # Python floats: the same products as counts * lsb in numpy
         motor = np.array(self.mech.motor_torque(held))
-        return Truth(self.t, self.t_ns, st.q, st.qd, st.tip, st.link_end, self._contact_avg.copy(), np.array(held),
+        return Truth(self.t, self.t_ns, st.q, st.qd, st.tip, st.link_end, self.contact_force, np.array(held),
                      motor, st.joystick_link2)
+
+    @property
+    def contact_force(self) -> np.ndarray:
+        """Force on the barrier, base frame, averaged over the last cycle, N (Truth.contact_force)."""
+        return self._contact_avg.copy()
 
     # ---- D/A -----------------------------------------------------------------------------------
     def command(self, tau: object, sample_t: float | None = None) -> np.ndarray:
