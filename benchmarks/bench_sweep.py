@@ -294,6 +294,18 @@ def measure(n_cells: int = 24, jobs: int = 2, duration_s: float = DURATION_S, re
     return {"figures": figs, "breakdown_s": bd["parts_s"], "cells": n, "jobs": jobs}
 
 
+def measure_subprocess(n_cells: int = 24, jobs: int = 2, duration_s: float = DURATION_S,
+                       reps: int = 3) -> dict[str, Any]:
+    """measure() in a fresh interpreter, as a sweep's worker runs (run_all.py's section): in a process
+    that has imported the whole graph tooling, every cyclic garbage collection walks all of it."""
+    argv = [sys.executable, str(Path(__file__).resolve()), "--section", str(n_cells), str(jobs), str(reps),
+            "--duration", str(duration_s)]
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=1800)
+    if out.returncode != 0:
+        raise RuntimeError(f"bench_sweep --section exited {out.returncode}: {out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def print_breakdown(bd: dict[str, Any], other: dict[str, Any] | None = None) -> None:
     """The per-part table (ms), with a second column from another run (e.g. before) if given."""
     keys = sorted(set(bd["parts_s"]) | set((other or {}).get("parts_s", {})),
@@ -322,7 +334,12 @@ def main() -> None:
     ap.add_argument("--breakdown-only", action="store_true", help="the per-part table of one cell only")
     ap.add_argument("--json", help="write the breakdown (and rows) as JSON here")
     ap.add_argument("--compare", help="a --json file of another run: its breakdown beside this one's")
+    ap.add_argument("--section", nargs=3, type=int, metavar=("CELLS", "JOBS", "REPS"),
+                    help="run_all.py's section alone: its JSON on the last line of stdout")
     a = ap.parse_args()
+    if a.section:
+        print(json.dumps(measure(*a.section[:2], duration_s=a.duration, reps=a.section[2])))
+        return
     print(f"load (1 min) at the start: {os.getloadavg()[0]:.2f}")
     bd = breakdown()
     other = json.loads(Path(a.compare).read_text())["breakdown"] if a.compare else None

@@ -169,7 +169,7 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
     else:
         S["memory"] = _timed("memory", lambda: bench_memory.measure(P["memory_s"]), log)
     S["profile"] = _timed("profile", lambda: bench_graph.profile_lockstep(P["profile_sim_s"]), log)
-    S["embedded_sweep"] = _timed("embedded sweep", lambda: bench_sweep.measure(
+    S["embedded_sweep"] = _timed("embedded sweep", lambda: bench_sweep.measure_subprocess(
         P["sweep_cells"], P["sweep_jobs"], reps=P["sweep_reps"]), log)
     report["wall_s"] = round(time.monotonic() - t0, 1)
     report["targets"] = targets(report)
