@@ -473,8 +473,15 @@ def simulate_direct(loop: OneDofLoop, z0: np.ndarray, n_cycles: int, substeps: i
     u_now = 0.0
     out = [z.copy()]
 
-    def f(zz: np.ndarray, u: float) -> np.ndarray:
-        return A @ zz + b * u
+    # One classical RK4 step of z' = A z + b u with u held is, for this linear system, exactly the map
+    # z <- P z + q u with P, q the degree-4 Taylor polynomials below (RK4's own truncation, not e^{A h}):
+    # the same integrator as writing out k1..k4, one matrix product per step instead of four.
+    n = A.shape[0]
+    hA = h * A
+    hA2 = hA @ hA
+    hA3 = hA2 @ hA
+    P = np.eye(n) + hA + hA2 / 2.0 + hA3 / 6.0 + hA3 @ hA / 24.0
+    q = h * (np.eye(n) + hA / 2.0 + hA2 / 6.0 + hA3 / 24.0) @ b
 
     for k in range(n_cycles):
         x = float(cx @ z)
@@ -485,11 +492,7 @@ def simulate_direct(loop: OneDofLoop, z0: np.ndarray, n_cycles: int, substeps: i
             idx = k * substeps + i
             if idx in cmds:
                 u_now = cmds.pop(idx)
-            k1 = f(z, u_now)
-            k2 = f(z + 0.5 * h * k1, u_now)
-            k3 = f(z + 0.5 * h * k2, u_now)
-            k4 = f(z + h * k3, u_now)
-            z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            z = P @ z + q * u_now
         out.append(z.copy())
     return np.array(out)
 
