@@ -644,7 +644,7 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     from matplotlib.patches import Patch
 
     from hogan_lab.running.pkgconfig import default_params
-    from hogan_lab.stability.sampled import OneDofLoop, radius_grid, rig_loop_params
+    from hogan_lab.stability.sampled import MARGINAL_TOL, OneDofLoop, radius_grid, rig_loop_params
 
     # the analysis' boundaries are drawn for the packages' default rig and controller, in each environment
     import dataclasses
@@ -707,8 +707,10 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                     cont = radius_grid(OneDofLoop(m_n, M, 1.0, 1.0, ff, True, tip_mass_kg=tip_mass_kg, law=law,
                                                   **loop_kw), kf, bf)
                     X, Y = np.meshgrid(kx, by)
-                    ax.contour(X, Y, free, levels=[1.0], colors="k", linestyles="--", linewidths=1.2)
-                    ax.contour(X, Y, cont, levels=[1.0], colors="b", linestyles="-", linewidths=1.2)
+                    # the boundary predicted_label uses (a marginal |z| = 1, e.g. an undamped reference, is not one)
+                    edge = [1.0 + MARGINAL_TOL]
+                    ax.contour(X, Y, free, levels=edge, colors="k", linestyles="--", linewidths=1.2)
+                    ax.contour(X, Y, cont, levels=edge, colors="b", linestyles="-", linewidths=1.2)
                 ax.set_xlim(-0.5, len(ks) - 0.5)
                 ax.set_ylim(-0.5, len(bs) - 0.5)
                 ax.set_title(f"M/m_n={ratio:g} (G={m_n / M - 1:+.2f})\nff {'on' if ff else 'off'}", fontsize=8)
