@@ -713,7 +713,8 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                     ax.contour(X, Y, cont, levels=edge, colors="b", linestyles="-", linewidths=1.2)
                 ax.set_xlim(-0.5, len(ks) - 0.5)
                 ax.set_ylim(-0.5, len(bs) - 0.5)
-                ax.set_title(f"M/m_n={ratio:g} (G={m_n / M - 1:+.2f})\nff {'on' if ff else 'off'}", fontsize=8)
+                gain = f" (G={m_n / M - 1:+.2f})" if law == DEFAULT_LAW else ""  # G is eq. 23's force-feedback gain
+                ax.set_title(f"M/m_n={ratio:g}{gain}\nff {'on' if ff else 'off'}", fontsize=8)
                 ax.set_xticks(range(len(ks)))
                 ax.set_xticklabels([f"{k:g}" for k in ks], rotation=90, fontsize=7)
                 ax.set_yticks(range(len(bs)))
