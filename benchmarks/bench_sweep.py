@@ -19,10 +19,14 @@ running cluster. Overhead per cell = workers x wall / cells minus the mean time 
 run_cell wall time, measured in the worker): the worker time per cell spent on anything but the
 cell (start-up, transport, the cache, idle workers at the end of the grid).
 
+Per core: cells per CPU second of the serial process, and the physics-only rate per CPU second of
+the stepping (the thread's CPU clock), so that other work on a shared machine does not count; the
+wall-clock rates are printed beside them (equal on an idle machine).
+
 Breakdown: one default cell (circle, ff on, K = 65.67 N/m, B = 3 N s/m, M/m_n = 2) run with a timer
-around each part, exclusive times (a part's own time without the parts it calls), the cell new to
-its process as in a sweep (its set-up and the ideal's step not memoised yet). The timers cost about
-1 us per call (a few ms per cell, in the parts' times); the untimed cell is printed beside them.
+around each part, exclusive CPU times (a part's own time without the parts it calls), the cell new
+to its process as in a sweep (its set-up and the ideal's step not memoised yet). The timers cost
+about 1 us per call (several ms per cell, in the parts' times); the untimed cell is printed beside.
 Run it against another checkout (PYTHONPATH=<checkout's lab and src/* packages>) for a before/after.
 
 Targets (issue 14): >= 3 cells/s per core for the default grid (goal: 80 % of the physics-only
@@ -75,9 +79,10 @@ def _forget_cells() -> None:
 
 
 class Parts:
-    """Exclusive wall time per labelled function: wrappers that subtract the wrapped callees' time."""
+    """Exclusive time per labelled function (`clock`, s): wrappers that subtract the wrapped callees' time."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Any = time.thread_time) -> None:
+        self.clock = clock
         self.excl: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
         self._stack: list[float] = []
@@ -86,7 +91,7 @@ class Parts:
     def wrap(self, owner: Any, name: str, label: str) -> None:
         f = owner.__dict__[name] if isinstance(owner, type) else getattr(owner, name)
         stack, excl, calls = self._stack, self.excl, self.calls
-        clock = time.perf_counter
+        clock = self.clock
 
         @functools.wraps(f)
         def timed(*a: Any, **k: Any) -> Any:
@@ -178,36 +183,39 @@ def _write_s(row: dict[str, Any], n: int = 50) -> float:
 
 
 def breakdown(cell: sweep.Cell = BREAKDOWN_CELL, reps: int = 5) -> dict[str, Any]:
-    """Per-part exclusive wall time of one cell, s (mean of reps), and the untimed cell beside it."""
+    """Per-part exclusive CPU time of one cell, s (mean of reps: the thread's CPU clock, so that others'
+    work on a shared machine does not land in a part), and the untimed cell beside it (CPU and wall)."""
     sweep.run_cell(cell)  # warm: imports, the packages' defaults, m_n
-    untimed = []
+    untimed, untimed_wall = [], []
     for _ in range(reps):
         _forget_cells()
-        t0 = time.perf_counter()
+        t0, w0 = time.thread_time(), time.perf_counter()
         row = sweep.run_cell(cell)
-        untimed.append(time.perf_counter() - t0)
-    parts = Parts()
+        untimed.append(time.thread_time() - t0)
+        untimed_wall.append(time.perf_counter() - w0)
+    parts = Parts(time.thread_time)
     _instrument(parts)
     try:
         t_all = 0.0
         for _ in range(reps):
             _forget_cells()
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             sweep.run_cell(cell)
-            t_all += time.perf_counter() - t0
+            t_all += time.thread_time() - t0
     finally:
         parts.restore()
     table = {k: v / reps for k, v in parts.excl.items()}
     calls = {k: v // reps for k, v in parts.calls.items()}
     return {"parts_s": table, "calls": calls, "timed_total_s": t_all / reps, "untimed_min_s": min(untimed),
-            "untimed_median_s": sorted(untimed)[len(untimed) // 2], "result_write_s": _write_s(row),
+            "untimed_median_s": sorted(untimed)[len(untimed) // 2], "untimed_wall_min_s": min(untimed_wall),
+            "clock": "thread CPU time", "result_write_s": _write_s(row),
             "imports_s": _import_s(), "n_samples": int(row["n_samples"]), "reps": reps,
             "cell": {k: getattr(cell, k) for k in ("task", "force_feedback", "k_npm", "b_nspm", "m_ratio")}}
 
 
 def physics_only(cells: list[sweep.Cell]) -> tuple[float, list[float]]:
-    """(cells per s of the pymunk stepping alone, each cell's stepping s): Mechanism.run timed inside
-    the cells' own runs (the same torques, contacts and steps as the cell)."""
+    """(cells per CPU s of the pymunk stepping alone, each cell's stepping CPU s): Mechanism.run timed
+    inside the cells' own runs (the same torques, contacts and steps as the cell), thread CPU clock."""
     from rig_sim.mechanism import Mechanism
 
     spent = [0.0]
@@ -215,11 +223,11 @@ def physics_only(cells: list[sweep.Cell]) -> tuple[float, list[float]]:
 
     @functools.wraps(f)
     def timed(*a: Any, **k: Any) -> Any:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         try:
             return f(*a, **k)
         finally:
-            spent[0] += time.perf_counter() - t0
+            spent[0] += time.thread_time() - t0
 
     per_cell = []
     Mechanism.run = timed
@@ -237,6 +245,13 @@ def _timed(cells: list[sweep.Cell], cache: Path, **kw: Any) -> tuple[list[dict[s
     t0 = time.perf_counter()
     rows = run_sweep(cells, cache, progress=False, **kw)
     return rows, time.perf_counter() - t0
+
+
+def _serial_cpu(cells: list[sweep.Cell], cache: Path) -> tuple[list[dict[str, Any]], float, float]:
+    """The serial row: (rows, wall s, this process' CPU s): per core on a shared machine is cells per CPU s."""
+    c0 = time.process_time()
+    rows, wall = _timed(cells, cache, jobs=1)
+    return rows, wall, time.process_time() - c0
 
 
 def _noop_round_trip_ms(address: str, n: int) -> float:
@@ -274,19 +289,21 @@ def measure(n_cells: int = 24, jobs: int = 2, duration_s: float = DURATION_S, re
     bd = breakdown(reps=reps)  # also warms this process (imports, the packages' defaults), as a worker is
     _forget_cells()
     with tempfile.TemporaryDirectory() as tmp:
-        serial, dt = _timed(cells, Path(tmp) / "serial", jobs=1)
+        serial, dt, cpu = _serial_cpu(cells, Path(tmp) / "serial")
         _forget_cells()
         phys_rate, _ = physics_only(cells)
         pool, dt_pool = _timed(cells, Path(tmp) / "pool", jobs=jobs) if jobs > 1 else (serial, dt)
     assert table_csv(pool) == table_csv(serial), "the pool's table differs from the serial run's"
-    rate = len(cells) / dt
+    rate = len(cells) / cpu
     n = len(cells)
     figs = {
         "cells_per_s_per_core": scalar(rate, "cells/s", n, label=f"serial, {n} cells of the default grid, "
-                                       f"{duration_s:g} s each"),
-        "physics_only_cells_per_s": scalar(phys_rate, "cells/s", n, label="the same cells' pymunk stepping alone"),
-        "fraction_of_physics": scalar(rate / phys_rate, "1", n, label="serial rate / physics-only rate"),
-        "cell_untimed": scalar(bd["untimed_min_s"], "s", bd["reps"], label="one default cell (breakdown's), min"),
+                                       f"{duration_s:g} s each, per CPU second of the process"),
+        "cells_per_s_wall": scalar(len(cells) / dt, "cells/s", n, label="the same serial run, per wall second"),
+        "physics_only_cells_per_s": scalar(phys_rate, "cells/s", n,
+                                           label="the same cells' pymunk stepping alone, per CPU second"),
+        "fraction_of_physics": scalar(rate / phys_rate, "1", n, label="serial rate / physics-only rate (CPU)"),
+        "cell_untimed": scalar(bd["untimed_min_s"], "s", bd["reps"], label="one default cell (breakdown's), min CPU s"),
     }
     if jobs > 1:
         figs["pool_cells_per_s_per_core"] = scalar(len(cells) / dt_pool / jobs, "cells/s", n,
@@ -296,8 +313,8 @@ def measure(n_cells: int = 24, jobs: int = 2, duration_s: float = DURATION_S, re
 
 def measure_subprocess(n_cells: int = 24, jobs: int = 2, duration_s: float = DURATION_S,
                        reps: int = 3) -> dict[str, Any]:
-    """measure() in a fresh interpreter, as a sweep's worker runs (run_all.py's section): in a process
-    that has imported the whole graph tooling, every cyclic garbage collection walks all of it."""
+    """measure() in a fresh interpreter, as a sweep's worker runs (run_all.py's section): the figures do
+    not depend on what run_all imported or left running before (in its process: 2 cells/s, 7.6 alone)."""
     argv = [sys.executable, str(Path(__file__).resolve()), "--section", str(n_cells), str(jobs), str(reps),
             "--duration", str(duration_s)]
     out = subprocess.run(argv, capture_output=True, text=True, timeout=1800)
@@ -317,8 +334,10 @@ def print_breakdown(bd: dict[str, Any], other: dict[str, Any] | None = None) -> 
         if other:
             line += f"{other['parts_s'].get(k, 0.0) * 1e3:>10.2f}"
         print(line)
-    for name, key in (("sum (timed cell)", "timed_total_s"), ("the cell untimed, min", "untimed_min_s")):
-        print(f"{name:<56}{bd[key] * 1e3:>9.2f}{'':>7}" + (f"{other[key] * 1e3:>10.2f}" if other else ""))
+    for name, key in (("sum (timed cell), CPU", "timed_total_s"), ("the cell untimed, min CPU", "untimed_min_s"),
+                      ("the cell untimed, min wall", "untimed_wall_min_s")):
+        print(f"{name:<56}{bd.get(key, float('nan')) * 1e3:>9.2f}{'':>7}"
+              + (f"{other.get(key, float('nan')) * 1e3:>10.2f}" if other else ""))
     print(f"{'per cell, outside it: result writing (parent)':<56}{bd['result_write_s'] * 1e3:>9.2f}")
     print(f"{'per process: imports (fresh interpreter)':<56}{bd['imports_s'] * 1e3:>9.1f}")
 
@@ -344,7 +363,7 @@ def main() -> None:
     bd = breakdown()
     other = json.loads(Path(a.compare).read_text())["breakdown"] if a.compare else None
     out: dict[str, Any] = {"breakdown": bd, "load_start": os.getloadavg()[0]}
-    print(f"\nbreakdown of one cell ({bd['cell']}, {bd['n_samples']} cycles), mean of {bd['reps']}:")
+    print(f"\nbreakdown of one cell ({bd['cell']}, {bd['n_samples']} cycles), CPU ms, mean of {bd['reps']}:")
     print_breakdown(bd, other)
     if a.breakdown_only:
         if a.json:
@@ -356,7 +375,7 @@ def main() -> None:
     _forget_cells()  # the breakdown warmed this process as a worker is warm; its cell is new again
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        r, dt = _timed(cells, tmp / "serial", jobs=1)
+        r, dt, serial_cpu = _serial_cpu(cells, tmp / "serial")
         rows.append(("serial, 1 process", 1, dt, r))
         ref = table_csv(r)
         _forget_cells()
@@ -383,17 +402,20 @@ def main() -> None:
         rows.append(("resume, all cached", a.jobs, dt, r))
     pool_start = _pool_start_s(a.jobs)
     cell_s = sum(r["wall_s"] for r in rows[0][3]) / len(cells)  # one cell, measured in this process
-    serial_rate = len(cells) / rows[0][2]
+    serial_rate = len(cells) / serial_cpu  # per core: per CPU second of the serial process
     print(f"\n{len(cells)} cells of the default grid, {a.duration:g} s simulated each; one cell takes "
-          f"{cell_s * 1e3:.0f} ms (serial run), its pymunk stepping {sum(phys) / len(phys) * 1e3:.0f} ms")
+          f"{cell_s * 1e3:.0f} ms of wall time (serial run), {serial_cpu / len(cells) * 1e3:.0f} ms of CPU time, "
+          f"its pymunk stepping {sum(phys) / len(phys) * 1e3:.0f} ms of CPU time")
     print(f"{'row':<34}{'cells':>6}{'wall s':>9}{'cells/s':>9}{'per core':>9}{'cell ms':>9}{'overhead ms/cell':>18}")
     for name, workers, dt, rr in rows[:-1]:
         mean_cell = sum(r["wall_s"] for r in rr) / len(rr)  # as measured where the cell ran
         over = workers * dt / len(rr) - mean_cell
         print(f"{name:<34}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{len(rr) / dt / workers:>9.2f}"
               f"{mean_cell * 1e3:>9.0f}{over * 1e3:>18.0f}")
-    print(f"{'physics only (pymunk stepping)':<34}{len(phys):>6d}{sum(phys):>9.2f}{phys_rate:>9.2f}{phys_rate:>9.2f}"
-          f"{sum(phys) / len(phys) * 1e3:>9.0f}{'-':>18}")
+    print(f"{'serial, per CPU second':<34}{len(cells):>6d}{serial_cpu:>9.2f}{serial_rate:>9.2f}{serial_rate:>9.2f}"
+          f"{serial_cpu / len(cells) * 1e3:>9.0f}{'-':>18}")
+    print(f"{'physics only (pymunk stepping, CPU)':<34}{len(phys):>6d}{sum(phys):>9.2f}{phys_rate:>9.2f}"
+          f"{phys_rate:>9.2f}{sum(phys) / len(phys) * 1e3:>9.0f}{'-':>18}")
     name, _, dt, rr = rows[-1]
     print(f"{name:<34}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{'-':>9}{'-':>9}{'-':>18}")
     met = "met" if serial_rate >= CELLS_PER_S_TARGET else "MISSED"
@@ -403,7 +425,8 @@ def main() -> None:
     if noop_ms is not None:
         print(f"dask round trip of a trivial task on the running cluster: {noop_ms:.2f} ms ({a.noop_tasks} tasks)")
     out["rows"] = [{"name": n, "workers": w, "wall_s": d, "cells": len(rr)} for n, w, d, rr in rows]
-    out.update(physics_only_cells_per_s=phys_rate, serial_cells_per_s=serial_rate, pool_start_s=pool_start)
+    out.update(physics_only_cells_per_s=phys_rate, serial_cells_per_cpu_s=serial_rate,
+               serial_cells_per_wall_s=len(cells) / rows[0][2], pool_start_s=pool_start)
     if a.duration == DURATION_S:
         est = n_default / (serial_rate * a.jobs)
         print(f"default map: {n_default} cells; at {a.jobs} x the serial rate: {est:.0f} s "
