@@ -20,6 +20,8 @@ kernel backstop and shortens the flush), bad arguments or parameters: one line
 `hogan-composed: bad ...` on stderr, exit 2. At exit every node flushes (its final stats out, reliable
 readers acknowledged, producers first), then prints `<node>: stats {json}` on stderr, as its own process
 would; the recorder, last, drains what was delivered, closes the bag and prints its stats line too.
+With --record the rig steps only once the recorder has matched every recorded topic (RECORDER_READY_S;
+else exit 1), so the bag holds every message from the first sample, with autostart too.
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ from typing import Any, Callable, Sequence
 PROG = "hogan-composed"
 NODE_ORDER = ("rig_sim", "trajectory_virtual", "impedance_controller")  # also the flush order: producers first
 RECORDER_NODE = "hogan_recorder"
+RECORDER_READY_S = 30.0  # wall s the rig waits for the in-process recorder to match every recorded topic
 RECORDER_STEP_S = 0.05  # wall s between the in-process recorder's schedule checks (discovery 0.2 s, flush 0.25 s)
 
 
@@ -163,6 +166,19 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
         report_dds_bindings(nodes["rig_sim"])  # one participant for the whole process: logged once
         if args.record is not None:
             rec, rec_run = _start_recorder(args, config, nodes["rig_sim"], executor, names)
+            # the rig steps only once the recorder has every topic (autostart or not): the bag holds the
+            # first sample. In one process that is at once; a node of another process takes discovery.
+            end = time.monotonic() + RECORDER_READY_S
+            while not rec_run.ready and rclpy.ok():
+                if time.monotonic() > end:
+                    missing = [t for t in rec_run.required if not rec.matched([t])]
+                    print(f"{PROG}: the recorder did not see a publisher of {missing} within {RECORDER_READY_S:g} s",
+                          file=sys.stderr)
+                    code = 1
+                    break
+                executor.spin_once(timeout_sec=0.02)
+            if code:
+                return code
         rig = nodes["rig_sim"]
         rig.run(executor)  # lockstep or realtime loop; spins the shared executor while it waits
         while rclpy.ok() and not rig.exit_requested:

@@ -365,13 +365,17 @@ def run_variant(
     # The recorder must outlive every node it records: with a foreign controller (its own process, stopped
     # after the composed one has exited) it runs as a process of its own unless asked otherwise.
     in_proc = composed and (record_in_process or (record_in_process is None and not variant.foreign_controller))
+    # Composed with the recorder inside and no hook to run between "connected" and "started": the process
+    # starts its rig itself once its recorder is ready (autostart; composed.py waits for the recorder).
+    self_start = in_proc and before_start is None and on_started is None
     run_dir = Path(run_dir)
     bag = Path(bag_dir)
     if bag.exists():
         raise OrchestratorError(f"bag folder {bag} exists already; nothing overwritten")
     run_dir.mkdir(parents=True, exist_ok=True)
     lockstep = scenario.mode == "lockstep"
-    rig = dict(variant.rig, mode=scenario.mode, duration_s=scenario.duration_s, autostart=False, exit_when_done=True)
+    rig = dict(variant.rig, mode=scenario.mode, duration_s=scenario.duration_s, autostart=self_start,
+               exit_when_done=True)
     if not lockstep:  # the rig's own check, on top of the graph wait below: its first sample reaches them
         rig["start.wait_for_readers"] = "trajectory_virtual,hogan_recorder"
     traj = dict(variant.trajectory)
@@ -424,18 +428,33 @@ def run_variant(
             procs[n] = NodeProcess(n, exe + ["--ros-args", "--params-file", str(params[n])],
                                    run_dir / "logs" / f"{n}.log", env)
         rig_key = COMPOSED if composed else "rig_sim"  # the process whose exit ends the run
-        watcher = None
+        watcher: GraphWatcher | None = None
         codes: dict[str, int | None] = {}
         phases: dict[str, float] = {}
         try:
             for p in procs.values():
                 p.start()
-            watcher = GraphWatcher(lease.domain_id)
             deadline = time.monotonic() + CONNECT_TIMEOUT_S
-            while True:
+            if self_start:
+                # The composed process checks its own graph (one participant: the recorder sees every
+                # publisher at once) and starts the rig when its recorder is ready: no watcher, whose DDS
+                # discovery of the process takes 0.2-0.5 s, and now and then ~3 s (a missed initial
+                # announcement waits for the next periodic one).
+                while not ready.exists():
+                    _check_cancel(cancel)
+                    _check_alive(procs, bag=bag)
+                    if time.monotonic() > deadline:
+                        raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: "
+                                                "the recorder never reported ready")
+                    time.sleep(0.01)
+            else:
+                watcher = GraphWatcher(lease.domain_id)
+            while watcher is not None:
                 _check_cancel(cancel)
                 _check_alive(procs, bag=bag)
                 missing = watcher.missing_links(lockstep, cname)
+                if ready.exists() and "start_to_recorder_ready" not in phases:
+                    phases["start_to_recorder_ready"] = time.monotonic() - t_start
                 if not missing and ready.exists():
                     break
                 if time.monotonic() > deadline:
@@ -445,7 +464,8 @@ def run_variant(
             phases["start_to_connected"] = time.monotonic() - t_start
             if before_start:
                 before_start(procs)
-            watcher.call_start(CONNECT_TIMEOUT_S)
+            if watcher is not None:
+                watcher.call_start(CONNECT_TIMEOUT_S)
             t_go = time.monotonic()
             if on_started:
                 on_started(procs)
@@ -454,8 +474,11 @@ def run_variant(
             run_deadline = time.monotonic() + limit
             while procs[rig_key].alive():
                 _check_cancel(cancel)
-                watcher.spin(0.05)
-                bar.update(watcher.sim_t if lockstep else time.monotonic() - t_start)
+                if watcher is not None:
+                    watcher.spin(0.05)
+                    bar.update(watcher.sim_t if lockstep else time.monotonic() - t_start)
+                else:
+                    time.sleep(0.01)
                 _check_alive(procs, exclude=(rig_key,), bag=bag)
                 if time.monotonic() > run_deadline:
                     raise OrchestratorError(f"run did not finish within {limit:.0f} s of wall time")
