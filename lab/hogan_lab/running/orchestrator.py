@@ -1,9 +1,13 @@
-"""Launch-free orchestrator: runs a scenario on the real node graph, one process per node.
+"""Launch-free orchestrator: runs a scenario on the real node graph, one process per node or composed.
 
 Each run gets a ROS_DOMAIN_ID of its own and loopback-only discovery, waits until the
 graph is connected (matched endpoints, not sleeps), starts the rig, shows progress,
 stops every node with SIGINT, checks exit codes and keeps each node's log. Anything
 that goes wrong stops the run with the reason and the tail of the guilty node's log.
+Composed (scenario key `composition`, hogan-composed): the three nodes in one process and,
+by default, the recorder with them; that process then starts its rig itself once its
+recorder has every topic (no watcher of ours to discover it), unless a hook
+(before_start/on_started) must run in between. Variants may run side by side (run_variants).
 """
 from __future__ import annotations
 
