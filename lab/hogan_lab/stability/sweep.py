@@ -55,6 +55,10 @@ SMALL_RATIO = (0.5, 2.0)
 DURATION_S = 5.0
 LOCAL_CLUSTER_PREFIX = "local:"  # scheduler spec of a LocalCluster on this machine
 POOL_CHUNK_MAX = 4  # cells per message to a pool worker, at most (a cell is ~0.1 s)
+# One BLAS/OpenMP thread per pool worker, as Dask's nanny gives its workers: a cell's linear algebra is
+# 2x2 to 9x9, and OpenBLAS's idle threads spin, taking CPU from the other workers (measured: about 15 %
+# of a cell's CPU time, on 2 cores). Set only where the user has not set them.
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 CONNECT_TIMEOUT_S = 10.0  # s: default bound on reaching the scheduler and on its first worker
 
 # The control laws (impedance_controller.laws), in table order; eq23 is the paper's and the default.
@@ -402,7 +406,8 @@ def _sweep(cells: Sequence[Cell], cache: Path, jobs: int, progress: bool, rig_ov
         elif todo:
             ctx = mp.get_context(start_method)
             n_workers = min(jobs, len(todo))
-            pool = ctx.Pool(n_workers)
+            with _worker_environ():  # the spawned workers take the environment of this moment
+                pool = ctx.Pool(n_workers)
             # a few cells per message on a large sweep (fewer round trips), few enough that the last
             # chunks still spread over the workers and that Ctrl-C loses little finished work
             chunk = max(1, min(POOL_CHUNK_MAX, len(todo) // (8 * n_workers)))
@@ -418,6 +423,22 @@ def _sweep(cells: Sequence[Cell], cache: Path, jobs: int, progress: bool, rig_ov
     finally:
         bar.close()
     return [rows[k] for k in keys]
+
+
+@contextmanager
+def _worker_environ() -> Iterator[None]:
+    """WORKER_ENV in os.environ (where unset) while the pool's workers are spawned; restored after."""
+    saved = {k: os.environ.get(k) for k in WORKER_ENV}
+    for k, v in WORKER_ENV.items():
+        os.environ.setdefault(k, v)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 # --- the Dask distributed backend -----------------------------------------------------------------
