@@ -47,8 +47,12 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from hogan_lab.stability import sweep
-from hogan_lab.stability.sweep import DURATION_S, grid, run_sweep, table_csv
+# this process runs cells as a pool worker does: one BLAS thread (sweep.WORKER_ENV), set before numpy loads
+for _k, _v in (("OPENBLAS_NUM_THREADS", "1"), ("OMP_NUM_THREADS", "1"), ("MKL_NUM_THREADS", "1")):
+    os.environ.setdefault(_k, _v)
+
+from hogan_lab.stability import sweep  # noqa: E402
+from hogan_lab.stability.sweep import DURATION_S, grid, run_sweep, table_csv  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CELLS_PER_S_TARGET = 3.0   # per core, default grid (issue 14)
