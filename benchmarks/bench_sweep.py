@@ -6,8 +6,8 @@ a per-part breakdown of one cell, and the wall time of the full default map.
     .venv/bin/python benchmarks/bench_sweep.py --full-map        # also the 1080-cell default map, once
     .venv/bin/python benchmarks/bench_sweep.py --breakdown-only  # the per-part table of one cell alone
 
-Cells: --cells of the default grid, evenly spaced through it (every len/N-th cell: both tasks, force
-feedback on and off, all M/m_n; a third of the map is divergent, as in the map itself).
+Cells: --cells of the default grid drawn at random (seed 0, the same every run): every K, B, M/m_n,
+task and force feedback in its share, divergent cells as often as in the map itself.
 
 Rows, each from an empty cache: one cell at a time in this process (the embedded path + the
 criterion + the analysis); the physics-only rate of the same cells: 1 / (the pymunk stepping of a
@@ -62,10 +62,12 @@ BREAKDOWN_CELL = sweep.Cell("circle", True, 65.67, 3.0, 2.0)
 
 
 def bench_cells(n: int, duration_s: float = DURATION_S) -> list[sweep.Cell]:
-    """n cells spread evenly through the default grid (every len/n-th)."""
+    """n cells of the default grid drawn without replacement (seed 0), in grid order: every K, B, M/m_n,
+    task and force feedback has its share (a fixed stride would hit one K only: the grid's K runs fastest)."""
+    import random
+
     cells = grid(duration_s=duration_s)
-    step = max(len(cells) // max(n, 1), 1)
-    return cells[::step][:n]
+    return [cells[i] for i in sorted(random.Random(0).sample(range(len(cells)), min(n, len(cells))))]
 
 
 def _forget_cells() -> None:
