@@ -295,6 +295,9 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     for t in REQUIRED_TOPICS:
         if t not in in_bag:
             raise ValueError(f"{bag_path}: topic {t} is not in the bag; cannot analyse the run")
+    # every topic read below, in one pass over the file (bagio.Bag.preload)
+    bag.preload([topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION, TORQUE_TOPIC, CONTROLLER_STATE,
+                 topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE])
     pots = bag.to_arrays(topics.JOINT_POTS)
     joy = bag.to_arrays(topics.JOYSTICK)
     x0m = bag.to_arrays(topics.VIRTUAL_POSITION)

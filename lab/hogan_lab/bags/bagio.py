@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -49,6 +49,20 @@ class Bag:
 
     path: Path  # bag folder (or the .mcap itself when opened bare)
     mcap_path: Path
+    # topic -> [(log_time ns, CDR bytes)] of the topics preload() read; raw_messages serves them from here
+    _preloaded: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def preload(self, topics: Iterator[str] | list[str]) -> None:
+        """Read these topics' messages in one pass over the file (each later read of them is from memory).
+        Why: the MCAP reader decompresses every chunk for each topic it is asked for, and every chunk
+        holds every topic: an analysis reading 9 topics one by one read the file 9 times."""
+        want = [t for t in dict.fromkeys(topics) if t in self.topics() and t not in self._preloaded]
+        if not want:
+            return
+        got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in want}
+        for _schema, channel, m in self._reader_iter("iter_messages", topics=want, log_time_order=False):
+            got[channel.topic].append((m.log_time, m.data))
+        self._preloaded.update(got)
 
     def _reader_iter(self, fn: str, **kw: Any) -> Iterator[Any]:
         with open(self.mcap_path, "rb") as fh:
@@ -104,6 +118,9 @@ class Bag:
 
     def raw_messages(self, topic: str) -> Iterator[tuple[int, bytes]]:
         """(log_time ns, CDR bytes) of `topic` in the order received. KeyError if absent."""
+        if topic in self._preloaded:
+            yield from self._preloaded[topic]
+            return
         if topic not in self.topics():
             raise KeyError(f"topic {topic!r} is not in bag {self.path}; it has {sorted(self.topics())}")
         for _schema, _channel, m in self._reader_iter("iter_messages", topics=[topic], log_time_order=False):
