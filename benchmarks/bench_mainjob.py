@@ -122,19 +122,16 @@ def _rows(r: dict[str, Any]) -> list[tuple[str, float]]:
     nan = float("nan")
     rows = [("outside hogan-paper's clock: setup check, env.sh, python start + re-exec, imports",
              r["wall_s"] - t["total"]),
-            ("hogan-paper: scenario checked, analysis workers started", t["scenario_and_workers"])]
+            ("hogan-paper: scenario checked", t["scenario"])]
     for v, ph in t["runs"].items():
-        if not isinstance(ph, dict):
-            continue
         rows += [(f"  {v}: processes started -> graph connected (start-up, discovery, recorder ready)",
                   ph.get("start_to_connected", nan)),
                  (f"  {v}: rig started -> its process exited (stepping, final flush; in-process recorder: bag closed)",
                   ph.get("stepping", nan)),
                  (f"  {v}: stopping the other processes (drain, flush, recorder closes the bag)", ph.get("stop", 0.0)),
-                 (f"  {v}: its analysis, in a worker (bag read, ideal, metrics, its figure)",
+                 (f"  {v}: its analysis as it ended (bag read, ideal, metrics, its figure; 1st: imports left)",
                   t["analysis"].get(v, nan))]
-    rows += [("the runs, wall (side by side: they overlap)", t["runs"].get("wall", nan)),
-             ("waiting for the analyses after the last run", t["analysis"].get("wall_after_runs", nan)),
+    rows += [("the runs and their analyses, wall (side by side: they overlap)", t["runs_and_analyses"]),
              ("fig. 2, side-by-side figure, table, JSON", t["ideal_figures_and_table"]),
              ("total, ./run.sh from outside", r["wall_s"])]
     return rows

@@ -10,8 +10,10 @@ metrics.md (the terminal table) and summary.json (the paths and the timings of e
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
+import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -22,174 +24,27 @@ from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunReco
 from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
 
 COMPOSITION = "composed"  # the main job's default: the fastest, and the same messages as one process per node
-# The analysis and the figures run in worker processes that import them (scipy, matplotlib: about 1 s)
-# while the runs start, so this process never imports them and the two runs' analyses, fig. 2 and the
-# side-by-side figure go on the machine's cores at once.
+# The analysis (scipy, matplotlib: about 1 s to import) is imported in a thread while the runs' processes
+# start, and each run is analysed as soon as it ends. Tried, and measured slower on this 2-core machine
+# under load (6.7-7.8 s against 5.5-6.3 s at load 5): the analyses and figures in two worker processes.
 ANALYSIS_MODULES = ["hogan_lab.analysis.analyze", "hogan_lab.analysis.figures"]
-WORKERS = 2  # analysis processes (0: everything in this process)
 
 
-def analyse_run(bag: str, out_dir: str, title: str) -> tuple[dict[str, Any], Any, Any]:
-    """One bag: metrics.json and figure.png into out_dir; (metrics, the run's RunData, the ideal on the fine
-    grid) back to the main job (pickled: a few hundred kB)."""
-    from hogan_lab.analysis.analyze import analyze_loaded, load_run
-
-    loaded = load_run(bag)
-    m, fine = analyze_loaded(loaded, bag, out_dir, title=title)
-    return m, loaded.run, fine
-
-
-def draw_fig2_and_table(ideal: Any, out: str, metrics: dict[str, Any]) -> tuple[str, dict[str, Any], str]:
-    """Fig. 2 from the ideal, the ideal's metrics and the table of all runs: (fig. 2's path, ideal metrics, table)."""
-    from hogan_lab.analysis.figures import figure_ideal
-    from hogan_lab.analysis.metrics import format_table, ideal_metrics
-
-    ideal_m = ideal_metrics(ideal)
-    return str(figure_ideal(ideal, Path(out) / "fig2_ideal.png")), ideal_m, format_table({"ideal": ideal_m, **metrics})
-
-
-def draw_side_by_side(ideal: Any, runs: dict[str, Any], out: str) -> str:
-    """Figs. 2-4 side by side (runs: figure title -> RunData)."""
-    from hogan_lab.analysis.figures import figure_side_by_side
-
-    return str(figure_side_by_side(ideal, runs, Path(out) / "side_by_side.png"))
-
-
-class _InProcess:
-    """The pool's interface, run at once in this process (workers=0)."""
-
-    def submit(self, fn: Any, *args: Any) -> Any:
-        from concurrent.futures import Future
-
-        f: Future = Future()
-        t0 = time.monotonic()
-        try:
-            res = fn(*args)
-            f.ran_s = time.monotonic() - t0
-            f.set_result(res)
-        except Exception as exc:  # noqa: BLE001 - raised by result(), as a pool's future would
-            f.set_exception(exc)
-        return f
-
-    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
-        pass
-
-
-class _Workers:
-    """Analysis worker processes: each starts now (`python -c ...worker_main()`) and imports the analysis
-    while the runs start; submit(fn, *args) -> Future, one task at a time per worker (pickles over its
-    pipes; fn a module-level function of this module). Plain processes, not multiprocessing: nothing of
-    the caller's __main__ is re-imported, and nothing is forked from a process with DDS threads."""
-
-    def __init__(self, n: int) -> None:
-        import queue
-        import subprocess
-        import threading
-
-        self._tasks: "queue.Queue[Any]" = queue.Queue()
-        self._procs = [subprocess.Popen([sys.executable, "-c", "from hogan_lab.analysis.paper import worker_main; "
-                                         "worker_main()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-                       for _ in range(n)]
-        self._threads = [threading.Thread(target=self._serve, args=(p,), daemon=True) for p in self._procs]
-        for t in self._threads:
-            t.start()
-
-    def _serve(self, proc: Any) -> None:
-        import pickle
-
-        while True:
-            item = self._tasks.get()
-            if item is None:
-                return
-            fut, fn, args = item
-            if not fut.set_running_or_notify_cancel():
-                continue
-            t0 = time.monotonic()
-            try:
-                data = pickle.dumps((fn.__name__, args))
-                proc.stdin.write(len(data).to_bytes(8, "little") + data)
-                proc.stdin.flush()
-                head = proc.stdout.read(8)
-                if len(head) < 8:
-                    raise RuntimeError(f"analysis worker {proc.pid} ended (exit {proc.poll()})")
-                ok, value = pickle.loads(proc.stdout.read(int.from_bytes(head, "little")))
-            except Exception as exc:  # noqa: BLE001 - handed to the caller through the future
-                fut.set_exception(exc)
-                continue
-            fut.ran_s = time.monotonic() - t0  # the task's own wall time (the timings)
-            fut.set_result(value) if ok else fut.set_exception(value)
-
-    def submit(self, fn: Any, *args: Any) -> Any:
-        from concurrent.futures import Future
-
-        fut: Future = Future()
-        self._tasks.put((fut, fn, args))
-        return fut
-
-    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
-        for _ in self._threads:
-            self._tasks.put(None)
-        for p in self._procs:
-            try:
-                p.stdin.close()  # the worker ends at EOF
-            except OSError:
-                pass
-        for p in self._procs:
-            try:
-                p.wait(10.0 if wait else 0.1)
-            except Exception:  # noqa: BLE001 - a worker that will not go is killed
-                p.kill()
-                p.wait()
-
-
-def worker_main() -> None:
-    """An analysis worker: import the analysis, then (function name, args) in, (ok, result) out, until EOF.
-    stdout carries the results: anything the analysis prints goes to stderr."""
-    import importlib
-    import os
-    import pickle
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the process group: the main job ends us
-    out = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)
+def _import_analysis() -> None:
     for m in ANALYSIS_MODULES:
         importlib.import_module(m)
-    inp = sys.stdin.buffer
-    me = sys.modules[__name__]
-    while True:
-        head = inp.read(8)
-        if len(head) < 8:
-            return
-        name, args = pickle.loads(inp.read(int.from_bytes(head, "little")))
-        try:
-            res = (True, getattr(me, name)(*args))
-        except Exception as exc:  # noqa: BLE001 - raised again in the main job
-            res = (False, exc)
-        try:
-            data = pickle.dumps(res)
-        except Exception as exc:  # noqa: BLE001 - an exception that does not pickle: its text
-            data = pickle.dumps((False, RuntimeError(f"{type(res[1]).__name__}: {res[1]} ({exc})")))
-        out.write(len(data).to_bytes(8, "little") + data)
-        out.flush()
-
-
-def _pool(workers: int) -> Any:
-    """The analysis workers (started now, importing while the runs start); workers=0: in this process."""
-    return _Workers(workers) if workers > 0 else _InProcess()
 
 
 def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progress: bool = True,
               duration_s: float | None = None, composition: str | None = None,
-              parallel: bool = True, record_in_process: bool | None = None, workers: int = WORKERS) -> dict[str, Any]:
+              parallel: bool = True, record_in_process: bool | None = None) -> dict[str, Any]:
     """Run every variant, analyse, draw; returns a summary with every path written.
 
     composition: None = the scenario's key, else COMPOSITION; record_in_process: run_variant's (None:
     composed with the recorder in the same process, the fastest); parallel: the variants run at once, each
-    in a ROS domain of its own (lockstep: the same messages either way); workers: analysis processes
-    (WORKERS; 0 = in this process). Each run is analysed as soon as it ends (while the others may still
-    step); fig. 2 and the side-by-side figure use the first variant's ideal, computed once by its
-    analysis. The summary's `timings` say where the wall time went."""
+    in a ROS domain of its own (lockstep: the same messages either way). Each run is analysed as soon as
+    it ends (while the others may still step); fig. 2 and the side-by-side figure use the first variant's
+    ideal, computed once by its analysis. The summary's `timings` say where the wall time went (s)."""
     t0 = time.monotonic()
     sc = load_scenario(scenario_path)
     if duration_s is not None:
@@ -208,44 +63,42 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
           f"{', side by side' if parallel and len(sc.variants) > 1 else ''}", file=sys.stderr)
     titles = {v.name: (f"fig. {v.figure}: {v.name.replace('_', ' ')}" if v.figure else v.name.replace('_', ' '))
               for v in sc.variants}
-    pool = _pool(workers)
-    timings["scenario_and_workers"] = time.monotonic() - t0
-    futures: dict[str, Any] = {}
+    threading.Thread(target=_import_analysis, name="import-analysis", daemon=True).start()
+    timings["scenario"] = time.monotonic() - t0
+    metrics: dict[str, Any] = {}
+    runs: dict[str, Any] = {}  # variant -> (RunData, the ideal on the fine grid)
 
-    def analyse(rec: RunRecord) -> None:  # as each run ends; the work goes to the pool
-        futures[rec.variant] = pool.submit(analyse_run, str(rec.bag), str(out / rec.variant), titles[rec.variant])
-        summary["runs"][rec.variant] = {"bag": str(rec.bag), "metrics": str(out / rec.variant / "metrics.json"),
+    def analyse(rec: RunRecord) -> None:  # as each run ends (run_variants calls it in this thread)
+        from hogan_lab.analysis.analyze import analyze_loaded, load_run
+
+        ta = time.monotonic()
+        loaded = load_run(rec.bag)
+        m, fine = analyze_loaded(loaded, rec.bag, out / rec.variant, title=titles[rec.variant])
+        metrics[rec.variant], runs[rec.variant] = m, (loaded.run, fine)
+        summary["runs"][rec.variant] = {"bag": str(rec.bag), "figure": m["figure"],
+                                        "metrics": str(out / rec.variant / "metrics.json"),
                                         "logs": str(rec.run_dir / "logs"), "wall_s": round(rec.wall_s, 2)}
         timings["runs"][rec.variant] = {**{k: round(x, 3) for k, x in rec.phases.items()},
                                         "total": round(rec.wall_s, 3)}
+        timings["analysis"][rec.variant] = round(time.monotonic() - ta, 3)
 
-    try:
-        t_runs = time.monotonic()
-        jobs = [(v, out / v.name, Path(bags_root) / f"{sc.name}_{v.name}_{stamp}") for v in sc.variants]
-        run_variants(sc, jobs, progress=progress, parallel=parallel, on_done=analyse, composition=composition,
-                     record_in_process=record_in_process)
-        timings["runs"]["wall"] = round(time.monotonic() - t_runs, 3)
-        metrics: dict[str, Any] = {}
-        runs: dict[str, Any] = {}  # figure title -> RunData
-        ideal_fine = None
-        for v in sc.variants:
-            m, run, fine = futures[v.name].result()
-            timings["analysis"][v.name] = round(futures[v.name].ran_s, 3)  # the task's own wall time
-            metrics[v.name] = m
-            runs[titles[v.name]] = run
-            summary["runs"][v.name]["figure"] = m["figure"]
-            if ideal_fine is None:
-                ideal_fine = fine  # the ideal of the first variant's task: fig. 2
-        timings["analysis"]["wall_after_runs"] = round(time.monotonic() - t_runs - timings["runs"]["wall"], 3)
-        t_fig = time.monotonic()
-        f2 = pool.submit(draw_fig2_and_table, ideal_fine, str(out), metrics)
-        fs = pool.submit(draw_side_by_side, ideal_fine, runs, str(out))
-        fig2, ideal_m, table = f2.result()
-        side = fs.result()
-    except BaseException:  # a failed run, Ctrl-C: the workers' results are not wanted any more
-        pool.shutdown(wait=False)
-        raise
-    pool.shutdown(wait=True)
+    t_runs = time.monotonic()
+    jobs = [(v, out / v.name, Path(bags_root) / f"{sc.name}_{v.name}_{stamp}") for v in sc.variants]
+    run_variants(sc, jobs, progress=progress, parallel=parallel, on_done=analyse, composition=composition,
+                 record_in_process=record_in_process)
+    timings["runs_and_analyses"] = time.monotonic() - t_runs
+    summary["runs"] = {v.name: summary["runs"][v.name] for v in sc.variants}  # the scenario's order
+    t_fig = time.monotonic()
+    from hogan_lab.analysis.figures import figure_ideal, figure_side_by_side
+    from hogan_lab.analysis.metrics import format_table, ideal_metrics
+
+    ideal = runs[sc.variants[0].name][1]  # fig. 2: the ideal of the first variant's task
+    ideal_m = ideal_metrics(ideal)
+    metrics = {v.name: metrics[v.name] for v in sc.variants}
+    fig2 = str(figure_ideal(ideal, out / "fig2_ideal.png"))
+    side = str(figure_side_by_side(ideal, {titles[v.name]: runs[v.name][0] for v in sc.variants},
+                                   out / "side_by_side.png"))
+    table = format_table({"ideal": ideal_m, **metrics})
     metrics_all = {"ideal": ideal_m, **metrics}
     (out / "metrics.json").write_text(json.dumps(metrics_all, indent=2, allow_nan=False))
     (out / "metrics.md").write_text("```\n" + table + "\n```\n")
