@@ -35,4 +35,9 @@
       </builtin>
     </rtps>
   </participant>
+  <data_writer profile_name="hogan_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
