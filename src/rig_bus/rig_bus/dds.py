@@ -68,6 +68,12 @@ MAX_INITIAL_PEERS_RANGE = 32
 # bench_mainjob.py). 10 heartbeats a second per reliable writer are nothing on loopback. Multi-host
 # profiles keep Fast DDS's default (their traffic is measured in docs/multihost.md).
 LOOPBACK_HEARTBEAT_NS = 100_000_000
+# Loopback profile: a participant's periodic discovery announcement, ns (Fast DDS's default: 3 s). A process
+# learns of a participant created after its own initial announcements only at the next periodic one: an
+# orchestrator run's processes, started together, met up to 3 s late (graph connected in 3.8-4.6 s for
+# one process per node; with 0.5 s: 1.9-2.5 s, measured at load 2-3; benchmarks/bench_mainjob.py). A few
+# hundred bytes per announcement on loopback.
+LOOPBACK_ANNOUNCEMENT_NS = 500_000_000
 
 
 def check_range(value: str | None) -> str:
@@ -176,7 +182,10 @@ def profile_xml(interfaces: Sequence[str] = (), shm: bool = True, peers: Sequenc
         "        <initialPeersList>\n"
         + "".join(f"          {_locator(a)}\n" for a in (LOOPBACK, *peer_addrs))
         + "        </initialPeersList>\n"
-        "      </builtin>\n")
+        + ("        <discovery_config><leaseAnnouncement><sec>0</sec>"
+           f"<nanosec>{LOOPBACK_ANNOUNCEMENT_NS}</nanosec></leaseAnnouncement></discovery_config>\n"
+           if len(addrs) == 1 else "")
+        + "      </builtin>\n")
     name = "hogan_loopback" if len(addrs) == 1 else "hogan_multihost"
     what = ("loopback only: UDPv4 on 127.0.0.1 and shared memory, discovery by unicast to 127.0.0.1"
             if len(addrs) == 1 else
