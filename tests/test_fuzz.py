@@ -199,7 +199,7 @@ def _check_controller(g: Graph) -> None:
     if bad and _transport_copies(g, bad):
         bad = []
     assert not bad, (f"a stamp answered twice or out of order: {bad[:3]} "
-                     f"(around: {stamps[max(0, bad[0][0] - 3):bad[0][0] + 4]})" if bad else "")
+                     f"(around: {stamps[max(0, bad[0][0] - 3):bad[0][0] + 4]}); {_who_answered(g, bad)}" if bad else "")
     for s in g.data["state"]:
         computed = s[-1] == 0.0 and math.isfinite(s[1])  # stale = 0 and the law ran
         assert not computed or np.all(np.isfinite(s)), s
@@ -233,6 +233,17 @@ def _transport_copies(g: Graph, bad: list) -> bool:
     print(f"middleware delivered {len(bad)} state message(s) twice (stamps {TRANSPORT_COPIES[-len(bad):]} s); "
           "the controller published each once")
     return True
+
+
+def _who_answered(g: Graph, bad: list) -> str:
+    """What tells a second answer of the controller from a second publisher in the domain."""
+    i = bad[0][0]
+    states = g.data["state"]
+    pubs = [(p.node_name, bytes(p.endpoint_gid).hex()[:16])
+            for p in g.node.get_publishers_info_by_topic("/impedance_controller/state")]
+    log = [ln for ln in g.proc.tail(400).splitlines() if "restarted" in ln or "stale" in ln][-8:]
+    return (f"states {states[i].tolist()} and {states[i + 1].tolist()}; state publishers {pubs}; "
+            f"nodes {g.node.get_node_names()}; controller stats {g.data['stats']}; log {log}")
 
 
 def _burst(g: Graph, topic: str, msgs) -> None:

@@ -406,6 +406,12 @@ def test_overflowing_inputs_raise_instead_of_returning_inf():
         impedance_law(ik([0.0, 0.35]), [1e200, 1e200], [0, 0], [0, 0.35], FIG3, True, MODEL)
 
 
+def test_finite_angles_whose_difference_overflows_raise():
+    """Found by test_fuzz: q = (-1.5e308, 1.5e308) is finite, q2 - q1 is not; math.sin(inf) raised ValueError."""
+    with pytest.raises(DomainError, match="q2 - q1 overflows"):
+        impedance_law([-1.5e308, 1.5e308], [0, 0], [0, 0], [0, 0.35], FIG3, True, MODEL)
+
+
 # ---- input validation -----------------------------------------------------------------------------------
 
 GOOD = dict(q=[0.6, 2.5], qdot=[0.1, -0.2], f_joystick=[1.0, 2.0], x0=[0.0, 0.35],

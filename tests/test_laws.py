@@ -393,6 +393,9 @@ def test_a_nan_input_never_gives_a_torque(name):
     (a,) = _offer(cy, 0, q, x0=[math.nan, 0.3])
     np.testing.assert_array_equal(a.torque, [0.0, 0.0])
     assert cy.counts["law_errors"] == 1 and math.isnan(a.state.get("x", math.nan))
+    (a,) = _offer(cy, 5, [-1.5e308, 1.5e308])  # finite angles, q2 - q1 = inf (the fuzz's find): refused too
+    np.testing.assert_array_equal(a.torque, [0.0, 0.0])
+    assert cy.counts["law_errors"] == 2
 
 
 # ---- parameters ------------------------------------------------------------------------------------

@@ -53,6 +53,7 @@ import numpy as np
 import pytest
 
 from hogan_lab.running import netns
+from hogan_lab.running.orchestrator import GRAPH
 from hogan_lab.running.rosenv import lease_domain, multihost_dds_env, ros_env
 
 VENV_PY = Path(sys.executable)
@@ -68,14 +69,9 @@ STOP_TIMEOUT_S = 10.0
 PLACEMENT = {"rig_sim": "rig", "recorder": "rig", "coordinator": "rig",
              "impedance_controller": "ctl", "trajectory_virtual": "trj"}
 # Who must see whom before the rig may start: topic -> (publisher, subscribers).
-EDGES = {
-    "/clock": ("rig_sim", ("trajectory_virtual", "impedance_controller")),
-    "/rig/joint_pots": ("rig_sim", ("impedance_controller", "hogan_recorder")),
-    "/rig/joystick": ("rig_sim", ("impedance_controller", "hogan_recorder")),
-    "/virtual_position": ("trajectory_virtual", ("impedance_controller", "hogan_recorder")),
-    "/rig/torque_cmd": ("impedance_controller", ("rig_sim", "hogan_recorder")),
-    "/impedance_controller/state": ("impedance_controller", ("hogan_recorder",)),
-}
+# The orchestrator's graph (one place) plus the recorder on every sampled topic and the controller's state.
+EDGES = {t: (pub, subs + (("hogan_recorder",) if t != "/clock" else ())) for t, (pub, subs) in GRAPH.items()}
+EDGES["/impedance_controller/state"] = ("impedance_controller", ("hogan_recorder",))
 SAMPLED = ("/rig/joint_pots", "/rig/joystick", "/rig/torque_cmd", "/virtual_position")
 
 

@@ -50,7 +50,7 @@ from typing import Callable
 
 import numpy as np
 
-from .law import BackwardDifference, DomainError
+from .law import BackwardDifference
 from .laws import Law
 from .params import ControllerConfig
 
@@ -289,7 +289,7 @@ class ControllerCycle:
             t0 = time.perf_counter()
             try:
                 out = self._law.step(q, qd, held[JOY], held[X0], cfg.velocity_period_s)
-            except DomainError as exc:
+            except (ValueError, ArithmeticError) as exc:  # DomainError, or a pluggable law's math on absurd input
                 self.counts["law_errors"] += 1
                 self._log("error", f"law refused inputs, zero torque: {exc}", True)
                 out = None

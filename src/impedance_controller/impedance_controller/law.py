@@ -215,8 +215,11 @@ def impedance_law(
     s1 = math.sin(q1)
     c2 = math.cos(q2)
     s2 = math.sin(q2)
-    s21 = math.sin(q2 - q1)
-    ic = model.i12_kgm2 * math.cos(q2 - q1)
+    q21 = q2 - q1
+    if not math.isfinite(q21):  # two finite angles near +-1.8e308 apart: sin(inf) would raise ValueError
+        raise DomainError(f"q: q2 - q1 overflows, got ({q1!r}, {q2!r})")
+    s21 = math.sin(q21)
+    ic = model.i12_kgm2 * math.cos(q21)
     i11 = model.i11_kgm2
     i22 = model.i22_kgm2
 
