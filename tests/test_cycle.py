@@ -368,6 +368,24 @@ def test_answer_is_frozen():
         a.torque = None
 
 
+def test_a_topic_lagging_more_than_a_second_is_late_not_a_new_stream():
+    """Each topic arrives in order, but one may fall behind the others (a loaded reader, a deep queue):
+    its old inputs, even 2 s old, are late inputs, ignored; no stamp is answered twice (seen in
+    test_fuzz when the restart was judged against the newest answered sample)."""
+    cy = ControllerCycle(cfg())
+    n = 300  # 2.7 s
+    answered = []
+    for k in range(n):  # pots and x0 in time, the joystick's reader stalled: every sample stale or skipped
+        q, _, x0 = inputs(k)
+        answered += [a.stamp_ns for a in cy.offer(POTS, k * T_NS, q) + cy.offer(X0, k * T_NS, x0)]
+    for k in range(n):  # then the joystick's queue, in order, 2.7 s behind
+        answered += [a.stamp_ns for a in cy.offer(JOY, k * T_NS, inputs(k)[1])]
+    assert cy.counts["stream_restarts"] == 0
+    assert len(answered) == len(set(answered)) and answered == sorted(answered)
+    (a,) = offer_all(cy, n)  # and the next sample is answered as usual
+    assert a.stamp_ns == n * T_NS and a.torque is not None
+
+
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_a_stream_restarted_from_zero_is_answered(mode):
     """The rig restarted from t = 0 (or a stray stamp far ahead was taken): a stamp more than 1 s

@@ -30,9 +30,13 @@ samples only (state stale = 0, skipped = 0), and only those feed the estimate.
 q'_k = wrap(q_k - q_p) / T, T = velocity_period_s, where p is the previous complete sample, if
 |t_k - t_p - T| <= T / 2 (integer ns); else q'_k = 0 (start, or a restart after a gap).
 
-New stream: an input stamped more than 1 s (STREAM_RESTART_BACK_NS) before the newest sample
-answered or given up restarts the pairing and the velocity estimate (`stream_restarts`), so a rig
-restarted from t = 0 is answered without restarting the controller.
+New stream: an input stamped more than 1 s (STREAM_RESTART_BACK_NS) before the newest input of
+its own kind restarts the pairing and the velocity estimate (`stream_restarts`), so a rig restarted
+from t = 0 is answered without restarting the controller. Each kind's own newest stamp, not the
+newest sample answered, because each topic arrives in order but the topics need not keep pace with
+one another: a reader more than 1 s behind the others (a loaded process, a deep queue) is late, not
+a new stream, and its old inputs are ignored (seen in test_fuzz: taken for a restart, an old
+stamp was answered a second time).
 
 Law (impedance_controller.laws): the one cfg.law names (eq23 by default), with its own state. The law
 state restarts with the velocity estimate (the first sample, after a gap, a new stream): after a gap the
@@ -56,10 +60,10 @@ from .params import ControllerConfig
 
 POTS, JOY, X0 = "pots", "joystick", "x0"
 KINDS = (POTS, JOY, X0)
-# A stamp this far before the newest answered or given-up one starts a new stream of samples
-# (the rig restarted from t = 0 in lockstep, or a stray stamp far ahead had been taken): the
-# pairing starts afresh instead of ignoring every later sample. Far beyond any late input
-# (a lockstep resend is the same stamp; a realtime input 1 s late is useless anyway).
+# A stamp this far before the newest one of its own kind starts a new stream of samples (the
+# rig restarted from t = 0 in lockstep, or a stray stamp far ahead had been taken): the pairing
+# starts afresh instead of ignoring every later sample. Far beyond any late input (a lockstep
+# resend is the same stamp; a realtime input 1 s late is useless anyway).
 STREAM_RESTART_BACK_NS = 1_000_000_000
 
 # level ("info" | "warning" | "error"), message, throttle (a message that may repeat every cycle)
@@ -99,7 +103,7 @@ def new_counts() -> dict[str, int]:
         "samples_skipped": 0,  # samples given up unanswered (both modes)
         "samples_incomplete": 0,  # realtime: given up at input_deadline_s without all three inputs
         "samples_superseded": 0,  # realtime: given up because a newer sample was answered first
-        "stream_restarts": 0,  # a stamp far before the newest sample: pairing started afresh
+        "stream_restarts": 0,  # a stamp far before the newest of its topic: pairing started afresh
     }
 
 
@@ -158,6 +162,7 @@ class ControllerCycle:
         self._pending: dict[int, _Pending] = {}  # stamp ns -> inputs so far
         self._answered: tuple[int, dict[str, np.ndarray]] | None = None  # last answered stamp, its inputs
         self._closed: int | None = None  # newest stamp answered or given up
+        self._newest: dict[str, int] = {}  # kind -> newest stamp offered of that kind, ns
         self._skipped_in_row = 0
         self._set_stale(False, "a new stream of samples")
         self._vel = BackwardDifference(self._cfg.velocity_period_s)
@@ -181,11 +186,15 @@ class ControllerCycle:
         if kind == POTS and value is not None:
             self._last_pots_s = now_s
             self._set_no_pots(False)
-        if self._closed is not None and s < self._closed - STREAM_RESTART_BACK_NS:
-            self._log("info", f"stamp {s} ns is {(self._closed - s) * 1e-9:.3f} s before the newest sample: "
+        newest = self._newest.get(kind)
+        if newest is not None and s < newest - STREAM_RESTART_BACK_NS:
+            self._log("info", f"{kind} stamp {s} ns is {(newest - s) * 1e-9:.3f} s before the newest {kind}: "
                               "a new stream of samples, pairing restarted", False)
             self.counts["stream_restarts"] += 1
             self._restart_pairing()
+            self._newest = dict.fromkeys(KINDS, s)  # the other kinds' next inputs belong to the new stream
+        elif newest is None or s > newest:
+            self._newest[kind] = s
         if self._closed is not None and s <= self._closed:
             ans = self._answered
             if ans is not None and s == ans[0] and value is not None and kind not in ans[1]:
