@@ -91,19 +91,40 @@ def test_arm_pressing_the_mounted_barrier_deflects_it_by_f_over_k():
     assert np.linalg.norm(st.qd) < 1e-4  # at rest
 
 
+# sha256 of the float64 bytes of _rigid_run()'s (600, 10) array, produced once with the code from before the
+# mount existed (718d95b^), on x86_64 Linux, numpy + pymunk of the venv:
+#   git worktree add --detach /tmp/ref 718d95b^ && PYTHONPATH=/tmp/ref/src/rig_sim .venv/bin/python -c \
+#     "<_rigid_run() below, with RigConfig.default_yaml_path -> /tmp/ref/src/rig_sim/config/rig_sim.yaml>"
+# (a change of the rig's physics or of its default YAML made on purpose changes it: regenerate it the same way)
+RIGID_BEFORE_MOUNT_SHA256 = "89aa55bed3c60d44e04d9d97df9fd4c64fd0413ee4bb05d56513d5383b8a00cf"
+
+
+def _rigid_run(cfg: RigConfig) -> np.ndarray:
+    """600 steps of 0.25 ms at tau = (0.3, -0.3) N m from the tip at (0, 0.39) m: the tip reaches the
+    barrier (y = 0.4 m) at step 335 and presses on it; per step q, qd, tip, joystick_link2, impulse."""
+    mech = Mechanism(cfg)
+    assert mech.barrier_body is None and mech.barrier_deflection_m() == 0.0
+    dt = cfg.step_ns * 1e-9
+    rows = []
+    for _ in range(600):
+        mech.step(dt, (0.3, -0.3))
+        st = mech.state()
+        rows.append(np.concatenate([st.q, st.qd, st.tip, st.joystick_link2, mech.impulse_on_barrier]))
+    return np.asarray(rows, dtype=np.float64)
+
+
 def test_rigid_default_is_the_static_space_bit_for_bit():
-    # mount_stiffness 0 = rigid: the other mount parameters change nothing, to the bit
+    # mount_stiffness 0 = rigid: the other mount parameters change nothing, and the run is the one of the code
+    # before the mount existed, to the bit
+    import hashlib
+
     base = RigConfig.default().replace({"initial.tip_m": [0.0, 0.39]})
     other = base.replace({"barrier.mount_damping_nspm": 77.0, "barrier.mount_mass_kg": 3.0})
-    runs = []
-    for cfg in (base, other):
-        mech = Mechanism(cfg)
-        assert mech.barrier_body is None and mech.barrier_deflection_m() == 0.0
-        dt = cfg.step_ns * 1e-9
-        mech.run(800, dt, (0.3, 0.3))  # presses the tip onto the barrier
-        st = mech.state()
-        runs.append(np.concatenate([st.q, st.qd, st.tip, st.joystick_link2, mech.impulse_on_barrier]))
-    assert np.array_equal(runs[0], runs[1])
+    run = _rigid_run(base)
+    assert run[-1, 9] > 0.1 and np.count_nonzero(run[:, 9]) > 200  # it pressed on the barrier (impulse, N s)
+    assert np.any(run[:, 6:8] != 0.0)  # the joystick felt it
+    assert hashlib.sha256(run.tobytes()).hexdigest() == RIGID_BEFORE_MOUNT_SHA256
+    assert np.array_equal(run, _rigid_run(other))
 
 
 @pytest.mark.parametrize("over,match", [
