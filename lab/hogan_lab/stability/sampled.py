@@ -50,6 +50,7 @@ from functools import lru_cache
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
+from impedance_controller import laws as _laws
 from scipy.linalg import expm
 
 __all__ = [
@@ -72,7 +73,9 @@ __all__ = [
     "principal_free_loops",
 ]
 
-LAWS = ("eq23", "jt_pd", "admittance")  # impedance_controller.laws' names
+# the controller's law names (its registry); each has its case in _controller, _DirectLaw and continuous_matrix,
+# where the admittance is the last (a law added to the registry needs its own case there)
+LAWS = tuple(_laws.LAWS)
 # A spectral radius within this of 1 is marginal, not unstable: e.g. the admittance law's reference with B = 0
 # and no force feedback, an undamped oscillator integrated by semi-implicit Euler (area-preserving), has
 # |z| = 1 exactly; computed, 1 +- 1e-16. It neither grows nor decays, so predicted_label does not call it
