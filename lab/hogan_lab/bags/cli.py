@@ -14,7 +14,7 @@ import yaml
 from hogan_lab.bags.format import NODE_PARAM_CHANGES_SECTION, NODE_PARAMS_SECTION, BagError
 from hogan_lab.bags.metadata import config_strings, default_bag_name
 from hogan_lab.bags.qos import DEFAULT_QOS_DEPTH
-from hogan_lab.bags.recorder import TopicSelection, record
+from hogan_lab.bags.recorder import FLUSH_PERIOD_S, TopicSelection, record
 from hogan_lab.bags.recovery import recover_bag
 
 
@@ -81,7 +81,8 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="comma-separated topics that must be matched before the ready file appears")
     p.add_argument("--qos-depth", type=int, default=DEFAULT_QOS_DEPTH,
                    help="queue depth (messages) for best-effort topics; reliable ones are KEEP_ALL")
-    p.add_argument("--flush-period", type=float, default=0.25, help="flush a chunk to disk every S seconds")
+    p.add_argument("--flush-period", type=float, default=FLUSH_PERIOD_S,
+                   help="flush a chunk to disk every S seconds")
     p.add_argument("--node-params", action=argparse.BooleanOptionalAction, default=None,
                    help="store every node's parameters (asked once per node) in the bag's configuration, "
                         f"section {NODE_PARAMS_SECTION!r}, and every later change with its time in "

@@ -22,6 +22,12 @@ from hogan_lab.bags.qos import DEFAULT_QOS_DEPTH, offered_from_rclpy, request_fo
 from hogan_lab.bags.schemas import lookup_type_hash, message_class, message_definition
 from hogan_lab.bags.writer import BagSummary, BagWriter
 
+NODE_NAME = "hogan_recorder"  # the recorder node's default name
+DISCOVERY_PERIOD_S = 0.2  # wall s between discovery passes (new topics, their publishers' QoS)
+FLUSH_PERIOD_S = 0.25  # wall s between flushes of the writer's chunk to disk (what a crash may lose)
+DRAIN_QUIET_S = 0.1  # wall s without a message after which the drain at the end is done
+DRAIN_MAX_S = 2.0  # wall s the drain at the end takes at most
+
 
 @dataclass(frozen=True)
 class TopicSelection:
@@ -62,7 +68,7 @@ class Recorder:
         context: Any = None,
         use_sim_time: bool = False,
         qos_depth: int = DEFAULT_QOS_DEPTH,
-        node_name: str = "hogan_recorder",
+        node_name: str = NODE_NAME,
         log: Callable[[str], None] | None = None,
         node_params: bool = False,
     ) -> None:
@@ -271,7 +277,7 @@ class RecorderRun:
             rec.writer.flush()
             self._next_flush = now + self.flush_period_s
 
-    def drain(self, executor: Any, quiet_s: float = 0.1, max_s: float = 2.0) -> None:
+    def drain(self, executor: Any, quiet_s: float = DRAIN_QUIET_S, max_s: float = DRAIN_MAX_S) -> None:
         """Take what DDS already delivered: spin until quiet_s pass without a message (at most max_s)."""
         rec = self.rec
         t_end = time.monotonic() + max_s
@@ -293,8 +299,8 @@ def record(
     stop: threading.Event | None = None,
     context: Any = None,
     qos_depth: int = DEFAULT_QOS_DEPTH,
-    discovery_period_s: float = 0.2,
-    flush_period_s: float = 0.25,
+    discovery_period_s: float = DISCOVERY_PERIOD_S,
+    flush_period_s: float = FLUSH_PERIOD_S,
     chunk_bytes: int = DEFAULT_CHUNK_BYTES,
     log: Callable[[str], None] = lambda s: print(s, flush=True),
     node_params: bool = False,

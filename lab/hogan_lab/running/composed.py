@@ -33,11 +33,12 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
+
 PROG = "hogan-composed"
 NODE_ORDER = ("rig_sim", "trajectory_virtual", "impedance_controller")  # also the flush order: producers first
-RECORDER_NODE = "hogan_recorder"
 RECORDER_READY_S = 30.0  # wall s the rig waits for the in-process recorder to match every recorded topic
-RECORDER_STEP_S = 0.05  # wall s between the in-process recorder's schedule checks (discovery 0.2 s, flush 0.25 s)
+RECORDER_STEP_S = 0.05  # wall s between the in-process recorder's schedule checks (finer than its periods)
 
 
 def node_factories() -> dict[str, Callable[[], Any]]:
@@ -122,6 +123,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
     from rig_bus import runner
     from rig_bus.netcheck import report_dds_bindings
 
+    from hogan_lab.bags.recorder import DRAIN_MAX_S
     from hogan_lab.running.rosenv import ensure_local_discovery
 
     ensure_local_discovery()  # loopback only, as every process the project starts (rig_bus.dds)
@@ -196,7 +198,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
             print(f"{n}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
             sys.stderr.flush()
         if rec is not None:  # after SIGTERM a short drain: the bag is closed inside runner.TERM_EXIT_S
-            _finish_recorder(rec, rec_run, executor, 0.5 if runner._terminating else 2.0)
+            _finish_recorder(rec, rec_run, executor, 0.5 if runner._terminating else DRAIN_MAX_S)
         runner._default_signals()  # the stats are out: the DDS teardown may not block a signal
         for node in nodes.values():
             node.destroy_node()
@@ -210,7 +212,7 @@ def _start_recorder(args: argparse.Namespace, config: dict[str, Any], rig: Any, 
     import datetime as _dt
 
     from hogan_lab.bags.format import RECOVER_HINT
-    from hogan_lab.bags.recorder import Recorder, RecorderRun, TopicSelection
+    from hogan_lab.bags.recorder import DISCOVERY_PERIOD_S, FLUSH_PERIOD_S, Recorder, RecorderRun, TopicSelection
     from hogan_lab.bags.writer import BagWriter
     from hogan_lab.running.orchestrator import recorded_topics
 
@@ -224,7 +226,7 @@ def _start_recorder(args: argparse.Namespace, config: dict[str, Any], rig: Any, 
     writer = BagWriter(Path(args.record), config, info)
     rec = Recorder(writer, TopicSelection(tuple(topics)), None, lockstep, log=log, node_name=RECORDER_NODE)
     log(f"recording into {args.record} (if this process is killed: {RECOVER_HINT.format(bag=args.record)})")
-    run = RecorderRun(rec, topics, args.record_ready_file, 0.2, 0.25, log)
+    run = RecorderRun(rec, topics, args.record_ready_file, DISCOVERY_PERIOD_S, FLUSH_PERIOD_S, log)
     run.step(time.monotonic())
     # steady clock: the recorder's node runs on sim time (its log times), which stands still before the start
     from rclpy.clock import Clock, ClockType
