@@ -153,7 +153,9 @@ def _ctl_setup(g: Graph) -> None:
 
 @pytest.fixture(scope="module")
 def ctl(tmp_path_factory):
-    g = _graph(tmp_path_factory, "impedance_controller", ["-p", "stats_period_s:=0.1"], _ctl_setup)
+    # use_sim_time as the orchestrator runs it in lockstep (its ROS time from the pots stamps)
+    g = _graph(tmp_path_factory, "impedance_controller", ["-p", "stats_period_s:=0.1", "-p", "use_sim_time:=true"],
+               _ctl_setup)
     try:
         spin_until(g.ex, lambda: all(p.get_subscription_count() >= 1 for p in g.pubs.values())
                    and g.node.count_publishers("/rig/torque_cmd") >= 1
@@ -316,7 +318,14 @@ def test_flood_at_ten_times_the_rate(ctl):
                 g.ex.spin_once(timeout_sec=0)
     t_sent = time.monotonic() - t0
     # every distinct sample is answered once, whatever the flood costs
-    spin_until(g.ex, lambda: len(g.data["state"]) >= before[1] + n_samples, 20.0, "the answers", g.proc)
+    try:
+        spin_until(g.ex, lambda: len(g.data["state"]) >= before[1] + n_samples, 20.0, "the answers", g.proc)
+    except AssertionError as exc:
+        got = sorted({round(s[0] / (T_NS * 1e-9)) - base for s in g.data["state"][before[1]:]})
+        missing = sorted(set(range(n_samples)) - set(got))
+        raise AssertionError(f"{exc}: {len(g.data['state']) - before[1]} states for {n_samples} samples, "
+                             f"sent in {t_sent:.2f} s; samples without one {missing[:20]}; "
+                             f"stats {g.data['stats']}") from None
     g_stats = lambda: g.data["stats"]["topics"][POTS]["received"]  # noqa: E731
     last, t_last = g_stats(), time.monotonic()
     while time.monotonic() - t_last < 1.0:  # the counters have settled (1 s = 10 stats periods)
@@ -335,6 +344,19 @@ def test_flood_at_ten_times_the_rate(ctl):
     assert stats["repeats_ignored"] - before[2] <= 3 * (repeats - 1) * n_samples, stats
     print(f"flood: sent {n_samples * repeats} per topic in {t_sent:.2f} s, the controller took {taken[POTS]} "
           f"on {POTS}; {stats['repeats_ignored'] - before[2]} repeats ignored")
+    assert g.proc.alive()
+
+
+def test_a_negative_stamp_is_an_input_not_a_crash(ctl):
+    """A sample stamped before 1970 (sec < 0): rclpy's Time refuses it, so the lockstep controller must
+    not set its ROS time from it; it is a new stream like any stamp far back, answered once."""
+    g = ctl
+    k = -1000
+    n_before = len(g.data["state"])
+    for t in (X0, JOY, POTS):
+        _send(g, t, k, GOOD[t])
+    spin_until(g.ex, lambda: any(abs(s[0] - k * T_NS * 1e-9) < 1e-12 for s in g.data["state"][n_before:]),
+               20.0, "the answer to a negative stamp", g.proc)
     assert g.proc.alive()
 
 
@@ -469,14 +491,14 @@ def trj(tmp_path_factory):
     assert rc == 0, g.proc.tail(30)
 
 
-clock_times = st.tuples(st.one_of(st.integers(0, 20), st.integers(0, 2**31 - 1)),
+clock_times = st.tuples(st.one_of(st.integers(0, 20), st.integers(-2**31, 2**31 - 1)),
                         st.one_of(st.integers(0, 999_999_999), st.just(0)))
 
 
 @FUZZ
 @given(st.lists(clock_times, min_size=1, max_size=8))
 def test_fuzz_clock(trj, times):
-    """/clock out of order, repeated, from 0 to 68 years: one finite x0 per /clock, with its stamp."""
+    """/clock out of order, repeated, 68 years before 1970 to 68 after: one finite x0 per /clock, with its stamp."""
     g = trj
     n0 = len(g.data["x0"])
     for sec, nsec in times:

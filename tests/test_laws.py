@@ -398,6 +398,18 @@ def test_a_nan_input_never_gives_a_torque(name):
     assert cy.counts["law_errors"] == 2
 
 
+@pytest.mark.parametrize("bad", [[math.nan, 0.0], [0.0, math.inf], [1.0, 2.0, 3.0], [1.0], [[1.0, 2.0], [3.0, 4.0]]])
+def test_a_plugged_law_returning_a_bad_torque_never_reaches_the_da(bad):
+    """A law of someone else's with a NaN, an inf or the wrong size in its torque: the cycle sends zero
+    torque and counts a law error (np.clip would have passed the NaN on to the rig)."""
+    cy = ControllerCycle(cfg_with(law="eq23"))
+    good = cy.law.step
+    cy.law.step = lambda *a: dataclasses.replace(good(*a), torque=np.array(bad))
+    (a,) = _offer(cy, 0, ik(XP))
+    np.testing.assert_array_equal(a.torque, [0.0, 0.0])
+    assert cy.counts["law_errors"] == 1 and cy.counts["cycles"] == 0
+
+
 # ---- parameters ------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name, value, match", [

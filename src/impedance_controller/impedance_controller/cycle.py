@@ -48,6 +48,7 @@ Clip: each torque to +-torque_limit_nm after the law (`clipped` counts the cycle
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -68,6 +69,17 @@ STREAM_RESTART_BACK_NS = 1_000_000_000
 
 # level ("info" | "warning" | "error"), message, throttle (a message that may repeat every cycle)
 LogFn = Callable[[str, str, bool], None]
+
+
+def _two_finite(torque: object) -> list[float] | None:
+    """A law's torque as 2 finite floats (N m), or None (a pluggable law's NaN, inf or wrong size)."""
+    try:
+        raw = torque.tolist() if isinstance(torque, np.ndarray) else list(torque)  # type: ignore[call-overload]
+        if len(raw) == 2 and math.isfinite(raw[0]) and math.isfinite(raw[1]):
+            return raw
+    except (TypeError, ValueError):
+        pass
+    return None
 
 
 def _no_log(level: str, message: str, throttle: bool) -> None:
@@ -303,11 +315,17 @@ class ControllerCycle:
                 self._log("error", f"law refused inputs, zero torque: {exc}", True)
                 out = None
             dt = time.perf_counter() - t0
+            raw = _two_finite(out.torque) if out is not None else None
+            if out is not None and raw is None:
+                # a pluggable law's own fault: never to the D/A (np.clip would pass a NaN on)
+                self.counts["law_errors"] += 1
+                self._log("error", f"law returned torque {out.torque!r}, not 2 finite values: zero torque", True)
+                out = None
             if out is not None:
                 self.counts["cycles"] += 1
                 # np.clip's min(max()) in plain floats, several times cheaper for two values (issue 14)
                 lim = cfg.torque_limit_nm
-                r1, r2 = out.torque.tolist()
+                r1, r2 = raw
                 c1, c2 = min(max(r1, -lim), lim), min(max(r2, -lim), lim)
                 tau = np.array((c1, c2))
                 clipped = c1 != r1 or c2 != r2

@@ -201,8 +201,8 @@ class ImpedanceControllerNode(Node):
         counts = self._io_counts["topics"][topic]
         counts["received"] += 1
         s = conv.stamp_ns(msg.header.stamp)
-        if topic == POTS and self._set_ros_time is not None and self.cfg.mode == "lockstep":
-            self._set_ros_time(Clock(clock=msg.header.stamp))
+        if topic == POTS and self._set_ros_time is not None and self.cfg.mode == "lockstep" and s >= 0:
+            self._set_ros_time(Clock(clock=msg.header.stamp))  # (rclpy's Time refuses a negative stamp)
         try:
             value = _READERS[topic](msg)
         except (ValueError, TypeError) as exc:

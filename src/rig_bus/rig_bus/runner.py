@@ -84,16 +84,17 @@ class Waiter:
     rig's nodes, docs/benchmarks.md; a lockstep cycle has three hops, each a wake-up).
 
     `spin_once(timeout_s)` waits on one wait set of the nodes' subscriptions, timers and services
-    only; every ready subscription's messages are taken at once and handed to its callback in
-    this thread (as the executor would, one after another; callback groups play no part in a
-    single thread); a ready timer or service is left to `executor.spin_once(0)`, as are the rest
+    only; the ready subscriptions' messages are taken, one per reader in turn until all are empty,
+    and handed to their callbacks in this thread (as the executor would; callback groups play no
+    part in a single thread); a ready timer or service is left to `executor.spin_once(0)`, as are the rest
     (QoS-event handlers, guard conditions) at least every `pass_s` of wall time. The nodes may
     change their timers (parameter changes): the wait set is rebuilt from the nodes on each call.
 
     The time source's /clock subscription of a use_sim_time node (rclpy's, depth 1, best effort)
-    is not waited on: it would wake the node once more per lockstep cycle for a clock that none of
-    the nodes' data depend on (the stamps come from the messages). Its latest message is taken
-    every pass_s, so the node's ROS time (stats' and /diagnostics' stamps) lags by at most that.
+    is not waited on: it would wake the node once more per lockstep cycle for a clock that the
+    nodes' sample data do not depend on (the stamps come from the messages). Its latest message
+    is taken at every wake-up and every pass_s, so the node's ROS time (stats' and /diagnostics'
+    stamps, a composed recorder's log_time) lags by at most one wake-up.
 
     A node may name subscriptions not worth a wake-up of their own right now (`waiter_quiet()`,
     e.g. the lockstep controller's x0 between an answer and the next sample's pots): they are
@@ -117,30 +118,35 @@ class Waiter:
     def _is_time_source(self, sub: Any) -> bool:
         return isinstance(getattr(sub.callback, "__self__", None), self._time_source)
 
-    def _dispatch(self, sub: Any) -> None:
-        """Every message waiting in sub's reader, to its callback."""
-        with_info = sub._callback_type is not self._message_only
-        while True:
-            try:
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, sub.raw)
-            except self._invalid:  # destroyed by an earlier callback
-                return
-            if got is None:
-                return
-            self.counts["taken"] += 1
-            if with_info:
-                sub.callback(*got)
-            else:
-                sub.callback(got[0])
+    def _take_one(self, sub: Any) -> bool:
+        """One message waiting in sub's reader, to its callback; False if there was none."""
+        try:
+            with sub.handle:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+        except self._invalid:  # destroyed by an earlier callback
+            return False
+        if got is None:
+            return False
+        self.counts["taken"] += 1
+        if sub._callback_type is not self._message_only:
+            sub.callback(*got)
+        else:
+            sub.callback(got[0])
+        return True
 
-    def spin_once(self, timeout_s: float) -> None:
-        """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready."""
-        import time
+    def _dispatch(self, subs: list[Any]) -> None:
+        """Every message waiting in subs' readers, to their callbacks, one per reader in turn (as the
+        executor takes them): the topics stay interleaved as they came. Why not each reader's whole
+        queue at once: a node fed faster than it reads (test_fuzz's flood) would then take sample k+1's
+        x0 before sample k's joystick, and a lockstep controller gives up sample k on seeing k+1."""
+        while subs:
+            subs = [sub for sub in subs if self._take_one(sub)]
 
-        ex = self._ex
+    def _entities(self) -> tuple[list, list, list, list, list]:
+        """The executor's nodes' subscriptions to wait on, timers, services, the time sources'
+        /clock readers and the subscriptions the nodes call quiet right now."""
         subs, timers, services, cold, quiet = [], [], [], [], []
-        for node in ex.get_nodes():
+        for node in self._ex.get_nodes():
             q = getattr(node, "waiter_quiet", None)
             q = q() if q is not None else ()
             quiet.extend(q)
@@ -151,13 +157,22 @@ class Waiter:
                     subs.append(sub)
             timers.extend(node.timers)
             services.extend(node.services)
+        return subs, timers, services, cold, quiet
+
+    def spin_once(self, timeout_s: float) -> None:
+        """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready."""
+        import time
+
+        ex = self._ex
         now = time.monotonic_ns()
         if now >= self._next_pass:
             self._next_pass = now + self._pass_ns
             self.counts["executor_passes"] += 1
-            for sub in (*cold, *quiet):
-                self._dispatch(sub)
+            _, _, _, cold, quiet = self._entities()
+            self._dispatch([*cold, *quiet])
             ex.spin_once(timeout_sec=0.0)
+        # after the pass: its callbacks may have changed what is quiet, or the timers
+        subs, timers, services, cold, quiet = self._entities()
         ws = self._rclpy.WaitSet(len(subs), 0, len(timers), 0, len(services), 0, ex.context.handle)
         ws.clear_entities()
         try:
@@ -178,11 +193,9 @@ class Waiter:
         if not (ready_subs or ready_timers or ready_services):
             return
         self.counts["wakeups"] += 1
-        for s in quiet:
-            self._dispatch(s)
-        for s in subs:
-            if s.handle.pointer in ready_subs:
-                self._dispatch(s)
+        # the time sources' latest /clock too (depth 1, not waited on): a node's ROS time, e.g. a
+        # composed recorder's log_time, then lags by one wake-up, not by up to pass_s
+        self._dispatch([*cold, *quiet, *(s for s in subs if s.handle.pointer in ready_subs)])
         # a cancelled timer may still show as ready (the executor checks it the same way)
         if ready_services or any(t.handle.pointer in ready_timers and t.handle.is_timer_ready() for t in timers):
             self.counts["executor_passes"] += 1

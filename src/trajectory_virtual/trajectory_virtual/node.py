@@ -130,7 +130,7 @@ class TrajectoryVirtualNode(Node):
 
     def _on_clock(self, msg: Clock) -> None:
         self.counts["clock_received"] += 1
-        if self._set_ros_time is not None:
+        if self._set_ros_time is not None and msg.clock.sec >= 0:  # rclpy's Time refuses a negative one
             self._set_ros_time(msg)
         tc = clock_seconds(msg)
         if self._t_origin is None:
