@@ -326,3 +326,47 @@ def test_scenario_key_composition_checked():
         parse_scenario({**base, "composition": "together"})
     with pytest.raises(ScenarioError, match="composition: composed runs lockstep only"):
         parse_scenario({**base, "mode": "realtime", "composition": "composed"})
+
+
+class _StuckNode:
+    """A node whose readers never acknowledge: its flush waits its whole timeout (on the fake clock)."""
+
+    def __init__(self, clock: list[float]) -> None:
+        self.clock, self.given = clock, []
+
+    def flush_at_exit(self, timeout_s: float) -> None:
+        self.given.append(timeout_s)
+        self.clock[0] += timeout_s
+
+    def stats(self) -> dict[str, Any]:
+        return {}
+
+
+@pytest.mark.parametrize("terminating", [True, False], ids=["SIGTERM", "SIGINT"])
+def test_exit_flushes_drain_and_close_share_one_deadline(terminating, capsys):
+    """Three nodes whose flushes each wait their whole timeout, then the drain and the bag's close: all
+    inside the kernel backstop after SIGTERM, inside half the orchestrator's stop timeout after SIGINT."""
+    from rig_bus.runner import TERM_EXIT_S
+
+    from hogan_lab.bags.recorder import DRAIN_MAX_S
+    from hogan_lab.running.composed import CLOSE_RESERVE_S, TERM_DRAIN_S, _flush_nodes, exit_budget
+    from hogan_lab.running.orchestrator import STOP_TIMEOUT_S
+
+    t0 = 1000.0
+    clock = [t0]
+    flush_end, drain_end = exit_budget(terminating, True, t0, TERM_EXIT_S - 0.05 if terminating else None)
+    nodes = {n: _StuckNode(clock) for n in ("rig_sim", "trajectory_virtual", "impedance_controller")}
+    _flush_nodes(nodes, flush_end, lambda: True, clock=lambda: clock[0])
+    assert [len(nd.given) for nd in nodes.values()] == [1, 1, 1]
+    assert nodes["rig_sim"].given[0] == flush_end - t0 > 0.5  # the first flush may take all of the flushes' time
+    assert clock[0] == flush_end  # the others got what was left (nothing): stats out, no wait
+    assert drain_end - flush_end == (TERM_DRAIN_S if terminating else DRAIN_MAX_S)
+    total = drain_end + CLOSE_RESERVE_S - t0
+    if terminating:
+        assert total == pytest.approx(TERM_EXIT_S - 0.05)
+    else:
+        assert total <= 0.5 * STOP_TIMEOUT_S + 1e-9
+    assert capsys.readouterr().err.count(": stats {}") == 3
+    # no recorder: the flushes get the drain's share too; a backstop already past: nothing, but no negative time
+    assert exit_budget(terminating, False, t0)[0] == exit_budget(terminating, False, t0)[1]
+    assert exit_budget(True, True, t0, 0.1) == (t0, t0)

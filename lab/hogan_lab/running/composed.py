@@ -19,7 +19,9 @@ Signals and exit codes: rig_bus.runner's policy (SIGINT and SIGTERM end the spin
 kernel backstop and shortens the flush), bad arguments or parameters: one line
 `hogan-composed: bad ...` on stderr, exit 2. At exit every node flushes (its final stats out, reliable
 readers acknowledged, producers first), then prints `<node>: stats {json}` on stderr, as its own process
-would; the recorder, last, drains what was delivered, closes the bag and prints its stats line too.
+would; the recorder, last, drains what was delivered, closes the bag and prints its stats line too. All of
+that shares one deadline (exit_budget): inside the kernel backstop after SIGTERM, else well inside the
+orchestrator's STOP_TIMEOUT_S.
 With --record the rig steps only once the recorder has matched every recorded topic (RECORDER_READY_S;
 else exit 1), so the bag holds every message from the first sample, with autostart too.
 """
@@ -39,6 +41,8 @@ PROG = "hogan-composed"
 NODE_ORDER = ("rig_sim", "trajectory_virtual", "impedance_controller")  # also the flush order: producers first
 RECORDER_READY_S = 30.0  # wall s the rig waits for the in-process recorder to match every recorded topic
 RECORDER_STEP_S = 0.05  # wall s between the in-process recorder's schedule checks (finer than its periods)
+CLOSE_RESERVE_S = 0.3  # wall s kept at the end of the exit budget for the recorder node's removal and the bag's close
+TERM_DRAIN_S = 0.5  # wall s kept for the recorder's drain after SIGTERM (the nodes' flushes get the rest)
 
 
 def node_factories() -> dict[str, Callable[[], Any]]:
@@ -49,6 +53,40 @@ def node_factories() -> dict[str, Callable[[], Any]]:
 
     return {"rig_sim": RigNode, "trajectory_virtual": TrajectoryVirtualNode,
             "impedance_controller": ImpedanceControllerNode}
+
+
+def exit_budget(terminating: bool, recording: bool, now: float,
+                term_left_s: float | None = None) -> tuple[float, float]:
+    """(flush_end, drain_end), monotonic s: the nodes' flushes, one after the other, share the time until
+    flush_end; the recorder drains until drain_end and then closes the bag within CLOSE_RESERVE_S.
+    After SIGTERM all of it ends CLOSE_RESERVE_S before the kernel backstop (term_left_s: its time left,
+    s; None: rig_bus.runner.TERM_EXIT_S), the drain keeping TERM_DRAIN_S; else (SIGINT, or the run done)
+    within half the orchestrator's STOP_TIMEOUT_S (the other half: the DDS teardown and the interpreter's
+    exit), the drain keeping the recorder's DRAIN_MAX_S."""
+    from hogan_lab.bags.recorder import DRAIN_MAX_S
+    from hogan_lab.running.orchestrator import STOP_TIMEOUT_S
+
+    if terminating:
+        from rig_bus.runner import TERM_EXIT_S
+
+        total, drain = (TERM_EXIT_S if term_left_s is None else term_left_s), TERM_DRAIN_S
+    else:
+        total, drain = 0.5 * STOP_TIMEOUT_S, DRAIN_MAX_S
+    drain_end = now + max(0.0, total - CLOSE_RESERVE_S)
+    return (max(now, drain_end - drain) if recording else drain_end), drain_end
+
+
+def _flush_nodes(nodes: dict[str, Any], flush_end: float, ok: Callable[[], bool],
+                 clock: Callable[[], float] = time.monotonic) -> None:
+    """Each node's flush_at_exit in turn with the time left until flush_end (monotonic s), then its stats line."""
+    for n, node in nodes.items():
+        try:
+            if ok():
+                node.flush_at_exit(max(0.0, flush_end - clock()))
+        except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal, or a context gone: go on
+            pass
+        print(f"{n}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
+        sys.stderr.flush()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -189,16 +227,12 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
         pass
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # as runner.main: from now on SIGTERM acts in the kernel
-        for n, node in nodes.items():
-            try:
-                if rclpy.ok():
-                    node.flush_at_exit(runner.TERM_FLUSH_S) if runner._terminating else node.flush_at_exit()
-            except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal, or a context gone: go on
-                pass
-            print(f"{n}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
-            sys.stderr.flush()
-        if rec is not None:  # after SIGTERM a short drain: the bag is closed inside runner.TERM_EXIT_S
-            _finish_recorder(rec, rec_run, executor, 0.5 if runner._terminating else DRAIN_MAX_S)
+        # one deadline for the flushes, the drain and the bag's close (serial budgets would overrun the backstops)
+        flush_end, drain_end = exit_budget(runner._terminating, rec is not None, time.monotonic(),
+                                           signal.getitimer(signal.ITIMER_REAL)[0] or None)
+        _flush_nodes(nodes, flush_end, rclpy.ok)
+        if rec is not None:
+            _finish_recorder(rec, rec_run, executor, min(DRAIN_MAX_S, max(0.0, drain_end - time.monotonic())))
         runner._default_signals()  # the stats are out: the DDS teardown may not block a signal
         for node in nodes.values():
             node.destroy_node()
