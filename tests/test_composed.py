@@ -192,7 +192,8 @@ def test_same_messages_message_by_message(runs):
 
 def test_same_final_counters(runs):
     """The nodes' final stats: the same counts (the wall-time fields aside)."""
-    wall = {"resends", "commands_late", "compute_time_s", "compute_time"}
+    # "published" counts a resend's messages too: compared below, where a resend explains a difference
+    wall = {"resends", "commands_late", "compute_time_s", "compute_time", "published"}
     for topic in (topics.RIG_STATS, topics.CONTROLLER_STATS, topics.TRAJECTORY_STATS):
         ref = _final_stats(runs["separate"]["bag"], topic)
         for case in ("composed", "composed_recorder_process"):
