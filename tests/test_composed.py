@@ -371,3 +371,33 @@ def test_exit_flushes_drain_and_close_share_one_deadline(terminating, capsys):
     # no recorder: the flushes get the drain's share too; a backstop already past: nothing, but no negative time
     assert exit_budget(terminating, False, t0)[0] == exit_budget(terminating, False, t0)[1]
     assert exit_budget(True, True, t0, 0.1) == (t0, t0)
+
+
+def test_recorder_that_fails_to_start_leaves_its_bag_closed(monkeypatch, tmp_path):
+    import argparse
+    from types import SimpleNamespace
+
+    import hogan_lab.bags.recorder as recorder_mod
+    import hogan_lab.bags.writer as writer_mod
+    from hogan_lab.running import composed
+
+    made = []
+
+    class _Writer:
+        def __init__(self, *a: Any, **k: Any) -> None:
+            self.closed = False
+            made.append(self)
+
+        def close(self) -> None:
+            self.closed = True
+
+    def _refuse(*a: Any, **k: Any) -> None:
+        raise RuntimeError("no node today")
+
+    monkeypatch.setattr(writer_mod, "BagWriter", _Writer)
+    monkeypatch.setattr(recorder_mod, "Recorder", _refuse)
+    args = argparse.Namespace(record=str(tmp_path / "bag"), record_topics=["/clock"], record_ready_file=None)
+    rig = SimpleNamespace(lockstep=True, cfg=SimpleNamespace(markers=False))
+    with pytest.raises(RuntimeError, match="no node today"):
+        composed._start_recorder(args, {}, rig, None, list(composed.NODE_ORDER))
+    assert len(made) == 1 and made[0].closed

@@ -258,16 +258,25 @@ def _start_recorder(args: argparse.Namespace, config: dict[str, Any], rig: Any, 
             "publish_time": "dds_source_timestamp"}
     log = lambda s: print(s, flush=True)  # noqa: E731 - the recorder's own lines, as hogan-record prints them
     writer = BagWriter(Path(args.record), config, info)
-    rec = Recorder(writer, TopicSelection(tuple(topics)), None, lockstep, log=log, node_name=RECORDER_NODE)
-    log(f"recording into {args.record} (if this process is killed: {RECOVER_HINT.format(bag=args.record)})")
-    run = RecorderRun(rec, topics, args.record_ready_file, DISCOVERY_PERIOD_S, FLUSH_PERIOD_S, log)
-    run.step(time.monotonic())
-    # steady clock: the recorder's node runs on sim time (its log times), which stands still before the start
-    from rclpy.clock import Clock, ClockType
+    rec = None
+    try:
+        rec = Recorder(writer, TopicSelection(tuple(topics)), None, lockstep, log=log, node_name=RECORDER_NODE)
+        log(f"recording into {args.record} (if this process is killed: {RECOVER_HINT.format(bag=args.record)})")
+        run = RecorderRun(rec, topics, args.record_ready_file, DISCOVERY_PERIOD_S, FLUSH_PERIOD_S, log)
+        run.step(time.monotonic())
+        # steady clock: the recorder's node runs on sim time (its log times), which stands still before the start
+        from rclpy.clock import Clock, ClockType
 
-    rec.node.create_timer(RECORDER_STEP_S, lambda: run.step(time.monotonic()),
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
-    executor.add_node(rec.node)
+        rec.node.create_timer(RECORDER_STEP_S, lambda: run.step(time.monotonic()),
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        executor.add_node(rec.node)
+    except BaseException:  # the caller gets no recorder to finish: the bag is closed here
+        try:
+            if rec is not None:
+                rec.close()
+        finally:
+            writer.close()
+        raise
     return rec, run
 
 
