@@ -451,6 +451,7 @@ def run_variant(
                         raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: "
                                                 "the recorder never reported ready")
                     time.sleep(0.01)
+                phases["start_to_recorder_ready"] = time.monotonic() - t_start  # = connected: the process's own check
             else:
                 watcher = GraphWatcher(lease.domain_id)
             while watcher is not None:
