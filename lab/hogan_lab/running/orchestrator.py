@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from rig_bus import topics
+from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
 from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenario, ScenarioError, Variant,
@@ -381,7 +382,7 @@ def run_variant(
     rig = dict(variant.rig, mode=scenario.mode, duration_s=scenario.duration_s, autostart=self_start,
                exit_when_done=True)
     if not lockstep:  # the rig's own check, on top of the graph wait below: its first sample reaches them
-        rig["start.wait_for_readers"] = "trajectory_virtual,hogan_recorder"
+        rig["start.wait_for_readers"] = f"trajectory_virtual,{RECORDER_NODE}"
     traj = dict(variant.trajectory)
     cname = variant.controller_node
     # a foreign controller gets its section as given (and use_sim_time); `mode` is impedance_controller's
