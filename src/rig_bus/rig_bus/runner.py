@@ -84,10 +84,10 @@ class Waiter:
     rig's nodes, docs/benchmarks.md; a lockstep cycle has three hops, each a wake-up).
 
     `spin_once(timeout_s)` waits on one wait set of the nodes' subscriptions, timers and services
-    only; the ready subscriptions' messages are taken, one per reader in turn until all are empty,
-    and handed to their callbacks in this thread (as the executor would; callback groups play no
-    part in a single thread); a ready timer or service is left to `executor.spin_once(0)`, as are the rest
-    (QoS-event handlers, guard conditions) at least every `pass_s` of wall time. The nodes may
+    only; one message of each ready subscription is taken and handed to its callback in this
+    thread (as the executor would per wait; callback groups play no part in a single thread); a
+    ready timer or service is left to `executor.spin_once(0)`, as are the rest (QoS-event
+    handlers, guard conditions) at least every `pass_s` of wall time. The nodes may
     change their timers (parameter changes): the wait set is rebuilt from the nodes on each call.
 
     The time source's /clock subscription of a use_sim_time node (rclpy's, depth 1, best effort)
@@ -98,7 +98,7 @@ class Waiter:
 
     A node may name subscriptions not worth a wake-up of their own right now (`waiter_quiet()`,
     e.g. the lockstep controller's x0 between an answer and the next sample's pots): they are
-    left out of the wait and taken first at every wake-up (and every pass_s).
+    left out of the wait and taken at every wake-up, in turn with the ready readers.
     """
 
     def __init__(self, executor: Any, pass_s: float = 0.1) -> None:
@@ -118,29 +118,26 @@ class Waiter:
     def _is_time_source(self, sub: Any) -> bool:
         return isinstance(getattr(sub.callback, "__self__", None), self._time_source)
 
-    def _take_one(self, sub: Any) -> bool:
-        """One message waiting in sub's reader, to its callback; False if there was none."""
-        try:
-            with sub.handle:
-                got = sub.handle.take_message(sub.msg_type, sub.raw)
-        except self._invalid:  # destroyed by an earlier callback
-            return False
-        if got is None:
-            return False
-        self.counts["taken"] += 1
-        if sub._callback_type is not self._message_only:
-            sub.callback(*got)
-        else:
-            sub.callback(got[0])
-        return True
-
     def _dispatch(self, subs: list[Any]) -> None:
-        """Every message waiting in subs' readers, to their callbacks, one per reader in turn (as the
-        executor takes them): the topics stay interleaved as they came. Why not each reader's whole
-        queue at once: a node fed faster than it reads (test_fuzz's flood) would then take sample k+1's
-        x0 before sample k's joystick, and a lockstep controller gives up sample k on seeing k+1."""
-        while subs:
-            subs = [sub for sub in subs if self._take_one(sub)]
+        """One message of each of subs' readers (if any) to its callback, as the executor takes them
+        per wait. Why not more: the readers' queues are then read at the pace they fill, and the
+        topics stay interleaved about as they came. Taking each reader's whole queue (or all of them
+        and sorting by the DDS reception or source stamp, both measured worse under load), one topic
+        ran ahead of the others: with a node fed faster than it reads (test_fuzz's flood) sample
+        k+1's input came before sample k's. Lockstep has one message per reader a cycle."""
+        for sub in subs:
+            try:
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+            except self._invalid:  # destroyed by an earlier callback
+                continue
+            if got is None:
+                continue
+            self.counts["taken"] += 1
+            if sub._callback_type is not self._message_only:
+                sub.callback(*got)
+            else:
+                sub.callback(got[0])
 
     def _entities(self) -> tuple[list, list, list, list, list]:
         """The executor's nodes' subscriptions to wait on, timers, services, the time sources'
@@ -168,8 +165,8 @@ class Waiter:
         if now >= self._next_pass:
             self._next_pass = now + self._pass_ns
             self.counts["executor_passes"] += 1
-            _, _, _, cold, quiet = self._entities()
-            self._dispatch([*cold, *quiet])
+            subs, _, _, cold, quiet = self._entities()
+            self._dispatch([*cold, *quiet, *subs])  # one of each, the quiet ones too, in turn
             ex.spin_once(timeout_sec=0.0)
         # after the pass: its callbacks may have changed what is quiet, or the timers
         subs, timers, services, cold, quiet = self._entities()
