@@ -207,6 +207,7 @@ def test_bad_startup_configuration_exits_nonzero_with_a_clear_message(tmp_path, 
 _REAL_RUN_VARIANT = orch.run_variant
 KILL_AFTER_K = 40  # the kill comes once the probe has seen sample 40 (0.36 s simulated)
 RUN_ON_K = 12  # samples the rig must step after the kill before the orchestrator may notice it
+KILL_RUN_S = 60.0  # simulated s of the kill runs: they end at the kill, long before this
 FLUSH_WAIT_S = 0.6  # recorder case: > 2 x its 0.25 s flush period, so that sample KILL_AFTER_K is on disk
 
 
@@ -286,7 +287,9 @@ def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_p
     # (a dead reliable reader stretches a lockstep cycle to ~40 ms until DDS notices it, 20 s; a busy
     # machine adds to that, past FAST_MISS's 0.05 s).
     rig_cfg = {} if victim == "recorder" else FAST_MISS
-    sc_file.write_text(json.dumps(short_scenario("kill_test", 5.0, {"name": "ff"}, rig_cfg)))
+    # 60 s simulated, far beyond the kill (the run ends with it): at today's 4-10x real time a 5 s run
+    # was over before sample k_kill + RUN_ON_K now and then (the probe waits 1.1 s around the kill)
+    sc_file.write_text(json.dumps(short_scenario("kill_test", KILL_RUN_S, {"name": "ff"}, rig_cfg)))
     out, bags = tmp_path / "out", tmp_path / "bags"
     code = orch.main([str(sc_file), "--out", str(out), "--bags", str(bags), "--quiet"])
     err = capsys.readouterr().err
