@@ -198,6 +198,23 @@ def realtime_markdown(sec: dict[str, Any], started_utc: str, load: float) -> lis
             *bench_realtime.table(sec), "", REALTIME_END]
 
 
+def keep_hand_sections(new: str, old: str) -> str:
+    """`new` with every marked section of `old` (`<!-- NAME: begin -->` ... `<!-- NAME: end -->`) that `new`
+    lacks, after the realtime section (else at the end): measured by other scripts (e.g. bench_graph.py
+    --steps), they are not lost when the full run writes the report anew."""
+    import re
+
+    for m in re.finditer(r"<!-- (.+?): begin -->.*?<!-- \1: end -->", old, flags=re.S):
+        if f"<!-- {m.group(1)}: begin -->" in new:
+            continue
+        if REALTIME_END in new:
+            i = new.index(REALTIME_END) + len(REALTIME_END)
+            new = new[:i] + "\n\n" + m.group(0) + new[i:]
+        else:
+            new = new.rstrip("\n") + "\n\n" + m.group(0) + "\n"
+    return new
+
+
 def run_realtime_only(quick: bool, out: str | None, log: Callable[[str], None]) -> int:
     """`--only realtime`: the side-by-side cases alone; JSON, and its section of the Markdown."""
     P = {k: v[1 if quick else 0] for k, v in PLAN.items()}
@@ -438,7 +455,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.render:
         rep = json.loads(Path(args.render).read_text())
         md = Path(args.out) / "benchmarks.md" if args.out else REPO / "docs" / "benchmarks.md"
-        md.write_text(markdown(rep))
+        md.write_text(keep_hand_sections(markdown(rep), md.read_text() if md.exists() else ""))
         print(f"wrote {md}")
         return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -456,7 +473,7 @@ def main(argv: list[str] | None = None) -> int:
     for sec in report["sections"].values():
         sec.pop("text", None)  # the profile's raw text is in the Markdown tables already
     json_path.write_text(json.dumps(report, indent=1, default=float))
-    md_path.write_text(markdown(report))
+    md_path.write_text(keep_hand_sections(markdown(report), md_path.read_text() if md_path.exists() else ""))
     print_table(report)
     print(f"\nwrote {json_path} and {md_path} ({report['wall_s']:.0f} s)")
     return 0 if not report["problems"] else 1
