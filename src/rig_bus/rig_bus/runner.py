@@ -58,7 +58,9 @@ def plain(v: Any) -> Any:
     return list(v) if hasattr(v, "tolist") and not isinstance(v, (str, bytes)) else v
 
 
-TERM_FLUSH_S = 0.8  # wall s the node's flush_at_exit may wait for readers' acks after SIGTERM
+TERM_FLUSH_S = 0.5  # wall s the node's flush_at_exit may wait for readers' acks after SIGTERM (the loopback profile
+# heartbeats every 0.1 s, so a live reader acks well within it; a dead one costs all of it, and the DDS teardown
+# after it must still fit TERM_EXIT_S: with 0.8 s a node once met the backstop, test_node_cli "after")
 TERM_EXIT_S = 1.8  # wall s from SIGTERM to the kernel ending the process if the teardown has not
 _terminating = False  # a SIGTERM came: flush briefly
 
