@@ -173,7 +173,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
     # rig_bus.runner's signal policy (its docstring says why): SIGTERM -> KeyboardInterrupt plus the
     # kernel backstop; SIGINT -> KeyboardInterrupt even when inherited ignored.
     signal.signal(signal.SIGTERM, runner._raise_interrupt)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, runner._raise_interrupt)
     nodes: dict[str, Any] = {}
     rec = rec_run = None
     executor = None
@@ -226,6 +226,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        runner.interrupt_taken()  # ended: a swallowed signal still pending must not break the teardown
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # as runner.main: from now on SIGTERM acts in the kernel
         # one deadline for the flushes, the drain and the bag's close (serial budgets would overrun the backstops)
         flush_end, drain_end = exit_budget(runner._terminating, rec is not None, time.monotonic(),

@@ -162,6 +162,7 @@ class Waiter:
         """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready."""
         import time
 
+        raise_pending_interrupt()
         ex = self._ex
         now = time.monotonic_ns()
         if now >= self._next_pass:
@@ -219,12 +220,34 @@ def own_sim_clock(node: Any) -> Callable[[Any], None] | None:
     return ts.clock_callback
 
 
+_interrupt_pending = False  # a signal's KeyboardInterrupt not yet taken (see raise_pending_interrupt)
+
+
 def _raise_interrupt(signum: int, frame: Any) -> None:
-    global _terminating
+    global _terminating, _interrupt_pending
     if signum == signal.SIGTERM:
         _terminating = True
         _arm_term_backstop()
+    _interrupt_pending = True
     raise KeyboardInterrupt
+
+
+def raise_pending_interrupt() -> None:
+    """Raise the KeyboardInterrupt of a SIGINT/SIGTERM that was swallowed: a signal that lands in a
+    Python callback called from C (pymunk's collision callbacks run inside the physics step) has its
+    exception printed and dropped by cffi ("Exception ignored from cffi callback"), and the node would
+    run on until the kernel backstop (seen: hogan-composed SIGTERM mid-run, exit -14). Called by
+    Waiter.spin_once, so the loops notice within a cycle."""
+    global _interrupt_pending
+    if _interrupt_pending:
+        _interrupt_pending = False
+        raise KeyboardInterrupt
+
+
+def interrupt_taken() -> None:
+    """The signal's KeyboardInterrupt has reached the main loop: nothing pending for the teardown."""
+    global _interrupt_pending
+    _interrupt_pending = False
 
 
 def _arm_term_backstop() -> None:
@@ -325,7 +348,7 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
     # SIGINT -> KeyboardInterrupt even if this process inherited SIGINT ignored (Python then keeps
     # SIG_IGN): a node started with `&` from a non-interactive shell or script, or under nohup,
     # would otherwise sit through every SIGINT (the orchestrator's and Ctrl-C's stop signal).
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, _raise_interrupt)
     node = None
     waiter = None
     code = 0
@@ -353,6 +376,7 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        interrupt_taken()  # ended: a swallowed signal still pending must not break the teardown
         # From the first signal on, SIGTERM acts at kernel level: a flush stuck in one C call (a reliable
         # reader that never acks: wait_for_all_acked runs to its timeout without returning to Python)
         # would otherwise hold a SIGTERM that follows a SIGINT until the call returns.

@@ -250,6 +250,7 @@ class RigNode(Node):
                                        throttle_duration_sec=1.0)
         missed_before = self.rig.missed_total
         self.rig.advance_cycle(sampled=sampled)
+        runner.raise_pending_interrupt()  # a signal that landed in pymunk's collision callback was swallowed there
         self.counters["cycles"] += 1
         if tau is None:
             self.counters["commands_missed"] += self.rig.missed_total - missed_before
