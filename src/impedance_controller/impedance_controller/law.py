@@ -318,6 +318,19 @@ def impedance_law(
     )
 
 
+def check_period(period_s: Any) -> float:
+    """A sampling period, s, as a float: finite and > 0, else DomainError naming period_s."""
+    if isinstance(period_s, bool):
+        raise DomainError(f"period_s must be a number (s), got {period_s!r}")
+    try:
+        t = float(period_s)
+    except (TypeError, ValueError):
+        raise DomainError(f"period_s must be a number (s), got {period_s!r}") from None
+    if not (math.isfinite(t) and t > 0.0):
+        raise DomainError(f"period_s must be finite and > 0 (s), got {period_s!r}")
+    return t
+
+
 class BackwardDifference:
     """Joint-rate estimate q'_k = wrap(q_k - q_{k-1}) / T, rad/s (docs/rig-reference.md: no filter).
 
@@ -329,15 +342,7 @@ class BackwardDifference:
     __slots__ = ("_period_s", "_prev")
 
     def __init__(self, period_s: float) -> None:
-        if isinstance(period_s, bool):
-            raise DomainError(f"period_s must be a number (s), got {period_s!r}")
-        try:
-            t = float(period_s)
-        except (TypeError, ValueError):
-            raise DomainError(f"period_s must be a number (s), got {period_s!r}") from None
-        if not (math.isfinite(t) and t > 0.0):
-            raise DomainError(f"period_s must be finite and > 0 (s), got {period_s!r}")
-        self._period_s = t
+        self._period_s = check_period(period_s)
         self._prev: tuple[float, float] | None = None
 
     @property

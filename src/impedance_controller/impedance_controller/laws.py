@@ -43,7 +43,7 @@ from typing import Any, Callable, ClassVar, Sequence
 import numpy as np
 
 from .arm_model import ArmModel, DomainError, as_vec2
-from .law import Impedance, LawOutput, impedance_law
+from .law import Impedance, LawOutput, check_period, impedance_law
 
 __all__ = ["LAWS", "DEFAULT_LAW", "AdmittanceLaw", "Eq23Law", "JointPd", "JtPdLaw", "Law", "inverse_kinematics",
            "make_law", "wrap_angle"]
@@ -66,18 +66,6 @@ def _check_bool(name: str, value: Any) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise DomainError(f"{name} must be a bool, got {value!r}")
     return bool(value)
-
-
-def _check_period(period_s: Any) -> float:
-    if isinstance(period_s, bool):
-        raise DomainError(f"period_s must be a number (s), got {period_s!r}")
-    try:
-        t = float(period_s)
-    except (TypeError, ValueError):
-        raise DomainError(f"period_s must be a number (s), got {period_s!r}") from None
-    if not (math.isfinite(t) and t > 0.0):
-        raise DomainError(f"period_s must be finite and > 0 (s), got {period_s!r}")
-    return t
 
 
 class Law(ABC):
@@ -196,7 +184,7 @@ class JtPdLaw(Law):
         w1, w2 = as_vec2("qdot", qdot)
         as_vec2("f_joystick", f_joystick)  # not used, but a bad reading is a bad sample all the same
         x01, x02 = as_vec2("x0", x0)
-        _check_period(period_s)
+        check_period(period_s)
         _, _, j11, j12, j21, j22, x1, x2, xd1, xd2 = _kinematics(self.model, q1, q2, w1, w2)
         _, _, _, b11, b12, b22, k11, k12, k22 = self.impedance._f
         e1, e2 = x01 - x1, x02 - x2
@@ -304,7 +292,7 @@ class AdmittanceLaw(Law):
         w1, w2 = as_vec2("qdot", qdot)
         fj1, fj2 = as_vec2("f_joystick", f_joystick)
         x01, x02 = as_vec2("x0", x0)
-        T = _check_period(period_s)
+        T = check_period(period_s)
         c2, s2, j11, j12, j21, j22, x1, x2, xd1, xd2 = _kinematics(self.model, q1, q2, w1, w2)
         if self.force_feedback:
             f1, f2 = c2 * fj1 - s2 * fj2, s2 * fj1 + c2 * fj2
