@@ -311,3 +311,63 @@ def test_hogan_rig_wait_sees_a_rig_that_exits_when_done(child_env, tmp_path):
                 p.wait(10)
     r = _rig(child_env, "wait", "--timeout", "1")
     assert r.returncode == 1 and "no rig found" in r.stderr, r
+
+
+SIGNAL_PROBE = r'''
+import os, signal, sys, time
+from rclpy.node import Node
+from rig_bus import runner
+
+MODE, SIG = sys.argv[1], getattr(signal, sys.argv[2])
+
+
+class Probe(Node):
+    """A node whose run() has the signal land in code that does not pass its KeyboardInterrupt on."""
+
+    def __init__(self):
+        super().__init__("signal_probe")
+
+    def run(self, executor):
+        if MODE == "error":  # a real error, no signal: must stay an error
+            raise RuntimeError("a real error")
+        try:
+            os.kill(os.getpid(), SIG)
+            time.sleep(1.0)  # the handler runs at the next bytecode, within this sleep
+        except KeyboardInterrupt:
+            if MODE == "converted":  # as pybind11 does when the signal lands in take_message
+                raise RuntimeError("Unable to convert call argument '0' to Python object") from None
+            # "swallowed": dropped, as cffi does with an exception in pymunk's collision callback
+        waiter = runner.Waiter(executor)
+        for _ in range(40):
+            waiter.spin_once(0.05)
+        print("signal_probe: ran on after the signal", file=sys.stderr)
+        sys.exit(3)
+
+    def stats(self):
+        return {"probe": 1}
+
+    def flush_at_exit(self, timeout_s=1.0):
+        pass
+
+
+sys.exit(runner.main(Probe, "signal_probe", ["signal_probe"]))
+'''
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("mode", ["converted", "swallowed", "error"])
+def test_a_signal_turned_into_another_exception_still_ends_the_node_cleanly(mode, sig, child_env, tmp_path):
+    """A signal whose KeyboardInterrupt C code dropped (cffi) or turned into a RuntimeError (pybind11)
+    ends the node as the signal itself does: exit 0 with the stats line. A RuntimeError with no signal
+    behind it stays an error (exit 1, traceback)."""
+    script = tmp_path / "signal_probe.py"
+    script.write_text(SIGNAL_PROBE)
+    r = subprocess.run([str(VENV_BIN / "python"), str(script), mode, sig], env=child_env, capture_output=True,
+                       text=True, timeout=60)
+    if mode == "error":
+        assert r.returncode == 1, r.stderr
+        assert "RuntimeError: a real error" in r.stderr
+    else:
+        assert r.returncode == 0, r.stderr
+        assert 'signal_probe: stats {"probe": 1}' in r.stderr
+        assert "Traceback" not in r.stderr, r.stderr

@@ -225,6 +225,9 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:
+        if not runner.interrupt_converted(exc):
+            raise
     finally:
         runner.interrupt_taken()  # ended: a swallowed signal still pending must not break the teardown
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # as runner.main: from now on SIGTERM acts in the kernel

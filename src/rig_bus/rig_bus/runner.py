@@ -244,6 +244,15 @@ def raise_pending_interrupt() -> None:
         raise KeyboardInterrupt
 
 
+def interrupt_converted(exc: BaseException) -> bool:
+    """True if exc stands for a signal's KeyboardInterrupt that C++ code turned into another
+    exception: a signal landing while pybind11 builds a Python object (rclpy's take_message
+    converting a message) makes it raise RuntimeError "Unable to convert call argument '0' to
+    Python object" (seen: rig_sim SIGTERM mid-run, exit 1 with a traceback). The loops then end
+    as on the interrupt itself."""
+    return _interrupt_pending and not isinstance(exc, KeyboardInterrupt)
+
+
 def interrupt_taken() -> None:
     """The signal's KeyboardInterrupt has reached the main loop: nothing pending for the teardown."""
     global _interrupt_pending
@@ -375,6 +384,9 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
             waiter.spin_once(0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:
+        if not interrupt_converted(exc):
+            raise
     finally:
         interrupt_taken()  # ended: a swallowed signal still pending must not break the teardown
         # From the first signal on, SIGTERM acts at kernel level: a flush stuck in one C call (a reliable
