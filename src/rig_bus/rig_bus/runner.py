@@ -80,6 +80,9 @@ def wait_all_acked(publishers: Any, timeout_s: float) -> bool:
     return ok
 
 
+CHAIN_ROUNDS = 4  # Waiter, composed: rounds of takes per wake-up (a lockstep cycle needs 3; timers wait meanwhile)
+
+
 class Waiter:
     """A cheaper `executor.spin_once` for the nodes of one single-threaded executor (why: the
     executor rebuilds its whole wait set in Python on every call, about 0.2-0.3 ms for one of the
@@ -89,7 +92,11 @@ class Waiter:
     only; one message of each ready subscription is taken and handed to its callback in this
     thread (as the executor would per wait; callback groups play no part in a single thread); a
     ready timer or service is left to `executor.spin_once(0)`, as are the rest (QoS-event
-    handlers, guard conditions) at least every `pass_s` of wall time. The nodes may
+    handlers, guard conditions) at least every `pass_s` of wall time. With several nodes on the
+    executor (hogan-composed) the takes go on in rounds after the first, without a wait set, while
+    a round takes something (at most CHAIN_ROUNDS): a message one node publishes in its callback
+    is already in the reader of another in the same process, so a lockstep cycle's three hops
+    cost one wake-up, not three (measured: 9.2x to 13.1x real time, docs/benchmarks.md). The nodes may
     change their timers (parameter changes): the wait set is rebuilt from the nodes on each call.
 
     The time source's /clock subscription of a use_sim_time node (rclpy's, depth 1, best effort)
@@ -115,18 +122,21 @@ class Waiter:
         self._ex = executor
         self._pass_ns = int(pass_s * 1e9)
         self._next_pass = 0
+        self._composed = False  # more than one node on the executor (see spin_once)
         self.counts = {"waits": 0, "wakeups": 0, "taken": 0, "executor_passes": 0}  # instrumentation
 
     def _is_time_source(self, sub: Any) -> bool:
         return isinstance(getattr(sub.callback, "__self__", None), self._time_source)
 
-    def _dispatch(self, subs: list[Any]) -> None:
+    def _dispatch(self, subs: list[Any]) -> int:
         """One message of each of subs' readers (if any) to its callback, as the executor takes them
         per wait. Why not more: the readers' queues are then read at the pace they fill, and the
         topics stay interleaved about as they came. Taking each reader's whole queue (or all of them
         and sorting by the DDS reception or source stamp, both measured worse under load), one topic
         ran ahead of the others: with a node fed faster than it reads (test_fuzz's flood) sample
-        k+1's input came before sample k's. Lockstep has one message per reader a cycle."""
+        k+1's input came before sample k's. Lockstep has one message per reader a cycle. Returns
+        how many messages were taken."""
+        taken = 0
         for sub in subs:
             try:
                 with sub.handle:
@@ -135,17 +145,21 @@ class Waiter:
                 continue
             if got is None:
                 continue
-            self.counts["taken"] += 1
+            taken += 1
             if sub._callback_type is not self._message_only:
                 sub.callback(*got)
             else:
                 sub.callback(got[0])
+        self.counts["taken"] += taken
+        return taken
 
     def _entities(self) -> tuple[list, list, list, list, list]:
         """The executor's nodes' subscriptions to wait on, timers, services, the time sources'
         /clock readers and the subscriptions the nodes call quiet right now."""
         subs, timers, services, cold, quiet = [], [], [], [], []
-        for node in self._ex.get_nodes():
+        nodes = self._ex.get_nodes()
+        self._composed = len(nodes) > 1
+        for node in nodes:
             q = getattr(node, "waiter_quiet", None)
             q = q() if q is not None else ()
             quiet.extend(q)
@@ -195,7 +209,15 @@ class Waiter:
         self.counts["wakeups"] += 1
         # the time sources' latest /clock too (depth 1, not waited on): a node's ROS time, e.g. a
         # composed recorder's log_time, then lags by one wake-up, not by up to pass_s
-        self._dispatch([*cold, *quiet, *(s for s in subs if s.handle.pointer in ready_subs)])
+        took = self._dispatch([*cold, *quiet, *(s for s in subs if s.handle.pointer in ready_subs)])
+        # Composed (several nodes in this process): a callback's publish has put its message in the
+        # other nodes' readers already (Fast DDS delivers within a process in the publishing call), so
+        # the chain of a lockstep cycle (pots -> torque -> the rig) goes on in rounds of one message per
+        # reader, without a wait set each, until a round takes nothing (at most CHAIN_ROUNDS).
+        rounds = 1
+        while self._composed and took and rounds < CHAIN_ROUNDS:
+            took = self._dispatch([*quiet, *subs])
+            rounds += 1
         # a cancelled timer may still show as ready (the executor checks it the same way)
         if ready_services or any(t.handle.pointer in ready_timers and t.handle.is_timer_ready() for t in timers):
             self.counts["executor_passes"] += 1

@@ -30,7 +30,8 @@ time (0 = never), then exit 0 when exit_when_done. Counters of messages publishe
 commands received/refused/missed and watchdog trips go out as JSON on /rig_sim/stats every
 second of wall time and at shutdown (also logged at shutdown), the same counters as a
 diagnostic_msgs/DiagnosticArray on /diagnostics (rig_bus.diagnostics). With `markers` (default on),
-each sample also goes out drawn: /rig/markers (rig_sim.markers; docs/watching.md).
+each sample also goes out drawn: /rig/markers (rig_sim.markers; docs/watching.md), while the topic
+has a reader.
 
 Parameters: every key of config/rig_sim.yaml (dotted names), declared with a description
 giving the unit and its range; they are fixed for a run (changes are refused with a reason).
@@ -211,7 +212,9 @@ class RigNode(Node):
         self._publish(T_JOINTS, conv.truth_joints(tr, st))
         self._publish(T_TIP, conv.truth_tip(tr, st))
         self._publish(T_CONTACT, conv.contact_force(tr, st))
-        if self._markers is not None:
+        # drawn only while someone reads them (a viewer, the recorder): the array is the dearest message
+        # of the cycle (about 80 us to convert and send, 9 % of a composed lockstep cycle)
+        if self._markers is not None and self._pubs[MARKERS].get_subscription_count():
             self._publish(MARKERS, self._markers.update(st, tr.q, tr.tip, s.f))
 
     def stats(self) -> dict[str, Any]:

@@ -13,6 +13,8 @@ Modes (chosen by use_sim_time at start-up):
   sample stamped before t_0 (an older run) is ignored. As in lockstep, x0 is answered, not
   streamed: the rate is the rig's converter clock, and rate_hz is ignored (deprecated).
 
+Each x0 is also drawn, a Marker on /virtual_position/marker, while that topic has a reader.
+
 Every parameter may be changed while running; a valid change moves x0 to the new
 profile from the last published t without a jump (profiles.ProfileStream).
 """
@@ -102,9 +104,10 @@ class TrajectoryVirtualNode(Node):
         msg = point_stamped(self._stream.position(t), stamp, self._values["frame_id"])
         self._pub.publish(msg)
         self.counts["x0_published"] += 1
-        self._marker.header = msg.header
-        self._marker.pose.position = msg.point
-        self._pub_marker.publish(self._marker)
+        if self._pub_marker.get_subscription_count():  # drawn only while someone reads it (as /rig/markers)
+            self._marker.header = msg.header
+            self._marker.pose.position = msg.point
+            self._pub_marker.publish(self._marker)
 
     def publish_stats(self) -> None:
         """The counters as JSON on /trajectory_virtual/stats."""
