@@ -477,6 +477,9 @@ def _trj_setup(g: Graph) -> None:
     g.data = {"x0": []}
     n.create_subscription(PointStamped, X0, lambda m: g.data["x0"].append(
         (m.header.stamp.sec, m.header.stamp.nanosec, m.point.x, m.point.y)), QOS)
+    # the node's own counters (clock_received, x0_published): a timeout says which side lost a message
+    n.create_subscription(String, "/trajectory_virtual/stats", lambda m: g.data.__setitem__("stats", m.data),
+                          STATS_QOS)
 
 
 @pytest.fixture(scope="module")
@@ -505,7 +508,10 @@ def test_fuzz_clock(trj, times):
         m = Clock()
         m.clock.sec, m.clock.nanosec = sec, nsec
         g.pubs["clock"].publish(m)
-    spin_until(g.ex, lambda: len(g.data["x0"]) >= n0 + len(times), 20.0, "one x0 per /clock", g.proc)
+    g.data["sent"] = g.data.get("sent", 0) + len(times)
+    if not spin_until(g.ex, lambda: len(g.data["x0"]) >= n0 + len(times), 20.0, None, g.proc):
+        raise AssertionError(f"timed out after 20 s waiting for one x0 per /clock: {len(g.data['x0'])} x0 received "
+                             f"for {g.data['sent']} /clock sent; the node's latest stats: {g.data.get('stats')}")
     got = g.data["x0"][n0:]
     assert [(s, ns) for s, ns, _, _ in got] == list(times)
     assert all(math.isfinite(x) and math.isfinite(y) for _, _, x, y in got), got

@@ -130,8 +130,11 @@ def test_lockstep_run_completes(runs):
     assert sorted(a.pots) == list(range(n)), "a sample is missing or extra"
     assert "start: lockstep" in a.log and "done at" in a.log
     assert a.stats["cycles"] == n
-    # every sample of every topic published at least once (resends only add)
-    assert all(v >= n for v in a.stats["published"].values()), a.stats
+    # every sample of every topic published at least once (resends only add), but /rig/markers: it
+    # goes out only while read, and nothing reads it here (test_watch records it: one per sample)
+    published = dict(a.stats["published"])
+    assert published.pop("/rig/markers", 0) == 0, a.stats
+    assert all(v >= n for v in published.values()), a.stats
 
 
 def test_published_values_on_the_12_bit_grids(runs):
