@@ -302,8 +302,8 @@ def targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     cg, cc = g("composed.composed", "median"), g("composed.core", "median")
     add("composed lockstep graph faster than real time", cg, "x real time", f">= {bench_composed.TARGET:g}x "
         f"(the rig core alone, same run: {cc:.1f}x)", cg >= bench_composed.TARGET,
-        "one thread runs the three nodes' callbacks; each of the cycle's three messages goes through the RMW "
-        "(rclpy has no intra-process delivery) and an executor wake-up")
+        "one thread runs the three nodes' callbacks and the physics; every message of the cycle goes "
+        "through the RMW (conversion, serialisation, the readers' takes)")
     rs = g("main_job_breakdown.run_sh_wall", "value")
     add("./run.sh once set up", rs, "s", f"< {bench_mainjob.TARGET_S:g} s", rs < bench_mainjob.TARGET_S,
         "the two runs' stepping on the machine's cores and the processes' start-up (see the breakdown table)")

@@ -4,11 +4,12 @@ component container holds its components.
 The nodes are the nodes' own classes (rig_sim.node.RigNode, trajectory_virtual.node.TrajectoryVirtualNode,
 impedance_controller.node.ImpedanceControllerNode; optionally the bag recorder,
 hogan_lab.bags.recorder.Recorder), each with its own name and parameters, in one rclpy context. They
-still talk over their DDS topics (rclpy has no intra-process delivery: every message goes through the
-RMW), so a bag and an outside observer see the same graph, node names, topics and messages as with one
-process per node. The rig's `run(executor)` drives the shared executor: while it waits for an answer
-it spins it, so the other nodes' callbacks run in the same loop; the process ends when the rig is done
-(exit_when_done), on SIGINT or on SIGTERM.
+still talk over their DDS topics (every message goes through the RMW; Fast DDS delivers to the
+process's own readers inside the publishing call, and rig_bus.runner.Waiter takes the chain of a
+cycle in rounds without a wait set each), so a bag and an outside observer see the same graph, node
+names, topics and messages as with one process per node. The rig's `run(executor)` drives the
+shared executor: while it waits for an answer it spins it, so the other nodes' callbacks run in the
+same loop; the process ends when the rig is done (exit_when_done), on SIGINT or on SIGTERM.
 
 Parameters: `--ros-args --params-file FILE ...` as for the nodes; each node takes its own section of
 each file (`rig_sim:`, `trajectory_virtual:`, `impedance_controller:`, or `/**:` for all), so one file
