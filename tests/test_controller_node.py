@@ -40,7 +40,7 @@ class Rig:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, String
 
-        from impedance_controller.node import QOS, ImpedanceControllerNode
+        from impedance_controller.node import KEPT_QOS, QOS, ImpedanceControllerNode
 
         self.node = ImpedanceControllerNode(
             context=ctx, parameter_overrides=[Parameter(n, value=v) for n, v in overrides]
@@ -56,8 +56,10 @@ class Rig:
         self.stats: list[dict] = []
         self.tau_stamps: list[int] = []
         self.sent_stamps: set[int] = set()
-        self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", self._on_tau, QOS)
-        self.probe.create_subscription(Float64MultiArray, "/impedance_controller/state", self.state.append, QOS)
+        # transient_local as the controller's writers (KEPT_QOS): an answer sent before its writer has
+        # matched these readers (discovery is not symmetric in time) still comes
+        self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", self._on_tau, KEPT_QOS)
+        self.probe.create_subscription(Float64MultiArray, "/impedance_controller/state", self.state.append, KEPT_QOS)
         self.probe.create_subscription(String, "/impedance_controller/stats",
                                        lambda m: self.stats.append(json.loads(m.data)), QOS)
         self.ex = SingleThreadedExecutor(context=ctx)
@@ -525,7 +527,7 @@ class _ProbeOnly(Rig):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, String
 
-        from impedance_controller.node import QOS
+        from impedance_controller.node import KEPT_QOS, QOS
 
         self.node = None
         self.probe = Node("fake_rig", context=ctx)
@@ -536,8 +538,10 @@ class _ProbeOnly(Rig):
         }
         self.tau, self.state, self.stats = [], [], []
         self.tau_stamps, self.sent_stamps = [], set()
-        self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", self._on_tau, QOS)
-        self.probe.create_subscription(Float64MultiArray, "/impedance_controller/state", self.state.append, QOS)
+        # transient_local as the controller's writers (KEPT_QOS): an answer sent before its writer has
+        # matched these readers (discovery is not symmetric in time) still comes
+        self.probe.create_subscription(Float64MultiArray, "/rig/torque_cmd", self._on_tau, KEPT_QOS)
+        self.probe.create_subscription(Float64MultiArray, "/impedance_controller/state", self.state.append, KEPT_QOS)
         self.probe.create_subscription(String, "/impedance_controller/stats",
                                        lambda m: self.stats.append(json.loads(m.data)), QOS)
         self.ex = SingleThreadedExecutor(context=ctx)

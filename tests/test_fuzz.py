@@ -44,6 +44,7 @@ from conftest import VENV_BIN  # noqa: E402
 from helpers import spin_until  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
 from hogan_lab.running.rosenv import lease_domain, ros_env  # noqa: E402
+from rig_bus.qos import KEPT_QOS  # noqa: E402
 
 MAX_EXAMPLES = 50  # per topic
 FUZZ = settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=False,
@@ -141,9 +142,12 @@ def _ctl_setup(g: Graph) -> None:
     g.pubs = {POTS: n.create_publisher(JointState, POTS, QOS), JOY: n.create_publisher(WrenchStamped, JOY, QOS),
               X0: n.create_publisher(PointStamped, X0, QOS)}
     g.data = {"tau": [], "state": [], "stats": None}
-    n.create_subscription(Float64MultiArray, "/rig/torque_cmd", lambda m: g.data["tau"].append(list(m.data)), QOS)
+    # the controller's answers are transient_local (KEPT_QOS): so are these readers, so that answers
+    # published before the node's writer has matched them still come (a volatile reader loses them)
+    n.create_subscription(Float64MultiArray, "/rig/torque_cmd", lambda m: g.data["tau"].append(list(m.data)),
+                          KEPT_QOS)
     n.create_subscription(Float64MultiArray, "/impedance_controller/state",
-                          lambda m: g.data["state"].append(np.array(m.data)), QOS)
+                          lambda m: g.data["state"].append(np.array(m.data)), KEPT_QOS)
     n.create_subscription(String, "/impedance_controller/stats",
                           lambda m: g.data.__setitem__("stats", json.loads(m.data)), QOS)
     g.sent = {t: 0 for t in g.pubs}
@@ -475,19 +479,23 @@ def _trj_setup(g: Graph) -> None:
     n = g.node
     g.pubs = {"clock": n.create_publisher(Clock, "/clock", QOS)}
     g.data = {"x0": []}
+    # x0 is transient_local (KEPT_QOS), and so is this reader: an x0 published before the node's writer
+    # has matched it still comes. With a volatile reader the first example's x0 was lost now and then (CI:
+    # "0 x0 received for 1 /clock sent"): the fixture saw the node's reader of /clock matched, not this.
     n.create_subscription(PointStamped, X0, lambda m: g.data["x0"].append(
-        (m.header.stamp.sec, m.header.stamp.nanosec, m.point.x, m.point.y)), QOS)
+        (m.header.stamp.sec, m.header.stamp.nanosec, m.point.x, m.point.y)), KEPT_QOS)
     # the node's own counters (clock_received, x0_published): a timeout says which side lost a message
-    n.create_subscription(String, "/trajectory_virtual/stats", lambda m: g.data.__setitem__("stats", m.data),
-                          STATS_QOS)
+    n.create_subscription(String, "/trajectory_virtual/stats", lambda m: g.data.__setitem__("stats", m.data), QOS)
 
 
 @pytest.fixture(scope="module")
 def trj(tmp_path_factory):
-    g = _graph(tmp_path_factory, "trajectory_virtual", ["-p", "use_sim_time:=true"], _trj_setup)
+    g = _graph(tmp_path_factory, "trajectory_virtual", ["-p", "use_sim_time:=true", "-p", "stats_period_s:=0.1"],
+               _trj_setup)
     try:
         spin_until(g.ex, lambda: g.pubs["clock"].get_subscription_count() >= 1
-                   and g.node.count_publishers(X0) >= 1, 60.0, "trajectory_virtual", g.proc)
+                   and g.node.count_publishers(X0) >= 1 and g.data.get("stats") is not None, 60.0,
+                   "trajectory_virtual", g.proc)
         yield g
     finally:
         rc = _close(g)

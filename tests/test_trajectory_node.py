@@ -157,7 +157,8 @@ def test_realtime_answers_each_sample_with_its_stamp_from_the_rigs_start(inproc_
 
     try:
         assert spin_until(ex, lambda: pots.get_subscription_count() >= 1 and start.get_subscription_count() >= 1
-                           and probe.count_publishers("/virtual_position") >= 1, 15.0)
+                           and probe.count_publishers("/virtual_position") >= 1
+                           and node._pub.get_subscription_count() >= 1, 15.0)  # its x0 writer has our reader
         for s_ns in sent[:3]:  # before t_0 is known: held
             send(s_ns)
         assert not spin_until(ex, lambda: len(got) > 0, 0.3)
