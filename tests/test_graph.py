@@ -280,6 +280,11 @@ def start_rig(probe: Probe, tmp_path: Path, env: dict, rig_args: list[str], with
     """rig_sim + impedance_controller (+ trajectory_virtual) as processes; start the rig once connected."""
     sim = "false" if realtime else "true"
     mode = ["-p", "mode:=realtime"] if realtime else []
+    if realtime and with_trajectory:
+        # the clean start by hand: the realtime rig's first sample waits until trajectory_virtual reads
+        # its pots and /rig/run_start (else, discovery being slow now and then, the first samples
+        # reached no trajectory: CI saw 8 of 556 without x0, and the controller stale for 150 ms)
+        rig_args = [*rig_args, "-p", "start.wait_for_readers:=trajectory_virtual"]
     procs = {"rig_sim": start_node("rig_sim", ["-p", "autostart:=false", *mode, *rig_args], tmp_path, env),
              "impedance_controller": start_node("impedance_controller", ["-p", f"use_sim_time:={sim}", *mode],
                                                 tmp_path, env)}
