@@ -16,18 +16,37 @@ pytestmark = pytest.mark.graph
 NODES = ("rig_sim", "trajectory_virtual", "impedance_controller")
 
 
+def _call(ex, node, srv_type, service: str, req, tries: int = 3, must: bool = True):
+    """The answer of a service call (None if none and not `must`), asked again (at most `tries` times, 5 s
+    each) while none comes: the server's rmw drops its response to a client whose response reader it has
+    not matched yet ("failed to send response (timeout)" in its log; seen on a node just started)."""
+    cli = node.create_client(srv_type, service)
+    try:
+        spin_until(ex, cli.service_is_ready, 30.0, what=service)
+        for _ in range(tries):
+            fut = cli.call_async(req)
+            if spin_until(ex, fut.done, 5.0):
+                return fut.result()
+        if must:
+            raise AssertionError(f"no answer of {service} in {tries} calls")
+        return None
+    finally:
+        node.destroy_client(cli)
+
+
 def _set_param(ex, node, target: str, name: str, value: float) -> None:
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
+    from rcl_interfaces.srv import GetParameters, SetParameters
 
-    cli = node.create_client(SetParameters, f"/{target}/set_parameters")
-    spin_until(ex, cli.service_is_ready, 30.0, what=f"/{target}/set_parameters")
     req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
         type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
-    fut = cli.call_async(req)
-    spin_until(ex, fut.done, 10.0, what=f"the answer of /{target}/set_parameters")
-    assert fut.result().results[0].successful, fut.result().results[0].reason
-    node.destroy_client(cli)
+    # asked once (a second set would be a second change in the bag); its answer lost, the value tells
+    res = _call(ex, node, SetParameters, f"/{target}/set_parameters", req, tries=1, must=False)
+    if res is not None:
+        assert res.results[0].successful, res.results[0].reason
+        return
+    got = _call(ex, node, GetParameters, f"/{target}/get_parameters", GetParameters.Request(names=[name]))
+    assert got.values[0].double_value == value, f"/{target}: no answer to the set, and {name} is still {got.values}"
 
 
 def test_hand_recorded_bag_has_every_nodes_parameters_and_the_changes(inproc_ros, child_env, tmp_path):

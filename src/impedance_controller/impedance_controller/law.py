@@ -127,12 +127,7 @@ class Impedance:
         """M = m_kg 1 (kg), B = b_nspm 1 (N s/m), K = k_npm 1 (N/m)."""
         vals = {}
         for name, v in (("m_kg", m_kg), ("b_nspm", b_nspm), ("k_npm", k_npm)):
-            if isinstance(v, bool):
-                raise DomainError(f"{name} must be a number, got {v!r}")
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                raise DomainError(f"{name} must be a number, got {v!r}") from None
+            f = _number(name, v)
             if not math.isfinite(f):
                 raise DomainError(f"{name} must be finite, got {f!r}")
             vals[name] = f
@@ -198,7 +193,7 @@ def impedance_law(
     Raises DomainError naming the input for NaN/inf, wrong shapes or wrong types, and (never seen with
     physical inputs) when finite but absurd inputs overflow the torque.
     """
-    q1, q2 = as_vec2("q", q)
+    q1, q2 = joint_angles(q)
     w1, w2 = as_vec2("qdot", qdot)
     fj1, fj2 = as_vec2("f_joystick", f_joystick)
     x01, x02 = as_vec2("x0", x0)
@@ -216,8 +211,6 @@ def impedance_law(
     c2 = math.cos(q2)
     s2 = math.sin(q2)
     q21 = q2 - q1
-    if not math.isfinite(q21):  # two finite angles near +-1.8e308 apart: sin(inf) would raise ValueError
-        raise DomainError(f"q: q2 - q1 overflows, got ({q1!r}, {q2!r})")
     s21 = math.sin(q21)
     ic = model.i12_kgm2 * math.cos(q21)
     i11 = model.i11_kgm2
@@ -318,14 +311,29 @@ def impedance_law(
     )
 
 
+def _number(name: str, v: Any, unit: str = "") -> float:
+    """v as a float (maybe not finite), else DomainError "<name> must be a number" (a bool is refused)."""
+    what = f"{name} must be a number" + (f" ({unit})" if unit else "")
+    if isinstance(v, bool):
+        raise DomainError(f"{what}, got {v!r}")
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        raise DomainError(f"{what}, got {v!r}") from None
+
+
+def joint_angles(q: Any) -> tuple[float, float]:
+    """q1, q2 (rad) for a law: finite (as_vec2), and so is q2 - q1: two finite angles near +-1.8e308
+    apart overflow it, and math.sin(inf) would raise ValueError in the law."""
+    q1, q2 = as_vec2("q", q)
+    if not math.isfinite(q2 - q1):
+        raise DomainError(f"q: q2 - q1 overflows, got ({q1!r}, {q2!r})")
+    return q1, q2
+
+
 def check_period(period_s: Any) -> float:
     """A sampling period, s, as a float: finite and > 0, else DomainError naming period_s."""
-    if isinstance(period_s, bool):
-        raise DomainError(f"period_s must be a number (s), got {period_s!r}")
-    try:
-        t = float(period_s)
-    except (TypeError, ValueError):
-        raise DomainError(f"period_s must be a number (s), got {period_s!r}") from None
+    t = _number("period_s", period_s, "s")
     if not (math.isfinite(t) and t > 0.0):
         raise DomainError(f"period_s must be finite and > 0 (s), got {period_s!r}")
     return t

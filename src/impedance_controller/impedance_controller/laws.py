@@ -43,7 +43,7 @@ from typing import Any, Callable, ClassVar, Sequence
 import numpy as np
 
 from .arm_model import ArmModel, DomainError, as_vec2
-from .law import Impedance, LawOutput, check_period, impedance_law
+from .law import Impedance, LawOutput, check_period, impedance_law, joint_angles
 
 __all__ = ["LAWS", "DEFAULT_LAW", "AdmittanceLaw", "Eq23Law", "JointPd", "JtPdLaw", "Law", "inverse_kinematics",
            "make_law", "wrap_angle"]
@@ -124,14 +124,6 @@ def _kinematics(model: ArmModel, q1: float, q2: float, w1: float, w2: float):
             j11 * w1 + j12 * w2, j21 * w1 + j22 * w2)
 
 
-def _angles(q: Any) -> tuple[float, float]:
-    """q1, q2 (rad) as law.py checks them: finite, and so is q2 - q1 (else math.sin raises ValueError)."""
-    q1, q2 = as_vec2("q", q)
-    if not math.isfinite(q2 - q1):
-        raise DomainError(f"q: q2 - q1 overflows, got ({q1!r}, {q2!r})")
-    return q1, q2
-
-
 def _endpoint_inertia(model: ArmModel, q1: float, q2: float) -> tuple[tuple[float, float, float, float], bool]:
     """(Ma row-major, kg; singular): the arm's exact end-point inertia J^-t I J^-1 outside the band
     sigma_min(J) < singular_sigma_m (where it is unbounded: reported NaN, singular True)."""
@@ -180,7 +172,7 @@ class JtPdLaw(Law):
         return cls(cfg.impedance, cfg.model)
 
     def step(self, q, qdot, f_joystick, x0, period_s) -> LawOutput:  # noqa: ANN001 - see Law.step
-        q1, q2 = _angles(q)
+        q1, q2 = joint_angles(q)
         w1, w2 = as_vec2("qdot", qdot)
         as_vec2("f_joystick", f_joystick)  # not used, but a bad reading is a bad sample all the same
         x01, x02 = as_vec2("x0", x0)
@@ -288,7 +280,7 @@ class AdmittanceLaw(Law):
         self._xc, self._vc = None, (0.0, 0.0)
 
     def step(self, q, qdot, f_joystick, x0, period_s) -> LawOutput:  # noqa: ANN001 - see Law.step
-        q1, q2 = _angles(q)
+        q1, q2 = joint_angles(q)
         w1, w2 = as_vec2("qdot", qdot)
         fj1, fj2 = as_vec2("f_joystick", f_joystick)
         x01, x02 = as_vec2("x0", x0)
