@@ -371,3 +371,24 @@ def test_a_signal_turned_into_another_exception_still_ends_the_node_cleanly(mode
         assert r.returncode == 0, r.stderr
         assert 'signal_probe: stats {"probe": 1}' in r.stderr
         assert "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_signal_in_a_c_callback_is_marked_pending_not_raised():
+    """In a function C calls back through cffi (pymunk's collision callbacks) the handler only marks the
+    interrupt (cffi would print a traceback and drop it); raise_pending_interrupt raises it after the C
+    call. Anywhere else it is raised at once."""
+    import sys
+
+    from rig_bus import runner
+
+    ns: dict = {"__name__": "pymunk._callbacks", "sys": sys}
+    exec("def callback(f):\n    return f(sys._getframe())", ns)  # a frame of that module, as cffi runs it
+    try:
+        ns["callback"](lambda frame: runner._raise_interrupt(signal.SIGINT, frame))  # no exception
+        with pytest.raises(KeyboardInterrupt):
+            runner.raise_pending_interrupt()
+        runner.raise_pending_interrupt()  # taken: nothing pending any more
+        with pytest.raises(KeyboardInterrupt):
+            runner._raise_interrupt(signal.SIGINT, sys._getframe())
+    finally:
+        runner.interrupt_taken()

@@ -66,6 +66,11 @@ def run_rig(ctx, env, extra: list[str] | None = None, timeout_s: float = 40.0) -
         run.pots[k] = tuple(m.position)
         if k in run.answered or k in SILENT:
             return  # a resend of an answered sample, or silence on purpose
+        if k == 0 and not (0 in run.joy and 0 in run.truth and 0 in run.tip):
+            # sample 0 held until every channel of it came: a reader of ours matched after the rig's first
+            # publish (discovery is not symmetric in time) gets it from the rig's resend (CI: tip 0 missing
+            # in one of the two runs); the rig gives up no sample before its first answer (warm-up)
+            return
         run.answered.add(k)
         tau = BAD.get(k, list(1.5 * (q_goal - np.array(m.position))))
         pub.publish(Float64MultiArray(data=[float(x) for x in tau]))

@@ -245,21 +245,35 @@ def own_sim_clock(node: Any) -> Callable[[Any], None] | None:
 _interrupt_pending = False  # a signal's KeyboardInterrupt not yet taken (see raise_pending_interrupt)
 
 
+# Modules whose Python functions C calls back through cffi, which prints and drops their exceptions
+# (pymunk's collision callbacks run inside the physics step): a signal there is only marked pending.
+C_CALLBACK_MODULES = frozenset({"pymunk._callbacks"})
+
+
+def _in_c_callback(frame: Any) -> bool:
+    while frame is not None:
+        if frame.f_globals.get("__name__") in C_CALLBACK_MODULES:
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _raise_interrupt(signum: int, frame: Any) -> None:
     global _terminating, _interrupt_pending
     if signum == signal.SIGTERM:
         _terminating = True
         _arm_term_backstop()
     _interrupt_pending = True
-    raise KeyboardInterrupt
+    if not _in_c_callback(frame):  # else raised by raise_pending_interrupt once the C call has returned
+        raise KeyboardInterrupt
 
 
 def raise_pending_interrupt() -> None:
-    """Raise the KeyboardInterrupt of a SIGINT/SIGTERM that was swallowed: a signal that lands in a
-    Python callback called from C (pymunk's collision callbacks run inside the physics step) has its
-    exception printed and dropped by cffi ("Exception ignored from cffi callback"), and the node would
-    run on until the kernel backstop (seen: hogan-composed SIGTERM mid-run, exit -14). Called by
-    Waiter.spin_once, so the loops notice within a cycle."""
+    """Raise the KeyboardInterrupt of a SIGINT/SIGTERM that could not be raised where it landed: in a
+    Python callback called from C (C_CALLBACK_MODULES: cffi would print "Exception ignored from cffi
+    callback" with a traceback and drop it, and the node would run on until the kernel backstop; seen:
+    hogan-composed SIGTERM mid-run, exit -14), the handler only marks it. Called by Waiter.spin_once
+    and by the rig after each physics cycle, so the loops notice within a cycle."""
     global _interrupt_pending
     if _interrupt_pending:
         _interrupt_pending = False
