@@ -33,7 +33,8 @@ WATCHDOG_STAMP_NS = 123_456_789  # ns: a watchdog command's node-clock stamp, 0.
 def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str, Any] | None = None,
                        with_state: bool = True, with_config: bool = True,
                        drop: tuple[str, ...] = (), epoch_ns: int | None = None,
-                       run_start: bool = True, skip: tuple[int, ...] = (), watchdog_commands: int = 0) -> Path:
+                       run_start: bool = True, skip: tuple[int, ...] = (), watchdog_commands: int = 0,
+                       config: dict[str, Any] | None = None) -> Path:
     """Run the test task embedded for duration_s (s) and write it as a rosbag2 folder at path.
 
     controller: overrides of impedance_controller parameters (e.g. {"force_feedback": False}).
@@ -47,6 +48,8 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
     with skipped = 1 and the law's fields NaN (the other samples' values stay the run's, which answered all).
     watchdog_commands: that many zero-torque commands labelled with a stamp of no sample (t_0 +
     WATCHDOG_STAMP_NS + j ms), each with its state (stale = 1), as the realtime controller's watchdog sends them.
+    config: the bag's configuration as given (e.g. hogan-record --all's node_parameters), instead of the
+    orchestrator's sections of with_config.
     """
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import PointStamped, WrenchStamped
@@ -60,6 +63,7 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
     truths: list[Any] = []
     emb = run_embedded(rig_cfg, ctrl_cfg, profile, duration_s, on_cycle=lambda rig, k: truths.append(rig.truth()))
     assert not emb.error, emb.error
+    given = config
     config = None
     if with_config:
         config = {"rig": rig_cfg.to_dict(), "trajectory": default_params("trajectory_virtual"),
@@ -68,6 +72,8 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
                   "variant": {"name": "embedded"}}
         if epoch_ns is not None:
             config["scenario"]["mode"] = "realtime"
+    if given is not None:
+        config = given
     types = dict(TYPES)
     if epoch_ns is not None:
         del types["/clock"]  # the realtime rig publishes no /clock

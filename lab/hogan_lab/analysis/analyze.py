@@ -23,8 +23,9 @@ from rig_bus import topics
 from rig_bus.stamp import parse_sample_label
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.bags.format import BagError
-from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
+from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_schedule
 from hogan_lab.analysis.metrics import RigConstants, RunData, compute_metrics, format_table
+from hogan_lab.analysis.runconfig import BUILTIN_LAW, SECTIONS, ImpedanceSegment, run_setup
 from hogan_lab.running.pkgconfig import default_params
 
 
@@ -46,11 +47,9 @@ class LoadedRun:
     extra: dict[str, Any] = field(default_factory=dict)  # numbers beyond the metrics (answered samples, ...)
     rig_constants: RigConstants | None = None  # the rig numbers the metrics use (None: package defaults)
     t0_ns: int = 0  # the run's start, ns on the bag's stamp clock: run.t = (stamp - t0_ns) * 1e-9 s
-
-
-def _mat(v: Any) -> np.ndarray:
-    a = np.asarray(v, dtype=float).ravel()
-    return np.diag(a) if a.size == 2 else a.reshape(2, 2)
+    # the target impedance over the run (one segment unless the bag recorded a change of M, B or K)
+    schedule: list[ImpedanceSegment] = field(default_factory=list)
+    law: str | None = BUILTIN_LAW  # the controller's law; None: unknown (another controller)
 
 
 def _unique_by_stamp(stamp_ns: np.ndarray) -> np.ndarray:
@@ -80,69 +79,6 @@ def rot(theta: np.ndarray) -> np.ndarray:
     """(N, 2, 2) rotations by theta: link 2's frame to the base frame."""
     c, s = np.cos(theta), np.sin(theta)
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-
-
-@dataclass
-class RunSetup:
-    """What produced a bag, from its configuration (the packages' defaults where it is silent)."""
-
-    config: dict[str, Any]  # the bag's configuration as recorded ({} if none)
-    rig: dict[str, Any]  # rig_sim parameters (dotted names, SI)
-    traj: dict[str, Any]  # trajectory_virtual parameters
-    ctrl: dict[str, Any]  # impedance_controller parameters
-    from_bag: tuple[str, ...]  # which of "rig", "trajectory", "controller" the bag carried
-    barrier: Barrier  # the rig's barrier, normal into the barrier (the ideal's convention)
-    impedance: tuple[np.ndarray, np.ndarray, np.ndarray]  # M kg, B N s/m, K N/m
-    profile: Any  # x0(t) of the trajectory parameters
-    force_feedback: bool | None  # None: the bag does not say (another controller, or no config)
-    impedance_from_bag: bool  # False: M, B, K are impedance_controller's defaults (assumed)
-    rig_constants: RigConstants  # joystick LSB and full scale, reach, T: the bag's rig section, else defaults
-    notes: list[str] = field(default_factory=list)
-
-
-SECTIONS = {"rig": "rig_sim", "trajectory": "trajectory_virtual", "controller": "impedance_controller"}
-
-
-def run_setup(bag: Any, bag_path: str | Path) -> RunSetup:
-    """The configuration of an opened bag: each section from the bag, else the package's defaults
-    (with a note saying so). Read by the analysis and by hogan-animate."""
-    from trajectory_virtual.profiles import profile_from_params
-
-    cfg = bag.config() or {}
-    notes: list[str] = []
-    found = tuple(k for k in SECTIONS if isinstance(cfg.get(k), dict) and cfg[k])
-    missing = [k for k in SECTIONS if k not in found]
-    if len(missing) == len(SECTIONS):
-        notes.append("the bag carries no run configuration: the nodes' default parameters were assumed")
-    elif missing:
-        notes.append("the bag's configuration has no " + ", ".join(missing)
-                     + " section: those nodes' default parameters were assumed")
-    rig = cfg["rig"] if "rig" in found else default_params("rig_sim")
-    traj = cfg["trajectory"] if "trajectory" in found else default_params("trajectory_virtual")
-    ctrl = cfg["controller"] if "controller" in found else default_params("impedance_controller")
-    if "controller" in found and "force_feedback" in ctrl:
-        ff: bool | None = bool(ctrl["force_feedback"])
-    else:
-        ff = None
-        notes.append("force feedback: unknown (the bag's configuration does not say what the controller did)")
-    imp_from_bag = "controller" in found and all(k in ctrl for k in ("M", "B", "K"))
-    if not imp_from_bag:
-        notes.append("the ideal uses impedance_controller's default target impedance M, B, K: "
-                     "the bag does not say which impedance the controller aimed for")
-        ctrl = {**default_params("impedance_controller"), **ctrl}
-    # The rig's barrier: a point of the line and its outward normal (towards the arm);
-    # the ideal's normal points into the barrier.
-    point = np.asarray(rig.get("barrier.point_m", [0.0, 0.40]), float)
-    normal_out = np.asarray(rig.get("barrier.normal", [0.0, -1.0]), float)
-    barrier = Barrier(point_m=tuple(point), normal=tuple(-normal_out))
-    if "rig" in found:
-        rig_k = RigConstants.from_rig_params(rig, defaults=default_params("rig_sim"), source="bag")
-        if rig_k.source != "bag":
-            notes.append(f"the metrics' rig numbers: {rig_k.source}")
-    else:
-        rig_k = RigConstants.from_rig_params(rig, source="package defaults (rig_sim): the bag has no rig section")
-    return RunSetup(cfg, rig, traj, ctrl, found, barrier, (_mat(ctrl["M"]), _mat(ctrl["B"]), _mat(ctrl["K"])),
-                    profile_from_params(traj), ff, imp_from_bag, rig_k, notes)
 
 
 REQUIRED_TOPICS = (topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION)
@@ -286,7 +222,7 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     listed in `notes` and in the `parts` of the analysis.
     """
     bag = open_bag(bag_path)
-    setup = run_setup(bag, bag_path)
+    setup = run_setup(bag)
     notes = list(setup.notes)
     parts: list[dict[str, Any]] = []
     rig, ctrl = setup.rig, setup.ctrl
@@ -448,14 +384,21 @@ def load_run(bag_path: str | Path) -> LoadedRun:
           if contact is not None else "no /rig/truth/contact_force in the bag")
     imp_src = ("the bag's controller configuration" if setup.impedance_from_bag
                else "impedance_controller's defaults (assumed)")
+    t0_ns, t0_how = run_start(bag, in_bag, setup.config, pots["stamp_ns"])
+    schedule = setup.impedance_schedule(t0_ns)
+    if len(schedule) > 1:
+        imp_src += "; it switches at the recorded changes, t = " + ", ".join(
+            f"{s_.t_start_s:.3f} s ({_describe(s_.changed)})" for s_ in schedule[1:])
     _part(parts, "contact, force and tracking metrics against the ideal", True,
           f"pots, joystick and x0; the ideal's M, B, K from {imp_src}")
+    if setup.law != BUILTIN_LAW:
+        notes.append(STABLE_FOR_OTHER_LAWS.format(
+            law=f"law {setup.law!r}" if setup.law else "the controller (the bag does not say which law ran)"))
     _part(parts, "force feedback", setup.force_feedback is not None,
           "from the bag's controller configuration" if setup.force_feedback is not None
           else "the bag's configuration does not say: reported as unknown")
     # The run's time base: t = stamp - t_0 for every series (all are aligned to ref_ns above), the
     # difference taken in integer ns so that a wall-clock epoch costs no precision.
-    t0_ns, t0_how = run_start(bag, in_bag, setup.config, pots["stamp_ns"])
     if ref_ns.size == 0:
         raise ValueError(f"{bag_path}: no sample instants in the bag")
     if int(ref_ns.min()) < t0_ns:
@@ -469,15 +412,29 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     duration = float((setup.config.get("scenario") or {}).get("duration_s", t[-1]))
     return LoadedRun(run, setup.config, setup.barrier, setup.impedance, setup.profile, setup.force_feedback,
                      duration, len(setup.from_bag) == len(SECTIONS), arrays, notes, parts, extra,
-                     rig_constants=setup.rig_constants, t0_ns=t0_ns)
+                     rig_constants=setup.rig_constants, t0_ns=t0_ns, schedule=schedule, law=setup.law)
+
+
+# What `stable` says about a bag whose controller does not aim at eq. 23's target impedance.
+STABLE_FOR_OTHER_LAWS = (
+    "{law} may not aim at eq. 23's target impedance: the ideal, the force and tracking errors and the "
+    "criterion final_free_rms_error_m of `stable` compare it with eq. 23's ideal at the bag's M, B, K; the "
+    "other criteria of `stable` (within reach, not through the barrier, not saturated, no growing contact "
+    "oscillation) hold for any law")
+
+
+def _describe(changed: dict[str, Any]) -> str:
+    return ", ".join(f"{k} = {np.asarray(v, float).ravel().tolist()}" for k, v in sorted(changed.items()))
 
 
 def ideal_for(loaded: LoadedRun, fine_dt_s: float = 0.001) -> tuple[IdealResult, IdealResult]:
     """The ideal of this run's task: on the run's sample instants, and on a fine grid for plots."""
-    M, B, K = loaded.impedance
+    sched = [(s.t_start_s, s.M, s.B, s.K) for s in loaded.schedule] or [(0.0, *loaded.impedance)]
     t_end = max(loaded.duration_s, float(loaded.run.t[-1]))
-    on_samples = ideal_for_task(M, B, K, loaded.profile, loaded.barrier, t_end, loaded.run.t)
-    fine = ideal_for_task(M, B, K, loaded.profile, loaded.barrier, t_end, np.arange(0.0, t_end + 1e-12, fine_dt_s))
+    sched = [e for e in sched if e[0] < t_end] or sched[:1]
+    on_samples = ideal_for_schedule(sched, loaded.profile, loaded.barrier, t_end, loaded.run.t)
+    fine = ideal_for_schedule(sched, loaded.profile, loaded.barrier, t_end,
+                              np.arange(0.0, t_end + 1e-12, fine_dt_s))
     return on_samples, fine
 
 
@@ -497,6 +454,9 @@ def analyze_loaded(loaded: LoadedRun, bag_path: str | Path, out_dir: str | Path,
     ideal_s, ideal_f = ideal_for(loaded)
     m = compute_metrics(loaded.run, ideal_s, loaded.barrier, loaded.rig_constants)
     m["force_feedback"] = loaded.force_feedback
+    m["law"] = loaded.law
+    if len(loaded.schedule) > 1:
+        m["impedance_changes"] = [{"t_s": seg.t_start_s, "changed": seg.changed} for seg in loaded.schedule[1:]]
     m["bag"] = str(bag_path)
     m["config_from_bag"] = loaded.config_from_bag
     m.update(loaded.extra)

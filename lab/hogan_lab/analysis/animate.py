@@ -33,7 +33,8 @@ import numpy as np
 
 from rig_bus import topics
 from rig_sim.markers import joint_points
-from hogan_lab.analysis.analyze import link_end, rot, run_setup, run_start
+from hogan_lab.analysis.analyze import link_end, rot, run_start
+from hogan_lab.analysis.runconfig import run_setup
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
 from hogan_lab.bags.format import BagError
@@ -105,7 +106,7 @@ def load_animation(bag_path: str | Path) -> AnimRun:
         raise BagError(f"{bag_path}: no such bag")
     bag = open_bag(bag_path)
     in_bag = bag.topics()  # not `topics`: that is rig_bus.topics
-    setup = run_setup(bag, bag_path)
+    setup = run_setup(bag)
     notes = [n for n in setup.notes if "default" in n]
     if topics.TRUTH_JOINTS in in_bag:
         joints = bag.to_arrays(topics.TRUTH_JOINTS)

@@ -105,6 +105,14 @@ def plot_run(ax_plan: Axes, ax_force: Axes, run: RunData | IdealResult, ideal: I
                               arrowprops=dict(arrowstyle="-|>", color="tab:red", lw=1.5))
             ax_force.text(t_i, top, f" impulse\n {P:.3f} N s", color="tab:red", fontsize=7, va="top", ha="left")
         ax_force.set_ylim(top=top * 1.1)
+    if ref is not None and len(ref.schedule) > 1:
+        # The ideal's impedance changed during the run (a parameter set live): mark each change.
+        for k, (t_c, M_c, B_c, K_c) in enumerate(ref.schedule[1:], start=1):
+            ax_force.axvline(t_c, color="tab:purple", lw=0.8, ls="--", zorder=1,
+                             label="impedance changed" if k == 1 else None)
+            ax_force.text(t_c, 0.98, f" K {K_c[0, 0]:.4g}, B {B_c[0, 0]:.4g}, M {M_c[0, 0]:.4g}",
+                          transform=ax_force.get_xaxis_transform(), color="tab:purple", fontsize=6,
+                          va="top", ha="left")
     ax_force.set_xlim(float(data.t[0]), float(data.t[-1]))
     ax_force.set_xlabel("time [s]")
     ax_force.set_ylabel("interface force [N]")

@@ -45,6 +45,7 @@ __all__ = [
     "IdealResult",
     "simulate_ideal",
     "ideal_for_task",
+    "ideal_for_schedule",
     "DEFAULT_BARRIER",
 ]
 
@@ -182,6 +183,9 @@ class IdealResult:
     K: np.ndarray  # (2, 2) target stiffness, N/m
     t_end_s: float = 0.0  # end of the simulated interval, s
     phases: int = field(default=0)  # number of integrated free/contact phases (diagnostic)
+    # (t_start_s, M, B, K) of each impedance in force, when it changed during the run (M, B, K above:
+    # the first); empty for one impedance throughout
+    schedule: tuple[tuple[float, np.ndarray, np.ndarray, np.ndarray], ...] = ()
 
     @property
     def normal_force(self) -> np.ndarray:
@@ -459,3 +463,62 @@ def ideal_for_task(
     if not callable(getattr(profile, "position", None)):
         raise ValueError(f"profile: expected an object with position(t), got {profile!r}")
     return simulate_ideal(M, B, K, profile.position, barrier, t_end_s, t_eval)
+
+
+def ideal_for_schedule(
+    schedule: list[tuple[float, ArrayLike, ArrayLike, ArrayLike]],
+    profile: Any,
+    barrier: Barrier = DEFAULT_BARRIER,
+    t_end_s: float = 5.0,
+    t_eval: ArrayLike | None = None,
+) -> IdealResult:
+    """The ideal when the target impedance changes during the run: schedule = [(t_start_s, M, B, K)],
+    the first at t = 0, the starts increasing (s). Each interval is integrated with its own M, B, K
+    from the state the previous one ended in (position and velocity are continuous at a change; on
+    the barrier the ideal stays on it while lambda >= 0). One entry is `ideal_for_task` itself."""
+    if not schedule:
+        raise ValueError("schedule: expected at least one (t_start_s, M, B, K)")
+    starts = [float(e[0]) for e in schedule]
+    if starts[0] != 0.0 or any(b <= a for a, b in zip(starts, starts[1:])):
+        raise ValueError(f"schedule: the starts must be 0 and then increasing, got {starts}")
+    if len(schedule) == 1:
+        return ideal_for_task(*schedule[0][1:], profile, barrier, t_end_s, t_eval)
+    if not callable(getattr(profile, "position", None)):
+        raise ValueError(f"profile: expected an object with position(t), got {profile!r}")
+    t_end_s = float(t_end_s)
+    grid = _grid(t_eval, t_end_s)
+    pieces: list[tuple[float, IdealResult, np.ndarray]] = []
+    x_init = xd_init = None
+    for i, (ts, M, B, K) in enumerate(schedule):
+        if ts >= t_end_s:
+            break
+        te = min(starts[i + 1], t_end_s) if i + 1 < len(schedule) else t_end_s
+        last = te >= t_end_s
+        mine = grid[(grid >= ts) & ((grid <= te) if last else (grid < te))]
+        local = np.append(mine - ts, te - ts)  # the end state starts the next interval
+
+        def x0_fn(t: float, ts: float = ts) -> Any:
+            return profile.position(t + ts)
+
+        r = simulate_ideal(M, B, K, x0_fn, barrier, te - ts, np.clip(local, 0.0, te - ts),
+                           x_init_m=x_init, xdot_init_mps=xd_init)
+        pieces.append((ts, r, mine))
+        x_init, xd_init = r.x[-1], r.xdot[-1]
+    first = pieces[0][1]
+    cat = [slice(0, -1)] * len(pieces)
+    t = np.concatenate([m for _ts, _r, m in pieces])
+    x, xd, x0, force, on = (np.concatenate([getattr(r, a)[c] for (_ts, r, _m), c in zip(pieces, cat)])
+                            for a in ("x", "xdot", "x0", "force", "in_contact"))
+    impacts = [(ts + ti, P) for ts, r, _m in pieces for ti, P in r.impacts]
+    intervals: list[tuple[float, float]] = []
+    for ts, r, _m in pieces:
+        for a, b in r.contact_intervals:
+            a, b = ts + a, ts + b
+            if intervals and abs(intervals[-1][1] - a) <= 1e-12 * max(1.0, a):
+                intervals[-1] = (intervals[-1][0], b)  # on the barrier across a change: one contact
+            else:
+                intervals.append((a, b))
+    return IdealResult(t=t, x=x, xdot=xd, x0=x0, force=force, in_contact=on, impacts=impacts,
+                       contact_intervals=intervals, barrier=barrier, M=first.M, B=first.B, K=first.K,
+                       t_end_s=t_end_s, phases=sum(r.phases for _ts, r, _m in pieces),
+                       schedule=tuple((ts, r.M, r.B, r.K) for ts, r, _m in pieces))
