@@ -68,9 +68,9 @@ rig_sim:
       timeout_s: 1.0            # wall time before a sample's command is given up
       start_wait_s: 10.0        # wall time to wait for a /rig/torque_cmd publisher at start; longest warm-up
                                 # (no sample given up until one answer came within timeout_s)
-    start:                      # realtime: what the first sample waits for (lockstep: lockstep.start_wait_s)
+    start:                      # what the first sample waits for, in both modes (lockstep: also lockstep.start_wait_s)
       timeout_s: 30.0           # wall time; then it starts anyway, naming what is missing
-      wait_for_readers: ""      # e.g. "trajectory_virtual": must read /rig/joint_pots and /rig/run_start
+      wait_for_readers: ""      # e.g. "trajectory_virtual": must read /rig/joint_pots and /rig/run_start (lockstep: /clock or the pots)
       wait_for_recorders: ""    # e.g. "hogan_recorder": must read every topic that has a publisher
     realtime_priority: 0        # SCHED_FIFO 1-99 for the sampling thread, 0 = off (what is granted is logged)
     markers: true               # /rig/markers (MarkerArray, frame base) with every sample; false = off

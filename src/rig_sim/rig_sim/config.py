@@ -140,7 +140,7 @@ class LockstepConfig:
 
 @dataclass(frozen=True)
 class StartConfig:
-    """Realtime start: what the rig waits for before its first sample (a clean start by hand)."""
+    """The start: what the rig waits for before its first sample, in both modes (a clean start by hand)."""
 
     timeout_s: float  # s
     wait_for_readers: str  # text
@@ -225,9 +225,9 @@ SPEC = Spec(NODE_NAME, (
     Param('lockstep.resend_s', 'float', 's', 'wall time before /clock and the samples are published again, s', 0.0, 3600.0, lo_open=True, dynamic=False),
     Param('lockstep.timeout_s', 'float', 's', 'wall time before the command of a sample is given up, s', 0.0, 3600.0, lo_open=True, dynamic=False),
     Param('lockstep.start_wait_s', 'float', 's', 'wall time to wait for a /rig/torque_cmd publisher before stepping; also the longest warm-up, during which (until one answer came within timeout_s) no sample is given up, s', 0.0, 3600.0, dynamic=False),
-    Param('start.timeout_s', 'float', 's', 'realtime: wall time to wait for the /rig/torque_cmd publisher (matched, and its node reading /rig/joint_pots) and the named readers before the first sample; then it starts anyway, with a warning naming what is missing, s', 0.0, 3600.0, dynamic=False),
-    Param('start.wait_for_readers', 'str', '', "realtime: comma-separated node names that must subscribe to /rig/joint_pots and /rig/run_start before the first sample (e.g. 'trajectory_virtual'); '' = none", dynamic=False),
-    Param('start.wait_for_recorders', 'str', '', "realtime: comma-separated node names that must subscribe to every topic that has a publisher before the first sample (e.g. 'hogan_recorder'); '' = none", dynamic=False),
+    Param('start.timeout_s', 'float', 's', 'wall time to wait before the first sample for the named readers and recorders and, realtime, the /rig/torque_cmd publisher (matched, and its node reading /rig/joint_pots); then it starts anyway, with a warning naming what is missing, s', 0.0, 3600.0, dynamic=False),
+    Param('start.wait_for_readers', 'str', '', "comma-separated node names that must subscribe before the first sample to /rig/joint_pots and /rig/run_start (realtime) or to /clock or /rig/joint_pots (lockstep), e.g. 'trajectory_virtual'; '' = none", dynamic=False),
+    Param('start.wait_for_recorders', 'str', '', "comma-separated node names that must subscribe to every topic that has a publisher before the first sample, in both modes (e.g. 'hogan_recorder'); '' = none", dynamic=False),
     Param('mode', 'str', '', "'lockstep' (owns /clock, waits for each command) or 'realtime' (wall clock)", choices=MODES, dynamic=False),
     Param('watchdog_cycles', 'int', '1', 'missed commands in a row before the D/A goes to zero (0 = off)', 0, 1000000000, dynamic=False),
     Param('duration_s', 'float', 's', 'simulated run length, s (0 = forever)', 0.0, 1000000000.0, dynamic=False),

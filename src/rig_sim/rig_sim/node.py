@@ -314,6 +314,8 @@ class RigNode(Node):
                 and time.monotonic() - t0 < self.cfg.lockstep.start_wait_s:
             ex.spin_once(timeout_sec=0.02)
         self.get_logger().info(f"start: lockstep, {self._sub.get_publisher_count()} publisher(s) on {TORQUE}")
+        if self.cfg.start.readers or self.cfg.start.recorders:
+            self._wait_for_start(ex)  # a recorder started first gets sample 0 of every topic
         ls = self.cfg.lockstep
         # Warm-up: the first round trips of a fresh graph are slow (every node's first callbacks,
         # endpoints still matching; measured under load: 64 and 140 ms for samples 0 and 1). Until
@@ -360,14 +362,23 @@ class RigNode(Node):
 
     # ---- realtime ------------------------------------------------------------------------
     def _start_missing(self) -> list[str]:
-        """What the realtime start still waits for (empty: go)."""
+        """What the start still waits for (empty: go). Realtime: the controller, then the named readers
+        (each reading the pots and /rig/run_start) and recorders. Lockstep: the named readers (each
+        reading /clock or the pots: what drives it) and recorders; its controller is waited for by
+        run_lockstep (lockstep.start_wait_s) and its first answers by the warm-up."""
         missing = []
-        ctl = {i.node_name for i in self.get_publishers_info_by_topic(TORQUE)}
-        if self._sub.get_publisher_count() == 0 or not ctl:
-            missing.append(f"a {TORQUE} publisher (the controller)")
-        readers = {i.node_name for i in self.get_subscriptions_info_by_topic(POTS)}
-        missing += [f"{n} reading {POTS}" for n in sorted(ctl - readers)]
+        if not self.lockstep:
+            ctl = {i.node_name for i in self.get_publishers_info_by_topic(TORQUE)}
+            if self._sub.get_publisher_count() == 0 or not ctl:
+                missing.append(f"a {TORQUE} publisher (the controller)")
+            readers = {i.node_name for i in self.get_subscriptions_info_by_topic(POTS)}
+            missing += [f"{n} reading {POTS}" for n in sorted(ctl - readers)]
         for name in self.cfg.start.readers:
+            if self.lockstep:
+                if not any(name in {i.node_name for i in self.get_subscriptions_info_by_topic(t)}
+                           for t in (CLOCK, POTS)):
+                    missing.append(f"{name} reading {CLOCK} or {POTS}")
+                continue
             for topic in (POTS, RUN_START):
                 if name not in {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}:
                     missing.append(f"{name} reading {topic}")
@@ -380,7 +391,7 @@ class RigNode(Node):
         return missing
 
     def _wait_for_start(self, ex: SingleThreadedExecutor) -> None:
-        """Realtime: bounded wait (start.timeout_s) for the controller and the named readers."""
+        """Bounded wait (start.timeout_s) for what `_start_missing` names."""
         ctx = self.context
         t0 = time.monotonic()
         next_log = t0
