@@ -53,7 +53,8 @@ while len(CASES) < 30:
 
 def test_registry_names_and_the_parameter_choices():
     assert list(LAWS) == ["eq23", "jt_pd", "admittance"]
-    assert SPEC["law"].choices == tuple(LAWS)
+    assert SPEC["law"].choices is None  # a plugin may be named too; every built-in is listed in its text
+    assert all(name in SPEC["law"].description for name in LAWS)
     assert DEFAULTS["law"] == "eq23" and CFG.law == "eq23"  # the YAML's default: the paper's law
     for name, cls in LAWS.items():
         law = make_law(cfg_with(law=name))
@@ -95,7 +96,7 @@ def test_the_cycle_with_eq23_gives_todays_torques_bit_for_bit():
 def test_bad_law_name_is_refused_naming_it():
     with pytest.raises(ValueError, match=r"law: must be one of \['eq23', 'jt_pd', 'admittance'\]"):
         cfg_with(law="pid")
-    with pytest.raises(DomainError, match="law must be one of"):
+    with pytest.raises(DomainError, match="law: must be one of"):
         make_law(dataclasses.replace(CFG, law="pid"))
 
 

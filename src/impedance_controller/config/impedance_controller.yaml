@@ -10,7 +10,8 @@ impedance_controller:
     input_deadline_s: 0.006    # s, realtime: wait for a sample's other inputs at most this long after its first
     realtime_priority: 0       # SCHED_FIFO priority asked for at start (1-99); 0 = normal scheduling
     torque_limit_nm: 8.5       # N m, |tau| clip before publishing (the D/A range)
-    law: eq23                  # eq23 (Hogan's eq. 23) | jt_pd (J^t K, B; no M, no force feedback) | admittance
+    law: eq23                  # eq23 (Hogan's eq. 23) | jt_pd (J^t K, B; no M, no force feedback) | admittance | a plugin
+    law_params: "{}"           # a plugin law's own parameters, one JSON object
     force_feedback: true       # false: the joystick reading is replaced by zero (fig. 4); eq23 and admittance
     stats_period_s: 1.0        # s, period of /impedance_controller/stats (wall time)
     M: [0.8, 0.0, 0.0, 0.8]    # kg, target inertia, row-major 2x2 (or a diagonal of 2)

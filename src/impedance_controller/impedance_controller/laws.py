@@ -45,8 +45,8 @@ import numpy as np
 from .arm_model import ArmModel, DomainError, as_vec2
 from .law import Impedance, LawOutput, check_period, impedance_law, joint_angles
 
-__all__ = ["LAWS", "DEFAULT_LAW", "AdmittanceLaw", "Eq23Law", "JointPd", "JtPdLaw", "Law", "inverse_kinematics",
-           "make_law", "wrap_angle"]
+__all__ = ["LAWS", "DEFAULT_LAW", "ENTRY_POINT_GROUP", "AdmittanceLaw", "Eq23Law", "JointPd", "JtPdLaw", "Law",
+           "inverse_kinematics", "law_fingerprint", "make_law", "resolve_law", "wrap_angle"]
 
 _TWO_PI = 2.0 * math.pi
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)
@@ -316,13 +316,97 @@ class AdmittanceLaw(Law):
 
 LAWS: dict[str, type[Law]] = {cls.name: cls for cls in (Eq23Law, JtPdLaw, AdmittanceLaw)}
 DEFAULT_LAW = "eq23"
+ENTRY_POINT_GROUP = "hogan.laws"  # an installed package's laws: [project.entry-points."hogan.laws"] name = "mod:Cls"
+
+
+def _entry_points() -> dict[str, Any]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def resolve_law(name: Any) -> type[Law]:
+    """The Law class a `law` value names: a built-in registry name (LAWS), an entry point of the group
+    `hogan.laws`, or an import path `package.module:Class`. DomainError (one line) if it names none."""
+    if not isinstance(name, str) or not name.strip():
+        raise DomainError(f"law: must be a name ({', '.join(LAWS)}, an entry point of {ENTRY_POINT_GROUP}) or "
+                          f"an import path package.module:Class, got {name!r}")
+    if name in LAWS:
+        return LAWS[name]
+    if ":" in name:
+        mod_name, _, attr = name.partition(":")
+        where = f"law {name!r}"
+        if not mod_name or not attr:
+            raise DomainError(f"{where}: an import path is package.module:Class")
+        import importlib
+
+        try:
+            mod = importlib.import_module(mod_name)
+        except Exception as exc:  # noqa: BLE001 - a plugin's import can fail in any way; say how, in one line
+            raise DomainError(f"{where}: module {mod_name!r} does not import: {type(exc).__name__}: {exc}") from None
+        obj = mod
+        for part in attr.split("."):
+            if not hasattr(obj, part):
+                raise DomainError(f"{where}: module {mod_name!r} has no {attr!r}")
+            obj = getattr(obj, part)
+    else:
+        eps = _entry_points()
+        if name not in eps:
+            known = list(LAWS) + sorted(eps)
+            raise DomainError(f"law: must be one of {known} or an import path package.module:Class, got {name!r}")
+        where = f"law {name!r} (entry point {eps[name].value} of {ENTRY_POINT_GROUP})"
+        try:
+            obj = eps[name].load()
+        except Exception as exc:  # noqa: BLE001 - as above
+            raise DomainError(f"{where}: does not load: {type(exc).__name__}: {exc}") from None
+    if not (isinstance(obj, type) and issubclass(obj, Law)):
+        raise DomainError(f"{where}: {obj!r} is not a subclass of impedance_controller.laws.Law")
+    if getattr(obj, "__abstractmethods__", None):
+        raise DomainError(f"{where}: {obj.__name__} does not implement {sorted(obj.__abstractmethods__)}")
+    return obj
+
+
+def law_fingerprint(name: str) -> dict[str, str]:
+    """What identifies the code of the law `name` names: its module, the installed distribution's
+    version (if any) and the SHA-256 of the module's source (a sweep's cache key and the Dask workers'
+    check); {} for a built-in law (the packages' own versions cover it)."""
+    if name in LAWS:
+        return {}
+    import hashlib
+    import inspect
+    import sys
+    from importlib import metadata
+
+    cls = resolve_law(name)
+    mod = sys.modules[cls.__module__]
+    try:
+        src = inspect.getsource(mod).encode()
+    except (OSError, TypeError):
+        src = b""
+    top = cls.__module__.split(".", 1)[0]
+    dists = metadata.packages_distributions().get(top, [])
+    version = ""
+    for d in dists:
+        try:
+            version = metadata.version(d)
+            break
+        except metadata.PackageNotFoundError:
+            continue
+    return {"law": name, "class": f"{cls.__module__}:{cls.__qualname__}", "version": version,
+            "source_sha256": hashlib.sha256(src).hexdigest()}
 
 
 def make_law(cfg: Any) -> Law:
-    """The law `cfg.law` names (a registry name), with cfg's parameters and fresh state."""
+    """The law `cfg.law` names (resolve_law), with cfg's parameters (a plugin's own in cfg.law_params)
+    and fresh state. DomainError naming the law if it cannot be made (a plugin refusing its parameters)."""
     name = getattr(cfg, "law", DEFAULT_LAW)
+    cls = resolve_law(name)
+    if name in LAWS:
+        return cls.from_config(cfg)
     try:
-        cls = LAWS[name]
-    except (KeyError, TypeError):
-        raise DomainError(f"law must be one of {sorted(LAWS)}, got {name!r}") from None
-    return cls.from_config(cfg)
+        law = cls.from_config(cfg)
+    except Exception as exc:  # noqa: BLE001 - a plugin's refusal, whatever its type, is a refused law
+        raise DomainError(f"law {name!r}: {exc}") from None
+    if not isinstance(law, Law):
+        raise DomainError(f"law {name!r}: from_config returned {type(law).__name__}, not a Law")
+    return law

@@ -5,7 +5,8 @@ flat dict of parameter values, so a value the core refuses is refused as a param
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -14,7 +15,7 @@ from rig_bus.params import Param, Spec
 
 from .arm_model import KEYS, ArmModel
 from .law import Impedance
-from .laws import DEFAULT_LAW, LAWS, JointPd, Law, make_law
+from .laws import DEFAULT_LAW, ENTRY_POINT_GROUP, LAWS, JointPd, Law, make_law
 
 PACKAGE = "impedance_controller"
 NODE_NAME = "impedance_controller"
@@ -39,8 +40,12 @@ SPEC = Spec(NODE_NAME, (
     Param("torque_limit_nm", "float", "N m", "clip of each published motor torque, N m (the D/A range)", 0.0, 1000.0),
     Param("law", "str", "", "the control law (impedance_controller.laws): eq23 = Hogan's eq. 23; jt_pd = "
           "Jacobian-transpose K and B, no inertia shaping, no force feedback (M unused); admittance = the target "
-          "M, B, K drive a reference x_c tracked by a joint PD (admittance.*). A change at run time starts the new "
-          "law afresh (its state reset: admittance from the measured position)", choices=tuple(LAWS)),
+          "M, B, K drive a reference x_c tracked by a joint PD (admittance.*); or your own: an entry point of the "
+          f"group {ENTRY_POINT_GROUP} or an import path package.module:Class (docs/controller-interface.md, "
+          "plugins). A change at run time starts the new law afresh (its state reset: admittance from the "
+          f"measured position). Built in: {', '.join(LAWS)}"),
+    Param("law_params", "str", "", "a plugin law's own parameters: one JSON object (e.g. '{\"gain\": 2.0}'), "
+          "validated by the law when it is made; '{}' for none (the built-in laws take none)"),
     Param("force_feedback", "bool", "", "use the joystick force in eq. 23 and in the admittance reference "
           "(false: the reading is replaced by zero); jt_pd never uses it"),
     Param("stats_period_s", "float", "s", "period of the JSON counters on /impedance_controller/stats, s "
@@ -96,8 +101,9 @@ class ControllerConfig:
     realtime_priority: int  # SCHED_FIFO priority asked for, 0 = none
     torque_limit_nm: float  # published |tau| clip, N m
     stats_period_s: float  # stats period, s
-    law: str = DEFAULT_LAW  # the control law's registry name (laws.LAWS); by hand: eq. 23 as before
+    law: str = DEFAULT_LAW  # the control law: a registry name (laws.LAWS), entry point or package.module:Class
     admittance: JointPd | None = None  # law admittance: the joint PD gains (N m/rad, N m s/rad)
+    law_params: Mapping[str, Any] = field(default_factory=dict)  # a plugin law's own parameters (law_params)
 
     def make_law(self) -> Law:
         """The law this configuration names, with its parameters and fresh state."""
@@ -123,9 +129,30 @@ class ControllerConfig:
             pd = JointPd(tuple(v["admittance.kp_nm_per_rad"]), tuple(v["admittance.kd_nms_per_rad"]))
         except ValueError as exc:  # DomainError names admittance.kp_nm_per_rad / kd_nms_per_rad
             raise ValueError(str(exc)) from None
-        return cls(
+        law_params = parse_law_params(v["law_params"])
+        if v["law"] in LAWS and law_params:
+            raise ValueError(f"law_params: the built-in law {v['law']!r} takes none, got {sorted(law_params)}")
+        cfg = cls(
             impedance=impedance, model=model, force_feedback=ff, mode=mode, rate_hz=rate,
             velocity_period_s=period if period > 0.0 else 1.0 / rate, stale_cycles=int(stale),
             input_deadline_s=deadline, realtime_priority=int(prio), torque_limit_nm=limit, stats_period_s=stats,
-            law=v["law"], admittance=pd,
+            law=v["law"], admittance=pd, law_params=law_params,
         )
+        if v["law"] not in LAWS:
+            cfg.make_law()  # a plugin: it must import and accept its parameters now, not at the first sample
+        return cfg
+
+
+def parse_law_params(text: Any) -> dict[str, Any]:
+    """law_params: a JSON object (a str), or a mapping as a scenario's YAML gives it; ValueError naming it."""
+    if isinstance(text, Mapping):
+        return dict(text)
+    if not isinstance(text, str):
+        raise ValueError(f"law_params: expected a JSON object as a string, got {text!r}")
+    try:
+        value = json.loads(text) if text.strip() else {}
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"law_params: not JSON ({exc.msg} at character {exc.pos}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"law_params: expected a JSON object {{name: value}}, got {text!r}")
+    return value
