@@ -1,0 +1,281 @@
+"""The measured figures the README and docs/ quote, filled in from their one source.
+
+A figure in a document sits between markers, its text generated, never typed:
+
+    the rig core runs <!-- fig:rig_core_x -->63.1×<!-- /fig --> faster than real time
+
+KEY names an entry of FIGURES below: which source it reads and how it is written. The sources:
+  bench  benchmarks/results/benchmarks.json (benchmarks/run_all.py writes it: the last full run)
+  paper  docs/figures/paper_metrics.md, the main job's metrics.md (tests/test_paper.py checks they are equal)
+  pin    requirements.txt: `pin:NAME` is the version NAME is pinned to there (no entry needed)
+A key may span lines (a table). To quote a new figure, add a key here, then put the markers in the text
+with anything between them and run this script.
+
+    .venv/bin/python benchmarks/figures.py          # rewrite every marked figure of README.md and docs/*.md
+    .venv/bin/python benchmarks/figures.py --check  # list the figures that differ from their source, exit 1
+
+run_all.py calls update() after it writes docs/benchmarks.md; tests/test_doc_figures.py runs check().
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+REPO = Path(__file__).resolve().parent.parent
+BENCH_JSON = REPO / "benchmarks" / "results" / "benchmarks.json"
+PAPER_METRICS = REPO / "docs" / "figures" / "paper_metrics.md"
+REQUIREMENTS = REPO / "requirements.txt"
+
+# the content is the shortest run to the next `<!-- /fig -->`, so markers do not nest
+MARKER = re.compile(r"<!-- fig:(?P<key>[^\s>]+) -->(?P<text>.*?)<!-- /fig -->", re.S)
+
+
+def documents(repo: Path = REPO) -> list[Path]:
+    """The documents whose markers are kept: the README and every docs/ page."""
+    return [repo / "README.md", *sorted((repo / "docs").glob("*.md"))]
+
+
+# ---- sources -----------------------------------------------------------------------------------
+def load_bench(path: Path = BENCH_JSON) -> dict[str, Any]:
+    return json.loads(path.read_text(), parse_constant=float)
+
+
+def load_paper(path: Path = PAPER_METRICS) -> dict[str, dict[str, str]]:
+    """metrics.md's fixed-width table as {metric: {column: text}} (columns: ideal, with_force_feedback, ...)."""
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("```")]
+    header, rule, *rows = lines
+    if not set(rule.replace(" ", "")) <= {"-"}:
+        raise ValueError(f"{path}: second line is not the table's rule: {rule!r}")
+    # columns are the rule's dash runs; the first (left-aligned) is the metric's name
+    spans = [(m.start(), m.end()) for m in re.finditer(r"-+", rule)]
+    cols = [header[a:b].strip() for a, b in spans]
+    out: dict[str, dict[str, str]] = {}
+    for row in rows:
+        cells = [row[a:b].strip() for a, b in spans]
+        out[cells[0]] = dict(zip(cols[1:], cells[1:]))
+    return out
+
+
+def load_pins(path: Path = REQUIREMENTS) -> dict[str, str]:
+    """{distribution name: pinned version} of requirements.txt (`name[extra]==version` lines)."""
+    pins = {}
+    for line in path.read_text().splitlines():
+        m = re.match(r"\s*([A-Za-z0-9_.-]+)(\[[^\]]*\])?==([^\s#;]+)", line)
+        if m:
+            pins[m.group(1).lower()] = m.group(3)
+    return pins
+
+
+@dataclass
+class Sources:
+    bench: dict[str, Any]
+    paper: dict[str, dict[str, str]]
+    pins: dict[str, str]
+
+    @classmethod
+    def load(cls, repo: Path = REPO) -> "Sources":
+        return cls(load_bench(repo / BENCH_JSON.relative_to(REPO)), load_paper(repo / PAPER_METRICS.relative_to(REPO)),
+                   load_pins(repo / REQUIREMENTS.relative_to(REPO)))
+
+
+# ---- the figures -------------------------------------------------------------------------------
+def fig(bench: dict[str, Any], path: str) -> Any:
+    """A value of benchmarks.json by dotted path under sections: 'rig.core_1x.median' (figures implied)."""
+    sec, name, *stat = path.split(".")
+    node = bench["sections"][sec]["figures"][name]
+    return node[stat[0]] if stat else node
+
+
+def sec(bench: dict[str, Any], path: str) -> Any:
+    node: Any = bench["sections"]
+    for part in path.split("."):
+        node = node[part]
+    return node
+
+
+def us(v: float) -> str:
+    return f"{v * 1e6:.1f} µs"
+
+
+def times(v: float, digits: int = 3) -> str:
+    return f"{v:.{digits}g}×"
+
+
+def pct(v: float) -> str:
+    return f"{v * 100:.0f} %"
+
+
+WF, WO = "with_force_feedback", "without_force_feedback"
+P = Callable[[dict[str, dict[str, str]]], str]
+
+
+def paper_table(p: dict[str, dict[str, str]]) -> str:
+    """The README's table of the main job's metrics: the ideal (fig. 2) beside the two runs (figs. 3, 4).
+
+    Each number is metrics.md's text as it stands (already rounded there: rounding it again could differ)."""
+    def n(row: str, col: str, unit: str) -> str:  # the source's own digits: no second rounding
+        return f"{p[row][col]} {unit}"
+
+    def zero(row: str) -> str:  # the ideal against itself: an exact 0, written as one
+        v = float(p[row]["ideal"])
+        return "0" if v == 0 else p[row]["ideal"]
+
+    rows = [
+        ("stable", *(p["stable"][c] for c in ("ideal", WF, WO))),
+        ("separate impacts after the first contact", *(p["extra impacts after first"][c] for c in ("ideal", WF, WO))),
+        ("peak impact force", f"(an impulse of {n('excess impulse over ideal f_n [N s]', 'ideal', 'N s')})",
+         n("peak impact force [N]", WF, "N"), n("peak impact force [N]", WO, "N")),
+        (f"peak force in sustained contact (ideal K × 5 cm = {n('peak sustained f_n [N]', 'ideal', 'N')})",
+         n("peak sustained f_n [N]", "ideal", "N"), n("peak sustained f_n [N]", WF, "N"),
+         n("peak sustained f_n [N]", WO, "N") + " (the bounces)"),
+        ("RMS force error in sustained contact, against the ideal", zero("RMS force error [N]"),
+         n("RMS force error [N]", WF, "N"), n("RMS force error [N]", WO, "N")),
+        ("RMS deviation of the path from the chord while on the barrier", zero("chord RMS deviation [mm]"),
+         n("chord RMS deviation [mm]", WF, "mm"), n("chord RMS deviation [mm]", WO, "mm")),
+        ("RMS free-motion tracking error, against the ideal", zero("free-motion RMS error [mm]"),
+         n("free-motion RMS error [mm]", WF, "mm"), n("free-motion RMS error [mm]", WO, "mm")),
+    ]
+    lines = ["| metric | ideal (fig. 2) | with force feedback (fig. 3) | without (fig. 4) |", "|---|---|---|---|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def paper(row: str, col: str, fmt: Callable[[float], str]) -> P:
+    return lambda p: fmt(float(p[row][col]))
+
+
+B = Callable[[dict[str, Any]], str]
+BENCH: dict[str, B] = {
+    "bench_started": lambda b: b["started_utc"].replace("T", " ")[:16],
+    "bench_load": lambda b: f"{b['machine']['load_avg_1_5_15'][0]:.1f}",
+    "bench_minutes": lambda b: f"{b['wall_s'] / 60:.0f} minutes",
+    "law_us": lambda b: us(fig(b, "law.impedance_law.median")),
+    "law_numpy_us": lambda b: us(fig(b, "law.numpy_baseline.median")),
+    "rig_core_x": lambda b: times(fig(b, "rig.core_1x.median")),
+    "lockstep_x": lambda b: times(fig(b, "lockstep.speedup_no_probe.value"), 2),
+    "composed_x": lambda b: times(fig(b, "composed.composed.median")),
+    "composed_min_x": lambda b: times(fig(b, "composed.composed.min")),
+    "composed_rec_x": lambda b: times(fig(b, "composed.composed_recording.median")),
+    "composed_rec_min_x": lambda b: times(fig(b, "composed.composed_recording.min")),
+    "composed_core_x": lambda b: times(fig(b, "composed.core.median")),
+    "composed_vs_core": lambda b: f"{fig(b, 'composed.composed_vs_core.value'):.2f}",
+    "composed_load": lambda b: f"{sec(b, 'composed.load_1min_at_start'):.2f}",
+    "run_sh_s": lambda b: f"{fig(b, 'main_job_breakdown.run_sh_wall.value'):.1f} s",
+    "run_sh_separate_sequential_s":
+        lambda b: f"{fig(b, 'main_job_breakdown.run_sh_wall_separate_sequential.value'):.1f} s",
+    "run_sh_load": lambda b: f"{fig(b, 'main_job_breakdown.run_sh_wall.load_1min'):.1f}",
+    "sweep_cells_per_s": lambda b: f"{fig(b, 'embedded_sweep.cells_per_s_per_core.value'):.1f} cells/s",
+    "sweep_share_of_physics": lambda b: pct(fig(b, "embedded_sweep.fraction_of_physics.value")),
+    "rt111_missed":
+        lambda b: f"{fig(b, 'realtime_111hz.missed.value'):.0f} of {fig(b, 'realtime_111hz.missed.n_samples')}",
+    "rt111_latency_p99_ms": lambda b: f"{fig(b, 'realtime_111hz.latency.p99') * 1e3:.1f} ms",
+    "rt1k_missed_share": lambda b: pct(fig(b, "realtime_1khz.missed.fraction")),
+}
+PAPER: dict[str, P] = {
+    "paper_table": paper_table,
+    "ff_rms_force_N": paper("RMS force error [N]", WF, lambda v: f"{v:.2f} N"),
+    "noff_extra_impacts": paper("extra impacts after first", WO, lambda v: f"{v:.0f}"),
+    "ideal_first_contact_s": paper("first contact [s]", "ideal", lambda v: f"{v:.3f} s"),
+    "ideal_impact_impulse_Ns": paper("excess impulse over ideal f_n [N s]", "ideal", lambda v: f"{v:.3f} N s"),
+    "ideal_peak_sustained_N": paper("peak sustained f_n [N]", "ideal", lambda v: f"{v:.3f} N"),
+    "ideal_last_liftoff_s": paper("last lift-off [s]", "ideal", lambda v: f"{v:.3f} s"),
+}
+assert not set(BENCH) & set(PAPER)
+
+
+def value(key: str, src: Sources) -> str:
+    """The text of figure `key` from its source; KeyError (naming the key) for an unknown one."""
+    if key.startswith("pin:"):
+        name = key[4:].lower()
+        if name not in src.pins:
+            raise KeyError(f"{key}: {name} is not pinned in requirements.txt")
+        return src.pins[name]
+    if key in BENCH:
+        return BENCH[key](src.bench)
+    if key in PAPER:
+        return PAPER[key](src.paper)
+    raise KeyError(f"{key}: no such figure (benchmarks/figures.py: BENCH, PAPER or pin:NAME)")
+
+
+# ---- render and check --------------------------------------------------------------------------
+@dataclass
+class Stale:
+    path: Path
+    line: int
+    key: str
+    stated: str
+    source: str
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.line}: figure {self.key!r} states {self.stated!r}, its source gives {self.source!r}"
+
+
+def render(text: str, src: Sources) -> str:
+    """`text` with every marked figure rewritten from its source."""
+    return MARKER.sub(lambda m: f"<!-- fig:{m['key']} -->{value(m['key'], src)}<!-- /fig -->", text)
+
+
+def check_text(text: str, src: Sources, path: Path) -> list[Stale]:
+    """Every marked figure of `text` whose stated text is not its source's (an unknown key is one too)."""
+    out = []
+    for m in MARKER.finditer(text):
+        try:
+            want = value(m["key"], src)
+        except KeyError as exc:
+            want = f"<unknown: {exc.args[0]}>"
+        if m["text"] != want:
+            out.append(Stale(path, text.count("\n", 0, m.start()) + 1, m["key"], m["text"], want))
+    return out
+
+
+def unclosed(text: str) -> list[int]:
+    """Lines of opening markers that no `<!-- /fig -->` closes (they would be silently skipped)."""
+    opened = [m.start() for m in re.finditer(r"<!-- fig:", text)]
+    matched = {m.start() for m in MARKER.finditer(text)}
+    return [text.count("\n", 0, i) + 1 for i in opened if i not in matched]
+
+
+def check(paths: list[Path] | None = None, src: Sources | None = None) -> list[str]:
+    """Problems of the documents' figures, one line each (empty: all of them are their sources')."""
+    src = src or Sources.load()
+    out: list[str] = []
+    for p in paths or documents():
+        text = p.read_text()
+        out += [str(s) for s in check_text(text, src, p)]
+        out += [f"{p}:{n}: a fig marker without its closing <!-- /fig -->" for n in unclosed(text)]
+    return out
+
+
+def update(paths: list[Path] | None = None, src: Sources | None = None) -> list[Path]:
+    """Rewrite the marked figures of the documents from their sources; the files that changed."""
+    src = src or Sources.load()
+    changed = []
+    for p in paths or documents():
+        text = p.read_text()
+        new = render(text, src)
+        if new != text:
+            p.write_text(new)
+            changed.append(p)
+    return changed
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--check", action="store_true", help="only list the figures that differ from their source")
+    args = ap.parse_args(argv)
+    if args.check:
+        problems = check()
+        print("\n".join(problems) if problems else "every marked figure is its source's")
+        return 1 if problems else 0
+    for p in update():
+        print(f"updated {p.relative_to(REPO)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
