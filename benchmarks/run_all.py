@@ -8,9 +8,11 @@ Markdown (with the machine it ran on).
     .venv/bin/python benchmarks/run_all.py --only realtime [--quick]
         # realtime 111 Hz side by side (idle / two busy processes, with / without SCHED_FIFO): about
         # 5 minutes (--quick: 1); updates that section of docs/benchmarks.md (--quick: a file of its own)
+    .venv/bin/python benchmarks/run_all.py --render   # no run: docs/benchmarks.md from the JSON again
 
 Without --out: the full run writes benchmarks/results/benchmarks.json and docs/benchmarks.md;
 --quick writes benchmarks/results/benchmarks_quick.{json,md} (it never replaces the full report).
+Whenever docs/benchmarks.md is written, the marked figures of README.md and docs/ follow (benchmarks/figures.py).
 Every figure is measured in this run, next to its reference, because the machine may be shared.
 """
 from __future__ import annotations
@@ -190,9 +192,10 @@ def realtime_markdown(sec: dict[str, Any], started_utc: str, load: float) -> lis
     if not sec.get("cases"):
         return []
     return [REALTIME_BEGIN, "", "## Realtime 111 Hz side by side", "",
-            f"{sec['duration_s']:g} s of wall time per case, measured {started_utc} (1-minute load at the start "
-            f"{load:.2f}); `benchmarks/bench_realtime.py` says how each figure is taken. Busy = two "
-            "`python -c 'while True: pass'` beside the graph on this machine's cores."
+            f"{sec['duration_s']:g} s of wall time per case, in the benchmark run started {started_utc} (1-minute "
+            f"load at its start {load:.2f}); `benchmarks/bench_realtime.py` says how each figure is taken. Busy = two "
+            "`python -c 'while True: pass'` beside the graph on this machine's cores. Each case is a run of its own, "
+            "so its counts are not those of the full run's 111 Hz target (a run before these)."
             + (" The machine was not idle (load > 1: others' work beside ours): the zero-miss figure of an idle "
                "machine needs a run on an idle one." if load > 1.0 else ""), "",
             *bench_realtime.table(sec), "", REALTIME_END]
@@ -204,15 +207,42 @@ def keep_hand_sections(new: str, old: str) -> str:
     --steps), they are not lost when the full run writes the report anew."""
     import re
 
+    at = new.index(REALTIME_END) + len(REALTIME_END) if REALTIME_END in new else None
     for m in re.finditer(r"<!-- (.+?): begin -->.*?<!-- \1: end -->", old, flags=re.S):
         if f"<!-- {m.group(1)}: begin -->" in new:
             continue
-        if REALTIME_END in new:
-            i = new.index(REALTIME_END) + len(REALTIME_END)
-            new = new[:i] + "\n\n" + m.group(0) + new[i:]
+        if at is not None:  # after the realtime section and the sections kept before this one: their order stays
+            new = new[:at] + "\n\n" + m.group(0) + new[at:]
+            at += 2 + len(m.group(0))
         else:
             new = new.rstrip("\n") + "\n\n" + m.group(0) + "\n"
     return new
+
+
+REALTIME_JSON = HERE / "results" / "realtime.json"
+
+
+def render_report(report: dict[str, Any], old_md: str, realtime_json: Path | None = REALTIME_JSON) -> str:
+    """docs/benchmarks.md from a full run's report alone: markdown(), the realtime section of a later
+    `--only realtime` run (realtime.json, if it started after the report) in place of the report's own, and
+    the hand sections of the old page."""
+    new = markdown(report)
+    if realtime_json is not None and realtime_json.exists():
+        rt = json.loads(realtime_json.read_text(), parse_constant=float)
+        if not rt.get("quick") and rt["started_utc"] > report["started_utc"] and REALTIME_BEGIN in new:
+            block = "\n".join(realtime_markdown(rt["section"], rt["started_utc"],
+                                                (rt["machine"].get("load_avg_1_5_15") or [0.0])[0]))
+            i, j = new.index(REALTIME_BEGIN), new.index(REALTIME_END) + len(REALTIME_END)
+            new = new[:i] + block + new[j:]
+    return keep_hand_sections(new, old_md)
+
+
+def update_doc_figures(log: Callable[[str], None]) -> None:
+    """The marked figures of README.md and docs/ (benchmarks/figures.py) from the report just written."""
+    import figures
+
+    for p in figures.update():
+        log(f"figures updated in {p.relative_to(REPO)}")
 
 
 def run_realtime_only(quick: bool, out: str | None, log: Callable[[str], None]) -> int:
@@ -240,6 +270,7 @@ def run_realtime_only(quick: bool, out: str | None, log: Callable[[str], None]) 
         else:
             text = text.rstrip("\n") + "\n\n" + block + "\n"
         md.write_text(text)
+        update_doc_figures(print)
     print("\n".join(bench_realtime.table(sec)) if sec.get("cases") else sec.get("error"))
     print(f"\nwrote {base / (stem + '.json')} and {md}")
     return 0 if sec.get("cases") else 1
@@ -376,7 +407,13 @@ def markdown(report: dict[str, Any]) -> str:
          f"Written by `benchmarks/run_all.py{' --quick' if report['quick'] else ''}` on {report['started_utc']} "
          f"in {report['wall_s']:.0f} s. Every figure was measured in this run, beside its reference.", "",
          "## Machine", "", "| | |", "|---|---|"]
+    import figures
+
+    pins = figures.load_pins()
     for k, v in m.items():
+        if k == "rclpy" and "ros-jazzy-rclpy" in pins:  # the module's own version is not its wheel's
+            v = (f"{v} (the rclpy module's own version; requirements.txt pins the wheel "
+                 f"ros-jazzy-rclpy=={pins['ros-jazzy-rclpy']})")
         L.append(f"| {k} | {v} |")
     load = (m.get("load_avg_1_5_15") or [0.0])[0]
     busy = load > 1.0  # more runnable work than one of the two cores: someone else was running
@@ -390,6 +427,13 @@ def markdown(report: dict[str, Any]) -> str:
         L.append(f"| {esc(t['name'])} | {_fmt(t['value'], t['unit'])}{unit} | {esc(t['target'])} | "
                  f"{'yes' if t['met'] else '**no**'} | {esc(t['limited_by'])} |")
     S = report["sections"]
+    core, cc = _get(report, "rig.core_1x", "median"), _get(report, "composed.core", "median")
+    if math.isfinite(core) and math.isfinite(cc):
+        P = report.get("plan", {})
+        L += ["", f"Two measurements of the rig core alone: the target row's {core:.2f}x is bench_rig's "
+              f"({P.get('rig_repeats')} runs of {P.get('rig_sim_s')} s simulated, mostly free motion); the composed "
+              f"row's {cc:.1f}x is bench_composed's, beside its graph runs ({S['composed'].get('sim_s', '?')} s "
+              "simulated each, the whole task with its contact), the reference of that row."]
     law = S.get("law", {}).get("figures", {})
     if "impedance_law" in law and "arithmetic_floor" in law:
         il, fl, base = law["impedance_law"]["median"], law["arithmetic_floor"]["value"], law["numpy_baseline"]["median"]
@@ -443,8 +487,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="short durations (about a minute): a smoke test of the suite")
     ap.add_argument("--out", default=None, help="folder for the JSON and Markdown (default: see above)")
-    ap.add_argument("--render", metavar="JSON", default=None,
-                    help="only write the Markdown again from an existing report (to --out, else docs/benchmarks.md)")
+    ap.add_argument("--render", metavar="JSON", nargs="?", const=str(HERE / "results" / "benchmarks.json"),
+                    default=None, help="only write the Markdown again from an existing report (default: "
+                    "benchmarks/results/benchmarks.json), no benchmark run; to --out, else docs/benchmarks.md "
+                    "and the marked figures of README.md and docs/")
     ap.add_argument("--only", choices=["realtime"], default=None,
                     help="run one section alone: 'realtime' = the 111 Hz side-by-side cases "
                          "(docs/benchmarks.md's section)")
@@ -455,8 +501,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.render:
         rep = json.loads(Path(args.render).read_text())
         md = Path(args.out) / "benchmarks.md" if args.out else REPO / "docs" / "benchmarks.md"
-        md.write_text(keep_hand_sections(markdown(rep), md.read_text() if md.exists() else ""))
+        md.write_text(render_report(rep, md.read_text() if md.exists() else ""))
         print(f"wrote {md}")
+        if not args.out:
+            update_doc_figures(print)
         return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
@@ -473,7 +521,9 @@ def main(argv: list[str] | None = None) -> int:
     for sec in report["sections"].values():
         sec.pop("text", None)  # the profile's raw text is in the Markdown tables already
     json_path.write_text(json.dumps(report, indent=1, default=float))
-    md_path.write_text(keep_hand_sections(markdown(report), md_path.read_text() if md_path.exists() else ""))
+    md_path.write_text(render_report(report, md_path.read_text() if md_path.exists() else "", None))
+    if not args.out and not args.quick:
+        update_doc_figures(log)
     print_table(report)
     print(f"\nwrote {json_path} and {md_path} ({report['wall_s']:.0f} s)")
     return 0 if not report["problems"] else 1
