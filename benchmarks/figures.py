@@ -51,12 +51,15 @@ def load_paper(path: Path = PAPER_METRICS) -> dict[str, dict[str, str]]:
     header, rule, *rows = lines
     if not set(rule.replace(" ", "")) <= {"-"}:
         raise ValueError(f"{path}: second line is not the table's rule: {rule!r}")
-    # columns are the rule's dash runs; the first (left-aligned) is the metric's name
-    spans = [(m.start(), m.end()) for m in re.finditer(r"-+", rule)]
-    cols = [header[a:b].strip() for a, b in spans]
+    # cells are apart by two spaces or more (a metric's name has single spaces); every row has every column
+    cols = re.split(r"\s{2,}", header.strip())
+    if len(rule.split()) != len(cols):
+        raise ValueError(f"{path}: {len(cols)} column names for {len(rule.split())} columns")
     out: dict[str, dict[str, str]] = {}
     for row in rows:
-        cells = [row[a:b].strip() for a, b in spans]
+        cells = re.split(r"\s{2,}", row.strip())
+        if len(cells) != len(cols):
+            raise ValueError(f"{path}: {len(cells)} cells, not {len(cols)}, in {row!r}")
         out[cells[0]] = dict(zip(cols[1:], cells[1:]))
     return out
 
@@ -257,7 +260,10 @@ def update(paths: list[Path] | None = None, src: Sources | None = None) -> list[
     changed = []
     for p in paths or documents():
         text = p.read_text()
-        new = render(text, src)
+        try:
+            new = render(text, src)
+        except KeyError as exc:
+            raise SystemExit(f"{p}: {exc.args[0]}") from None
         if new != text:
             p.write_text(new)
             changed.append(p)
