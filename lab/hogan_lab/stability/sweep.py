@@ -40,7 +40,9 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from impedance_controller.laws import DEFAULT_LAW, LAWS
+from impedance_controller.laws import DEFAULT_LAW, LAWS, law_fingerprint, resolve_law
+
+from hogan_lab.stability import axes as axes_mod
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 # Bump when the criterion, the tasks or the runner change what a cell's result means.
@@ -87,13 +89,20 @@ class Cell:
     m_ratio: float          # M / m_n, dimensionless
     duration_s: float = DURATION_S  # simulated run length, s
     env_k_npm: float = 0.0  # environment: the barrier's mount stiffness along n, N/m; 0 (or inf) = rigid
-    law: str = DEFAULT_LAW  # the controller's law (impedance_controller.laws.LAWS)
+    law: str = DEFAULT_LAW  # the controller's law: a built-in name, an entry point or package.module:Class
+    # the cell's value of each --axis (stability.axes): ((name, value), ...), in the axes' order
+    axes: tuple[tuple[str, Any], ...] = ()
+    law_params: str = ""  # a plugin law's own parameters, JSON text ("" = none; the built-in laws take none)
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ValueError(f"task: must be one of {TASKS}, got {self.task!r}")
         if self.law not in LAWS:
-            raise ValueError(f"law: must be one of {list(LAWS)}, got {self.law!r}")
+            resolve_law(self.law)  # DomainError (a ValueError) naming what is wrong with the plugin
+        elif self.law_params:
+            raise ValueError(f"law_params: the built-in law {self.law!r} takes none")
+        if not isinstance(self.axes, tuple) or not all(isinstance(a, tuple) and len(a) == 2 for a in self.axes):
+            raise ValueError(f"axes: expected ((name, value), ...), got {self.axes!r}")
         if not isinstance(self.force_feedback, bool):
             raise ValueError(f"force_feedback: expected a bool, got {self.force_feedback!r}")
         for name, lo_open in (("k_npm", False), ("b_nspm", False), ("m_ratio", True), ("duration_s", True)):
@@ -115,14 +124,20 @@ class Cell:
 def grid(tasks: Sequence[str] = TASKS, ff: Sequence[bool] = (True, False), k: Sequence[float] = DEFAULT_K,
          b: Sequence[float] = DEFAULT_B, ratio: Sequence[float] = DEFAULT_RATIO,
          duration_s: float = DURATION_S, env_k: Sequence[float] = (0.0,),
-         laws: Sequence[str] = (DEFAULT_LAW,)) -> list[Cell]:
+         laws: Sequence[str] = (DEFAULT_LAW,), axes: Sequence[axes_mod.Axis] = (),
+         law_params: str = "") -> list[Cell]:
     """All cells of the product, in table order (env_k: barrier mount stiffnesses, N/m, 0 = rigid; laws:
-    registry names). A law without inertia shaping (jt_pd) gets M / m_n = 1 and force feedback off only."""
+    built-in names, entry points or import paths; axes: (name, values) of stability.axes, each value
+    checked by the nodes' specs first; law_params: the plugin laws' own parameters, JSON text). A law without
+    inertia shaping (jt_pd) gets M / m_n = 1 and force feedback off only."""
+    axes_mod.check_axes(axes)
     cells = []
-    for lw in laws:
-        lff, lratio = ((False,), (1.0,)) if lw in NO_INERTIA_SHAPING else (ff, ratio)
-        cells += [Cell(tk, f, kv, bv, r, duration_s, ek, lw) for ek in env_k for tk in tasks for f in lff
-                  for r in lratio for bv in b for kv in k]
+    for setting in axes_mod.settings(axes):
+        for lw in laws:
+            lff, lratio = ((False,), (1.0,)) if lw in NO_INERTIA_SHAPING else (ff, ratio)
+            lp = "" if lw in LAWS else law_params
+            cells += [Cell(tk, f, kv, bv, r, duration_s, ek, lw, setting, lp) for ek in env_k for tk in tasks
+                      for f in lff for r in lratio for bv in b for kv in k]
     return cells
 
 
@@ -145,7 +160,7 @@ def _setup(cell: Cell, rig_overrides: dict[str, Any] | None = None):
         return _build_setup(cell, rig_overrides)
     hit = _SETUP_MEMO.get(memo_key)
     if hit is None:
-        m_key = ("m_n",) + memo_key[1:]  # m_n depends on the rig overrides alone: one per sweep
+        m_key = ("m_n", cell.axes) + memo_key[1:]  # m_n depends on the rig overrides and axes alone
         m_n = _SETUP_MEMO.get(m_key)
         hit = _build_setup(cell, rig_overrides, m_n)
         if len(_SETUP_MEMO) >= _SETUP_MEMO_MAX:
@@ -159,19 +174,22 @@ def _build_setup(cell: Cell, rig_overrides: dict[str, Any] | None = None, m_n: f
     from hogan_lab.stability.embedded import ProbeProfile, configs, reference_normal_inertia
     from hogan_lab.analysis.ideal import Barrier
 
+    ax = axes_mod.expand(cell.axes)
     if m_n is None:
-        rig0, ctrl0, _ = configs(rig=rig_overrides)
+        rig0, ctrl0, _ = configs(rig={**(rig_overrides or {}), **ax["rig"]}, controller=ax["controller"])
         m_n = reference_normal_inertia(rig0, ctrl0)
     M = cell.m_ratio * m_n
-    ctrl = {"M": [M, 0.0, 0.0, M], "B": [cell.b_nspm, 0.0, 0.0, cell.b_nspm],
+    ctrl = {**ax["controller"], "M": [M, 0.0, 0.0, M], "B": [cell.b_nspm, 0.0, 0.0, cell.b_nspm],
             "K": [cell.k_npm, 0.0, 0.0, cell.k_npm], "force_feedback": cell.force_feedback, "law": cell.law}
-    rig = dict(rig_overrides or {})
+    if cell.law_params:
+        ctrl["law_params"] = cell.law_params
+    rig = {**(rig_overrides or {}), **ax["rig"]}
     if not cell.rigid:  # the mount's mass and damping: the rig's (overrides, else its YAML defaults)
         rig["barrier.mount_stiffness_npm"] = cell.env_k_npm
     if cell.task == "probe":
         prof = ProbeProfile()
         rig["initial.tip_m"] = list(prof.start_m)
-    rig_cfg, ctrl_cfg, circle = configs(rig=rig, controller=ctrl)
+    rig_cfg, ctrl_cfg, circle = configs(rig=rig, controller=ctrl, trajectory=ax["trajectory"])
     profile = circle if cell.task == "circle" else prof
     nx, ny = rig_cfg.barrier_normal
     barrier = Barrier(tuple(rig_cfg.barrier.point_m), (-nx, -ny))
@@ -195,6 +213,15 @@ def cell_key(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> str:
         ctrl_doc["law"] = c.law
         if c.law == "admittance":
             ctrl_doc["admittance"] = asdict(c.admittance)
+        if c.law not in LAWS:  # a plugin: its code and its own parameters decide the result too
+            ctrl_doc["law_code"] = law_fingerprint(c.law)
+            ctrl_doc["law_params"] = dict(c.law_params)
+    if cell.axes:
+        ctrl_doc.update(rate_hz=c.rate_hz, input_deadline_s=c.input_deadline_s, stale_cycles=c.stale_cycles)
+    else:  # the keys of the cells from before the axes
+        cell_doc.pop("axes")
+    if not cell.law_params:
+        cell_doc.pop("law_params")
     doc = {
         "criterion": CRITERION_VERSION,
         "cell": cell_doc,
@@ -218,9 +245,12 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     v = classify(run, barrier, M, cell.b_nspm, cell.k_npm, run.error)
     # the cell's own law and rig in the sampled-data analysis (friction, joystick, mounted barrier included)
     loop_kw = analysis_params(rig_cfg.to_dict(), ctrl_cfg)
-    alts = free_alternatives(cell.law, rig_cfg.to_dict(), ctrl_cfg)
-    pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback, law=cell.law,
-                                   free_alternatives=alts, **loop_kw)
+    if cell.law in LAWS:
+        alts = free_alternatives(cell.law, rig_cfg.to_dict(), ctrl_cfg)
+        pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback, law=cell.law,
+                                       free_alternatives=alts, **loop_kw)
+    else:  # a plugin law: the sampled-data analysis knows the built-in laws only
+        pred, rf, rc = None, None, None
     d = v.to_dict()
     row = {
         "law": cell.law, "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
@@ -233,6 +263,7 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
         "joystick_clipped_fraction": float(np.mean(run.joystick_clipped)) if run.t.size else None,
         "torque_clipped_fraction": float(np.mean(run.torque_clipped)) if run.t.size else None,
         "duration_s": cell.duration_s,
+        **dict(cell.axes),
     }
     for k in TABLE_COLUMNS:
         if k not in row and k in d:
@@ -269,8 +300,7 @@ def free_alternatives(law: str, rig: dict[str, Any], ctrl_cfg: Any) -> list[dict
 def _error_row(cell: Cell, ov: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
     """The row of a cell that raised: label 'error', the exception in the error column (either backend)."""
     return {"law": cell.law, "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
-            "k_npm": cell.k_npm,
-            "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, "label": "error",
+            "k_npm": cell.k_npm, "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, **dict(cell.axes), "label": "error",
             "error": f"{type(exc).__name__}: {exc}", "key": cell_key(cell, ov)}
 
 
@@ -365,7 +395,7 @@ def run_sweep(cells: Sequence[Cell], cache_dir: str | Path, jobs: int | None = N
         if jobs is not None:
             raise ValueError("jobs: sizes the local pool; with a scheduler the cluster's workers run the cells")
         # connect first: a wrong address fails within the timeout, not after the keys of a large grid
-        with dask_client(scheduler, connect_timeout_s) as client:
+        with dask_client(scheduler, connect_timeout_s, laws=[c.law for c in cells]) as client:
             return _sweep(cells, cache, 1, progress, rig_overrides, start_method, on_result, client)
     jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
     if jobs < 1:
@@ -475,9 +505,25 @@ def parse_scheduler(spec: str) -> tuple[str | None, int | None]:
 _ENV_CACHE: dict[str, str] | None = None
 
 
-def environment() -> dict[str, str]:
+LAW_ENV_PREFIX = "law "  # environment() entries of the plugin laws a sweep runs
+
+
+def environment(laws: Sequence[str] = ()) -> dict[str, str]:
     """Python, the libraries' versions and, per project package, its version and a SHA-256 of its
-    .py/.yaml files (computed once per process). Equal on client and workers = same results."""
+    .py/.yaml files (computed once per process); per plugin law in `laws`, its distribution's version
+    and its module's SHA-256 ('missing: ...' where it does not resolve). Equal on client and workers =
+    same results."""
+    plugins = {}
+    for name in sorted(set(laws) - set(LAWS)):
+        try:
+            fp = law_fingerprint(name)
+            plugins[f"{LAW_ENV_PREFIX}{name}"] = f"{fp['version'] or 'no version'} (source {fp['source_sha256'][:12]})"
+        except ValueError as exc:
+            plugins[f"{LAW_ENV_PREFIX}{name}"] = f"missing: {exc}"
+    return {**_base_environment(), **plugins}
+
+
+def _base_environment() -> dict[str, str]:
     global _ENV_CACHE
     if _ENV_CACHE is None:
         import importlib
@@ -505,10 +551,14 @@ def env_mismatch(client_env: dict[str, str], worker_env: dict[str, str]) -> str 
     return "; ".join(diffs) or None
 
 
+def _env_laws(env: dict[str, str]) -> list[str]:
+    return [k[len(LAW_ENV_PREFIX):] for k in env if k.startswith(LAW_ENV_PREFIX)]
+
+
 def _dask_cell(args: tuple[Cell, dict[str, Any] | None], client_env: dict[str, str]) -> dict[str, Any]:
     """One cell on a Dask worker: refuse (a marker, not a row) if this worker's environment
     differs from the client's (a worker may join after the start-up check), else _worker."""
-    diff = env_mismatch(client_env, environment())
+    diff = env_mismatch(client_env, environment(_env_laws(client_env)))
     if diff is not None:
         return {"__env_mismatch__": diff}
     return _worker(args)
@@ -517,7 +567,7 @@ def _dask_cell(args: tuple[Cell, dict[str, Any] | None], client_env: dict[str, s
 def check_workers(client: Any, client_env: dict[str, str] | None = None) -> None:
     """BackendError naming the first worker whose environment differs from the client's."""
     client_env = environment() if client_env is None else client_env
-    for addr, wenv in sorted(client.run(environment).items()):
+    for addr, wenv in sorted(client.run(environment, _env_laws(client_env)).items()):
         diff = env_mismatch(client_env, wenv)
         if diff is not None:
             raise BackendError(f"worker {addr} runs another environment than this client ({diff}); "
@@ -525,7 +575,7 @@ def check_workers(client: Any, client_env: dict[str, str] | None = None) -> None
 
 
 @contextmanager
-def dask_client(spec: str, timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
+def dask_client(spec: str, timeout_s: float = CONNECT_TIMEOUT_S, laws: Sequence[str] = ()) -> Iterator[Any]:
     """A connected distributed.Client for spec ('tcp://HOST:PORT' or 'local:N'), with at least one
     worker whose environment matches this process'. 'local:N' starts a LocalCluster of N
     single-threaded worker processes bound to 127.0.0.1 only, no dashboard (closed on exit).
@@ -556,7 +606,7 @@ def dask_client(spec: str, timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any
         except (OSError, TimeoutError):
             raise BackendError(f"the Dask scheduler at {address} has no worker after {timeout_s:g} s; "
                                f"start some with: dask worker {address} --nthreads 1") from None
-        check_workers(client)
+        check_workers(client, environment(laws))
         yield client
 
 
@@ -565,7 +615,7 @@ def _run_dask(client: Any, todo: Sequence[tuple[Cell, str]], rig_overrides: dict
     """Submit the cells to the cluster and take() each row as it comes back (any order)."""
     from distributed import as_completed
 
-    env = environment()
+    env = environment([c.law for c, _k in todo])
     # pure=False: a fresh task key per submission (no reuse of a result the cluster still holds)
     futures = {client.submit(_dask_cell, (c, rig_overrides), env, pure=False): (c, k) for c, k in todo}
     try:
@@ -603,17 +653,44 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def axis_names(rows: Iterable[dict[str, Any]]) -> list[str]:
+    """The --axis names the rows carry (columns of their own), in a fixed order."""
+    names = {k for r in rows for k in r if k.partition(".")[0] in (*axes_mod.SECTIONS, "interface")}
+    return sorted(names)
+
+
+def columns(rows: Sequence[dict[str, Any]]) -> tuple[str, ...]:
+    """TABLE_COLUMNS with a column per axis after the cell's own parameters (none without axes)."""
+    i = TABLE_COLUMNS.index("label")
+    return TABLE_COLUMNS[:i] + tuple(axis_names(rows)) + TABLE_COLUMNS[i:]
+
+
+def _axis_key(v: Any) -> tuple[int, Any]:
+    """Sort key of an axis value: numbers by value, then anything else by its text."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return (0, float(v))
+    return (1, json.dumps(v, sort_keys=True, default=str))
+
+
+def law_rank(law: str) -> tuple[int, str]:
+    """Table order of a law: the built-in ones in LAW_ORDER, then plugins by name."""
+    return (LAW_ORDER.index(law), "") if law in LAW_ORDER else (len(LAW_ORDER), law)
+
+
 def table_csv(rows: Iterable[dict[str, Any]]) -> str:
-    """The table as CSV text: TABLE_COLUMNS, rows sorted by (law, environment, task, ff, M/m_n, B, K)
+    """The table as CSV text: columns(rows), rows sorted by (law, axes, environment, task, ff, M/m_n, B, K)
     (rows cached before the law axis are eq. 23's)."""
     rows = [{**r, "law": _law(r)} for r in rows]
-    order = sorted(rows, key=lambda r: (LAW_ORDER.index(r["law"]), r.get("env_k_npm") or 0.0, TASKS.index(r["task"]),
+    cols = columns(rows)
+    names = axis_names(rows)
+    order = sorted(rows, key=lambda r: (law_rank(r["law"]), [_axis_key(r.get(n)) for n in names],
+                                        r.get("env_k_npm") or 0.0, TASKS.index(r["task"]),
                                         not r["force_feedback"], r["m_ratio"], r["b_nspm"], r["k_npm"]))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(TABLE_COLUMNS)
+    w.writerow(cols)
     for r in order:
-        w.writerow([_fmt(r.get(c)) for c in TABLE_COLUMNS])
+        w.writerow([_fmt(r.get(c)) for c in cols])
     return buf.getvalue()
 
 
@@ -622,13 +699,22 @@ def _law(row: dict[str, Any]) -> str:
     return row.get("law") or DEFAULT_LAW
 
 
+def row_setting(row: dict[str, Any], names: Sequence[str]) -> tuple[tuple[str, Any], ...]:
+    """A row's axis values as a Setting (lists back to tuples)."""
+    return tuple((n, tuple(row[n]) if isinstance(row.get(n), list) else row.get(n)) for n in names if n in row)
+
+
 def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Counts of labels and the agreement with the analysis, per task and force feedback (eq. 23:
     'task/ff=on' as before the law axis; another law: 'law:task/ff=on' and 'law:all')."""
     out: dict[str, Any] = {"cells": len(rows)}
     groups: dict[str, list[dict[str, Any]]] = {}
+    names = axis_names(rows)
     for r in rows:
         pre = "" if _law(r) == DEFAULT_LAW else f"{_law(r)}:"
+        setting = row_setting(r, names)
+        if setting:  # an --axis value: its own groups
+            pre = f"{pre}{axes_mod.label(setting)}:"
         if r.get("env_k_npm"):  # a mounted barrier: its own groups
             pre = f"{pre}env={r['env_k_npm']:g}:"
         groups.setdefault(f"{pre}{r['task']}/ff={'on' if r['force_feedback'] else 'off'}", []).append(r)
@@ -675,11 +761,12 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     rig0 = default_params("rig_sim")
     _, ctrl0, _ = configs()
 
-    def env_loop_kw(env_k: float) -> dict[str, Any]:
-        rig = default_params("rig_sim")
+    def env_loop_kw(env_k: float, setting: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
+        ax = axes_mod.expand(setting)
+        rig = {**default_params("rig_sim"), **ax["rig"]}
         if env_k:
             rig = {**rig, "barrier.mount_stiffness_npm": env_k}
-        return rig_loop_params(rig, default_params("impedance_controller"))
+        return rig_loop_params(rig, {**default_params("impedance_controller"), **ax["controller"]})
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -687,12 +774,18 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     names = ("stable", "chattering", "divergent", "error")
     cmap = ListedColormap([_COLORS[n] for n in names])
     envs = sorted({r.get("env_k_npm") or 0.0 for r in rows})
-    for law, env_k, task in [(lw, ek, tk) for lw in LAW_ORDER for ek in envs for tk in TASKS]:
-        rs = [r for r in rows if r["task"] == task and _law(r) == law and (r.get("env_k_npm") or 0.0) == env_k]
+    ax_names = axis_names(rows)
+    settings = sorted({row_setting(r, ax_names) for r in rows}, key=lambda st: [_axis_key(v) for _n, v in st])
+    laws = sorted({_law(r) for r in rows}, key=law_rank)
+    for law, setting, env_k, task in [(lw, st, ek, tk) for lw in laws for st in settings for ek in envs
+                                      for tk in TASKS]:
+        rs = [r for r in rows if r["task"] == task and _law(r) == law and (r.get("env_k_npm") or 0.0) == env_k
+              and row_setting(r, ax_names) == setting]
         if not rs:
             continue
-        loop_kw = env_loop_kw(env_k)
+        loop_kw = env_loop_kw(env_k, setting)
         tip_mass_kg = loop_kw.pop("tip_mass_kg")
+        analysed = law in LAWS  # the sampled-data analysis knows the built-in laws only
         ks = sorted({r["k_npm"] for r in rs})
         bs = sorted({r["b_nspm"] for r in rs})
         ratios = sorted({r["m_ratio"] for r in rs})
@@ -720,7 +813,7 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                 ax.imshow(img, origin="lower", cmap=cmap, vmin=-0.5, vmax=3.5, aspect="auto", interpolation="nearest")
                 r0 = next(r for r in rs if r["m_ratio"] == ratio)
                 m_n, M = r0["m_n_kg"], r0["m_kg"]
-                if len(ks) > 1 and len(bs) > 1:
+                if analysed and len(ks) > 1 and len(bs) > 1:
                     free_loop = OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=tip_mass_kg, law=law, **loop_kw)
                     free = radius_grid(free_loop, kf, bf)
                     for alt in free_alternatives(law, rig0, ctrl0):
@@ -750,10 +843,14 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
                     plt.Line2D([], [], color="k", marker="x", ls="", label="analysis disagrees")]
         fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=7, frameon=False)
         env = f"barrier on {env_k:g} N/m" if env_k else "rigid barrier"
-        fig.suptitle(f"Measured stability, law {law}, {task} task, {env} (embedded path, 111 Hz, 9 ms delay)",
-                     fontsize=10)
-        fig.tight_layout(rect=(0, 0.06, 1, 0.95))
-        stem = f"map_{task}" if law == DEFAULT_LAW else f"map_{law}_{task}"
+        iface = (f"{1.0 / loop_kw['period_s']:.4g} Hz, {loop_kw['delay_s'] * 1e3:g} ms delay"
+                 + (f")\n({axes_mod.label(setting)}" if setting else ""))
+        fig.suptitle(f"Measured stability, law {law}, {task} task, {env} (embedded path, {iface})", fontsize=10)
+        fig.tight_layout(rect=(0, 0.06, 1, 0.92 if setting else 0.95))
+        law_stem = law if law in LAWS else "".join(c if c.isalnum() else "_" for c in law)
+        stem = f"map_{task}" if law == DEFAULT_LAW else f"map_{law_stem}_{task}"
+        if setting:
+            stem += "_" + "".join(c if c.isalnum() or c in "=.-" else "_" for c in axes_mod.label(setting))
         p = out / (f"{stem}_envk{env_k:g}.png" if env_k else f"{stem}.png")
         fig.savefig(p, dpi=110)
         plt.close(fig)
@@ -799,8 +896,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="environment: barrier mount stiffnesses along the normal, N/m, comma-separated; 0 or inf = "
                          "rigid (default); the mount's mass and damping are rig_sim's barrier.mount_* defaults")
     ap.add_argument("--law", default=DEFAULT_LAW,
-                    help=f"control laws, comma-separated, of {','.join(LAW_ORDER)} (default {DEFAULT_LAW}); jt_pd "
-                         "has no M and no force feedback: its cells are M / m_n = 1, force feedback off")
+                    help=f"control laws, comma-separated: {','.join(LAW_ORDER)} (default {DEFAULT_LAW}), an entry "
+                         "point of the group hogan.laws or an import path package.module:Class; jt_pd has no M and no "
+                         "force feedback: its cells are M / m_n = 1, force feedback off")
+    ap.add_argument("--law-params", default="", metavar="JSON",
+                    help="the plugin laws' own parameters, one JSON object (their law_params)")
+    ap.add_argument("--axis", action="append", default=[], metavar="SECTION.NAME=v1,v2",
+                    help="another axis over any node parameter (rig., controller., trajectory.) or interface knob "
+                         "(interface.period_s: cycle, one-cycle delay, controller rate; interface.delay_s); "
+                         "repeatable; values are YAML, each checked by the node's spec before any cell runs")
     ap.add_argument("-j", "--jobs", type=int, default=None,
                     help="worker processes of the local pool (default: all cores)")
     ap.add_argument("--scheduler", "--dask", dest="scheduler", metavar="tcp://HOST:PORT|local:N", default=None,
@@ -819,9 +923,19 @@ def main(argv: list[str] | None = None) -> int:
         tasks = tuple(t.strip() for t in a.tasks.split(",") if t.strip())
         ffmap = {"on": True, "off": False}
         ffs = tuple(ffmap[f.strip()] for f in a.ff.split(",") if f.strip())
+        laws = tuple(lw.strip() for lw in a.law.split(",") if lw.strip())
+        law_params = ""
+        if a.law_params:
+            from impedance_controller.params import parse_law_params
+
+            law_params = json.dumps(parse_law_params(a.law_params), sort_keys=True)
+            if all(lw in LAWS for lw in laws):
+                raise ValueError("--law-params: only a plugin law takes parameters of its own")
+        ax = [axes_mod.parse_axis(spec) for spec in a.axis]
         cells = grid(tasks, ffs, a.k or (SMALL_K if small else DEFAULT_K), a.b or (SMALL_B if small else DEFAULT_B),
-                     a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration, a.env_k,
-                     tuple(lw.strip() for lw in a.law.split(",") if lw.strip()))
+                     a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration, a.env_k, laws, ax, law_params)
+        for lw in sorted(set(laws) - set(LAWS)):  # a plugin must accept its parameters before any cell runs
+            _setup(next(c for c in cells if c.law == lw))
     except (KeyError, ValueError) as exc:
         print(f"hogan-sweep: bad grid: {exc}", file=sys.stderr)
         return 2

@@ -56,7 +56,7 @@ from typing import Callable
 import numpy as np
 
 from .law import BackwardDifference
-from .laws import Law
+from .laws import LAWS, Law
 from .params import ControllerConfig
 
 POTS, JOY, X0 = "pots", "joystick", "x0"
@@ -80,6 +80,13 @@ def _two_finite(torque: object) -> list[float] | None:
     except (TypeError, ValueError):
         pass
     return None
+
+
+def _faults_of(law: str) -> tuple[type[BaseException], ...]:
+    """What a law's step may raise and still be a law error (zero torque, counted): a built-in law's
+    DomainError or math on absurd input; anything a plugin raises (its bugs never reach the motors,
+    and never end the node)."""
+    return (ValueError, ArithmeticError) if law in LAWS else (Exception,)
 
 
 def _no_log(level: str, message: str, throttle: bool) -> None:
@@ -131,6 +138,7 @@ class ControllerCycle:
         self._stale = False  # stale_cycles samples given up in a row (both modes)
         self._no_pots = False  # realtime watchdog: no valid pots for stale_cycles / rate_hz
         self._law = cfg.make_law()  # the control law and its state
+        self._law_faults = _faults_of(cfg.law)
         self.reset()
 
     # ---- configuration ---------------------------------------------------------------------------
@@ -156,6 +164,7 @@ class ControllerCycle:
         old, self._cfg = self._cfg, cfg
         # a new law starts afresh; the same law with new parameters keeps its state
         self._law = cfg.make_law() if cfg.law != old.law else self._law.retuned(cfg)
+        self._law_faults = _faults_of(cfg.law)
         if cfg.mode != old.mode:
             self.reset()
         elif cfg.velocity_period_s != old.velocity_period_s:
@@ -310,16 +319,17 @@ class ControllerCycle:
             t0 = time.perf_counter()
             try:
                 out = self._law.step(q, qd, held[JOY], held[X0], cfg.velocity_period_s)
-            except (ValueError, ArithmeticError) as exc:  # DomainError, or a pluggable law's math on absurd input
+            except self._law_faults as exc:  # DomainError, a law's math on absurd input, a plugin's own fault
                 self.counts["law_errors"] += 1
-                self._log("error", f"law refused inputs, zero torque: {exc}", True)
+                self._log("error", f"law refused inputs, zero torque: {type(exc).__name__}: {exc}", True)
                 out = None
             dt = time.perf_counter() - t0
-            raw = _two_finite(out.torque) if out is not None else None
+            raw = _two_finite(getattr(out, "torque", None)) if out is not None else None
             if out is not None and raw is None:
                 # a pluggable law's own fault: never to the D/A (np.clip would pass a NaN on)
                 self.counts["law_errors"] += 1
-                self._log("error", f"law returned torque {out.torque!r}, not 2 finite values: zero torque", True)
+                self._log("error", f"law returned torque {getattr(out, 'torque', out)!r}, not 2 finite values: "
+                          "zero torque", True)
                 out = None
             if out is not None:
                 self.counts["cycles"] += 1
