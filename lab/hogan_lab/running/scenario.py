@@ -5,6 +5,7 @@ A scenario is checked completely before anything starts; every error names the f
 from __future__ import annotations
 
 import copy
+import json
 import os
 import re
 import shutil
@@ -33,6 +34,7 @@ MODES = ("lockstep", "realtime")
 COMPOSITIONS = ("composed", "separate")
 SECTION_PKG = {"rig": "rig_sim", "trajectory": "trajectory_virtual", "controller": "impedance_controller"}
 MAX_DURATION_S = 3600.0
+LAW_PARAMS = "law_params"  # impedance_controller's plugin-law parameters: a mapping here, JSON text on the node
 
 
 class ScenarioError(ValueError):
@@ -132,6 +134,8 @@ def _overrides(where: str, section: Any, defaults: dict[str, Any], pkg: str) -> 
         raise ScenarioError(f"{where}: expected a mapping of parameter names to values")
     node_spec = spec(pkg)
     out = {}
+    if isinstance(section.get(LAW_PARAMS), dict):  # a plugin law's parameters: one mapping, the node's JSON text
+        section = {**section, LAW_PARAMS: json.dumps(section[LAW_PARAMS], sort_keys=True)}
     for key, value in flatten(section).items():
         if key not in defaults or key not in node_spec.names:
             near = [k for k in defaults if k.split(".")[-1] == key.split(".")[-1]]
