@@ -227,6 +227,40 @@ def test_watchdog_zero_torque_without_pots_only():
     assert ControllerCycle(LOCK).watchdog(1e9, 0) == []  # lockstep: the rig's watchdog only
 
 
+
+def test_stale_logged_once_per_episode_and_when_it_ends():
+    """After a realtime rig has ended the watchdog answers zero torque every cycle: one warning as the
+    episode begins (not one per answer or per second), one info line when control resumes; each new
+    episode warns again. Lockstep's stale episodes alike."""
+    lines: list[tuple[str, str]] = []
+    cy = ControllerCycle(RT, log=lambda level, msg, throttle: lines.append((level, msg)))
+    offer_all(cy, 0, now_s=0.0)
+    assert lines == []
+    window = 3 / RT.rate_hz
+    for episode in range(2):
+        t0 = 0.1 + episode * 100.0
+        zeros = [cy.watchdog(t0 + window + i * T_S, 10**12 + i) for i in range(1, 400)]  # 3.6 s of cycles
+        assert all(len(z) == 1 and z[0].state["stale"] == 1.0 for z in zeros)
+        warns = [m for lv, m in lines if lv == "warning"]
+        assert len(warns) == episode + 1, lines
+        assert "no valid A/D sample for 3 cycles" in warns[-1] and "zero torque" in warns[-1]
+        (a,) = offer_all(cy, 1 + episode, now_s=t0 + 50.0)  # pots back
+        assert a.state["stale"] == 0.0
+        infos = [m for lv, m in lines if lv == "info"]
+        assert len(infos) == episode + 1 and "control resumed" in infos[-1], lines
+    assert cy.counts["zero_torque_stale"] == 2 * 399  # counted, every one
+
+    lines.clear()
+    lk = ControllerCycle(LOCK, log=lambda level, msg, throttle: lines.append((level, msg)))
+    q, f, x0 = inputs(0)
+    offer_all(lk, 0)
+    for k in range(1, 60):  # x0 stops: stale after 3 given up, then answered at once, zero torque
+        lk.offer(POTS, k * T_NS, q)
+        lk.offer(JOY, k * T_NS, f)
+    assert lk.stale and [lv for lv, _ in lines] == ["warning"], lines
+    offer_all(lk, 60)
+    assert not lk.stale and [lv for lv, _ in lines] == ["warning", "info"], lines
+
 # ---- the velocity rule -----------------------------------------------------------------------------
 
 def test_velocity_rule_restarts_and_never_stamp_differences():

@@ -24,6 +24,9 @@ rig is not left waiting; it leaves that state when one sample holds all three in
 an already answered one, filled by late inputs). Realtime also has a watchdog
 (`watchdog(now_s, stamp_ns)`, called once per cycle by the node): no valid pots for stale_cycles /
 rate_hz of steady time -> zero torque stamped with the caller's clock.
+Logged once per stale episode (either cause): a warning when the zero torques begin, an info line
+when control resumes; the zero-torque answers between are counted (`zero_torque_stale`), not logged
+(after a realtime rig has ended the watchdog answers every cycle, indefinitely).
 
 Velocity (one rule, both modes; recomputable from a bag): the law is evaluated at the complete
 samples only (state stale = 0, skipped = 0), and only those feed the estimate.
@@ -130,6 +133,7 @@ class ControllerCycle:
         self.counts = new_counts()
         self._stale = False  # stale_cycles samples given up in a row (both modes)
         self._no_pots = False  # realtime watchdog: no valid pots for stale_cycles / rate_hz
+        self._episode = False  # a stale episode (either cause) has been logged and not yet ended
         self._law = cfg.make_law()  # the control law and its state
         self.reset()
 
@@ -342,7 +346,6 @@ class ControllerCycle:
         else:
             state["stale"] = 1.0
             self.counts["zero_torque_stale"] += 1
-            self._log("warning", f"stale inputs for stamp {s} ns (have {sorted(held)}): zero torque", True)
         if track:
             self._answered = (s, held)
             self._closed = s if self._closed is None else max(self._closed, s)
@@ -351,19 +354,22 @@ class ControllerCycle:
     def _set_stale(self, stale: bool, why: str) -> None:
         if stale != self._stale:
             self._stale = stale
-            if stale:
-                self._log("warning", f"inputs stale ({why}): commanding zero torque", False)
-            else:
-                self._log("info", f"inputs back ({why}): control resumed", False)
+            self._log_episode(why)
 
     def _set_no_pots(self, no_pots: bool) -> None:
         if no_pots != self._no_pots:
             self._no_pots = no_pots
-            if no_pots:
-                self._log("warning", f"no valid A/D sample for {self._cfg.stale_cycles} cycles: "
-                                     "commanding zero torque", False)
+            self._log_episode(f"no valid A/D sample for {self._cfg.stale_cycles} cycles" if no_pots
+                              else "A/D samples back")
+
+    def _log_episode(self, why: str) -> None:
+        """One warning as a stale episode begins, one info line as it ends (the cause that flipped it)."""
+        if self.stale != self._episode:
+            self._episode = self.stale
+            if self._episode:
+                self._log("warning", f"inputs stale ({why}): commanding zero torque", False)
             else:
-                self._log("info", "A/D samples back", False)
+                self._log("info", f"inputs back ({why}): control resumed", False)
 
 
 __all__ = ["Answer", "ControllerCycle", "JOY", "KINDS", "POTS", "X0", "new_counts"]

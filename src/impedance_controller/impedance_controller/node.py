@@ -162,7 +162,7 @@ class ImpedanceControllerNode(Node):
 
         Throttled here, not with rclpy's throttle_duration_sec: rclpy inspects the caller's frame
         (inspect.getframeinfo, file stats) on every call, dropped or not, which was most of an idle
-        realtime controller's CPU (a stale-input warning each 9 ms cycle)."""
+        realtime controller's CPU (a line each 9 ms cycle, e.g. a law error on every sample)."""
         if throttle:
             now = time.monotonic()
             if now < self._log_due.get(level, -math.inf):
