@@ -99,8 +99,8 @@ class _Parser(argparse.ArgumentParser):
 def parser() -> argparse.ArgumentParser:
     ap = _Parser(prog=PROG, description="rig_sim, trajectory_virtual and impedance_controller (and, with --record, "
                  "the bag recorder) as nodes of one process on one executor, talking over their DDS topics.",
-                 epilog="ROS arguments after --ros-args (e.g. --ros-args --params-file rig.yaml "
-                        "--params-file controller.yaml); each node's parameters: rig_sim --help etc.")
+                 epilog="ROS arguments after --ros-args: --params-file FILE, as many as needed (each node "
+                        "takes its own section of each file); each node's parameters: rig_sim --help etc.")
     ap.add_argument("--nodes", default=",".join(NODE_ORDER), metavar="N1,N2",
                     help=f"the nodes in this process, comma-separated, among {', '.join(NODE_ORDER)} "
                          "(default: all three; rig_sim must be one: its loop drives the executor)")

@@ -322,7 +322,8 @@ class ImpedanceControllerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run impedance_controller impedance_controller [--ros-args ...] (rig_bus.runner)."""
-    return runner.main(ImpedanceControllerNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0])
+    return runner.main(ImpedanceControllerNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0],
+                       examples=P.HELP_EXAMPLES)
 
 
 if __name__ == "__main__":

@@ -64,6 +64,14 @@ SPEC = Spec(NODE_NAME, (
     Param("model.singular_sigma_m", "float", "m", "sigma_min(J) below which the law damps J^-1, m", 1e-12, 100.0),
 ))
 
+# `impedance_controller --help`'s examples (the arguments after the node's name; tests/test_help_examples.py
+# starts the node with each): the stiffness and damping lists of 4 (row-major 2x2) or a diagonal of 2.
+HELP_EXAMPLES = (
+    "--ros-args -p K:=[100.0,0.0,0.0,100.0] -p B:=[5.0,5.0]",
+    "--ros-args -p force_feedback:=false",
+    "--ros-args -p law:=jt_pd -p mode:=realtime",
+)
+
 
 def config_path() -> Path:
     """The default YAML (rig_bus.config: colcon share dir, else sys.prefix/share, else the source tree)."""

@@ -32,7 +32,7 @@ import gc
 import json
 import signal
 import sys
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 BAD_PARAMETER_ERRORS = ("InvalidParameter", "ParameterUninitialized", "ParameterNotDeclared",
                         "ParameterAlreadyDeclared", "ParameterImmutable")
@@ -331,8 +331,20 @@ def _value_text(v: Any) -> str:
     return f"{v!r}"
 
 
-def help_text(name: str, spec: Any, summary: str = "") -> str:
-    """The usage and the parameter table of one node (from its spec and its package's default YAML)."""
+EXAMPLES_HEADING = "examples:"  # the --help section of every console script's examples, one command a line
+
+
+def examples_text(prog: str, examples: Sequence[str]) -> str:
+    """The `examples:` section of a --help: each example (the arguments after the program's name, shell
+    quoting) as `  prog ARGS` (tests/test_help_examples.py runs every line of it)."""
+    if not examples:
+        return ""
+    return "\n".join([EXAMPLES_HEADING, *(f"  {prog} {ex}" for ex in examples)]) + "\n"
+
+
+def help_text(name: str, spec: Any, summary: str = "", examples: Sequence[str] = ()) -> str:
+    """The usage, the examples and the parameter table of one node (from its spec, its examples and its
+    package's default YAML)."""
     import textwrap
 
     from .config import config_path, default_params
@@ -346,13 +358,17 @@ def help_text(name: str, spec: Any, summary: str = "") -> str:
         lines += [summary, ""]
     lines += [
         "Parameters are ROS parameters: set one with `--ros-args -p name:=value` (YAML syntax for the",
-        "value: -p model.l1_m:=0.3, -p profile:=circle, -p k_diag:=[100.0,100.0]), or many with",
-        f"`--ros-args --params-file FILE` (the ROS params-file format, section `{name}: ros__parameters:`).",
+        "value; lists without spaces, or quoted), or many with `--ros-args --params-file FILE` (the ROS",
+        f"params-file format, section `{name}: ros__parameters:`).",
         "An unknown name or a refused value: one line on stderr, exit 2. ROS's own parameters",
         "(use_sim_time, default false) are accepted too; a node whose spec has no `mode` takes",
         "lockstep or realtime from use_sim_time (true: lockstep).",
         f"Defaults: {where}.",
         "",
+    ]
+    if examples:
+        lines += [*examples_text(name, examples).splitlines(), ""]
+    lines += [
         f"Parameters of {name} (SI units; 'fixed': not changeable while running):",
     ]
     for p in spec.params:
@@ -371,12 +387,13 @@ def help_text(name: str, spec: Any, summary: str = "") -> str:
 
 
 def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None, spec: Any = None,
-         summary: str = "") -> int:
+         summary: str = "", examples: Sequence[str] = ()) -> int:
     """Run one node process; returns the exit code (0, or 2 for bad arguments or parameters).
 
-    With `spec`, -h/--help prints `help_text` and returns 0 without initialising ROS."""
+    With `spec`, -h/--help prints `help_text` (with `examples`, each the arguments after the node's
+    name) and returns 0 without initialising ROS."""
     if spec is not None and wants_help(list(sys.argv if args is None else args)):
-        sys.stdout.write(help_text(name, spec, summary))
+        sys.stdout.write(help_text(name, spec, summary, examples))
         return 0
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor

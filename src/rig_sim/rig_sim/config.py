@@ -237,6 +237,13 @@ SPEC = Spec(NODE_NAME, (
     Param('markers', 'bool', '', 'publish /rig/markers (visualization_msgs/MarkerArray of the true mechanism, tip, barrier and measured force, frame base) with every sample, bool; no effect on the physics', dynamic=False),
 ))
 
+# `rig_sim --help`'s examples (the arguments after the node's name; tests/test_help_examples.py starts the
+# node with each)
+HELP_EXAMPLES = (
+    "--ros-args -p duration_s:=4.0 -p barrier.point_m:=[0.0,0.45]",
+    "--ros-args -p mode:=realtime -p barrier.enabled:=false",
+)
+
 _SECTIONS = {
     "arm": ArmConfig,
     "joystick": JoystickConfig,

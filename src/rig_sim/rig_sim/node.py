@@ -495,7 +495,8 @@ def _ask_priority(priority: int, log: Any) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Console script `rig_sim` (rig_bus.runner; the lockstep or realtime loop is `RigNode.run`)."""
-    return runner.main(RigNode, NODE_NAME, args, spec=C.SPEC, summary=__doc__.splitlines()[0])
+    return runner.main(RigNode, NODE_NAME, args, spec=C.SPEC, summary=__doc__.splitlines()[0],
+                       examples=C.HELP_EXAMPLES)
 
 
 if __name__ == "__main__":

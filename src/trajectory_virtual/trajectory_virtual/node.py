@@ -196,7 +196,8 @@ class TrajectoryVirtualNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run trajectory_virtual trajectory_virtual [--ros-args ...] (rig_bus.runner)."""
-    return runner.main(TrajectoryVirtualNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0])
+    return runner.main(TrajectoryVirtualNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0],
+                       examples=P.HELP_EXAMPLES)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,13 @@ SPEC = Spec(NODE_NAME, (
     Param("line.velocity_mps", "float[]", "m/s", "line velocity [vx, vy], m/s", lengths=(2,)),
 ))
 
+# `trajectory_virtual --help`'s examples (the arguments after the node's name; tests/test_help_examples.py
+# starts the node with each)
+HELP_EXAMPLES = (
+    "--ros-args -p profile:=fixed -p fixed.point_m:=[0.05,0.3]",
+    "--ros-args -p circle.radius_m:=0.12 -p circle.lap_time_s:=3.0",
+)
+
 
 def config_path() -> Path:
     """The default YAML (rig_bus.config: colcon share dir, else sys.prefix/share, else the source tree)."""
