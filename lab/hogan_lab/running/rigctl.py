@@ -5,10 +5,14 @@
     hogan-rig wait    [--timeout S]   until the rig's run ends (its stats reach duration_s, or it exits)
     hogan-rig status  [--timeout S]   the rig's latest /rig_sim/stats, human readable
     hogan-rig topics  [--wait S]      every topic on the domain with its type (like `ros2 topic list -t`)
+    hogan-rig param list NODE             a node's parameter names (like `ros2 param`, over the node's
+    hogan-rig param get  NODE NAME        parameter services); get prints the value as YAML, set takes
+    hogan-rig param set  NODE NAME VALUE  one (a list of numbers: [5.0,0.0,0.0,5.0], quoted if spaced)
 
 The domain is ROS_DOMAIN_ID (default 0); discovery is the project's closed default (loopback only,
 rosenv.ensure_local_discovery) unless a person opened multi-host mode (scripts/env.sh).
-Exit codes: 0 done; 1 no rig found, a timeout, or the rig refused; 2 bad arguments.
+Exit codes: 0 done; 1 no rig or node found, a timeout, or the rig or node refused (its reason on stderr);
+2 bad arguments.
 """
 from __future__ import annotations
 
@@ -24,12 +28,28 @@ from rig_bus import topics
 from .rosenv import ensure_local_discovery
 
 RIG_NODE = "rig_sim"
+# `hogan-rig --help`'s examples (the arguments after `hogan-rig`; tests/test_help_examples.py runs each, in
+# this order, against a running graph)
+HELP_EXAMPLES = (
+    "status",
+    "param list /impedance_controller",
+    "param get /impedance_controller K",
+    "param set /impedance_controller B [5.0,0.0,0.0,5.0]",
+    "param set /trajectory_virtual profile fixed",
+    "start --wait --timeout 60",
+)
+ANSWER_S = 2.0  # wall s a parameter service's answer is waited for before asking again (a response to a
+# client the server has not matched yet is dropped by its rmw: 'failed to send response')
 DISCOVERY_S = 2.0  # wall s `topics` listens at least before listing: DDS discovery takes 1-3 s
 STABLE_S = 1.0  # ... and until the list has not changed for this long, s
 
 
 class NoRig(RuntimeError):
-    """No rig (or no answer) within the timeout: exit 1 with the message."""
+    """No rig or node (or no answer) within the timeout: exit 1 with the message."""
+
+
+class BadValue(ValueError):
+    """A VALUE that is no ROS parameter value: exit 2 with the message."""
 
 
 class Session:
@@ -233,10 +253,157 @@ def cmd_topics(s: Session, a: argparse.Namespace) -> int:
     return 0
 
 
+def node_path(name: str) -> str:
+    """A node's fully qualified name: `impedance_controller` and `/impedance_controller` alike."""
+    n = name.strip()
+    if not n or n.strip("/") == "" or " " in n:
+        raise BadValue(f"NODE: expected a node name such as /impedance_controller, got {name!r}")
+    return "/" + n.lstrip("/")
+
+
+def parameter_from_text(name: str, text: str, current: Any = None) -> Any:
+    """An rclpy Parameter from VALUE in YAML syntax, as `ros2 param set` reads it; a whole number for a
+    parameter whose current value is a float (or a list of floats) is sent as a float, and a list mixing
+    whole and decimal numbers as floats (ROS has no mixed lists). BadValue if it is no parameter value."""
+    import yaml
+    from rclpy.parameter import Parameter
+
+    try:
+        v = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise BadValue(f"{name}: {text!r} is not YAML: {exc}".replace("\n", " ")) from None
+
+    def number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    if isinstance(v, int) and not isinstance(v, bool) and isinstance(current, float):
+        v = float(v)
+    elif isinstance(v, list) and v and all(number(x) for x in v) and (
+            any(isinstance(x, float) for x in v) or (isinstance(current, list) and current
+                                                      and isinstance(current[0], float))):
+        v = [float(x) for x in v]
+    try:
+        if v is None:
+            raise TypeError
+        return Parameter(name, value=v)
+    except (TypeError, ValueError):
+        raise BadValue(f"{name}: {text!r} is not a ROS parameter value (a number, true/false, a string, or a "
+                       "flat list of numbers, of booleans or of strings)") from None
+
+
+def value_text(v: Any) -> str:
+    """A parameter value as YAML (JSON's flow syntax, a subset: it reads back as the same value)."""
+    return json.dumps(v)
+
+
+class ParamClient:
+    """One node's parameter services (rcl_interfaces), each call waited for and asked again while no
+    answer comes (idempotent calls only; a set is checked by reading the value back first)."""
+
+    def __init__(self, s: Session, node: str, timeout_s: float) -> None:
+        from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
+
+        self.s, self.node, self.end = s, node, time.monotonic() + timeout_s
+        self.timeout_s = timeout_s
+        self.types = {"get": GetParameters, "set": SetParameters, "list": ListParameters}
+        # every client at once: the server discovers their response readers together
+        self.cli = {k: s.node.create_client(t, f"{node}/{k}_parameters") for k, t in self.types.items()}
+
+    def _left(self) -> float:
+        return max(0.0, self.end - time.monotonic())
+
+    def _ready(self, kind: str) -> Any:
+        cli = self.cli[kind]
+        if not cli.wait_for_service(timeout_sec=self._left()):
+            raise NoRig(f"no node {self.node}: its {self.node}/{kind}_parameters service did not appear within "
+                        f"{self.timeout_s:g} s on domain {_domain()} (same ROS_DOMAIN_ID, loopback discovery?)")
+        return cli
+
+    def call(self, kind: str, req: Any, once: bool = False) -> Any:
+        """The answer, asked again every ANSWER_S while none comes (once: None after one ANSWER_S)."""
+        cli = self._ready(kind)
+        while True:
+            fut = cli.call_async(req)
+            if self.s.spin_until(fut.done, min(ANSWER_S, self._left())):
+                return fut.result()
+            cli.remove_pending_request(fut)
+            if once:
+                return None
+            if self._left() <= 0:
+                raise NoRig(f"{self.node}/{kind}_parameters did not answer within {self.timeout_s:g} s")
+
+    def get(self, name: str) -> tuple[bool, Any]:
+        """(declared, value) of one parameter."""
+        from rclpy.parameter import parameter_value_to_python
+
+        res = self.call("get", self.types["get"].Request(names=[name]))
+        if not res.values:  # rclpy answers an undeclared name with no values
+            return False, None
+        v = parameter_value_to_python(res.values[0])
+        return True, list(v) if hasattr(v, "tolist") and not isinstance(v, (str, bytes)) else v
+
+    def names(self) -> list[str]:
+        res = self.call("list", self.types["list"].Request(prefixes=[], depth=0))
+        return sorted(res.result.names)
+
+    def set(self, param: Any) -> tuple[bool, str]:
+        """(accepted, the node's reason). An answer lost (see ANSWER_S): the value read back says whether
+        the change was made; if not, it is asked again."""
+        req = self.types["set"].Request(parameters=[param.to_parameter_msg()])
+        want = param.value
+        want = list(want) if isinstance(want, (list, tuple)) else want
+        while True:
+            res = self.call("set", req, once=True)
+            if res is not None:
+                r = res.results[0]
+                return bool(r.successful), r.reason
+            declared, now = self.get(param.name)
+            if declared and now == want:
+                return True, ""
+            if self._left() <= 0:
+                raise NoRig(f"{self.node}/set_parameters did not answer within {self.timeout_s:g} s")
+
+    def close(self) -> None:
+        for c in self.cli.values():
+            self.s.node.destroy_client(c)
+
+
+def cmd_param(s: Session, a: argparse.Namespace) -> int:
+    node = node_path(a.node)
+    pc = ParamClient(s, node, a.timeout)
+    try:
+        if a.action == "list":
+            for n in pc.names():
+                print(n)
+            return 0
+        if a.action == "get":
+            declared, v = pc.get(a.name)
+            if not declared:
+                print(f"hogan-rig: {node} has no parameter {a.name!r} (hogan-rig param list {node})", file=sys.stderr)
+                return 1
+            print(value_text(v))
+            return 0
+        declared, current = pc.get(a.name)
+        param = parameter_from_text(a.name, a.value, current if declared else None)
+        ok, reason = pc.set(param)
+        if not ok:
+            hint = "" if declared else f" ({node} has no parameter {a.name!r}: hogan-rig param list {node})"
+            print(f"hogan-rig: {node} refused {a.name} = {a.value}: {reason or '(no reason given)'}{hint}",
+                  file=sys.stderr)
+            return 1
+        print(f"{node}: {a.name} = {value_text(pc.get(a.name)[1])}")
+        return 0
+    finally:
+        pc.close()
+
+
 def main(argv: list[str] | None = None) -> int:
+    from rig_bus.runner import examples_text
+
     ap = argparse.ArgumentParser(prog="hogan-rig", description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog="\n".join(__doc__.splitlines()[2:]))
+                                 epilog="\n".join(__doc__.splitlines()[2:]) + "\n\n"
+                                 + examples_text("hogan-rig", HELP_EXAMPLES))
     sub = ap.add_subparsers(dest="cmd", required=True)
     for name, helptext, t in (("start", "start a rig that waits (autostart false)", 10.0),
                               ("wait", "wait for the end of the rig's run", 600.0),
@@ -251,16 +418,39 @@ def main(argv: list[str] | None = None) -> int:
                                 "to end before a separate `hogan-rig wait` sees the rig needs this")
     p = sub.add_parser("topics", help="list the topics on the domain with their types")
     p.add_argument("--wait", type=float, default=DISCOVERY_S, help=f"discovery time, s (default {DISCOVERY_S:g})")
+    p = sub.add_parser("param", help="list, get or set a node's parameters (YAML values, like `ros2 param`)")
+    psub = p.add_subparsers(dest="action", required=True)
+    for action, helptext in (("list", "the node's parameter names"), ("get", "one parameter's value, as YAML"),
+                             ("set", "set one parameter; the node's refusal and its reason: exit 1")):
+        q = psub.add_parser(action, help=helptext)
+        q.add_argument("node", metavar="NODE", help="the node, e.g. /impedance_controller")
+        if action != "list":
+            q.add_argument("name", metavar="NAME", help="the parameter (dotted: model.l1_m)")
+        if action == "set":
+            q.add_argument("value", metavar="VALUE", help="YAML: 3.0, true, circle, [5.0,0.0,0.0,5.0]")
+        q.add_argument("--timeout", type=float, default=10.0,
+                       help="wall seconds for the node's parameter services to appear and answer (default 10)")
     a = ap.parse_args(argv)
+    if a.cmd == "param":
+        try:
+            node_path(a.node)
+            if a.action == "set":
+                parameter_from_text(a.name, a.value)
+        except BadValue as exc:
+            ap.error(str(exc))
     for k in ("timeout", "wait"):
         if getattr(a, k, 1.0) is not None and not getattr(a, k, 1.0) > 0:
             ap.error(f"--{k} must be > 0 s")
     s = Session()
     try:
-        return {"start": cmd_start, "wait": cmd_wait, "status": cmd_status, "topics": cmd_topics}[a.cmd](s, a)
+        return {"start": cmd_start, "wait": cmd_wait, "status": cmd_status, "topics": cmd_topics,
+                "param": cmd_param}[a.cmd](s, a)
     except NoRig as exc:
         print(f"hogan-rig: {exc}", file=sys.stderr)
         return 1
+    except BadValue as exc:
+        print(f"hogan-rig: bad arguments: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 1
     finally:

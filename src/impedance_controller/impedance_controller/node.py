@@ -100,7 +100,7 @@ def apply_realtime_priority(priority: int) -> tuple[int, str]:
     return got, f"realtime_priority {priority}: SCHED_FIFO priority {got} granted for {len(tids)} threads"
 
 
-class ImpedanceControllerNode(Node):
+class ImpedanceControllerNode(runner.LogsRefusals, Node):
     """Thin node around cycle.ControllerCycle: read, call the core, write."""
 
     def __init__(self, **kwargs: Any) -> None:

@@ -53,6 +53,30 @@ def declare_parameters(node: Any, spec: Any, defaults: dict[str, Any], source: s
     return {name: plain(node.get_parameter(name).value) for name in defaults}
 
 
+class LogsRefusals:
+    """Mixin for a node class, before rclpy's Node in its bases: every refused parameter change (the
+    node's validation, and rclpy's own: a wrong type, a name not declared) is logged at warn level with
+    the reason, so the node's log says why a change did not happen, not only the caller's answer.
+    The parameter services (set_parameters, set_parameters_atomically) and in-process callers come here."""
+
+    def set_parameters(self, parameter_list: list) -> list:
+        return [self.set_parameters_atomically([p]) for p in parameter_list]
+
+    def set_parameters_atomically(self, parameter_list: list) -> Any:
+        try:
+            result = super().set_parameters_atomically(parameter_list)
+        except Exception as exc:  # ParameterNotDeclaredException: the service answers with its text
+            self._log_refusal(parameter_list, str(exc))
+            raise
+        if not result.successful:
+            self._log_refusal(parameter_list, result.reason)
+        return result
+
+    def _log_refusal(self, parameter_list: list, reason: str) -> None:
+        change = ", ".join(f"{p.name}={_value_text(plain(p.value))}" for p in parameter_list)
+        self.get_logger().warning(f"parameter change refused ({change}): {reason}")
+
+
 def plain(v: Any) -> Any:
     """rclpy array values (array.array) as lists."""
     return list(v) if hasattr(v, "tolist") and not isinstance(v, (str, bytes)) else v
@@ -357,8 +381,8 @@ def help_text(name: str, spec: Any, summary: str = "", examples: Sequence[str] =
     if summary:
         lines += [summary, ""]
     lines += [
-        "Parameters are ROS parameters: set one with `--ros-args -p name:=value` (YAML syntax for the",
-        "value; lists without spaces, or quoted), or many with `--ros-args --params-file FILE` (the ROS",
+        "Parameters are ROS parameters: set one with `--ros-args -p NAME:=VALUE` (YAML syntax for",
+        "VALUE; lists without spaces, or quoted), or many with `--ros-args --params-file FILE` (the ROS",
         f"params-file format, section `{name}: ros__parameters:`).",
         "An unknown name or a refused value: one line on stderr, exit 2. ROS's own parameters",
         "(use_sim_time, default false) are accepted too; a node whose spec has no `mode` takes",

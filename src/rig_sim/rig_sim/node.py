@@ -85,7 +85,7 @@ DIAG_WARN = ("commands_missed", "commands_late", "commands_refused", "watchdog_t
 DIAG_ERROR = ("watchdog_tripped",)
 
 
-class RigNode(Node):
+class RigNode(runner.LogsRefusals, Node):
     """The rig node. Build, then `run(executor)` (lockstep loop) or spin (realtime)."""
 
     def __init__(self, **kwargs: Any) -> None:

@@ -51,7 +51,7 @@ X0_MARKER_DIAMETER_M = 0.012  # the x0 sphere on /virtual_position/marker, m
 DIAG_WARN = ("parameter_refusals", "samples_ignored")  # /diagnostics level (rig_bus.diagnostics)
 
 
-class TrajectoryVirtualNode(Node):
+class TrajectoryVirtualNode(runner.LogsRefusals, Node):
     """Publishes x0(t) of the current profile; lockstep on /clock or realtime on a wall timer."""
 
     def __init__(self, **kwargs: Any) -> None:
