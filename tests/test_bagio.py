@@ -399,3 +399,75 @@ def test_topic_selection():
         TopicSelection(("clock",))
     with pytest.raises(ValueError, match="regex"):
         TopicSelection(regex="(")
+
+
+# ----------------------------------------------------------------- a live bag and a killed recorder's
+LIVE_WRITER = """
+import sys
+from hogan_lab.bags.writer import BagWriter
+w = BagWriter(sys.argv[1], {"scenario": {"name": "live"}})
+w.add_topic("/rig/torque_cmd", "std_msgs/msg/Float64MultiArray")
+w.write("/rig/torque_cmd", bytes(4), 1)  # an empty CDR header: the chunk holds the channel and a message
+w.flush()
+print("recording", flush=True)
+sys.stdin.read()  # until the test closes stdin (or kills this process)
+w.close()
+print("closed", flush=True)
+"""
+
+
+def _live_writer(bag: Path):
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-c", LIVE_WRITER, str(bag)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         text=True)
+    assert p.stdout.readline().strip() == "recording", p.communicate(timeout=30)
+    return p
+
+
+def _cli(name: str, *args: str):
+    import subprocess
+
+    from helpers import VENV_BIN
+
+    return subprocess.run([str(VENV_BIN / name), *args], capture_output=True, text=True, timeout=120)
+
+
+def test_a_live_bag_is_told_from_a_killed_recorders(tmp_path):
+    """A bag whose writer is alive (a process holding its recording lock): 'still being recorded', from
+    open_bag and from hogan-analyze and hogan-animate alike, and --recover refuses to touch it; the same
+    bag once that process is killed: the recover advice, and --recover works."""
+    bag = tmp_path / "bag"
+    p = _live_writer(bag)
+    try:
+        with pytest.raises(BagError, match=f"still being recorded by process {p.pid}") as e:
+            bagio.open_bag(bag)
+        assert "--recover" not in str(e.value)
+        for cli in ("hogan-analyze", "hogan-animate"):
+            r = _cli(cli, str(bag))
+            assert r.returncode != 0 and "still being recorded" in r.stderr and "--recover" not in r.stderr, \
+                (cli, r.stderr)
+        with pytest.raises(BagError, match="still being recorded"):
+            recover_bag(bag)
+        assert not list(bag.glob("*.truncated"))
+    finally:
+        p.kill()
+        p.wait(10)
+    with pytest.raises(BagError, match=r"recorder killed\?\); recover with hogan-record --recover"):
+        bagio.open_bag(bag)
+    for cli in ("hogan-analyze", "hogan-animate"):
+        r = _cli(cli, str(bag))
+        assert r.returncode != 0 and f"hogan-record --recover {bag}" in r.stderr, (cli, r.stderr)
+    recover_bag(bag)
+    assert bagio.open_bag(bag).topics() == {"/rig/torque_cmd": "std_msgs/msg/Float64MultiArray"}
+    assert not (bag / ".recording.lock").exists()
+
+
+def test_a_bag_finished_normally_leaves_no_lock(tmp_path):
+    bag = tmp_path / "bag"
+    p = _live_writer(bag)
+    out, _ = p.communicate("", timeout=30)
+    assert p.returncode == 0 and "closed" in out
+    assert not (bag / ".recording.lock").exists()
+    assert bagio.open_bag(bag).topics() == {"/rig/torque_cmd": "std_msgs/msg/Float64MultiArray"}

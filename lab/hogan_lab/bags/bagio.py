@@ -25,7 +25,8 @@ import numpy as np
 import yaml
 from mcap.reader import make_reader
 
-from hogan_lab.bags.format import CONFIG_RECORD, CUSTOM_DATA_PREFIX, MCAP_MAGIC, RECORDER_RECORD, RECOVER_HINT, BagError
+from hogan_lab.bags.format import (CONFIG_RECORD, CUSTOM_DATA_PREFIX, MCAP_MAGIC, RECORDER_RECORD, RECOVER_HINT,
+                                    BagError, recording_pid)
 from hogan_lab.bags.schemas import message_class
 
 
@@ -182,8 +183,20 @@ class Bag:
         return out
 
 
+def unfinished_bag_error(bag_dir: Path, what: str, pid: int | None) -> BagError:
+    """The error for an unfinished bag (`what` it lacks): still being recorded (pid: its recorder's, from
+    format.recording_pid; wait for the recorder to stop), else its recorder died (recover it). One wording
+    for every reader (hogan-analyze, hogan-animate, the orchestrator's analysis)."""
+    if pid is not None:
+        by = f" by process {pid}" if pid else ""
+        return BagError(f"bag {bag_dir} is still being recorded{by} ({what} yet): open it once its recorder has "
+                        "stopped (SIGINT finishes the bag)")
+    return BagError(f"bag {bag_dir} {what} (recorder killed?); recover with " + RECOVER_HINT.format(bag=bag_dir))
+
+
 def open_bag(path: str | os.PathLike[str]) -> Bag:
-    """Open a finished bag folder (or a .mcap file). BagError, saying how to recover, if unfinished."""
+    """Open a finished bag folder (or a .mcap file). BagError if unfinished: still being recorded, or
+    saying how to recover."""
     p = Path(path)
     if p.is_dir():
         files = sorted(p.glob("*.mcap"))
@@ -197,8 +210,10 @@ def open_bag(path: str | os.PathLike[str]) -> Bag:
             raise BagError(f"bag {p}: expected exactly one .mcap file, found {[f.name for f in files]}")
         mcap_path = files[0]
         if not meta.is_file():
-            raise BagError(f"bag {p} has no metadata.yaml (recorder killed?); recover with "
-                           + RECOVER_HINT.format(bag=p))
+            pid = recording_pid(p)
+            if pid is None and meta.is_file():  # its recorder finished between the two looks
+                return open_bag(p)
+            raise unfinished_bag_error(p, "has no metadata.yaml", pid)
     elif p.is_file() and p.suffix == ".mcap":
         mcap_path = p
     else:
@@ -212,6 +227,6 @@ def open_bag(path: str | os.PathLike[str]) -> Bag:
     if head != MCAP_MAGIC:
         raise BagError(f"{mcap_path} is not an MCAP file")
     if tail != MCAP_MAGIC:
-        raise BagError(f"{mcap_path} is unfinished (no footer); recover with "
-                       + RECOVER_HINT.format(bag=p if p.is_dir() else mcap_path.parent))
+        where = p if p.is_dir() else mcap_path.parent
+        raise unfinished_bag_error(where, f"has no footer in {mcap_path.name}", recording_pid(where))
     return Bag(p, mcap_path)

@@ -25,6 +25,11 @@ versions, the error type). The layers of bags/: format (this), schemas, qos, met
 """
 from __future__ import annotations
 
+import fcntl
+import os
+from pathlib import Path
+from typing import IO
+
 ROSBAG2_VERSION = 9  # rosbag2 Jazzy metadata version
 ROS_DISTRO = "jazzy"
 CONFIG_RECORD = "hogan/config"
@@ -41,8 +46,42 @@ NODE_PARAMS_SECTION = "node_parameters"  # config section: {node: {parameter: va
 NODE_PARAM_CHANGES_SECTION = "node_parameter_changes"
 PARAMETER_EVENTS = "/parameter_events"  # rcl_interfaces/msg/ParameterEvent, every node's changes
 MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first and last 8 bytes of a finished MCAP file
+# In the bag folder while it is written: an exclusive flock held by the writing process (its pid inside),
+# removed once metadata.yaml is written. Held: a live recording; there but free: its writer died.
+RECORDING_LOCK = ".recording.lock"
 
 
 class BagError(RuntimeError):
     """A bag folder or file that cannot be written or read as asked (message names it)."""
 
+
+
+def hold_recording_lock(bag_dir: Path) -> IO[str]:
+    """Take the bag's recording lock for this process (the writer, as it creates the folder); the open
+    file holds it until closed or the process ends, however it ends."""
+    fh = open(Path(bag_dir) / RECORDING_LOCK, "w")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise BagError(f"bag {bag_dir}: another process is recording into it") from None
+    fh.write(f"{os.getpid()}\n")
+    fh.flush()
+    return fh
+
+
+def recording_pid(bag_dir: Path) -> int | None:
+    """The pid of the process still recording into bag_dir (0 if it wrote none), None if none is: no
+    lock file (finished, or written before the lock existed) or a lock nobody holds (the writer died)."""
+    try:
+        fh = open(Path(bag_dir) / RECORDING_LOCK)
+    except OSError:
+        return None
+    with fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            text = fh.read().strip()
+            return int(text) if text.isdigit() else 0
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        return None

@@ -10,7 +10,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from hogan_lab.bags.format import CONFIG_RECORD, CUSTOM_DATA_PREFIX, LIBRARY, BagError
+from hogan_lab.bags.format import CONFIG_RECORD, CUSTOM_DATA_PREFIX, LIBRARY, RECORDING_LOCK, BagError, recording_pid
 from hogan_lab.bags.metadata import TopicStats, dump_yaml, rosbag2_metadata, write_atomic
 
 
@@ -43,6 +43,10 @@ def recover_bag(bag_dir: str | os.PathLike[str]) -> RecoverReport:
     bag = Path(bag_dir)
     if not bag.is_dir():
         raise BagError(f"recover: {str(bag)!r} is not a bag folder")
+    pid = recording_pid(bag)
+    if pid is not None:  # rewriting the file under a live writer would lose what it writes next
+        raise BagError(f"recover: bag {bag} is still being recorded{f' by process {pid}' if pid else ''}; nothing "
+                       "to recover: stop its recorder (SIGINT) and it finishes the bag itself")
     src = _find_mcap(bag)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -119,6 +123,7 @@ def recover_bag(bag_dir: str | os.PathLike[str]) -> RecoverReport:
         w.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(meta)})
         w.finish()
     write_atomic(bag / "metadata.yaml", dump_yaml({"rosbag2_bagfile_information": meta}))
+    (bag / RECORDING_LOCK).unlink(missing_ok=True)  # the dead writer's, nobody holds it: finished now
     return RecoverReport(
         bag, src, original, {t.name: t.message_count for t in topics.values()}, complete, reason
     )

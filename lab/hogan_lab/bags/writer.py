@@ -15,7 +15,9 @@ from hogan_lab.bags.format import (
     DEFAULT_CHUNK_BYTES,
     LIBRARY,
     RECORDER_RECORD,
+    RECORDING_LOCK,
     BagError,
+    hold_recording_lock,
 )
 from hogan_lab.bags.metadata import TopicStats, config_strings, dump_yaml, rosbag2_metadata, write_atomic
 from hogan_lab.bags.qos import OfferedQos, qos_yaml
@@ -65,6 +67,7 @@ class BagWriter:
             raise ValueError(f"chunk_bytes must be > 0 (got {chunk_bytes})")
         self._config = config_strings(config or {})
         self.path.mkdir(parents=True)
+        self._recording = hold_recording_lock(self.path)  # readers tell this live bag from a killed writer's
         self.mcap_path = self.path / f"{self.path.name}_0.mcap"
         self._fh = open(self.mcap_path, "wb")
         self._mcap = Writer(self._fh, chunk_size=chunk_bytes, compression=CompressionType.NONE)
@@ -172,6 +175,8 @@ class BagWriter:
                 self._mcap.finish()
                 self._fh.close()
                 write_atomic(self.path / "metadata.yaml", dump_yaml({"rosbag2_bagfile_information": meta}))
+                (self.path / RECORDING_LOCK).unlink(missing_ok=True)  # finished: metadata.yaml is there first
+                self._recording.close()
             return BagSummary(
                 self.path, self.mcap_path, {t: s.message_count for t, s in self._topics.items()},
                 self._start_ns or 0, self._end_ns,
