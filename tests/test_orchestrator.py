@@ -11,6 +11,7 @@ import functools
 import json
 import signal
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -128,3 +129,76 @@ def test_foreign_controller_run_by_the_orchestrator(tmp_path, child_env, monkeyp
     m = json.loads((out / rec.bag.name / "metrics.json").read_text())
     assert m["config_from_bag"] is True and m["force_feedback"] is None  # the bag's controller section says not
     assert m["samples_total"] == m["samples_answered"] == 223 and m["commands_unmatched"] == 0, m
+
+
+def test_domain_id_busy_is_refused_before_anything_starts(tmp_path, child_env):
+    """hogan-run and hogan-paper --domain-id N while another process (this test) holds N: exit 2 with the
+    reason, nothing written; a domain outside 0-232: exit 2 too."""
+    import os
+
+    from hogan_lab.running.rosenv import lease_domain
+
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(json.dumps(short_scenario().raw))
+    out, bags = tmp_path / "out", tmp_path / "bags"
+    with lease_domain() as held:
+        for argv in (["hogan-run", str(scenario)], ["hogan-paper", "--scenario", str(scenario)]):
+            r = subprocess.run([str(VENV_BIN / argv[0]), *argv[1:], "--out", str(out), "--bags", str(bags), "--quiet",
+                                "--domain-id", str(held.domain_id)], env=child_env, capture_output=True, text=True,
+                               timeout=120)
+            assert r.returncode == 2, (argv[0], r.returncode, r.stderr[-2000:])
+            assert f"ROS domain {held.domain_id} is busy: process {os.getpid()} holds" in r.stderr, r.stderr
+            assert not out.exists() and not bags.exists(), f"{argv[0]} wrote something for a refused run"
+    for bad in ("233", "-1", "x"):
+        r = subprocess.run([str(VENV_BIN / "hogan-run"), str(scenario), "--domain-id", bad], env=child_env,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "--domain-id" in r.stderr, r.stderr
+
+
+@pytest.mark.graph
+def test_domain_id_runs_there_and_holds_it(tmp_path):
+    """--domain-id N (run_variants domain_id): every variant in domain N, one after another (the nodes'
+    environment says N), N held while they run (a second claim is refused), free again afterwards."""
+    import os
+
+    from hogan_lab.running.rosenv import DomainBusy, claim_domain, lease_domain
+
+    sc = parse_scenario({
+        "name": "domain_test", "mode": "lockstep", "duration_s": 0.3,
+        "variants": [{"name": "a", "controller": {"force_feedback": True}},
+                     {"name": "b", "controller": {"force_feedback": False}}],
+    }, "test_orchestrator")
+    with lease_domain() as free:
+        did = free.domain_id  # a domain nobody holds, released for the run to claim
+    seen: list[tuple[str, str]] = []
+
+    def check(procs):
+        env = (Path(f"/proc/{procs['rig_sim'].proc.pid}/environ").read_bytes().split(b"\0"))
+        seen.append(next(e.decode() for e in env if e.startswith(b"ROS_DOMAIN_ID=")))
+        with pytest.raises(DomainBusy, match=f"process {os.getpid()}"):
+            claim_domain(did)
+
+    jobs = [(v, tmp_path / v.name, tmp_path / f"bag_{v.name}") for v in sc.variants]
+    with pytest.raises(ValueError, match="side by side"):
+        orch.run_variants(sc, jobs, progress=False, parallel=True, domain_id=did)
+    recs = orch.run_variants(sc, jobs, progress=False, domain_id=did, on_started=check)
+    assert {n: r.domain_id for n, r in recs.items()} == {"a": did, "b": did}
+    assert seen == [f"ROS_DOMAIN_ID={did}"] * 2
+    assert all(r.exit_codes and set(r.exit_codes.values()) == {0} for r in recs.values())
+    claim_domain(did).release()  # free again
+
+
+def test_hogan_paper_domain_id_runs_its_variants_one_after_another_there(tmp_path, monkeypatch):
+    """run_paper hands --domain-id to run_variants (the run itself: the test above) and runs sequentially."""
+    from hogan_lab.analysis import paper
+
+    got = {}
+
+    def fake_run_variants(sc, jobs, **kw):
+        got.update(kw)
+        raise KeyboardInterrupt  # stop there: what run_paper asked for is what this test checks
+
+    monkeypatch.setattr(paper, "run_variants", fake_run_variants)
+    with pytest.raises(KeyboardInterrupt):
+        paper.run_paper(None, tmp_path / "out", tmp_path / "bags", progress=False, domain_id=7)
+    assert got["domain_id"] == 7 and got["parallel"] is False

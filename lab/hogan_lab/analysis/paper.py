@@ -21,6 +21,7 @@ from typing import Any
 
 from hogan_lab.bags.format import BagError
 from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunRecord, run_variants
+from hogan_lab.running.rosenv import DomainBusy, domain_id_arg
 from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
 
 COMPOSITION = "composed"  # the main job's default: the fastest, and the same messages as one process per node
@@ -37,12 +38,14 @@ def _import_analysis() -> None:
 
 def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progress: bool = True,
               duration_s: float | None = None, composition: str | None = None,
-              parallel: bool = True, record_in_process: bool | None = None) -> dict[str, Any]:
+              parallel: bool = True, record_in_process: bool | None = None,
+              domain_id: int | None = None) -> dict[str, Any]:
     """Run every variant, analyse, draw; returns a summary with every path written.
 
     composition: None = the scenario's key, else COMPOSITION; record_in_process: run_variant's (None:
     composed with the recorder in the same process, the fastest); parallel: the variants run at once, each
-    in a ROS domain of its own (lockstep: the same messages either way). Each run is analysed as soon as
+    in a ROS domain of its own (lockstep: the same messages either way); domain_id: every run in that
+    domain instead, one after another (run_variants: DomainBusy if held). Each run is analysed as soon as
     it ends (while the others may still step); fig. 2 and the side-by-side figure use the first variant's
     ideal, computed once by its analysis. The summary's `timings` say where the wall time went (s)."""
     t0 = time.monotonic()
@@ -51,12 +54,12 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
         from dataclasses import replace
 
         sc = replace(sc, duration_s=float(duration_s))
+    parallel = parallel and domain_id is None  # one domain: the runs one after another
     composition = composition or sc.composition or (COMPOSITION if sc.mode == "lockstep" else "separate")
     if composition == "composed" and sc.mode != "lockstep":
         raise ScenarioError(f"composition composed: lockstep only; the scenario's mode is {sc.mode}")
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
-    out = Path(out_root) / f"{sc.name}_{stamp}"
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out_root) / f"{sc.name}_{stamp}"  # made by the first run (nothing written for a refused one)
     timings: dict[str, Any] = {"runs": {}, "analysis": {}}
     summary: dict[str, Any] = {"scenario": sc.source, "out": str(out), "runs": {}, "composition": composition}
     print(f"{sc.name}: {len(sc.variants)} runs of {sc.duration_s:.1f} s simulated, mode {sc.mode}, {composition}"
@@ -75,7 +78,7 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
         loaded = load_run(rec.bag)
         m, fine = analyze_loaded(loaded, rec.bag, out / rec.variant, title=titles[rec.variant])
         metrics[rec.variant], runs[rec.variant] = m, (loaded.run, fine)
-        summary["runs"][rec.variant] = {"bag": str(rec.bag), "figure": m["figure"],
+        summary["runs"][rec.variant] = {"bag": str(rec.bag), "figure": m["figure"], "domain_id": rec.domain_id,
                                         "metrics": str(out / rec.variant / "metrics.json"),
                                         "logs": str(rec.run_dir / "logs"), "wall_s": round(rec.wall_s, 2)}
         timings["runs"][rec.variant] = {**{k: round(x, 3) for k, x in rec.phases.items()},
@@ -85,8 +88,9 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
     t_runs = time.monotonic()
     jobs = [(v, out / v.name, Path(bags_root) / f"{sc.name}_{v.name}_{stamp}") for v in sc.variants]
     run_variants(sc, jobs, progress=progress, parallel=parallel, on_done=analyse, composition=composition,
-                 record_in_process=record_in_process)
+                 record_in_process=record_in_process, domain_id=domain_id)
     timings["runs_and_analyses"] = time.monotonic() - t_runs
+    out.mkdir(parents=True, exist_ok=True)
     summary["runs"] = {v.name: summary["runs"][v.name] for v in sc.variants}  # the scenario's order
     t_fig = time.monotonic()
     from hogan_lab.analysis.figures import figure_ideal, figure_side_by_side
@@ -125,13 +129,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="composed: the recorder as a process of its own (default: in the composed process)")
     ap.add_argument("--sequential", action="store_true",
                     help="run the variants one after another (default: at once, each in a ROS domain of its own)")
+    ap.add_argument("--domain-id", type=domain_id_arg, default=None, metavar="N",
+                    help="run in ROS domain N (0-232; the variants one after another) instead of free ones leased "
+                         "per run; refused (exit 2) while another run or test holds N")
     args = ap.parse_args(argv)
     try:
         s = run_paper(args.scenario, Path(args.out), Path(args.bags), progress=not args.quiet, duration_s=args.duration,
                       composition=args.composition, parallel=not args.sequential,
-                      record_in_process=False if args.recorder_process else None)
+                      record_in_process=False if args.recorder_process else None, domain_id=args.domain_id)
     except ScenarioError as e:
         print(f"hogan-paper: bad scenario: {e}", file=sys.stderr)
+        return 2
+    except DomainBusy as e:
+        print(f"hogan-paper: --domain-id: {e}", file=sys.stderr)
         return 2
     except OrchestratorError as e:
         print(f"hogan-paper: run failed: {e}", file=sys.stderr)

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -26,7 +27,8 @@ from typing import Any, Callable, Sequence
 from rig_bus import topics
 from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
 from hogan_lab.running.pkgconfig import write_params_file
-from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
+from hogan_lab.running.rosenv import (DomainBusy, DomainLease, claim_domain, domain_id_arg, ensure_local_discovery,
+                                      lease_domain, multihost_dds_env, ros_env)
 from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenario, ScenarioError, Variant,
                                         find_console_script, load_scenario)
 
@@ -345,6 +347,7 @@ def run_variant(
     composition: str | None = None,
     record_in_process: bool | None = None,
     cancel: threading.Event | None = None,
+    domain: DomainLease | None = None,
 ) -> RunRecord:
     """Run one variant on the node graph; returns where the bag and logs are.
 
@@ -354,7 +357,8 @@ def run_variant(
     process (None: yes, the faster, unless a foreign controller runs: the recorder must outlive it; False:
     it runs as its own process beside it). cancel: set from
     another thread, ends the run (KeyboardInterrupt here, every process stopped), for variants run
-    side by side.
+    side by side. domain: a ROS domain the caller holds (rosenv.claim_domain) to run in; None: one leased
+    for this run.
 
     before_start(procs) runs once the graph is connected and before the rig starts (e.g. to
     connect an observer of one's own first); on_started(procs) runs just after the start.
@@ -406,7 +410,7 @@ def run_variant(
     ready.unlink(missing_ok=True)
 
     t_start = time.monotonic()
-    with lease_domain() as lease:
+    with (nullcontext(domain) if domain is not None else lease_domain()) as lease:
         dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
         rec_argv = recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True)),
@@ -554,11 +558,19 @@ def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = (), b
 
 def run_variants(scenario: Scenario, jobs: Sequence[tuple[Variant, Path, Path]], progress: bool = True,
                  parallel: bool = False, on_done: Callable[[RunRecord], None] | None = None,
-                 **kw: Any) -> dict[str, RunRecord]:
+                 domain_id: int | None = None, **kw: Any) -> dict[str, RunRecord]:
     """Run (variant, run_dir, bag_dir) jobs: one after another, or all at once (parallel: each in a thread of
     its own and, as every run, in a ROS domain of its own; lockstep results do not depend on it). on_done(record)
     is called in the caller's thread as each run ends. kw: run_variant's. A failure or Ctrl-C in one run
-    stops the others (each stops its processes) and is raised here."""
+    stops the others (each stops its processes) and is raised here.
+    domain_id: every run in that ROS domain, one after another, the domain held from the first to the last
+    (rosenv.claim_domain: ValueError, or DomainBusy if another process holds it, before anything starts)."""
+    if domain_id is not None:
+        if parallel and len(jobs) > 1:
+            raise ValueError(f"domain {domain_id}: runs side by side need a domain each; run them one after another")
+        with claim_domain(domain_id) as lease:
+            return run_variants(scenario, jobs, progress=progress, parallel=False, on_done=on_done, domain=lease,
+                                **kw)
     if not parallel or len(jobs) < 2:
         out = {}
         for v, run_dir, bag in jobs:
@@ -589,13 +601,15 @@ def run_variants(scenario: Scenario, jobs: Sequence[tuple[Variant, Path, Path]],
 
 def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bool = True,
                  dds_interfaces: Sequence[str] = (), composition: str | None = None,
-                 parallel: bool = False, record_in_process: bool | None = None) -> dict[str, RunRecord]:
-    """Every variant of a scenario (dds_interfaces, composition: see run_variant; parallel: run_variants)."""
+                 parallel: bool = False, record_in_process: bool | None = None,
+                 domain_id: int | None = None) -> dict[str, RunRecord]:
+    """Every variant of a scenario (dds_interfaces, composition: see run_variant; parallel, domain_id:
+    run_variants)."""
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     jobs = [(v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}")
             for v in scenario.variants]
     return run_variants(scenario, jobs, progress=progress, parallel=parallel, dds_interfaces=dds_interfaces,
-                        composition=composition, record_in_process=record_in_process)
+                        composition=composition, record_in_process=record_in_process, domain_id=domain_id)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -614,7 +628,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dds-interfaces", default="", metavar="ADDR[,ADDR]",
                     help="multi-host mode: also open the nodes' DDS on these addresses of this machine "
                          "(default: loopback only; docs/multihost.md)")
+    ap.add_argument("--domain-id", type=domain_id_arg, default=None, metavar="N",
+                    help="run in ROS domain N (0-232; the variants one after another) instead of a free one leased "
+                         "per run; refused (exit 2) while another run or test holds N")
     args = ap.parse_args(argv)
+    if args.domain_id is not None and args.parallel:
+        ap.error("--domain-id with --parallel: variants side by side need a domain each")
     try:
         from rig_bus.dds import parse_interfaces
 
@@ -628,9 +647,12 @@ def main(argv: list[str] | None = None) -> int:
             raise ScenarioError(f"--composition composed: lockstep only; the scenario's mode is {sc.mode}")
         recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet,
                             dds_interfaces=dds_interfaces, composition=args.composition, parallel=args.parallel,
-                            record_in_process=False if args.recorder_process else None)
+                            record_in_process=False if args.recorder_process else None, domain_id=args.domain_id)
     except ScenarioError as e:
         print(f"hogan-run: bad scenario: {e}", file=sys.stderr)
+        return 2
+    except DomainBusy as e:
+        print(f"hogan-run: --domain-id: {e}", file=sys.stderr)
         return 2
     except OrchestratorError as e:
         print(f"hogan-run: run failed: {e}", file=sys.stderr)

@@ -45,20 +45,72 @@ class DomainLease:
         self.release()
 
 
+DOMAIN_IDS = range(0, 233)  # what a person may name (--domain-id): every id Fast DDS maps to valid ports
+
+
+class DomainBusy(RuntimeError):
+    """The domain asked for is held by another process on this machine (message says which)."""
+
+
+def _try_lock(did: int) -> DomainLease | None:
+    """The lease of `did` if no other process holds it (the holder's pid written into the lock file)."""
+    LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    fh = open(LOCK_DIR / f"{did}.lock", "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        return None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"{os.getpid()}\n")
+    fh.flush()
+    return DomainLease(did, fh)
+
+
 def lease_domain(rng: random.Random | None = None) -> DomainLease:
     """Take a domain id that no other experiment or test on this machine holds right now."""
-    LOCK_DIR.mkdir(parents=True, exist_ok=True)
     ids = list(DOMAIN_RANGE)
     (rng or random.Random()).shuffle(ids)
     for did in ids:
-        fh = open(LOCK_DIR / f"{did}.lock", "a+")
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.close()
-            continue
-        return DomainLease(did, fh)
+        lease = _try_lock(did)
+        if lease is not None:
+            return lease
     raise RuntimeError(f"no free ROS_DOMAIN_ID in {DOMAIN_RANGE} (locks in {LOCK_DIR})")
+
+
+def claim_domain(domain_id: int) -> DomainLease:
+    """Hold the domain a person named (--domain-id), as lease_domain holds one it picks; ValueError
+    outside DOMAIN_IDS, DomainBusy if another process of this machine holds it (a run or a test).
+    Participants started by hand without a lease are not detected: DDS discovery would need seconds
+    to say 'nobody here' with any confidence."""
+    if isinstance(domain_id, bool) or not isinstance(domain_id, int) or domain_id not in DOMAIN_IDS:
+        raise ValueError(f"ROS domain id must be a whole number in [{DOMAIN_IDS[0]}, {DOMAIN_IDS[-1]}], "
+                         f"got {domain_id!r}")
+    lease = _try_lock(domain_id)
+    if lease is None:
+        try:
+            pid = (LOCK_DIR / f"{domain_id}.lock").read_text().strip()
+        except OSError:
+            pid = ""
+        who = f"process {pid}" if pid.isdigit() else "another process"
+        raise DomainBusy(f"ROS domain {domain_id} is busy: {who} holds {LOCK_DIR / f'{domain_id}.lock'} "
+                         "(a run or a test); choose another --domain-id, or none to lease a free one")
+    return lease
+
+
+def domain_id_arg(text: str) -> int:
+    """argparse type of --domain-id (bad values: argparse's error, exit 2)."""
+    import argparse
+
+    try:
+        did = int(text)
+    except ValueError:
+        did = None
+    if did is None or did not in DOMAIN_IDS:
+        raise argparse.ArgumentTypeError(f"expected a whole number in [{DOMAIN_IDS[0]}, {DOMAIN_IDS[-1]}], "
+                                         f"got {text!r}")
+    return did
 
 
 def _dds_vars(env: Mapping[str, str]) -> dict[str, str]:
