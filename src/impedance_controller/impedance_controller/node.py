@@ -100,7 +100,7 @@ def apply_realtime_priority(priority: int) -> tuple[int, str]:
     return got, f"realtime_priority {priority}: SCHED_FIFO priority {got} granted for {len(tids)} threads"
 
 
-class ImpedanceControllerNode(Node):
+class ImpedanceControllerNode(runner.LogsRefusals, Node):
     """Thin node around cycle.ControllerCycle: read, call the core, write."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -162,7 +162,7 @@ class ImpedanceControllerNode(Node):
 
         Throttled here, not with rclpy's throttle_duration_sec: rclpy inspects the caller's frame
         (inspect.getframeinfo, file stats) on every call, dropped or not, which was most of an idle
-        realtime controller's CPU (a stale-input warning each 9 ms cycle)."""
+        realtime controller's CPU (a line each 9 ms cycle, e.g. a law error on every sample)."""
         if throttle:
             now = time.monotonic()
             if now < self._log_due.get(level, -math.inf):
@@ -322,7 +322,8 @@ class ImpedanceControllerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run impedance_controller impedance_controller [--ros-args ...] (rig_bus.runner)."""
-    return runner.main(ImpedanceControllerNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0])
+    return runner.main(ImpedanceControllerNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0],
+                       examples=P.HELP_EXAMPLES)
 
 
 if __name__ == "__main__":

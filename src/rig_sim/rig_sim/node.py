@@ -85,7 +85,7 @@ DIAG_WARN = ("commands_missed", "commands_late", "commands_refused", "watchdog_t
 DIAG_ERROR = ("watchdog_tripped",)
 
 
-class RigNode(Node):
+class RigNode(runner.LogsRefusals, Node):
     """The rig node. Build, then `run(executor)` (lockstep loop) or spin (realtime)."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -506,7 +506,8 @@ def _ask_priority(priority: int, log: Any) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Console script `rig_sim` (rig_bus.runner; the lockstep or realtime loop is `RigNode.run`)."""
-    return runner.main(RigNode, NODE_NAME, args, spec=C.SPEC, summary=__doc__.splitlines()[0])
+    return runner.main(RigNode, NODE_NAME, args, spec=C.SPEC, summary=__doc__.splitlines()[0],
+                       examples=C.HELP_EXAMPLES)
 
 
 if __name__ == "__main__":

@@ -51,7 +51,7 @@ X0_MARKER_DIAMETER_M = 0.012  # the x0 sphere on /virtual_position/marker, m
 DIAG_WARN = ("parameter_refusals", "samples_ignored")  # /diagnostics level (rig_bus.diagnostics)
 
 
-class TrajectoryVirtualNode(Node):
+class TrajectoryVirtualNode(runner.LogsRefusals, Node):
     """Publishes x0(t) of the current profile; lockstep on /clock or realtime on a wall timer."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -196,7 +196,8 @@ class TrajectoryVirtualNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ros2 run trajectory_virtual trajectory_virtual [--ros-args ...] (rig_bus.runner)."""
-    return runner.main(TrajectoryVirtualNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0])
+    return runner.main(TrajectoryVirtualNode, NODE_NAME, args, spec=P.SPEC, summary=__doc__.splitlines()[0],
+                       examples=P.HELP_EXAMPLES)
 
 
 if __name__ == "__main__":
