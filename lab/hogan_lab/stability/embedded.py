@@ -229,6 +229,11 @@ def run_embedded(
             cycle.offer(JOY, t_ns, s.f)
             (ans,) = cycle.offer(X0, t_ns, x0)
             if cycle.counts["law_errors"]:  # the law refused its inputs (DomainError): the run is lost
+                fault = cycle.last_law_fault
+                if fault is not None and not isinstance(fault, (ValueError, ArithmeticError)):
+                    # a plugin's own bug, not a verdict on the impedance: the cell is an error, not unstable
+                    raise PluginLawError(f"law {ctrl.law!r} raised at t={rig.t:.3f} s: "
+                                         f"{type(fault).__name__}: {fault}") from fault
                 error = f"DomainError at t={rig.t:.3f} s: {law_errors[-1] if law_errors else 'law error'}"
                 break
             tau = ans.torque
@@ -316,6 +321,10 @@ def _defaults_entry() -> tuple[tuple[tuple[str, int, int], ...], tuple[dict[str,
         _DEFAULTS.clear()
         _DEFAULTS[stamp] = hit
     return stamp, hit
+
+
+class PluginLawError(RuntimeError):
+    """A plugin law raised something other than a refusal of its inputs (its own bug)."""
 
 
 def configs(rig: Mapping[str, Any] | None = None, controller: Mapping[str, Any] | None = None,

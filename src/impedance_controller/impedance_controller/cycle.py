@@ -143,6 +143,7 @@ class ControllerCycle:
         self._episode = False  # a stale episode (either cause) has been logged and not yet ended
         self._law = cfg.make_law()  # the control law and its state
         self._law_faults = _faults_of(cfg.law)
+        self.last_law_fault: BaseException | None = None  # what the law raised at its last law error
         self.reset()
 
     # ---- configuration ---------------------------------------------------------------------------
@@ -324,6 +325,7 @@ class ControllerCycle:
             try:
                 out = self._law.step(q, qd, held[JOY], held[X0], cfg.velocity_period_s)
             except self._law_faults as exc:  # DomainError, a law's math on absurd input, a plugin's own fault
+                self.last_law_fault = exc
                 self.counts["law_errors"] += 1
                 self._log("error", f"law refused inputs, zero torque: {type(exc).__name__}: {exc}", True)
                 out = None
