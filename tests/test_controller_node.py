@@ -433,7 +433,7 @@ def test_realtime_deadline_after_a_stall_takes_what_has_arrived(inproc_ros):
 
 
 def test_lockstep_sim_time_from_the_pots_not_a_clock_reader(inproc_ros):
-    """use_sim_time in lockstep: no /clock reader (rig_bus.runner.own_sim_clock); the node's ROS time
+    """use_sim_time in lockstep: no /clock reader (rig_bus.fastpath.own_sim_clock); the node's ROS time
     is the stamp of the latest pots, as the rig's /clock would have set it."""
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState

@@ -316,7 +316,7 @@ def test_hogan_rig_wait_sees_a_rig_that_exits_when_done(child_env, tmp_path):
 SIGNAL_PROBE = r'''
 import os, signal, sys, time
 from rclpy.node import Node
-from rig_bus import runner
+from rig_bus import fastpath, runner
 
 MODE, SIG = sys.argv[1], getattr(signal, sys.argv[2])
 
@@ -337,7 +337,7 @@ class Probe(Node):
             if MODE == "converted":  # as pybind11 does when the signal lands in take_message
                 raise RuntimeError("Unable to convert call argument '0' to Python object") from None
             # "swallowed": dropped, as cffi does with an exception in pymunk's collision callback
-        waiter = runner.Waiter(executor)
+        waiter = fastpath.waiter(executor)
         for _ in range(40):
             waiter.spin_once(0.05)
         print("signal_probe: ran on after the signal", file=sys.stderr)
@@ -374,21 +374,35 @@ def test_a_signal_turned_into_another_exception_still_ends_the_node_cleanly(mode
 
 
 def test_a_signal_in_a_c_callback_is_marked_pending_not_raised():
-    """In a function C calls back through cffi (pymunk's collision callbacks) the handler only marks the
-    interrupt (cffi would print a traceback and drop it); raise_pending_interrupt raises it after the C
-    call. Anywhere else it is raised at once."""
+    """In a function C calls back through cffi (pymunk's collision callbacks, registered by rig_sim) the
+    handler only marks the interrupt (cffi would print a traceback and drop it); raise_pending_interrupt
+    raises it after the C call. Anywhere else, in a module nobody registered too, it is raised at once."""
     import sys
 
     from rig_bus import runner
 
-    ns: dict = {"__name__": "pymunk._callbacks", "sys": sys}
-    exec("def callback(f):\n    return f(sys._getframe())", ns)  # a frame of that module, as cffi runs it
+    import rig_sim.node  # noqa: F401 - registers pymunk's callback module, as the rig's process does
+    from rig_sim.mechanism import C_CALLBACK_MODULE
+
+    assert C_CALLBACK_MODULE in runner.c_callback_modules()
+    importlib.import_module(C_CALLBACK_MODULE)  # pymunk still calls back from there
+
+    def c_frame(module: str):
+        ns: dict = {"__name__": module, "sys": sys}
+        exec("def callback(f):\n    return f(sys._getframe())", ns)  # a frame of that module, as cffi runs it
+        return ns["callback"]
+
     try:
-        ns["callback"](lambda frame: runner._raise_interrupt(signal.SIGINT, frame))  # no exception
+        c_frame(C_CALLBACK_MODULE)(lambda frame: runner._raise_interrupt(signal.SIGINT, frame))  # no exception
         with pytest.raises(KeyboardInterrupt):
             runner.raise_pending_interrupt()
         runner.raise_pending_interrupt()  # taken: nothing pending any more
         with pytest.raises(KeyboardInterrupt):
             runner._raise_interrupt(signal.SIGINT, sys._getframe())
+        runner.interrupt_taken()
+        with pytest.raises(KeyboardInterrupt):  # not registered: raised where it lands
+            c_frame("some_other._callbacks")(lambda frame: runner._raise_interrupt(signal.SIGINT, frame))
+        with pytest.raises(ValueError):
+            runner.register_c_callback_module("")
     finally:
         runner.interrupt_taken()

@@ -65,17 +65,17 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
         np.testing.assert_array_equal([m.point.x, m.point.y], c.position(t))
         assert m.point.z == 0.0
     assert node.counts["clock_received"] == len(stamps_ns) == node.counts["x0_published"]
-    # its ROS time is the /clock it read, without a second /clock reader (rig_bus.runner.own_sim_clock)
+    # its ROS time is the /clock it read, without a second /clock reader (rig_bus.fastpath.own_sim_clock)
     assert [s.topic_name for s in node.subscriptions].count("/clock") == 1
     assert node.get_clock().now().nanoseconds == stamps_ns[-1]
 
 
 def test_waiter_takes_every_waiting_message_and_runs_timers(lockstep_graph):
-    """rig_bus.runner.Waiter (the node processes' loop): several /clock at once are all answered in
+    """rig_bus.fastpath.Waiter (the node processes' loop): several /clock at once are all answered in
     order after one wake-up, exactly as through the executor; a due timer still runs."""
     import time
 
-    from rig_bus.runner import Waiter
+    from rig_bus.fastpath import Waiter
 
     node, clock_pub, got, ex = lockstep_graph
     fired = []

@@ -5,7 +5,7 @@ The nodes are the nodes' own classes (rig_sim.node.RigNode, trajectory_virtual.n
 impedance_controller.node.ImpedanceControllerNode; optionally the bag recorder,
 hogan_lab.bags.recorder.Recorder), each with its own name and parameters, in one rclpy context. They
 still talk over their DDS topics (every message goes through the RMW; Fast DDS delivers to the
-process's own readers inside the publishing call, and rig_bus.runner.Waiter takes the chain of a
+process's own readers inside the publishing call, and rig_bus.fastpath.Waiter takes the chain of a
 cycle in rounds without a wait set each), so a bag and an outside observer see the same graph, node
 names, topics and messages as with one process per node. The rig's `run(executor)` drives the
 shared executor: while it waits for an answer it spins it, so the other nodes' callbacks run in the
@@ -159,7 +159,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
-    from rig_bus import runner
+    from rig_bus import fastpath, runner
     from rig_bus.netcheck import report_dds_bindings
 
     from hogan_lab.bags.recorder import DRAIN_MAX_S
@@ -167,14 +167,12 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
 
     ensure_local_discovery()  # loopback only, as every process the project starts (rig_bus.dds)
     try:
+        fastpath.executor_kind()  # HOGAN_EXECUTOR: a bad value is a bad argument
         rclpy.init(args=[PROG, *ros], signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
+    except (RuntimeError, ValueError) as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
         print(f"{PROG}: bad arguments: {exc}", file=sys.stderr)
         return 2
-    # rig_bus.runner's signal policy (its docstring says why): SIGTERM -> KeyboardInterrupt plus the
-    # kernel backstop; SIGINT -> KeyboardInterrupt even when inherited ignored.
-    signal.signal(signal.SIGTERM, runner._raise_interrupt)
-    signal.signal(signal.SIGINT, runner._raise_interrupt)
+    runner.handle_signals()  # rig_bus.runner's signal policy (its docstring says why)
     nodes: dict[str, Any] = {}
     rec = rec_run = None
     executor = None
@@ -185,7 +183,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
             try:
                 nodes[n] = factories[n]()
             except Exception as exc:  # noqa: BLE001 - sorted below: bad parameters or a real error
-                if not runner._is_bad_parameters(exc):
+                if not runner.is_bad_parameters(exc):
                     raise
                 print(f"{PROG}: bad parameters: {n}: {exc}", file=sys.stderr)
                 for made in nodes.values():  # nothing ran: no flush, no stats lines, only the one line above
@@ -233,12 +231,12 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
         runner.interrupt_taken()  # ended: a swallowed signal still pending must not break the teardown
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # as runner.main: from now on SIGTERM acts in the kernel
         # one deadline for the flushes, the drain and the bag's close (serial budgets would overrun the backstops)
-        flush_end, drain_end = exit_budget(runner._terminating, rec is not None, time.monotonic(),
+        flush_end, drain_end = exit_budget(runner.terminating(), rec is not None, time.monotonic(),
                                            signal.getitimer(signal.ITIMER_REAL)[0] or None)
         _flush_nodes(nodes, flush_end, rclpy.ok)
         if rec is not None:
             _finish_recorder(rec, rec_run, executor, min(DRAIN_MAX_S, max(0.0, drain_end - time.monotonic())))
-        runner._default_signals()  # the stats are out: the DDS teardown may not block a signal
+        runner.default_signals()  # the stats are out: the DDS teardown may not block a signal
         for node in nodes.values():
             node.destroy_node()
         rclpy.try_shutdown()

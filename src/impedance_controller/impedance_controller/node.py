@@ -42,7 +42,7 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
-from rig_bus import diagnostics, runner, topics
+from rig_bus import diagnostics, fastpath, runner, topics
 from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -127,11 +127,11 @@ class ImpedanceControllerNode(Node):
         }
         # lockstep with use_sim_time: the node's ROS time is the stamp of the latest pots (= the rig's
         # /clock), not read from /clock (one reader less for the rig per cycle; rig_bus.runner)
-        self._set_ros_time = runner.own_sim_clock(self) if self.cfg.mode == "lockstep" else None
+        self._set_ros_time = fastpath.own_sim_clock(self) if self.cfg.mode == "lockstep" else None
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         # lockstep: after an answer, the next x0 (trajectory_virtual answers the rig's next /clock, which
         # comes before that sample's pots) need not wake this node: it is taken when the pots or the
-        # joystick wake it (waiter_quiet; rig_bus.runner.Waiter). A sample still short of inputs wakes on all.
+        # joystick wake it (waiter_quiet; rig_bus.fastpath.Waiter). A sample still short of inputs wakes on all.
         self._x0_quiet = False
         self._watchdog = None
         self._stats_timer = None
@@ -219,7 +219,7 @@ class ImpedanceControllerNode(Node):
             self._x0_quiet = False  # a sample waits, maybe for its x0
 
     def waiter_quiet(self) -> list[Any]:
-        """Subscriptions rig_bus.runner.Waiter takes from at each wake-up without waiting on them."""
+        """Subscriptions rig_bus.fastpath.Waiter takes from at each wake-up without waiting on them."""
         return [self._subs[X0]] if self._x0_quiet and self.cfg.mode == "lockstep" else []
 
     def _arm_deadline(self) -> None:
@@ -247,16 +247,8 @@ class ImpedanceControllerNode(Node):
 
     def _drain_inputs(self) -> None:
         """Run _on_input for every message waiting in the input readers (as the executor would)."""
-        for topic, sub in self._subs.items():
-            while True:
-                try:
-                    with sub.handle:
-                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                except Exception:  # noqa: BLE001 - a reader being destroyed at shutdown: nothing to take
-                    break
-                if taken is None:
-                    break
-                self._on_input(topic, taken[0])
+        for sub in self._subs.values():
+            fastpath.take(sub)
 
     def _on_watchdog(self) -> None:
         """Realtime: zero torque each cycle while no valid A/D sample arrives."""

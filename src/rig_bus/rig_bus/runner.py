@@ -14,7 +14,8 @@
   stderr, exit 2, no traceback.
 - then: the node's bound addresses are logged, the objects made so far are frozen out of the
   garbage collector's scans (gc.freeze), `node.run(executor)` (the rig's loops; other nodes
-  have none) and a loop of `Waiter.spin_once` (bounded waits: a signal is seen within 0.1 s) until shutdown or
+  have none) and a loop of `rig_bus.fastpath.waiter(executor).spin_once` (bounded waits: a signal is
+  seen within 0.1 s; HOGAN_EXECUTOR=rclpy: the stock executor's) until shutdown or
   `node.exit_requested`.
 - at shutdown: `node.flush_at_exit()` (final stats, wait for the reliable readers) unless the node
   says it has flushed already, then `<node>: stats {json}` on stderr, then the node is destroyed.
@@ -44,10 +45,13 @@ def declare_parameters(node: Any, spec: Any, defaults: dict[str, Any], source: s
     ignores those: a typo would run on the default). Returns the values, arrays as lists."""
     from .params import descriptor
 
+    from .fastpath import parameter_overrides
+
     spec.check_names(defaults, source)
     for name, value in defaults.items():
         node.declare_parameter(name, value, descriptor(spec[name]))
-    unknown = sorted(set(node._parameter_overrides) - set(node._parameters))
+    overrides = parameter_overrides(node)  # None: not known (rclpy's public API has no list of them)
+    unknown = sorted(n for n in (overrides or ()) if not node.has_parameter(n))
     if unknown:
         raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults)}")
     return {name: plain(node.get_parameter(name).value) for name in defaults}
@@ -62,7 +66,12 @@ TERM_FLUSH_S = 0.5  # wall s the node's flush_at_exit may wait for readers' acks
 # heartbeats every 0.1 s, so a live reader acks well within it; a dead one costs all of it, and the DDS teardown
 # after it must still fit TERM_EXIT_S: with 0.8 s a node once met the backstop, test_node_cli "after")
 TERM_EXIT_S = 1.8  # wall s from SIGTERM to the kernel ending the process if the teardown has not
-_terminating = False  # a SIGTERM came: flush briefly
+_terminating = False  # a SIGTERM came: flush briefly (terminating())
+
+
+def terminating() -> bool:
+    """True once a SIGTERM has come: the teardown is to be short (TERM_FLUSH_S, inside TERM_EXIT_S)."""
+    return _terminating
 
 
 def wait_all_acked(publishers: Any, timeout_s: float) -> bool:
@@ -80,179 +89,33 @@ def wait_all_acked(publishers: Any, timeout_s: float) -> bool:
     return ok
 
 
-CHAIN_ROUNDS = 4  # Waiter, composed: rounds of takes per wake-up (a lockstep cycle needs 3; timers wait meanwhile)
-
-
-class Waiter:
-    """A cheaper `executor.spin_once` for the nodes of one single-threaded executor (why: the
-    executor rebuilds its whole wait set in Python on every call, about 0.2-0.3 ms for one of the
-    rig's nodes, docs/benchmarks.md; a lockstep cycle has three hops, each a wake-up).
-
-    `spin_once(timeout_s)` waits on one wait set of the nodes' subscriptions, timers and services
-    only; one message of each ready subscription is taken and handed to its callback in this
-    thread (as the executor would per wait; callback groups play no part in a single thread); a
-    ready timer or service is left to `executor.spin_once(0)`, as are the rest (QoS-event
-    handlers, guard conditions) at least every `pass_s` of wall time. With several nodes on the
-    executor (hogan-composed) the takes go on in rounds after the first, without a wait set, while
-    a round takes something (at most CHAIN_ROUNDS): a message one node publishes in its callback
-    is already in the reader of another in the same process, so a lockstep cycle's three hops
-    cost one wake-up, not three (measured: 9.2x to 13.1x real time, docs/benchmarks.md). The nodes may
-    change their timers (parameter changes): the wait set is rebuilt from the nodes on each call.
-
-    The time source's /clock subscription of a use_sim_time node (rclpy's, depth 1, best effort)
-    is not waited on: it would wake the node once more per lockstep cycle for a clock that the
-    nodes' sample data do not depend on (the stamps come from the messages). Its latest message
-    is taken at every wake-up and every pass_s, so the node's ROS time (stats' and /diagnostics'
-    stamps, a composed recorder's log_time) lags by at most one wake-up.
-
-    A node may name subscriptions not worth a wake-up of their own right now (`waiter_quiet()`,
-    e.g. the lockstep controller's x0 between an answer and the next sample's pots): they are
-    left out of the wait and taken at every wake-up, in turn with the ready readers.
-    """
-
-    def __init__(self, executor: Any, pass_s: float = 0.1) -> None:
-        from rclpy.exceptions import InvalidHandle
-        from rclpy.impl.implementation_singleton import rclpy_implementation
-        from rclpy.subscription import Subscription
-        from rclpy.time_source import TimeSource
-
-        self._rclpy = rclpy_implementation
-        self._invalid, self._message_only, self._time_source = (
-            InvalidHandle, Subscription.CallbackType.MessageOnly, TimeSource)
-        self._ex = executor
-        self._pass_ns = int(pass_s * 1e9)
-        self._next_pass = 0
-        self._composed = False  # more than one node on the executor (see spin_once)
-        self.counts = {"waits": 0, "wakeups": 0, "taken": 0, "executor_passes": 0}  # instrumentation
-
-    def _is_time_source(self, sub: Any) -> bool:
-        return isinstance(getattr(sub.callback, "__self__", None), self._time_source)
-
-    def _dispatch(self, subs: list[Any]) -> int:
-        """One message of each of subs' readers (if any) to its callback, as the executor takes them
-        per wait. Why not more: the readers' queues are then read at the pace they fill, and the
-        topics stay interleaved about as they came. Taking each reader's whole queue (or all of them
-        and sorting by the DDS reception or source stamp, both measured worse under load), one topic
-        ran ahead of the others: with a node fed faster than it reads (test_fuzz's flood) sample
-        k+1's input came before sample k's. Lockstep has one message per reader a cycle. Returns
-        how many messages were taken."""
-        taken = 0
-        for sub in subs:
-            try:
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, sub.raw)
-            except self._invalid:  # destroyed by an earlier callback
-                continue
-            if got is None:
-                continue
-            taken += 1
-            if sub._callback_type is not self._message_only:
-                sub.callback(*got)
-            else:
-                sub.callback(got[0])
-        self.counts["taken"] += taken
-        return taken
-
-    def _entities(self) -> tuple[list, list, list, list, list]:
-        """The executor's nodes' subscriptions to wait on, timers, services, the time sources'
-        /clock readers and the subscriptions the nodes call quiet right now."""
-        subs, timers, services, cold, quiet = [], [], [], [], []
-        nodes = self._ex.get_nodes()
-        self._composed = len(nodes) > 1
-        for node in nodes:
-            q = getattr(node, "waiter_quiet", None)
-            q = q() if q is not None else ()
-            quiet.extend(q)
-            for sub in node.subscriptions:
-                if self._is_time_source(sub):
-                    cold.append(sub)
-                elif not any(sub is x for x in q):
-                    subs.append(sub)
-            timers.extend(node.timers)
-            services.extend(node.services)
-        return subs, timers, services, cold, quiet
-
-    def spin_once(self, timeout_s: float) -> None:
-        """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready."""
-        import time
-
-        raise_pending_interrupt()
-        ex = self._ex
-        now = time.monotonic_ns()
-        if now >= self._next_pass:
-            self._next_pass = now + self._pass_ns
-            self.counts["executor_passes"] += 1
-            subs, _, _, cold, quiet = self._entities()
-            self._dispatch([*cold, *quiet, *subs])  # one of each, the quiet ones too, in turn
-            ex.spin_once(timeout_sec=0.0)
-        # after the pass: its callbacks may have changed what is quiet, or the timers
-        subs, timers, services, cold, quiet = self._entities()
-        ws = self._rclpy.WaitSet(len(subs), 0, len(timers), 0, len(services), 0, ex.context.handle)
-        ws.clear_entities()
-        try:
-            for s in subs:
-                ws.add_subscription(s.handle)
-            for t in timers:
-                ws.add_timer(t.handle)
-            for v in services:
-                ws.add_service(v.handle)
-        except self._invalid:  # an entity destroyed meanwhile (shutdown): let the executor sort it out
-            ex.spin_once(timeout_sec=min(timeout_s, 0.01))
-            return
-        self.counts["waits"] += 1
-        ws.wait(int(timeout_s * 1e9))
-        ready_subs = ws.get_ready_entities("subscription")
-        ready_timers = ws.get_ready_entities("timer")
-        ready_services = ws.get_ready_entities("service")
-        if not (ready_subs or ready_timers or ready_services):
-            return
-        self.counts["wakeups"] += 1
-        # the time sources' latest /clock too (depth 1, not waited on): a node's ROS time, e.g. a
-        # composed recorder's log_time, then lags by one wake-up, not by up to pass_s
-        took = self._dispatch([*cold, *quiet, *(s for s in subs if s.handle.pointer in ready_subs)])
-        # Composed (several nodes in this process): a callback's publish has put its message in the
-        # other nodes' readers already (Fast DDS delivers within a process in the publishing call), so
-        # the chain of a lockstep cycle (pots -> torque -> the rig) goes on in rounds of one message per
-        # reader, without a wait set each, until a round takes nothing (at most CHAIN_ROUNDS).
-        rounds = 1
-        while self._composed and took and rounds < CHAIN_ROUNDS:
-            took = self._dispatch([*quiet, *subs])
-            rounds += 1
-        # a cancelled timer may still show as ready (the executor checks it the same way)
-        if ready_services or any(t.handle.pointer in ready_timers and t.handle.is_timer_ready() for t in timers):
-            self.counts["executor_passes"] += 1
-            ex.spin_once(timeout_sec=0.0)
-
-
-def own_sim_clock(node: Any) -> Callable[[Any], None] | None:
-    """For a use_sim_time node that reads the rig's time in its own inputs (lockstep): drops the
-    time source's /clock subscription and returns the time source's setter (rosgraph_msgs/Clock ->
-    the node's ROS time), for the node to call with each new time; None without sim time.
-
-    Why: every reader of /clock is one more delivery for the rig in each cycle, before its
-    physics (rig_sim publishes /clock first) and one more wake-up of the reading process. The
-    node's ROS time is then the time of its latest input, as the subscription would have set it.
-    A later change of use_sim_time is the time source's business again (it subscribes anew)."""
-    ts = getattr(node, "_time_source", None)
-    sub = getattr(ts, "_clock_sub", None)
-    if sub is None:
-        return None
-    node.destroy_subscription(sub)
-    ts._clock_sub = None
-    return ts.clock_callback
-
-
 _interrupt_pending = False  # a signal's KeyboardInterrupt not yet taken (see raise_pending_interrupt)
 
 
-# Modules whose Python functions C calls back through cffi, which prints and drops their exceptions
-# (pymunk's collision callbacks run inside the physics step): a signal there is only marked pending.
-C_CALLBACK_MODULES = frozenset({"pymunk._callbacks"})
+# Modules whose Python functions C calls back through cffi, which prints and drops their exceptions:
+# a signal there is only marked pending. The modules that run such callbacks register them.
+_c_callback_modules: set[str] = set()
+
+
+def register_c_callback_module(module: str) -> None:
+    """Name a module (its `__name__`) that calls Python back from C through cffi (e.g. a physics
+    engine's collision callbacks, run inside its step): a SIGINT/SIGTERM landing in a frame below
+    one of its functions is marked pending, not raised, and `raise_pending_interrupt` raises it
+    once the C call has returned. The caller must then call raise_pending_interrupt after each
+    such C call."""
+    if not module or not isinstance(module, str):
+        raise ValueError(f"register_c_callback_module: a module name, got {module!r}")
+    _c_callback_modules.add(module)
+
+
+def c_callback_modules() -> frozenset[str]:
+    """The modules registered with register_c_callback_module."""
+    return frozenset(_c_callback_modules)
 
 
 def _in_c_callback(frame: Any) -> bool:
     while frame is not None:
-        if frame.f_globals.get("__name__") in C_CALLBACK_MODULES:
+        if frame.f_globals.get("__name__") in _c_callback_modules:
             return True
         frame = frame.f_back
     return False
@@ -270,9 +133,9 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 
 def raise_pending_interrupt() -> None:
     """Raise the KeyboardInterrupt of a SIGINT/SIGTERM that could not be raised where it landed: in a
-    Python callback called from C (C_CALLBACK_MODULES: cffi would print "Exception ignored from cffi
+    Python callback called from C (register_c_callback_module: cffi would print "Exception ignored from cffi
     callback" with a traceback and drop it, and the node would run on until the kernel backstop; seen:
-    hogan-composed SIGTERM mid-run, exit -14), the handler only marks it. Called by Waiter.spin_once
+    hogan-composed SIGTERM mid-run, exit -14), the handler only marks it. Called by the waiters' spin_once
     and by the rig after each physics cycle, so the loops notice within a cycle."""
     global _interrupt_pending
     if _interrupt_pending:
@@ -303,13 +166,24 @@ def _arm_term_backstop() -> None:
         signal.setitimer(signal.ITIMER_REAL, TERM_EXIT_S)
 
 
-def _default_signals() -> None:
+def handle_signals() -> None:
+    """The node processes' signal policy from here on (after rclpy.init without rclpy's handlers):
+    SIGTERM -> KeyboardInterrupt plus the kernel backstop (TERM_EXIT_S) and a short flush
+    (terminating()); SIGINT -> KeyboardInterrupt, even if this process inherited SIGINT ignored
+    (Python then keeps SIG_IGN: a node started with `&` from a non-interactive shell or script, or
+    under nohup, would otherwise sit through every SIGINT, the orchestrator's and Ctrl-C's stop signal)."""
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGINT, _raise_interrupt)
+
+
+def default_signals() -> None:
     """From here on a SIGTERM or SIGINT ends the process at once, even from inside C code."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def _is_bad_parameters(exc: BaseException) -> bool:
+def is_bad_parameters(exc: BaseException) -> bool:
+    """exc says the node's arguments or parameters are bad (exit 2, one line), not that it failed."""
     # rclpy's parameter errors are not ValueError subclasses
     return isinstance(exc, (ValueError, TypeError, FileNotFoundError)) or \
         type(exc).__name__.startswith(BAD_PARAMETER_ERRORS)
@@ -382,18 +256,16 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    from .fastpath import executor_kind, waiter as make_waiter
     from .netcheck import report_dds_bindings
 
     try:
+        executor_kind()
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
+    except (RuntimeError, ValueError) as exc:  # rcl's RCLError: e.g. a params file that is not valid YAML
         print(f"{name}: bad arguments: {exc}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    # SIGINT -> KeyboardInterrupt even if this process inherited SIGINT ignored (Python then keeps
-    # SIG_IGN): a node started with `&` from a non-interactive shell or script, or under nohup,
-    # would otherwise sit through every SIGINT (the orchestrator's and Ctrl-C's stop signal).
-    signal.signal(signal.SIGINT, _raise_interrupt)
+    handle_signals()
     node = None
     waiter = None
     code = 0
@@ -401,7 +273,7 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
         try:
             node = make_node()
         except Exception as exc:  # noqa: BLE001 - sorted below: bad parameters or a real error
-            if not _is_bad_parameters(exc):
+            if not is_bad_parameters(exc):
                 raise
             print(f"{name}: bad parameters: {exc}", file=sys.stderr)
             return 2
@@ -415,7 +287,7 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
         run = getattr(node, "run", None)
         if run is not None:
             run(executor)
-        waiter = Waiter(executor)
+        waiter = make_waiter(executor)
         while rclpy.ok() and not getattr(node, "exit_requested", False):
             waiter.spin_once(0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -434,15 +306,15 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
                 if rclpy.ok():
                     # SIGTERM: a short flush (readers that end at the same moment never ack; the
                     # budget stays inside TERM_EXIT_S); SIGINT: the node's own, longer one
-                    node.flush_at_exit(TERM_FLUSH_S) if _terminating else node.flush_at_exit()
+                    node.flush_at_exit(TERM_FLUSH_S) if terminating() else node.flush_at_exit()
             except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a second signal, or a context gone: go now
                 pass
             print(f"{name}: stats " + json.dumps(node.stats(), sort_keys=True), file=sys.stderr)
             if waiter is not None:
                 print(f"{name}: waiter " + json.dumps(waiter.counts, sort_keys=True), file=sys.stderr)
             sys.stderr.flush()
-            _default_signals()  # the stats are out: the DDS teardown may not block a signal
+            default_signals()  # the stats are out: the DDS teardown may not block a signal
             node.destroy_node()
-        _default_signals()
+        default_signals()
         rclpy.try_shutdown()
     return code

@@ -44,6 +44,10 @@ from .config import ArmConfig, RigConfig
 
 _TIP_TYPE = 1
 _BARRIER_TYPE = 2
+# The module whose functions call the collision callback (_post_solve) from C through cffi, inside
+# Space.step: cffi prints and drops an exception raised in the callback (rig_sim.node registers it
+# with rig_bus.runner, whose signal handler then marks a signal landing there pending).
+C_CALLBACK_MODULE = "pymunk._callbacks"
 
 
 def absolute_inertias(cfg: RigConfig | ArmConfig, include_tip: bool = False, tip_mass_kg: float | None = None

@@ -2,7 +2,7 @@
 
 lockstep (default, docs/architecture.md): the node owns simulated time. For each sample k it
 publishes /clock = t_k, then pots, joystick, clipped flag and truth, all stamped t_k; then it
-waits (rig_bus.runner.Waiter: the executor's work without its wait-set rebuild) until a
+waits (rig_bus.fastpath.waiter: the executor's work without its wait-set rebuild) until a
 /rig/torque_cmd arrives (the first one after publishing answers sample k),
 publishing the same messages again every lockstep.resend_s of wall time, and giving up after
 lockstep.timeout_s (a missed command: the D/A holds). The command goes to the core (validated:
@@ -53,7 +53,7 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rig_bus import diagnostics, runner, topics
+from rig_bus import diagnostics, fastpath, runner, topics
 from rig_bus.qos import LATCHED_QOS, NO_EVENTS, QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -66,6 +66,7 @@ from . import conversions as conv
 from .config import NODE_NAME, RigConfig
 from .interface import DomainError
 from .markers import RigMarkers
+from .mechanism import C_CALLBACK_MODULE
 from .rig import Rig
 
 FLUSH_TIMEOUT_S = 10.0  # wall time the rig waits, when done, for readers to acknowledge everything
@@ -83,6 +84,8 @@ MARKERS, DIAG = topics.RIG_MARKERS, topics.DIAGNOSTICS
 # /diagnostics levels from the stats' counters (rig_bus.diagnostics): a trip in force is an error
 DIAG_WARN = ("commands_missed", "commands_late", "commands_refused", "watchdog_trips", "overruns", "instants_skipped")
 DIAG_ERROR = ("watchdog_tripped",)
+# a signal landing in pymunk's collision callback is raised after the cycle (_apply: raise_pending_interrupt)
+runner.register_c_callback_module(C_CALLBACK_MODULE)
 
 
 class RigNode(Node):
@@ -139,7 +142,7 @@ class RigNode(Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_timer(1.0, self.publish_stats)
         self.started = self.cfg.autostart
-        self._waiter: runner.Waiter | None = None  # the lockstep loop's (run_lockstep)
+        self._waiter: fastpath.Waiter | fastpath.StockWaiter | None = None  # the lockstep loop's (run_lockstep)
         self.done = False
         self._duration_ns = int(round(self.cfg.duration_s * 1e9))
         self.get_logger().info(
@@ -320,7 +323,7 @@ class RigNode(Node):
         # one answer has come within timeout_s (and at most start_wait_s after the start) a sample
         # is waited for without a timeout: a cold start is not a missed command.
         t_start, warm = time.monotonic(), False
-        waiter = self._waiter = runner.Waiter(ex)  # the executor's nodes' work, without its wait-set rebuild
+        waiter = self._waiter = fastpath.waiter(ex)  # the executor's nodes' work, without its wait-set rebuild
         clock_out = False  # /clock = t_k has gone out already (before the physics of the last cycle)
         while rclpy.ok(context=ctx):
             if self._finished():
@@ -421,12 +424,7 @@ class RigNode(Node):
 
     def _take_commands(self) -> None:
         """Take every command already delivered, now (the executor may not have got to them yet)."""
-        while True:
-            with self._sub.handle:
-                got = self._sub.handle.take_message(self._sub.msg_type, self._sub.raw)
-            if got is None:
-                return
-            self._on_torque(got[0])
+        fastpath.take(self._sub)
 
     def run_realtime(self, ex: SingleThreadedExecutor) -> None:
         """The converter clock: sample k at t_0 + k T exactly (returns when done or on shutdown)."""

@@ -30,7 +30,7 @@ from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
-from rig_bus import diagnostics, runner, topics
+from rig_bus import diagnostics, fastpath, runner, topics
 from rig_bus.qos import KEPT_QOS, LATCHED_QOS, NO_EVENTS, QOS
 from rig_bus.stamp import to_ns
 from rosgraph_msgs.msg import Clock
@@ -88,7 +88,7 @@ class TrajectoryVirtualNode(Node):
         self._set_ros_time = None  # lockstep: the node's ROS time from the /clock it reads (rig_bus.runner)
         if self.lockstep:
             self._clock_sub = self.create_subscription(Clock, topics.CLOCK, self._on_clock, QOS)
-            self._set_ros_time = runner.own_sim_clock(self)
+            self._set_ros_time = fastpath.own_sim_clock(self)
         else:
             self.create_subscription(Time, RUN_START, self._on_run_start, RUN_START_QOS)
             self.create_subscription(JointState, POTS, self._on_pots, QOS)
