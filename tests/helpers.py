@@ -11,6 +11,14 @@ REPO = Path(__file__).resolve().parents[1]  # the repository's root
 VENV_BIN = Path(sys.executable).parent  # the venv's bin/: the nodes' and tools' console scripts
 
 
+def executor_env(env: dict[str, str], executor: str) -> dict[str, str]:
+    """A child environment whose node processes run on the given executor path (rig_bus.fastpath:
+    "waiter", the default, or "rclpy", the stock executor)."""
+    from rig_bus.fastpath import EXECUTOR_ENV
+
+    return {**env, EXECUTOR_ENV: executor}
+
+
 def spin_until(ex: Any, cond: Callable[[], Any], timeout_s: float = 10.0, what: str | None = None,
                proc: Any = None) -> bool:
     """Spin the executor `ex` until cond() holds or timeout_s (wall s) pass; True if it holds.

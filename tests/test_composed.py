@@ -5,7 +5,9 @@ first contact is at 1.64 s) through the orchestrator: separate processes, compos
 the same process (the main job's choice), and composed beside a recorder process. Their bags must hold
 the same messages, message by message (every header stamp and every field; the controller state's
 compute_time, a wall-clock measurement, aside), the same final counters and the same metrics, and an
-outside observer must see the same graph (node names, each topic's publishers and subscribers).
+outside observer must see the same graph (node names, each topic's publishers and subscribers). The
+same holds for separate and composed on the stock rclpy executor (HOGAN_EXECUTOR=rclpy,
+rig_bus.fastpath), but for the time sources' own /clock readers, which only the fast path drops.
 Then the process itself: SIGINT while it steps, and bad arguments.
 """
 from __future__ import annotations
@@ -34,9 +36,12 @@ from helpers import VENV_BIN, json_line
 pytestmark = pytest.mark.graph
 
 DURATION_S = 2.0
-# case -> (composition, record_in_process)
-CASES = {"separate": ("separate", None), "composed": ("composed", True),
-         "composed_recorder_process": ("composed", False)}
+STOCK = {"HOGAN_EXECUTOR": "rclpy"}  # rig_bus.fastpath: the nodes on the stock rclpy executor
+# case -> (composition, record_in_process, extra environment)
+CASES = {"separate": ("separate", None, {}), "composed": ("composed", True, {}),
+         "composed_recorder_process": ("composed", False, {}),
+         "separate_rclpy_executor": ("separate", None, STOCK), "composed_rclpy_executor": ("composed", True, STOCK)}
+OTHERS = tuple(c for c in CASES if c != "separate")  # each compared with "separate"
 # Published on wall-time timers (every second) and at exit: their number and content depend on wall time.
 PERIODIC = {topics.RIG_STATS, topics.CONTROLLER_STATS, topics.TRAJECTORY_STATS, topics.DIAGNOSTICS}
 NODES = {"rig_sim", "trajectory_virtual", "impedance_controller", "hogan_recorder"}
@@ -101,7 +106,7 @@ def runs(tmp_path_factory) -> dict[str, dict[str, Any]]:
     root = tmp_path_factory.mktemp("composed")
 
     def one(case: str) -> dict[str, Any]:
-        composition, in_proc = CASES[case]
+        composition, in_proc, extra_env = CASES[case]
         seen: dict[str, Any] = {}
 
         def before_start(procs):
@@ -113,7 +118,7 @@ def runs(tmp_path_factory) -> dict[str, dict[str, Any]]:
             seen["processes"] = sorted(procs)
 
         rec = run_variant(sc, v, root / case / "run", root / case / "bag", progress=False, composition=composition,
-                          record_in_process=in_proc, before_start=before_start)
+                          record_in_process=in_proc, before_start=before_start, extra_env=extra_env)
         return {"rec": rec, **seen}
 
     # side by side, each in a domain of its own (lockstep: the messages do not depend on it); cheaper
@@ -147,6 +152,8 @@ def test_the_processes_are_what_each_case_says(runs):
     assert runs["separate"]["processes"] == ["impedance_controller", "recorder", "rig_sim", "trajectory_virtual"]
     assert runs["composed"]["processes"] == ["composed"]
     assert runs["composed_recorder_process"]["processes"] == ["composed", "recorder"]
+    assert runs["separate_rclpy_executor"]["processes"] == runs["separate"]["processes"]
+    assert runs["composed_rclpy_executor"]["processes"] == ["composed"]
     for case, r in runs.items():
         assert all(c == 0 for c in r["rec"].exit_codes.values()), (case, r["rec"].exit_codes)
         assert r["rec"].composition == CASES[case][0] == r["bag"].config()["graph"]["composition"]
@@ -155,15 +162,27 @@ def test_the_processes_are_what_each_case_says(runs):
 def test_an_outside_observer_sees_the_same_graph(runs):
     ref = runs["separate"]["graph"]
     assert NODES <= set(ref["nodes"]), ref["nodes"]
-    for case in ("composed", "composed_recorder_process"):
-        assert runs[case]["graph"] == ref, f"{case}: the graph differs from one process per node"
+    for case in OTHERS:
+        got = runs[case]["graph"]
+        if CASES[case][2] == STOCK:  # the time sources keep their /clock readers: the one difference
+            clock_readers = set(got["topics"][topics.CLOCK][2])
+            assert clock_readers == set(ref["topics"][topics.CLOCK][2]) | {"impedance_controller"}, clock_readers
+            got, ref_ = _without_clock_readers(got), _without_clock_readers(ref)
+        else:
+            ref_ = ref
+        assert got == ref_, f"{case}: the graph differs from one process per node"
+
+
+def _without_clock_readers(graph: dict[str, Any]) -> dict[str, Any]:
+    types, pubs, _ = graph["topics"][topics.CLOCK]
+    return {**graph, "topics": {**graph["topics"], topics.CLOCK: (types, pubs, ())}}
 
 
 def test_same_messages_message_by_message(runs):
     """Every recorded topic but the wall-timed stats: the same messages in the same order."""
     ref_bag = runs["separate"]["bag"]
     ref_rig = _final_stats(ref_bag, topics.RIG_STATS)
-    for case in ("composed", "composed_recorder_process"):
+    for case in OTHERS:
         bag = runs[case]["bag"]
         rig = _final_stats(bag, topics.RIG_STATS)
         assert set(bag.topics()) == set(ref_bag.topics()), case
@@ -196,7 +215,7 @@ def test_same_final_counters(runs):
     wall = {"resends", "commands_late", "compute_time_s", "compute_time", "published"}
     for topic in (topics.RIG_STATS, topics.CONTROLLER_STATS, topics.TRAJECTORY_STATS):
         ref = _final_stats(runs["separate"]["bag"], topic)
-        for case in ("composed", "composed_recorder_process"):
+        for case in OTHERS:
             got = _final_stats(runs[case]["bag"], topic)
             strip = lambda d: {k: v for k, v in d.items() if k not in wall and not k.startswith("compute")}  # noqa: E731
             assert strip(got) == strip(ref), f"{case} {topic}"
@@ -208,7 +227,7 @@ def test_same_metrics(runs):
     drop = {"bag", "figure"}
     ref = {k: v for k, v in runs["separate"]["metrics"].items() if k not in drop}
     assert ref["n_contacts"] >= 1, "2 s of the test task include the first contact"
-    for case in ("composed", "composed_recorder_process"):
+    for case in OTHERS:
         got = {k: v for k, v in runs[case]["metrics"].items() if k not in drop}
         assert json.dumps(got, sort_keys=True) == json.dumps(ref, sort_keys=True), case
 

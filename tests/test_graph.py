@@ -40,7 +40,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
-from helpers import json_line, spin_until  # noqa: E402
+from helpers import executor_env, json_line, spin_until  # noqa: E402
 from hogan_lab.analysis.analyze import ideal_for, load_run  # noqa: E402
 from hogan_lab.analysis.ideal import ideal_for_task  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess, run_variant  # noqa: E402
@@ -393,7 +393,10 @@ def test_lockstep_free_motion_tracks_the_ideal_within_the_derived_bound(lockstep
 # ---- 2. realtime at 111 Hz ---------------------------------------------------------------------
 # Started by hand: hogan_lab.running.orchestrator.run_variant waits for a /clock edge even in realtime
 # mode (its GRAPH), where no node has one, and so times out (reported; lab/ is not ours to edit).
-def test_realtime_run_completes_and_cycles_match_samples(inproc_ros, child_env, tmp_path):
+@pytest.mark.parametrize("executor", ["waiter", pytest.param("rclpy", marks=pytest.mark.stock_executor)])
+def test_realtime_run_completes_and_cycles_match_samples(executor, inproc_ros, child_env, tmp_path):
+    """The nodes on the fast path (rig_bus.fastpath) or on the stock rclpy executor."""
+    child_env = executor_env(child_env, executor)
     probe = Probe(inproc_ros, play_x0=False, grid=False)
     procs = start_rig(probe, tmp_path, child_env, ["-p", "duration_s:=5.0"], with_trajectory=True, realtime=True)
     try:

@@ -9,7 +9,7 @@ import subprocess
 import time
 
 import pytest
-from helpers import VENV_BIN, spin_until
+from helpers import VENV_BIN, executor_env, spin_until
 
 pytestmark = pytest.mark.graph
 
@@ -148,10 +148,13 @@ def _rig(env: dict, *args: str, timeout: float = 60.0) -> subprocess.CompletedPr
                           timeout=timeout)
 
 
-@pytest.mark.parametrize("state", ["before", "mid", "after"])
-def test_sigterm_ends_every_node_within_2s(state, inproc_ros, child_env, tmp_path):
+@pytest.mark.parametrize("state,executor", [("before", "waiter"), ("mid", "waiter"), ("after", "waiter"),
+                                            pytest.param("mid", "rclpy", marks=pytest.mark.stock_executor)])
+def test_sigterm_ends_every_node_within_2s(state, executor, inproc_ros, child_env, tmp_path):
     """before: nothing started (the lockstep trajectory never gets a /clock; realtime nodes without a rig
-    beside them); mid: the lockstep run going; after: the run done (exit_when_done false)."""
+    beside them); mid: the lockstep run going; after: the run done (exit_when_done false). The nodes on
+    the fast path (rig_bus.fastpath's Waiter) or, mid-run, on the stock rclpy executor."""
+    child_env = executor_env(child_env, executor)
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rig_bus.qos import QOS

@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from rig_bus import topics
 from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
@@ -345,6 +345,7 @@ def run_variant(
     composition: str | None = None,
     record_in_process: bool | None = None,
     cancel: threading.Event | None = None,
+    extra_env: Mapping[str, str] | None = None,
 ) -> RunRecord:
     """Run one variant on the node graph; returns where the bag and logs are.
 
@@ -360,7 +361,13 @@ def run_variant(
     connect an observer of one's own first); on_started(procs) runs just after the start.
     dds_interfaces: multi-host mode, the nodes' DDS also opened on these addresses of this
     machine (rig_bus.dds; the profile goes to run_dir); () = loopback only.
+    extra_env: variables set for every process of the run on top of this one's (e.g.
+    HOGAN_EXECUTOR=rclpy, rig_bus.fastpath; not the ROS or DDS ones, which the run leases).
     """
+    leased = sorted(k for k in (extra_env or {}) if k.startswith(("ROS_", "RMW_", "FASTRTPS_", "FASTDDS_")))
+    if leased:
+        raise OrchestratorError(f"extra_env {leased}: the run sets the ROS and DDS variables itself (loopback, "
+                                "a leased domain)")
     composition = composition or scenario.composition or "separate"
     if composition not in COMPOSITIONS:
         raise OrchestratorError(f"composition {composition!r}: expected one of {COMPOSITIONS}")
@@ -409,6 +416,7 @@ def run_variant(
     with lease_domain() as lease:
         dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
+        env.update(extra_env or {})
         rec_argv = recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True)),
                                  controller_topics=not variant.foreign_controller)
         procs: dict[str, NodeProcess] = {}
