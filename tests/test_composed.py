@@ -154,6 +154,15 @@ def test_the_processes_are_what_each_case_says(runs):
     assert runs["composed_recorder_process"]["processes"] == ["composed", "recorder"]
     assert runs["separate_rclpy_executor"]["processes"] == runs["separate"]["processes"]
     assert runs["composed_rclpy_executor"]["processes"] == ["composed"]
+    for case, r in runs.items():  # the rig's loop ran on the path the case asks for
+        logs = r["rec"].logs
+        rig_log = logs["composed" if "composed" in logs else "rig_sim"].read_text()
+        stock = "lockstep waiter: {'executor': 'rclpy'" in rig_log
+        assert stock == (CASES[case][2] == STOCK) and "lockstep waiter: {" in rig_log, case
+        if CASES[case][0] == "separate":  # the controller a process of its own: runner.main's loop, the same path
+            ctl_log = logs["impedance_controller"].read_text()
+            assert ('impedance_controller: waiter {"executor": "rclpy"' in ctl_log) == stock, case
+            assert "impedance_controller: waiter {" in ctl_log, case
     for case, r in runs.items():
         assert all(c == 0 for c in r["rec"].exit_codes.values()), (case, r["rec"].exit_codes)
         assert r["rec"].composition == CASES[case][0] == r["bag"].config()["graph"]["composition"]
