@@ -43,14 +43,16 @@ def declare_parameters(node: Any, spec: Any, defaults: dict[str, Any], source: s
     """Declare every parameter of `spec` with its YAML default and its descriptor; refuse a default
     without a spec entry (or the reverse) and an override of an undeclared name (rclpy silently
     ignores those: a typo would run on the default). Returns the values, arrays as lists."""
-    from .params import descriptor
-
     from .fastpath import parameter_overrides
+    from .params import descriptor
 
     spec.check_names(defaults, source)
     for name, value in defaults.items():
         node.declare_parameter(name, value, descriptor(spec[name]))
-    overrides = parameter_overrides(node)  # None: not known (rclpy's public API has no list of them)
+    overrides = parameter_overrides(node)
+    if overrides is None:  # rclpy's public API has no list of them
+        node.get_logger().warning("parameter overrides not checked (rig_bus.fastpath's public path): "
+                                  "one of a name this node does not have is ignored")
     unknown = sorted(n for n in (overrides or ()) if not node.has_parameter(n))
     if unknown:
         raise ValueError(f"unknown parameter(s) {unknown}; this node has {sorted(defaults)}")
