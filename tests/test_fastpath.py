@@ -238,3 +238,26 @@ def test_each_path_delivers_the_same_messages_in_order(executor, inproc_ros, mon
     finally:
         ex.shutdown()
         node.destroy_node()
+
+
+def test_the_public_path_when_rclpy_internals_are_gone(monkeypatch):
+    """An rclpy without the private names the fast path uses: each function takes its public path."""
+    from types import SimpleNamespace
+
+    from rig_bus import fastpath
+
+    monkeypatch.delenv("HOGAN_EXECUTOR", raising=False)
+    bare = SimpleNamespace()  # no _parameter_overrides, no _time_source
+    assert fastpath.parameter_overrides(bare) is None
+    assert fastpath.own_sim_clock(bare) is None
+    # the callback's kind from its signature, as rclpy reads it
+    assert fastpath._takes_info(SimpleNamespace(callback=lambda msg: None)) is False
+    assert fastpath._takes_info(SimpleNamespace(callback=lambda msg, info: None)) is True
+    # a handle without the C extension's take: nothing taken, left to the executor
+    assert fastpath.take(SimpleNamespace(handle=SimpleNamespace())) == 0
+
+    def no_wait_set(*args, **kwargs):
+        raise ImportError("no WaitSet")
+
+    monkeypatch.setattr(fastpath, "Waiter", no_wait_set)
+    assert isinstance(fastpath.waiter(object()), fastpath.StockWaiter)

@@ -127,8 +127,9 @@ def take(sub: Any, limit: int | None = None) -> int:
     at each instant, the realtime controller at a sample's deadline) cannot wait for the executor,
     which runs due timers before ready subscriptions. Private: `_take_one`.
     Public path: nothing taken (0): the messages stay in the reader for the executor's next pass,
-    which hands them to the same callback (later: after a stall an input can miss its deadline)."""
-    if stock():
+    which hands them to the same callback (later: after a stall an input can miss its deadline). The
+    same without the C extension's take."""
+    if stock() or not hasattr(sub.handle, "take_message"):
         return 0
     from rclpy.exceptions import InvalidHandle
 
