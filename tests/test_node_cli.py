@@ -9,7 +9,7 @@ import subprocess
 import time
 
 import pytest
-from helpers import VENV_BIN, spin_until
+from helpers import VENV_BIN, executor_env, spin_until
 
 pytestmark = pytest.mark.graph
 
@@ -148,10 +148,13 @@ def _rig(env: dict, *args: str, timeout: float = 60.0) -> subprocess.CompletedPr
                           timeout=timeout)
 
 
-@pytest.mark.parametrize("state", ["before", "mid", "after"])
-def test_sigterm_ends_every_node_within_2s(state, inproc_ros, child_env, tmp_path):
+@pytest.mark.parametrize("state,executor", [("before", "waiter"), ("mid", "waiter"), ("after", "waiter"),
+                                            pytest.param("mid", "rclpy", marks=pytest.mark.stock_executor)])
+def test_sigterm_ends_every_node_within_2s(state, executor, inproc_ros, child_env, tmp_path):
     """before: nothing started (the lockstep trajectory never gets a /clock; realtime nodes without a rig
-    beside them); mid: the lockstep run going; after: the run done (exit_when_done false)."""
+    beside them); mid: the lockstep run going; after: the run done (exit_when_done false). The nodes on
+    the fast path (rig_bus.fastpath's Waiter) or, mid-run, on the stock rclpy executor."""
+    child_env = executor_env(child_env, executor)
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rig_bus.qos import QOS
@@ -316,7 +319,7 @@ def test_hogan_rig_wait_sees_a_rig_that_exits_when_done(child_env, tmp_path):
 SIGNAL_PROBE = r'''
 import os, signal, sys, time
 from rclpy.node import Node
-from rig_bus import runner
+from rig_bus import fastpath, runner
 
 MODE, SIG = sys.argv[1], getattr(signal, sys.argv[2])
 
@@ -337,7 +340,7 @@ class Probe(Node):
             if MODE == "converted":  # as pybind11 does when the signal lands in take_message
                 raise RuntimeError("Unable to convert call argument '0' to Python object") from None
             # "swallowed": dropped, as cffi does with an exception in pymunk's collision callback
-        waiter = runner.Waiter(executor)
+        waiter = fastpath.waiter(executor)
         for _ in range(40):
             waiter.spin_once(0.05)
         print("signal_probe: ran on after the signal", file=sys.stderr)
@@ -374,21 +377,35 @@ def test_a_signal_turned_into_another_exception_still_ends_the_node_cleanly(mode
 
 
 def test_a_signal_in_a_c_callback_is_marked_pending_not_raised():
-    """In a function C calls back through cffi (pymunk's collision callbacks) the handler only marks the
-    interrupt (cffi would print a traceback and drop it); raise_pending_interrupt raises it after the C
-    call. Anywhere else it is raised at once."""
+    """In a function C calls back through cffi (pymunk's collision callbacks, registered by rig_sim) the
+    handler only marks the interrupt (cffi would print a traceback and drop it); raise_pending_interrupt
+    raises it after the C call. Anywhere else, in a module nobody registered too, it is raised at once."""
     import sys
 
     from rig_bus import runner
 
-    ns: dict = {"__name__": "pymunk._callbacks", "sys": sys}
-    exec("def callback(f):\n    return f(sys._getframe())", ns)  # a frame of that module, as cffi runs it
+    import rig_sim.node  # noqa: F401 - registers pymunk's callback module, as the rig's process does
+    from rig_sim.mechanism import C_CALLBACK_MODULE
+
+    assert C_CALLBACK_MODULE in runner.c_callback_modules()
+    importlib.import_module(C_CALLBACK_MODULE)  # pymunk still calls back from there
+
+    def c_frame(module: str):
+        ns: dict = {"__name__": module, "sys": sys}
+        exec("def callback(f):\n    return f(sys._getframe())", ns)  # a frame of that module, as cffi runs it
+        return ns["callback"]
+
     try:
-        ns["callback"](lambda frame: runner._raise_interrupt(signal.SIGINT, frame))  # no exception
+        c_frame(C_CALLBACK_MODULE)(lambda frame: runner._raise_interrupt(signal.SIGINT, frame))  # no exception
         with pytest.raises(KeyboardInterrupt):
             runner.raise_pending_interrupt()
         runner.raise_pending_interrupt()  # taken: nothing pending any more
         with pytest.raises(KeyboardInterrupt):
             runner._raise_interrupt(signal.SIGINT, sys._getframe())
+        runner.interrupt_taken()
+        with pytest.raises(KeyboardInterrupt):  # not registered: raised where it lands
+            c_frame("some_other._callbacks")(lambda frame: runner._raise_interrupt(signal.SIGINT, frame))
+        with pytest.raises(ValueError):
+            runner.register_c_callback_module("")
     finally:
         runner.interrupt_taken()
