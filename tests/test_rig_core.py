@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pymunk
 import pytest
 
 from rig_sim.config import RigConfig
@@ -293,6 +294,48 @@ def test_static_press_reads_the_force_in_link2_frame(cfg, tip_x):
     np.testing.assert_allclose(tr.contact_force, f_base, atol=JOY_LSB, rtol=0, err_msg="contact force on the barrier")
     # the reading is in link 2's frame: turned to the base frame its y component is the press (sign check)
     assert (rot(tr.q[1]) @ s.f)[1] == pytest.approx(f_base[1], abs=JOY_LSB)
+
+
+@pytest.mark.parametrize("stiffness_npm", [None, 4000.0], ids=["yaml_k", "k4000"])  # the test follows the config
+@pytest.mark.parametrize("f_link2", [(3.0, 0.0), (0.0, -5.0), (-4.0, 6.0)], ids=["along", "across", "both"])
+def test_known_tip_force_deflects_the_joystick_by_f_over_k(cfg, f_link2, stiffness_npm):
+    """A constant force F on the tip, link 2 clamped at its pose: at rest the tip sits F / k off link 2's
+    end (k = joystick.stiffness_npm, each axis of link 2's frame) and the joystick reads -F (the force
+    the tip exerts on what pushes it) within half an A/D count.
+
+    The reading alone cannot tell a wrong spring: the same k enters the spring and the reading, so
+    k x (F / k) is F whatever k is; the deflection is what the spring itself sets.
+    """
+    over = {"barrier.enabled": False}
+    if stiffness_npm is not None:
+        over["joystick.stiffness_npm"] = stiffness_npm
+    c = cfg.replace(over)
+    k, m = c.joystick.stiffness_npm, c.joystick.tip_mass_kg
+    rig = Rig(c)
+    mech = rig.mech
+    mech.link2.body_type = pymunk.Body.KINEMATIC  # at rest with infinite mass: the linkage is held still
+    q2 = mech.link2.angle
+    f_base = rot(q2) @ np.array(f_link2)
+
+    def push(body, gravity, damping, dt):  # F on the tip alone, every physics step (a gravity of F / m)
+        pymunk.Body.update_velocity(body, (gravity[0] + f_base[0] / m, gravity[1] + f_base[1] / m), damping, dt)
+
+    mech.tip.velocity_func = push
+    # the tip on its springs: omega = sqrt(k / m) >= 447 rad/s, zeta >= 0.7; 0.3 s is hundreds of time constants
+    for _ in range(int(round(0.3 / c.timing.cycle_s))):
+        rig.advance_cycle()
+    tr, s = rig.truth(), rig.sample()
+    assert np.abs(tr.qd).max() == 0.0 and np.linalg.norm(mech.tip.velocity) < 1e-9, "not at rest"
+    deflection_link2 = rot(-q2) @ (tr.tip - tr.link_end)
+    expect = np.array(f_link2) / k
+    # the axis springs are spring_length_m (10 m) long: a deflection d turns the other axis' spring by
+    # d / 10 m, a cross term below 1e-4 of the deflection
+    np.testing.assert_allclose(deflection_link2, expect, rtol=0, atol=1e-3 * np.abs(expect).max(),
+                               err_msg=f"deflection under F = {f_link2} N (link 2 frame) is not F / k, k = {k} N/m")
+    np.testing.assert_allclose(tr.joystick_true, -np.array(f_link2), rtol=0, atol=1e-6, err_msg="spring force")
+    lsb = joy_lsb(c.adc)
+    np.testing.assert_allclose(s.f, -np.array(f_link2), rtol=0, atol=0.5 * lsb + 1e-9, err_msg="joystick reading")
+    assert not s.clipped
 
 
 def test_hard_press_clips_the_joystick(cfg):
