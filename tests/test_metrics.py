@@ -64,6 +64,50 @@ def test_ideal_resampled_gives_zero_errors(ideal, ideal9):
     assert m["first_contact_s"] - m["ideal_first_contact_s"] == pytest.approx(0.0, abs=T_CYCLE_S + 1e-12)
 
 
+def _sustained(ideal, t: np.ndarray) -> np.ndarray:
+    """Indices of t in the sustained contact: each ideal contact interval less its first SETTLE_S."""
+    m = np.zeros(t.size, dtype=bool)
+    for a, b in ideal.contact_intervals:
+        m |= (t >= a + SETTLE_S) & (t < b)
+    return np.flatnonzero(m)
+
+
+def test_force_errors_are_root_mean_square_not_mean_absolute(ideal):
+    """Force errors of known shape over the sustained contact, where RMS and mean |e| differ.
+
+    The run is the ideal on its own instants (no interpolation: its error is exactly the added one).
+    Tangential pulses of A on every 4th sample, 0 between: |e| is A on a fraction p of the samples,
+    RMS = A sqrt(p), mean |e| = A p (p = 1/4: A / 2 against A / 4); the normal force is untouched.
+    Normal errors +B, -B, 0, 0 repeating: both errors are RMS = B sqrt(p2) (p2 = 1/2: 0.71 B), mean
+    |e| = B p2 (B / 2).
+    """
+    run = RunData.from_ideal(ideal)
+    idx = _sustained(ideal, run.t)
+    n = idx.size
+    assert n > 100
+    tangent = np.array([-N[1], N[0]])
+    A, B = 0.4, 0.5  # N: far above the interpolation noise (0 here), far below the 3.3 N contact force
+
+    f = run.force.copy()
+    pulses = idx[::4]
+    f[pulses] += A * tangent
+    m = compute_metrics(RunData(t=run.t, x=run.x, force=f, x0=run.x0), ideal)
+    assert m["n_sustained_samples"] == n
+    p = pulses.size / n
+    assert m["force_rms_error_N"] == pytest.approx(A * math.sqrt(p), rel=1e-9)
+    assert abs(m["force_rms_error_N"] - A * p) > 0.2 * A  # what a mean absolute error would give
+    assert m["normal_force_rms_error_N"] == pytest.approx(0.0, abs=1e-12)
+
+    f = run.force.copy()
+    f[idx[0::4]] += B * N
+    f[idx[1::4]] -= B * N
+    m = compute_metrics(RunData(t=run.t, x=run.x, force=f, x0=run.x0), ideal)
+    p2 = (idx[0::4].size + idx[1::4].size) / n
+    assert m["normal_force_rms_error_N"] == pytest.approx(B * math.sqrt(p2), rel=1e-9)
+    assert m["force_rms_error_N"] == pytest.approx(B * math.sqrt(p2), rel=1e-9)
+    assert m["n_contacts"] == 1  # the errors stay in the contact: still one episode
+
+
 def test_three_extra_bounces_counted(ideal, ideal9):
     run = RunData.from_ideal(ideal9)
     fn = run.force @ N
