@@ -48,3 +48,41 @@ def interrupt_after(n: int) -> tuple[list, "object"]:
             raise KeyboardInterrupt
 
     return seen, on_result
+
+
+def sweep_order_cells(duration_s: float) -> list:
+    """Four sweep cells in an order no runner makes by itself (neither the grid's nor the table's), the
+    second twice: for check_sweep_order."""
+    from hogan_lab.stability.sweep import grid
+
+    g = grid(tasks=("circle", "probe"), ff=(True,), k=(65.67, 1000.0), b=(3.0,), ratio=(1.0,), duration_s=duration_s)
+    return [g[3], g[1], g[0], g[2], g[1]]
+
+
+SWEEP_ROW_CELL_FIELDS = ("law", "task", "force_feedback", "env_k_npm", "k_npm", "b_nspm", "m_ratio")
+
+
+def check_sweep_order(run: Callable[[list, Path], list], cells: list, cache: Path) -> list[dict]:
+    """run(cells, cache) -> rows, checked to come back in the order of `cells`, one row per cell.
+
+    The last cell is cached first (run alone): a runner that returned its rows as they came (the
+    cached one first, then in arrival order) is caught whatever the timing, and one that returned a
+    row per distinct cell by the duplicate `cells` must hold. Returns the rows.
+    """
+    from hogan_lab.stability.sweep import cell_key
+
+    keys = [cell_key(c) for c in cells]
+    assert len(set(keys)) < len(keys), "cells: hold no duplicate"
+    assert keys.index(keys[-1]) > 0, "cells: the last one (cached first) must not also be the first"
+    run([cells[-1]], cache)
+    rows = run(cells, cache)
+    assert [r["key"] for r in rows] == keys, "rows not in the cells' order"
+    for c, r in zip(cells, rows):
+        assert tuple(r[f] for f in SWEEP_ROW_CELL_FIELDS) == tuple(getattr(c, f) for f in SWEEP_ROW_CELL_FIELDS), \
+            (c, {f: r[f] for f in SWEEP_ROW_CELL_FIELDS})
+    return rows
+
+
+def without_wall(row: dict) -> dict:
+    """A sweep row less wall_s, its only field that is not a result."""
+    return {k: v for k, v in row.items() if k != "wall_s"}

@@ -6,7 +6,7 @@ import pytest
 
 from hogan_lab.stability import sweep
 from hogan_lab.stability.sweep import Cell, cell_key, grid, run_sweep, table_csv, write_outputs
-from helpers import interrupt_after
+from helpers import check_sweep_order, interrupt_after, sweep_order_cells, without_wall
 
 SHORT_S = 1.0  # s: enough for the table/cache tests (labels are not what they check)
 
@@ -37,6 +37,19 @@ def test_parallel_sweep_matches_serial(tmp_path):
     paths = write_outputs(par, tmp_path / "out", figures=True)
     assert paths["table"].read_text().startswith("law,task,force_feedback,env_k_npm,k_npm")
     assert (tmp_path / "out" / "map_circle.png").stat().st_size > 10_000
+
+
+ORDER_S = 0.3  # s per cell: the order and the keys are checked, not the labels
+
+
+def test_rows_come_in_the_cells_order_on_the_serial_runner_and_the_pool(tmp_path):
+    """jobs=1 (in this process) and jobs=2 (the process pool): one row per cell, in the cells' order, the
+    same fields and values (wall time aside) on both."""
+    cells = sweep_order_cells(ORDER_S)
+    serial = check_sweep_order(lambda cs, d: run_sweep(cs, d, jobs=1, progress=False), cells, tmp_path / "s")
+    pool = check_sweep_order(lambda cs, d: run_sweep(cs, d, jobs=2, progress=False), cells, tmp_path / "p")
+    assert [without_wall(r) for r in pool] == [without_wall(r) for r in serial]
+    assert len({frozenset(r) for r in serial}) == 1  # every row has the same fields
 
 
 def test_cell_key_covers_parameters():

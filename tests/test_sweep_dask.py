@@ -20,7 +20,7 @@ from hogan_lab.stability import sweep
 from hogan_lab.stability.sweep import BackendError, cell_key, grid, run_sweep, table_csv, write_outputs
 
 SHORT_S = 0.5  # s of simulated time per cell
-from helpers import VENV_BIN, interrupt_after  # noqa: E402
+from helpers import VENV_BIN, check_sweep_order, interrupt_after, sweep_order_cells, without_wall  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -67,6 +67,16 @@ def test_cluster_gives_the_same_table_and_cache_as_the_pool(cluster, local, tmp_
     b = write_outputs(rows, tmp_path / "out_dask", figures=False)["table"].read_bytes()
     assert a == b and a.count(b"\n") == 5  # byte-identical CSV: header + 4 cells
     assert _cache_without_wall(tmp_path / "c") == _cache_without_wall(local_cache)
+
+
+def test_cluster_rows_come_in_the_cells_order(cluster, local, tmp_path):
+    """On the cluster the rows arrive in any order; run_sweep returns them in the cells' order, one per
+    cell, each the pool's row of that cell (the same fields and values, wall time aside)."""
+    cells = sweep_order_cells(SHORT_S)
+    rows = check_sweep_order(lambda cs, d: run_sweep(cs, d, scheduler=cluster.scheduler_address, progress=False),
+                             cells, tmp_path / "c")
+    by_key = {r["key"]: without_wall(r) for r in local[0]}
+    assert [without_wall(r) for r in rows] == [by_key[r["key"]] for r in rows]
 
 
 def test_interrupted_on_the_pool_resumed_on_the_cluster(cluster, local, tmp_path):
