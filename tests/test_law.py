@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -144,8 +144,7 @@ def test_closed_loop_acceleration_is_the_target_impedance(q, qd, f, x0, m, b, k,
     for the law, but the plant still feels F, so x'' = M^-1 (...) - Ma^-1 F: eq. 24-25)."""
     q = np.array(q)
     qd = np.array(qd)
-    if MODEL.sigma_min(q) < 2 * MODEL.singular_sigma_m:
-        return  # the damped band is tested separately
+    assume(MODEL.sigma_min(q) >= 2 * MODEL.singular_sigma_m)  # the damped band is tested separately
     imp = Impedance(spd(m), spd(b, 10.0), spd(k, 100.0))
     out = impedance_law(q, qd, f, x0, imp, ff, MODEL)
     J = MODEL.jacobian(q)
