@@ -40,8 +40,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
-from conftest import VENV_BIN  # noqa: E402
-from helpers import spin_until  # noqa: E402
+from helpers import T_NS, VENV_BIN, spin_until  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
 from hogan_lab.running.rosenv import lease_domain, ros_env  # noqa: E402
 from rig_bus.qos import KEPT_QOS  # noqa: E402
@@ -49,7 +48,6 @@ from rig_bus.qos import KEPT_QOS  # noqa: E402
 MAX_EXAMPLES = 50  # per topic
 FUZZ = settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=False,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-T_NS = 9_000_000
 DA_LIMIT_NM = 8.5  # the D/A range (rig_sim dac.full_scale_nm) = the controller's torque_limit_nm
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 STATS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -289,9 +287,14 @@ def test_fuzz_virtual_position(ctl, msgs):
 
 
 def test_controller_counts_and_reports_every_refusal(ctl):
-    """After the fuzz: the stats topic says exactly what was received and refused, per topic."""
+    """The stats topic says exactly what was received and refused, per topic: everything the module sent
+    (the fuzz, when it ran before) and a burst of known bad messages on each topic sent here, so that
+    the check holds when this test runs alone too."""
     g = ctl
-    assert sum(g.bad.values()) > 0.3 * MAX_EXAMPLES, g.bad  # the fuzz did send bad messages
+    _burst(g, POTS, [(0, (["q1", "q2"], [NAN, 0.5])), (1, (["q1"], [0.1]))])
+    _burst(g, JOY, [(0, (INF, 0.0))])
+    _burst(g, X0, [(2, (0.02, NAN))])
+    assert all(g.bad[t] > 0 for t in g.pubs), g.bad
 
     def counted() -> bool:
         s = g.data["stats"]
@@ -414,7 +417,11 @@ def tau_ok(tau) -> bool:
 @given(st.lists(floats, min_size=0, max_size=4))
 def test_fuzz_torque_cmd(rig, tau):
     """One command per sample: validated (refused: NaN, inf, length), saturated, quantised, applied."""
-    g = rig
+    _command(rig, tau)
+
+
+def _command(g: Graph, tau: list) -> None:
+    """`tau` as the answer to the oldest sample not yet answered; its effect on the D/A checked."""
     spin_until(g.ex, lambda: bool(g.data["pots"] - g.data["answered"]), 35.0, "a sample to answer", g.proc)
     k = min(g.data["pots"] - g.data["answered"])
     g.data["answered"].add(k)
@@ -438,8 +445,12 @@ def test_fuzz_torque_cmd(rig, tau):
 
 
 def test_rig_counts_and_reports_every_refused_command(rig):
+    """/rig_sim/stats counts every command the module sent (the fuzz, when it ran before) and these known
+    ones, three refused in a row among them (a watchdog trip), so that it holds run alone too."""
     g = rig
-    assert g.bad["tau"] > 0.2 * MAX_EXAMPLES, g.bad
+    for tau in ([NAN, 0.0], [1.0, -1.0], [], [0.0, INF], [0.0, 0.0, 0.0], [NAN, NAN], [0.5, 0.5]):
+        _command(g, tau)
+    assert g.bad["tau"] > 0 and g.data["trips"] > 0, (g.bad, g.data["trips"])
 
     def counted() -> bool:
         s = g.data["stats"]
