@@ -8,8 +8,6 @@ import pytest
 
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
 
-from helpers import REPO, VENV_BIN  # noqa: E402,F401 (some tests import them from conftest)
-
 # In-process rclpy (tests that create nodes themselves) gets the same environment as the
 # children: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (rule 1) plus the project's loopback-only
 # Fast DDS profile (rig_bus.dds; LOCALHOST alone listens on every interface).

@@ -11,6 +11,44 @@ REPO = Path(__file__).resolve().parents[1]  # the repository's root
 VENV_BIN = Path(sys.executable).parent  # the venv's bin/: the nodes' and tools' console scripts
 
 
+def _rig_period() -> tuple[int, float]:
+    from rig_sim.config import RigConfig
+
+    cfg = RigConfig.default()
+    return cfg.cycle_ns, cfg.timing.cycle_s
+
+
+# The sample period T of the rig's default configuration (rig_sim.yaml timing.cycle_s), ns and s:
+# the spacing of the stamps the tests send and expect.
+T_NS, T_S = _rig_period()
+
+
+def start_node(name: str, argv: list[str], log_dir: Path, env: dict[str, str]) -> Any:
+    """A started NodeProcess (the orchestrator's): `argv` in a session of its own, stdin closed, its
+    output in log_dir/<name>.log."""
+    from hogan_lab.running.orchestrator import NodeProcess
+
+    p = NodeProcess(name, list(argv), Path(log_dir) / f"{name}.log", env)
+    p.start()
+    return p
+
+
+def wait_for_log(log: Path, text: str, timeout_s: float = 30.0, proc: Any = None) -> str:
+    """Wait until the log file `log` holds `text`; its content then. AssertionError with the log's tail
+    on timeout, or at once if `proc` (a Popen or a NodeProcess) exits first."""
+    end = time.monotonic() + timeout_s
+    while True:
+        content = Path(log).read_text(errors="replace") if Path(log).exists() else ""
+        if text in content:
+            return content
+        popen = getattr(proc, "proc", proc)
+        if popen is not None and popen.poll() is not None:
+            raise AssertionError(f"exited ({popen.returncode}) before logging {text!r}:\n{content[-3000:]}")
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {text!r} in {log}:\n{content[-3000:]}")
+        time.sleep(0.05)  # polling a file that a child writes: nothing here waits on the ROS graph
+
+
 def spin_until(ex: Any, cond: Callable[[], Any], timeout_s: float = 10.0, what: str | None = None,
                proc: Any = None) -> bool:
     """Spin the executor `ex` until cond() holds or timeout_s (wall s) pass; True if it holds.

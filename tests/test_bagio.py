@@ -22,6 +22,7 @@ from hogan_lab.bags.recorder import TopicSelection
 from hogan_lab.bags.recovery import recover_bag
 from hogan_lab.bags.schemas import message_definition, split_type_name
 from hogan_lab.bags.writer import BagWriter
+from helpers import T_NS
 
 STATE_LABELS = "stamp,x,y,xdot,ydot,fx,fy,ma11,ma12,ma21,ma22,g11,g12,g21,g22,compute_time,singular,stale"
 CONFIG = {
@@ -36,7 +37,6 @@ TYPES = {"/rig/joint_pots": "sensor_msgs/msg/JointState", "/rig/joystick": "geom
          "/rig/torque_cmd": "std_msgs/msg/Float64MultiArray", "/virtual_position": "geometry_msgs/msg/PointStamped",
          "/clock": "rosgraph_msgs/msg/Clock", "/impedance_controller/state": "std_msgs/msg/Float64MultiArray",
          "/rig/joystick_clipped": "std_msgs/msg/Bool"}
-T_NS = 9_000_000  # 9 ms between samples
 
 
 def _store():

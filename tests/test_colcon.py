@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from conftest import REPO, VENV_BIN
+from helpers import REPO, VENV_BIN
 
 pytestmark = pytest.mark.graph
 

@@ -9,9 +9,7 @@ import json
 import math
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,11 +17,10 @@ import pytest
 from impedance_controller.params import default_model
 from impedance_controller.cycle import ControllerCycle
 from impedance_controller.law import BackwardDifference, Impedance, impedance_law
-from helpers import spin_until
+from helpers import T_NS, VENV_BIN, spin_until, wait_for_log
 
 pytestmark = pytest.mark.graph
 
-T_NS = 9_000_000  # lockstep sample spacing, ns (the stamps only key the inputs)
 T_VEL = 0.009  # s, YAML velocity_period_s: T of the backward difference
 DEFAULT_IMP = Impedance.from_lists([0.8, 0.0, 0.0, 0.8], [3.0, 0.0, 0.0, 3.0], [65.67, 0.0, 0.0, 65.67])
 MODEL = default_model()  # the defaults of config/impedance_controller.yaml
@@ -481,7 +478,7 @@ def test_lockstep_node_counters_are_the_cores(rig):
 
 def test_console_script_answers_and_publishes_final_stats(child_env, tmp_path):
     """Subprocess: bad start-up parameter exits non-zero; a good one answers and, on SIGINT, sends stats."""
-    exe = str(Path(sys.executable).parent / "impedance_controller")
+    exe = str(VENV_BIN / "impedance_controller")
     r = subprocess.run([exe, "--ros-args", "-p", "K:=[1.0, 2.0, 3.0]"], env=child_env,
                        capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and "K" in r.stderr
@@ -562,7 +559,7 @@ def test_realtime_priority_asked_for_logged_and_reported(child_env, tmp_path):
     on the process's threads and in the final stats; refused, the node runs on."""
     import os
 
-    exe = str(Path(sys.executable).parent / "impedance_controller")
+    exe = str(VENV_BIN / "impedance_controller")
     log = tmp_path / "controller.log"
     with open(log, "w") as fh:
         proc = subprocess.Popen([exe, "--ros-args", "-p", "mode:=realtime", "-p", "realtime_priority:=3"],
@@ -570,12 +567,11 @@ def test_realtime_priority_asked_for_logged_and_reported(child_env, tmp_path):
     try:
         # Wait for the node's own word on the priority: thread counts say nothing (numpy's BLAS
         # threads come up at import, long before the node exists and handles SIGINT).
-        end = time.monotonic() + 30.0
         policy = None
-        while time.monotonic() < end and proc.poll() is None and "SCHED_FIFO" not in log.read_text():
-            time.sleep(0.1)
-        assert proc.poll() is None and "SCHED_FIFO" in log.read_text(), log.read_text()[-2000:]
-        time.sleep(0.5)  # threads made after the request (DDS) take the policy too
+        wait_for_log(log, "SCHED_FIFO", 30.0, proc)
+        # then for the end of its start (its DDS bindings are logged once the node is made): the threads
+        # read below are the running node's, not a start-up still making some
+        wait_for_log(log, "DDS participant listening on", 30.0, proc)
         policy = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{proc.pid}/task")}
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=15)

@@ -19,9 +19,7 @@ from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
 from impedance_controller.law import BackwardDifference, impedance_law
 from impedance_controller.params import ControllerConfig, default_params
 
-from helpers import REPO  # noqa: E402
-T_NS = 9_000_000  # sample spacing, ns (= velocity_period_s of the YAML)
-T_S = 0.009
+from helpers import REPO, T_NS, T_S  # noqa: E402
 LIMIT = 8.5  # N m, the YAML's torque_limit_nm
 DEADLINE = 0.006  # s, the YAML's input_deadline_s
 MODEL = default_model()  # the defaults of config/impedance_controller.yaml

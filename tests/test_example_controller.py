@@ -50,7 +50,7 @@ import pytest
 pytestmark = pytest.mark.graph
 
 rclpy = pytest.importorskip("rclpy")
-from helpers import REPO, VENV_BIN, json_line, spin_until  # noqa: E402
+from helpers import REPO, T_NS, VENV_BIN, json_line, spin_until, start_node, wait_for_log  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
 from hogan_lab.running.pkgconfig import default_params  # noqa: E402
@@ -63,7 +63,6 @@ EXAMPLE = REPO / "examples" / "jt_controller.py"
 K_NPM, B_NSPM = 200.0, 10.0  # the example's gains in this test (examples/jt_controller.py's parameters)
 RIG = RigConfig.default()
 PROFILE = profile_from_params(default_params("trajectory_virtual"))
-T_NS = RIG.cycle_ns
 SAFETY = 1.25
 TOL_NM = 1e-9
 
@@ -132,12 +131,6 @@ def tracking_bound(K: float, B: float, t: np.ndarray, rig: RigConfig = RIG) -> t
 
 
 # ---- running it --------------------------------------------------------------------------------------
-def _start(name: str, argv: list[str], tmp: Path, env: dict) -> NodeProcess:
-    p = NodeProcess(name, argv, tmp / "logs" / f"{name}.log", env)
-    p.start()
-    return p
-
-
 def _wait_for_graph(env: dict, procs: dict[str, NodeProcess], links: dict[str, tuple[str, ...]]) -> None:
     """Wait (an in-test node in the run's domain) until each topic has the named subscriber nodes, then
     start the lockstep rig (its ~/start service)."""
@@ -184,7 +177,7 @@ def run_example(mode: str, duration_s: float, tmp: Path, env: dict) -> dict:
     procs: dict[str, NodeProcess] = {}
     try:
         for name in ("recorder", "trajectory_virtual", "jt_controller", "rig_sim"):
-            procs[name] = _start(name, argv[name], tmp, env)
+            procs[name] = start_node(name, argv[name], tmp / "logs", env)
         if lock:  # the rig starts (its ~/start service) once everyone reads what they need
             _wait_for_graph(env, procs, {
                 "/clock": ("trajectory_virtual", "hogan_recorder"),
@@ -331,15 +324,38 @@ def test_example_refuses_bad_parameters(child_env):
         assert time.monotonic() - t < 30
 
 
-def test_example_ends_on_sigterm_with_its_stats(tmp_path, child_env):
-    """SIGTERM ends the example (idle, no rig) within 2 s, exit 0, its stats line on stderr."""
-    p = _start("jt_controller", [sys.executable, str(EXAMPLE)], tmp_path, child_env)
+def _spinning(ctx, node_name: str, proc: NodeProcess, timeout_s: float = 30.0) -> None:
+    """Wait until `node_name` answers a parameter service request: its executor is spinning. Asked again
+    each second: an answer sent before the server's reply writer has matched this client is lost."""
+    from rcl_interfaces.srv import ListParameters
+
+    probe = rclpy.create_node("spin_probe", context=ctx)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(probe)
     try:
-        end = time.monotonic() + 20.0
-        while "ready:" not in p.log_path.read_text():
-            assert p.alive() and time.monotonic() < end, p.tail()
-            time.sleep(0.1)
-        time.sleep(0.5)  # inside spin by now
+        cli = probe.create_client(ListParameters, f"/{node_name}/list_parameters")
+        spin_until(ex, cli.service_is_ready, timeout_s, f"{node_name}'s parameter services", proc)
+        asked: list = []
+
+        def answered() -> bool:
+            if asked and asked[-1][1].done():
+                return True
+            if not asked or time.monotonic() - asked[-1][0] > 1.0:
+                asked.append((time.monotonic(), cli.call_async(ListParameters.Request())))
+            return False
+        spin_until(ex, answered, timeout_s, f"an answer from {node_name}'s executor", proc)
+    finally:
+        ex.shutdown()
+        probe.destroy_node()
+
+
+def test_example_ends_on_sigterm_with_its_stats(tmp_path, child_env, inproc_ros):
+    """SIGTERM ends the example (idle, no rig, inside its executor's spin) within 2 s, exit 0, its stats
+    line on stderr."""
+    p = start_node("jt_controller", [sys.executable, str(EXAMPLE)], tmp_path / "logs", child_env)
+    try:
+        wait_for_log(p.log_path, "ready:", 20.0, p)
+        _spinning(inproc_ros, "jt_controller", p)
         t = time.monotonic()
         p.proc.send_signal(signal.SIGTERM)
         assert p.proc.wait(5.0) == 0, p.tail()

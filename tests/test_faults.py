@@ -44,8 +44,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
-from conftest import VENV_BIN  # noqa: E402
-from helpers import json_line, spin_until  # noqa: E402
+from helpers import T_NS, VENV_BIN, json_line, spin_until  # noqa: E402
 from hogan_lab.running import orchestrator as orch  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.stability.embedded import configs, run_embedded  # noqa: E402
@@ -53,7 +52,6 @@ from hogan_lab.bags.format import BagError  # noqa: E402
 from hogan_lab.running.scenario import parse_scenario  # noqa: E402
 from impedance_controller.arm_model import jacobian_sigma_min  # noqa: E402
 
-T_NS = 9_000_000  # lockstep sample spacing, ns (rig_sim timing.cycle_s)
 DA_LIMIT_NM = 8.5  # the D/A range (rig_sim dac.full_scale_nm) and the controller's clip
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 FAST_MISS = {"lockstep": {"timeout_s": 0.05, "resend_s": 0.02}}  # a missed command costs 0.05 s wall

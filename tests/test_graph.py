@@ -39,8 +39,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
-from conftest import VENV_BIN  # noqa: E402
-from helpers import json_line, spin_until  # noqa: E402
+from helpers import T_NS, T_S, VENV_BIN, json_line, spin_until, start_node  # noqa: E402
 from hogan_lab.analysis.analyze import ideal_for, load_run  # noqa: E402
 from hogan_lab.analysis.ideal import ideal_for_task  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess, run_variant  # noqa: E402
@@ -54,8 +53,6 @@ from rig_sim.mechanism import absolute_inertias, inverse_kinematics  # noqa: E40
 from trajectory_virtual.profiles import profile_from_params  # noqa: E402
 
 RIG = RigConfig.default()
-T_S = RIG.timing.cycle_s  # 9 ms
-T_NS = int(round(T_S * 1e9))
 DA_LIMIT_NM = RIG.dac.full_scale_nm  # 8.5 N m, the D/A range (and the controller's clip)
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 PROFILE = profile_from_params(default_params("trajectory_virtual"))
@@ -188,10 +185,9 @@ def k_of(stamp, grid: bool = True) -> int:
     return ns // T_NS
 
 
-def start_node(name: str, args: list[str], tmp_path: Path, env: dict[str, str]) -> NodeProcess:
-    p = NodeProcess(name, [str(VENV_BIN / name), "--ros-args", *args], tmp_path / f"{name}.log", env)
-    p.start()
-    return p
+def start_ros_node(name: str, args: list[str], tmp_path: Path, env: dict[str, str]) -> NodeProcess:
+    """The node executable `name` with ROS arguments `args`, its log tmp_path/<name>.log."""
+    return start_node(name, [str(VENV_BIN / name), "--ros-args", *args], tmp_path, env)
 
 
 class Probe:
@@ -285,12 +281,13 @@ def start_rig(probe: Probe, tmp_path: Path, env: dict, rig_args: list[str], with
         # its pots and /rig/run_start (else, discovery being slow now and then, the first samples
         # reached no trajectory: CI saw 8 of 556 without x0, and the controller stale for 150 ms)
         rig_args = [*rig_args, "-p", "start.wait_for_readers:=trajectory_virtual"]
-    procs = {"rig_sim": start_node("rig_sim", ["-p", "autostart:=false", *mode, *rig_args], tmp_path, env),
-             "impedance_controller": start_node("impedance_controller", ["-p", f"use_sim_time:={sim}", *mode],
-                                                tmp_path, env)}
+    procs = {"rig_sim": start_ros_node("rig_sim", ["-p", "autostart:=false", *mode, *rig_args], tmp_path, env),
+             "impedance_controller": start_ros_node("impedance_controller", ["-p", f"use_sim_time:={sim}", *mode],
+                                                    tmp_path, env)}
     x0_from = "graph_probe"
     if with_trajectory:
-        procs["trajectory_virtual"] = start_node("trajectory_virtual", ["-p", f"use_sim_time:={sim}"], tmp_path, env)
+        procs["trajectory_virtual"] = start_ros_node("trajectory_virtual", ["-p", f"use_sim_time:={sim}"],
+                                                     tmp_path, env)
         x0_from = "trajectory_virtual"
     edges = {"/rig/joint_pots": ("rig_sim", "impedance_controller"),
              "/rig/joystick": ("rig_sim", "impedance_controller"),

@@ -27,7 +27,7 @@ import pytest
 from rig_bus import dds, netcheck
 from rig_bus.netcheck import Binding
 
-from conftest import VENV_BIN
+from helpers import VENV_BIN, start_node, wait_for_log
 
 
 # ============================================================================== the reader
@@ -254,17 +254,16 @@ def test_orchestrator_run_listens_on_loopback_only(tmp_path, capsys):
 _NODE_SOCKETS_TIMEOUT_S = 30.0
 
 
-def _start_node(env: dict, log: Path) -> subprocess.Popen:
-    """trajectory_virtual with `env`, returned once it has logged its sockets."""
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen([str(VENV_BIN / "trajectory_virtual")], env=env, stdout=fh, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + _NODE_SOCKETS_TIMEOUT_S
-    while "DDS participant listening on" not in log.read_text(errors="replace"):
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            raise AssertionError(log.read_text(errors="replace"))
-        time.sleep(0.1)  # polling a child's log, not waiting for discovery
-    return proc
+def _start_node(env: dict, log_dir: Path) -> subprocess.Popen:
+    """trajectory_virtual with `env` (its log log_dir/trajectory_virtual.log), once it has logged its sockets."""
+    p = start_node("trajectory_virtual", [str(VENV_BIN / "trajectory_virtual")], log_dir, env)
+    try:
+        wait_for_log(p.log_path, "DDS participant listening on", _NODE_SOCKETS_TIMEOUT_S, p)
+    except AssertionError:
+        p.proc.kill()
+        p.proc.wait(10)
+        raise
+    return p.proc
 
 
 @pytest.mark.graph
@@ -273,7 +272,7 @@ def test_datagrams_to_a_send_socket_are_never_read(child_env, tmp_path, capsys):
     """The send sockets that rmw's transport binds on 0.0.0.0: what arrives there stays in the
     kernel's queue (Fast DDS has no receiver on an output socket), however long one waits;
     the control: the node's listening sockets on loopback are read (their queues drain)."""
-    proc = _start_node(child_env, tmp_path / "node.log")
+    proc = _start_node(child_env, tmp_path)
     try:
         listening, other = netcheck.split_rtps(netcheck.bound_sockets(proc.pid), int(child_env["ROS_DOMAIN_ID"]))
         wild = [b for b in other if b.proto == "udp" and ipaddress.ip_address(b.address).is_unspecified]
@@ -311,7 +310,7 @@ def test_localhost_range_without_the_profile_listens_everywhere_and_the_node_war
     for v in dds.PROFILE_VARS:
         env.pop(v, None)
     log = tmp_path / "trajectory_virtual.log"
-    proc = _start_node(env, log)
+    proc = _start_node(env, tmp_path)
     try:
         bound = netcheck.bound_sockets(proc.pid)
     finally:

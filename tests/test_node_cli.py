@@ -9,7 +9,7 @@ import subprocess
 import time
 
 import pytest
-from helpers import VENV_BIN, spin_until
+from helpers import VENV_BIN, spin_until, start_node, wait_for_log
 
 pytestmark = pytest.mark.graph
 
@@ -93,12 +93,6 @@ def test_help_only_before_ros_args():
 TERM_LIMIT_S = 2.0
 
 
-def _start(name: str, argv: list[str], env: dict, tmp_path) -> tuple[subprocess.Popen, object]:
-    log = open(tmp_path / f"{name}.log", "w")
-    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                            start_new_session=True), log
-
-
 def _graph(env: dict, tmp_path, duration_s: float, realtime_idle: bool = False) -> dict[str, subprocess.Popen]:
     b = VENV_BIN
     argv = {
@@ -112,7 +106,7 @@ def _graph(env: dict, tmp_path, duration_s: float, realtime_idle: bool = False) 
                                  "-r", "__node:=controller_rt"]
     procs = {}
     for name, a in argv.items():
-        procs[name], _ = _start(name, a, env, tmp_path)
+        procs[name] = start_node(name, a, tmp_path, env).proc
     return procs
 
 
@@ -276,18 +270,22 @@ def test_sigint_inherited_ignored_still_stops_the_node(child_env, tmp_path):
     def ignore_sigint() -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    p = subprocess.Popen([str(VENV_BIN / "impedance_controller")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         env=child_env, preexec_fn=ignore_sigint, text=True)
+    log = tmp_path / "impedance_controller.log"
+    with open(log, "wb") as fh:
+        p = subprocess.Popen([str(VENV_BIN / "impedance_controller")], stdout=fh, stderr=subprocess.STDOUT,
+                             env=child_env, preexec_fn=ignore_sigint)
     try:
-        time.sleep(3.0)
+        # the node is made (its DDS bindings are logged right after): the runner's SIGINT handler is in place
+        wait_for_log(log, "DDS participant listening on", 30.0, p)
         t0 = time.monotonic()
         p.send_signal(signal.SIGINT)
-        out, _ = p.communicate(timeout=10)
+        p.wait(timeout=10)
         dt = time.monotonic() - t0
     finally:
         if p.poll() is None:
             p.kill()
             p.wait(10)
+    out = log.read_text(errors="replace")
     assert p.returncode == 0 and dt < TERM_LIMIT_S, (p.returncode, dt, out[-1000:])
     assert "impedance_controller: stats {" in out
 
@@ -298,8 +296,8 @@ def test_hogan_rig_wait_sees_a_rig_that_exits_when_done(child_env, tmp_path):
     procs = _graph(child_env, tmp_path, duration_s=0.3)
     procs["rig_sim"].kill()
     procs["rig_sim"].wait(10)
-    procs["rig_sim"], _ = _start("rig_sim", [str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "duration_s:=0.3"],
-                                 child_env, tmp_path)
+    procs["rig_sim"] = start_node("rig_sim", [str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "duration_s:=0.3"],
+                                  tmp_path, child_env).proc
     try:
         r = _rig(child_env, "start", "--wait", "--timeout", "60", timeout=90)
         assert r.returncode == 0 and "rig start: ok" in r.stdout and "run ended" in r.stdout, r

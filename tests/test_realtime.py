@@ -34,15 +34,13 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from conftest import VENV_BIN  # noqa: E402
+from helpers import T_NS, VENV_BIN, start_node  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
 from hogan_lab.running.pkgconfig import default_params  # noqa: E402
 from impedance_controller.law import BackwardDifference, impedance_law  # noqa: E402
 from impedance_controller.params import ControllerConfig  # noqa: E402
-from rig_sim.config import RigConfig  # noqa: E402
 
-T_NS = RigConfig.default().cycle_ns  # 9 ms
 RUN_S = 10.0  # wall (= rig) time of each realtime run
 TOL_NM = 1e-9
 
@@ -105,9 +103,7 @@ def test_stall_is_an_overrun_with_its_lateness_and_the_grid_holds(inproc_ros):
 def _start(name: str, args: list[str], tmp: Path, env: dict) -> NodeProcess:
     exe = "hogan-record" if name == "recorder" else name
     argv = [str(VENV_BIN / exe), *args] if name == "recorder" else [str(VENV_BIN / exe), "--ros-args", *args]
-    p = NodeProcess(name, argv, tmp / "logs" / f"{name}.log", env)
-    p.start()
-    return p
+    return start_node(name, argv, tmp / "logs", env)
 
 
 ORDERS = {

@@ -9,7 +9,7 @@ import subprocess
 import time
 
 import pytest
-from helpers import VENV_BIN, spin_until
+from helpers import VENV_BIN, spin_until, start_node
 
 pytestmark = pytest.mark.graph
 
@@ -68,8 +68,7 @@ def test_hand_recorded_bag_has_every_nodes_parameters_and_the_changes(inproc_ros
     ex.add_node(probe)
 
     def run(name: str, a: list[str]) -> None:
-        procs[name] = subprocess.Popen(a, stdout=open(tmp_path / f"{name}.log", "w"), stderr=subprocess.STDOUT,
-                                       stdin=subprocess.DEVNULL, env=child_env, start_new_session=True)
+        procs[name] = start_node(name, a, tmp_path, child_env).proc
     try:
         for name, a in argv.items():
             run(name, a)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,14 +16,14 @@ import pytest
 import yaml
 
 from hogan_lab.bags import bagio
+from helpers import T_NS, VENV_BIN, wait_for_log
 
 pytestmark = pytest.mark.graph
 
-RECORD = str(Path(sys.executable).parent / "hogan-record")
+RECORD = str(VENV_BIN / "hogan-record")
 COUNTS = {"/rig/joint_pots": 60, "/rig/joystick": 50, "/rig/torque_cmd": 40, "/virtual_position": 30,
           "/impedance_controller/state": 20, "/clock": 10}
 LABELS = "stamp,x,y,fx,fy"
-T_NS = 9_000_000
 CLOCK0_NS = 100 * 10**9  # sim time starts at 100 s, far from any wall-clock epoch value
 
 
@@ -255,19 +254,28 @@ def test_all_stores_every_nodes_parameters_and_the_latched_run_start(tmp_path, c
     from hogan_lab.bags.bagio import open_bag
     from hogan_lab.bags.format import NODE_PARAMS_SECTION
 
-    rig = subprocess.Popen([str(Path(sys.executable).parent / "rig_sim"), "--ros-args", "-p", "mode:=realtime",
-                            "-p", "autostart:=true", "-p", "duration_s:=0.5", "-p", "start.timeout_s:=0.0",
-                            "-p", "exit_when_done:=false", "-p", "arm.m1_kg:=0.61"],
-                           env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rig_log = tmp_path / "rig_sim.log"
+    with open(rig_log, "wb") as fh:
+        rig = subprocess.Popen([str(VENV_BIN / "rig_sim"), "--ros-args", "-p", "mode:=realtime",
+                                "-p", "autostart:=true", "-p", "duration_s:=0.5", "-p", "start.timeout_s:=0.0",
+                                "-p", "exit_when_done:=false", "-p", "arm.m1_kg:=0.61"],
+                               env=child_env, stdout=fh, stderr=subprocess.STDOUT)
     bag = tmp_path / "byhand"
     try:
-        time.sleep(2.0)  # the rig has started and published /rig/run_start before the recorder exists
+        # the rig logs its start right after publishing /rig/run_start: published before the recorder exists
+        wait_for_log(rig_log, "start: realtime, t_0 = ", 30.0, rig)
         r = subprocess.run([RECORD, "--all", "-o", str(bag), "--duration", "6"], env=child_env,
                            capture_output=True, text=True, timeout=90)
         assert r.returncode == 0, r.stderr + r.stdout
     finally:
         rig.send_signal(signal.SIGINT)
-        log = rig.communicate(timeout=30)[0]
+        try:
+            rig.wait(timeout=30)
+        finally:
+            if rig.poll() is None:
+                rig.kill()
+                rig.wait(10)
+        log = rig_log.read_text(errors="replace")
     b = open_bag(bag)
     params = b.config()[NODE_PARAMS_SECTION]
     assert params["/rig_sim"]["arm.m1_kg"] == 0.61 and params["/rig_sim"]["mode"] == "realtime", params.keys()

@@ -20,9 +20,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String  # noqa: E402
 
-from conftest import VENV_BIN  # noqa: E402
+from helpers import T_NS, VENV_BIN  # noqa: E402
 
-T_NS = 9_000_000
 POT_LSB = 2 * math.pi / 4096
 JOY_LSB = 40.0 / 4096
 DAC_LSB = 17.0 / 4096

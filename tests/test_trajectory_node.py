@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 
 import numpy as np
 import pytest
-from helpers import spin_until
+from helpers import T_NS, VENV_BIN, spin_until
 
 pytestmark = pytest.mark.graph
 
@@ -52,8 +51,8 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
     from trajectory_virtual.params import default_profile
 
     node, clock_pub, got, ex = lockstep_graph
-    # 9 ms steps, with one repeat (the rig resends a sample) and a stamp past 1 s (sec/nanosec split).
-    stamps_ns = [0, 9_000_000, 9_000_000, 18_000_000, 1_000_000_000 + 7, 1_009_000_007]
+    # T steps, with one repeat (the rig resends a sample) and stamps past 1 s (sec/nanosec split).
+    stamps_ns = [0, T_NS, T_NS, 2 * T_NS, 1_000_000_000 + 7, 1_000_000_007 + T_NS]
     for i, ns in enumerate(stamps_ns):
         clock_pub.publish(_clock(ns))
         assert spin_until(ex, lambda: len(got) == i + 1, 5.0), f"no x0 for clock {ns} ns"
@@ -81,7 +80,7 @@ def test_waiter_takes_every_waiting_message_and_runs_timers(lockstep_graph):
     fired = []
     timer = node.create_timer(0.01, lambda: fired.append(1))
     waiter = Waiter(ex, pass_s=60.0)  # one executor pass (the first call), then the Waiter alone
-    stamps_ns = [k * 9_000_000 for k in range(5)]
+    stamps_ns = [k * T_NS for k in range(5)]
     for ns in stamps_ns:
         clock_pub.publish(_clock(ns))
     end = time.monotonic() + 10.0
@@ -98,13 +97,12 @@ def test_lockstep_parameter_change_is_smooth_and_bad_one_refused(lockstep_graph)
     from rclpy.parameter import Parameter
 
     node, clock_pub, got, ex = lockstep_graph
-    T_ns = 9_000_000
     k = 0
 
     def step(n: int) -> None:
         nonlocal k
         for _ in range(n):
-            clock_pub.publish(_clock(k * T_ns))
+            clock_pub.publish(_clock(k * T_NS))
             k += 1
             assert spin_until(ex, lambda: len(got) == k, 5.0)
 
@@ -120,7 +118,7 @@ def test_lockstep_parameter_change_is_smooth_and_bad_one_refused(lockstep_graph)
     p = np.array([[m.point.x, m.point.y] for m in got])
     # No jump: per 9 ms at most (circle speed + 1.5 / blend_s * max gap of about 0.2 m) * T.
     v_max = 0.10 * 2 * np.pi / 4.0 + 1.5 / 0.5 * 0.2
-    assert np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) <= v_max * 0.009
+    assert np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) <= v_max * T_NS * 1e-9
     np.testing.assert_allclose(p[-1], [0.05, 0.3], atol=1e-12)  # settled on the new profile
 
 
@@ -147,7 +145,7 @@ def test_realtime_answers_each_sample_with_its_stamp_from_the_rigs_start(inproc_
     ex.add_node(node)
     ex.add_node(probe)
     t0 = 1_765_000_000_123_456_789  # ns, a wall time
-    T = 9_000_000
+    T = T_NS
     sent = [t0 + k * T for k in (0, 1, 2, 3, 4, 7, 8)]  # an overrun skipped 5 and 6
 
     def send(s_ns: int) -> None:
@@ -182,7 +180,7 @@ def test_realtime_answers_each_sample_with_its_stamp_from_the_rigs_start(inproc_
 
 
 def test_bad_startup_parameter_exits_nonzero(child_env):
-    exe = str(__import__("pathlib").Path(sys.executable).parent / "trajectory_virtual")
+    exe = str(VENV_BIN / "trajectory_virtual")
     r = subprocess.run([exe, "--ros-args", "-p", "circle.lap_time_s:=-1.0"], env=child_env,
                        capture_output=True, text=True, timeout=30)
     assert r.returncode != 0
