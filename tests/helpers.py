@@ -19,6 +19,44 @@ def executor_env(env: dict[str, str], executor: str) -> dict[str, str]:
     return {**env, EXECUTOR_ENV: executor}
 
 
+def _rig_period() -> tuple[int, float]:
+    from rig_sim.config import RigConfig
+
+    cfg = RigConfig.default()
+    return cfg.cycle_ns, cfg.timing.cycle_s
+
+
+# The sample period T of the rig's default configuration (rig_sim.yaml timing.cycle_s), ns and s:
+# the spacing of the stamps the tests send and expect.
+T_NS, T_S = _rig_period()
+
+
+def start_node(name: str, argv: list[str], log_dir: Path, env: dict[str, str]) -> Any:
+    """A started NodeProcess (the orchestrator's): `argv` in a session of its own, stdin closed, its
+    output in log_dir/<name>.log."""
+    from hogan_lab.running.orchestrator import NodeProcess
+
+    p = NodeProcess(name, list(argv), Path(log_dir) / f"{name}.log", env)
+    p.start()
+    return p
+
+
+def wait_for_log(log: Path, text: str, timeout_s: float = 30.0, proc: Any = None) -> str:
+    """Wait until the log file `log` holds `text`; its content then. AssertionError with the log's tail
+    on timeout, or at once if `proc` (a Popen or a NodeProcess) exits first."""
+    end = time.monotonic() + timeout_s
+    while True:
+        content = Path(log).read_text(errors="replace") if Path(log).exists() else ""
+        if text in content:
+            return content
+        popen = getattr(proc, "proc", proc)
+        if popen is not None and popen.poll() is not None:
+            raise AssertionError(f"exited ({popen.returncode}) before logging {text!r}:\n{content[-3000:]}")
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {text!r} in {log}:\n{content[-3000:]}")
+        time.sleep(0.05)  # polling a file that a child writes: nothing here waits on the ROS graph
+
+
 def spin_until(ex: Any, cond: Callable[[], Any], timeout_s: float = 10.0, what: str | None = None,
                proc: Any = None) -> bool:
     """Spin the executor `ex` until cond() holds or timeout_s (wall s) pass; True if it holds.
@@ -56,3 +94,41 @@ def interrupt_after(n: int) -> tuple[list, "object"]:
             raise KeyboardInterrupt
 
     return seen, on_result
+
+
+def sweep_order_cells(duration_s: float) -> list:
+    """Four sweep cells in an order no runner makes by itself (neither the grid's nor the table's), the
+    second twice: for check_sweep_order."""
+    from hogan_lab.stability.sweep import grid
+
+    g = grid(tasks=("circle", "probe"), ff=(True,), k=(65.67, 1000.0), b=(3.0,), ratio=(1.0,), duration_s=duration_s)
+    return [g[3], g[1], g[0], g[2], g[1]]
+
+
+SWEEP_ROW_CELL_FIELDS = ("law", "task", "force_feedback", "env_k_npm", "k_npm", "b_nspm", "m_ratio")
+
+
+def check_sweep_order(run: Callable[[list, Path], list], cells: list, cache: Path) -> list[dict]:
+    """run(cells, cache) -> rows, checked to come back in the order of `cells`, one row per cell.
+
+    The last cell is cached first (run alone): a runner that returned its rows as they came (the
+    cached one first, then in arrival order) is caught whatever the timing, and one that returned a
+    row per distinct cell by the duplicate `cells` must hold. Returns the rows.
+    """
+    from hogan_lab.stability.sweep import cell_key
+
+    keys = [cell_key(c) for c in cells]
+    assert len(set(keys)) < len(keys), "cells: hold no duplicate"
+    assert keys.index(keys[-1]) > 0, "cells: the last one (cached first) must not also be the first"
+    run([cells[-1]], cache)
+    rows = run(cells, cache)
+    assert [r["key"] for r in rows] == keys, "rows not in the cells' order"
+    for c, r in zip(cells, rows):
+        assert tuple(r[f] for f in SWEEP_ROW_CELL_FIELDS) == tuple(getattr(c, f) for f in SWEEP_ROW_CELL_FIELDS), \
+            (c, {f: r[f] for f in SWEEP_ROW_CELL_FIELDS})
+    return rows
+
+
+def without_wall(row: dict) -> dict:
+    """A sweep row less wall_s, its only field that is not a result."""
+    return {k: v for k, v in row.items() if k != "wall_s"}
