@@ -25,11 +25,9 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from helpers import VENV_BIN, spin_until  # noqa: E402
+from helpers import T_NS, VENV_BIN, spin_until, start_node  # noqa: E402
 from hogan_lab.analysis.analyze import load_run  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
-from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
-from hogan_lab.running.pkgconfig import default_params  # noqa: E402
 from rig_bus import topics  # noqa: E402
 from rig_bus.stamp import to_ns  # noqa: E402
 
@@ -39,21 +37,18 @@ LOCKSTEP_S = 2.0  # simulated s
 LOCKSTEP_SAMPLES = 223  # ceil(2 s / 9 ms)
 REALTIME_S = 6.0  # wall s
 K_NEW = [200.0, 0.0, 0.0, 200.0]  # N/m
-T_NS = round(default_params("rig_sim")["timing.cycle_s"] * 1e9)  # the rig's sample period, ns
 K_AT_SAMPLES = 260  # the change goes out after this many samples (2.34 s: on the barrier)
 
 
-def _start(name: str, args: list[str], tmp: Path, env: dict) -> NodeProcess:
+def _start(name: str, args: list[str], tmp: Path, env: dict):
     argv = [str(VENV_BIN / "hogan-record"), *args] if name == "recorder" else \
         [str(VENV_BIN / name), "--ros-args", *args]
-    p = NodeProcess(name, argv, tmp / "logs" / f"{name}.log", env)
-    p.start()
-    return p
+    return start_node(name, argv, tmp / "logs", env)
 
 
 def _run_by_hand(order: list[str], args: dict[str, list[str]], tmp: Path, env: dict, run_s: float,
-                 during=None) -> dict[str, NodeProcess]:
-    procs: dict[str, NodeProcess] = {}
+                 during=None) -> dict:
+    procs: dict = {}
     try:
         for name in order:
             procs[name] = _start(name, args[name], tmp, env)

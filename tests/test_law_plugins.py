@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import T_NS
 from hogan_lab.running.pkgconfig import default_params
 from hogan_lab.stability import sweep
 from hogan_lab.stability.sweep import Cell
@@ -25,7 +26,6 @@ if str(PLUGINS) not in sys.path:  # the pool's spawned workers take this process
     sys.path.insert(0, str(PLUGINS))
 
 SCALED = "lab_laws:ScaledJt"
-T_NS = round(default_params("rig_sim")["timing.cycle_s"] * 1e9)
 
 
 def cfg_with(**over) -> ControllerConfig:
