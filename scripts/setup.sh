@@ -6,8 +6,9 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"
 PY="${PYTHON:-python3}"
 venv="$here/.venv"
-pkgs=(src/rig_bus src/rig_sim src/trajectory_virtual src/impedance_controller lab)
-stamp_now="$(cat requirements.txt src/*/setup.py src/*/setup.cfg lab/pyproject.toml | sha256sum | cut -d' ' -f1)"
+# examples/passivity_law: the example plugin law (an entry point of hogan.laws), its tests in the suite
+pkgs=(src/rig_bus src/rig_sim src/trajectory_virtual src/impedance_controller lab examples/passivity_law)
+stamp_now="$(cat requirements.txt src/*/setup.py src/*/setup.cfg lab/pyproject.toml examples/passivity_law/pyproject.toml | sha256sum | cut -d' ' -f1)"
 stamp_file="$venv/.hogan-setup-stamp"
 # Set up already (the venv's python there, the inputs unchanged): done, before starting any interpreter
 # (a pyenv shim alone costs 0.2 s; the main job's fixed costs, benchmarks/bench_mainjob.py).
