@@ -8,6 +8,7 @@ that no node was started).
 from __future__ import annotations
 
 import copy
+import json
 import subprocess
 from typing import Any
 
@@ -215,3 +216,23 @@ def test_example_scenario_names_the_example_from_its_own_folder(tmp_path, monkey
     v = load_scenario(REPO / "examples" / "jt_scenario.yaml").variants[0]
     assert v.controller_argv[-1] == str(REPO / "examples" / "jt_controller.py")
     assert v.controller_node == "jt_controller" and v.controller == {"K_npm": 200.0, "B_nspm": 10.0}
+
+
+def test_a_plugins_law_params_as_a_yaml_mapping():
+    """controller: {law: <plugin>, law_params: {...}}: the mapping is the node's JSON text (keys sorted), checked
+    by the plugin before anything starts; a JSON string says the same; a refusal names the law's parameter."""
+    def scenario(law_params) -> dict[str, Any]:
+        return {"name": "p", "mode": "lockstep", "duration_s": 1.0,
+                "variants": [{"name": "a", "controller": {"law": "passivity", "law_params": law_params}}]}
+
+    text = "controller: {law: passivity, law_params: {delay_samples: 0, alpha_max_nspm: 5.0}}"
+    data = {**scenario({}), "variants": [{"name": "a", **yaml.safe_load(text)}]}
+    got = parse_scenario(data).variants[0].controller
+    assert got["law"] == "passivity" and got["law_params"] == '{"alpha_max_nspm": 5.0, "delay_samples": 0}'
+    as_text = parse_scenario(scenario('{"delay_samples": 0, "alpha_max_nspm": 5.0}')).variants[0].controller
+    assert json.loads(as_text["law_params"]) == json.loads(got["law_params"])
+    for params, words in [({"alpha_max_nspm": -5.0}, ["law 'passivity'", "law_params.alpha_max_nspm"]),
+                          ({"nope": 1}, ["unknown ['nope']"])]:
+        with pytest.raises(ScenarioError) as exc:
+            parse_scenario(scenario(params))
+        assert str(exc.value).startswith("variants[0].controller") and all(w in str(exc.value) for w in words)

@@ -5,6 +5,7 @@ A scenario is checked completely before anything starts; every error names the f
 from __future__ import annotations
 
 import copy
+import json
 import os
 import re
 import shutil
@@ -131,6 +132,10 @@ def _overrides(where: str, section: Any, defaults: dict[str, Any], pkg: str) -> 
     if not isinstance(section, dict):
         raise ScenarioError(f"{where}: expected a mapping of parameter names to values")
     node_spec = spec(pkg)
+    # a str parameter holding one JSON object (law_params) may be written as a YAML mapping: the node's
+    # value is its JSON text, keys sorted so that one mapping is one value
+    section = {k: json.dumps(v, sort_keys=True) if isinstance(v, dict) and k in node_spec.names
+               and node_spec[k].type == "str" else v for k, v in section.items()}
     out = {}
     for key, value in flatten(section).items():
         if key not in defaults or key not in node_spec.names:
