@@ -94,7 +94,8 @@ def test_the_cycle_with_eq23_gives_todays_torques_bit_for_bit():
 
 
 def test_bad_law_name_is_refused_naming_it():
-    with pytest.raises(ValueError, match=r"law: must be one of \['eq23', 'jt_pd', 'admittance'\]"):
+    # the built-ins first, then the installed entry points of hogan.laws (the example plugin's passivity)
+    with pytest.raises(ValueError, match=r"law: must be one of \['eq23', 'jt_pd', 'admittance'(, '[a-z_]+')*\]"):
         cfg_with(law="pid")
     with pytest.raises(DomainError, match="law: must be one of"):
         make_law(dataclasses.replace(CFG, law="pid"))
