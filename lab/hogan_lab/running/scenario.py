@@ -133,6 +133,10 @@ def _overrides(where: str, section: Any, defaults: dict[str, Any], pkg: str) -> 
     if not isinstance(section, dict):
         raise ScenarioError(f"{where}: expected a mapping of parameter names to values")
     node_spec = spec(pkg)
+    # a str parameter holding one JSON object (law_params) may be written as a YAML mapping: the node's
+    # value is its JSON text, keys sorted so that one mapping is one value
+    section = {k: json.dumps(v, sort_keys=True) if isinstance(v, dict) and k in node_spec.names
+               and node_spec[k].type == "str" else v for k, v in section.items()}
     out = {}
     if isinstance(section.get(LAW_PARAMS), dict):  # a plugin law's parameters: one mapping, the node's JSON text
         section = {**section, LAW_PARAMS: json.dumps(section[LAW_PARAMS], sort_keys=True)}
