@@ -39,7 +39,7 @@ def cfg_with(**over) -> ControllerConfig:
     ("lab_laws:Nope", "{}", ["module 'lab_laws' has no 'Nope'"]),
     ("lab_laws:NotALaw", "{}", ["is not a subclass of impedance_controller.laws.Law"]),
     ("lab_laws:Incomplete", "{}", ["does not implement ['step']"]),
-    ("lab_laws", "{}", ["law: must be one of ['eq23', 'jt_pd', 'admittance']", "import path"]),
+    ("lab_laws", "{}", ["law: must be one of ['eq23', 'jt_pd', 'admittance'", "import path"]),
     (SCALED, '{"gain": -1}', ["law 'lab_laws:ScaledJt'", "law_params.gain: must be a number > 0, got -1"]),
     (SCALED, '{"gian": 1}', ["unknown parameter(s) ['gian']"]),
     (SCALED, '{"gain": 1', ["law_params: not JSON"]),

@@ -8,6 +8,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from helpers import T_NS
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
 from impedance_controller.params import ControllerConfig, default_params
 
@@ -55,16 +56,10 @@ PLUGINS = textwrap.dedent("""\
     """)
 
 Q, F, XZ = np.array([0.7, 2.4]), np.array([0.1, -0.2]), np.array([0.02, 0.41])
-KNOWN = ("the cycle catches only ValueError and ArithmeticError from a law's step, and a step returning "
-         "something without a torque is answered with zero torque but not counted (cycle.py _cycle)")
 
 
 @pytest.mark.parametrize("cls", [
-    "Nan", "ThreeTorques",
-    pytest.param("RuntimeErr", marks=pytest.mark.xfail(strict=True, raises=RuntimeError, reason=KNOWN)),
-    pytest.param("KeyErr", marks=pytest.mark.xfail(strict=True, raises=KeyError, reason=KNOWN)),
-    pytest.param("ReturnsNone", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=KNOWN)),
-])
+    "Nan", "ThreeTorques", "RuntimeErr", "KeyErr", "ReturnsNone"])
 def test_a_plugin_fault_is_a_counted_law_error_and_the_next_sample_is_answered(cls, tmp_path, monkeypatch):
     (tmp_path / "faulty_plugins_h7.py").write_text(PLUGINS)
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -73,7 +68,7 @@ def test_a_plugin_fault_is_a_counted_law_error_and_the_next_sample_is_answered(c
     answers = []
     for k in range(3):
         for kind, v in ((X0, XZ), (POTS, Q), (JOY, F)):
-            answers += cyc.offer(kind, k * 9_000_000, v)
+            answers += cyc.offer(kind, k * T_NS, v)
     assert len(answers) == 3
     np.testing.assert_array_equal(answers[1].torque, (0.0, 0.0))
     assert cyc.counts["law_errors"] == 1 and cyc.counts["cycles"] == 2

@@ -34,7 +34,6 @@ MODES = ("lockstep", "realtime")
 COMPOSITIONS = ("composed", "separate")
 SECTION_PKG = {"rig": "rig_sim", "trajectory": "trajectory_virtual", "controller": "impedance_controller"}
 MAX_DURATION_S = 3600.0
-LAW_PARAMS = "law_params"  # impedance_controller's plugin-law parameters: a mapping here, JSON text on the node
 
 
 class ScenarioError(ValueError):
@@ -138,8 +137,6 @@ def _overrides(where: str, section: Any, defaults: dict[str, Any], pkg: str) -> 
     section = {k: json.dumps(v, sort_keys=True) if isinstance(v, dict) and k in node_spec.names
                and node_spec[k].type == "str" else v for k, v in section.items()}
     out = {}
-    if isinstance(section.get(LAW_PARAMS), dict):  # a plugin law's parameters: one mapping, the node's JSON text
-        section = {**section, LAW_PARAMS: json.dumps(section[LAW_PARAMS], sort_keys=True)}
     for key, value in flatten(section).items():
         if key not in defaults or key not in node_spec.names:
             near = [k for k in defaults if k.split(".")[-1] == key.split(".")[-1]]

@@ -322,16 +322,17 @@ class ControllerCycle:
             q = held[POTS]
             qd = self._velocity(s, q)
             t0 = time.perf_counter()
+            faulted = False
             try:
                 out = self._law.step(q, qd, held[JOY], held[X0], cfg.velocity_period_s)
             except self._law_faults as exc:  # DomainError, a law's math on absurd input, a plugin's own fault
                 self.last_law_fault = exc
                 self.counts["law_errors"] += 1
                 self._log("error", f"law refused inputs, zero torque: {type(exc).__name__}: {exc}", True)
-                out = None
+                out, faulted = None, True
             dt = time.perf_counter() - t0
-            raw = _two_finite(getattr(out, "torque", None)) if out is not None else None
-            if out is not None and raw is None:
+            raw = None if faulted else _two_finite(getattr(out, "torque", None))
+            if not faulted and raw is None:
                 # a pluggable law's own fault: never to the D/A (np.clip would pass a NaN on)
                 self.counts["law_errors"] += 1
                 self._log("error", f"law returned torque {getattr(out, 'torque', out)!r}, not 2 finite values: "
