@@ -8,6 +8,8 @@ KEY names an entry of FIGURES below: which source it reads and how it is written
   bench  benchmarks/results/benchmarks.json (benchmarks/run_all.py writes it: the last full run)
   paper  docs/figures/paper_metrics.md, the main job's metrics.md (tests/test_paper.py checks they are equal)
   pin    requirements.txt: `pin:NAME` is the version NAME is pinned to there (no entry needed)
+  labels docs/figures/<DIR>/sweep.csv (a committed sweep): `labels:DIR_A/LAW_A~DIR_B/LAW_B` is the table of
+         how the labels of LAW_A's cells became LAW_B's on the same cells (no entry needed)
 A key may span lines (a table). To quote a new figure, add a key here, then put the markers in the text
 with anything between them and run this script.
 
@@ -79,11 +81,12 @@ class Sources:
     bench: dict[str, Any]
     paper: dict[str, dict[str, str]]
     pins: dict[str, str]
+    repo: Path = REPO
 
     @classmethod
     def load(cls, repo: Path = REPO) -> "Sources":
         return cls(load_bench(repo / BENCH_JSON.relative_to(REPO)), load_paper(repo / PAPER_METRICS.relative_to(REPO)),
-                   load_pins(repo / REQUIREMENTS.relative_to(REPO)))
+                   load_pins(repo / REQUIREMENTS.relative_to(REPO)), repo)
 
 
 # ---- the figures -------------------------------------------------------------------------------
@@ -198,11 +201,48 @@ def value(key: str, src: Sources) -> str:
         if name not in src.pins:
             raise KeyError(f"{key}: {name} is not pinned in requirements.txt")
         return src.pins[name]
+    if key.startswith("labels:"):
+        return label_table(key, src.repo)
     if key in BENCH:
         return BENCH[key](src.bench)
     if key in PAPER:
         return PAPER[key](src.paper)
     raise KeyError(f"{key}: no such figure (benchmarks/figures.py: BENCH, PAPER or pin:NAME)")
+
+
+LABELS = ("stable", "chattering", "divergent", "error")
+CELL_COLUMNS = ("task", "force_feedback", "env_k_npm", "k_npm", "b_nspm")  # what makes two laws' cells the same
+
+
+def label_table(key: str, repo: Path) -> str:
+    """`labels:DIR_A/LAW_A~DIR_B/LAW_B`: a markdown table, rows LAW_A's label, columns LAW_B's, counting
+    the cells (same task, force feedback, barrier, K, B) both sweeps ran; KeyError naming what is missing."""
+    import csv
+
+    try:
+        (dir_a, law_a), (dir_b, law_b) = (part.rsplit("/", 1) for part in key[len("labels:"):].split("~"))
+    except ValueError:
+        raise KeyError(f"{key}: expected labels:DIR_A/LAW_A~DIR_B/LAW_B") from None
+
+    def labels(d: str, law: str) -> dict[tuple[str, ...], str]:
+        path = repo / "docs" / "figures" / d / "sweep.csv"
+        if not path.is_file():
+            raise KeyError(f"{key}: no {path.relative_to(repo)}")
+        rows = {tuple(r[c] for c in CELL_COLUMNS): r["label"] for r in csv.DictReader(path.open())
+                if r["law"] == law}
+        if not rows:
+            raise KeyError(f"{key}: {path.relative_to(repo)} has no cell of law {law}")
+        return rows
+
+    a, b = labels(dir_a, law_a), labels(dir_b, law_b)
+    both = sorted(set(a) & set(b))
+    lines = [f"| {law_a} \\ {law_b} | " + " | ".join(LABELS) + " |", "|---|" + "---|" * len(LABELS)]
+    for la in LABELS:
+        counts = [sum(1 for c in both if a[c] == la and b[c] == lb) for lb in LABELS]
+        if any(counts):
+            lines.append(f"| {la} | " + " | ".join(str(n) for n in counts) + " |")
+    lines.append(f"| (cells) | {len(both)} of {law_a}'s {len(a)} |" + " |" * (len(LABELS) - 1))
+    return "\n" + "\n".join(lines) + "\n"
 
 
 # ---- render and check --------------------------------------------------------------------------
