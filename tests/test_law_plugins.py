@@ -148,27 +148,33 @@ def test_hogan_sweep_refuses_a_bad_plugin_before_any_cell(argv, words, tmp_path,
 
 @pytest.mark.graph
 @pytest.mark.timeout(240)
-def test_a_plugin_gives_the_same_torques_on_the_node_graph_as_on_the_embedded_path(tmp_path, monkeypatch):
-    """One sweep cell with the plugin, run as a scenario through the real nodes (the law named by import
-    path, its parameters a mapping in the scenario) and on the embedded path: bit for bit."""
+@pytest.mark.parametrize("law, law_params", [
+    ("passivity", {}),  # the example package's entry point (examples/passivity_law)
+    ("passivity_law.law:PassivityLaw", {"alpha_max_nspm": 8.0}),  # the same by import path
+    (SCALED, {"gain": 1.5}),  # a module on the path, not installed
+])
+def test_a_plugin_gives_the_same_torques_on_the_node_graph_as_on_the_embedded_path(law, law_params, tmp_path,
+                                                                                   monkeypatch):
+    """One sweep cell with the plugin, run as a scenario through the real nodes (the law's parameters a
+    mapping in the scenario) and on the embedded path: bit for bit."""
     from hogan_lab.analysis.analyze import load_run
     from hogan_lab.running.orchestrator import run_variant
     from hogan_lab.running.scenario import parse_scenario
     from hogan_lab.stability.embedded import run_embedded
 
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(PLUGINS), os.environ.get("PYTHONPATH", "")]))
-    cell = Cell("circle", True, 200.0, 3.0, 2.0, 2.0, law=SCALED, law_params='{"gain": 1.5}')
+    cell = Cell("circle", True, 200.0, 3.0, 2.0, 2.0, law=law, law_params=json.dumps(law_params) if law_params else "")
     rig_cfg, ctrl_cfg, profile, _barrier, _m_n, M = sweep._setup(cell)
     sc = parse_scenario({"name": "plugin_cell", "mode": "lockstep", "duration_s": cell.duration_s, "variants": [
         {"name": "plugin", "controller": {"M": [M, 0.0, 0.0, M], "B": [3.0, 0.0, 0.0, 3.0],
-                                          "K": [200.0, 0.0, 0.0, 200.0], "law": SCALED,
-                                          "law_params": {"gain": 1.5}}}]})
-    assert json.loads(sc.variants[0].controller["law_params"]) == {"gain": 1.5}
+                                          "K": [200.0, 0.0, 0.0, 200.0], "law": law,
+                                          "law_params": law_params}}]})
+    assert json.loads(sc.variants[0].controller["law_params"]) == law_params
     rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False)
     assert set(rec.exit_codes.values()) == {0}, rec.exit_codes
     emb = run_embedded(rig_cfg, ctrl_cfg, profile, cell.duration_s)
     ros = load_run(rec.bag)
-    assert ros.law == SCALED
+    assert ros.law == law
     assert ros.run.t.size == emb.t.size == 223
     assert np.array_equal(ros.run.torque, emb.torque), np.max(np.abs(ros.run.torque - emb.torque))
     assert np.any(emb.torque != 0.0)
