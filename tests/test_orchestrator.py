@@ -100,6 +100,32 @@ def test_analyze_refuses_what_is_not_a_bag(tmp_path, child_env):
 
 
 @pytest.mark.graph
+def test_a_foreign_controller_with_parameters_named_K_and_B0_is_analysed_from_its_bag(tmp_path, child_env,
+                                                                                     monkeypatch):
+    """A controller of one's own whose parameters are named K (a scalar) and B0: it runs through a scenario
+    and hogan-analyze analyses its bag, never reading its K as impedance_controller's 2x2 K."""
+    from helpers import REPO
+
+    monkeypatch.chdir(REPO)
+    sc = parse_scenario({
+        "name": "kb0", "mode": "lockstep", "duration_s": 2.0,
+        "controller_executable": "tests/controllers/kb0_controller.py", "controller_node": "jt_controller",
+        "variants": [{"name": "kb0", "controller": {"K": 200.0, "B0": 5.0}}],
+    }, "test_orchestrator")
+    rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False)
+    assert set(rec.exit_codes.values()) == {0}, rec.exit_codes
+    assert "ready: K=200.0 N/m, B=5.0 N s/m" in rec.logs["jt_controller"].read_text()
+    out = tmp_path / "analysis"
+    p = subprocess.run([str(VENV_BIN / "hogan-analyze"), str(rec.bag), "--out", str(out)],
+                       env=child_env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, f"exit {p.returncode}\n{p.stdout}\n{p.stderr}"
+    assert "kept apart and not read as impedance_controller's" in p.stdout, p.stdout
+    m = json.loads((out / rec.bag.name / "metrics.json").read_text())
+    assert m["samples_total"] == m["samples_answered"] == 223 and m["force_feedback"] is None and m["law"] is None
+    assert m["config_from_bag"] is True
+
+
+@pytest.mark.graph
 def test_foreign_controller_run_by_the_orchestrator(tmp_path, child_env, monkeypatch):
     """controller_executable: examples/jt_controller.py (issue 13): the orchestrator starts it instead of
     impedance_controller, waits for it by its node name (it publishes no controller state or stats), the

@@ -25,7 +25,7 @@ from hogan_lab.bags.bagio import open_bag
 from hogan_lab.bags.format import BagError
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_schedule
 from hogan_lab.analysis.metrics import RigConstants, RunData, compute_metrics, format_table
-from hogan_lab.analysis.runconfig import BUILTIN_LAW, SECTIONS, ImpedanceSegment, run_setup
+from hogan_lab.analysis.runconfig import BUILTIN_LAW, ImpedanceSegment, run_setup
 from hogan_lab.running.pkgconfig import default_params
 
 
@@ -411,7 +411,7 @@ def load_run(bag_path: str | Path) -> LoadedRun:
                   label=label)
     duration = float((setup.config.get("scenario") or {}).get("duration_s", t[-1]))
     return LoadedRun(run, setup.config, setup.barrier, setup.impedance, setup.profile, setup.force_feedback,
-                     duration, len(setup.from_bag) == len(SECTIONS), arrays, notes, parts, extra,
+                     duration, setup.complete, arrays, notes, parts, extra,
                      rig_constants=setup.rig_constants, t0_ns=t0_ns, schedule=schedule, law=setup.law)
 
 

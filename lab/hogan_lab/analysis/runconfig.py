@@ -80,6 +80,12 @@ class RunSetup:
     controller_node: str | None = None  # the node whose changes move the ideal ("/impedance_controller")
     changes: list[ParamChange] = field(default_factory=list)  # the controller's recorded changes, in order
 
+    @property
+    def complete(self) -> bool:
+        """The bag says what every node of the run was given (a foreign controller's own parameters count)."""
+        return all(k in self.from_bag or (k == "controller" and self.foreign_controller is not None)
+                   for k in SECTIONS)
+
     def impedance_schedule(self, t0_ns: int) -> list[ImpedanceSegment]:
         """The target impedance over the run: the starting M, B, K, then one segment per recorded
         change of any of them (at the change's stamp less t0_ns, ns on the samples' clock). A change
