@@ -27,6 +27,7 @@ from rig_bus import topics
 from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
+from hogan_lab.viewing.bridge import DEFAULT_PORT as VIEW_DEFAULT_PORT
 from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenario, ScenarioError, Variant,
                                         find_console_script, load_scenario)
 
@@ -332,6 +333,11 @@ def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: 
     return argv
 
 
+def view_argv(port: int, ready_file: Path) -> list[str]:
+    """hogan-view beside a run (the graph's own domain and DDS mode: the run's environment)."""
+    return [console_script("hogan-view"), "--port", str(port), "--ready-file", str(ready_file)]
+
+
 def run_variant(
     scenario: Scenario,
     variant: Variant,
@@ -345,6 +351,7 @@ def run_variant(
     composition: str | None = None,
     record_in_process: bool | None = None,
     cancel: threading.Event | None = None,
+    view_port: int | None = None,
 ) -> RunRecord:
     """Run one variant on the node graph; returns where the bag and logs are.
 
@@ -360,6 +367,8 @@ def run_variant(
     connect an observer of one's own first); on_started(procs) runs just after the start.
     dds_interfaces: multi-host mode, the nodes' DDS also opened on these addresses of this
     machine (rig_bus.dds; the profile goes to run_dir); () = loopback only.
+    view_port: also run hogan-view (the Foxglove WebSocket bridge, docs/watching.md) on this port of 127.0.0.1
+    (0: any free one, in its log and in run_dir/view.ready), process "view", stopped last.
     """
     composition = composition or scenario.composition or "separate"
     if composition not in COMPOSITIONS:
@@ -432,6 +441,9 @@ def run_variant(
             exe = list(variant.controller_argv) if n == cname and variant.foreign_controller else [console_script(n)]
             procs[n] = NodeProcess(n, exe + ["--ros-args", "--params-file", str(params[n])],
                                    run_dir / "logs" / f"{n}.log", env)
+        if view_port is not None:
+            procs["view"] = NodeProcess("view", view_argv(view_port, run_dir / "view.ready"),
+                                        run_dir / "logs" / "view.log", env)
         rig_key = COMPOSED if composed else "rig_sim"  # the process whose exit ends the run
         watcher: GraphWatcher | None = None
         codes: dict[str, int | None] = {}
@@ -506,7 +518,7 @@ def run_variant(
             producers = [n for n in (cname, "trajectory_virtual") if n in procs]
             for n in producers:  # they flush to the recorder at the same time
                 procs[n].interrupt()
-            for n in (*producers, "recorder"):
+            for n in (*producers, "recorder", "view"):
                 if n in procs:
                     codes[n] = procs[n].stop()
             phases["stop"] = time.monotonic() - t_stop
@@ -516,7 +528,7 @@ def run_variant(
                 raise OrchestratorError(f"{n} exited with code {bad[n]} when stopped:\n{procs[n].tail()}")
         finally:
             # Producers first, the recorder last: it must take every message they sent (SIGINT, errors).
-            for n in (COMPOSED, "rig_sim", "trajectory_virtual", cname, "recorder"):
+            for n in (COMPOSED, "rig_sim", "trajectory_virtual", cname, "recorder", "view"):
                 if n not in procs:
                     continue
                 if procs[n].alive():
@@ -589,13 +601,15 @@ def run_variants(scenario: Scenario, jobs: Sequence[tuple[Variant, Path, Path]],
 
 def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bool = True,
                  dds_interfaces: Sequence[str] = (), composition: str | None = None,
-                 parallel: bool = False, record_in_process: bool | None = None) -> dict[str, RunRecord]:
-    """Every variant of a scenario (dds_interfaces, composition: see run_variant; parallel: run_variants)."""
+                 parallel: bool = False, record_in_process: bool | None = None,
+                 view_port: int | None = None) -> dict[str, RunRecord]:
+    """Every variant of a scenario (dds_interfaces, composition, view_port: see run_variant; parallel:
+    run_variants)."""
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     jobs = [(v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}")
             for v in scenario.variants]
     return run_variants(scenario, jobs, progress=progress, parallel=parallel, dds_interfaces=dds_interfaces,
-                        composition=composition, record_in_process=record_in_process)
+                        composition=composition, record_in_process=record_in_process, view_port=view_port)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -614,6 +628,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dds-interfaces", default="", metavar="ADDR[,ADDR]",
                     help="multi-host mode: also open the nodes' DDS on these addresses of this machine "
                          "(default: loopback only; docs/multihost.md)")
+    ap.add_argument("--view", nargs="?", type=int, const=VIEW_DEFAULT_PORT, default=None, metavar="PORT",
+                    help="also run hogan-view, the live Foxglove WebSocket bridge, on 127.0.0.1:PORT (default "
+                         f"{VIEW_DEFAULT_PORT}; docs/watching.md); with --parallel each variant needs its own: "
+                         "use 0 (any free port, printed in the run's logs/view.log)")
     args = ap.parse_args(argv)
     try:
         from rig_bus.dds import parse_interfaces
@@ -628,7 +646,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ScenarioError(f"--composition composed: lockstep only; the scenario's mode is {sc.mode}")
         recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet,
                             dds_interfaces=dds_interfaces, composition=args.composition, parallel=args.parallel,
-                            record_in_process=False if args.recorder_process else None)
+                            record_in_process=False if args.recorder_process else None, view_port=args.view)
     except ScenarioError as e:
         print(f"hogan-run: bad scenario: {e}", file=sys.stderr)
         return 2
