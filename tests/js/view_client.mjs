@@ -53,7 +53,7 @@ function done(reason) {
   out({ event: "summary", reason, server: serverInfo, counts, decode_errors: decodeErrors.slice(0, 20),
         n_decode_errors: decodeErrors.length, statuses, param_values: paramValues, pots });
   client.close();
-  setTimeout(() => process.exit(0), 100);
+  process.stdout.write("", () => process.exit(0)); // after every line before it is out (a pipe drains async)
 }
 
 client.on("open", () => out({ event: "open", protocol: ws.protocol }));
