@@ -112,6 +112,11 @@ def parser() -> argparse.ArgumentParser:
                     help="the run configuration (JSON/YAML mapping of sections) stored in the bag")
     ap.add_argument("--record-ready-file", metavar="FILE", default=None,
                     help="written (JSON) once every recorded topic is subscribed and matched")
+    from hogan_lab.viewing.bridge import DEFAULT_PORT
+
+    ap.add_argument("--view", nargs="?", type=int, const=DEFAULT_PORT, default=None, metavar="PORT",
+                    help=f"also run hogan-view (the live Foxglove WebSocket bridge, docs/watching.md) beside this "
+                         f"process on 127.0.0.1:PORT (default {DEFAULT_PORT}); it ends with this process")
     return ap
 
 
@@ -152,7 +157,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (ValueError, TypeError) as exc:
             print(f"{PROG}: bad arguments: {exc}", file=sys.stderr)
             return 2
-    return _run(names, ros, args, config)
+    view = _start_view(args.view) if args.view is not None else None
+    try:
+        return _run(names, ros, args, config)
+    finally:
+        if view is not None:
+            _stop_view(view)
+
+
+def _start_view(port: int) -> Any:
+    """hogan-view as a child process (its own executor and threads: the composed executor stays the graph's),
+    in this process's environment (domain, DDS mode), output to this process's."""
+    import subprocess
+
+    from hogan_lab.running.orchestrator import console_script
+
+    return subprocess.Popen([console_script("hogan-view"), "--port", str(port)], stdin=subprocess.DEVNULL)
+
+
+def _stop_view(proc: Any) -> None:
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dict[str, Any]) -> int:
