@@ -182,3 +182,29 @@ def test_realtime_bag_has_a_marker_per_sample_and_the_final_diagnostics(tmp_path
     marks, joints = _by_stamp(b.messages(topics.RIG_MARKERS)), _by_stamp(b.messages(topics.TRUTH_JOINTS))
     assert set(marks) == set(joints)
     _check_diagnostics_equal_final_stats(b)
+
+
+@pytest.mark.graph
+def test_a_barrier_on_a_spring_is_drawn_where_the_truth_has_it(bag, tmp_path):
+    # lockstep, the paper's task on a soft mount (1000 N/m): the tip presses the barrier back by millimetres
+    from hogan_lab.analysis.animate import load_animation
+
+    mount = {"barrier.mount_stiffness_npm": 1000.0, "barrier.mount_damping_nspm": 2.0, "barrier.mount_mass_kg": 0.1}
+    sc = parse_scenario({"name": "watch_spring", "mode": "lockstep", "duration_s": 3.0, "composition": "composed",
+                         "rig": mount, "variants": [{"name": "ff"}]}, "test_watch")
+    rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False)
+    b = open_bag(rec.bag)
+    cfg = RigConfig.default().replace(mount)
+    assert b.counts()[topics.TRUTH_BARRIER] == b.counts()[topics.TRUTH_TIP]  # one per sample
+    truth = {s: (m.point.x, m.point.y) for s, m in _by_stamp(b.messages(topics.TRUTH_BARRIER)).items()}
+    shift = {s: np.subtract(p, cfg.barrier.point_m) for s, p in truth.items()}
+    assert max(float(np.hypot(*d)) for d in shift.values()) > 1e-3  # it moved (pressed back by the arm)
+    rest = M.RigMarkers(cfg)._barrier_rest  # the cube's centre with the barrier at rest
+    for s, m in _by_stamp(b.messages(topics.RIG_MARKERS)).items():
+        (cube,) = [mk for mk in m.markers if mk.ns == M.BARRIER_NS]
+        got = (cube.pose.position.x - rest[0], cube.pose.position.y - rest[1])
+        np.testing.assert_allclose(got, shift[s], rtol=0, atol=1e-12)
+    run = load_animation(rec.bag)
+    stamps = sorted(truth)[: run.t.size]
+    np.testing.assert_allclose(run.barrier_shift, [shift[s] for s in stamps], rtol=0, atol=1e-12)
+    assert topics.TRUTH_BARRIER not in bag.topics()  # a rigid barrier's run: its topics as they were

@@ -33,6 +33,7 @@ import numpy as np
 
 from rig_bus import topics
 from rig_sim.markers import joint_points
+from hogan_lab.running.orchestrator import barrier_mounted as _barrier_mounted
 from hogan_lab.analysis.analyze import link_end, rot, run_start
 from hogan_lab.analysis.runconfig import run_setup
 from hogan_lab.bags.bagio import open_bag
@@ -80,6 +81,9 @@ class AnimRun:
     barrier: Barrier
     ideal: IdealResult  # on a fine grid, t from 0
     notes: list[str] = field(default_factory=list)
+    # (N, 2) m: a barrier on a spring, its displacement from its rest place at each sample (/rig/truth/barrier);
+    # None: a rigid barrier (drawn where it stands)
+    barrier_shift: np.ndarray | None = None
 
     @property
     def t_end(self) -> float:
@@ -148,6 +152,12 @@ def load_animation(bag_path: str | Path) -> AnimRun:
         x0 = xm["xy"][_hold_idx(ref_ns, xm["stamp_ns"])]
     else:
         notes.append("no /virtual_position: x0 is not drawn")
+    barrier_shift = None
+    if topics.TRUTH_BARRIER in in_bag:
+        tb = bag.to_arrays(topics.TRUTH_BARRIER)
+        barrier_shift = tb["xy"][_hold_idx(ref_ns, tb["stamp_ns"])] - np.asarray(setup.barrier.p, float)
+    elif _barrier_mounted(rig):
+        notes.append("the barrier is on a spring but the bag has no /rig/truth/barrier: drawn at its rest place")
     t0_ns, _how = run_start(bag, in_bag, setup.config, ref_ns)  # the analysis' time base, t = 0 at t_0
     if int(ref_ns.min()) < t0_ns:
         raise AnimateError(f"{bag_path}: a sample stamped {int(ref_ns.min())} ns precedes the run's start "
@@ -157,7 +167,8 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     t_end = max(float(t[-1]), float((setup.config.get("scenario") or {}).get("duration_s", 0.0)))
     ideal = ideal_for_task(M, B, K, setup.profile, setup.barrier, t_end,
                            np.arange(0.0, t_end + 1e-12, IDEAL_DT_S))
-    return AnimRun(_title(setup.config, bag_path), t, q, tip, x0, force, l1, l2, a, setup.barrier, ideal, notes)
+    return AnimRun(_title(setup.config, bag_path), t, q, tip, x0, force, l1, l2, a, setup.barrier, ideal, notes,
+                   barrier_shift)
 
 
 def mechanism_segments(q: Sequence[float], l1_m: float, l2_m: float, crank_m: float) -> dict[str, np.ndarray]:
@@ -213,7 +224,7 @@ class Animator:
             self.plan_axes.append(ap)
             self._static_plan(ap, r, lim)
             self._static_force(af, r, fmax)
-            d: dict[str, Any] = {}
+            d: dict[str, Any] = {"barrier": self._barrier_artists if r.barrier_shift is not None else []}
             kw = dict(animated=True, solid_capstyle="round")
             d["coupler"], = ap.plot([], [], color=LINKAGE_COLOUR, lw=2.0, zorder=4, **kw)
             d["crank"], = ap.plot([], [], color=LINKAGE_COLOUR, lw=3.0, zorder=4, **kw)
@@ -267,8 +278,12 @@ class Animator:
         p, tan, n = r.barrier.p, r.barrier.tangent, r.barrier.n
         a, b = p - span * tan, p + span * tan
         band = np.array([a, b, b + 0.03 * n, a + 0.03 * n])  # 3 cm behind the face, hatched
-        ax.fill(band[:, 0], band[:, 1], facecolor="none", edgecolor="0.55", hatch="////", lw=0.0, zorder=0)
-        ax.plot([a[0], b[0]], [a[1], b[1]], color=BARRIER_COLOUR, lw=2.0, zorder=1, solid_capstyle="butt")
+        moving = r.barrier_shift is not None  # on a spring: drawn each frame where it is then
+        self._barrier_artists = [
+            *ax.fill(band[:, 0], band[:, 1], facecolor="none", edgecolor="0.55", hatch="////", lw=0.0, zorder=0,
+                     animated=moving),
+            *ax.plot([a[0], b[0]], [a[1], b[1]], color=BARRIER_COLOUR, lw=2.0, zorder=1, solid_capstyle="butt",
+                     animated=moving)]
         if r.x0 is not None:
             ax.plot(r.x0[:, 0], r.x0[:, 1], color=X0_COLOUR, lw=0.7, alpha=0.5, zorder=2)
         ax.plot([0.0], [0.0], marker="s", ms=6, color="k", zorder=3)  # the base: shoulder and motor axes
@@ -329,8 +344,15 @@ class Animator:
             d["f_ideal"].set_data(r.ideal.t[:j], np.linalg.norm(r.ideal.force[:j], axis=1))
             d["f_meas"].set_data(r.t[: k + 1], np.linalg.norm(r.force[: k + 1], axis=1))
             d["cursor"].set_xdata([t_s, t_s])
-            artists = [d[p] for p in ("trail", "coupler", "crank", "link1", "link2", "joints", "x0", "arrow", "tip",
-                                      "clock", "f_ideal", "f_meas", "cursor")]
+            if d["barrier"]:
+                from matplotlib.transforms import Affine2D
+
+                shift = Affine2D().translate(*r.barrier_shift[k])
+                for a in d["barrier"]:
+                    a.set_transform(shift + a.axes.transData)
+            artists = list(d["barrier"]) + [d[p] for p in ("trail", "coupler", "crank", "link1", "link2", "joints",
+                                                           "x0", "arrow", "tip", "clock", "f_ideal", "f_meas",
+                                                           "cursor")]
             for t_i, ann, txt in d["impulses"]:
                 if t_s >= t_i:
                     artists += [ann, txt]

@@ -289,7 +289,8 @@ def _start_recorder(args: argparse.Namespace, config: dict[str, Any], rig: Any, 
 
     lockstep = bool(rig.lockstep)
     topics = args.record_topics or recorded_topics(lockstep, bool(rig.cfg.markers),
-                                                   controller_topics="impedance_controller" in names)
+                                                   controller_topics="impedance_controller" in names,
+                                                   barrier_mounted=rig.cfg.barrier.mounted)
     info = {"argv": json.dumps(sys.argv), "started": _dt.datetime.now().astimezone().isoformat(),
             "log_time_clock": "ros_sim_time" if lockstep else "system_time",
             "publish_time": "dds_source_timestamp"}

@@ -311,21 +311,25 @@ class Progress:
                 self.stream.write("\n")
 
 
-def recorded_topics(use_sim_time: bool, markers: bool = True, controller_topics: bool = True) -> list[str]:
-    """The topics a run records (and waits for before its start), by mode and the rig's `markers`."""
+def recorded_topics(use_sim_time: bool, markers: bool = True, controller_topics: bool = True,
+                    barrier_mounted: bool = False) -> list[str]:
+    """The topics a run records (and waits for before its start), by mode, the rig's `markers` and whether its
+    barrier is on a spring (only then is there a /rig/truth/barrier)."""
     # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever;
     # the same for /rig/markers with the rig's markers:=false. (`names`, not `topics`: that is the module.)
     names = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != topics.CLOCK] + [RUN_START]
     if not markers:
         names.remove(topics.RIG_MARKERS)
+    if barrier_mounted:
+        names.append(topics.TRUTH_BARRIER)
     if not controller_topics:  # another controller may publish neither: the recorder would never be ready
         names = [t for t in names if t not in CONTROLLER_OWN_TOPICS]
     return names
 
 
 def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool,
-                  markers: bool = True, controller_topics: bool = True) -> list[str]:
-    names = recorded_topics(use_sim_time, markers, controller_topics)
+                  markers: bool = True, controller_topics: bool = True, barrier_mounted: bool = False) -> list[str]:
+    names = recorded_topics(use_sim_time, markers, controller_topics, barrier_mounted)
     argv = [console_script("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
             "--config-json", str(config_file), "--topics", *names]
     if use_sim_time:
@@ -418,8 +422,9 @@ def run_variant(
     with lease_domain() as lease:
         dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
+        mounted = barrier_mounted(rig)
         rec_argv = recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True)),
-                                 controller_topics=not variant.foreign_controller)
+                                 controller_topics=not variant.foreign_controller, barrier_mounted=mounted)
         procs: dict[str, NodeProcess] = {}
         if not in_proc:
             procs["recorder"] = NodeProcess("recorder", rec_argv, run_dir / "logs" / "recorder.log", env)
@@ -430,7 +435,7 @@ def run_variant(
             if in_proc:  # hogan-record's options, as hogan-composed names them
                 argv += ["--record", str(bag), "--record-ready-file", str(ready), "--record-config-json",
                          str(cfg_file), "--record-topics", *recorded_topics(
-                             lockstep, bool(rig.get("markers", True)), not variant.foreign_controller)]
+                             lockstep, bool(rig.get("markers", True)), not variant.foreign_controller, mounted)]
             argv.append("--ros-args")
             for n in members:
                 argv += ["--params-file", str(params[n])]
@@ -542,6 +547,15 @@ def run_variant(
         logs[n] = procs[COMPOSED].log_path
     return RunRecord(variant.name, bag, run_dir, logs, codes, time.monotonic() - t_start, lease.domain_id,
                      composition, phases)
+
+
+def barrier_mounted(rig: dict[str, Any]) -> bool:
+    """Whether the rig these parameters make (rig_sim's defaults for the rest) has its barrier on a spring."""
+    from rig_sim.config import RigConfig
+
+    full = RigConfig.default().to_dict()
+    full.update({k: v for k, v in rig.items() if k in full})
+    return RigConfig.from_dict(full).barrier.mounted
 
 
 def _check_cancel(cancel: threading.Event | None) -> None:

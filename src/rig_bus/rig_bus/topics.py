@@ -13,6 +13,8 @@ TORQUE_CMD = "/rig/torque_cmd"  # std_msgs/Float64MultiArray, impedance_controll
 VIRTUAL_POSITION = "/virtual_position"  # geometry_msgs/PointStamped, trajectory_virtual: x0, m
 TRUTH_JOINTS = "/rig/truth/joints"  # sensor_msgs/JointState, rig_sim: true q, q', applied torque
 TRUTH_TIP = "/rig/truth/tip"  # geometry_msgs/PointStamped, rig_sim: true tip position, m
+# geometry_msgs/PointStamped, rig_sim, only with the barrier on a spring: where barrier.point_m is now, m
+TRUTH_BARRIER = "/rig/truth/barrier"
 TRUTH_CONTACT_FORCE = "/rig/truth/contact_force"  # geometry_msgs/WrenchStamped, rig_sim: force on the barrier, N
 RUN_START = "/rig/run_start"  # builtin_interfaces/Time, rig_sim (realtime only): t_0, latched
 CONTROLLER_STATE = "/impedance_controller/state"  # std_msgs/Float64MultiArray: rig_bus.state_layout
@@ -25,6 +27,7 @@ DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray, every node: its
 RIG_START_SERVICE = "/rig_sim/start"  # std_srvs/Trigger: starts a rig not on autostart
 
 STATS_TOPICS = (RIG_STATS, CONTROLLER_STATS, TRAJECTORY_STATS)
-# Everything a run records (RUN_START only in realtime, CLOCK only in lockstep).
+# Everything a run records (RUN_START only in realtime, CLOCK only in lockstep); a run whose barrier is on a
+# spring records TRUTH_BARRIER too.
 RECORDED = (CLOCK, JOINT_POTS, JOYSTICK, JOYSTICK_CLIPPED, TORQUE_CMD, VIRTUAL_POSITION, TRUTH_JOINTS, TRUTH_TIP,
             TRUTH_CONTACT_FORCE, CONTROLLER_STATE, *STATS_TOPICS, RIG_MARKERS, VIRTUAL_POSITION_MARKER, DIAGNOSTICS)

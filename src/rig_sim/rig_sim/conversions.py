@@ -67,6 +67,15 @@ def truth_joints(tr: Truth, st: Time) -> JointState:
     return m
 
 
+def truth_barrier(tr: Truth, st: Time) -> PointStamped:
+    """/rig/truth/barrier: where the mounted barrier's barrier.point_m is now, base frame, m."""
+    m = PointStamped()
+    m.header.stamp = st
+    m.header.frame_id = BASE_FRAME
+    m.point.x, m.point.y = float(tr.barrier_point[0]), float(tr.barrier_point[1])
+    return m
+
+
 def truth_tip(tr: Truth, st: Time) -> PointStamped:
     """/rig/truth/tip: the tip body's centre, base frame, m."""
     m = PointStamped()

@@ -7,7 +7,8 @@ allocation per sample). Markers (ns, id):
 - "joints" 1, SPHERE_LIST: shoulder, elbow, link end, crank end, coupler end (same points).
 - "tip" 2, SPHERE: the joystick tip's true centre (/rig/truth/tip), diameter 2 tip_radius_m.
 - "barrier" 3, CUBE: the barrier's solid (face tip_radius_m in front of barrier.point_m, as in the
-  physics); absent when barrier.enabled is false.
+  physics), where it is at the sample (a barrier on a spring moves: /rig/truth/barrier); absent when
+  barrier.enabled is false.
 - "force 0.01 m/N" 4, ARROW: the measured force (the /rig/joystick reading, link-2 frame, rotated
   to base by the true q2), from the tip, FORCE_SCALE_M_PER_N metres per newton.
 Geometry: docs/conventions.md (u_i = (cos q_i, sin q_i), from the true q of /rig/truth/joints).
@@ -73,8 +74,11 @@ class RigMarkers:
         self._mech, self._joints, self._tip, self._force = mech, joints, tip, force
         self._pts = {n: joints.points[i] for i, n in enumerate(JOINT_ORDER)}
         ms = [mech, joints, tip, force]
+        self._barrier_marker: Marker | None = None
         if cfg.barrier.enabled:
-            ms.insert(3, self._barrier())
+            self._barrier_marker = self._barrier()
+            self._barrier_rest = (self._barrier_marker.pose.position.x, self._barrier_marker.pose.position.y)
+            ms.insert(3, self._barrier_marker)
         self.msg = MarkerArray(markers=ms)
 
     def _barrier(self) -> Marker:
@@ -92,8 +96,9 @@ class RigMarkers:
         return m
 
     def update(self, st: Time, q: tuple[float, float], tip: tuple[float, float],
-               f_link2: tuple[float, float]) -> MarkerArray:
-        """Sample k: stamp st, true q (rad), true tip (m), measured force in link 2's frame (N)."""
+               f_link2: tuple[float, float], barrier_point: tuple[float, float] | None = None) -> MarkerArray:
+        """Sample k: stamp st, true q (rad), true tip (m), measured force in link 2's frame (N), and where a
+        mounted barrier's barrier.point_m is (m; None: at its configured place)."""
         q1, q2 = float(q[0]), float(q[1])
         arm = self.cfg.arm
         pts = joint_points(arm.l1_m, arm.l2_m, arm.crank_a_m, q1, q2)
@@ -111,6 +116,11 @@ class RigMarkers:
         a0.x, a0.y = tx, ty
         a1.x = tx + FORCE_SCALE_M_PER_N * (c * fx - s * fy)
         a1.y = ty + FORCE_SCALE_M_PER_N * (s * fx + c * fy)
+        if barrier_point is not None and self._barrier_marker is not None:
+            px, py = self.cfg.barrier.point_m
+            pos = self._barrier_marker.pose.position
+            pos.x = self._barrier_rest[0] + (float(barrier_point[0]) - px)
+            pos.y = self._barrier_rest[1] + (float(barrier_point[1]) - py)
         for m in self.msg.markers:
             m.header.stamp = st
         return self.msg

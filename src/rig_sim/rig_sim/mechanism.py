@@ -258,6 +258,13 @@ class Mechanism:
         self._barrier_rest = (float(p.x), float(p.y))
         return body
 
+    def barrier_point_m(self) -> tuple[float, float] | None:
+        """Where the mounted barrier's barrier.point_m is now (its body), base frame, m; None if rigid."""
+        if self.barrier_body is None:
+            return None
+        px, py = self.barrier_body.position
+        return float(px), float(py)
+
     def barrier_deflection_m(self) -> float:
         """How far the barrier has moved into itself (along -normal) from its rest place, m; 0 if rigid."""
         if self.barrier_body is None:

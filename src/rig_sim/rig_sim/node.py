@@ -78,6 +78,7 @@ OVERRUN_LOG_MAX = 100  # overruns kept one by one in the stats (instant, latenes
 START_LOG_PERIOD_S = 2.0  # how often the start wait says what it still waits for
 CLOCK, POTS, JOY, CLIPPED = topics.CLOCK, topics.JOINT_POTS, topics.JOYSTICK, topics.JOYSTICK_CLIPPED
 T_JOINTS, T_TIP, T_CONTACT = topics.TRUTH_JOINTS, topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE
+T_BARRIER = topics.TRUTH_BARRIER
 TORQUE, STATS, RUN_START = topics.TORQUE_CMD, topics.RIG_STATS, topics.RUN_START
 MARKERS, DIAG = topics.RIG_MARKERS, topics.DIAGNOSTICS
 # /diagnostics levels from the stats' counters (rig_bus.diagnostics): a trip in force is an error
@@ -104,6 +105,8 @@ class RigNode(Node):
             T_TIP: self.create_publisher(PointStamped, T_TIP, QOS, event_callbacks=NO_EVENTS),
             T_CONTACT: self.create_publisher(WrenchStamped, T_CONTACT, QOS, event_callbacks=NO_EVENTS),
         }
+        if self.cfg.barrier.mounted:  # only then does the barrier move (a rigid run's topics stay as they are)
+            self._pubs[T_BARRIER] = self.create_publisher(PointStamped, T_BARRIER, QOS, event_callbacks=NO_EVENTS)
         self.lockstep = self.cfg.mode == "lockstep"
         if self.lockstep:
             self._pubs[CLOCK] = self.create_publisher(Clock, CLOCK, QOS, event_callbacks=NO_EVENTS)
@@ -212,10 +215,12 @@ class RigNode(Node):
         self._publish(T_JOINTS, conv.truth_joints(tr, st))
         self._publish(T_TIP, conv.truth_tip(tr, st))
         self._publish(T_CONTACT, conv.contact_force(tr, st))
+        if tr.barrier_point is not None:
+            self._publish(T_BARRIER, conv.truth_barrier(tr, st))
         # drawn only while someone reads them (a viewer, the recorder): the array is the dearest message
         # of the cycle (about 80 us to convert and send, 9 % of a composed lockstep cycle)
         if self._markers is not None and self._pubs[MARKERS].get_subscription_count():
-            self._publish(MARKERS, self._markers.update(st, tr.q, tr.tip, s.f))
+            self._publish(MARKERS, self._markers.update(st, tr.q, tr.tip, s.f, tr.barrier_point))
 
     def stats(self) -> dict[str, Any]:
         """Messages published per topic and the command counters."""

@@ -69,6 +69,7 @@ class Truth:
     applied_torque: np.ndarray  # D/A output held from t_k on (on the D/A grid), N m
     motor_torque: np.ndarray    # what the motors deliver at t_k (after the speed limit), N m
     joystick_true: np.ndarray   # unquantised spring force, link-2 frame, N
+    barrier_point: tuple[float, float] | None = None  # mounted barrier: where barrier.point_m is now, m; rigid: None
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,7 @@ class Rig:
         held = (h1 * lsb, h2 * lsb)  # Python floats: the same products as counts * lsb in numpy
         motor = np.array(self.mech.motor_torque(held))
         return Truth(self.t, self.t_ns, st.q, st.qd, st.tip, st.link_end, self.contact_force, np.array(held),
-                     motor, st.joystick_link2)
+                     motor, st.joystick_link2, self.mech.barrier_point_m())
 
     @property
     def contact_force(self) -> np.ndarray:
