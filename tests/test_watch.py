@@ -147,6 +147,12 @@ def test_foxglove_layout_parses_and_names_recorded_topics():
               topics.TRUTH_TIP, topics.VIRTUAL_POSITION):
         assert t in text and t in topics.RECORDED, t
 
+    def placed(node) -> set[str]:  # the panel ids of the layout tree
+        return {node} if isinstance(node, str) else placed(node["first"]) | placed(node["second"])
+
+    assert placed(layout["layout"]) == set(layout["configById"])  # every panel shown, none undefined
+    assert {i.split("!")[0] for i in layout["configById"]} == {"3D", "Plot", "Parameters", "DiagnosticSummary"}
+
 
 @pytest.mark.graph
 def test_markers_off_leaves_every_sample_bit_identical(bag, tmp_path):

@@ -554,6 +554,9 @@ class ViewBridge:
     def client_advertised(self, client_id: int, channel: Any) -> None:
         from hogan_lab.bags.schemas import message_class
 
+        if not self.allow_client_publish:  # the SDK refuses it without the capability; this does not rely on that
+            self.status_error(f"client channel {channel.topic} refused: publishing from clients is off")
+            return
         if channel.encoding != "cdr":
             self.status_error(f"client channel {channel.topic}: encoding {channel.encoding!r}; this bridge takes cdr")
             return
