@@ -38,6 +38,7 @@ DEFAULT_PORT = 8765  # Foxglove's default for a WebSocket connection
 DISCOVERY_PERIOD_S = 0.5  # wall s between looks at the graph (new topics, services, nodes)
 REALTIME_TIME_PERIOD_S = 0.1  # wall s between time broadcasts while no /clock comes
 SERVICE_TIMEOUT_S = 5.0  # wall s a client's service call or parameter request may take
+VIEW_NICE = 10  # the bridge's CPU niceness: on a shared core the rig's and the controller's cycles come first
 SUBSCRIPTION_DEPTH = 10  # messages kept per forwarded topic (a late joiner of a latched topic gets these)
 # rcl_interfaces' parameter services (the parameters capability speaks for them) and the type-description service
 _HIDDEN_SERVICE_TYPES = ("rcl_interfaces/srv/", "type_description_interfaces/srv/")
@@ -653,6 +654,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--allow-client-publish", action="store_true",
                     help="let clients publish on the graph's topics (off: a client could command the motors; "
                          "docs/security.md)")
+    ap.add_argument("--nice", type=int, default=VIEW_NICE, metavar="N",
+                    help=f"raise this process's niceness by N (default {VIEW_NICE}: the realtime nodes get the CPU "
+                         "first; 0: as they)")
     ap.add_argument("--ready-file", metavar="FILE", default=None,
                     help="written (JSON: host, port) once the server listens")
     return ap
@@ -675,6 +679,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: bad arguments: {exc}", file=sys.stderr)
         return 2
 
+    if args.nice:
+        import os
+
+        os.nice(max(0, args.nice))
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
