@@ -29,6 +29,7 @@ from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import (DomainBusy, DomainLease, claim_domain, domain_id_arg, ensure_local_discovery,
                                       lease_domain, multihost_dds_env, ros_env)
+from hogan_lab.viewing.bridge import DEFAULT_PORT as VIEW_DEFAULT_PORT
 from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenario, ScenarioError, Variant,
                                         find_console_script, load_scenario)
 
@@ -312,26 +313,35 @@ class Progress:
                 self.stream.write("\n")
 
 
-def recorded_topics(use_sim_time: bool, markers: bool = True, controller_topics: bool = True) -> list[str]:
-    """The topics a run records (and waits for before its start), by mode and the rig's `markers`."""
+def recorded_topics(use_sim_time: bool, markers: bool = True, controller_topics: bool = True,
+                    barrier_mounted: bool = False) -> list[str]:
+    """The topics a run records (and waits for before its start), by mode, the rig's `markers` and whether its
+    barrier is on a spring (only then is there a /rig/truth/barrier)."""
     # realtime (no sim time): nobody publishes /clock, and the recorder would wait for it forever;
     # the same for /rig/markers with the rig's markers:=false. (`names`, not `topics`: that is the module.)
     names = list(RECORDED_TOPICS) if use_sim_time else [t for t in RECORDED_TOPICS if t != topics.CLOCK] + [RUN_START]
     if not markers:
         names.remove(topics.RIG_MARKERS)
+    if barrier_mounted:
+        names.append(topics.TRUTH_BARRIER)
     if not controller_topics:  # another controller may publish neither: the recorder would never be ready
         names = [t for t in names if t not in CONTROLLER_OWN_TOPICS]
     return names
 
 
 def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: bool,
-                  markers: bool = True, controller_topics: bool = True) -> list[str]:
-    names = recorded_topics(use_sim_time, markers, controller_topics)
+                  markers: bool = True, controller_topics: bool = True, barrier_mounted: bool = False) -> list[str]:
+    names = recorded_topics(use_sim_time, markers, controller_topics, barrier_mounted)
     argv = [console_script("hogan-record"), "-o", str(bag), "--ready-file", str(ready_file),
             "--config-json", str(config_file), "--topics", *names]
     if use_sim_time:
         argv.append("--use-sim-time")
     return argv
+
+
+def view_argv(port: int, ready_file: Path) -> list[str]:
+    """hogan-view beside a run (the graph's own domain and DDS mode: the run's environment)."""
+    return [console_script("hogan-view"), "--port", str(port), "--ready-file", str(ready_file)]
 
 
 def run_variant(
@@ -349,6 +359,7 @@ def run_variant(
     cancel: threading.Event | None = None,
     domain: DomainLease | None = None,
     extra_env: Mapping[str, str] | None = None,
+    view_port: int | None = None,
 ) -> RunRecord:
     """Run one variant on the node graph; returns where the bag and logs are.
 
@@ -367,6 +378,8 @@ def run_variant(
     machine (rig_bus.dds; the profile goes to run_dir); () = loopback only.
     extra_env: variables set for every process of the run on top of this one's (e.g.
     HOGAN_EXECUTOR=rclpy, rig_bus.fastpath; not the ROS or DDS ones, which the run leases).
+    view_port: also run hogan-view (the Foxglove WebSocket bridge, docs/watching.md) on this port of 127.0.0.1
+    (0: any free one, in its log and in run_dir/view.ready), process "view", stopped last.
     """
     leased = sorted(k for k in (extra_env or {}) if k.startswith(("ROS_", "RMW_", "FASTRTPS_", "FASTDDS_")))
     if leased:
@@ -421,8 +434,9 @@ def run_variant(
         dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
         env.update(extra_env or {})
+        mounted = barrier_mounted(rig)
         rec_argv = recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True)),
-                                 controller_topics=not variant.foreign_controller)
+                                 controller_topics=not variant.foreign_controller, barrier_mounted=mounted)
         procs: dict[str, NodeProcess] = {}
         if not in_proc:
             procs["recorder"] = NodeProcess("recorder", rec_argv, run_dir / "logs" / "recorder.log", env)
@@ -433,7 +447,7 @@ def run_variant(
             if in_proc:  # hogan-record's options, as hogan-composed names them
                 argv += ["--record", str(bag), "--record-ready-file", str(ready), "--record-config-json",
                          str(cfg_file), "--record-topics", *recorded_topics(
-                             lockstep, bool(rig.get("markers", True)), not variant.foreign_controller)]
+                             lockstep, bool(rig.get("markers", True)), not variant.foreign_controller, mounted)]
             argv.append("--ros-args")
             for n in members:
                 argv += ["--params-file", str(params[n])]
@@ -444,6 +458,9 @@ def run_variant(
             exe = list(variant.controller_argv) if n == cname and variant.foreign_controller else [console_script(n)]
             procs[n] = NodeProcess(n, exe + ["--ros-args", "--params-file", str(params[n])],
                                    run_dir / "logs" / f"{n}.log", env)
+        if view_port is not None:
+            procs["view"] = NodeProcess("view", view_argv(view_port, run_dir / "view.ready"),
+                                        run_dir / "logs" / "view.log", env)
         rig_key = COMPOSED if composed else "rig_sim"  # the process whose exit ends the run
         watcher: GraphWatcher | None = None
         codes: dict[str, int | None] = {}
@@ -518,7 +535,7 @@ def run_variant(
             producers = [n for n in (cname, "trajectory_virtual") if n in procs]
             for n in producers:  # they flush to the recorder at the same time
                 procs[n].interrupt()
-            for n in (*producers, "recorder"):
+            for n in (*producers, "recorder", "view"):
                 if n in procs:
                     codes[n] = procs[n].stop()
             phases["stop"] = time.monotonic() - t_stop
@@ -528,7 +545,7 @@ def run_variant(
                 raise OrchestratorError(f"{n} exited with code {bad[n]} when stopped:\n{procs[n].tail()}")
         finally:
             # Producers first, the recorder last: it must take every message they sent (SIGINT, errors).
-            for n in (COMPOSED, "rig_sim", "trajectory_virtual", cname, "recorder"):
+            for n in (COMPOSED, "rig_sim", "trajectory_virtual", cname, "recorder", "view"):
                 if n not in procs:
                     continue
                 if procs[n].alive():
@@ -542,6 +559,15 @@ def run_variant(
         logs[n] = procs[COMPOSED].log_path
     return RunRecord(variant.name, bag, run_dir, logs, codes, time.monotonic() - t_start, lease.domain_id,
                      composition, phases)
+
+
+def barrier_mounted(rig: dict[str, Any]) -> bool:
+    """Whether the rig these parameters make (rig_sim's defaults for the rest) has its barrier on a spring."""
+    from rig_sim.config import RigConfig
+
+    full = RigConfig.default().to_dict()
+    full.update({k: v for k, v in rig.items() if k in full})
+    return RigConfig.from_dict(full).barrier.mounted
 
 
 def _check_cancel(cancel: threading.Event | None) -> None:
@@ -610,14 +636,15 @@ def run_variants(scenario: Scenario, jobs: Sequence[tuple[Variant, Path, Path]],
 def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bool = True,
                  dds_interfaces: Sequence[str] = (), composition: str | None = None,
                  parallel: bool = False, record_in_process: bool | None = None,
-                 domain_id: int | None = None) -> dict[str, RunRecord]:
-    """Every variant of a scenario (dds_interfaces, composition: see run_variant; parallel, domain_id:
+                 domain_id: int | None = None, view_port: int | None = None) -> dict[str, RunRecord]:
+    """Every variant of a scenario (dds_interfaces, composition, view_port: see run_variant; parallel, domain_id:
     run_variants)."""
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     jobs = [(v, Path(out_dir) / v.name, Path(bags_dir) / f"{scenario.name}_{v.name}_{stamp}")
             for v in scenario.variants]
     return run_variants(scenario, jobs, progress=progress, parallel=parallel, dds_interfaces=dds_interfaces,
-                        composition=composition, record_in_process=record_in_process, domain_id=domain_id)
+                        composition=composition, record_in_process=record_in_process, domain_id=domain_id,
+                        view_port=view_port)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -639,6 +666,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-id", type=domain_id_arg, default=None, metavar="N",
                     help="run in ROS domain N (0-232; the variants one after another) instead of a free one leased "
                          "per run; refused (exit 2) while another run or test holds N")
+    ap.add_argument("--view", nargs="?", type=int, const=VIEW_DEFAULT_PORT, default=None, metavar="PORT",
+                    help="also run hogan-view, the live Foxglove WebSocket bridge, on 127.0.0.1:PORT (default "
+                         f"{VIEW_DEFAULT_PORT}; docs/watching.md); with --parallel each variant needs its own: "
+                         "use 0 (any free port, printed in the run's logs/view.log)")
     args = ap.parse_args(argv)
     if args.domain_id is not None and args.parallel:
         ap.error("--domain-id with --parallel: variants side by side need a domain each")
@@ -655,7 +686,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ScenarioError(f"--composition composed: lockstep only; the scenario's mode is {sc.mode}")
         recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet,
                             dds_interfaces=dds_interfaces, composition=args.composition, parallel=args.parallel,
-                            record_in_process=False if args.recorder_process else None, domain_id=args.domain_id)
+                            record_in_process=False if args.recorder_process else None, domain_id=args.domain_id,
+                            view_port=args.view)
     except ScenarioError as e:
         print(f"hogan-run: bad scenario: {e}", file=sys.stderr)
         return 2
