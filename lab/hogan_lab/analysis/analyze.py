@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from impedance_controller import kinematics
 from rig_bus import topics
 from rig_bus.stamp import parse_sample_label
 from hogan_lab.bags.bagio import open_bag
@@ -68,18 +69,6 @@ def _align(ref_ns: np.ndarray, stamp_ns: np.ndarray, values: np.ndarray, what: s
         raise ValueError(f"{what}: no message for {len(missing)} of {len(ref_ns)} sample stamps "
                          f"(first at {missing[0] * 1e-9:.3f} s)")
     return values[[lookup[int(s)] for s in ref_ns]]
-
-
-def link_end(q: np.ndarray, l1: float, l2: float) -> np.ndarray:
-    """L(q) for rows of absolute angles q (..., 2), rad, link lengths l1, l2 (m): (N, 2), m."""
-    return np.column_stack([l1 * np.cos(q[..., 0]) + l2 * np.cos(q[..., 1]),
-                            l1 * np.sin(q[..., 0]) + l2 * np.sin(q[..., 1])])
-
-
-def rot(theta: np.ndarray) -> np.ndarray:
-    """(N, 2, 2) rotations by theta: link 2's frame to the base frame."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 @dataclass
@@ -429,9 +418,9 @@ def load_run(bag_path: str | Path) -> LoadedRun:
                       f"{tau_all.shape[0]} commands name no sample and do not pair with the {ref_ns.size} samples")
         # The rig's geometry is the truth; a foreign controller's model is unknown.
         l1, l2 = float(rig["arm.l1_m"]), float(rig["arm.l2_m"])
-        x_meas = link_end(q, l1, l2)
+        x_meas = kinematics.rows(l1, l2, q)["x"]
         _part(parts, "end-point path x", True, "L(q) of the pots with the rig's link lengths")
-    force = np.einsum("nij,nj->ni", rot(q[:, 1]), f_js)  # F = R(q2) f, as the controller does
+    force = kinematics.to_base_rows(q[:, 1], f_js)  # F = R(q2) f, as the controller does
 
     tip_true = contact = None
     if topics.TRUTH_TIP in in_bag:

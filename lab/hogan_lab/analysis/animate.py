@@ -31,9 +31,10 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
+from impedance_controller import kinematics
 from rig_bus import topics
 from rig_sim.markers import joint_points
-from hogan_lab.analysis.analyze import link_end, rot, run_setup, run_start
+from hogan_lab.analysis.analyze import run_setup, run_start
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
 from hogan_lab.bags.format import BagError
@@ -85,6 +86,11 @@ class AnimRun:
         return float(self.t[-1])
 
 
+def link_end(q: np.ndarray, l1_m: float, l2_m: float) -> np.ndarray:
+    """L(q), the end of link 2, for rows of absolute angles q (N, 2), rad: (N, 2), m (kinematics.rows)."""
+    return kinematics.rows(l1_m, l2_m, q)["x"]
+
+
 def _hold_idx(ref_ns: np.ndarray, stamp_ns: np.ndarray) -> np.ndarray:
     """Index of the newest message stamped at or before each reference (the first before any)."""
     order = np.argsort(stamp_ns, kind="stable")
@@ -126,7 +132,7 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     q = joints["position"][first, :2]
     joy = bag.to_arrays(topics.JOYSTICK)
     f_js = joy["force"][_hold_idx(ref_ns, joy["stamp_ns"])]
-    force = np.einsum("nij,nj->ni", rot(q[:, 1]), f_js)
+    force = kinematics.to_base_rows(q[:, 1], f_js)
     rig = dict(setup.rig)
     missing = [k for k in GEOMETRY_KEYS if k not in rig]
     if missing:

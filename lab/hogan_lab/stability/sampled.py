@@ -50,7 +50,7 @@ from functools import lru_cache
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
-from impedance_controller import laws as _laws
+from impedance_controller import kinematics, laws as _laws
 from scipy.linalg import expm
 
 __all__ = [
@@ -89,18 +89,14 @@ def joint_friction_matrix(c_nms: float) -> np.ndarray:
     return float(c_nms) * np.array([[2.0, -1.0], [-1.0, 2.0]])
 
 
-def _jacobian(l1_m: float, l2_m: float, q: Sequence[float]) -> np.ndarray:
-    q1, q2 = float(q[0]), float(q[1])
-    return np.array([[-l1_m * math.sin(q1), -l2_m * math.sin(q2)], [l1_m * math.cos(q1), l2_m * math.cos(q2)]])
-
-
 def normal_projection(l1_m: float, l2_m: float, q: Sequence[float], joint_matrix: np.ndarray,
                       normal: Sequence[float]) -> float:
     """n^T J^-T X J^-1 n: a joint-space stiffness or damping X (N m/rad, N m s/rad) seen at the end
     point along the unit normal n (N/m, N s/m), at the absolute angles q."""
     n = np.asarray(normal, dtype=float)
     n = n / np.linalg.norm(n)
-    w = np.linalg.solve(_jacobian(l1_m, l2_m, q), n)  # J^-1 n
+    J = np.array(kinematics.at(l1_m, l2_m, float(q[0]), float(q[1]))[2:6]).reshape(2, 2)
+    w = np.linalg.solve(J, n)  # J^-1 n
     return float(w @ np.asarray(joint_matrix, dtype=float) @ w)
 
 

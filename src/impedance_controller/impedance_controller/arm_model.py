@@ -12,6 +12,8 @@ Both motors sit on the base and motor 2 sets the absolute angle of link 2, so
     M_actual    = (J I^-1 J^t)^-1 = J^-t I J^-1                                kg  (eq. 17 fixed)
 
 det J = l1 l2 sin(q2 - q1): the arm is singular where the links are parallel.
+L, J and J'q' are computed in kinematics.py (also for the laws and the lab's analysis); Ma, for the laws,
+in endpoint_inertia_terms.
 
 These are the controller's own parameters: they may differ from the simulated rig's,
 as a real controller's model differs from its hardware. No rclpy here.
@@ -24,7 +26,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["ArmModel", "DomainError", "KEYS", "as_vec2", "jacobian_sigma_min"]
+from . import kinematics
+
+__all__ = ["ArmModel", "DomainError", "KEYS", "as_vec2", "endpoint_inertia_terms", "jacobian_sigma_min"]
 
 
 class DomainError(ValueError):
@@ -100,6 +104,11 @@ class ArmModel:
                 f"i12_kgm2 = {self.i12_kgm2!r} makes I(q) not positive definite for all q: "
                 f"need i11_kgm2 * i22_kgm2 ({self.i11_kgm2 * self.i22_kgm2!r}) > i12_kgm2^2"
             )
+        # endpoint_inertia_terms' per-call constants (not a field: to_dict and equality see the parameters only):
+        # l1 l2, and the singular band sigma_min(J) < eps  <=>  det(J J^t) < eps^2 (trace(J J^t) - eps^2), with
+        # det(J J^t) = (l1 l2 sin(q2 - q1))^2 and trace = l1^2 + l2^2: no square roots on the usual path.
+        l1, l2, eps = self.l1_m, self.l2_m, self.singular_sigma_m
+        object.__setattr__(self, "_band", (l1 * l2, eps * eps * (l1 * l1 + l2 * l2 - eps * eps)))
 
     # ---- (de)serialisation: the node's flat parameters --------------------------------------------
     @classmethod
@@ -117,27 +126,22 @@ class ArmModel:
         """Plain-float dict, the inverse of from_dict."""
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
 
-    # ---- kinematics ------------------------------------------------------------------------------
+    # ---- kinematics (kinematics.py: the formulas, once) ---------------------------------------------
     def tip_position(self, q: Sequence[float]) -> np.ndarray:
         """L(q): tip position in the base frame, m."""
         q1, q2 = as_vec2("q", q)
-        return np.array([self.l1_m * math.cos(q1) + self.l2_m * math.cos(q2),
-                         self.l1_m * math.sin(q1) + self.l2_m * math.sin(q2)])
+        return np.array(kinematics.at(self.l1_m, self.l2_m, q1, q2)[0:2])
 
     def jacobian(self, q: Sequence[float]) -> np.ndarray:
         """J(q) = dL/dq, m/rad, shape (2, 2)."""
         q1, q2 = as_vec2("q", q)
-        return np.array([[-self.l1_m * math.sin(q1), -self.l2_m * math.sin(q2)],
-                         [self.l1_m * math.cos(q1), self.l2_m * math.cos(q2)]])
+        return np.array(kinematics.at(self.l1_m, self.l2_m, q1, q2)[2:6]).reshape(2, 2)
 
     def jdot_qdot(self, q: Sequence[float], qd: Sequence[float]) -> np.ndarray:
         """J'(q, q') q' (the velocity-product term of eq. 15, fixed), m/s^2."""
         q1, q2 = as_vec2("q", q)
         w1, w2 = as_vec2("qd", qd)
-        a1 = self.l1_m * w1 * w1
-        a2 = self.l2_m * w2 * w2
-        return np.array([-a1 * math.cos(q1) - a2 * math.cos(q2),
-                         -a1 * math.sin(q1) - a2 * math.sin(q2)])
+        return np.array(kinematics.at(self.l1_m, self.l2_m, q1, q2, w1, w2)[8:10])
 
     def sigma_min(self, q: Sequence[float]) -> float:
         """Smallest singular value of J(q), m (0 where the links are parallel)."""
@@ -181,3 +185,47 @@ def jacobian_sigma_min(l1: float, l2: float, s21: float) -> float:
     disc = math.sqrt(max(half_tr * half_tr - det, 0.0))
     # sigma_min^2 = det / sigma_max^2 avoids the cancellation of half_tr - disc near the singularity.
     return math.sqrt(det / (half_tr + disc))
+
+
+def endpoint_inertia_terms(model: ArmModel, j11: float, j12: float, j21: float, j22: float, s21: float, ic: float,
+                           damped: bool) -> tuple[float, float, float, bool]:
+    """(m11, m12, m22, singular): the end-point inertia Ma = J^-t I J^-1, kg, of the laws, in plain floats
+    (several times cheaper per call than numpy 2x2 products), from J row-major (m/rad), s21 = sin(q2 - q1)
+    and ic = I12 cos(q2 - q1) (kg m^2). singular: sigma_min(J) < model.singular_sigma_m. Inside that band
+    Ma is unbounded: damped=True uses the damped least-squares inverse J^# = J^t (J J^t + lambda^2 1)^-1,
+    lambda^2 = eps^2 - sigma_min^2 (law.impedance_law, which documents it), else the entries are NaN."""
+    l1l2, band = model._band
+    det = l1l2 * s21
+    singular = det * det < band
+    if not singular:
+        g11 = j22 / det
+        g12 = -j12 / det
+        g21 = -j21 / det
+        g22 = j11 / det
+    elif damped:
+        l1 = model.l1_m
+        l2 = model.l2_m
+        eps = model.singular_sigma_m
+        smin = jacobian_sigma_min(l1, l2, s21)
+        lam2 = eps * eps - smin * smin
+        a11 = j11 * j11 + j12 * j12 + lam2
+        a12 = j11 * j21 + j12 * j22
+        a22 = j21 * j21 + j22 * j22 + lam2
+        da = a11 * a22 - a12 * a12  # >= lam2 * (lam2 + l1^2 + l2^2) > 0
+        b11 = a22 / da
+        b12 = -a12 / da
+        b22 = a11 / da
+        g11 = j11 * b11 + j21 * b12
+        g12 = j11 * b12 + j21 * b22
+        g21 = j12 * b11 + j22 * b12
+        g22 = j12 * b12 + j22 * b22
+    else:
+        return math.nan, math.nan, math.nan, True
+    # Ma = Jinv^t I Jinv (symmetric).
+    i11 = model.i11_kgm2
+    i22 = model.i22_kgm2
+    h11 = i11 * g11 + ic * g21
+    h12 = i11 * g12 + ic * g22
+    h21 = ic * g11 + i22 * g21
+    h22 = ic * g12 + i22 * g22
+    return g11 * h11 + g21 * h21, g11 * h12 + g21 * h22, g12 * h12 + g22 * h22, singular

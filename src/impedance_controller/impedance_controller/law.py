@@ -18,7 +18,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .arm_model import ArmModel, DomainError, as_vec2, jacobian_sigma_min
+from .arm_model import ArmModel, DomainError, as_vec2, endpoint_inertia_terms
+from .kinematics import from_trig, to_base
 
 __all__ = ["ArmModel", "BackwardDifference", "DomainError", "Impedance", "LawOutput", "impedance_law"]
 
@@ -83,8 +84,9 @@ class Impedance:
     M: np.ndarray  # target inertia, kg, 2x2 SPD
     B: np.ndarray  # target damping, N s/m, 2x2 symmetric PSD
     K: np.ndarray  # target stiffness, N/m, 2x2 symmetric PSD
-    # Plain-float copies (m^-1 entries, B, K) for the per-call law; derived, not compared.
-    _f: tuple = field(init=False, repr=False, compare=False)
+    # The laws' per-call view, derived (not compared): plain floats, cheaper to read than numpy entries,
+    # (M^-1 11, 12, 22 in 1/kg; B 11, 12, 22 in N s/m; K 11, 12, 22 in N/m), the upper triangles row-major.
+    coefficients: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         m = _symmetric("M", "kg", _matrix("M", "kg", self.M))
@@ -108,7 +110,7 @@ class Impedance:
         object.__setattr__(self, "M", m)
         object.__setattr__(self, "B", b)
         object.__setattr__(self, "K", k)
-        object.__setattr__(self, "_f", (
+        object.__setattr__(self, "coefficients", (
             float(minv[0]), float(minv[1]), float(minv[2]),
             float(b[0, 0]), float(b[0, 1]), float(b[1, 1]),
             float(k[0, 0]), float(k[0, 1]), float(k[1, 1]),
@@ -120,7 +122,7 @@ class Impedance:
         return all(np.array_equal(getattr(self, n), getattr(other, n)) for n in ("M", "B", "K"))
 
     def __hash__(self) -> int:
-        return hash(self._f)
+        return hash(self.coefficients)
 
     @classmethod
     def isotropic(cls, m_kg: float, b_nspm: float, k_npm: float) -> "Impedance":
@@ -204,64 +206,16 @@ def impedance_law(
     if not isinstance(force_feedback, (bool, np.bool_)):
         raise DomainError(f"force_feedback must be a bool, got {force_feedback!r}")
 
-    l1 = model.l1_m
-    l2 = model.l2_m
-    c1 = math.cos(q1)
-    s1 = math.sin(q1)
     c2 = math.cos(q2)
     s2 = math.sin(q2)
     q21 = q2 - q1
     s21 = math.sin(q21)
-    ic = model.i12_kgm2 * math.cos(q21)
-    i11 = model.i11_kgm2
-    i22 = model.i22_kgm2
-
-    # J = [[j11, j12], [j21, j22]]
-    j11 = -l1 * s1
-    j12 = -l2 * s2
-    j21 = l1 * c1
-    j22 = l2 * c2
-    x1 = l1 * c1 + l2 * c2
-    x2 = l1 * s1 + l2 * s2
-    xd1 = j11 * w1 + j12 * w2
-    xd2 = j21 * w1 + j22 * w2
-
-    # Jinv: the exact inverse, or the damped least-squares inverse inside the singular band.
-    eps = model.singular_sigma_m
-    det = l1 * l2 * s21
-    # sigma_min < eps  <=>  det(J J^t) < eps^2 (trace(J J^t) - eps^2), with det(J J^t) = det^2 and
-    # trace = l1^2 + l2^2: no square roots on the usual, non-singular path.
-    singular = det * det < eps * eps * (l1 * l1 + l2 * l2 - eps * eps)
-    if not singular:
-        g11 = j22 / det
-        g12 = -j12 / det
-        g21 = -j21 / det
-        g22 = j11 / det
-    else:
-        smin = jacobian_sigma_min(l1, l2, s21)
-        lam2 = eps * eps - smin * smin
-        a11 = j11 * j11 + j12 * j12 + lam2
-        a12 = j11 * j21 + j12 * j22
-        a22 = j21 * j21 + j22 * j22 + lam2
-        da = a11 * a22 - a12 * a12  # >= lam2 * (lam2 + l1^2 + l2^2) > 0
-        b11 = a22 / da
-        b12 = -a12 / da
-        b22 = a11 / da
-        g11 = j11 * b11 + j21 * b12
-        g12 = j11 * b12 + j21 * b22
-        g21 = j12 * b11 + j22 * b12
-        g22 = j12 * b12 + j22 * b22
-
-    # Ma = Jinv^t I Jinv (symmetric).
-    h11 = i11 * g11 + ic * g21
-    h12 = i11 * g12 + ic * g22
-    h21 = ic * g11 + i22 * g21
-    h22 = ic * g12 + i22 * g22
-    m11 = g11 * h11 + g21 * h21
-    m12 = g11 * h12 + g21 * h22
-    m22 = g12 * h12 + g22 * h22
-
-    n11, n12, n22, b11_, b12_, b22_, k11, k12, k22 = impedance._f
+    x1, x2, j11, j12, j21, j22, xd1, xd2, jd1, jd2 = from_trig(model.l1_m, model.l2_m, math.cos(q1), math.sin(q1),
+                                                               c2, s2, w1, w2)
+    # Ma: J^-t I J^-1, or J^#t I J^# with the damped least-squares inverse inside the singular band.
+    m11, m12, m22, singular = endpoint_inertia_terms(model, j11, j12, j21, j22, s21,
+                                                     model.i12_kgm2 * math.cos(q21), True)
+    n11, n12, n22, b11_, b12_, b22_, k11, k12, k22 = impedance.coefficients
     # P = Ma M^-1
     p11 = m11 * n11 + m12 * n12
     p12 = m11 * n12 + m12 * n22
@@ -269,8 +223,7 @@ def impedance_law(
     p22 = m12 * n12 + m22 * n22
 
     if force_feedback:
-        f1 = c2 * fj1 - s2 * fj2
-        f2 = s2 * fj1 + c2 * fj2
+        f1, f2 = to_base(c2, s2, fj1, fj2)
     else:
         f1 = 0.0
         f2 = 0.0
@@ -280,11 +233,6 @@ def impedance_law(
     e2 = x02 - x2
     u1 = k11 * e1 + k12 * e2 - b11_ * xd1 - b12_ * xd2 - f1
     u2 = k12 * e1 + k22 * e2 - b12_ * xd1 - b22_ * xd2 - f2
-    # J' q'
-    a1 = l1 * w1 * w1
-    a2 = l2 * w2 * w2
-    jd1 = -a1 * c1 - a2 * c2
-    jd2 = -a1 * s1 - a2 * s2
     # v = P (u - F) - Ma J'q' + F, then tau = J^t v + C q'
     v1 = p11 * u1 + p12 * u2 - m11 * jd1 - m12 * jd2 + f1
     v2 = p21 * u1 + p22 * u2 - m12 * jd1 - m22 * jd2 + f2

@@ -42,19 +42,14 @@ from typing import Any, Callable, ClassVar, Sequence
 
 import numpy as np
 
-from .arm_model import ArmModel, DomainError, as_vec2
+from .kinematics import from_trig, inverse_kinematics as _inverse_kinematics, to_base, wrap_angle
+from .arm_model import ArmModel, DomainError, as_vec2, endpoint_inertia_terms
 from .law import Impedance, LawOutput, check_period, impedance_law, joint_angles
 
 __all__ = ["LAWS", "DEFAULT_LAW", "AdmittanceLaw", "Eq23Law", "JointPd", "JtPdLaw", "Law", "inverse_kinematics",
            "make_law", "wrap_angle"]
 
-_TWO_PI = 2.0 * math.pi
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)
-
-
-def wrap_angle(d: float) -> float:
-    """d wrapped to [-pi, pi), rad (the cycle's velocity rule uses the same wrap)."""
-    return (d + math.pi) % _TWO_PI - math.pi
 
 
 def _check_type(name: str, value: Any, cls: type) -> None:
@@ -117,28 +112,20 @@ class Eq23Law(Law):
 
 def _kinematics(model: ArmModel, q1: float, q2: float, w1: float, w2: float):
     """(c2, s2, J entries j11 j12 j21 j22, x1, x2, xd1, xd2) at q, q'."""
-    l1, l2 = model.l1_m, model.l2_m
-    c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
-    j11, j12, j21, j22 = -l1 * s1, -l2 * s2, l1 * c1, l2 * c2
-    return (c2, s2, j11, j12, j21, j22, l1 * c1 + l2 * c2, l1 * s1 + l2 * s2,
-            j11 * w1 + j12 * w2, j21 * w1 + j22 * w2)
+    c2, s2 = math.cos(q2), math.sin(q2)
+    x1, x2, j11, j12, j21, j22, xd1, xd2, _, _ = from_trig(
+        model.l1_m, model.l2_m, math.cos(q1), math.sin(q1), c2, s2, w1, w2)
+    return c2, s2, j11, j12, j21, j22, x1, x2, xd1, xd2
 
 
-def _endpoint_inertia(model: ArmModel, q1: float, q2: float) -> tuple[tuple[float, float, float, float], bool]:
-    """(Ma row-major, kg; singular): the arm's exact end-point inertia J^-t I J^-1 outside the band
-    sigma_min(J) < singular_sigma_m (where it is unbounded: reported NaN, singular True)."""
-    l1, l2, eps = model.l1_m, model.l2_m, model.singular_sigma_m
-    det = l1 * l2 * math.sin(q2 - q1)
-    if det * det < eps * eps * (l1 * l1 + l2 * l2 - eps * eps):  # sigma_min < eps (as law.py)
-        return _NAN4, True
-    # J^-1 = [[l2 c2, l2 s2], [-l1 c1, -l1 s1]] / det (as ArmModel.endpoint_inertia), in plain floats:
-    # several times cheaper than the numpy 2x2 products per call
-    c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
-    g11, g12, g21, g22 = l2 * c2 / det, l2 * s2 / det, -l1 * c1 / det, -l1 * s1 / det
-    i11, i22, ic = model.i11_kgm2, model.i22_kgm2, model.i12_kgm2 * math.cos(q2 - q1)
-    h11, h12, h21, h22 = i11 * g11 + ic * g21, i11 * g12 + ic * g22, ic * g11 + i22 * g21, ic * g12 + i22 * g22
-    m11, m12, m22 = g11 * h11 + g21 * h21, g11 * h12 + g21 * h22, g12 * h12 + g22 * h22
-    return (m11, m12, m12, m22), False
+def _endpoint_inertia(model: ArmModel, q1: float, q2: float, j11: float, j12: float, j21: float,
+                      j22: float) -> tuple[tuple[float, float, float, float], bool]:
+    """(Ma row-major, kg; singular): the arm's exact end-point inertia J^-t I J^-1 at q with J(q) = [[j11, j12],
+    [j21, j22]], outside the band sigma_min(J) < singular_sigma_m (where it is unbounded: NaN, singular True)."""
+    d = q2 - q1
+    m11, m12, m22, singular = endpoint_inertia_terms(model, j11, j12, j21, j22, math.sin(d),
+                                                     model.i12_kgm2 * math.cos(d), False)
+    return (m11, m12, m12, m22), singular
 
 
 def _output(t1: float, t2: float, x: tuple, xd: tuple, f: tuple, ma: tuple, g: tuple, singular: bool,
@@ -178,11 +165,11 @@ class JtPdLaw(Law):
         x01, x02 = as_vec2("x0", x0)
         check_period(period_s)
         _, _, j11, j12, j21, j22, x1, x2, xd1, xd2 = _kinematics(self.model, q1, q2, w1, w2)
-        _, _, _, b11, b12, b22, k11, k12, k22 = self.impedance._f
+        _, _, _, b11, b12, b22, k11, k12, k22 = self.impedance.coefficients
         e1, e2 = x01 - x1, x02 - x2
         u1 = k11 * e1 + k12 * e2 - b11 * xd1 - b12 * xd2
         u2 = k12 * e1 + k22 * e2 - b12 * xd1 - b22 * xd2
-        ma, singular = _endpoint_inertia(self.model, q1, q2)
+        ma, singular = _endpoint_inertia(self.model, q1, q2, j11, j12, j21, j22)
         return _output(j11 * u1 + j21 * u2, j12 * u1 + j22 * u2, (x1, x2), (xd1, xd2), (0.0, 0.0), ma,
                        (0.0, 0.0, 0.0, 0.0), singular, lambda: f"jt_pd at q={q!r}, qdot={qdot!r}, x0={x0!r}")
 
@@ -208,27 +195,9 @@ class JointPd:
 
 
 def inverse_kinematics(model: ArmModel, x: Sequence[float], elbow: float) -> tuple[tuple[float, float], bool]:
-    """Joint angles (q1, q2), rad, with L(q) = x on the elbow branch sign(sin(q2 - q1)) = sign(elbow)
-    (elbow >= 0: q2 > q1 side), and whether x was reachable.
-
-    x out of reach, or so near the boundary that sigma_min(J) < model.singular_sigma_m (the band where
-    the arm is singular): the nearest point of the same direction at sigma_min = singular_sigma_m is
-    used instead and False is returned (the reference is then not reached exactly)."""
-    x1, x2 = as_vec2("x_c", x)
-    l1, l2, eps = model.l1_m, model.l2_m, model.singular_sigma_m
-    # sigma_min(J) = eps  <=>  (l1 l2 sin d)^2 = eps^2 (l1^2 + l2^2 - eps^2), d = q2 - q1 (as law.py's band)
-    s_min = eps * math.sqrt(l1 * l1 + l2 * l2 - eps * eps) / (l1 * l2)
-    c = (x1 * x1 + x2 * x2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)  # cos d
-    c_max = math.sqrt(max(1.0 - s_min * s_min, 0.0))
-    ok = -c_max <= c <= c_max
-    if not ok:
-        c = math.copysign(c_max, c)
-    s = math.sqrt(max(1.0 - c * c, 0.0))
-    if elbow < 0.0:
-        s = -s
-    d = math.atan2(s, c)
-    q1 = math.atan2(x2, x1) - math.atan2(l2 * s, l1 + l2 * c)
-    return (wrap_angle(q1), wrap_angle(q1 + d)), ok
+    """kinematics.inverse_kinematics with the model's lengths and singular band: (q1, q2), rad, with
+    L(q) = x (m) on the elbow branch sign(sin(q2 - q1)) = sign(elbow), and whether x was reachable."""
+    return _inverse_kinematics(model.l1_m, model.l2_m, model.singular_sigma_m, as_vec2("x_c", x), elbow)
 
 
 class AdmittanceLaw(Law):
@@ -287,12 +256,12 @@ class AdmittanceLaw(Law):
         T = check_period(period_s)
         c2, s2, j11, j12, j21, j22, x1, x2, xd1, xd2 = _kinematics(self.model, q1, q2, w1, w2)
         if self.force_feedback:
-            f1, f2 = c2 * fj1 - s2 * fj2, s2 * fj1 + c2 * fj2
+            f1, f2 = to_base(c2, s2, fj1, fj2)
         else:
             f1, f2 = 0.0, 0.0
         xc1, xc2 = (x1, x2) if self._xc is None else self._xc
         vc1, vc2 = self._vc if self._xc is not None else (0.0, 0.0)
-        n11, n12, n22, b11, b12, b22, k11, k12, k22 = self.impedance._f
+        n11, n12, n22, b11, b12, b22, k11, k12, k22 = self.impedance.coefficients
         e1, e2 = xc1 - x01, xc2 - x02
         r1 = -f1 - b11 * vc1 - b12 * vc2 - k11 * e1 - k12 * e2
         r2 = -f2 - b12 * vc1 - b22 * vc2 - k12 * e1 - k22 * e2
@@ -307,7 +276,7 @@ class AdmittanceLaw(Law):
         (kp1, kp2), (kd1, kd2) = self.pd.kp_nm_per_rad, self.pd.kd_nms_per_rad
         t1 = kp1 * wrap_angle(qc1 - q1) - kd1 * w1
         t2 = kp2 * wrap_angle(qc2 - q2) - kd2 * w2
-        ma, singular = _endpoint_inertia(self.model, q1, q2)
+        ma, singular = _endpoint_inertia(self.model, q1, q2, j11, j12, j21, j22)
         out = _output(t1, t2, (x1, x2), (xd1, xd2), (f1, f2), ma, _NAN4, singular or not reachable,
                       lambda: f"admittance at q={q!r}, qdot={qdot!r}")
         self._xc, self._vc = (xc1, xc2), (vc1, vc2)  # committed only once the whole step succeeded
