@@ -110,3 +110,19 @@ def test_impedance_coefficients_are_the_inverse_mass_damping_and_stiffness():
     assert all(type(v) is float for v in imp.coefficients)
     with pytest.raises(AttributeError):
         imp.coefficients = ()
+
+
+def test_law_output_of_is_a_frozen_law_output_of_views():
+    from dataclasses import FrozenInstanceError, fields
+
+    from impedance_controller.law import LawOutput
+
+    out = LawOutput.of(tuple(float(v) for v in range(16)), True)
+    assert isinstance(out, LawOutput) and out.singular is True
+    assert [f.name for f in fields(out)] == ["torque", "x", "xdot", "force_base", "m_actual", "ff_gain", "singular"]
+    np.testing.assert_array_equal(out.torque, [0.0, 1.0])
+    np.testing.assert_array_equal(out.force_base, [6.0, 7.0])
+    np.testing.assert_array_equal(out.ff_gain, [[12.0, 13.0], [14.0, 15.0]])
+    assert out.m_actual.shape == (2, 2) and np.shares_memory(out.torque, out.ff_gain)
+    with pytest.raises(FrozenInstanceError):
+        out.torque = np.zeros(2)

@@ -155,7 +155,7 @@ class Impedance:
 class LawOutput:
     """One cycle of the law: the torque and what the controller believed (base frame).
 
-    The arrays are views of one per-call buffer (cheaper); each call returns a fresh buffer.
+    The arrays are views of one per-call buffer (cheaper; LawOutput.of); each call returns a fresh buffer.
     """
 
     torque: np.ndarray  # (2,) motor torques tau1 (link 1), tau2 (link 2, absolute), N m; always finite
@@ -165,6 +165,17 @@ class LawOutput:
     m_actual: np.ndarray  # (2, 2) end-point inertia Ma used by the law (damped near the singularity), kg
     ff_gain: np.ndarray  # (2, 2) G = Ma M^-1 - 1, dimensionless (eq. 24)
     singular: bool  # True when sigma_min(J) < model.singular_sigma_m and J^-1 was damped
+
+    @classmethod
+    def of(cls, values: Sequence[float], singular: bool) -> "LawOutput":
+        """From 16 numbers in field order (torque, x, xdot, force_base: 2 each; m_actual, ff_gain: 4 each,
+        row-major), in one buffer. It fills the instance's __dict__ itself: the frozen dataclass __init__
+        sets each field through object.__setattr__, about 1 us of a ~9 us law call (benchmarks/bench_law.py)."""
+        buf = np.array(values).reshape(8, 2)
+        out = object.__new__(cls)
+        out.__dict__.update(torque=buf[0], x=buf[1], xdot=buf[2], force_base=buf[3], m_actual=buf[4:6],
+                            ff_gain=buf[6:8], singular=singular)
+        return out
 
 
 def impedance_law(
@@ -245,18 +256,9 @@ def impedance_law(
             f"torque overflowed for q={q!r}, qdot={qdot!r}, f_joystick={f_joystick!r}, x0={x0!r}: inputs out of range"
         )
 
-    # One allocation, then row views: about 1.5 us cheaper per call than six arrays.
-    buf = np.array((t1, t2, x1, x2, xd1, xd2, f1, f2, m11, m12, m12, m22,
-                    p11 - 1.0, p12, p21, p22 - 1.0)).reshape(8, 2)
-    return LawOutput(
-        torque=buf[0],
-        x=buf[1],
-        xdot=buf[2],
-        force_base=buf[3],
-        m_actual=buf[4:6],
-        ff_gain=buf[6:8],
-        singular=singular,
-    )
+    # One allocation, then row views (LawOutput.of): about 1.5 us cheaper per call than six arrays.
+    return LawOutput.of((t1, t2, x1, x2, xd1, xd2, f1, f2, m11, m12, m12, m22, p11 - 1.0, p12, p21, p22 - 1.0),
+                        singular)
 
 
 def _number(name: str, v: Any, unit: str = "") -> float:

@@ -133,9 +133,7 @@ def _output(t1: float, t2: float, x: tuple, xd: tuple, f: tuple, ma: tuple, g: t
     if not (math.isfinite(t1) and math.isfinite(t2)):
         # what() only here: the repr of numpy inputs costs tens of us, more than the law
         raise DomainError(f"torque overflowed ({what()}): inputs out of range")
-    buf = np.array((t1, t2, *x, *xd, *f, *ma, *g)).reshape(8, 2)
-    return LawOutput(torque=buf[0], x=buf[1], xdot=buf[2], force_base=buf[3], m_actual=buf[4:6], ff_gain=buf[6:8],
-                     singular=singular)
+    return LawOutput.of((t1, t2, *x, *xd, *f, *ma, *g), singular)
 
 
 class JtPdLaw(Law):
