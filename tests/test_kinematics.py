@@ -123,6 +123,6 @@ def test_law_output_of_is_a_frozen_law_output_of_views():
     np.testing.assert_array_equal(out.torque, [0.0, 1.0])
     np.testing.assert_array_equal(out.force_base, [6.0, 7.0])
     np.testing.assert_array_equal(out.ff_gain, [[12.0, 13.0], [14.0, 15.0]])
-    assert out.m_actual.shape == (2, 2) and np.shares_memory(out.torque, out.ff_gain)
+    assert out.m_actual.shape == (2, 2) and out.torque.base is not None and out.torque.base is out.ff_gain.base
     with pytest.raises(FrozenInstanceError):
         out.torque = np.zeros(2)
