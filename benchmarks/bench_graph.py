@@ -81,7 +81,7 @@ class Probe:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, String
 
-        from rig_bus.stamp import parse_sample_label
+        from rig_bus.stamp import parse_sample_label, to_ns
         from rig_bus.state_layout import STATE_FIELDS
 
         self._ct = list(STATE_FIELDS).index("compute_time")
@@ -90,14 +90,11 @@ class Probe:
 
         def stamped(key: str):
             def cb(msg, info) -> None:
-                st = msg.header.stamp
-                d[key].append((st.sec * 1_000_000_000 + st.nanosec, info["source_timestamp"],
-                               info["received_timestamp"]))
+                d[key].append((to_ns(msg.header.stamp), info["source_timestamp"], info["received_timestamp"]))
             return cb
 
         def on_clock(msg, info) -> None:
-            c = msg.clock
-            d["clock"].append((c.sec * 1_000_000_000 + c.nanosec, info["source_timestamp"], info["received_timestamp"]))
+            d["clock"].append((to_ns(msg.clock), info["source_timestamp"], info["received_timestamp"]))
 
         def on_torque(msg, info) -> None:
             # the sample it answers (layout label sample_stamp_ns=<t_k>), 0 if it names none

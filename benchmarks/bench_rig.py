@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from rig_bus import topics
+from rig_bus.stamp import to_ns
 from rig_sim.config import RigConfig
 from rig_sim.rig import Rig
 
@@ -62,7 +63,7 @@ def bench_node(sim_s: float) -> tuple[float, int]:
         seen: dict[int, float] = {}
 
         def on_pots(m: JointState) -> None:
-            k = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+            k = to_ns(m.header.stamp)
             if k not in seen:
                 seen[k] = time.perf_counter()
                 pub.publish(Float64MultiArray(data=[0.5 - 0.5 * m.position[0], 2.4 - m.position[1]]))

@@ -25,13 +25,9 @@ import numpy as np
 import yaml
 from mcap.reader import make_reader
 
+from rig_bus.stamp import to_ns
 from hogan_lab.bags.format import CONFIG_RECORD, CUSTOM_DATA_PREFIX, MCAP_MAGIC, RECORDER_RECORD, RECOVER_HINT, BagError
 from hogan_lab.bags.schemas import message_class
-
-
-def _time_ns(t: Any) -> int:
-    """builtin_interfaces/Time -> ns."""
-    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 
 
 def _rows(topic: str, name: str, rows: list[Any]) -> np.ndarray:
@@ -152,7 +148,7 @@ class Bag:
         ms = [m for _, m in msgs]
         if type_name in ("sensor_msgs/msg/JointState", "geometry_msgs/msg/WrenchStamped",
                          "geometry_msgs/msg/PointStamped"):
-            out["stamp_ns"] = np.array([_time_ns(m.header.stamp) for m in ms], dtype=np.int64)
+            out["stamp_ns"] = np.array([to_ns(m.header.stamp) for m in ms], dtype=np.int64)
             out["stamp"] = out["stamp_ns"] * 1e-9
             out["frame_id"] = ms[0].header.frame_id if ms else ""
         if type_name == "sensor_msgs/msg/JointState":
@@ -173,7 +169,7 @@ class Bag:
             else:
                 out["columns"] = {}
         elif type_name == "rosgraph_msgs/msg/Clock":
-            out["clock_ns"] = np.array([_time_ns(m.clock) for m in ms], dtype=np.int64)
+            out["clock_ns"] = np.array([to_ns(m.clock) for m in ms], dtype=np.int64)
             out["clock"] = out["clock_ns"] * 1e-9
         elif type_name == "std_msgs/msg/Bool":
             out["data"] = np.array([m.data for m in ms], dtype=bool)

@@ -6,6 +6,8 @@ from typing import Any, Sequence
 
 import yaml
 
+from rig_bus.stamp import split_ns
+
 DEFAULT_QOS_DEPTH = 1000  # messages: subscription depth for best-effort topics (reliable ones are KEEP_ALL)
 # rmw's "infinite" duration, which rosbag2 writes as sec/nsec of INT64_MAX ns.
 INFINITE_NS = 2**63 - 1
@@ -29,7 +31,8 @@ class OfferedQos:
         """The v9 YAML mapping rosbag2_storage writes for one QoS profile."""
 
         def t(ns: int) -> dict[str, int]:
-            return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+            sec, nsec = split_ns(ns)
+            return {"sec": sec, "nsec": nsec}
 
         return {
             "history": self.history,

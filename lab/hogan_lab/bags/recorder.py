@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+from rig_bus.stamp import to_ns
 from hogan_lab.bags.format import (DEFAULT_CHUNK_BYTES, NODE_PARAM_CHANGES_SECTION, NODE_PARAMS_SECTION,
                                    PARAMETER_EVENTS, RECOVER_HINT)
 from hogan_lab.bags.metadata import write_atomic
@@ -201,7 +202,7 @@ class Recorder:
             return list(x) if hasattr(x, "tolist") or isinstance(x, tuple) else x
 
         change = {"t_ns": self.node.get_clock().now().nanoseconds,
-                  "stamp_ns": ev.stamp.sec * 1_000_000_000 + ev.stamp.nanosec, "node": ev.node,
+                  "stamp_ns": to_ns(ev.stamp), "node": ev.node,
                   "new": {p.name: plain(p.value) for p in ev.new_parameters},
                   "changed": {p.name: plain(p.value) for p in ev.changed_parameters},
                   "deleted": [p.name for p in ev.deleted_parameters]}

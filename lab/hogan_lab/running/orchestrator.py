@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from rig_bus import topics
+from rig_bus.stamp import to_s
 from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
@@ -225,7 +226,7 @@ class GraphWatcher:
         )
 
     def _on_clock(self, msg) -> None:
-        self.sim_t = msg.clock.sec + msg.clock.nanosec * 1e-9
+        self.sim_t = to_s(msg.clock)
 
     def spin(self, timeout_s: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=timeout_s)

@@ -30,6 +30,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
+from rig_bus.stamp import seconds, split_ns
 from impedance_controller.params import ControllerConfig, config_path as controller_yaml
 from impedance_controller.params import default_params as controller_defaults
 from rig_sim.config import RigConfig
@@ -139,10 +140,8 @@ class EmbeddedRun:
 
 def _stream_time(t_ns: int) -> float:
     """The trajectory node's stream time for /clock = t_ns: sec + nanosec * 1e-9 minus the first
-    clock (0), s. Not t_ns * 1e-9: the two differ in the last bit at about a quarter of the
-    instants, and x0 must be the node's to the bit."""
-    sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    return sec + nsec * 1e-9
+    clock (0), s (rig_bus.stamp.seconds, as the node's to_s): x0 must be the node's to the bit."""
+    return seconds(*split_ns(t_ns))
 
 
 # profile -> {t_ns: x0}: the x0 of a pure profile (a frozen dataclass whose position(t) depends on t

@@ -8,7 +8,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from rig_bus.stamp import parse_sample_label, split_ns, to_ns
+from rig_bus.stamp import from_ns, parse_sample_label, to_ns
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from .rig import Sample, Truth
@@ -18,12 +18,7 @@ JOYSTICK_FRAME = "joystick"
 BASE_FRAME = "base"
 
 
-def stamp(t_ns: int) -> Time:
-    """builtin_interfaces/Time from integer nanoseconds (exact)."""
-    sec, nsec = split_ns(t_ns)
-    return Time(sec=sec, nanosec=nsec)
-
-
+stamp = from_ns  # builtin_interfaces/Time from integer nanoseconds (exact)
 stamp_ns = to_ns  # integer nanoseconds from builtin_interfaces/Time
 
 

@@ -6,10 +6,10 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped
 from rosgraph_msgs.msg import Clock
 
+from rig_bus.stamp import to_s
 
-def time_to_seconds(stamp: Time) -> float:
-    """builtin_interfaces/Time -> s."""
-    return stamp.sec + stamp.nanosec * 1e-9
+
+time_to_seconds = to_s  # builtin_interfaces/Time -> s
 
 
 def clock_seconds(msg: Clock) -> float:
