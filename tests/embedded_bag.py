@@ -15,6 +15,7 @@ from hogan_lab.stability.embedded import configs, run_embedded
 from hogan_lab.running.pkgconfig import default_params
 from hogan_lab.bags.writer import BagWriter
 from rig_bus.state_layout import STATE_FIELDS, STATE_INDEX, STATE_LABEL
+from rig_bus.stamp import from_ns
 
 TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
@@ -79,7 +80,7 @@ def write_embedded_bag(path: Path, duration_s: float = 2.5, controller: dict[str
         w.add_topic(t, types[t])
 
     def stamp(t_ns: int) -> Time:
-        return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+        return from_ns(t_ns)
 
     def put(topic: str, msg: Any, log_ns: int) -> None:
         if topic in topics:

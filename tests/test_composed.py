@@ -30,6 +30,7 @@ from rig_bus import topics
 from rig_bus.state_layout import STATE_FIELDS
 
 from helpers import VENV_BIN, json_line
+from rig_bus.stamp import to_ns
 
 pytestmark = pytest.mark.graph
 
@@ -127,7 +128,7 @@ def runs(tmp_path_factory) -> dict[str, dict[str, Any]]:
 
 def _stamp(msg: Any) -> int | None:
     h = getattr(msg, "header", None)
-    return None if h is None else h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
+    return None if h is None else to_ns(h.stamp)
 
 
 def _comparable(topic: str, msg: Any) -> Any:

@@ -20,6 +20,7 @@ from impedance_controller.params import default_model
 from impedance_controller.cycle import ControllerCycle
 from impedance_controller.law import BackwardDifference, Impedance, impedance_law
 from helpers import spin_until
+from rig_bus.stamp import split_ns
 
 pytestmark = pytest.mark.graph
 
@@ -82,7 +83,7 @@ class Rig:
 
     def send(self, s_ns, q=None, f=None, x0=None, order=("x0", "pots", "joy")):
         """Publish the given inputs stamped s_ns; values may be lists of any length (for bad input)."""
-        sec, nsec = divmod(s_ns, 1_000_000_000)
+        sec, nsec = split_ns(s_ns)
         self.sent_stamps.add(s_ns)
         msgs = {}
         if q is not None:

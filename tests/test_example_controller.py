@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rig_bus.stamp import to_ns
 
 pytestmark = pytest.mark.graph
 
@@ -205,7 +206,7 @@ def run_example(mode: str, duration_s: float, tmp: Path, env: dict) -> dict:
 
 
 def _stamp(m) -> int:
-    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    return to_ns(m.header.stamp)
 
 
 def recompute(bag) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from rig_bus.stamp import to_ns
 
 pytestmark = pytest.mark.graph
 
@@ -227,7 +228,7 @@ class _Probe:
                                       lambda m: self.torque_times.append(time.monotonic()), QOS)
 
     def _on_truth(self, m: JointState) -> None:
-        self.k_max = max(self.k_max, (m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) // T_NS)
+        self.k_max = max(self.k_max, (to_ns(m.header.stamp)) // T_NS)
 
     def spin_for(self, s: float) -> None:
         end = time.monotonic() + s

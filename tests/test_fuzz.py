@@ -45,6 +45,7 @@ from helpers import spin_until  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
 from hogan_lab.running.rosenv import lease_domain, ros_env  # noqa: E402
 from rig_bus.qos import KEPT_QOS  # noqa: E402
+from rig_bus.stamp import split_ns, to_ns  # noqa: E402
 
 MAX_EXAMPLES = 50  # per topic
 FUZZ = settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=False,
@@ -94,7 +95,7 @@ def xy_ok(value) -> bool:
 
 # ---- plumbing -----------------------------------------------------------------------------------------
 def set_stamp(msg, ns: int) -> None:
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = split_ns(ns)
 
 
 @dataclass
@@ -371,7 +372,7 @@ def _rig_setup(g: Graph) -> None:
     g.data = {"pots": set(), "effort": {}, "stats": None, "answered": set(), "run": 0, "trips": 0}
 
     def k_of(m) -> int:
-        return (m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) // T_NS
+        return to_ns(m.header.stamp) // T_NS
 
     n.create_subscription(JointState, POTS, lambda m: g.data["pots"].add(k_of(m)), QOS)
     n.create_subscription(JointState, "/rig/truth/joints",

@@ -52,6 +52,7 @@ from impedance_controller.params import ControllerConfig  # noqa: E402
 from rig_sim.config import RigConfig  # noqa: E402
 from rig_sim.mechanism import absolute_inertias, inverse_kinematics  # noqa: E402
 from trajectory_virtual.profiles import profile_from_params  # noqa: E402
+from rig_bus.stamp import split_ns, to_ns  # noqa: E402
 
 RIG = RigConfig.default()
 T_S = RIG.timing.cycle_s  # 9 ms
@@ -181,7 +182,7 @@ def tracking_bound(rig: RigConfig, t_end_s: float,
 # ---- helpers -----------------------------------------------------------------------------------
 def k_of(stamp, grid: bool = True) -> int:
     """The sample index of a lockstep stamp (or, grid=False, the stamp in ns: realtime)."""
-    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+    ns = to_ns(stamp)
     if not grid:
         return ns
     assert ns % T_NS == 0, f"stamp {ns} ns is not on the {T_NS} ns grid"
@@ -232,7 +233,7 @@ class Probe:
     def publish_x0(self, k: int) -> None:
         x0 = self.x0.setdefault(k, np.asarray(PROFILE.position(k * T_S), float))
         msg = PointStamped()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * T_NS, 1_000_000_000)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = split_ns(k * T_NS)
         msg.header.frame_id = "base"
         msg.point.x, msg.point.y = float(x0[0]), float(x0[1])
         self.x0_pub.publish(msg)
@@ -561,7 +562,7 @@ def test_bad_inputs_never_give_nan_or_torque_outside_the_da_range(inproc_ros, ch
     def vandalise(k: int) -> None:
         nonlocal sent_bad_tau
         j = (k - BAD_FROM) // BAD_EVERY
-        stamp = divmod(k * T_NS, 1_000_000_000)
+        stamp = split_ns(k * T_NS)
         m = JointState(name=["q1", "q2"][: len(BAD_POTS[j % 4])] if j % 8 < 4 else [],
                        position=BAD_POTS[j % len(BAD_POTS)])
         m.header.stamp.sec, m.header.stamp.nanosec = stamp

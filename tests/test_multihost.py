@@ -55,6 +55,7 @@ import pytest
 from hogan_lab.running import netns
 from hogan_lab.running.orchestrator import GRAPH
 from hogan_lab.running.rosenv import lease_domain, multihost_dds_env, ros_env
+from rig_bus.stamp import to_ns
 
 VENV_PY = Path(sys.executable)
 CYCLE_S = 0.009  # the rig's default cycle T (rig_sim.yaml timing.cycle_s)
@@ -329,7 +330,7 @@ def coordinate(argv: list[str]) -> int:
 
     def on_pots(m, info) -> None:
         st = m.header.stamp
-        rec["pots"].append((st.sec * 1_000_000_000 + st.nanosec, info["source_timestamp"], info["received_timestamp"]))
+        rec["pots"].append((to_ns(st), info["source_timestamp"], info["received_timestamp"]))
 
     def on_torque(m, info) -> None:  # the sample it answers, if the controller names it (-1: not named)
         label = m.layout.dim[0].label if m.layout.dim else ""

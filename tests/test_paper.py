@@ -24,6 +24,7 @@ from hogan_lab.bags.bagio import open_bag
 from hogan_lab.running.orchestrator import RECORDED_TOPICS
 
 from helpers import VENV_BIN  # noqa: E402
+from rig_bus.stamp import to_ns
 STATS_TOPICS = ("/rig_sim/stats", "/impedance_controller/stats", "/trajectory_virtual/stats")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FF, NOFF = "with_force_feedback", "without_force_feedback"
@@ -230,7 +231,7 @@ def _torque_inputs_from_bag(bag: str) -> dict[str, np.ndarray]:
     msgs = _read_with_rosbags(bag)
 
     def stamp(m):
-        return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        return to_ns(m.header.stamp)
 
     def first_per_stamp(topic, value):  # lockstep resends repeat a stamp with the same data
         d: dict[int, np.ndarray] = {}

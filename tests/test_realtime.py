@@ -41,6 +41,7 @@ from hogan_lab.running.pkgconfig import default_params  # noqa: E402
 from impedance_controller.law import BackwardDifference, impedance_law  # noqa: E402
 from impedance_controller.params import ControllerConfig  # noqa: E402
 from rig_sim.config import RigConfig  # noqa: E402
+from rig_bus.stamp import to_ns  # noqa: E402
 
 T_NS = RigConfig.default().cycle_ns  # 9 ms
 RUN_S = 10.0  # wall (= rig) time of each realtime run
@@ -62,8 +63,8 @@ def test_stall_is_an_overrun_with_its_lateness_and_the_grid_holds(inproc_ros):
     stamps: list[int] = []
     t0: list[int] = []
     probe.create_subscription(JointState, "/rig/joint_pots",
-                              lambda m: stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), QOS)
-    probe.create_subscription(Time, "/rig/run_start", lambda m: t0.append(m.sec * 10**9 + m.nanosec), RUN_START_QOS)
+                              lambda m: stamps.append(to_ns(m.header.stamp)), QOS)
+    probe.create_subscription(Time, "/rig/run_start", lambda m: t0.append(to_ns(m)), RUN_START_QOS)
     ex = SingleThreadedExecutor(context=inproc_ros)
     ex.add_node(rig)
     ex.add_node(probe)
@@ -117,7 +118,7 @@ ORDERS = {
 
 
 def _stamp(m) -> int:
-    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    return to_ns(m.header.stamp)
 
 
 def recompute(bag, joystick_from_previous: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
@@ -197,7 +198,7 @@ def test_readme_realtime_run_any_start_order_recorded_from_the_first_sample(orde
     bag = open_bag(bag_dir)
     counts = bag.counts()
     stats = json.loads(list(bag.messages("/rig_sim/stats"))[-1][1].data)
-    (t0,) = [m.sec * 10**9 + m.nanosec for _, m in bag.messages("/rig/run_start")]
+    (t0,) = [to_ns(m) for _, m in bag.messages("/rig/run_start")]
     assert stats["t0_ns"] == t0
     # every sample recorded from the first, nothing lost on any of the rig's topics
     for topic in ("/rig/joint_pots", "/rig/joystick", "/rig/joystick_clipped", "/rig/truth/joints"):

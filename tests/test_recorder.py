@@ -17,6 +17,7 @@ import pytest
 import yaml
 
 from hogan_lab.bags import bagio
+from rig_bus.stamp import from_ns
 
 pytestmark = pytest.mark.graph
 
@@ -43,14 +44,13 @@ def _wait(cond, timeout_s: float, what: str, proc: subprocess.Popen | None = Non
 
 
 def _msg(topic: str, k: int):
-    from builtin_interfaces.msg import Time
     from geometry_msgs.msg import PointStamped, WrenchStamped
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
     ns = CLOCK0_NS + k * T_NS
-    stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
+    stamp = from_ns(ns)
     if topic == "/clock":
         return Clock(clock=stamp)
     if topic == "/rig/joint_pots":

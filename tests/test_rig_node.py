@@ -21,6 +21,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String  # noqa: E402
 
 from conftest import VENV_BIN  # noqa: E402
+from rig_bus.stamp import to_ns  # noqa: E402
 
 T_NS = 9_000_000
 POT_LSB = 2 * math.pi / 4096
@@ -49,7 +50,7 @@ class Run:
 
 
 def _k(stamp) -> int:
-    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+    ns = to_ns(stamp)
     assert ns % T_NS == 0, f"stamp {ns} ns is not on the 9 ms grid"
     return ns // T_NS
 

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 from helpers import spin_until
+from rig_bus.stamp import from_ns, split_ns, to_ns
 
 pytestmark = pytest.mark.graph
 
@@ -44,7 +45,7 @@ def _clock(t_ns: int):
     from rosgraph_msgs.msg import Clock
 
     m = Clock()
-    m.clock.sec, m.clock.nanosec = divmod(t_ns, 1_000_000_000)
+    m.clock.sec, m.clock.nanosec = split_ns(t_ns)
     return m
 
 
@@ -57,7 +58,7 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
     for i, ns in enumerate(stamps_ns):
         clock_pub.publish(_clock(ns))
         assert spin_until(ex, lambda: len(got) == i + 1, 5.0), f"no x0 for clock {ns} ns"
-    assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in got] == stamps_ns
+    assert [to_ns(m.header.stamp) for m in got] == stamps_ns
     assert all(m.header.frame_id == "base" for m in got)
     c = default_profile("circle")
     for m, ns in zip(got, stamps_ns):
@@ -88,7 +89,7 @@ def test_waiter_takes_every_waiting_message_and_runs_timers(lockstep_graph):
     while (len(got) < len(stamps_ns) or not fired) and time.monotonic() < end:
         waiter.spin_once(0.05)
     node.destroy_timer(timer)
-    assert [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in got] == stamps_ns
+    assert [to_ns(m.header.stamp) for m in got] == stamps_ns
     assert fired and node.counts["x0_published"] == len(stamps_ns)
     # the messages came through the Waiter's own takes (its first, executor pass may run one of them)
     assert waiter.counts["taken"] >= len(stamps_ns) and waiter.counts["wakeups"] <= waiter.counts["taken"]
@@ -152,7 +153,7 @@ def test_realtime_answers_each_sample_with_its_stamp_from_the_rigs_start(inproc_
 
     def send(s_ns: int) -> None:
         m = JointState(name=["q1", "q2"], position=[0.1, 2.0])
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(s_ns, 1_000_000_000)
+        m.header.stamp.sec, m.header.stamp.nanosec = split_ns(s_ns)
         pots.publish(m)
 
     try:
@@ -162,7 +163,7 @@ def test_realtime_answers_each_sample_with_its_stamp_from_the_rigs_start(inproc_
         for s_ns in sent[:3]:  # before t_0 is known: held
             send(s_ns)
         assert not spin_until(ex, lambda: len(got) > 0, 0.3)
-        start.publish(Time(sec=t0 // 1_000_000_000, nanosec=t0 % 1_000_000_000))
+        start.publish(from_ns(t0))
         assert spin_until(ex, lambda: len(got) >= 3, 10.0)
         send(t0 - T)  # an older run's sample: ignored
         send(sent[2])  # a repeat: ignored
@@ -174,7 +175,7 @@ def test_realtime_answers_each_sample_with_its_stamp_from_the_rigs_start(inproc_
         ex.shutdown()
         node.destroy_node()
         probe.destroy_node()
-    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in got]
+    stamps = [to_ns(m.header.stamp) for m in got]
     assert stamps == sent, "one x0 per sample, stamped with exactly the sample's stamp"
     prof = build_profiles(default_params())["circle"]
     for m, s_ns in zip(got, sent):

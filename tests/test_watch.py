@@ -22,6 +22,7 @@ from rig_sim import markers as M
 from rig_sim.config import RigConfig
 
 from helpers import REPO  # noqa: E402
+from rig_bus.stamp import to_ns
 
 TOL_M = 1e-9
 
@@ -42,7 +43,7 @@ def _by_stamp(msgs):
     out = {}
     for _t, m in msgs:
         h = m.header if hasattr(m, "header") else m.markers[0].header
-        out.setdefault(h.stamp.sec * 10**9 + h.stamp.nanosec, m)  # resends repeat a sample: the first
+        out.setdefault(to_ns(h.stamp), m)  # resends repeat a sample: the first
     return out
 
 
