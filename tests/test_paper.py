@@ -25,6 +25,7 @@ from hogan_lab.running.orchestrator import RECORDED_TOPICS
 
 from helpers import VENV_BIN  # noqa: E402
 from rig_bus.stamp import to_ns
+
 STATS_TOPICS = ("/rig_sim/stats", "/impedance_controller/stats", "/trajectory_virtual/stats")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FF, NOFF = "with_force_feedback", "without_force_feedback"
