@@ -47,7 +47,9 @@ import numpy as np
 
 from common import RssSampler, count_figure, figure, period_figure, scalar
 from rig_bus import topics
-from hogan_lab.running.orchestrator import NODE_NAMES, NodeProcess, OrchestratorError, console_script, GraphWatcher
+from hogan_lab.running.graphwait import NotConnected, wait_connected
+from hogan_lab.running.orchestrator import (NODE_NAMES, GraphWatcher, NodeProcess, OrchestratorError, console_script,
+                                            graph_edges)
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
 
@@ -123,9 +125,6 @@ class Probe:
             n.create_subscription(String, topic, on_stats(name),
                                   QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
 
-    def matched(self) -> bool:
-        return all(s.get_publisher_count() > 0 for s in self.subs)
-
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.array(v, dtype=float if k == "state" else np.int64).reshape(-1, 3) for k, v in self.data.items()}
 
@@ -182,14 +181,17 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
                     p.start()
                 watcher = GraphWatcher(lease.domain_id)
                 pr = Probe(watcher.node, mode == "lockstep", clock_only=probe == "clock") if probe else None
-                deadline = time.monotonic() + CONNECT_TIMEOUT_S
                 lockstep = mode == "lockstep"
-                while missing_links(watcher, lockstep) or (pr is not None and not pr.matched()):
+
+                def alive() -> list[str]:
                     _alive(procs)
-                    if time.monotonic() > deadline:
-                        raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: "
-                                                + "; ".join(missing_links(watcher, lockstep) or ["probe not matched"]))
-                    watcher.spin(0.05)
+                    return []
+
+                try:
+                    wait_connected(watcher.node, watcher.spin, graph_edges(lockstep), CONNECT_TIMEOUT_S,
+                                   own=pr.subs if pr is not None else (), check=alive)
+                except NotConnected as exc:
+                    raise OrchestratorError(str(exc)) from None
                 sampler = RssSampler({n: p.proc.pid for n, p in procs.items()}, rss_period_s or 1.0)
                 if rss_period_s:
                     sampler.__enter__()
@@ -228,11 +230,6 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
     finally:
         if tmp is not None:
             tmp.cleanup()
-
-
-def missing_links(watcher: GraphWatcher, lockstep: bool) -> list[str]:
-    """The orchestrator's graph check; in realtime there is no /clock, so its edges are not expected."""
-    return [m for m in watcher.missing_links() if lockstep or not m.startswith("/clock:")]
 
 
 def _alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = ()) -> None:

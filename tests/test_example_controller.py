@@ -53,6 +53,7 @@ pytestmark = pytest.mark.graph
 rclpy = pytest.importorskip("rclpy")
 from helpers import REPO, VENV_BIN, json_line, spin_until  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
+from hogan_lab.running.graphwait import wait_connected  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
 from hogan_lab.running.pkgconfig import default_params  # noqa: E402
 from impedance_controller.arm_model import ArmModel  # noqa: E402
@@ -149,12 +150,11 @@ def _wait_for_graph(env: dict, procs: dict[str, NodeProcess], links: dict[str, t
         ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
 
-        def ready() -> bool:
+        def alive() -> list[str]:
             for p in procs.values():
                 assert p.alive(), f"{p.name} died:\n{p.tail(30)}"
-            return all(set(subs) <= {i.node_name for i in node.get_subscriptions_info_by_topic(topic)}
-                       for topic, subs in links.items())
-        spin_until(ex, ready, 30.0, what=f"the graph {links}")
+            return []
+        wait_connected(node, ex.spin_once, {t: (None, subs) for t, subs in links.items()}, 30.0, check=alive)
         from std_srvs.srv import Trigger
 
         cli = node.create_client(Trigger, "/rig_sim/start")

@@ -53,6 +53,7 @@ from rig_sim.config import RigConfig  # noqa: E402
 from rig_sim.mechanism import absolute_inertias, inverse_kinematics  # noqa: E402
 from trajectory_virtual.profiles import profile_from_params  # noqa: E402
 from rig_bus.stamp import split_ns, to_ns  # noqa: E402
+from hogan_lab.running.graphwait import wait_connected  # noqa: E402
 
 RIG = RigConfig.default()
 T_S = RIG.timing.cycle_s  # 9 ms
@@ -238,15 +239,10 @@ class Probe:
         msg.point.x, msg.point.y = float(x0[0]), float(x0[1])
         self.x0_pub.publish(msg)
 
-    def nodes_on(self, topic: str, subs: bool) -> set[str]:
-        f = self.node.get_subscriptions_info_by_topic if subs else self.node.get_publishers_info_by_topic
-        return {i.node_name for i in f(topic)}
-
     def wait_graph(self, edges: dict[str, tuple[str, str]], timeout_s: float = 30.0) -> None:
-        """Wait until each topic has its publisher node and subscriber node (discovery, not sleeps)."""
-        def ok() -> bool:
-            return all(p in self.nodes_on(t, False) and s in self.nodes_on(t, True) for t, (p, s) in edges.items())
-        spin_until(self.ex, ok, timeout_s, f"the graph {edges}")
+        """Wait until each topic has its publisher node and subscriber node, and the x0 we play has a reader."""
+        wait_connected(self.node, self.ex.spin_once, {t: (p, (s,)) for t, (p, s) in edges.items()}, timeout_s,
+                       own=[self.x0_pub] if self.x0_pub is not None else [])
 
     def set_params(self, params: list[tuple[str, object]], timeout_s: float = 10.0):
         from rcl_interfaces.srv import SetParameters

@@ -322,6 +322,7 @@ def coordinate(argv: list[str]) -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
+    from hogan_lab.running.graphwait import NotConnected, wait_connected
     from hogan_lab.running.orchestrator import GraphWatcher
 
     w = GraphWatcher(int(os.environ["ROS_DOMAIN_ID"]))
@@ -346,21 +347,12 @@ def coordinate(argv: list[str]) -> int:
             w.node.create_subscription(Float64MultiArray, "/impedance_controller/state", on_state, qos)]
     try:
         edges = {t: e for t, e in EDGES.items() if a.mode == "lockstep" or t != "/clock"}
-        deadline = time.monotonic() + a.timeout
-        while True:
-            missing = []
-            for topic, (pub, readers) in edges.items():
-                pubs = {i.node_name for i in w.node.get_publishers_info_by_topic(topic)}
-                got = {i.node_name for i in w.node.get_subscriptions_info_by_topic(topic)}
-                missing += [f"{topic}: no publisher {pub}"] * (pub not in pubs)
-                missing += [f"{topic}: no subscriber {r}" for r in readers if r not in got]
-            missing += [f"probe reader {s.topic_name} unmatched" for s in subs if s.get_publisher_count() == 0]
-            if not missing and Path(a.ready).exists():
-                break
-            if time.monotonic() > deadline:
-                print(f"failed: graph not connected: {'; '.join(missing) or 'recorder not ready'}", flush=True)
-                return 1
-            w.spin(0.05)
+        try:
+            wait_connected(w.node, w.spin, edges, a.timeout, own=subs,
+                           check=lambda: [] if Path(a.ready).exists() else ["recorder not ready"])
+        except NotConnected as exc:
+            print(f"failed: {exc}", flush=True)
+            return 1
         print("connected", flush=True)
         sys.stdin.readline()
         print(f"started {w.call_start(a.timeout)}", flush=True)

@@ -116,12 +116,24 @@ def _graph(env: dict, tmp_path, duration_s: float, realtime_idle: bool = False) 
     return procs
 
 
-def _wait_nodes(ex, probe, names, procs, timeout_s: float = 30.0) -> None:
-    def up():
+def _wait_connected(ex, probe, procs, own, timeout_s: float = 30.0) -> None:
+    """The lockstep graph as the orchestrator waits for it, our readers `own` matched, and the realtime
+    idle nodes (if started) reading the pots and the rig's start."""
+    from hogan_lab.running.graphwait import wait_connected
+    from hogan_lab.running.orchestrator import graph_edges
+    from rig_bus import topics
+
+    edges = graph_edges(lockstep=True)
+    if "controller_rt" in procs:
+        pub, subs = edges[topics.JOINT_POTS]
+        edges[topics.JOINT_POTS] = (pub, (*subs, "controller_rt", "trajectory_rt"))
+        edges[topics.RUN_START] = (None, ("trajectory_rt",))
+
+    def alive() -> list[str]:
         for n, p in procs.items():
             assert p.poll() is None, f"{n} exited early ({p.returncode})"
-        return {f"/{n}" for n in names} <= _graph_names(probe)
-    spin_until(ex, up, timeout_s, what=f"the nodes {sorted(names)} in the graph")
+        return []
+    wait_connected(probe, ex.spin_once, edges, timeout_s, own=own, check=alive)
 
 
 def _term_all(procs: dict[str, subprocess.Popen], tmp_path) -> dict[str, tuple[int | None, float]]:
@@ -159,12 +171,12 @@ def test_sigterm_ends_every_node_within_2s(state, inproc_ros, child_env, tmp_pat
 
     probe = Node("term_probe", context=inproc_ros)
     clocks: list = []
-    probe.create_subscription(Clock, "/clock", clocks.append, QOS)
+    clock_sub = probe.create_subscription(Clock, "/clock", clocks.append, QOS)
     ex = SingleThreadedExecutor(context=inproc_ros)
     ex.add_node(probe)
     procs = _graph(child_env, tmp_path, duration_s=60.0 if state == "mid" else 0.3, realtime_idle=state == "before")
     try:
-        _wait_nodes(ex, probe, procs, procs)
+        _wait_connected(ex, probe, procs, [clock_sub])
         if state == "before":
             spin_until(ex, lambda: False, 2.0)  # idle a while: timers and watchdogs running
             assert not clocks

@@ -26,6 +26,7 @@ from typing import Any, Callable, Sequence
 from rig_bus import topics
 from rig_bus.stamp import to_s
 from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
+from hogan_lab.running.graphwait import NotConnected, wait_connected
 from hogan_lab.running.pkgconfig import write_params_file
 from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, multihost_dds_env, ros_env
 from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenario, ScenarioError, Variant,
@@ -231,25 +232,6 @@ class GraphWatcher:
     def spin(self, timeout_s: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=timeout_s)
 
-    def missing_links(self, lockstep: bool = True, controller: str = BUILTIN_CONTROLLER) -> list[str]:
-        """Graph edges not yet in place (publisher node -> subscriber node on a topic); `controller`:
-        the controller's node name, in place of impedance_controller."""
-        missing = []
-        graph = GRAPH if lockstep else {t: e for t, e in {**GRAPH, **GRAPH_REALTIME}.items() if t != topics.CLOCK}
-        name = {BUILTIN_CONTROLLER: controller}
-        for topic, (pub, subs) in graph.items():
-            if controller != BUILTIN_CONTROLLER and topic in OPTIONAL_FOR_FOREIGN:
-                subs = tuple(x for x in subs if x != BUILTIN_CONTROLLER)
-            pub, subs = name.get(pub, pub), tuple(name.get(x, x) for x in subs)
-            pubs = {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
-            got = {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
-            if pub not in pubs:
-                missing.append(f"{topic}: no publisher {pub}")
-            for s in subs:
-                if s not in got:
-                    missing.append(f"{topic}: no subscriber {s}")
-        return missing
-
     def call_start(self, timeout_s: float) -> str:
         from std_srvs.srv import Trigger
 
@@ -275,6 +257,19 @@ class GraphWatcher:
                 self.node.destroy_node()
             finally:
                 self._rclpy.try_shutdown(context=self.ctx)
+
+
+def graph_edges(lockstep: bool = True, controller: str = BUILTIN_CONTROLLER) -> dict[str, tuple[str, tuple[str, ...]]]:
+    """The edges (graphwait.Edges) that must be in place before the rig may start; `controller`: the
+    controller's node name, in place of impedance_controller."""
+    graph = GRAPH if lockstep else {t: e for t, e in {**GRAPH, **GRAPH_REALTIME}.items() if t != topics.CLOCK}
+    name = {BUILTIN_CONTROLLER: controller}
+    edges = {}
+    for topic, (pub, subs) in graph.items():
+        if controller != BUILTIN_CONTROLLER and topic in OPTIONAL_FOR_FOREIGN:
+            subs = tuple(x for x in subs if x != BUILTIN_CONTROLLER)
+        edges[topic] = (name.get(pub, pub), tuple(name.get(x, x) for x in subs))
+    return edges
 
 
 class Progress:
@@ -456,18 +451,20 @@ def run_variant(
                 phases["start_to_recorder_ready"] = time.monotonic() - t_start  # = connected: the process's own check
             else:
                 watcher = GraphWatcher(lease.domain_id)
-            while watcher is not None:
-                _check_cancel(cancel)
-                _check_alive(procs, bag=bag)
-                missing = watcher.missing_links(lockstep, cname)
-                if ready.exists() and "start_to_recorder_ready" not in phases:
-                    phases["start_to_recorder_ready"] = time.monotonic() - t_start
-                if not missing and ready.exists():
-                    break
-                if time.monotonic() > deadline:
-                    why = "; ".join(missing) if missing else "the recorder never reported ready"
-                    raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: {why}")
-                watcher.spin(0.05)
+
+                def recorder_ready() -> list[str]:
+                    _check_cancel(cancel)
+                    _check_alive(procs, bag=bag)
+                    if not ready.exists():
+                        return ["the recorder never reported ready"]
+                    phases.setdefault("start_to_recorder_ready", time.monotonic() - t_start)
+                    return []
+
+                try:
+                    wait_connected(watcher.node, watcher.spin, graph_edges(lockstep, cname),
+                                   max(0.0, deadline - time.monotonic()), check=recorder_ready)
+                except NotConnected as exc:
+                    raise OrchestratorError(str(exc)) from None
             phases["start_to_connected"] = time.monotonic() - t_start
             if before_start:
                 before_start(procs)
