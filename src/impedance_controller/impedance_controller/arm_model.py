@@ -166,14 +166,14 @@ class ArmModel:
         """M_actual(q) = (J I^-1 J^t)^-1 = J^-t I J^-1, kg (eq. 17 fixed), exact.
 
         Grows without bound near the singularity; raises DomainError where J is exactly singular.
-        The law uses a damped version instead (law.py).
+        The laws use endpoint_inertia_terms instead (plain floats; damped in the band for eq. 23).
         """
         q1, q2 = as_vec2("q", q)
         det = self.l1_m * self.l2_m * math.sin(q2 - q1)
         if det == 0.0:
             raise DomainError(f"q = ({q1!r}, {q2!r}) is singular (links parallel): M_actual is unbounded")
-        jinv = np.array([[self.l2_m * math.cos(q2), self.l2_m * math.sin(q2)],
-                         [-self.l1_m * math.cos(q1), -self.l1_m * math.sin(q1)]]) / det
+        _, _, j11, j12, j21, j22, *_ = kinematics.at(self.l1_m, self.l2_m, q1, q2)
+        jinv = np.array([[j22, -j12], [-j21, j11]]) / det  # the adjugate of J over det J
         ma = jinv.T @ self.inertia((q1, q2)) @ jinv
         return 0.5 * (ma + ma.T)  # symmetric by construction; remove rounding asymmetry
 
