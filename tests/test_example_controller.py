@@ -46,12 +46,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rig_bus.stamp import to_ns
 
 pytestmark = pytest.mark.graph
 
 rclpy = pytest.importorskip("rclpy")
 from helpers import REPO, T_NS, VENV_BIN, json_line, spin_until, start_node, wait_for_log  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
+from hogan_lab.running.graphwait import wait_connected  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
 from hogan_lab.running.pkgconfig import default_params  # noqa: E402
 from impedance_controller.arm_model import ArmModel  # noqa: E402
@@ -141,12 +143,11 @@ def _wait_for_graph(env: dict, procs: dict[str, NodeProcess], links: dict[str, t
         ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
 
-        def ready() -> bool:
+        def alive() -> list[str]:
             for p in procs.values():
                 assert p.alive(), f"{p.name} died:\n{p.tail(30)}"
-            return all(set(subs) <= {i.node_name for i in node.get_subscriptions_info_by_topic(topic)}
-                       for topic, subs in links.items())
-        spin_until(ex, ready, 30.0, what=f"the graph {links}")
+            return []
+        wait_connected(node, ex.spin_once, {t: (None, subs) for t, subs in links.items()}, 30.0, check=alive)
         from std_srvs.srv import Trigger
 
         cli = node.create_client(Trigger, "/rig_sim/start")
@@ -198,7 +199,7 @@ def run_example(mode: str, duration_s: float, tmp: Path, env: dict) -> dict:
 
 
 def _stamp(m) -> int:
-    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    return to_ns(m.header.stamp)
 
 
 def recompute(bag) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:

@@ -51,6 +51,8 @@ from impedance_controller.params import ControllerConfig  # noqa: E402
 from rig_sim.config import RigConfig  # noqa: E402
 from rig_sim.mechanism import absolute_inertias, inverse_kinematics  # noqa: E402
 from trajectory_virtual.profiles import profile_from_params  # noqa: E402
+from rig_bus.stamp import split_ns, to_ns  # noqa: E402
+from hogan_lab.running.graphwait import wait_connected  # noqa: E402
 
 RIG = RigConfig.default()
 DA_LIMIT_NM = RIG.dac.full_scale_nm  # 8.5 N m, the D/A range (and the controller's clip)
@@ -178,7 +180,7 @@ def tracking_bound(rig: RigConfig, t_end_s: float,
 # ---- helpers -----------------------------------------------------------------------------------
 def k_of(stamp, grid: bool = True) -> int:
     """The sample index of a lockstep stamp (or, grid=False, the stamp in ns: realtime)."""
-    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+    ns = to_ns(stamp)
     if not grid:
         return ns
     assert ns % T_NS == 0, f"stamp {ns} ns is not on the {T_NS} ns grid"
@@ -228,20 +230,15 @@ class Probe:
     def publish_x0(self, k: int) -> None:
         x0 = self.x0.setdefault(k, np.asarray(PROFILE.position(k * T_S), float))
         msg = PointStamped()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * T_NS, 1_000_000_000)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = split_ns(k * T_NS)
         msg.header.frame_id = "base"
         msg.point.x, msg.point.y = float(x0[0]), float(x0[1])
         self.x0_pub.publish(msg)
 
-    def nodes_on(self, topic: str, subs: bool) -> set[str]:
-        f = self.node.get_subscriptions_info_by_topic if subs else self.node.get_publishers_info_by_topic
-        return {i.node_name for i in f(topic)}
-
     def wait_graph(self, edges: dict[str, tuple[str, str]], timeout_s: float = 30.0) -> None:
-        """Wait until each topic has its publisher node and subscriber node (discovery, not sleeps)."""
-        def ok() -> bool:
-            return all(p in self.nodes_on(t, False) and s in self.nodes_on(t, True) for t, (p, s) in edges.items())
-        spin_until(self.ex, ok, timeout_s, f"the graph {edges}")
+        """Wait until each topic has its publisher node and subscriber node, and the x0 we play has a reader."""
+        wait_connected(self.node, self.ex.spin_once, {t: (p, (s,)) for t, (p, s) in edges.items()}, timeout_s,
+                       own=[self.x0_pub] if self.x0_pub is not None else [])
 
     def set_params(self, params: list[tuple[str, object]], timeout_s: float = 10.0):
         from rcl_interfaces.srv import SetParameters
@@ -561,7 +558,7 @@ def test_bad_inputs_never_give_nan_or_torque_outside_the_da_range(inproc_ros, ch
     def vandalise(k: int) -> None:
         nonlocal sent_bad_tau
         j = (k - BAD_FROM) // BAD_EVERY
-        stamp = divmod(k * T_NS, 1_000_000_000)
+        stamp = split_ns(k * T_NS)
         m = JointState(name=["q1", "q2"][: len(BAD_POTS[j % 4])] if j % 8 < 4 else [],
                        position=BAD_POTS[j % len(BAD_POTS)])
         m.header.stamp.sec, m.header.stamp.nanosec = stamp
