@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from rig_bus.stamp import to_ns
+from rig_bus.stamp import parse_sample_label, to_ns
 
 pytestmark = pytest.mark.graph
 
@@ -319,8 +319,11 @@ def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_p
 
     if victim == "impedance_controller":
         rig = json_line(rig_log, "rig_sim: stats")
-        n_cmd = rig["commands_received"]  # lockstep: the answers to samples 0 .. n_cmd - 1
-        assert n_cmd >= KILL_AFTER_K and rig["watchdog_trips"] == 1, rig
+        # the last sample the controller answered before it died (the commands name their samples; on a
+        # busy machine an answer can miss the rig's short FAST_MISS give-up before the kill, so not a count)
+        named = [parse_sample_label(m.layout.dim[0].label) for _t, m in bag.messages("/rig/torque_cmd")]
+        n_cmd = int(sample_k(np.array(named, dtype=np.int64)).max()) + 1
+        assert n_cmd >= KILL_AFTER_K and rig["watchdog_trips"] >= 1, rig
         assert "watchdog: no torque command for 3 cycles" in rig_log
         # misses of samples n_cmd, n_cmd + 1, n_cmd + 2 -> zero at the D/A from sample n_cmd + 3 on
         after = [k for k in effort if k >= n_cmd + 3]

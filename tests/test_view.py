@@ -250,13 +250,20 @@ def test_foxglove_client_watches_tunes_and_starts_a_realtime_run(view_client, tm
     old_ok = [np.allclose(tau, a, rtol=0, atol=1e-9) for _s, tau, a, _b in rows]
     new_ok = [np.allclose(tau, b, rtol=0, atol=1e-9) for _s, tau, _a, b in rows]
     differ = [not np.allclose(a, b, rtol=0, atol=1e-9) for _s, _tau, a, b in rows]
+    # where the two B give the same torque (a still arm: q' = 0 at the pots' resolution) the sample does not
+    # say which B it had: the change lies after the last sample that was surely the old B's and at or before
+    # the first that was surely the new one's
     first_new = next(i for i, (o, n, d) in enumerate(zip(old_ok, new_ok, differ)) if n and d)
-    assert all(old_ok[:first_new]), [rows[i][0] for i in range(first_new) if not old_ok[i]]
+    last_old = max(i for i, (o, n, d) in enumerate(zip(old_ok, new_ok, differ)) if o and d)
+    assert last_old < first_new, (rows[last_old][0], rows[first_new][0])
+    assert all(old_ok[:last_old + 1]), [rows[i][0] for i in range(last_old + 1) if not old_ok[i]]
     assert all(new_ok[first_new:]), [rows[i][0] for i in range(first_new, len(rows)) if not new_ok[i]]
+    assert all(old_ok[i] and new_ok[i] for i in range(last_old + 1, first_new))  # the undecided ones
     assert sum(differ[first_new:]) > 50  # the new B acted (the arm moved)
     stamps = sorted(js_pots)
     seen_at_answer = stamps[min(len(stamps) - 1, b_answer["pots_seen"] + 2)]
-    assert int(set_b["after_stamp_ns"]) < rows[first_new][0] <= seen_at_answer, (set_b, rows[first_new][0])
+    assert int(set_b["after_stamp_ns"]) < rows[first_new][0], (set_b, rows[first_new][0])
+    assert rows[last_old][0] < seen_at_answer, (set_b, b_answer["pots_seen"], rows[last_old][0])
 
     # K < 0: the node's refusal, as an error status with its reason, and the old K back
     from impedance_controller.law import Impedance
