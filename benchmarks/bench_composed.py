@@ -34,7 +34,7 @@ LOG_STAMP = re.compile(r"^\[INFO\] \[(\d+\.\d+)\] \[rig_sim\]: (start: lockstep|
 
 def run_composed(sim_s: float, record: bool) -> dict[str, Any]:
     """One hogan-composed run; sim s per wall s between the rig's start and done lines, and the process wall."""
-    from hogan_lab.running.rosenv import lease_domain, ros_env
+    from hogan_lab.base.rosenv import lease_domain, ros_env
 
     with tempfile.TemporaryDirectory(prefix="hogan-bench-composed-") as tmp, lease_domain() as lease:
         params = Path(tmp) / "params.yaml"

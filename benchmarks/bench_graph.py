@@ -50,8 +50,8 @@ from rig_bus import topics
 from hogan_lab.running.graphwait import NotConnected, wait_connected
 from hogan_lab.running.orchestrator import (NODE_NAMES, GraphWatcher, NodeProcess, OrchestratorError, console_script,
                                             graph_edges)
-from hogan_lab.running.pkgconfig import write_params_file
-from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
+from hogan_lab.base.nodeparams import write_params_file
+from hogan_lab.base.rosenv import ensure_local_discovery, lease_domain, ros_env
 
 CONNECT_TIMEOUT_S = 40.0  # processes start in 2-10 s on a loaded 2-core machine, then discovery
 

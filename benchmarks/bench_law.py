@@ -20,7 +20,7 @@ import numpy as np
 
 from impedance_controller.params import default_model
 from impedance_controller.arm_model import ArmModel
-from impedance_controller.law import BackwardDifference, Impedance, impedance_law
+from impedance_controller.eq23 import BackwardDifference, Impedance, impedance_law
 
 LSI11_CYCLE_S = 9e-3  # the paper's computational cycle, s
 

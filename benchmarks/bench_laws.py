@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from impedance_controller.law import impedance_law
+from impedance_controller.eq23 import impedance_law
 from impedance_controller.laws import LAWS
 from impedance_controller.params import ControllerConfig, default_params
 

@@ -65,7 +65,7 @@ def fixed_costs(repeats: int = 3) -> dict[str, float]:
         "python start, with the ros_wheels re-exec": ([py, "-c", "pass"], fresh, False),
         "python start, re-exec already done": ([py, "-c", "pass"], done, False),
         "import rclpy (re-exec included)": ([py, "-c", "import rclpy"], fresh, False),
-        "import hogan_lab.analysis.paper (re-exec included)": ([py, "-c", "import hogan_lab.analysis.paper"], fresh,
+        "import hogan_lab.mainjob (re-exec included)": ([py, "-c", "import hogan_lab.mainjob"], fresh,
                                                               False),
     }
     out = {}

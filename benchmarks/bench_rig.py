@@ -50,7 +50,7 @@ def bench_node(sim_s: float) -> tuple[float, int]:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from hogan_lab.running.rosenv import lease_domain, ros_env
+    from hogan_lab.base.rosenv import lease_domain, ros_env
 
     qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
     with lease_domain() as lease:

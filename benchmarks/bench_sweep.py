@@ -77,9 +77,9 @@ def _forget_cells() -> None:
     if memo is not None:
         for k in [k for k in memo if isinstance(k[0], sweep.Cell)]:
             del memo[k]
-    from hogan_lab.stability import stability
+    from hogan_lab.stability import criterion
 
-    step = getattr(stability, "_ideal_step", None)
+    step = getattr(criterion, "_ideal_step", None)
     if step is not None and hasattr(step, "cache_clear"):
         step.cache_clear()
 
@@ -127,7 +127,7 @@ class Parts:
 
 def _instrument(parts: Parts) -> None:
     """Timers around each part of a cell (the names exist in the code before and after issue 14)."""
-    from hogan_lab.stability import embedded, sampled, stability
+    from hogan_lab.stability import criterion, inprocess, sampled
     from impedance_controller.cycle import ControllerCycle
     from rig_sim.mechanism import Mechanism
     from rig_sim.rig import Rig
@@ -135,9 +135,9 @@ def _instrument(parts: Parts) -> None:
 
     parts.wrap(sweep, "run_cell", "run_cell rest (the row)")
     parts.wrap(sweep, "_setup", "set-up: the cell's parameters (_setup)")
-    parts.wrap(embedded, "configs", "set-up: configs (YAML, validation)")
+    parts.wrap(inprocess, "configs", "set-up: configs (YAML, validation)")
     parts.wrap(sweep, "cell_key", "cell key (cell_key)")
-    parts.wrap(embedded, "run_embedded", "embedded loop rest (recording, checks)")
+    parts.wrap(inprocess, "run_embedded", "embedded loop rest (recording, checks)")
     parts.wrap(Rig, "__init__", "set-up: pymunk space (Rig())")
     parts.wrap(Mechanism, "run", "physics: pymunk stepping (Mechanism.run)")
     parts.wrap(Mechanism, "state", "rig: mechanism state (Mechanism.state)")
@@ -147,24 +147,24 @@ def _instrument(parts: Parts) -> None:
     parts.wrap(Rig, "command", "rig: D/A quantisation (Rig.command)")
     parts.wrap(ControllerCycle, "offer", "controller cycle (offer: pairing, velocity, law, clip)")
     parts.wrap(CircleProfile, "position", "x0 (profile)")
-    parts.wrap(embedded.ProbeProfile, "position", "x0 (profile)")
-    parts.wrap(stability, "normal_ideal", "the ideal (normal_ideal)")
-    parts.wrap(stability, "classify", "criterion (classify, without the ideal)")
+    parts.wrap(inprocess.ProbeProfile, "position", "x0 (profile)")
+    parts.wrap(criterion, "normal_ideal", "the ideal (normal_ideal)")
+    parts.wrap(criterion, "classify", "criterion (classify, without the ideal)")
     parts.wrap(sampled, "predicted_label", "sampled analysis (predicted_label)")
 
 
 def _import_s() -> float:
     """Wall s to import what a worker needs for a cell (a fresh interpreter)."""
-    code = ("import time; t = time.perf_counter(); import hogan_lab.stability.sweep, hogan_lab.stability.embedded, "
-            "hogan_lab.stability.stability, hogan_lab.stability.sampled; print(time.perf_counter() - t)")
+    code = ("import time; t = time.perf_counter(); import hogan_lab.stability.sweep, hogan_lab.stability.inprocess, "
+            "hogan_lab.stability.criterion, hogan_lab.stability.sampled; print(time.perf_counter() - t)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     return float(out.stdout.strip().splitlines()[-1])
 
 
 def _import_project(_: int) -> int:
-    import hogan_lab.stability.embedded  # noqa: F401 - the imports are what is timed
+    import hogan_lab.stability.inprocess  # noqa: F401 - the imports are what is timed
     import hogan_lab.stability.sampled  # noqa: F401
-    import hogan_lab.stability.stability  # noqa: F401
+    import hogan_lab.stability.criterion  # noqa: F401
 
     return os.getpid()
 

@@ -153,7 +153,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=10.0, help="realtime s per case")
     args = ap.parse_args()
-    from hogan_lab.running.rosenv import ensure_local_discovery
+    from hogan_lab.base.rosenv import ensure_local_discovery
 
     ensure_local_discovery()
     with tempfile.TemporaryDirectory(prefix="bench_view_") as d:

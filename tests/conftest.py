@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from hogan_lab.running.rosenv import ensure_local_discovery, lease_domain, ros_env
+from hogan_lab.base.rosenv import ensure_local_discovery, lease_domain, ros_env
 
 # In-process rclpy (tests that create nodes themselves) gets the same environment as the
 # children: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (rule 1) plus the project's loopback-only

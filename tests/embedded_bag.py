@@ -1,6 +1,6 @@
 """A small bag of the test task without DDS, for the analysis and animation tests.
 
-The rig and controller cores run in one process (hogan_lab.stability.embedded, the lockstep path the
+The rig and controller cores run in one process (hogan_lab.stability.inprocess, the lockstep path the
 nodes take, bit for bit); every sample is written with the project's recorder writer
 (BagWriter) as the rig, trajectory and controller nodes publish it (docs/architecture.md):
 the same topics, types, stamps and frames. Options leave out the controller's state (a bag
@@ -11,8 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from hogan_lab.stability.embedded import configs, run_embedded
-from hogan_lab.running.pkgconfig import default_params
+from hogan_lab.stability.inprocess import configs, run_embedded
+from hogan_lab.base.nodeparams import default_params
 from hogan_lab.bags.writer import BagWriter
 from rig_bus.state_layout import STATE_FIELDS, STATE_INDEX, STATE_LABEL
 from rig_bus.stamp import from_ns

@@ -16,7 +16,7 @@ import pytest
 
 from impedance_controller.params import default_model
 from impedance_controller.cycle import ControllerCycle
-from impedance_controller.law import BackwardDifference, Impedance, impedance_law
+from impedance_controller.eq23 import BackwardDifference, Impedance, impedance_law
 from helpers import T_NS, VENV_BIN, spin_until, wait_for_log
 from rig_bus.stamp import split_ns
 

@@ -16,7 +16,7 @@ import pytest
 
 from impedance_controller.params import default_model
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
-from impedance_controller.law import BackwardDifference, impedance_law
+from impedance_controller.eq23 import BackwardDifference, impedance_law
 from impedance_controller.params import ControllerConfig, default_params
 
 from helpers import REPO, T_NS, T_S  # noqa: E402
@@ -355,7 +355,7 @@ def test_bad_config_refused():
 # ---- one core: the embedded path uses it; no second copy -----------------------------------------
 
 def test_embedded_path_drives_the_core(monkeypatch):
-    import hogan_lab.stability.embedded as emb
+    import hogan_lab.stability.inprocess as emb
 
     calls = []
 
@@ -379,7 +379,7 @@ def test_no_second_copy_of_the_cycle():
     """The law and the velocity estimate are called by the core only (src/ and lab/): eq. 23 by its
     registry entry (laws.py), the velocity estimate by the cycle."""
     core = REPO / "src/impedance_controller/impedance_controller/cycle.py"
-    law_py = REPO / "src/impedance_controller/impedance_controller/law.py"
+    law_py = REPO / "src/impedance_controller/impedance_controller/eq23.py"
     laws_py = REPO / "src/impedance_controller/impedance_controller/laws.py"
     pattern = re.compile(r"\b(impedance_law|BackwardDifference)\s*\(")
     assert not re.search(r"\bimpedance_law\s*\(", core.read_text())  # the cycle runs whichever law cfg names

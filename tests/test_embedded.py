@@ -8,10 +8,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from hogan_lab.stability.embedded import ProbeProfile, apparent_inertia, configs, reference_normal_inertia, run_embedded
+from hogan_lab.stability.inprocess import ProbeProfile, apparent_inertia, configs, reference_normal_inertia, run_embedded
 from hogan_lab.analysis.ideal import Barrier
 from hogan_lab.stability.sampled import predicted_label
-from hogan_lab.stability.stability import classify
+from hogan_lab.stability.criterion import classify
 
 BARRIER = Barrier((0.0, 0.40), (0.0, 1.0))
 T = 0.009

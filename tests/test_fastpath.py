@@ -227,8 +227,8 @@ def test_each_path_delivers_the_same_messages_in_order(executor, inproc_ros, mon
             pub.publish(Int32(data=i))
         taken = fastpath.take(sub)  # within the process: delivered inside publish
         assert (taken, got) == ((0, []) if executor == "rclpy" else (3, [0, 1, 2]))
-        w = fastpath.waiter(ex)
-        assert type(w).__name__ == ("StockWaiter" if executor == "rclpy" else "Waiter")
+        w = fastpath.spinner(ex)
+        assert type(w).__name__ == ("StockSpinner" if executor == "rclpy" else "Spinner")
         for i in range(3, 6):
             pub.publish(Int32(data=i))
         end = time.monotonic() + 10.0
@@ -259,5 +259,5 @@ def test_the_public_path_when_rclpy_internals_are_gone(monkeypatch):
     def no_wait_set(*args, **kwargs):
         raise ImportError("no WaitSet")
 
-    monkeypatch.setattr(fastpath, "Waiter", no_wait_set)
-    assert isinstance(fastpath.waiter(object()), fastpath.StockWaiter)
+    monkeypatch.setattr(fastpath, "Spinner", no_wait_set)
+    assert isinstance(fastpath.spinner(object()), fastpath.StockSpinner)

@@ -48,7 +48,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from helpers import T_NS, VENV_BIN, json_line, spin_until  # noqa: E402
 from hogan_lab.running import orchestrator as orch  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
-from hogan_lab.stability.embedded import configs, run_embedded  # noqa: E402
+from hogan_lab.stability.inprocess import configs, run_embedded  # noqa: E402
 from hogan_lab.bags.format import BagError  # noqa: E402
 from hogan_lab.running.scenario import parse_scenario  # noqa: E402
 from impedance_controller.arm_model import jacobian_sigma_min  # noqa: E402

@@ -43,10 +43,10 @@ from helpers import T_NS, T_S, VENV_BIN, executor_env, json_line, spin_until, st
 from hogan_lab.analysis.analyze import ideal_for, load_run  # noqa: E402
 from hogan_lab.analysis.ideal import ideal_for_task  # noqa: E402
 from hogan_lab.running.orchestrator import NodeProcess, run_variant  # noqa: E402
-from hogan_lab.running.pkgconfig import default_params  # noqa: E402
+from hogan_lab.base.nodeparams import default_params  # noqa: E402
 from hogan_lab.running.scenario import load_scenario, parse_scenario  # noqa: E402
 from impedance_controller.arm_model import ArmModel  # noqa: E402
-from impedance_controller.law import BackwardDifference, Impedance, impedance_law  # noqa: E402
+from impedance_controller.eq23 import BackwardDifference, Impedance, impedance_law  # noqa: E402
 from impedance_controller.params import ControllerConfig  # noqa: E402
 from rig_sim.config import RigConfig  # noqa: E402
 from rig_sim.mechanism import absolute_inertias, inverse_kinematics  # noqa: E402

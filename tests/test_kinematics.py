@@ -9,7 +9,7 @@ import pytest
 
 from impedance_controller import kinematics
 from impedance_controller.arm_model import endpoint_inertia_terms
-from impedance_controller.law import Impedance
+from impedance_controller.eq23 import Impedance
 from impedance_controller.params import default_model
 
 MODEL = default_model()
@@ -115,7 +115,7 @@ def test_impedance_coefficients_are_the_inverse_mass_damping_and_stiffness():
 def test_law_output_of_is_a_frozen_law_output_of_views():
     from dataclasses import FrozenInstanceError, fields
 
-    from impedance_controller.law import LawOutput
+    from impedance_controller.eq23 import LawOutput
 
     out = LawOutput.of(tuple(float(v) for v in range(16)), True)
     assert isinstance(out, LawOutput) and out.singular is True

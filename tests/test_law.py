@@ -13,7 +13,7 @@ from scipy.integrate import solve_ivp
 
 from impedance_controller.params import default_model
 from impedance_controller.arm_model import ArmModel
-from impedance_controller.law import BackwardDifference, DomainError, Impedance, LawOutput, impedance_law
+from impedance_controller.eq23 import BackwardDifference, DomainError, Impedance, LawOutput, impedance_law
 
 MODEL = default_model()  # the defaults of config/impedance_controller.yaml
 ODD = ArmModel(l1_m=0.35, l2_m=0.22, i11_kgm2=0.09, i22_kgm2=0.02, i12_kgm2=-0.03, singular_sigma_m=0.02)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from helpers import T_NS
-from hogan_lab.running.pkgconfig import default_params
+from hogan_lab.base.nodeparams import default_params
 from hogan_lab.stability import sweep
 from hogan_lab.stability.sweep import Cell
 from impedance_controller.arm_model import DomainError
@@ -160,7 +160,7 @@ def test_a_plugin_gives_the_same_torques_on_the_node_graph_as_on_the_embedded_pa
     from hogan_lab.analysis.analyze import load_run
     from hogan_lab.running.orchestrator import run_variant
     from hogan_lab.running.scenario import parse_scenario
-    from hogan_lab.stability.embedded import run_embedded
+    from hogan_lab.stability.inprocess import run_embedded
 
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(PLUGINS), os.environ.get("PYTHONPATH", "")]))
     cell = Cell("circle", True, 200.0, 3.0, 2.0, 2.0, law=law, law_params=json.dumps(law_params) if law_params else "")

@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
-from impedance_controller.law import BackwardDifference, DomainError, Impedance, impedance_law
+from impedance_controller.eq23 import BackwardDifference, DomainError, Impedance, impedance_law
 from impedance_controller.laws import (LAWS, AdmittanceLaw, Eq23Law, JointPd, JtPdLaw, inverse_kinematics, make_law,
                                        wrap_angle)
 from impedance_controller.params import SPEC, ControllerConfig, default_model, default_params

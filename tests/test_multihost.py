@@ -54,7 +54,7 @@ import pytest
 
 from hogan_lab.running import netns
 from hogan_lab.running.orchestrator import GRAPH
-from hogan_lab.running.rosenv import lease_domain, multihost_dds_env, ros_env
+from hogan_lab.base.rosenv import lease_domain, multihost_dds_env, ros_env
 from rig_bus.stamp import to_ns
 
 VENV_PY = Path(sys.executable)
@@ -196,7 +196,7 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
     and heartbeats only) goes into run.idle: the background the data must stand out from.
     """
     from hogan_lab.running.orchestrator import RECORDED_TOPICS, NodeProcess, console_script
-    from hogan_lab.running.pkgconfig import write_params_file
+    from hogan_lab.base.nodeparams import write_params_file
 
     work.mkdir(parents=True, exist_ok=True)
     lockstep = mode == "lockstep"

@@ -124,7 +124,7 @@ def test_every_range_but_localhost_is_refused(bad):
         dds.check_range(bad)
     with pytest.raises(ValueError, match="rule 1"):
         dds.apply_env({}, {**dds.default_env(), dds.RANGE_VAR: bad})
-    from hogan_lab.running.rosenv import ros_env
+    from hogan_lab.base.rosenv import ros_env
 
     with pytest.raises(ValueError, match="rule 1"):
         ros_env(7, {}, dds_vars={dds.RANGE_VAR: bad})
@@ -171,7 +171,7 @@ def test_peers_without_interfaces_refused():
 
 
 def test_env_defaults_close_and_drop_the_other_mode():
-    from hogan_lab.running.rosenv import ros_env
+    from hogan_lab.base.rosenv import ros_env
 
     base = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_STATIC_PEERS": "192.0.2.9", "ROS_LOCALHOST_ONLY": "1",
             dds.INTERFACES_VAR: "192.0.2.1", "FASTRTPS_DEFAULT_PROFILES_FILE": "/no/such/profile.xml"}

@@ -159,7 +159,7 @@ def _rig(env: dict, *args: str, timeout: float = 60.0) -> subprocess.CompletedPr
 def test_sigterm_ends_every_node_within_2s(state, executor, inproc_ros, child_env, tmp_path):
     """before: nothing started (the lockstep trajectory never gets a /clock; realtime nodes without a rig
     beside them); mid: the lockstep run going; after: the run done (exit_when_done false). The nodes on
-    the fast path (rig_bus.fastpath's Waiter) or, mid-run, on the stock rclpy executor."""
+    the fast path (rig_bus.fastpath's Spinner) or, mid-run, on the stock rclpy executor."""
     child_env = executor_env(child_env, executor)
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -350,7 +350,7 @@ class Probe(Node):
             if MODE == "converted":  # as pybind11 does when the signal lands in take_message
                 raise RuntimeError("Unable to convert call argument '0' to Python object") from None
             # "swallowed": dropped, as cffi does with an exception in pymunk's collision callback
-        waiter = fastpath.waiter(executor)
+        waiter = fastpath.spinner(executor)
         for _ in range(40):
             waiter.spin_once(0.05)
         print("signal_probe: ran on after the signal", file=sys.stderr)

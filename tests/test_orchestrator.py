@@ -162,7 +162,7 @@ def test_domain_id_busy_is_refused_before_anything_starts(tmp_path, child_env):
     reason, nothing written; a domain outside 0-232: exit 2 too."""
     import os
 
-    from hogan_lab.running.rosenv import lease_domain
+    from hogan_lab.base.rosenv import lease_domain
 
     scenario = tmp_path / "short.yaml"
     scenario.write_text(json.dumps(short_scenario().raw))
@@ -187,7 +187,7 @@ def test_domain_id_runs_there_and_holds_it(tmp_path):
     environment says N), N held while they run (a second claim is refused), free again afterwards."""
     import os
 
-    from hogan_lab.running.rosenv import DomainBusy, claim_domain, lease_domain
+    from hogan_lab.base.rosenv import DomainBusy, claim_domain, lease_domain
 
     sc = parse_scenario({
         "name": "domain_test", "mode": "lockstep", "duration_s": 0.3,

@@ -37,7 +37,7 @@ FF, NOFF = "with_force_feedback", "without_force_feedback"
 @pytest.fixture(scope="module")
 def paper(tmp_path_factory) -> dict[str, Any]:
     """The main job, full length (5 s simulated per variant), run once for the whole module."""
-    from hogan_lab.analysis.paper import run_paper
+    from hogan_lab.mainjob import run_paper
 
     root = tmp_path_factory.mktemp("paper")
     summary = run_paper(None, root / "results", root / "bags", progress=False)
@@ -261,7 +261,7 @@ def test_every_torque_recomputed_from_the_bag_alone(paper, variant):
     point; anything larger means the bag's inputs or configuration do not describe what ran.
     """
     from impedance_controller.arm_model import ArmModel
-    from impedance_controller.law import BackwardDifference, Impedance, impedance_law
+    from impedance_controller.eq23 import BackwardDifference, Impedance, impedance_law
 
     bag = paper["runs"][variant]["bag"]
     ctrl = open_bag(bag).config()["controller"]

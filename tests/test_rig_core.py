@@ -8,7 +8,7 @@ import pymunk
 import pytest
 
 from rig_sim.config import RigConfig
-from rig_sim.interface import (
+from rig_sim.converters import (
     DacSchedule,
     DomainError,
     adc_joystick,

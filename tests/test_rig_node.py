@@ -112,7 +112,7 @@ def runs(request):
     """Two lockstep runs of the same configuration (one domain, one after the other)."""
     import rclpy as _rclpy
 
-    from hogan_lab.running.rosenv import lease_domain, ros_env
+    from hogan_lab.base.rosenv import lease_domain, ros_env
 
     with lease_domain() as lease:
         mp = pytest.MonkeyPatch()

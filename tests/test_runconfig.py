@@ -14,7 +14,7 @@ from embedded_bag import write_embedded_bag
 from hogan_lab.analysis.analyze import analyze_loaded, ideal_for, load_run
 from hogan_lab.analysis.ideal import Barrier, ideal_for_schedule, ideal_for_task
 from hogan_lab.analysis.runconfig import identify_nodes
-from hogan_lab.running.pkgconfig import default_params
+from hogan_lab.base.nodeparams import default_params
 from trajectory_virtual.profiles import profile_from_params
 
 DURATION_S = 2.5

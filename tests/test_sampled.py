@@ -225,7 +225,7 @@ def test_friction_along_n_is_the_joints_dissipation():
 
 
 def test_rig_loop_params_of_the_defaults():
-    from hogan_lab.running.pkgconfig import default_params
+    from hogan_lab.base.nodeparams import default_params
 
     rig, ctrl = default_params("rig_sim"), default_params("impedance_controller")
     p = rig_loop_params(rig, ctrl)
@@ -239,8 +239,8 @@ def test_rig_loop_params_of_the_defaults():
 def test_admittance_pd_along_n_is_the_laws_end_point_stiffness():
     # the reduction: the admittance law's joint PD, with its reference displaced by a small dx along n
     # (qdot = 0), pushes the end point with J^-T tau . n = kp_n dx
-    from hogan_lab.running.pkgconfig import default_params
-    from hogan_lab.stability.embedded import configs
+    from hogan_lab.base.nodeparams import default_params
+    from hogan_lab.stability.inprocess import configs
     from hogan_lab.stability.sampled import contact_configuration
     from impedance_controller.laws import AdmittanceLaw
 
@@ -274,8 +274,8 @@ def test_jt_pd_free_motion_limit_is_the_lightest_direction():
     # agrees: K = 65.67 N/m, B = 30 N s/m is divergent (measured on the embedded path, 2 s)
     from hogan_lab.stability.sampled import contact_configuration, principal_free_loops
     from hogan_lab.stability.sweep import Cell, run_cell
-    from hogan_lab.running.pkgconfig import default_params
-    from hogan_lab.stability.embedded import configs
+    from hogan_lab.base.nodeparams import default_params
+    from hogan_lab.stability.inprocess import configs
 
     rig = default_params("rig_sim")
     _, cfg, _ = configs()

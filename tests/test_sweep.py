@@ -118,10 +118,10 @@ def test_embedded_path_reproduces_node_graph(tmp_path):
     the same torques bit for bit, hence the same labels. The probe cannot be streamed by the
     trajectory node (profiles circle, fixed, line), so the cells use the circle task."""
     from hogan_lab.analysis.analyze import load_run
-    from hogan_lab.stability.embedded import run_embedded
+    from hogan_lab.stability.inprocess import run_embedded
     from hogan_lab.running.orchestrator import run_variant
     from hogan_lab.running.scenario import parse_scenario
-    from hogan_lab.stability.stability import classify
+    from hogan_lab.stability.criterion import classify
 
     variants = []
     for i, c in enumerate(ROS_CELLS):

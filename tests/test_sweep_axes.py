@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from helpers import T_S
-from hogan_lab.running.pkgconfig import default_params
+from hogan_lab.base.nodeparams import default_params
 from hogan_lab.stability import axes, sweep
 from hogan_lab.stability.sweep import Cell
 

@@ -71,16 +71,16 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
 
 
 def test_waiter_takes_every_waiting_message_and_runs_timers(lockstep_graph):
-    """rig_bus.fastpath.Waiter (the node processes' loop): several /clock at once are all answered in
+    """rig_bus.fastpath.Spinner (the node processes' loop): several /clock at once are all answered in
     order after one wake-up, exactly as through the executor; a due timer still runs."""
     import time
 
-    from rig_bus.fastpath import Waiter
+    from rig_bus.fastpath import Spinner
 
     node, clock_pub, got, ex = lockstep_graph
     fired = []
     timer = node.create_timer(0.01, lambda: fired.append(1))
-    waiter = Waiter(ex, pass_s=60.0)  # one executor pass (the first call), then the Waiter alone
+    waiter = Spinner(ex, pass_s=60.0)  # one executor pass (the first call), then the Spinner alone
     stamps_ns = [k * T_NS for k in range(5)]
     for ns in stamps_ns:
         clock_pub.publish(_clock(ns))
@@ -90,7 +90,7 @@ def test_waiter_takes_every_waiting_message_and_runs_timers(lockstep_graph):
     node.destroy_timer(timer)
     assert [to_ns(m.header.stamp) for m in got] == stamps_ns
     assert fired and node.counts["x0_published"] == len(stamps_ns)
-    # the messages came through the Waiter's own takes (its first, executor pass may run one of them)
+    # the messages came through the Spinner's own takes (its first, executor pass may run one of them)
     assert waiter.counts["taken"] >= len(stamps_ns) and waiter.counts["wakeups"] <= waiter.counts["taken"]
 
 

@@ -29,7 +29,7 @@ pytest.importorskip("foxglove")
 from helpers import REPO, VENV_BIN  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.running.orchestrator import run_variant  # noqa: E402
-from hogan_lab.running.pkgconfig import default_params  # noqa: E402
+from hogan_lab.base.nodeparams import default_params  # noqa: E402
 from hogan_lab.running.scenario import parse_scenario  # noqa: E402
 from hogan_lab.viewing import bridge  # noqa: E402
 from rig_bus import netcheck, topics  # noqa: E402
@@ -125,7 +125,7 @@ def _stamp(m) -> int:
 def _torques(bag, params: dict, b_new: list[float]) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
     """(stamp, bag torque, eq. 23 with the run's B, with b_new) for each sample the law answered, from the bag
     alone (docs/architecture.md, "Recomputing a run from its bag")."""
-    from impedance_controller.law import BackwardDifference, impedance_law
+    from impedance_controller.eq23 import BackwardDifference, impedance_law
     from impedance_controller.params import ControllerConfig
 
     cfgs = [ControllerConfig.from_params(params), ControllerConfig.from_params({**params, "B": b_new})]
@@ -259,7 +259,7 @@ def test_foxglove_client_watches_tunes_and_starts_a_realtime_run(view_client, tm
     assert int(set_b["after_stamp_ns"]) < rows[first_new][0] <= seen_at_answer, (set_b, rows[first_new][0])
 
     # K < 0: the node's refusal, as an error status with its reason, and the old K back
-    from impedance_controller.law import Impedance
+    from impedance_controller.eq23 import Impedance
 
     with pytest.raises(ValueError) as why:
         Impedance(np.diag([0.8, 0.8]), np.reshape(B_NEW, (2, 2)), np.reshape(K_BAD, (2, 2)))

@@ -8,8 +8,7 @@ import math
 
 import numpy as np
 
-from impedance_controller.law import LawOutput
-from impedance_controller.laws import Law
+from impedance_controller.laws import Law, LawOutput
 
 NAN4 = np.full((2, 2), math.nan)
 

@@ -51,8 +51,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from impedance_controller.law import DomainError, LawOutput
-from impedance_controller.laws import Law
+from impedance_controller.laws import DomainError, Law, LawOutput
 
 __all__ = ["DEFAULTS", "PassivityLaw"]
 

@@ -10,7 +10,7 @@ import re
 import numpy as np
 import pytest
 
-from impedance_controller.law import DomainError
+from impedance_controller.laws import DomainError
 from impedance_controller.laws import JtPdLaw, make_law, resolve_law
 from impedance_controller.params import ControllerConfig, default_params
 

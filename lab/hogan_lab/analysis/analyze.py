@@ -27,7 +27,7 @@ from hogan_lab.bags.format import BagError
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_schedule
 from hogan_lab.analysis.metrics import RigConstants, RunData, compute_metrics, format_table
 from hogan_lab.analysis.runconfig import BUILTIN_LAW, ImpedanceSegment, run_setup
-from hogan_lab.running.pkgconfig import default_params
+from hogan_lab.base.nodeparams import default_params
 
 
 @dataclass

@@ -34,7 +34,7 @@ import numpy as np
 from impedance_controller import kinematics
 from rig_bus import topics
 from rig_sim.markers import joint_points
-from hogan_lab.running.orchestrator import barrier_mounted as _barrier_mounted
+from hogan_lab.base.nodeparams import barrier_mounted as _barrier_mounted
 from hogan_lab.analysis.analyze import run_start
 from hogan_lab.analysis.runconfig import run_setup
 from hogan_lab.bags.bagio import open_bag
@@ -141,7 +141,7 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     rig = dict(setup.rig)
     missing = [k for k in GEOMETRY_KEYS if k not in rig]
     if missing:
-        from hogan_lab.running.pkgconfig import default_params
+        from hogan_lab.base.nodeparams import default_params
 
         rig.update({k: default_params("rig_sim")[k] for k in missing})
         notes.append(f"the bag's rig configuration has no {', '.join(missing)}: rig_sim's defaults were assumed")

@@ -142,7 +142,7 @@ class RigConstants:
     @classmethod
     def package_defaults(cls) -> "RigConstants":
         """From rig_sim's default parameters (its config YAML): for a run whose configuration is unknown."""
-        from hogan_lab.running.pkgconfig import default_params
+        from hogan_lab.base.nodeparams import default_params
 
         return cls.from_rig_params(default_params("rig_sim"), source="package defaults (rig_sim)")
 

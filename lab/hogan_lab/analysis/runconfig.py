@@ -24,7 +24,7 @@ import numpy as np
 from hogan_lab.analysis.ideal import Barrier
 from hogan_lab.analysis.metrics import RigConstants
 from hogan_lab.bags.format import NODE_PARAM_CHANGES_SECTION, NODE_PARAMS_SECTION
-from hogan_lab.running.pkgconfig import default_params
+from hogan_lab.base.nodeparams import default_params
 
 # config section of an orchestrated run -> the node package whose parameters it holds
 SECTIONS = {"rig": "rig_sim", "trajectory": "trajectory_virtual", "controller": "impedance_controller"}

@@ -130,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     # Our own handlers: rclpy's would shut the context down before the bag is finished.
-    from hogan_lab.running.rosenv import ensure_local_discovery
+    from hogan_lab.base.rosenv import ensure_local_discovery
 
     ensure_local_discovery()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

@@ -5,7 +5,7 @@ The nodes are the nodes' own classes (rig_sim.node.RigNode, trajectory_virtual.n
 impedance_controller.node.ImpedanceControllerNode; optionally the bag recorder,
 hogan_lab.bags.recorder.Recorder), each with its own name and parameters, in one rclpy context. They
 still talk over their DDS topics (every message goes through the RMW; Fast DDS delivers to the
-process's own readers inside the publishing call, and rig_bus.fastpath.Waiter takes the chain of a
+process's own readers inside the publishing call, and rig_bus.fastpath.Spinner takes the chain of a
 cycle in rounds without a wait set each), so a bag and an outside observer see the same graph, node
 names, topics and messages as with one process per node. The rig's `run(executor)` drives the
 shared executor: while it waits for an answer it spins it, so the other nodes' callbacks run in the
@@ -195,7 +195,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
     from rig_bus.netcheck import report_dds_bindings
 
     from hogan_lab.bags.recorder import DRAIN_MAX_S
-    from hogan_lab.running.rosenv import ensure_local_discovery
+    from hogan_lab.base.rosenv import ensure_local_discovery
 
     ensure_local_discovery()  # loopback only, as every process the project starts (rig_bus.dds)
     try:

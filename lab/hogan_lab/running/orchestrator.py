@@ -28,8 +28,8 @@ from rig_bus import topics
 from rig_bus.stamp import to_s
 from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
 from hogan_lab.running.graphwait import NotConnected, wait_connected
-from hogan_lab.running.pkgconfig import write_params_file
-from hogan_lab.running.rosenv import (DomainBusy, DomainLease, claim_domain, domain_id_arg, ensure_local_discovery,
+from hogan_lab.base.nodeparams import barrier_mounted, write_params_file
+from hogan_lab.base.rosenv import (DomainBusy, DomainLease, claim_domain, domain_id_arg, ensure_local_discovery,
                                       lease_domain, multihost_dds_env, ros_env)
 from hogan_lab.viewing.bridge import DEFAULT_PORT as VIEW_DEFAULT_PORT
 from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenario, ScenarioError, Variant,
@@ -557,15 +557,6 @@ def run_variant(
         logs[n] = procs[COMPOSED].log_path
     return RunRecord(variant.name, bag, run_dir, logs, codes, time.monotonic() - t_start, lease.domain_id,
                      composition, phases)
-
-
-def barrier_mounted(rig: dict[str, Any]) -> bool:
-    """Whether the rig these parameters make (rig_sim's defaults for the rest) has its barrier on a spring."""
-    from rig_sim.config import RigConfig
-
-    full = RigConfig.default().to_dict()
-    full.update({k: v for k, v in rig.items() if k in full})
-    return RigConfig.from_dict(full).barrier.mounted
 
 
 def _check_cancel(cancel: threading.Event | None) -> None:

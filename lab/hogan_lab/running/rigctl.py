@@ -25,7 +25,7 @@ from typing import Any
 
 from rig_bus import topics
 
-from .rosenv import ensure_local_discovery
+from hogan_lab.base.rosenv import ensure_local_discovery
 
 RIG_NODE = "rig_sim"
 # `hogan-rig --help`'s examples (the arguments after `hogan-rig`; tests/test_help_examples.py runs each, in

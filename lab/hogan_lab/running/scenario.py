@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from hogan_lab.running.pkgconfig import default_params, flatten, spec
+from hogan_lab.base.nodeparams import default_params, flatten, spec
 
 # controller_executable / controller_node: another controller instead of impedance_controller.
 CONTROLLER_KEYS = {"controller_executable", "controller_node"}

@@ -103,7 +103,7 @@ def normal_projection(l1_m: float, l2_m: float, q: Sequence[float], joint_matrix
 def contact_configuration(rig: Mapping[str, Any]) -> tuple[tuple[float, float], tuple[float, float]]:
     """(q, rad; n, unit, into the barrier) at the reference contact point of the rig parameters `rig`
     (dotted names): the point of the barrier line nearest the shoulder, (p . n_out) n_out, as
-    hogan_lab.stability.embedded.reference_normal_inertia, on the elbow branch q2 > q1."""
+    hogan_lab.stability.inprocess.reference_normal_inertia, on the elbow branch q2 > q1."""
     from rig_sim.mechanism import inverse_kinematics
 
     p = np.asarray(rig["barrier.point_m"], dtype=float)
@@ -157,7 +157,7 @@ def principal_free_loops(rig: Mapping[str, Any], endpoint_inertia: np.ndarray) -
 @lru_cache(maxsize=1)
 def _package_defaults() -> dict[str, float]:
     """rig_loop_params of the packages' default parameters (their config YAML: one source)."""
-    from hogan_lab.running.pkgconfig import default_params
+    from hogan_lab.base.nodeparams import default_params
 
     return rig_loop_params(default_params("rig_sim"), default_params("impedance_controller"))
 

@@ -8,8 +8,8 @@ drawn over them.
     hogan-sweep --scheduler tcp://HOST:8786          # the cells on a running Dask cluster
     hogan-sweep --dask local:2                       # on a Dask LocalCluster of 2 workers here
 
-Each cell runs the rig and controller cores in one process (hogan_lab.stability.embedded), is labelled by
-hogan_lab.stability.stability.classify, and predicted by hogan_lab.stability.sampled. Finished cells are cached as
+Each cell runs the rig and controller cores in one process (hogan_lab.stability.inprocess), is labelled by
+hogan_lab.stability.criterion.classify, and predicted by hogan_lab.stability.sampled. Finished cells are cached as
 one JSON per cell in the cache folder, named by a hash of the cell's full parameters (rig,
 controller, task, duration, criterion version), so an interrupted sweep resumes where it
 stopped and a changed parameter never reuses a stale result. The table is written from the
@@ -18,7 +18,7 @@ The cells run on a local process pool (default) or on Dask distributed (--schedu
 the rows come back to this process, which alone writes the cache, so the two backends share it.
 
 M is set as a ratio to m_n = 1 / (n^T Ma^-1 n), the arm's end-point inertia along the barrier
-normal at the contact configuration (0, 0.40) m (hogan_lab.stability.embedded.reference_normal_inertia).
+normal at the contact configuration (0, 0.40) m (hogan_lab.stability.inprocess.reference_normal_inertia).
 """
 from __future__ import annotations
 
@@ -152,7 +152,7 @@ _SETUP_MEMO_MAX = 4096  # entries (a few kB each); beyond it the memo starts afr
 
 def _setup(cell: Cell, rig_overrides: dict[str, Any] | None = None):
     """(rig cfg, controller cfg, profile, barrier, m_n, M) of a cell (memoised, see _SETUP_MEMO)."""
-    from hogan_lab.stability.embedded import defaults_stamp
+    from hogan_lab.stability.inprocess import defaults_stamp
 
     try:
         memo_key = (cell, json.dumps(rig_overrides or {}, sort_keys=True), defaults_stamp())
@@ -171,7 +171,7 @@ def _setup(cell: Cell, rig_overrides: dict[str, Any] | None = None):
 
 
 def _build_setup(cell: Cell, rig_overrides: dict[str, Any] | None = None, m_n: float | None = None):
-    from hogan_lab.stability.embedded import ProbeProfile, configs, reference_normal_inertia
+    from hogan_lab.stability.inprocess import ProbeProfile, configs, reference_normal_inertia
     from hogan_lab.analysis.ideal import Barrier
 
     ax = axes_mod.expand(cell.axes)
@@ -235,9 +235,9 @@ def cell_key(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> str:
 
 def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run one cell on the embedded path; its table row (plain JSON types)."""
-    from hogan_lab.stability.embedded import run_embedded
+    from hogan_lab.stability.inprocess import run_embedded
     from hogan_lab.stability.sampled import predicted_label
-    from hogan_lab.stability.stability import classify
+    from hogan_lab.stability.criterion import classify
 
     t0 = time.perf_counter()
     rig_cfg, ctrl_cfg, profile, barrier, m_n, M = _setup(cell, rig_overrides)
@@ -750,13 +750,13 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
-    from hogan_lab.running.pkgconfig import default_params
+    from hogan_lab.base.nodeparams import default_params
     from hogan_lab.stability.sampled import MARGINAL_TOL, OneDofLoop, radius_grid, rig_loop_params
 
     # the analysis' boundaries are drawn for the packages' default rig and controller, in each environment
     import dataclasses
 
-    from hogan_lab.stability.embedded import configs
+    from hogan_lab.stability.inprocess import configs
 
     rig0 = default_params("rig_sim")
     _, ctrl0, _ = configs()

@@ -687,7 +687,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from hogan_lab.running.rosenv import ensure_local_discovery
+    from hogan_lab.base.rosenv import ensure_local_discovery
 
     ensure_local_discovery()
     rclpy.init(args=[PROG, *ros], signal_handler_options=SignalHandlerOptions.NO)

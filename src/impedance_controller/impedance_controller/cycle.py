@@ -2,7 +2,7 @@
 
 `ControllerCycle` takes the inputs of the A/D samples as they arrive (pots, joystick, x0, each
 with its sample stamp) and returns the answers: the torque and the state of each sample. The node
-(lockstep and realtime) and the embedded path (hogan_lab.stability.embedded) all drive this one object.
+(lockstep and realtime) and the embedded path (hogan_lab.stability.inprocess) all drive this one object.
 
 Pairing. Inputs are keyed by the sample stamp t_k (integer ns). A sample is answered once, when
 the first valid pots, joystick and x0 carrying its stamp are all held; it never uses another
@@ -58,7 +58,7 @@ from typing import Callable
 
 import numpy as np
 
-from .law import BackwardDifference
+from .eq23 import BackwardDifference
 from .laws import LAWS, Law
 from .params import ControllerConfig
 

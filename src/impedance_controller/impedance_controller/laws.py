@@ -44,9 +44,10 @@ import numpy as np
 
 from .kinematics import from_trig, inverse_kinematics as _inverse_kinematics, to_base, wrap_angle
 from .arm_model import ArmModel, DomainError, as_vec2, endpoint_inertia_terms
-from .law import Impedance, LawOutput, check_period, impedance_law, joint_angles
+from .eq23 import Impedance, LawOutput, check_period, impedance_law, joint_angles
 
-__all__ = ["LAWS", "DEFAULT_LAW", "ENTRY_POINT_GROUP", "AdmittanceLaw", "Eq23Law", "JointPd", "JtPdLaw", "Law",
+__all__ = ["LAWS", "DEFAULT_LAW", "ENTRY_POINT_GROUP", "AdmittanceLaw", "DomainError", "Eq23Law", "JointPd", "JtPdLaw", "Law",
+           "LawOutput",
            "inverse_kinematics", "law_fingerprint", "make_law", "resolve_law", "wrap_angle"]
 
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)

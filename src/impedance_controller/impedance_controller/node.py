@@ -131,7 +131,7 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         # lockstep: after an answer, the next x0 (trajectory_virtual answers the rig's next /clock, which
         # comes before that sample's pots) need not wake this node: it is taken when the pots or the
-        # joystick wake it (waiter_quiet; rig_bus.fastpath.Waiter). A sample still short of inputs wakes on all.
+        # joystick wake it (waiter_quiet; rig_bus.fastpath.Spinner). A sample still short of inputs wakes on all.
         self._x0_quiet = False
         self._watchdog = None
         self._stats_timer = None
@@ -219,7 +219,7 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
             self._x0_quiet = False  # a sample waits, maybe for its x0
 
     def waiter_quiet(self) -> list[Any]:
-        """Subscriptions rig_bus.fastpath.Waiter takes from at each wake-up without waiting on them."""
+        """Subscriptions rig_bus.fastpath.Spinner takes from at each wake-up without waiting on them."""
         return [self._subs[X0]] if self._x0_quiet and self.cfg.mode == "lockstep" else []
 
     def _arm_deadline(self) -> None:

@@ -14,7 +14,7 @@ from rig_bus import config as rig_config
 from rig_bus.params import Param, Spec
 
 from .arm_model import KEYS, ArmModel
-from .law import Impedance
+from .eq23 import Impedance
 from .laws import DEFAULT_LAW, ENTRY_POINT_GROUP, LAWS, JointPd, Law, make_law
 
 PACKAGE = "impedance_controller"

@@ -11,8 +11,8 @@ executor is asked for:
                            executor's wait-set rebuild each time), the same messages in lockstep.
     HOGAN_EXECUTOR=waiter  (or unset, or empty) the fast path below.
 
-The interface: `executor_kind`/`stock` (the selection), `waiter(executor)` (the loop's
-`spin_once`: `Waiter` or `StockWaiter`), `take(sub)` (the messages waiting in one reader, now),
+The interface: `executor_kind`/`stock` (the selection), `spinner(executor)` (the loop's
+`spin_once`: `Spinner` or `StockSpinner`), `take(sub)` (the messages waiting in one reader, now),
 `own_sim_clock(node)` (a lockstep node's ROS time from its own inputs) and
 `parameter_overrides(node)` (the overrides the node was started with, for refusing unknown names).
 A test (tests/test_fastpath.py) fails if any other module of src/ or lab/ reaches into rclpy's
@@ -28,7 +28,7 @@ from .runner import raise_pending_interrupt
 
 EXECUTOR_ENV = "HOGAN_EXECUTOR"
 EXECUTORS = ("waiter", "rclpy")  # the first is the default
-CHAIN_ROUNDS = 4  # Waiter, composed: rounds of takes per wake-up (a lockstep cycle needs 3; timers wait meanwhile)
+CHAIN_ROUNDS = 4  # Spinner, composed: rounds of takes per wake-up (a lockstep cycle needs 3; timers wait meanwhile)
 
 
 def executor_kind(environ: Mapping[str, str] | None = None) -> str:
@@ -140,23 +140,23 @@ def take(sub: Any, limit: int | None = None) -> int:
 
 
 # ---- the loop --------------------------------------------------------------------------------------
-def waiter(executor: Any, pass_s: float = 0.1) -> Waiter | StockWaiter:
-    """The loop's `spin_once` for the nodes of one single-threaded executor: the Waiter, or on the
+def spinner(executor: Any, pass_s: float = 0.1) -> Spinner | StockSpinner:
+    """The loop's `spin_once` for the nodes of one single-threaded executor: the Spinner, or on the
     public path (HOGAN_EXECUTOR=rclpy, or an rclpy without the C extension's wait set) the executor's own."""
     if not stock():
         try:
-            return Waiter(executor, pass_s)
+            return Spinner(executor, pass_s)
         except ImportError:
             pass
-    return StockWaiter(executor)
+    return StockSpinner(executor)
 
 
-class StockWaiter:
-    """The executor's own `spin_once`, with the Waiter's interface (counts, signals pending)."""
+class StockSpinner:
+    """The executor's own `spin_once`, with the Spinner's interface (counts, signals pending)."""
 
     def __init__(self, executor: Any) -> None:
         self._ex = executor
-        self.counts = {"executor": "rclpy", "spins": 0}  # instrumentation, as the Waiter's
+        self.counts = {"executor": "rclpy", "spins": 0}  # instrumentation, as the Spinner's
 
     def spin_once(self, timeout_s: float) -> None:
         """Wait at most timeout_s (s) for one callback of the executor's nodes and run it."""
@@ -165,7 +165,7 @@ class StockWaiter:
         self._ex.spin_once(timeout_sec=timeout_s)
 
 
-class Waiter:
+class Spinner:
     """A cheaper `executor.spin_once` for the nodes of one single-threaded executor (why: the
     executor rebuilds its whole wait set in Python on every call, about 0.2-0.3 ms for one of the
     rig's nodes, docs/benchmarks.md; a lockstep cycle has three hops, each a wake-up).
@@ -193,7 +193,7 @@ class Waiter:
 
     Private: the C extension's WaitSet (`rclpy.impl.implementation_singleton`), the entities'
     handles and their `pointer`s, and `_take_one`. ImportError without them (`waiter` then gives
-    the StockWaiter).
+    the StockSpinner).
     """
 
     def __init__(self, executor: Any, pass_s: float = 0.1) -> None:

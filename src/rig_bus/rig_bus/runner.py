@@ -14,7 +14,7 @@
   stderr, exit 2, no traceback.
 - then: the node's bound addresses are logged, the objects made so far are frozen out of the
   garbage collector's scans (gc.freeze), `node.run(executor)` (the rig's loops; other nodes
-  have none) and a loop of `rig_bus.fastpath.waiter(executor).spin_once` (bounded waits: a signal is
+  have none) and a loop of `rig_bus.fastpath.spinner(executor).spin_once` (bounded waits: a signal is
   seen within 0.1 s; HOGAN_EXECUTOR=rclpy: the stock executor's) until shutdown or
   `node.exit_requested`.
 - at shutdown: `node.flush_at_exit()` (final stats, wait for the reliable readers) unless the node

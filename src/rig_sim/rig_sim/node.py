@@ -61,10 +61,10 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from . import config as C
+from . import config as rig_config
 from . import conversions as conv
 from .config import NODE_NAME, RigConfig
-from .interface import DomainError
+from .converters import DomainError
 from .markers import RigMarkers
 from .mechanism import C_CALLBACK_MODULE
 from .rig import Rig
@@ -94,7 +94,7 @@ class RigNode(runner.LogsRefusals, Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        flat = runner.declare_parameters(self, C.SPEC, RigConfig.default().to_dict(),
+        flat = runner.declare_parameters(self, rig_config.SPEC, RigConfig.default().to_dict(),
                                          str(RigConfig.default_yaml_path()))
         self.cfg = RigConfig.from_dict(flat)  # ValueError naming the parameter on bad values
         self.add_on_set_parameters_callback(self._refuse_changes)
@@ -145,7 +145,7 @@ class RigNode(runner.LogsRefusals, Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_timer(1.0, self.publish_stats)
         self.started = self.cfg.autostart
-        self._waiter: fastpath.Waiter | fastpath.StockWaiter | None = None  # the lockstep loop's (run_lockstep)
+        self._waiter: fastpath.Spinner | fastpath.StockSpinner | None = None  # the lockstep loop's (run_lockstep)
         self.done = False
         self._duration_ns = int(round(self.cfg.duration_s * 1e9))
         self.get_logger().info(
@@ -155,7 +155,7 @@ class RigNode(runner.LogsRefusals, Node):
 
     # ---- callbacks ---------------------------------------------------------------------
     def _refuse_changes(self, params: list) -> SetParametersResult:
-        fixed = set(C.SPEC.fixed())
+        fixed = set(rig_config.SPEC.fixed())
         names = [p.name for p in params if p.name in fixed]
         if names:
             return SetParametersResult(successful=False, reason=(
@@ -330,7 +330,7 @@ class RigNode(runner.LogsRefusals, Node):
         # one answer has come within timeout_s (and at most start_wait_s after the start) a sample
         # is waited for without a timeout: a cold start is not a missed command.
         t_start, warm = time.monotonic(), False
-        waiter = self._waiter = fastpath.waiter(ex)  # the executor's nodes' work, without its wait-set rebuild
+        waiter = self._waiter = fastpath.spinner(ex)  # the executor's nodes' work, without its wait-set rebuild
         clock_out = False  # /clock = t_k has gone out already (before the physics of the last cycle)
         while rclpy.ok(context=ctx):
             if self._finished():
@@ -509,8 +509,8 @@ def _ask_priority(priority: int, log: Any) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Console script `rig_sim` (rig_bus.runner; the lockstep or realtime loop is `RigNode.run`)."""
-    return runner.main(RigNode, NODE_NAME, args, spec=C.SPEC, summary=__doc__.splitlines()[0],
-                       examples=C.HELP_EXAMPLES)
+    return runner.main(RigNode, NODE_NAME, args, spec=rig_config.SPEC, summary=__doc__.splitlines()[0],
+                       examples=rig_config.HELP_EXAMPLES)
 
 
 if __name__ == "__main__":

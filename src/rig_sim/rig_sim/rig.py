@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import RigConfig
-from .interface import (
+from .converters import (
     DacSchedule,
     DomainError,
     adc_joystick,

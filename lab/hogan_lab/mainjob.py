@@ -21,7 +21,7 @@ from typing import Any
 
 from hogan_lab.bags.format import BagError
 from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunRecord, run_variants
-from hogan_lab.running.rosenv import DomainBusy, domain_id_arg
+from hogan_lab.base.rosenv import DomainBusy, domain_id_arg
 from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
 
 COMPOSITION = "composed"  # the main job's default: the fastest, and the same messages as one process per node

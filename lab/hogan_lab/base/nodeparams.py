@@ -14,7 +14,7 @@ import yaml
 from rig_bus.config import config_path, default_params, flatten, read_params_file
 from rig_bus.params import Spec
 
-__all__ = ["NODE_PACKAGES", "config_path", "default_params", "flatten", "read_params_file", "spec",
+__all__ = ["NODE_PACKAGES", "barrier_mounted", "config_path", "default_params", "flatten", "read_params_file", "spec",
            "write_params_file"]
 
 NODE_PACKAGES = ("rig_sim", "trajectory_virtual", "impedance_controller")
@@ -36,3 +36,12 @@ def write_params_file(node_name: str, params: dict[str, Any], path: Path) -> Pat
     clean = {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()}
     path.write_text(yaml.safe_dump({node_name: {"ros__parameters": clean}}, sort_keys=True))
     return path
+
+
+def barrier_mounted(rig: dict[str, Any]) -> bool:
+    """Whether the rig these parameters make (rig_sim's defaults for the rest) has its barrier on a spring."""
+    from rig_sim.config import RigConfig
+
+    full = RigConfig.default().to_dict()
+    full.update({k: v for k, v in rig.items() if k in full})
+    return RigConfig.from_dict(full).barrier.mounted
