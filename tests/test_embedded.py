@@ -8,7 +8,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from hogan_lab.stability.inprocess import ProbeProfile, apparent_inertia, configs, reference_normal_inertia, run_embedded
+from hogan_lab.stability.inprocess import (ProbeProfile, apparent_inertia, configs, reference_normal_inertia,
+                                           run_embedded)
 from hogan_lab.analysis.ideal import Barrier
 from hogan_lab.stability.sampled import predicted_label
 from hogan_lab.stability.criterion import classify

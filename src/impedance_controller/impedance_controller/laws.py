@@ -46,9 +46,9 @@ from .kinematics import from_trig, inverse_kinematics as _inverse_kinematics, to
 from .arm_model import ArmModel, DomainError, as_vec2, endpoint_inertia_terms
 from .eq23 import Impedance, LawOutput, check_period, impedance_law, joint_angles
 
-__all__ = ["LAWS", "DEFAULT_LAW", "ENTRY_POINT_GROUP", "AdmittanceLaw", "DomainError", "Eq23Law", "JointPd", "JtPdLaw", "Law",
-           "LawOutput",
-           "inverse_kinematics", "law_fingerprint", "make_law", "resolve_law", "wrap_angle"]
+__all__ = ["LAWS", "DEFAULT_LAW", "ENTRY_POINT_GROUP", "AdmittanceLaw", "DomainError", "Eq23Law", "JointPd",
+           "JtPdLaw", "Law", "LawOutput", "inverse_kinematics", "law_fingerprint", "make_law", "resolve_law",
+           "wrap_angle"]
 
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)
 

@@ -299,7 +299,7 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from .fastpath import executor_kind, waiter as make_waiter
+    from .fastpath import executor_kind, spinner as make_spinner
     from .netcheck import report_dds_bindings
 
     try:
@@ -330,7 +330,7 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
         run = getattr(node, "run", None)
         if run is not None:
             run(executor)
-        waiter = make_waiter(executor)
+        waiter = make_spinner(executor)
         while rclpy.ok() and not getattr(node, "exit_requested", False):
             waiter.spin_once(0.1)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -2,7 +2,7 @@
 
 lockstep (default, docs/architecture.md): the node owns simulated time. For each sample k it
 publishes /clock = t_k, then pots, joystick, clipped flag and truth, all stamped t_k; then it
-waits (rig_bus.fastpath.waiter: the executor's work without its wait-set rebuild) until a
+waits (rig_bus.fastpath.spinner: the executor's work without its wait-set rebuild) until a
 /rig/torque_cmd arrives (the first one after publishing answers sample k),
 publishing the same messages again every lockstep.resend_s of wall time, and giving up after
 lockstep.timeout_s (a missed command: the D/A holds). The command goes to the core (validated:
