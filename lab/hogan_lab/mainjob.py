@@ -15,11 +15,14 @@ import json
 import sys
 import threading
 import time
+from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 from hogan_lab.bags.format import BagError
+from hogan_lab.analysis.analyze import analyze_loaded, load_run
+from hogan_lab.analysis.metrics import format_table, ideal_metrics
 from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunRecord, run_variants
 from hogan_lab.base.rosenv import DomainBusy, domain_id_arg
 from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
@@ -51,8 +54,6 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
     t0 = time.monotonic()
     sc = load_scenario(scenario_path)
     if duration_s is not None:
-        from dataclasses import replace
-
         sc = replace(sc, duration_s=float(duration_s))
     parallel = parallel and domain_id is None  # one domain: the runs one after another
     composition = composition or sc.composition or (COMPOSITION if sc.mode == "lockstep" else "separate")
@@ -72,7 +73,6 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
     runs: dict[str, Any] = {}  # variant -> (RunData, the ideal on the fine grid)
 
     def analyse(rec: RunRecord) -> None:  # as each run ends (run_variants calls it in this thread)
-        from hogan_lab.analysis.analyze import analyze_loaded, load_run
 
         ta = time.monotonic()
         loaded = load_run(rec.bag)
@@ -93,8 +93,7 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
     out.mkdir(parents=True, exist_ok=True)
     summary["runs"] = {v.name: summary["runs"][v.name] for v in sc.variants}  # the scenario's order
     t_fig = time.monotonic()
-    from hogan_lab.analysis.figures import figure_ideal, figure_side_by_side
-    from hogan_lab.analysis.metrics import format_table, ideal_metrics
+    from hogan_lab.analysis.figures import figure_ideal, figure_side_by_side  # local import: loads matplotlib
 
     ideal = runs[sc.variants[0].name][1]  # fig. 2: the ideal of the first variant's task
     ideal_m = ideal_metrics(ideal)

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -35,6 +37,7 @@ from impedance_controller import kinematics
 from rig_bus import topics
 from rig_sim.markers import joint_points
 from hogan_lab.base.nodeparams import barrier_mounted as _barrier_mounted
+from hogan_lab.base.nodeparams import default_params
 from hogan_lab.analysis.analyze import run_start
 from hogan_lab.analysis.runconfig import run_setup
 from hogan_lab.bags.bagio import open_bag
@@ -141,8 +144,6 @@ def load_animation(bag_path: str | Path) -> AnimRun:
     rig = dict(setup.rig)
     missing = [k for k in GEOMETRY_KEYS if k not in rig]
     if missing:
-        from hogan_lab.base.nodeparams import default_params
-
         rig.update({k: default_params("rig_sim")[k] for k in missing})
         notes.append(f"the bag's rig configuration has no {', '.join(missing)}: rig_sim's defaults were assumed")
     l1, l2, a = (float(rig[k]) for k in GEOMETRY_KEYS)
@@ -438,8 +439,6 @@ def write_gif(frames: Iterator[np.ndarray], n: int, path: Path, fps: float, pale
 
 def ffmpeg_exe() -> str | None:
     """The ffmpeg binary: the one inside the imageio-ffmpeg wheel, else one on PATH, else None."""
-    import shutil
-
     try:
         import imageio_ffmpeg
 
@@ -451,8 +450,6 @@ def ffmpeg_exe() -> str | None:
 def write_mp4(frames: Iterator[np.ndarray], n: int, path: Path, fps: float, size: tuple[int, int],
               progress: Progress, exe: str) -> Path:
     """H.264 MP4 (yuv420p, plays everywhere) through ffmpeg fed raw RGB frames on its stdin."""
-    import subprocess
-
     w, h = size
     cmd = [exe, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
            "-r", f"{fps:g}", "-i", "-", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-c:v", "libx264",

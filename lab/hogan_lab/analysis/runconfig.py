@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from trajectory_virtual.profiles import profile_from_params
 
 from hogan_lab.analysis.ideal import Barrier
 from hogan_lab.analysis.metrics import RigConstants
@@ -143,8 +144,6 @@ def _changes_of(cfg: dict[str, Any], node: str | None) -> list[ParamChange]:
 def run_setup(bag: Any) -> RunSetup:
     """The configuration of an opened bag (see the module's docstring). Read by the analysis and by
     hogan-animate."""
-    from trajectory_virtual.profiles import profile_from_params
-
     cfg = bag.config() or {}
     notes: list[str] = []
     variant = cfg.get("variant") or {}

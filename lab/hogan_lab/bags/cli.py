@@ -16,6 +16,7 @@ from hogan_lab.bags.metadata import config_strings, default_bag_name
 from hogan_lab.bags.qos import DEFAULT_QOS_DEPTH
 from hogan_lab.bags.recorder import FLUSH_PERIOD_S, TopicSelection, record
 from hogan_lab.bags.recovery import recover_bag
+from hogan_lab.base.rosenv import ensure_local_discovery
 
 
 def load_config_args(json_files: Sequence[str] = (), pairs: Sequence[str] = ()) -> dict[str, Any]:
@@ -130,7 +131,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     # Our own handlers: rclpy's would shut the context down before the bag is finished.
-    from hogan_lab.base.rosenv import ensure_local_discovery
 
     ensure_local_discovery()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

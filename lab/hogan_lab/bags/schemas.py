@@ -1,11 +1,15 @@
 """Message definitions and type hashes as rosbag2 Jazzy stores them (no ROS import at import time)."""
 from __future__ import annotations
 
+import importlib
+
 import json
 import re
 import sys
 from pathlib import Path
 from typing import Callable
+
+from ament_index_python.packages import get_package_share_directory
 
 _DELIMITER = "=" * 80 + "\n"
 
@@ -29,8 +33,6 @@ def interface_share_dirs(package: str) -> list[Path]:
     """Where `package`'s share/ folder may be: the ament index, else the venv's sys.prefix/share."""
     dirs: list[Path] = []
     try:
-        from ament_index_python.packages import get_package_share_directory
-
         dirs.append(Path(get_package_share_directory(package)))
     except Exception:  # noqa: BLE001 - no AMENT_PREFIX_PATH (pip install) or package not indexed
         pass
@@ -115,8 +117,6 @@ def lookup_type_hash(type_name: str) -> str:
 
 def message_class(type_name: str) -> type:
     """'sensor_msgs/msg/JointState' -> the Python class; LookupError naming the type if absent."""
-    import importlib
-
     pkg, ns, name = split_type_name(type_name)
     try:
         return getattr(importlib.import_module(f"{pkg}.{ns}"), name)

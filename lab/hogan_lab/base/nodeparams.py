@@ -13,6 +13,7 @@ from typing import Any
 import yaml
 from rig_bus.config import config_path, default_params, flatten, read_params_file
 from rig_bus.params import Spec
+from rig_sim.config import RigConfig
 
 __all__ = ["NODE_PACKAGES", "barrier_mounted", "config_path", "default_params", "flatten", "read_params_file", "spec",
            "write_params_file"]
@@ -40,8 +41,6 @@ def write_params_file(node_name: str, params: dict[str, Any], path: Path) -> Pat
 
 def barrier_mounted(rig: dict[str, Any]) -> bool:
     """Whether the rig these parameters make (rig_sim's defaults for the rest) has its barrier on a spring."""
-    from rig_sim.config import RigConfig
-
     full = RigConfig.default().to_dict()
     full.update({k: v for k, v in rig.items() if k in full})
     return RigConfig.from_dict(full).barrier.mounted

@@ -9,6 +9,8 @@ and its profile file), i.e. a person opened it: `multihost_dds_env`, scripts/env
 """
 from __future__ import annotations
 
+import argparse
+
 import fcntl
 import os
 import random
@@ -101,8 +103,6 @@ def claim_domain(domain_id: int) -> DomainLease:
 
 def domain_id_arg(text: str) -> int:
     """argparse type of --domain-id (bad values: argparse's error, exit 2)."""
-    import argparse
-
     try:
         did = int(text)
     except ValueError:

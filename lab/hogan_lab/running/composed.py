@@ -29,14 +29,26 @@ else exit 1), so the bag holds every message from the first sample, with autosta
 from __future__ import annotations
 
 import argparse
+import datetime as _dt
 import json
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
+from hogan_lab.bags.recorder import (DISCOVERY_PERIOD_S, DRAIN_MAX_S, FLUSH_PERIOD_S, NODE_NAME as RECORDER_NODE,
+                                     Recorder, RecorderRun, TopicSelection)
+from hogan_lab.bags.cli import load_config_args
+from hogan_lab.bags.format import RECOVER_HINT
+from hogan_lab.bags.writer import BagWriter
+from hogan_lab.base.rosenv import ensure_local_discovery
+from hogan_lab.running.orchestrator import STOP_TIMEOUT_S, console_script, recorded_topics
+from hogan_lab.viewing.bridge import DEFAULT_PORT
+from rig_bus import fastpath, runner
+from rig_bus.netcheck import report_dds_bindings
+from rig_bus.runner import TERM_EXIT_S
 
 PROG = "hogan-composed"
 NODE_ORDER = ("rig_sim", "trajectory_virtual", "impedance_controller")  # also the flush order: producers first
@@ -48,9 +60,9 @@ TERM_DRAIN_S = 0.5  # wall s kept for the recorder's drain after SIGTERM (the no
 
 def node_factories() -> dict[str, Callable[[], Any]]:
     """The node classes by node name (imported here: --help and bad arguments need no rclpy)."""
-    from impedance_controller.node import ImpedanceControllerNode
-    from rig_sim.node import RigNode
-    from trajectory_virtual.node import TrajectoryVirtualNode
+    from impedance_controller.node import ImpedanceControllerNode  # local import: loads rclpy
+    from rig_sim.node import RigNode  # local import: loads rclpy
+    from trajectory_virtual.node import TrajectoryVirtualNode  # local import: loads rclpy
 
     return {"rig_sim": RigNode, "trajectory_virtual": TrajectoryVirtualNode,
             "impedance_controller": ImpedanceControllerNode}
@@ -64,12 +76,7 @@ def exit_budget(terminating: bool, recording: bool, now: float,
     s; None: rig_bus.runner.TERM_EXIT_S), the drain keeping TERM_DRAIN_S; else (SIGINT, or the run done)
     within half the orchestrator's STOP_TIMEOUT_S (the other half: the DDS teardown and the interpreter's
     exit), the drain keeping the recorder's DRAIN_MAX_S."""
-    from hogan_lab.bags.recorder import DRAIN_MAX_S
-    from hogan_lab.running.orchestrator import STOP_TIMEOUT_S
-
     if terminating:
-        from rig_bus.runner import TERM_EXIT_S
-
         total, drain = (TERM_EXIT_S if term_left_s is None else term_left_s), TERM_DRAIN_S
     else:
         total, drain = 0.5 * STOP_TIMEOUT_S, DRAIN_MAX_S
@@ -112,7 +119,6 @@ def parser() -> argparse.ArgumentParser:
                     help="the run configuration (JSON/YAML mapping of sections) stored in the bag")
     ap.add_argument("--record-ready-file", metavar="FILE", default=None,
                     help="written (JSON) once every recorded topic is subscribed and matched")
-    from hogan_lab.viewing.bridge import DEFAULT_PORT
 
     ap.add_argument("--view", nargs="?", type=int, const=DEFAULT_PORT, default=None, metavar="PORT",
                     help=f"also run hogan-view (the live Foxglove WebSocket bridge, docs/watching.md) beside this "
@@ -146,8 +152,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     config: dict[str, Any] = {}
     if args.record is not None:
-        from hogan_lab.bags.cli import load_config_args
-
         if Path(args.record).exists():
             print(f"{PROG}: bad arguments: --record {args.record!r}: the folder exists already; nothing overwritten",
                   file=sys.stderr)
@@ -168,16 +172,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _start_view(port: int) -> Any:
     """hogan-view as a child process (its own executor and threads: the composed executor stays the graph's),
     in this process's environment (domain, DDS mode), output to this process's."""
-    import subprocess
-
-    from hogan_lab.running.orchestrator import console_script
-
     return subprocess.Popen([console_script("hogan-view"), "--port", str(port)], stdin=subprocess.DEVNULL)
 
 
 def _stop_view(proc: Any) -> None:
-    import subprocess
-
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -191,11 +189,6 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
-    from rig_bus import fastpath, runner
-    from rig_bus.netcheck import report_dds_bindings
-
-    from hogan_lab.bags.recorder import DRAIN_MAX_S
-    from hogan_lab.base.rosenv import ensure_local_discovery
 
     ensure_local_discovery()  # loopback only, as every process the project starts (rig_bus.dds)
     try:
@@ -278,13 +271,6 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
 def _start_recorder(args: argparse.Namespace, config: dict[str, Any], rig: Any, executor: Any,
                     names: list[str]) -> tuple[Any, Any]:
     """The recorder node on the shared executor, its schedule (discovery, ready file, flushes) on a timer."""
-    import datetime as _dt
-
-    from hogan_lab.bags.format import RECOVER_HINT
-    from hogan_lab.bags.recorder import DISCOVERY_PERIOD_S, FLUSH_PERIOD_S, Recorder, RecorderRun, TopicSelection
-    from hogan_lab.bags.writer import BagWriter
-    from hogan_lab.running.orchestrator import recorded_topics
-
     lockstep = bool(rig.lockstep)
     topics = args.record_topics or recorded_topics(lockstep, bool(rig.cfg.markers),
                                                    controller_topics="impedance_controller" in names,

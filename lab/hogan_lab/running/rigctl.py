@@ -23,7 +23,10 @@ import sys
 import time
 from typing import Any
 
+import yaml
+
 from rig_bus import topics
+from rig_bus.runner import examples_text
 
 from hogan_lab.base.rosenv import ensure_local_discovery
 
@@ -80,7 +83,7 @@ class Session:
 
     def latest_stats(self, timeout_s: float) -> dict[str, Any]:
         """The rig's last /rig_sim/stats (latched: a late reader gets it); NoRig if none comes."""
-        from rig_bus.qos import LATCHED_QOS
+        from rig_bus.qos import LATCHED_QOS  # local import: loads rclpy
         from std_msgs.msg import String
 
         got: list[dict[str, Any]] = []
@@ -148,7 +151,7 @@ def cmd_wait(s: Session, a: argparse.Namespace, seen: bool = False) -> int:
     stats (latched) and its presence in the graph. A short run can end, and the rig exit, before any
     answer comes: gone after having been seen counts as ended."""
     from rcl_interfaces.srv import GetParameters
-    from rig_bus.qos import LATCHED_QOS
+    from rig_bus.qos import LATCHED_QOS  # local import: loads rclpy
     from std_msgs.msg import String
 
     last: list[dict[str, Any]] = []
@@ -265,7 +268,6 @@ def parameter_from_text(name: str, text: str, current: Any = None) -> Any:
     """An rclpy Parameter from VALUE in YAML syntax, as `ros2 param set` reads it; a whole number for a
     parameter whose current value is a float (or a list of floats) is sent as a float, and a list mixing
     whole and decimal numbers as floats (ROS has no mixed lists). BadValue if it is no parameter value."""
-    import yaml
     from rclpy.parameter import Parameter
 
     try:
@@ -398,8 +400,6 @@ def cmd_param(s: Session, a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from rig_bus.runner import examples_text
-
     ap = argparse.ArgumentParser(prog="hogan-rig", description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="\n".join(__doc__.splitlines()[2:]) + "\n\n"

@@ -16,6 +16,9 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from impedance_controller.params import ControllerConfig
+from rig_sim.config import RigConfig
+from trajectory_virtual.params import build_profiles
 
 from hogan_lab.base.nodeparams import default_params, flatten, spec
 
@@ -153,10 +156,6 @@ def _check_with_cores(where: str, params: dict[str, dict[str, Any]], foreign: bo
     """Each node's own validation of its merged parameters (ranges, list lengths, matrices), so that a
     value a node would refuse at start-up is refused here, before any process starts (a foreign
     controller's: by that node, not here)."""
-    from impedance_controller.params import ControllerConfig
-    from rig_sim.config import RigConfig
-    from trajectory_virtual.params import build_profiles
-
     built = {}
     for sec, check in (("rig", RigConfig.from_dict), ("trajectory", build_profiles),
                        ("controller", ControllerConfig.from_params)):

@@ -21,6 +21,7 @@ from typing import Any, Sequence
 import yaml
 
 from hogan_lab.base.nodeparams import default_params
+from hogan_lab.stability.inprocess import configs
 
 SECTIONS = {"rig": "rig_sim", "controller": "impedance_controller", "trajectory": "trajectory_virtual"}
 INTERFACE = ("interface.period_s", "interface.delay_s")
@@ -136,8 +137,6 @@ def settings(axes: Sequence[Axis]) -> list[Setting]:
 def check_axes(axes: Sequence[Axis]) -> None:
     """Every value of every axis through the nodes' specs (with the others at their defaults), and every
     combination through the rig's consistency checks; ValueError '--axis NAME=VALUE: <the spec's words>'."""
-    from hogan_lab.stability.inprocess import configs
-
     names = [n for n, _ in axes]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

@@ -28,15 +28,17 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
+import pymunk
 
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
 from rig_bus.stamp import seconds, split_ns
 from impedance_controller.params import ControllerConfig, config_path as controller_yaml
 from impedance_controller.params import default_params as controller_defaults
 from rig_sim.config import RigConfig
+from rig_sim.mechanism import inverse_kinematics
 from rig_sim.rig import Rig
 from trajectory_virtual.params import config_path as trajectory_yaml, default_params as trajectory_defaults
-from trajectory_virtual.profiles import profile_from_params, smoothstep
+from trajectory_virtual.profiles import CircleProfile, FixedPoint, LineProfile, profile_from_params, smoothstep
 
 __all__ = [
     "ProbeProfile",
@@ -152,8 +154,6 @@ _X0_MEMO_PROFILES = 16  # profiles kept; beyond it the memo starts afresh
 
 def _x0_memo(profile: Any) -> dict[int, np.ndarray] | None:
     """The x0 memo of profile, or None for a profile not known to be pure (computed every cycle)."""
-    from trajectory_virtual.profiles import CircleProfile, FixedPoint, LineProfile
-
     if type(profile) not in (CircleProfile, FixedPoint, LineProfile, ProbeProfile):
         return None
     memo = _X0_MEMO.get(profile)
@@ -353,8 +353,6 @@ def configs(rig: Mapping[str, Any] | None = None, controller: Mapping[str, Any] 
 def normal_inertia(ctrl: ControllerConfig, tip_m: tuple[float, float], normal: tuple[float, float]) -> float:
     """m_n = 1 / (n^T Ma^-1 n), kg: the arm's end-point inertia along n at tip position tip_m
     (elbow q2 > q1), from the controller's model. See hogan_lab.stability.sampled for why this one."""
-    from rig_sim.mechanism import inverse_kinematics
-
     m = ctrl.model
     q = np.array(inverse_kinematics(m.l1_m, m.l2_m, tuple(tip_m)))
     ma = m.endpoint_inertia(q)
@@ -394,9 +392,6 @@ def apparent_inertia(m_kg: float, force_feedback: bool, pulse_n: float = 2.0, pu
     ctrl = {"M": [m_kg, 0.0, 0.0, m_kg], "B": [0.0, 0.0, 0.0, 0.0], "K": [0.0, 0.0, 0.0, 0.0],
             "force_feedback": bool(force_feedback)}
     rig_cfg, ctrl_cfg, _ = configs(rig=rig, controller=ctrl)
-    from trajectory_virtual.profiles import FixedPoint
-
-    import pymunk
 
     T = rig_cfg.timing.cycle_s
     k0 = 10  # start after 10 quiet cycles

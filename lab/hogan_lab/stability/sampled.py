@@ -52,6 +52,9 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from impedance_controller import kinematics, laws as _laws
 from scipy.linalg import expm
+from rig_sim.mechanism import inverse_kinematics
+
+from hogan_lab.base.nodeparams import default_params
 
 __all__ = [
     "LAWS",
@@ -104,8 +107,6 @@ def contact_configuration(rig: Mapping[str, Any]) -> tuple[tuple[float, float], 
     """(q, rad; n, unit, into the barrier) at the reference contact point of the rig parameters `rig`
     (dotted names): the point of the barrier line nearest the shoulder, (p . n_out) n_out, as
     hogan_lab.stability.inprocess.reference_normal_inertia, on the elbow branch q2 > q1."""
-    from rig_sim.mechanism import inverse_kinematics
-
     p = np.asarray(rig["barrier.point_m"], dtype=float)
     n_out = np.asarray(rig["barrier.normal"], dtype=float)
     n_out = n_out / np.linalg.norm(n_out)
@@ -157,8 +158,6 @@ def principal_free_loops(rig: Mapping[str, Any], endpoint_inertia: np.ndarray) -
 @lru_cache(maxsize=1)
 def _package_defaults() -> dict[str, float]:
     """rig_loop_params of the packages' default parameters (their config YAML: one source)."""
-    from hogan_lab.base.nodeparams import default_params
-
     return rig_loop_params(default_params("rig_sim"), default_params("impedance_controller"))
 
 

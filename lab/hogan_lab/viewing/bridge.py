@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import signal
 import sys
@@ -30,6 +31,13 @@ import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
+from pathlib import Path
+
+from rig_bus import topics
+from rig_bus.dds import parse_interfaces
+from hogan_lab.bags.qos import offered_from_rclpy, request_for_offers
+from hogan_lab.bags.schemas import _read_interface, message_class, message_definition, split_type_name
+from hogan_lab.base.rosenv import ensure_local_discovery
 
 PROG = "hogan-view"
 NODE_NAME = "hogan_view"
@@ -53,7 +61,6 @@ def bind_address(multihost_address: str | None) -> str:
     """The address to listen on: loopback, or the one interface address named for multi-host mode."""
     if multihost_address is None:
         return LOOPBACK
-    from rig_bus.dds import parse_interfaces
 
     try:
         addrs = parse_interfaces(multihost_address)
@@ -68,8 +75,6 @@ def service_definitions(srv_type: str) -> tuple[str, str]:
     """(request, response) ros2msg definitions of `srv_type` ('pkg/srv/Name'), each with its dependencies as the
     recorder writes a message's (hogan_lab.bags.schemas.message_definition). An empty half is written as the one
     member ROS 2 gives an empty structure on the wire, so a CDR reader of the schema reads the bytes as sent."""
-    from hogan_lab.bags.schemas import _read_interface, message_definition, split_type_name
-
     pkg, ns, name = split_type_name(srv_type)
     text = _read_interface(srv_type, ".srv")
     if text is None:
@@ -227,8 +232,6 @@ class ViewBridge:
         from rclpy.qos import qos_profile_parameter_events
         from rosgraph_msgs.msg import Clock
 
-        from rig_bus import topics
-
         caps = [Capability.Parameters, Capability.Services, Capability.ConnectionGraph, Capability.Time]
         if self.allow_client_publish:
             caps.append(Capability.ClientPublish)
@@ -300,8 +303,6 @@ class ViewBridge:
     def discover(self) -> None:
         """Advertise new topics and services, withdraw vanished ones, refresh the connection graph."""
         import foxglove
-
-        from hogan_lab.bags.schemas import message_definition
 
         present = {}
         for topic, types in self.node.get_topic_names_and_types():
@@ -403,9 +404,6 @@ class ViewBridge:
 
     def _subscribe(self, t: _Topic) -> Any:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-        from hogan_lab.bags.qos import offered_from_rclpy, request_for_offers
-        from hogan_lab.bags.schemas import message_class
 
         offers = [offered_from_rclpy(i.qos_profile) for i in self.node.get_publishers_info_by_topic(t.name)]
         reliable, latched = request_for_offers(offers)
@@ -537,8 +535,6 @@ class ViewBridge:
     def _service_handler(self, name: str, srv_type_name: str) -> Callable[[Any], bytes]:
         from rclpy.serialization import deserialize_message, serialize_message
 
-        from hogan_lab.bags.schemas import message_class
-
         srv = message_class(srv_type_name)
 
         def handle(req: Any) -> bytes:
@@ -553,8 +549,6 @@ class ViewBridge:
 
     # ---- publishing from a client (off by default) -----------------------------------------------
     def client_advertised(self, client_id: int, channel: Any) -> None:
-        from hogan_lab.bags.schemas import message_class
-
         if not self.allow_client_publish:  # the SDK refuses it without the capability; this does not rely on that
             self.status_error(f"client channel {channel.topic} refused: publishing from clients is off")
             return
@@ -680,14 +674,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
     if args.nice:
-        import os
-
         os.nice(max(0, args.nice))
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
-
-    from hogan_lab.base.rosenv import ensure_local_discovery
 
     ensure_local_discovery()
     rclpy.init(args=[PROG, *ros], signal_handler_options=SignalHandlerOptions.NO)
@@ -708,8 +698,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: listening on ws://{host}:{port} (client publishing "
               f"{'ON' if args.allow_client_publish else 'off'})", flush=True)
         if args.ready_file:
-            from pathlib import Path
-
             Path(args.ready_file).write_text(json.dumps({"host": host, "port": port}))
         ex.add_node(bridge.node)
         ex.spin()

@@ -35,9 +35,16 @@ in params.py's SPEC and config/impedance_controller.yaml. Pure: no rclpy, no clo
 """
 from __future__ import annotations
 
+import hashlib
+import importlib
+import inspect
+
 import math
+import sys
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from importlib import metadata
+from importlib.metadata import entry_points
 from typing import Any, Callable, ClassVar, Sequence
 
 import numpy as np
@@ -288,8 +295,6 @@ ENTRY_POINT_GROUP = "hogan.laws"  # an installed package's laws: [project.entry-
 
 
 def _entry_points() -> dict[str, Any]:
-    from importlib.metadata import entry_points
-
     return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
@@ -306,7 +311,6 @@ def resolve_law(name: Any) -> type[Law]:
         where = f"law {name!r}"
         if not mod_name or not attr:
             raise DomainError(f"{where}: an import path is package.module:Class")
-        import importlib
 
         try:
             mod = importlib.import_module(mod_name)
@@ -340,10 +344,6 @@ def law_fingerprint(name: str) -> dict[str, str]:
     check); {} for a built-in law (the packages' own versions cover it)."""
     if name in LAWS:
         return {}
-    import hashlib
-    import inspect
-    import sys
-    from importlib import metadata
 
     cls = resolve_law(name)
     mod = sys.modules[cls.__module__]

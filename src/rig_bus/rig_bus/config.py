@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
+from ament_index_python.packages import get_package_share_directory
 
 
 def config_path(package: str) -> Path:
@@ -20,8 +21,6 @@ def config_path(package: str) -> Path:
     name = f"{package}.yaml"
     candidates: list[Path] = []
     try:
-        from ament_index_python.packages import get_package_share_directory
-
         candidates.append(Path(get_package_share_directory(package)) / "config" / name)
     except Exception:  # noqa: BLE001 - not in an ament index (pip or editable install): fall through
         pass

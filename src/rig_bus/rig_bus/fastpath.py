@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import inspect
 import os
+import time
 from typing import Any, Callable, Mapping
 
 from .runner import raise_pending_interrupt
@@ -250,8 +251,6 @@ class Spinner:
 
     def spin_once(self, timeout_s: float) -> None:
         """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready."""
-        import time
-
         raise_pending_interrupt()
         ex = self._ex
         now = time.monotonic_ns()

@@ -33,7 +33,13 @@ import gc
 import json
 import signal
 import sys
+import textwrap
+import time
 from typing import Any, Callable, Sequence
+
+from .config import config_path, default_params
+from .netcheck import report_dds_bindings
+from .params import descriptor
 
 BAD_PARAMETER_ERRORS = ("InvalidParameter", "ParameterUninitialized", "ParameterNotDeclared",
                         "ParameterAlreadyDeclared", "ParameterImmutable")
@@ -43,8 +49,7 @@ def declare_parameters(node: Any, spec: Any, defaults: dict[str, Any], source: s
     """Declare every parameter of `spec` with its YAML default and its descriptor; refuse a default
     without a spec entry (or the reverse) and an override of an undeclared name (rclpy silently
     ignores those: a typo would run on the default). Returns the values, arrays as lists."""
-    from .fastpath import parameter_overrides
-    from .params import descriptor
+    from .fastpath import parameter_overrides  # local import: fastpath imports this module
 
     spec.check_names(defaults, source)
     for name, value in defaults.items():
@@ -103,8 +108,6 @@ def terminating() -> bool:
 def wait_all_acked(publishers: Any, timeout_s: float) -> bool:
     """Wait until every reliable reader of every publisher has acknowledged every message, at most
     timeout_s (s) in all; True if they all did (the recorder loses nothing when a node goes)."""
-    import time
-
     from rclpy.duration import Duration
 
     deadline = time.monotonic() + timeout_s
@@ -245,10 +248,6 @@ def examples_text(prog: str, examples: Sequence[str]) -> str:
 def help_text(name: str, spec: Any, summary: str = "", examples: Sequence[str] = ()) -> str:
     """The usage, the examples and the parameter table of one node (from its spec, its examples and its
     package's default YAML)."""
-    import textwrap
-
-    from .config import config_path, default_params
-
     try:
         where, defaults = str(config_path(name)), default_params(name)
     except (FileNotFoundError, ValueError) as exc:  # the table still helps without the defaults
@@ -299,8 +298,7 @@ def main(make_node: Callable[[], Any], name: str, args: list[str] | None = None,
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from .fastpath import executor_kind, spinner as make_spinner
-    from .netcheck import report_dds_bindings
+    from .fastpath import executor_kind, spinner as make_spinner  # local import: fastpath imports this module
 
     try:
         executor_kind()

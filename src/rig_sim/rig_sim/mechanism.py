@@ -230,7 +230,7 @@ class Mechanism:
         self._lib = None
         if fast:
             try:
-                from pymunk._chipmunk import lib  # noqa: PLC0415 - private, pinned pymunk 7.4
+                from pymunk._chipmunk import lib  # local import: private to pymunk 7.4; another pymunk falls back
 
                 self._lib = lib
                 self._cp_space = s._space
