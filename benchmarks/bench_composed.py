@@ -8,7 +8,7 @@ controller), `--sim-s` of simulated time, without and with the recorder in the p
 simulated time / wall time from the rig's `start: lockstep` log line to its `done at` line (the rig's
 own log stamps: no probe on the graph; the span holds every cycle and the rig's final flush, not the
 process start-up). The limit: rig_sim.rig.Rig stepped alone (bench_rig.bench_core) in this process.
-Target (issue 14): at least 10x real time (goal: within 2x of the core alone).
+Target: at least 10x real time (goal: within 2x of the core alone).
 """
 from __future__ import annotations
 

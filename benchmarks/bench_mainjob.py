@@ -12,7 +12,7 @@ clock (the setup check, env.sh, the interpreter's start with the ros_wheels re-e
 is measured on its own. Cases:
 - "shipped": the default, composed graph with the recorder in the same process, the variants at once;
 - "separate, sequential" (full run only): one process per node, the variants one after another (the
-  graph of before issue 14; the analysis is today's).
+  slowest graph the scenario can ask for, with the same analysis).
 Each case's metrics.md is compared with docs/figures/paper_metrics.md (the main job must not change).
 `measure()` returns a dict for benchmarks/run_all.py (figures in the common schema, and the table).
 """
@@ -35,7 +35,7 @@ sys.path.insert(0, str(HERE))
 
 from common import scalar  # noqa: E402
 
-TARGET_S = 12.0  # issue 14: ./run.sh once set up, the paper's two runs
+TARGET_S = 12.0  # s: ./run.sh once set up, the paper's two runs
 CASES = {"shipped": [], "separate, sequential": ["--composition", "separate", "--sequential"]}
 
 

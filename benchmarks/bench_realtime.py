@@ -1,5 +1,5 @@
 """Realtime at 111 Hz, side by side: an idle machine and two busy processes, with and without a
-real-time priority (issue 11).
+real-time priority.
 
     .venv/bin/python benchmarks/bench_realtime.py [--duration 60] [--priority 50]
     .venv/bin/python benchmarks/run_all.py --only realtime [--quick]

@@ -29,7 +29,7 @@ to its process as in a sweep (its set-up and the ideal's step not memoised yet).
 about 1 us per call (several ms per cell, in the parts' times); the untimed cell is printed beside.
 Run it against another checkout (PYTHONPATH=<checkout's lab and src/* packages>) for a before/after.
 
-Targets (issue 14): >= 3 cells/s per core for the default grid (goal: 80 % of the physics-only
+Targets: >= 3 cells/s per core for the default grid (goal: 80 % of the physics-only
 rate); the full default map under 3 minutes on 2 cores.
 """
 from __future__ import annotations
@@ -55,9 +55,9 @@ from hogan_lab.stability import sweep  # noqa: E402
 from hogan_lab.stability.sweep import DURATION_S, grid, run_sweep, table_csv  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-CELLS_PER_S_TARGET = 3.0   # per core, default grid (issue 14)
-PHYSICS_FRACTION_GOAL = 0.8  # of the physics-only rate (issue 14)
-FULL_MAP_TARGET_S = 180.0  # the default map on 2 cores (issue 14)
+CELLS_PER_S_TARGET = 3.0   # per core, default grid
+PHYSICS_FRACTION_GOAL = 0.8  # of the physics-only rate
+FULL_MAP_TARGET_S = 180.0  # the default map on 2 cores
 BREAKDOWN_CELL = sweep.Cell("circle", True, 65.67, 3.0, 2.0)
 
 
@@ -126,7 +126,7 @@ class Parts:
 
 
 def _instrument(parts: Parts) -> None:
-    """Timers around each part of a cell (the names exist in the code before and after issue 14)."""
+    """Timers around each part of a cell (by the functions' names in the modules)."""
     from hogan_lab.stability import criterion, inprocess, sampled
     from impedance_controller.cycle import ControllerCycle
     from rig_sim.mechanism import Mechanism

@@ -1,4 +1,4 @@
-"""The reference third-party controller (examples/jt_controller.py, issue 13) against the real rig.
+"""The reference third-party controller (examples/jt_controller.py) against the real rig.
 
 rig_sim, trajectory_virtual, the example and `hogan-record --all` as separate processes, in
 lockstep (3 s simulated) and in realtime (5 s), each bag analysed with `hogan-analyze` (which works

@@ -1,4 +1,4 @@
-"""Faults (issue 8): the graph fails safe, loses no recorded data and says what happened.
+"""Faults: the graph fails safe, loses no recorded data and says what happened.
 
 1. every parameter of every node set to a bad value over the parameter service: refused with a
    reason, the old value kept (in-process nodes, one service call per value);

@@ -1,4 +1,4 @@
-"""The real node graph (issue 4): rig_sim, trajectory_virtual and impedance_controller as
+"""The real node graph: rig_sim, trajectory_virtual and impedance_controller as
 separate processes (the venv's console scripts, one log each) talking over DDS.
 
 1. lockstep, the test task, 5 s simulated: one controller cycle per sample, no NaN, torques in

@@ -22,7 +22,7 @@ adds as initial peers under LOCALHOST), never multicast.
 2. realtime, 10 s at 111 Hz, both ways: the sample-to-torque latency seen on the rig's host,
    p50/p99, is printed (no timing threshold: the machine is shared).
 3. tc netem (delay and loss) where the kernel has it; skipped with the reason where not.
-4. exposure (issue 16): an intruder in another namespace, on the same domain with static peers
+4. exposure: an intruder in another namespace, on the same domain with static peers
    at the bench's address and rmw's default transports, neither discovers the graph nor gets a
    torque command in under the defaults, and datagrams it sends to the graph's send sockets
    (0.0.0.0 / the bench's address, opened by rmw's transport) are never read; with the
@@ -630,7 +630,7 @@ def test_netem_delay_and_loss_on_the_controller_link(hosts, tmp_path, capsys):
         f"  controller stats: {json.dumps(ctl_stats)}"]))
 
 
-# ============================================================================== exposure (issue 16)
+# =================================================================================================== exposure
 # The graph runs in the rig's namespace (192.0.2.1) under the orchestrator; an intruder in the
 # controller's namespace (192.0.2.2, across the bridge) joins the same domain the way anyone on a
 # LAN could within rule 1: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST with ROS_STATIC_PEERS=192.0.2.1

@@ -1,4 +1,4 @@
-"""What reaches the graph from outside under the defaults (issue 16, within rule 1).
+"""What reaches the graph from outside under the defaults (within rule 1: loopback only).
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (rule 1) and the loopback
 profile. rmw_fastrtps then appends its own UDP transport (rig_bus.dds), whose send sockets are

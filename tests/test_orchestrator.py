@@ -127,7 +127,7 @@ def test_a_foreign_controller_with_parameters_named_K_and_B0_is_analysed_from_it
 
 @pytest.mark.graph
 def test_foreign_controller_run_by_the_orchestrator(tmp_path, child_env, monkeypatch):
-    """controller_executable: examples/jt_controller.py (issue 13): the orchestrator starts it instead of
+    """controller_executable: examples/jt_controller.py: the orchestrator starts it instead of
     impedance_controller, waits for it by its node name (it publishes no controller state or stats), the
     lockstep rig has every sample answered, and hogan-analyze works on the bag."""
     from helpers import REPO, json_line

@@ -1,4 +1,4 @@
-"""Realtime as faithful as lockstep (issue 11): the converter clock, a clean start by hand in any
+"""Realtime as faithful as lockstep: the converter clock, a clean start by hand in any
 start order, same-sample torques recomputed from the bag alone.
 
 1. The converter clock, in-process: a 30 ms stall injected into the rig's cycle (RigNode.cycle_hook)

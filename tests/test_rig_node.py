@@ -68,8 +68,8 @@ def run_rig(ctx, env, extra: list[str] | None = None, timeout_s: float = 40.0) -
             return  # a resend of an answered sample, or silence on purpose
         if k == 0 and not (0 in run.joy and 0 in run.truth and 0 in run.tip):
             # sample 0 held until every channel of it came: a reader of ours matched after the rig's first
-            # publish (discovery is not symmetric in time) gets it from the rig's resend (CI: tip 0 missing
-            # in one of the two runs); the rig gives up no sample before its first answer (warm-up)
+            # publish (discovery is not symmetric in time) gets it from the rig's resend (under load tip 0
+            # can be missing from a run otherwise); the rig gives up no sample before its first answer (warm-up)
             return
         run.answered.add(k)
         tau = BAD.get(k, list(1.5 * (q_goal - np.array(m.position))))
@@ -298,8 +298,8 @@ def test_realtime_mode_runs_on_the_wall_clock(inproc_ros, child_env):
 
 
 def test_lockstep_cold_start_is_not_a_miss(inproc_ros, child_env):
-    """Issue 11: under load the first round trips of a fresh graph took 64 and 140 ms, and a lockstep rig
-    with lockstep.timeout_s = 0.05 s counted them as missed commands. Until one answer has come within
+    """Under load the first round trips of a fresh graph can take 64 and 140 ms, which a lockstep rig
+    with lockstep.timeout_s = 0.05 s must not count as missed commands. Until one answer has come within
     timeout_s, the rig waits for a sample without a timeout; afterwards a silent sample is a miss again."""
     ctx = inproc_ros
     node = Node("rig_slow_starter", context=ctx)

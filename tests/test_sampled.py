@@ -114,7 +114,7 @@ def test_bad_input_names_the_field():
         OneDofLoop(M_N, 0.8, 1.0, 3.0, "yes", True)
 
 
-# --- the three laws, with every linear element of the rig (issue 15) -----------------------------------
+# --- the three laws, with every linear element of the rig --------------------------------------------
 
 from hogan_lab.stability.sampled import (  # noqa: E402
     LAWS,

@@ -140,7 +140,7 @@ def test_cli_refuses_bad_scenario_before_starting_anything(tmp_path, child_env, 
     assert not bags.exists(), f"{cli} created {bags} for a refused scenario"
 
 
-# --------------------------------------------------------------------------- another controller (issue 13)
+# ---------------------------------------------------------------------------------------- another controller
 
 EXAMPLE = "examples/jt_controller.py"
 
@@ -166,7 +166,7 @@ def test_foreign_controller_accepted_and_its_section_passed_through(monkeypatch)
     d["variants"][0].update(controller_executable="trajectory_virtual", controller_node="other_law")
     w = parse_scenario(d).variants[0]
     assert w.controller_argv == (str(VENV_BIN / "trajectory_virtual"),) and w.controller_node == "other_law"
-    # without the key: impedance_controller, as before
+    # without the key: the built-in impedance_controller
     u = parse_scenario(_with(("variants", 0, "controller", "force_feedback"), True)).variants[0]
     assert not u.foreign_controller and u.controller_node == "impedance_controller" and "K" in u.controller
 

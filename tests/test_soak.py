@@ -1,4 +1,4 @@
-"""Realtime soak at 111 Hz on the real node graph (issue 8): nothing lost, memory flat, no watchdog.
+"""Realtime soak at 111 Hz on the real node graph: nothing lost, memory flat, no watchdog.
 
 By default this is a 60 s MINI SOAK; the full 10-minute soak of the issue runs the same test with
 the same assertions when HOGAN_SOAK_S is set:

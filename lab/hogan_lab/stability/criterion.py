@@ -106,7 +106,7 @@ def normal_ideal(t: np.ndarray, depth0: np.ndarray, m_kg: float, b_nspm: float, 
     dt = float(np.median(np.diff(t))) / IDEAL_SUBSTEPS if n > 1 else 1e-3
     p11, p12, p21, p22, g1, g2 = _ideal_step(float(m_kg), float(b_nspm), float(k_npm), dt)
     # Plain Python floats in the loop (numpy scalars cost several times more per operation): the same
-    # IEEE operations in the same order as before, so the same bits (issue 14).
+    # IEEE operations in the same order as the array form, so the same bits.
     d0 = np.asarray(depth0, dtype=float)
     d = d0.tolist()
     on_l = [False] * n

@@ -147,7 +147,7 @@ def _stream_time(t_ns: int) -> float:
 
 
 # profile -> {t_ns: x0}: the x0 of a pure profile (a frozen dataclass whose position(t) depends on t
-# alone) is the same in every run on it, and a sweep runs hundreds of cells per task (issue 14).
+# alone) is the same in every run on it, and a sweep runs hundreds of cells per task.
 _X0_MEMO: dict[Any, dict[int, np.ndarray]] = {}
 _X0_MEMO_PROFILES = 16  # profiles kept; beyond it the memo starts afresh
 
@@ -193,7 +193,7 @@ def run_embedded(
     cycle = ControllerCycle(ctrl, log=lambda level, msg, _t: law_errors.append(msg) if level == "error" else None)
     dur_ns = int(round(d * 1e9))
     # One row per cycle, appended as Python values and turned into arrays once at the end: a numpy
-    # row assignment per column per cycle cost more than the controller's law (issue 14). The values
+    # row assignment per column per cycle costs more than the controller's law. The values
     # are the same float64s either way (the arrays are built from them without arithmetic).
     t: list[float] = []
     q: list[np.ndarray] = []
@@ -287,7 +287,7 @@ def _copy_params(d: Mapping[str, Any]) -> dict[str, Any]:
 def package_defaults() -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """The rig's, the controller's and the trajectory node's default parameters (dotted names), from
     their YAMLs. Parsed once per process and again only when a file changes (its path, mtime and
-    size): parsing the three YAMLs cost a sweep cell more than its controller (issue 14). Copies."""
+    size): parsing the three YAMLs costs a sweep cell more than its controller. Copies."""
     hit = _defaults_entry()[1]
     return _copy_params(hit[0]), _copy_params(hit[1]), _copy_params(hit[2])
 

@@ -529,7 +529,7 @@ def continuous_roots(loop: OneDofLoop) -> np.ndarray:
       eq23, free (massless tip):      M s^2 + (B + M b_f / m_a) s + K = 0
       jt_pd, contact:                 m_a s^2 + (B + b_f + b_s) s + (K + k_s) = 0
       admittance, contact, ff:        [m_a s^2 + (k_d + b_f + b_s) s + k_p + k_s] (M s^2 + B s + K) + k_p (b_s s + k_s)
-    Free motion with a tip mass has no closed form here: ValueError (as before).
+    Free motion with a tip mass has no closed form here: ValueError.
     """
     if not loop.contact and loop.tip_mass_kg != 0.0:
         raise ValueError("continuous_roots: free motion only with a massless tip (tip_mass_kg = 0)")

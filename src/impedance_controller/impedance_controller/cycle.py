@@ -340,7 +340,7 @@ class ControllerCycle:
                 out = None
             if out is not None:
                 self.counts["cycles"] += 1
-                # np.clip's min(max()) in plain floats, several times cheaper for two values (issue 14)
+                # np.clip's min(max()) in plain floats, several times cheaper for two values
                 lim = cfg.torque_limit_nm
                 r1, r2 = raw
                 c1, c2 = min(max(r1, -lim), lim), min(max(r2, -lim), lim)

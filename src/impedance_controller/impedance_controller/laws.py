@@ -1,4 +1,4 @@
-"""The pluggable control law: one interface, a registry by name, and the three laws of issue 15.
+"""The pluggable control law: one interface, a registry by name, and three laws (eq. 23, JT-PD, admittance).
 
 Every law sees, per complete sample k (docs/controller-interface.md, "The control law"):
 
