@@ -322,8 +322,8 @@ def test_help_lists_the_options_without_ros(child_env):
 
 
 def test_foreign_controller_beside_the_composed_graph(tmp_path, monkeypatch):
-    """controller_executable (another controller) with composition composed: the rig and trajectory_virtual in one process,
-    the foreign controller and the recorder (which must outlive it) processes of their own; every sample
+    """controller_executable (another controller) with composition composed: the rig and trajectory_virtual
+    in one process, the foreign controller and the recorder (which must outlive it) processes of their own; every sample
     answered and recorded."""
     from helpers import REPO
 
