@@ -117,10 +117,10 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hogan-paper", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=None, help="scenario YAML (default: the paper's test task)")
-    ap.add_argument("--out", default=str(REPO_ROOT / "results"), help="folder for figures and metrics")
+    ap.add_argument("-o", "--out", default=str(REPO_ROOT / "results"), help="folder for figures and metrics")
     ap.add_argument("--bags", default=str(REPO_ROOT / "bags"), help="folder for the bags")
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
-    ap.add_argument("--quiet", action="store_true", help="no progress display")
+    ap.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     ap.add_argument("--composition", choices=COMPOSITIONS, default=None,
                     help=f"the nodes in one process (composed) or one process per node (separate); default: the "
                          f"scenario's key, else {COMPOSITION}")

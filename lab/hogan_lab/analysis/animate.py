@@ -527,7 +527,7 @@ def main(argv: list[str] | None = None) -> int:
         description="Render recorded bags (alone) into an animation of the arm striking the barrier with the "
                     "force trace growing below it; several bags are drawn side by side.")
     ap.add_argument("bags", nargs="+", help="rosbag2 folders (or .mcap files); two or more: side by side")
-    ap.add_argument("--out", default=None,
+    ap.add_argument("-o", "--out", default=None,
                     help="output .gif or .mp4 (.png with --still); default <bag>/animation.gif for one bag, "
                          "./animation.gif for several")
     ap.add_argument("--fps", type=float, default=25.0, help="frames per second of the animation (default 25)")
@@ -540,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="write only the frame at simulated time T, s, as a PNG")
     ap.add_argument("--dpi", type=int, default=DEFAULT_DPI, help=f"pixels per inch (default {DEFAULT_DPI}: "
                     f"{round(COLUMN_IN[0] * DEFAULT_DPI)} x {round(COLUMN_IN[1] * DEFAULT_DPI)} px per bag)")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     for name in ("fps", "speed"):
         v = getattr(args, name)

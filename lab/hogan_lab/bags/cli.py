@@ -67,7 +67,7 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         prog="hogan-record",
         description="Record ROS 2 topics into a rosbag2 folder (mcap), with the run configuration inside.",
     )
-    p.add_argument("-o", "--output", help="bag folder to create (default bags/rosbag2_<date-time>); never overwritten")
+    p.add_argument("-o", "--out", help="bag folder to create (default bags/rosbag2_<date-time>); never overwritten")
     p.add_argument("--topics", nargs="+", default=[], metavar="T", help="topics to record")
     p.add_argument("--regex", "-e", help="also record topics matching this regular expression (re.search)")
     p.add_argument("--all", "-a", action="store_true", help="record every topic")
@@ -113,7 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         selection = TopicSelection(tuple(args.topics), args.regex, args.all)
         config = load_config_args(args.config_json, args.config)
-        output = Path(args.output) if args.output else Path("bags") / default_bag_name()
+        output = Path(args.out) if args.out else Path("bags") / default_bag_name()
         if output.exists():
             raise BagError(f"bag folder {str(output)!r} already exists; refusing to overwrite it")
     except (ValueError, TypeError, BagError) as exc:
