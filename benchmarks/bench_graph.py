@@ -48,8 +48,9 @@ import numpy as np
 from common import RssSampler, count_figure, figure, period_figure, scalar
 from rig_bus import topics
 from hogan_lab.running.graphwait import NotConnected, wait_connected
-from hogan_lab.running.orchestrator import (NODE_NAMES, GraphWatcher, NodeProcess, OrchestratorError, console_script,
-                                            graph_edges)
+from hogan_lab.running.orchestrator import NODE_NAMES
+from hogan_lab.running.process import NodeProcess, OrchestratorError, console_script
+from hogan_lab.running.watch import GraphWatcher, graph_edges
 from hogan_lab.base.nodeparams import write_params_file
 from hogan_lab.base.rosenv import ensure_local_discovery, lease_domain, ros_env
 

@@ -34,7 +34,7 @@ T_NS, T_S = _rig_period()
 def start_node(name: str, argv: list[str], log_dir: Path, env: dict[str, str]) -> Any:
     """A started NodeProcess (the orchestrator's): `argv` in a session of its own, stdin closed, its
     output in log_dir/<name>.log."""
-    from hogan_lab.running.orchestrator import NodeProcess
+    from hogan_lab.running.process import NodeProcess
 
     p = NodeProcess(name, list(argv), Path(log_dir) / f"{name}.log", env)
     p.start()

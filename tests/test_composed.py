@@ -26,7 +26,9 @@ import pytest
 
 from hogan_lab.analysis.analyze import analyze_bag
 from hogan_lab.bags.bagio import open_bag
-from hogan_lab.running.orchestrator import RCLPY_LIFECYCLE, NodeProcess, run_variant
+from hogan_lab.running.orchestrator import run_variant
+from hogan_lab.running.process import NodeProcess
+from hogan_lab.running.watch import RCLPY_LIFECYCLE
 from hogan_lab.running.scenario import load_scenario
 from rig_bus import topics
 from rig_bus.state_layout import STATE_FIELDS
@@ -380,7 +382,7 @@ def test_exit_flushes_drain_and_close_share_one_deadline(terminating, capsys):
 
     from hogan_lab.bags.recorder import DRAIN_MAX_S
     from hogan_lab.running.composed import CLOSE_RESERVE_S, TERM_DRAIN_S, _flush_nodes, exit_budget
-    from hogan_lab.running.orchestrator import STOP_TIMEOUT_S
+    from hogan_lab.running.process import STOP_TIMEOUT_S
 
     t0 = 1000.0
     clock = [t0]

@@ -54,7 +54,7 @@ rclpy = pytest.importorskip("rclpy")
 from helpers import REPO, T_NS, VENV_BIN, json_line, spin_until, start_node, wait_for_log  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.running.graphwait import wait_connected  # noqa: E402
-from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
+from hogan_lab.running.process import NodeProcess  # noqa: E402
 from hogan_lab.base.nodeparams import default_params  # noqa: E402
 from impedance_controller.arm_model import ArmModel  # noqa: E402
 from rig_sim.config import RigConfig  # noqa: E402

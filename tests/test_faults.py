@@ -47,6 +47,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from helpers import T_NS, VENV_BIN, json_line, spin_until  # noqa: E402
 from hogan_lab.running import orchestrator as orch  # noqa: E402
+from hogan_lab.running.process import NodeProcess  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.stability.inprocess import configs, run_embedded  # noqa: E402
 from hogan_lab.bags.format import BagError  # noqa: E402
@@ -241,7 +242,7 @@ class _Probe:
 
 @pytest.mark.parametrize("victim", ["impedance_controller", "trajectory_virtual", "rig_sim", "recorder"])
 def test_sigkill_mid_run_safe_state_named_failure_and_readable_bag(victim, tmp_path, monkeypatch, capsys):
-    seen: dict[str, orch.NodeProcess] = {}
+    seen: dict[str, NodeProcess] = {}
     obs: dict = {}
 
     def connect_probe(procs):

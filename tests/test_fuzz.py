@@ -41,7 +41,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
 from helpers import T_NS, VENV_BIN, spin_until  # noqa: E402
-from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
+from hogan_lab.running.process import NodeProcess  # noqa: E402
 from hogan_lab.base.rosenv import lease_domain, ros_env  # noqa: E402
 from rig_bus.qos import KEPT_QOS  # noqa: E402
 from rig_bus.stamp import split_ns, to_ns  # noqa: E402

@@ -42,7 +42,8 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from helpers import T_NS, T_S, VENV_BIN, executor_env, json_line, spin_until, start_node  # noqa: E402
 from hogan_lab.analysis.analyze import ideal_for, load_run  # noqa: E402
 from hogan_lab.analysis.ideal import ideal_for_task  # noqa: E402
-from hogan_lab.running.orchestrator import NodeProcess, run_variant  # noqa: E402
+from hogan_lab.running.orchestrator import run_variant  # noqa: E402
+from hogan_lab.running.process import NodeProcess  # noqa: E402
 from hogan_lab.base.nodeparams import default_params  # noqa: E402
 from hogan_lab.running.scenario import load_scenario, parse_scenario  # noqa: E402
 from impedance_controller.arm_model import ArmModel  # noqa: E402

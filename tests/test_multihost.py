@@ -53,7 +53,7 @@ import numpy as np
 import pytest
 
 from hogan_lab.running import netns
-from hogan_lab.running.orchestrator import GRAPH
+from hogan_lab.running.watch import GRAPH
 from hogan_lab.base.rosenv import lease_domain, multihost_dds_env, ros_env
 from rig_bus.stamp import to_ns
 
@@ -195,7 +195,8 @@ def run_graph(work: Path, mode: str, duration_s: float, topo: netns.Topology | N
     the connected graph is left idle that long first, and the veth traffic of that wait (discovery
     and heartbeats only) goes into run.idle: the background the data must stand out from.
     """
-    from hogan_lab.running.orchestrator import RECORDED_TOPICS, NodeProcess, console_script
+    from hogan_lab.running.orchestrator import RECORDED_TOPICS
+    from hogan_lab.running.process import NodeProcess, console_script
     from hogan_lab.base.nodeparams import write_params_file
 
     work.mkdir(parents=True, exist_ok=True)
@@ -323,7 +324,7 @@ def coordinate(argv: list[str]) -> int:
     from std_msgs.msg import Float64MultiArray
 
     from hogan_lab.running.graphwait import NotConnected, wait_connected
-    from hogan_lab.running.orchestrator import GraphWatcher
+    from hogan_lab.running.watch import GraphWatcher
 
     w = GraphWatcher(int(os.environ["ROS_DOMAIN_ID"]))
     rec: dict[str, list] = {"pots": [], "torque": [], "state": []}

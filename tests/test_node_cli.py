@@ -114,7 +114,7 @@ def _wait_connected(ex, probe, procs, own, timeout_s: float = 30.0) -> None:
     """The lockstep graph as the orchestrator waits for it, our readers `own` matched, and the realtime
     idle nodes (if started) reading the pots and the rig's start."""
     from hogan_lab.running.graphwait import wait_connected
-    from hogan_lab.running.orchestrator import graph_edges
+    from hogan_lab.running.watch import graph_edges
     from rig_bus import topics
 
     edges = graph_edges(lockstep=True)

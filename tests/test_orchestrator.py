@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 
 from hogan_lab.running import orchestrator as orch
-from hogan_lab.running.orchestrator import NODE_NAMES, OrchestratorError, run_variant
+from hogan_lab.running.orchestrator import NODE_NAMES, run_variant
+from hogan_lab.running.process import NodeProcess, OrchestratorError
 from hogan_lab.running.scenario import parse_scenario
 
 from helpers import VENV_BIN  # noqa: E402
@@ -45,7 +46,7 @@ def test_existing_bag_folder_refused_before_anything_starts(tmp_path):
 def test_node_killed_mid_run_is_named_and_everything_stops(tmp_path, monkeypatch, capsys):
     """hogan-run's main with the controller SIGKILLed right after the rig started: exit 1, the message
     names impedance_controller; the rig (whose watchdog would keep it running) and the rest are stopped."""
-    seen: dict[str, orch.NodeProcess] = {}
+    seen: dict[str, NodeProcess] = {}
 
     def kill_controller(procs):
         seen.update(procs)
@@ -216,7 +217,7 @@ def test_domain_id_runs_there_and_holds_it(tmp_path):
 
 def test_hogan_paper_domain_id_runs_its_variants_one_after_another_there(tmp_path, monkeypatch):
     """run_paper hands --domain-id to run_variants (the run itself: the test above) and runs sequentially."""
-    from hogan_lab.analysis import paper
+    from hogan_lab import mainjob as paper
 
     got = {}
 

@@ -36,7 +36,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from helpers import T_NS, VENV_BIN, start_node  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
-from hogan_lab.running.orchestrator import NodeProcess  # noqa: E402
+from hogan_lab.running.process import NodeProcess  # noqa: E402
 from hogan_lab.base.nodeparams import default_params  # noqa: E402
 from impedance_controller.eq23 import BackwardDifference, impedance_law  # noqa: E402
 from impedance_controller.params import ControllerConfig  # noqa: E402

@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from hogan_lab.bags.format import BagError
-from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunRecord, run_variants
+from hogan_lab.running.orchestrator import REPO_ROOT, RunRecord, run_variants
+from hogan_lab.running.process import OrchestratorError
 from hogan_lab.base.rosenv import DomainBusy, domain_id_arg
 from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
 

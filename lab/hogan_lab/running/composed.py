@@ -65,7 +65,7 @@ def exit_budget(terminating: bool, recording: bool, now: float,
     within half the orchestrator's STOP_TIMEOUT_S (the other half: the DDS teardown and the interpreter's
     exit), the drain keeping the recorder's DRAIN_MAX_S."""
     from hogan_lab.bags.recorder import DRAIN_MAX_S
-    from hogan_lab.running.orchestrator import STOP_TIMEOUT_S
+    from hogan_lab.running.process import STOP_TIMEOUT_S
 
     if terminating:
         from rig_bus.runner import TERM_EXIT_S
@@ -170,7 +170,7 @@ def _start_view(port: int) -> Any:
     in this process's environment (domain, DDS mode), output to this process's."""
     import subprocess
 
-    from hogan_lab.running.orchestrator import console_script
+    from hogan_lab.running.process import console_script
 
     return subprocess.Popen([console_script("hogan-view"), "--port", str(port)], stdin=subprocess.DEVNULL)
 

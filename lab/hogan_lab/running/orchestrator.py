@@ -8,16 +8,16 @@ Composed (scenario key `composition`, hogan-composed): the three nodes in one pr
 by default, the recorder with them; that process then starts its rig itself once its
 recorder has every topic (no watcher of ours to discover it), unless a hook
 (before_start/on_started) must run in between. Variants may run side by side (run_variants).
+The child processes are running.process's, the graph watcher and the progress line running.watch's.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import signal
-import subprocess
 import sys
 import threading
 import time
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -25,127 +25,27 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from rig_bus import topics
-from rig_bus.stamp import to_s
+from rig_bus.dds import parse_interfaces
 from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
-from hogan_lab.running.graphwait import NotConnected, wait_connected
 from hogan_lab.base.nodeparams import barrier_mounted, write_params_file
-from hogan_lab.base.rosenv import (DomainBusy, DomainLease, claim_domain, domain_id_arg, ensure_local_discovery,
-                                      lease_domain, multihost_dds_env, ros_env)
-from hogan_lab.viewing.bridge import DEFAULT_PORT as VIEW_DEFAULT_PORT
+from hogan_lab.base.rosenv import (DomainBusy, DomainLease, claim_domain, domain_id_arg, lease_domain,
+                                  multihost_dds_env, ros_env)
+from hogan_lab.running.graphwait import NotConnected, wait_connected
+from hogan_lab.running.process import NodeProcess, OrchestratorError, check_alive, console_script, exit_description
 from hogan_lab.running.scenario import (BUILTIN_CONTROLLER, COMPOSITIONS, Scenario, ScenarioError, Variant,
-                                        find_console_script, load_scenario)
+                                        load_scenario)
+from hogan_lab.running.watch import GraphWatcher, Progress, graph_edges
+from hogan_lab.viewing.bridge import DEFAULT_PORT as VIEW_DEFAULT_PORT
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 NODE_NAMES = ("rig_sim", "trajectory_virtual", BUILTIN_CONTROLLER)
-WATCHER_NODE = "hogan_orchestrator"  # the orchestrator's own node: this name and the run's domain id
 COMPOSED = "composed"  # the process key (and log name) of a composed graph (hogan-composed)
-
-# Who must see whom before the rig may start: topic -> (publisher node, subscriber nodes);
-# "impedance_controller" stands for the variant's controller node (controller_node of a scenario).
-GRAPH = {
-    topics.CLOCK: ("rig_sim", ("trajectory_virtual",)),
-    topics.JOINT_POTS: ("rig_sim", ("impedance_controller",)),
-    topics.JOYSTICK: ("rig_sim", ("impedance_controller",)),
-    topics.VIRTUAL_POSITION: ("trajectory_virtual", ("impedance_controller",)),
-    topics.TORQUE_CMD: ("impedance_controller", ("rig_sim",)),
-}
-# Realtime: trajectory_virtual answers each pots sample, from the rig's latched start event.
-GRAPH_REALTIME = {
-    topics.JOINT_POTS: ("rig_sim", ("impedance_controller", "trajectory_virtual")),
-    topics.RUN_START: ("rig_sim", ("trajectory_virtual",)),
-}
-# What another controller need not read (docs/controller-interface.md: a law without force feedback).
-OPTIONAL_FOR_FOREIGN = (topics.JOYSTICK,)
 RUN_START = topics.RUN_START  # realtime only
 RECORDED_TOPICS = topics.RECORDED  # RUN_START added in realtime, CLOCK left out there
 # impedance_controller's own topics: not recorded (nor waited for) with another controller.
 CONTROLLER_OWN_TOPICS = (topics.CONTROLLER_STATE, topics.CONTROLLER_STATS)
 CONNECT_TIMEOUT_S = 30.0
-STOP_TIMEOUT_S = 10.0
 DRAIN_S = 1.0
-
-
-class OrchestratorError(RuntimeError):
-    """A run that failed; the message says which node and why."""
-
-
-def console_script(name: str) -> str:
-    """A console script of this environment (the venv's), so nodes start with the venv's Python."""
-    found = find_console_script(name)
-    if not found:
-        raise OrchestratorError(f"executable {name!r} not found next to {sys.executable} or on PATH")
-    return found
-
-
-@dataclass
-class NodeProcess:
-    """One node as a child process with its log file."""
-
-    name: str
-    argv: list[str]
-    log_path: Path
-    env: dict[str, str]
-    proc: subprocess.Popen | None = None
-    _log: Any = field(default=None, repr=False)
-    _interrupted: float | None = field(default=None, repr=False)  # monotonic s of interrupt()'s SIGINT
-
-    def start(self) -> None:
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(
-            self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=self.env,
-            start_new_session=True,  # our SIGINT, not the terminal's, decides when a node stops
-        )
-
-    @property
-    def returncode(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def interrupt(self) -> None:
-        """SIGINT now, without waiting (stop() then waits for it; nodes that end together flush together)."""
-        if self.proc is not None and self.proc.poll() is None and self._interrupted is None:
-            try:
-                self.proc.send_signal(signal.SIGINT)
-            except ProcessLookupError:
-                return
-            self._interrupted = time.monotonic()
-
-    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> int | None:
-        """SIGINT (unless interrupt() sent it: never a second one, which would cut the node's flush), then
-        SIGTERM and SIGKILL if it will not go; returns the exit code."""
-        if self.proc is None:
-            return None
-        if self.proc.poll() is None:
-            for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-                if sig == signal.SIGINT and self._interrupted is not None:
-                    try:
-                        self.proc.wait(max(0.0, self._interrupted + timeout_s - time.monotonic()))
-                        break
-                    except subprocess.TimeoutExpired:
-                        continue
-                try:
-                    self.proc.send_signal(sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    self.proc.wait(wait)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
-        if self._log:
-            self._log.close()
-            self._log = None
-        return self.proc.poll()
-
-    def tail(self, lines: int = 20) -> str:
-        try:
-            text = self.log_path.read_text(errors="replace").splitlines()
-        except OSError:
-            return "(no log)"
-        return "\n".join(text[-lines:])
 
 
 @dataclass
@@ -175,9 +75,10 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
         "trajectory": variant.trajectory,
         "controller": variant.controller,
     }
-    if variant.foreign_controller:  # only then, so the impedance_controller runs' bags stay as they were
+    if variant.foreign_controller:  # only then: an impedance_controller run's record names no command line
         cfg["variant"].update(controller_argv=list(variant.controller_argv), controller_node=variant.controller_node)
     try:  # the rig's absolute inertias from its parts, so a reader need not recompute them
+        # rig_sim (pymunk): optional for the lab; without it the derived numbers are left out
         from rig_sim.config import RigConfig
         from rig_sim.mechanism import absolute_inertias
 
@@ -191,122 +92,6 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
     except (ImportError, ValueError) as e:  # derived numbers are a convenience, not the record
         cfg["rig_derived_error"] = repr(e)
     return cfg
-
-
-# rclpy's process-wide set-up (logging, the rosout publishers by node name) is not documented as thread-safe:
-# the watchers of runs side by side create and destroy their contexts one at a time.
-RCLPY_LIFECYCLE = threading.Lock()
-
-
-class GraphWatcher:
-    """An rclpy node of the orchestrator's own, in the run's domain: graph checks, start, progress."""
-
-    def __init__(self, domain_id: int):
-        import rclpy
-        from rclpy.node import Node
-
-        self._rclpy = rclpy
-        with RCLPY_LIFECYCLE:  # runs side by side: one context's init (and shutdown) at a time
-            ensure_local_discovery()
-            self.ctx = rclpy.context.Context()
-            rclpy.init(context=self.ctx, domain_id=domain_id)
-            try:
-                # one name per domain: runs side by side share this process, and rcl's rosout keeps one
-                # publisher per node name in a process (a second one with the same name is warned about)
-                self.node = Node(f"{WATCHER_NODE}_{domain_id}", context=self.ctx)
-            except Exception:
-                rclpy.try_shutdown(context=self.ctx)
-                raise
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self.sim_t = 0.0
-        from rosgraph_msgs.msg import Clock
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-        self.node.create_subscription(
-            Clock, topics.CLOCK, self._on_clock, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        )
-
-    def _on_clock(self, msg) -> None:
-        self.sim_t = to_s(msg.clock)
-
-    def spin(self, timeout_s: float = 0.05) -> None:
-        self.executor.spin_once(timeout_sec=timeout_s)
-
-    def call_start(self, timeout_s: float) -> str:
-        from std_srvs.srv import Trigger
-
-        cli = self.node.create_client(Trigger, topics.RIG_START_SERVICE)
-        deadline = time.monotonic() + timeout_s
-        while not cli.wait_for_service(timeout_sec=0.1):
-            if time.monotonic() > deadline:
-                raise OrchestratorError("rig_sim: its /rig_sim/start service never appeared")
-        fut = cli.call_async(Trigger.Request())
-        while not fut.done():
-            self.spin(0.05)
-            if time.monotonic() > deadline:
-                raise OrchestratorError("rig_sim: /rig_sim/start did not answer")
-        res = fut.result()
-        if not res.success:
-            raise OrchestratorError(f"rig_sim refused to start: {res.message}")
-        return res.message
-
-    def close(self) -> None:
-        with RCLPY_LIFECYCLE:
-            try:
-                self.executor.shutdown()
-                self.node.destroy_node()
-            finally:
-                self._rclpy.try_shutdown(context=self.ctx)
-
-
-def graph_edges(lockstep: bool = True, controller: str = BUILTIN_CONTROLLER) -> dict[str, tuple[str, tuple[str, ...]]]:
-    """The edges (graphwait.Edges) that must be in place before the rig may start; `controller`: the
-    controller's node name, in place of impedance_controller."""
-    graph = GRAPH if lockstep else {t: e for t, e in {**GRAPH, **GRAPH_REALTIME}.items() if t != topics.CLOCK}
-    name = {BUILTIN_CONTROLLER: controller}
-    edges = {}
-    for topic, (pub, subs) in graph.items():
-        if controller != BUILTIN_CONTROLLER and topic in OPTIONAL_FOR_FOREIGN:
-            subs = tuple(x for x in subs if x != BUILTIN_CONTROLLER)
-        edges[topic] = (name.get(pub, pub), tuple(name.get(x, x) for x in subs))
-    return edges
-
-
-class Progress:
-    """A one-line progress display: simulated time against the total."""
-
-    def __init__(self, label: str, total_s: float, stream=None, enabled: bool = True, tty: bool | None = None):
-        self.label, self.total, self.stream, self.enabled = label, total_s, stream or sys.stderr, enabled
-        # tty=False: a line now and then, never the one-line bar (runs side by side share the terminal)
-        self.tty = (hasattr(self.stream, "isatty") and self.stream.isatty()) if tty is None else tty
-        self._last = -1.0
-        self._t0 = time.monotonic()
-
-    def update(self, t: float) -> None:
-        if not self.enabled:
-            return
-        frac = max(0.0, min(1.0, t / self.total)) if self.total > 0 else 0.0
-        now = time.monotonic()
-        if self.tty:
-            if now - self._last < 0.1 and frac < 1.0:
-                return
-            bar = "#" * int(30 * frac)
-            self.stream.write(f"\r  {self.label:<26} [{bar:<30}] {t:6.2f}/{self.total:.2f} s sim  "
-                              f"{now - self._t0:5.1f} s wall")
-            self.stream.flush()
-        elif now - self._last >= 5.0 or frac >= 1.0:
-            self.stream.write(f"  {self.label}: {t:.2f}/{self.total:.2f} s simulated ({now - self._t0:.1f} s wall)\n")
-        self._last = now
-
-    def done(self, t: float) -> None:
-        if self.enabled:
-            self._last = -1.0
-            self.update(t)
-            if self.tty:
-                self.stream.write("\n")
 
 
 def recorded_topics(use_sim_time: bool, markers: bool = True, controller_topics: bool = True,
@@ -338,6 +123,255 @@ def recorder_argv(bag: Path, ready_file: Path, config_file: Path, use_sim_time: 
 def view_argv(port: int, ready_file: Path) -> list[str]:
     """hogan-view beside a run (the graph's own domain and DDS mode: the run's environment)."""
     return [console_script("hogan-view"), "--port", str(port), "--ready-file", str(ready_file)]
+
+
+@dataclass
+class _Plan:
+    """One variant's run laid out before any process starts: how the processes are composed, the nodes'
+    parameters (written to run_dir/params) and where the bag, the run's configuration and the ready file go."""
+
+    composition: str
+    composed: bool
+    in_proc: bool  # the recorder inside the composed process
+    self_start: bool  # the composed process starts its rig itself (no watcher of ours)
+    lockstep: bool
+    run_dir: Path
+    bag: Path
+    rig: dict[str, Any]
+    cname: str  # the controller's node name
+    params: dict[str, Path]
+    cfg_file: Path
+    ready: Path
+
+    @property
+    def rig_key(self) -> str:
+        """The process whose exit ends the run."""
+        return COMPOSED if self.composed else "rig_sim"
+
+
+def _plan(scenario: Scenario, variant: Variant, run_dir: Path, bag_dir: Path, composition: str | None,
+          record_in_process: bool | None, hooks: bool, extra_env: Mapping[str, str] | None) -> _Plan:
+    """Check the run's options, write the nodes' parameter files and run_config.json (hooks: a before_start
+    or on_started hook must run between "connected" and "started")."""
+    leased = sorted(k for k in (extra_env or {}) if k.startswith(("ROS_", "RMW_", "FASTRTPS_", "FASTDDS_")))
+    if leased:
+        raise OrchestratorError(f"extra_env {leased}: the run sets the ROS and DDS variables itself (loopback, "
+                                "a leased domain)")
+    composition = composition or scenario.composition or "separate"
+    if composition not in COMPOSITIONS:
+        raise OrchestratorError(f"composition {composition!r}: expected one of {COMPOSITIONS}")
+    if composition == "composed" and scenario.mode != "lockstep":
+        raise OrchestratorError("composition composed: lockstep only (scenario.py)")
+    composed = composition == "composed"
+    # The recorder must outlive every node it records: with a foreign controller (its own process, stopped
+    # after the composed one has exited) it runs as a process of its own unless asked otherwise.
+    in_proc = composed and (record_in_process or (record_in_process is None and not variant.foreign_controller))
+    # Composed with the recorder inside and no hook to run between "connected" and "started": the process
+    # starts its rig itself once its recorder is ready (autostart; composed.py waits for the recorder).
+    self_start = in_proc and not hooks
+    run_dir = Path(run_dir)
+    bag = Path(bag_dir)
+    if bag.exists():
+        raise OrchestratorError(f"bag folder {bag} exists already; nothing overwritten")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lockstep = scenario.mode == "lockstep"
+    rig = dict(variant.rig, mode=scenario.mode, duration_s=scenario.duration_s, autostart=self_start,
+               exit_when_done=True)
+    if not lockstep:  # the rig's own check, on top of the graph wait: its first sample reaches them
+        rig["start.wait_for_readers"] = f"trajectory_virtual,{RECORDER_NODE}"
+    traj = dict(variant.trajectory)
+    cname = variant.controller_node
+    # a foreign controller gets its section as given (and use_sim_time); `mode` is impedance_controller's
+    ctrl = dict(variant.controller) if variant.foreign_controller else dict(variant.controller, mode=scenario.mode)
+    for p in (traj, ctrl):
+        p["use_sim_time"] = lockstep
+    rig["use_sim_time"] = False  # the rig owns /clock
+    params = {
+        "rig_sim": write_params_file("rig_sim", rig, run_dir / "params" / "rig_sim.yaml"),
+        "trajectory_virtual": write_params_file("trajectory_virtual", traj,
+                                                run_dir / "params" / "trajectory_virtual.yaml"),
+        cname: write_params_file(cname, ctrl, run_dir / "params" / f"{cname}.yaml"),
+    }
+    cfg = run_config(scenario, variant)
+    cfg["rig"], cfg["trajectory"], cfg["controller"] = rig, traj, ctrl
+    cfg["graph"] = {"composition": composition,  # how the run's processes were laid out (the messages are the same)
+                    "recorder": "in the composed process" if in_proc else "a process of its own"}
+    cfg_file = run_dir / "run_config.json"
+    cfg_file.write_text(json.dumps(cfg, indent=2, default=str))
+    ready = run_dir / "recorder.ready"
+    ready.unlink(missing_ok=True)
+    return _Plan(composition, composed, in_proc, self_start, lockstep, run_dir, bag, rig, cname, params,
+                 cfg_file, ready)
+
+
+def _processes(plan: _Plan, variant: Variant, env: dict[str, str],
+               view_port: int | None) -> tuple[dict[str, NodeProcess], list[str]]:
+    """The run's processes, not started (recorder, composed graph or one per node, view), and the nodes
+    inside the composed process ([] when separate)."""
+    run_dir, bag, ready, cname = plan.run_dir, plan.bag, plan.ready, plan.cname
+    markers = bool(plan.rig.get("markers", True))
+    mounted = barrier_mounted(plan.rig)
+    rec_argv = recorder_argv(bag, ready, plan.cfg_file, plan.lockstep, markers,
+                             controller_topics=not variant.foreign_controller, barrier_mounted=mounted)
+    procs: dict[str, NodeProcess] = {}
+    if not plan.in_proc:
+        procs["recorder"] = NodeProcess("recorder", rec_argv, run_dir / "logs" / "recorder.log", env)
+    members = [n for n in ("rig_sim", "trajectory_virtual", cname)
+               if not (n == cname and variant.foreign_controller)] if plan.composed else []
+    if plan.composed:
+        argv = [console_script("hogan-composed"), "--nodes", ",".join(members)]
+        if plan.in_proc:  # hogan-record's options, as hogan-composed names them
+            argv += ["--record", str(bag), "--record-ready-file", str(ready), "--record-config-json",
+                     str(plan.cfg_file), "--record-topics", *recorded_topics(
+                         plan.lockstep, markers, not variant.foreign_controller, mounted)]
+        argv.append("--ros-args")
+        for n in members:
+            argv += ["--params-file", str(plan.params[n])]
+        procs[COMPOSED] = NodeProcess(COMPOSED, argv, run_dir / "logs" / f"{COMPOSED}.log", env)
+    for n in ("rig_sim", "trajectory_virtual", cname):
+        if n in members:
+            continue
+        exe = list(variant.controller_argv) if n == cname and variant.foreign_controller else [console_script(n)]
+        procs[n] = NodeProcess(n, exe + ["--ros-args", "--params-file", str(plan.params[n])],
+                               run_dir / "logs" / f"{n}.log", env)
+    if view_port is not None:
+        procs["view"] = NodeProcess("view", view_argv(view_port, run_dir / "view.ready"),
+                                    run_dir / "logs" / "view.log", env)
+    return procs, members
+
+
+def _check_cancel(cancel: threading.Event | None) -> None:
+    if cancel is not None and cancel.is_set():
+        raise KeyboardInterrupt  # the caller's interrupt, seen in this thread: the finally stops every process
+
+
+@dataclass
+class _Run:
+    """A run under way: its processes, the watcher (None while none is needed), exit codes and phases."""
+
+    plan: _Plan
+    procs: dict[str, NodeProcess]
+    cancel: threading.Event | None
+    t_start: float  # monotonic s, before the processes start
+    watcher: GraphWatcher | None = None
+    codes: dict[str, int | None] = field(default_factory=dict)
+    phases: dict[str, float] = field(default_factory=dict)
+
+    def _check(self, exclude: tuple[str, ...] = ()) -> None:
+        _check_cancel(self.cancel)
+        check_alive(self.procs, exclude=exclude, bag=self.plan.bag)
+
+    def start_processes(self) -> None:
+        for p in self.procs.values():
+            p.start()
+
+    def wait_for_graph(self, domain_id: int) -> None:
+        """Until the graph is connected and the recorder ready (CONNECT_TIMEOUT_S); OrchestratorError else."""
+        deadline = time.monotonic() + CONNECT_TIMEOUT_S
+        if self.plan.self_start:
+            self._wait_for_recorder(deadline)
+        else:
+            self.watcher = GraphWatcher(domain_id)
+            self._wait_connected(deadline)
+        self.phases["start_to_connected"] = time.monotonic() - self.t_start
+
+    def _wait_for_recorder(self, deadline: float) -> None:
+        # The composed process checks its own graph (one participant: the recorder sees every
+        # publisher at once) and starts the rig when its recorder is ready: no watcher, whose DDS
+        # discovery of the process takes 0.2-0.5 s, and now and then ~3 s (a missed initial
+        # announcement waits for the next periodic one).
+        while not self.plan.ready.exists():
+            self._check()
+            if time.monotonic() > deadline:
+                raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: "
+                                        "the recorder never reported ready")
+            time.sleep(0.01)
+        self.phases["start_to_recorder_ready"] = time.monotonic() - self.t_start  # = connected: the process's own check
+
+    def _wait_connected(self, deadline: float) -> None:
+        def recorder_ready() -> list[str]:
+            self._check()
+            if not self.plan.ready.exists():
+                return ["the recorder never reported ready"]
+            self.phases.setdefault("start_to_recorder_ready", time.monotonic() - self.t_start)
+            return []
+
+        try:
+            wait_connected(self.watcher.node, self.watcher.spin, graph_edges(self.plan.lockstep, self.plan.cname),
+                           max(0.0, deadline - time.monotonic()), check=recorder_ready)
+        except NotConnected as exc:
+            raise OrchestratorError(str(exc)) from None
+
+    def start_rig(self, before_start: Callable[[dict[str, NodeProcess]], None] | None,
+                  on_started: Callable[[dict[str, NodeProcess]], None] | None) -> float:
+        """The hooks around the rig's start call (none when it starts itself); the monotonic s of the start."""
+        if before_start:
+            before_start(self.procs)
+        if self.watcher is not None:
+            self.watcher.call_start(CONNECT_TIMEOUT_S)
+        t_go = time.monotonic()
+        if on_started:
+            on_started(self.procs)
+        return t_go
+
+    def wait_for_end(self, t_go: float, bar: Progress, duration_s: float, limit_s: float) -> None:
+        """Until the rig's process exits (the run's duration done), every other process alive meanwhile, within
+        limit_s of wall time; OrchestratorError if one dies or the rig's process fails."""
+        rig_key = self.plan.rig_key
+        run_deadline = time.monotonic() + limit_s
+        while self.procs[rig_key].alive():
+            _check_cancel(self.cancel)
+            if self.watcher is not None:
+                self.watcher.spin(0.05)
+                bar.update(self.watcher.sim_t if self.plan.lockstep else time.monotonic() - self.t_start)
+            else:
+                time.sleep(0.01)
+            check_alive(self.procs, exclude=(rig_key,), bag=self.plan.bag)
+            if time.monotonic() > run_deadline:
+                raise OrchestratorError(f"run did not finish within {limit_s:.0f} s of wall time")
+        self.phases["stepping"] = time.monotonic() - t_go
+        rc = self.procs[rig_key].returncode
+        if rc != 0:
+            raise OrchestratorError(f"{rig_key} {exit_description(rc)} during the run; last lines of "
+                                    f"{self.procs[rig_key].log_path}:\n{self.procs[rig_key].tail()}")
+        bar.done(duration_s)
+
+    def stop_in_order(self) -> None:
+        """After the rig's exit: the producers flush to the recorder together, then the recorder and the view
+        stop; OrchestratorError if any of them exits non-zero."""
+        t_stop = time.monotonic()
+        if not self.plan.composed:
+            drain = time.monotonic() + DRAIN_S  # let the recorder take the last messages off the wire
+            while time.monotonic() < drain:
+                self.watcher.spin(0.05)
+        # composed: the process flushed every node (all readers acknowledged) before it exited, so the
+        # recorder, stopped next, drains what it holds (until 0.1 s without a message)
+        procs = self.procs
+        self.codes[self.plan.rig_key] = procs[self.plan.rig_key].returncode
+        producers = [n for n in (self.plan.cname, "trajectory_virtual") if n in procs]
+        for n in producers:  # they flush to the recorder at the same time
+            procs[n].interrupt()
+        for n in (*producers, "recorder", "view"):
+            if n in procs:
+                self.codes[n] = procs[n].stop()
+        self.phases["stop"] = time.monotonic() - t_stop
+        bad = {n: c for n, c in self.codes.items() if c != 0}
+        if bad:
+            n = next(iter(bad))
+            raise OrchestratorError(f"{n} exited with code {bad[n]} when stopped:\n{procs[n].tail()}")
+
+    def stop_all(self) -> None:
+        """Every process still running stopped (the run failed or was interrupted), every log closed, the
+        watcher closed. Producers first, the recorder last: it must take every message they sent."""
+        for n in (COMPOSED, "rig_sim", "trajectory_virtual", self.plan.cname, "recorder", "view"):
+            if n not in self.procs:
+                continue
+            if self.procs[n].alive():
+                self.codes.setdefault(n, self.procs[n].stop())
+            else:
+                self.procs[n].stop()  # closes its log file
+        if self.watcher is not None:
+            self.watcher.close()
 
 
 def run_variant(
@@ -377,206 +411,30 @@ def run_variant(
     view_port: also run hogan-view (the Foxglove WebSocket bridge, docs/watching.md) on this port of 127.0.0.1
     (0: any free one, in its log and in run_dir/view.ready), process "view", stopped last.
     """
-    leased = sorted(k for k in (extra_env or {}) if k.startswith(("ROS_", "RMW_", "FASTRTPS_", "FASTDDS_")))
-    if leased:
-        raise OrchestratorError(f"extra_env {leased}: the run sets the ROS and DDS variables itself (loopback, "
-                                "a leased domain)")
-    composition = composition or scenario.composition or "separate"
-    if composition not in COMPOSITIONS:
-        raise OrchestratorError(f"composition {composition!r}: expected one of {COMPOSITIONS}")
-    if composition == "composed" and scenario.mode != "lockstep":
-        raise OrchestratorError("composition composed: lockstep only (scenario.py)")
-    composed = composition == "composed"
-    # The recorder must outlive every node it records: with a foreign controller (its own process, stopped
-    # after the composed one has exited) it runs as a process of its own unless asked otherwise.
-    in_proc = composed and (record_in_process or (record_in_process is None and not variant.foreign_controller))
-    # Composed with the recorder inside and no hook to run between "connected" and "started": the process
-    # starts its rig itself once its recorder is ready (autostart; composed.py waits for the recorder).
-    self_start = in_proc and before_start is None and on_started is None
-    run_dir = Path(run_dir)
-    bag = Path(bag_dir)
-    if bag.exists():
-        raise OrchestratorError(f"bag folder {bag} exists already; nothing overwritten")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    lockstep = scenario.mode == "lockstep"
-    rig = dict(variant.rig, mode=scenario.mode, duration_s=scenario.duration_s, autostart=self_start,
-               exit_when_done=True)
-    if not lockstep:  # the rig's own check, on top of the graph wait below: its first sample reaches them
-        rig["start.wait_for_readers"] = f"trajectory_virtual,{RECORDER_NODE}"
-    traj = dict(variant.trajectory)
-    cname = variant.controller_node
-    # a foreign controller gets its section as given (and use_sim_time); `mode` is impedance_controller's
-    ctrl = dict(variant.controller) if variant.foreign_controller else dict(variant.controller, mode=scenario.mode)
-    for p in (traj, ctrl):
-        p["use_sim_time"] = lockstep
-    rig["use_sim_time"] = False  # the rig owns /clock
-    params = {
-        "rig_sim": write_params_file("rig_sim", rig, run_dir / "params" / "rig_sim.yaml"),
-        "trajectory_virtual": write_params_file("trajectory_virtual", traj,
-                                                run_dir / "params" / "trajectory_virtual.yaml"),
-        cname: write_params_file(cname, ctrl, run_dir / "params" / f"{cname}.yaml"),
-    }
-    cfg = run_config(scenario, variant)
-    cfg["rig"], cfg["trajectory"], cfg["controller"] = rig, traj, ctrl
-    cfg["graph"] = {"composition": composition,  # how the run's processes were laid out (the messages are the same)
-                    "recorder": "in the composed process" if in_proc else "a process of its own"}
-    cfg_file = run_dir / "run_config.json"
-    cfg_file.write_text(json.dumps(cfg, indent=2, default=str))
-    ready = run_dir / "recorder.ready"
-    ready.unlink(missing_ok=True)
-
+    plan = _plan(scenario, variant, run_dir, bag_dir, composition, record_in_process,
+                 hooks=before_start is not None or on_started is not None, extra_env=extra_env)
     t_start = time.monotonic()
     with (nullcontext(domain) if domain is not None else lease_domain()) as lease:
-        dds_vars = multihost_dds_env(dds_interfaces, run_dir / "fastdds_multihost.xml") if dds_interfaces else None
+        dds_vars = multihost_dds_env(dds_interfaces, plan.run_dir / "fastdds_multihost.xml") if dds_interfaces else None
         env = ros_env(lease.domain_id, dds_vars=dds_vars)
         env.update(extra_env or {})
-        mounted = barrier_mounted(rig)
-        rec_argv = recorder_argv(bag, ready, cfg_file, lockstep, bool(rig.get("markers", True)),
-                                 controller_topics=not variant.foreign_controller, barrier_mounted=mounted)
-        procs: dict[str, NodeProcess] = {}
-        if not in_proc:
-            procs["recorder"] = NodeProcess("recorder", rec_argv, run_dir / "logs" / "recorder.log", env)
-        members = [n for n in ("rig_sim", "trajectory_virtual", cname)
-                   if not (n == cname and variant.foreign_controller)] if composed else []
-        if composed:
-            argv = [console_script("hogan-composed"), "--nodes", ",".join(members)]
-            if in_proc:  # hogan-record's options, as hogan-composed names them
-                argv += ["--record", str(bag), "--record-ready-file", str(ready), "--record-config-json",
-                         str(cfg_file), "--record-topics", *recorded_topics(
-                             lockstep, bool(rig.get("markers", True)), not variant.foreign_controller, mounted)]
-            argv.append("--ros-args")
-            for n in members:
-                argv += ["--params-file", str(params[n])]
-            procs[COMPOSED] = NodeProcess(COMPOSED, argv, run_dir / "logs" / f"{COMPOSED}.log", env)
-        for n in ("rig_sim", "trajectory_virtual", cname):
-            if n in members:
-                continue
-            exe = list(variant.controller_argv) if n == cname and variant.foreign_controller else [console_script(n)]
-            procs[n] = NodeProcess(n, exe + ["--ros-args", "--params-file", str(params[n])],
-                                   run_dir / "logs" / f"{n}.log", env)
-        if view_port is not None:
-            procs["view"] = NodeProcess("view", view_argv(view_port, run_dir / "view.ready"),
-                                        run_dir / "logs" / "view.log", env)
-        rig_key = COMPOSED if composed else "rig_sim"  # the process whose exit ends the run
-        watcher: GraphWatcher | None = None
-        codes: dict[str, int | None] = {}
-        phases: dict[str, float] = {}
+        procs, members = _processes(plan, variant, env, view_port)
+        run = _Run(plan, procs, cancel, t_start)
         try:
-            for p in procs.values():
-                p.start()
-            deadline = time.monotonic() + CONNECT_TIMEOUT_S
-            if self_start:
-                # The composed process checks its own graph (one participant: the recorder sees every
-                # publisher at once) and starts the rig when its recorder is ready: no watcher, whose DDS
-                # discovery of the process takes 0.2-0.5 s, and now and then ~3 s (a missed initial
-                # announcement waits for the next periodic one).
-                while not ready.exists():
-                    _check_cancel(cancel)
-                    _check_alive(procs, bag=bag)
-                    if time.monotonic() > deadline:
-                        raise OrchestratorError(f"graph not connected after {CONNECT_TIMEOUT_S:.0f} s: "
-                                                "the recorder never reported ready")
-                    time.sleep(0.01)
-                phases["start_to_recorder_ready"] = time.monotonic() - t_start  # = connected: the process's own check
-            else:
-                watcher = GraphWatcher(lease.domain_id)
-
-                def recorder_ready() -> list[str]:
-                    _check_cancel(cancel)
-                    _check_alive(procs, bag=bag)
-                    if not ready.exists():
-                        return ["the recorder never reported ready"]
-                    phases.setdefault("start_to_recorder_ready", time.monotonic() - t_start)
-                    return []
-
-                try:
-                    wait_connected(watcher.node, watcher.spin, graph_edges(lockstep, cname),
-                                   max(0.0, deadline - time.monotonic()), check=recorder_ready)
-                except NotConnected as exc:
-                    raise OrchestratorError(str(exc)) from None
-            phases["start_to_connected"] = time.monotonic() - t_start
-            if before_start:
-                before_start(procs)
-            if watcher is not None:
-                watcher.call_start(CONNECT_TIMEOUT_S)
-            t_go = time.monotonic()
-            if on_started:
-                on_started(procs)
+            run.start_processes()
+            run.wait_for_graph(lease.domain_id)
+            t_go = run.start_rig(before_start, on_started)
             bar = Progress(variant.name, scenario.duration_s, enabled=progress, tty=None if cancel is None else False)
             limit = wall_timeout_s if wall_timeout_s is not None else 60.0 + 20.0 * scenario.duration_s
-            run_deadline = time.monotonic() + limit
-            while procs[rig_key].alive():
-                _check_cancel(cancel)
-                if watcher is not None:
-                    watcher.spin(0.05)
-                    bar.update(watcher.sim_t if lockstep else time.monotonic() - t_start)
-                else:
-                    time.sleep(0.01)
-                _check_alive(procs, exclude=(rig_key,), bag=bag)
-                if time.monotonic() > run_deadline:
-                    raise OrchestratorError(f"run did not finish within {limit:.0f} s of wall time")
-            phases["stepping"] = time.monotonic() - t_go
-            t_stop = time.monotonic()
-            rc = procs[rig_key].returncode
-            if rc != 0:
-                how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
-                raise OrchestratorError(f"{rig_key} {how} during the run; last lines of "
-                                        f"{procs[rig_key].log_path}:\n{procs[rig_key].tail()}")
-            bar.done(scenario.duration_s)
-            if not composed:
-                drain = time.monotonic() + DRAIN_S  # let the recorder take the last messages off the wire
-                while time.monotonic() < drain:
-                    watcher.spin(0.05)
-            # composed: the process flushed every node (all readers acknowledged) before it exited, so the
-            # recorder, stopped next, drains what it holds (until 0.1 s without a message)
-            codes[rig_key] = rc
-            producers = [n for n in (cname, "trajectory_virtual") if n in procs]
-            for n in producers:  # they flush to the recorder at the same time
-                procs[n].interrupt()
-            for n in (*producers, "recorder", "view"):
-                if n in procs:
-                    codes[n] = procs[n].stop()
-            phases["stop"] = time.monotonic() - t_stop
-            bad = {n: c for n, c in codes.items() if c != 0}
-            if bad:
-                n = next(iter(bad))
-                raise OrchestratorError(f"{n} exited with code {bad[n]} when stopped:\n{procs[n].tail()}")
+            run.wait_for_end(t_go, bar, scenario.duration_s, limit)
+            run.stop_in_order()
         finally:
-            # Producers first, the recorder last: it must take every message they sent (SIGINT, errors).
-            for n in (COMPOSED, "rig_sim", "trajectory_virtual", cname, "recorder", "view"):
-                if n not in procs:
-                    continue
-                if procs[n].alive():
-                    codes.setdefault(n, procs[n].stop())
-                else:
-                    procs[n].stop()  # closes its log file
-            if watcher is not None:
-                watcher.close()
+            run.stop_all()
     logs = {n: p.log_path for n, p in procs.items()}
     for n in members:  # each node's log: the composed process's (its lines carry the node's name)
         logs[n] = procs[COMPOSED].log_path
-    return RunRecord(variant.name, bag, run_dir, logs, codes, time.monotonic() - t_start, lease.domain_id,
-                     composition, phases)
-
-
-def _check_cancel(cancel: threading.Event | None) -> None:
-    if cancel is not None and cancel.is_set():
-        raise KeyboardInterrupt  # the caller's interrupt, seen in this thread: the finally stops every process
-
-
-def _check_alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = (), bag: Path | None = None) -> None:
-    for n, p in procs.items():
-        if n in exclude:
-            continue
-        rc = p.returncode
-        if rc is not None:
-            how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
-            hint = ""
-            if n == "recorder" and bag is not None:  # its bag has no footer: say how to get the data back
-                from hogan_lab.bags.format import RECOVER_HINT
-
-                hint = f"\nthe bag recorded so far is recoverable: {RECOVER_HINT.format(bag=bag)}"
-            raise OrchestratorError(f"{n} {how} during the run; last lines of {p.log_path}:\n{p.tail()}{hint}")
+    return RunRecord(variant.name, plan.bag, plan.run_dir, logs, run.codes, time.monotonic() - t_start,
+                     lease.domain_id, plan.composition, run.phases)
 
 
 def run_variants(scenario: Scenario, jobs: Sequence[tuple[Variant, Path, Path]], progress: bool = True,
@@ -601,8 +459,6 @@ def run_variants(scenario: Scenario, jobs: Sequence[tuple[Variant, Path, Path]],
             if on_done:
                 on_done(out[v.name])
         return out
-    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-
     cancel = threading.Event()
     out: dict[str, RunRecord] = {}
     with ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="hogan-run") as pool:
@@ -663,8 +519,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.domain_id is not None and args.parallel:
         ap.error("--domain-id with --parallel: variants side by side need a domain each")
     try:
-        from rig_bus.dds import parse_interfaces
-
         dds_interfaces = parse_interfaces(args.dds_interfaces or None)
     except ValueError as e:
         print(f"hogan-run: --dds-interfaces: {e}", file=sys.stderr)
