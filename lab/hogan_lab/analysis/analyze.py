@@ -20,13 +20,14 @@ from typing import Any
 import numpy as np
 
 from impedance_controller import kinematics
+from impedance_controller.arm_model import ArmModel
 from rig_bus import topics
 from rig_bus.stamp import parse_sample_label
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.bags.format import BagError
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_schedule
 from hogan_lab.analysis.metrics import RigConstants, RunData, compute_metrics, format_table
-from hogan_lab.analysis.runconfig import BUILTIN_LAW, ImpedanceSegment, run_setup
+from hogan_lab.analysis.runconfig import BUILTIN_LAW, ImpedanceSegment, RunSetup, run_setup
 from hogan_lab.base.nodeparams import default_params
 
 
@@ -68,8 +69,6 @@ def _align(ref_ns: np.ndarray, stamp_ns: np.ndarray, values: np.ndarray, what: s
         raise ValueError(f"{what}: no message for {len(missing)} of {len(ref_ns)} sample stamps "
                          f"(first at {missing[0] * 1e-9:.3f} s)")
     return values[[lookup[int(s)] for s in ref_ns]]
-
-
 
 
 REQUIRED_TOPICS = (topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION)
@@ -201,6 +200,231 @@ def _part(parts: list[dict[str, Any]], name: str, done: bool, how: str) -> None:
     parts.append({"part": name, "done": bool(done), ("how" if done else "why_not"): how})
 
 
+@dataclass
+class _Instants:
+    """The run's sample instants (ns on the bag's stamp clock) and the series on them, from one of the two
+    paths (`_on_controller_states`, `_on_rig_samples`)."""
+
+    ref_ns: np.ndarray
+    q: np.ndarray  # (N, 2) joint angles, rad
+    f_js: np.ndarray  # (N, 2) joystick force, N, in the joystick's frame
+    x0: np.ndarray  # (N, 2) virtual position, m
+    x_meas: np.ndarray  # (N, 2) end-point from the pots, m
+    torque: np.ndarray | None  # (N, 2) motor torques, N m; None: unknown
+    extra: dict[str, Any]
+
+
+def _read_inputs(bag: Any, bag_path: str | Path, in_bag: Any) -> dict[str, dict[str, Any]]:
+    """The arrays of the pots, the joystick and x0 (ValueError if the bag lacks one); every topic read later
+    is loaded in the same pass over the file."""
+    for t in REQUIRED_TOPICS:
+        if t not in in_bag:
+            raise ValueError(f"{bag_path}: topic {t} is not in the bag; cannot analyse the run")
+    # every topic read below, in one pass over the file (bagio.Bag.preload)
+    bag.preload([topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION, TORQUE_TOPIC, CONTROLLER_STATE,
+                 topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE])
+    return {"pots": bag.to_arrays(topics.JOINT_POTS), "joystick": bag.to_arrays(topics.JOYSTICK),
+            "x0": bag.to_arrays(topics.VIRTUAL_POSITION)}
+
+
+def _on_controller_states(bag: Any, bag_path: str | Path, in_bag: Any, arrays: dict[str, dict[str, Any]],
+                          ctrl: dict[str, Any], notes: list[str], parts: list[dict[str, Any]]) -> _Instants:
+    """With /impedance_controller/state: the instants are the samples the controller answered (adds the
+    torque and state arrays to `arrays`)."""
+    pots, joy, x0m = arrays["pots"], arrays["joystick"], arrays["x0"]
+    if TORQUE_TOPIC not in in_bag:
+        raise ValueError(f"{bag_path}: topic {TORQUE_TOPIC} is not in the bag; cannot analyse the run")
+    tau = bag.to_arrays(TORQUE_TOPIC)
+    state = bag.to_arrays(CONTROLLER_STATE)
+    arrays.update(torque=tau, state=state)
+    cols = state["columns"]
+    if "stamp" not in cols:
+        raise ValueError(f"{bag_path}: {CONTROLLER_STATE} has no 'stamp' column (labels {state['labels']})")
+    # Pair by stamp, not by count: in realtime a given-up sample has a state (skipped = 1) and no
+    # torque, and the controller's watchdog sends zero torque and a state (stale = 1) stamped with
+    # its node clock, no sample's. The run's samples are the rig's (the pots' stamps).
+    sample_ns = np.unique(pots["stamp_ns"])
+    st_ns = _snap_to_samples(cols["stamp"], sample_ns)
+    on_sample = np.isin(st_ns, sample_ns)
+    last_state = {int(s_): i for i, s_ in enumerate(st_ns) if on_sample[i]}  # a stale answer refilled: the last
+    _tau_named, named = _torque_commands(bag)
+    if named is None:
+        # Unlabelled commands (a controller without sample labels): the k-th answers the k-th state's sample.
+        if tau["data"].shape[0] != state["data"].shape[0]:
+            raise ValueError(
+                f"{bag_path}: {tau['data'].shape[0]} torque commands but {state['data'].shape[0]} controller "
+                "states, and the commands name no sample (no 'sample_stamp_ns=' label): they cannot be paired")
+        keep = [i for i in _unique_by_stamp(st_ns) if on_sample[i]]
+        answers = Answers({int(st_ns[i]): int(i) for i in keep}, 0, 0)
+        how_tau = f"{TORQUE_TOPIC} without sample labels: the k-th command with the k-th controller state"
+    else:
+        answers = pair_commands(named, sample_ns)
+        how_tau = f"{TORQUE_TOPIC}, each command on the sample its label names"
+    skipped_col = cols.get("skipped")
+    every = sample_ns
+    answered_ns = np.array([s_ for s_ in every if int(s_) in answers.lookup], dtype=np.int64)
+    skipped_ns = [int(s_) for s_ in every if int(s_) not in answers.lookup and int(s_) in last_state
+                  and skipped_col is not None and skipped_col[last_state[int(s_)]] > 0.5]
+    # The metrics run on the answered samples: a skipped sample's inputs were incomplete (the law did
+    # not run) and over it the rig's D/A held the previous torque, so the answered torques are the output.
+    inputs = [pots, joy, x0m] + [bag.to_arrays(t) for t in (topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE)
+                                 if t in in_bag]
+    have = np.ones(answered_ns.size, dtype=bool)
+    for arr in inputs:
+        have &= np.isin(answered_ns, arr["stamp_ns"])
+    no_state = ~np.isin(answered_ns, st_ns)
+    ref_ns = answered_ns[have & ~no_state]
+    keep = np.array([last_state[int(s_)] for s_ in ref_ns], dtype=np.int64)
+    torque = tau["data"][[answers.lookup[int(s_)] for s_ in ref_ns], :2]
+    extra = {"samples_total": int(every.size), "samples_answered": int(answered_ns.size),
+             "samples_skipped": len(skipped_ns),
+             "samples_unanswered": int(every.size - answered_ns.size - len(skipped_ns)),
+             "commands_unmatched": answers.unmatched, "commands_repeated": answers.repeated,
+             "states_unmatched": int((~on_sample).sum())}
+    if (~have).any() or no_state.any():
+        extra["samples_answered_incomplete_in_bag"] = int((~have | no_state).sum())
+        notes.append(f"{int((~have | no_state).sum())} answered samples lack an input or state message in the "
+                     "bag (the recorder lost it?): left out of the sample instants")
+    if answers.unmatched:
+        notes.append(f"{answers.unmatched} torque commands name no sample of the bag (the controller's "
+                     "realtime watchdog zero torque, node clock): ignored, as the rig drops them")
+    if (~on_sample).any():
+        notes.append(f"{int((~on_sample).sum())} controller states name no sample of the bag (the realtime "
+                     "watchdog's, node clock; or a sample whose pots the recorder lost): ignored")
+    q = _align(ref_ns, pots["stamp_ns"], pots["position"][:, :2], topics.JOINT_POTS)
+    f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], topics.JOYSTICK)
+    x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
+    model = ArmModel.from_dict({k.split(".", 1)[1]: v for k, v in ctrl.items() if k.startswith("model.")})
+    x_meas = np.array([model.tip_position(qi) for qi in q])
+    _part(parts, "sample instants", True,
+          f"the answered samples: {extra['samples_answered']} of {extra['samples_total']} answered, "
+          f"{extra['samples_skipped']} skipped ({CONTROLLER_STATE} skipped = 1), "
+          f"{extra['samples_unanswered']} unanswered; over the others the rig's D/A held the previous torque")
+    _part(parts, "motor torques", True, how_tau + (f"; {answers.unmatched} commands naming no sample ignored"
+                                                   if answers.unmatched else ""))
+    _part(parts, "end-point path x", True, "L(q) of the pots with the controller's arm model")
+    for col, key in (("singular", "controller_singular_cycles"), ("stale", "controller_stale_cycles")):
+        if col in cols:
+            extra[key] = int(np.count_nonzero(cols[col][keep] > 0.5))
+    _part(parts, "controller's own view", True,
+          f"{CONTROLLER_STATE}: singular and stale cycles")
+    return _Instants(ref_ns, q, f_js, x0, x_meas, torque, extra)
+
+
+def _on_rig_samples(bag: Any, in_bag: Any, arrays: dict[str, dict[str, Any]], rig: dict[str, Any],
+                    notes: list[str], parts: list[dict[str, Any]]) -> _Instants:
+    """Without /impedance_controller/state (another controller): the instants are the rig's samples, an
+    unanswered one with the torque the rig's D/A held (adds the torque array to `arrays` if recorded)."""
+    pots, joy, x0m = arrays["pots"], arrays["joystick"], arrays["x0"]
+    extra: dict[str, Any] = {}
+    _part(parts, "controller's own view", False,
+          f"no {CONTROLLER_STATE} in the bag (a controller other than impedance_controller?): its end-point, "
+          "force, M_actual, gain G, compute time and singular/stale flags are unknown")
+    notes.append(f"no {CONTROLLER_STATE}: analysed from the rig's own topics")
+    # Every sample the rig took is an instant of the run (resends repeat a stamp).
+    ref_ns = pots["stamp_ns"][_unique_by_stamp(pots["stamp_ns"])]
+    _part(parts, "sample instants", True, "the rig's samples (/rig/joint_pots stamps)")
+    q = pots["position"][_unique_by_stamp(pots["stamp_ns"]), :2]
+    f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], topics.JOYSTICK)
+    try:
+        x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
+    except ValueError:  # realtime: x0 has stamps of its own; take the newest at each sample
+        x0 = _hold(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
+        notes.append("x0 stamps differ from the samples' (realtime?): x0 is the newest at or before each sample")
+    torque = _held_torques(bag, in_bag, ref_ns, arrays, rig, extra, parts)
+    # The rig's geometry is the truth; a foreign controller's model is unknown.
+    l1, l2 = float(rig["arm.l1_m"]), float(rig["arm.l2_m"])
+    x_meas = kinematics.rows(l1, l2, q)["x"]
+    _part(parts, "end-point path x", True, "L(q) of the pots with the rig's link lengths")
+    return _Instants(ref_ns, q, f_js, x0, x_meas, torque, extra)
+
+
+def _held_torques(bag: Any, in_bag: Any, ref_ns: np.ndarray, arrays: dict[str, dict[str, Any]],
+                  rig: dict[str, Any], extra: dict[str, Any], parts: list[dict[str, Any]]) -> np.ndarray | None:
+    """The D/A torque at each of the rig's samples from the commands' labels (None: not in the bag, or the
+    commands cannot be paired with the samples); the answered counts go to `extra`."""
+    if TORQUE_TOPIC not in in_bag:
+        _part(parts, "motor torques", False, f"no {TORQUE_TOPIC} in the bag")
+        return None
+    tau_all, named = _torque_commands(bag)
+    arrays["torque"] = {"data": tau_all, "sample_stamp_ns": named}
+    if named is not None:
+        answers = pair_commands(named, ref_ns)
+        answered = np.array([int(s) in answers.lookup for s in ref_ns])
+        extra["samples_answered"] = int(answered.sum())
+        extra["samples_total"] = int(ref_ns.size)
+        extra["samples_unanswered"] = int((~answered).sum())
+        extra["commands_unmatched"] = answers.unmatched
+        extra["commands_repeated"] = answers.repeated
+        wd = int(rig.get("watchdog_cycles", default_params("rig_sim")["watchdog_cycles"]))
+        torque = held_torque(ref_ns, answers, tau_all, wd)
+        how = f"{TORQUE_TOPIC}, each command on the sample it names"
+        if not answered.all():
+            how += (f"; {int((~answered).sum())} of {ref_ns.size} samples unanswered: the D/A's "
+                    f"previous torque held (zero after {wd} in a row, the rig's watchdog)")
+        if answers.unmatched:
+            how += f"; {answers.unmatched} commands naming no sample ignored"
+        _part(parts, "motor torques", True, how)
+        return torque
+    if tau_all.shape[0] == ref_ns.size:
+        _part(parts, "motor torques", True,
+              f"{TORQUE_TOPIC} without sample stamps: the k-th command taken as the answer to sample k")
+        return tau_all
+    _part(parts, "motor torques", False,
+          f"{tau_all.shape[0]} commands name no sample and do not pair with the {ref_ns.size} samples")
+    return None
+
+
+def _truth(bag: Any, in_bag: Any, ref_ns: np.ndarray, arrays: dict[str, dict[str, Any]],
+           parts: list[dict[str, Any]]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The simulator's true tip path and contact force on the instants (None where not recorded)."""
+    tip_true = contact = None
+    if topics.TRUTH_TIP in in_bag:
+        tr = bag.to_arrays(topics.TRUTH_TIP)
+        tip_true = _align(ref_ns, tr["stamp_ns"], tr["xy"], topics.TRUTH_TIP)
+        arrays["truth_tip"] = tr
+    if topics.TRUTH_CONTACT_FORCE in in_bag:
+        cf = bag.to_arrays(topics.TRUTH_CONTACT_FORCE)
+        contact = _align(ref_ns, cf["stamp_ns"], cf["force"], topics.TRUTH_CONTACT_FORCE)
+        arrays["truth_contact"] = cf
+    _part(parts, "true tip path", tip_true is not None, topics.TRUTH_TIP if tip_true is not None
+          else "no /rig/truth/tip in the bag")
+    _part(parts, "metrics on the true contact force", contact is not None, topics.TRUTH_CONTACT_FORCE
+          if contact is not None else "no /rig/truth/contact_force in the bag")
+    return tip_true, contact
+
+
+def _setup_parts(setup: RunSetup, schedule: list[ImpedanceSegment], notes: list[str],
+                 parts: list[dict[str, Any]]) -> None:
+    """Where the ideal's impedance, the law and force feedback come from, into `parts` and `notes`."""
+    imp_src = ("the bag's controller configuration" if setup.impedance_from_bag
+               else "impedance_controller's defaults (assumed)")
+    if len(schedule) > 1:
+        imp_src += "; it switches at the recorded changes, t = " + ", ".join(
+            f"{s_.t_start_s:.3f} s ({_describe(s_.changed)})" for s_ in schedule[1:])
+    _part(parts, "contact, force and tracking metrics against the ideal", True,
+          f"pots, joystick and x0; the ideal's M, B, K from {imp_src}")
+    if setup.law != BUILTIN_LAW:
+        notes.append(STABLE_FOR_OTHER_LAWS.format(
+            law=f"law {setup.law!r}" if setup.law else "the controller (the bag does not say which law ran)"))
+    _part(parts, "force feedback", setup.force_feedback is not None,
+          "from the bag's controller configuration" if setup.force_feedback is not None
+          else "the bag's configuration does not say: reported as unknown")
+
+
+def _time_base(bag_path: str | Path, ref_ns: np.ndarray, t0_ns: int, t0_how: str,
+               parts: list[dict[str, Any]]) -> np.ndarray:
+    """The run's time t = stamp - t_0 (s) of the instants, the difference taken in integer ns so that a
+    wall-clock epoch costs no precision; ValueError without instants or with one before t_0."""
+    if ref_ns.size == 0:
+        raise ValueError(f"{bag_path}: no sample instants in the bag")
+    if int(ref_ns.min()) < t0_ns:
+        raise ValueError(f"{bag_path}: a sample stamped {int(ref_ns.min())} ns precedes the run's start "
+                         f"t_0 = {t0_ns} ns ({t0_how})")
+    _part(parts, "time base", True, t0_how)
+    return (ref_ns - np.int64(t0_ns)) * 1e-9
+
+
 def load_run(bag_path: str | Path) -> LoadedRun:
     """Read a bag of the test task into a RunData on the run's sample instants.
 
@@ -216,193 +440,25 @@ def load_run(bag_path: str | Path) -> LoadedRun:
     setup = run_setup(bag)
     notes = list(setup.notes)
     parts: list[dict[str, Any]] = []
-    rig, ctrl = setup.rig, setup.ctrl
-
     in_bag = bag.topics()  # not `topics`: that is rig_bus.topics
-    for t in REQUIRED_TOPICS:
-        if t not in in_bag:
-            raise ValueError(f"{bag_path}: topic {t} is not in the bag; cannot analyse the run")
-    # every topic read below, in one pass over the file (bagio.Bag.preload)
-    bag.preload([topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION, TORQUE_TOPIC, CONTROLLER_STATE,
-                 topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE])
-    pots = bag.to_arrays(topics.JOINT_POTS)
-    joy = bag.to_arrays(topics.JOYSTICK)
-    x0m = bag.to_arrays(topics.VIRTUAL_POSITION)
-    arrays: dict[str, dict[str, Any]] = {"pots": pots, "joystick": joy, "x0": x0m}
+    arrays = _read_inputs(bag, bag_path, in_bag)
     if CONTROLLER_STATE in in_bag:
-        if TORQUE_TOPIC not in in_bag:
-            raise ValueError(f"{bag_path}: topic {TORQUE_TOPIC} is not in the bag; cannot analyse the run")
-        tau = bag.to_arrays(TORQUE_TOPIC)
-        state = bag.to_arrays(CONTROLLER_STATE)
-        arrays.update(torque=tau, state=state)
-        cols = state["columns"]
-        if "stamp" not in cols:
-            raise ValueError(f"{bag_path}: {CONTROLLER_STATE} has no 'stamp' column (labels {state['labels']})")
-        # Pair by stamp, not by count: in realtime a given-up sample has a state (skipped = 1) and no
-        # torque, and the controller's watchdog sends zero torque and a state (stale = 1) stamped with
-        # its node clock, no sample's. The run's samples are the rig's (the pots' stamps).
-        sample_ns = np.unique(pots["stamp_ns"])
-        st_ns = _snap_to_samples(cols["stamp"], sample_ns)
-        on_sample = np.isin(st_ns, sample_ns)
-        last_state = {int(s_): i for i, s_ in enumerate(st_ns) if on_sample[i]}  # a stale answer refilled: the last
-        _tau_named, named = _torque_commands(bag)
-        if named is None:
-            # Unlabelled commands (an older controller): the k-th answers the k-th state's sample.
-            if tau["data"].shape[0] != state["data"].shape[0]:
-                raise ValueError(
-                    f"{bag_path}: {tau['data'].shape[0]} torque commands but {state['data'].shape[0]} controller "
-                    "states, and the commands name no sample (no 'sample_stamp_ns=' label): they cannot be paired")
-            keep = [i for i in _unique_by_stamp(st_ns) if on_sample[i]]
-            answers = Answers({int(st_ns[i]): int(i) for i in keep}, 0, 0)
-            how_tau = f"{TORQUE_TOPIC} without sample labels: the k-th command with the k-th controller state"
-        else:
-            answers = pair_commands(named, sample_ns)
-            how_tau = f"{TORQUE_TOPIC}, each command on the sample its label names"
-        skipped_col = cols.get("skipped")
-        every = sample_ns
-        answered_ns = np.array([s_ for s_ in every if int(s_) in answers.lookup], dtype=np.int64)
-        skipped_ns = [int(s_) for s_ in every if int(s_) not in answers.lookup and int(s_) in last_state
-                      and skipped_col is not None and skipped_col[last_state[int(s_)]] > 0.5]
-        # The metrics run on the answered samples: a skipped sample's inputs were incomplete (the law did
-        # not run) and over it the rig's D/A held the previous torque, so the answered torques are the output.
-        inputs = [pots, joy, x0m] + [bag.to_arrays(t) for t in (topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE)
-                                     if t in in_bag]
-        have = np.ones(answered_ns.size, dtype=bool)
-        for arr in inputs:
-            have &= np.isin(answered_ns, arr["stamp_ns"])
-        no_state = ~np.isin(answered_ns, st_ns)
-        ref_ns = answered_ns[have & ~no_state]
-        keep = np.array([last_state[int(s_)] for s_ in ref_ns], dtype=np.int64)
-        torque = tau["data"][[answers.lookup[int(s_)] for s_ in ref_ns], :2]
-        extra = {"samples_total": int(every.size), "samples_answered": int(answered_ns.size),
-                 "samples_skipped": len(skipped_ns),
-                 "samples_unanswered": int(every.size - answered_ns.size - len(skipped_ns)),
-                 "commands_unmatched": answers.unmatched, "commands_repeated": answers.repeated,
-                 "states_unmatched": int((~on_sample).sum())}
-        if (~have).any() or no_state.any():
-            extra["samples_answered_incomplete_in_bag"] = int((~have | no_state).sum())
-            notes.append(f"{int((~have | no_state).sum())} answered samples lack an input or state message in the "
-                         "bag (the recorder lost it?): left out of the sample instants")
-        if answers.unmatched:
-            notes.append(f"{answers.unmatched} torque commands name no sample of the bag (the controller's "
-                         "realtime watchdog zero torque, node clock): ignored, as the rig drops them")
-        if (~on_sample).any():
-            notes.append(f"{int((~on_sample).sum())} controller states name no sample of the bag (the realtime "
-                         "watchdog's, node clock; or a sample whose pots the recorder lost): ignored")
-        q = _align(ref_ns, pots["stamp_ns"], pots["position"][:, :2], topics.JOINT_POTS)
-        f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], topics.JOYSTICK)
-        x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
-        from impedance_controller.arm_model import ArmModel
-
-        model = ArmModel.from_dict({k.split(".", 1)[1]: v for k, v in ctrl.items() if k.startswith("model.")})
-        x_meas = np.array([model.tip_position(qi) for qi in q])
-        _part(parts, "sample instants", True,
-              f"the answered samples: {extra['samples_answered']} of {extra['samples_total']} answered, "
-              f"{extra['samples_skipped']} skipped ({CONTROLLER_STATE} skipped = 1), "
-              f"{extra['samples_unanswered']} unanswered; over the others the rig's D/A held the previous torque")
-        _part(parts, "motor torques", True, how_tau + (f"; {answers.unmatched} commands naming no sample ignored"
-                                                       if answers.unmatched else ""))
-        _part(parts, "end-point path x", True, "L(q) of the pots with the controller's arm model")
-        for col, key in (("singular", "controller_singular_cycles"), ("stale", "controller_stale_cycles")):
-            if col in cols:
-                extra[key] = int(np.count_nonzero(cols[col][keep] > 0.5))
-        _part(parts, "controller's own view", True,
-              f"{CONTROLLER_STATE}: singular and stale cycles")
+        on = _on_controller_states(bag, bag_path, in_bag, arrays, setup.ctrl, notes, parts)
     else:
-        extra = {}
-        _part(parts, "controller's own view", False,
-              f"no {CONTROLLER_STATE} in the bag (a controller other than impedance_controller?): its end-point, "
-              "force, M_actual, gain G, compute time and singular/stale flags are unknown")
-        notes.append(f"no {CONTROLLER_STATE}: analysed from the rig's own topics")
-        # Every sample the rig took is an instant of the run (resends repeat a stamp).
-        ref_ns = pots["stamp_ns"][_unique_by_stamp(pots["stamp_ns"])]
-        _part(parts, "sample instants", True, "the rig's samples (/rig/joint_pots stamps)")
-        q = pots["position"][_unique_by_stamp(pots["stamp_ns"]), :2]
-        f_js = _align(ref_ns, joy["stamp_ns"], joy["force"], topics.JOYSTICK)
-        try:
-            x0 = _align(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
-        except ValueError:  # realtime: x0 has stamps of its own; take the newest at each sample
-            x0 = _hold(ref_ns, x0m["stamp_ns"], x0m["xy"], topics.VIRTUAL_POSITION)
-            notes.append("x0 stamps differ from the samples' (realtime?): x0 is the newest at or before each sample")
-        torque = None
-        if TORQUE_TOPIC not in in_bag:
-            _part(parts, "motor torques", False, f"no {TORQUE_TOPIC} in the bag")
-        else:
-            tau_all, named = _torque_commands(bag)
-            arrays["torque"] = {"data": tau_all, "sample_stamp_ns": named}
-            if named is not None:
-                answers = pair_commands(named, ref_ns)
-                answered = np.array([int(s) in answers.lookup for s in ref_ns])
-                extra["samples_answered"] = int(answered.sum())
-                extra["samples_total"] = int(ref_ns.size)
-                extra["samples_unanswered"] = int((~answered).sum())
-                extra["commands_unmatched"] = answers.unmatched
-                extra["commands_repeated"] = answers.repeated
-                wd = int(rig.get("watchdog_cycles", default_params("rig_sim")["watchdog_cycles"]))
-                torque = held_torque(ref_ns, answers, tau_all, wd)
-                how = f"{TORQUE_TOPIC}, each command on the sample it names"
-                if not answered.all():
-                    how += (f"; {int((~answered).sum())} of {ref_ns.size} samples unanswered: the D/A's "
-                            f"previous torque held (zero after {wd} in a row, the rig's watchdog)")
-                if answers.unmatched:
-                    how += f"; {answers.unmatched} commands naming no sample ignored"
-                _part(parts, "motor torques", True, how)
-            elif tau_all.shape[0] == ref_ns.size:
-                torque = tau_all
-                _part(parts, "motor torques", True,
-                      f"{TORQUE_TOPIC} without sample stamps: the k-th command taken as the answer to sample k")
-            else:
-                _part(parts, "motor torques", False,
-                      f"{tau_all.shape[0]} commands name no sample and do not pair with the {ref_ns.size} samples")
-        # The rig's geometry is the truth; a foreign controller's model is unknown.
-        l1, l2 = float(rig["arm.l1_m"]), float(rig["arm.l2_m"])
-        x_meas = kinematics.rows(l1, l2, q)["x"]
-        _part(parts, "end-point path x", True, "L(q) of the pots with the rig's link lengths")
-    force = kinematics.to_base_rows(q[:, 1], f_js)  # F = R(q2) f, as the controller does
-
-    tip_true = contact = None
-    if topics.TRUTH_TIP in in_bag:
-        tr = bag.to_arrays(topics.TRUTH_TIP)
-        tip_true = _align(ref_ns, tr["stamp_ns"], tr["xy"], topics.TRUTH_TIP)
-        arrays["truth_tip"] = tr
-    if topics.TRUTH_CONTACT_FORCE in in_bag:
-        cf = bag.to_arrays(topics.TRUTH_CONTACT_FORCE)
-        contact = _align(ref_ns, cf["stamp_ns"], cf["force"], topics.TRUTH_CONTACT_FORCE)
-        arrays["truth_contact"] = cf
-    _part(parts, "true tip path", tip_true is not None, topics.TRUTH_TIP if tip_true is not None
-          else "no /rig/truth/tip in the bag")
-    _part(parts, "metrics on the true contact force", contact is not None, topics.TRUTH_CONTACT_FORCE
-          if contact is not None else "no /rig/truth/contact_force in the bag")
-    imp_src = ("the bag's controller configuration" if setup.impedance_from_bag
-               else "impedance_controller's defaults (assumed)")
-    t0_ns, t0_how = run_start(bag, in_bag, setup.config, pots["stamp_ns"])
+        on = _on_rig_samples(bag, in_bag, arrays, setup.rig, notes, parts)
+    force = kinematics.to_base_rows(on.q[:, 1], on.f_js)  # F = R(q2) f, as the controller does
+    tip_true, contact = _truth(bag, in_bag, on.ref_ns, arrays, parts)
+    t0_ns, t0_how = run_start(bag, in_bag, setup.config, arrays["pots"]["stamp_ns"])
     schedule = setup.impedance_schedule(t0_ns)
-    if len(schedule) > 1:
-        imp_src += "; it switches at the recorded changes, t = " + ", ".join(
-            f"{s_.t_start_s:.3f} s ({_describe(s_.changed)})" for s_ in schedule[1:])
-    _part(parts, "contact, force and tracking metrics against the ideal", True,
-          f"pots, joystick and x0; the ideal's M, B, K from {imp_src}")
-    if setup.law != BUILTIN_LAW:
-        notes.append(STABLE_FOR_OTHER_LAWS.format(
-            law=f"law {setup.law!r}" if setup.law else "the controller (the bag does not say which law ran)"))
-    _part(parts, "force feedback", setup.force_feedback is not None,
-          "from the bag's controller configuration" if setup.force_feedback is not None
-          else "the bag's configuration does not say: reported as unknown")
-    # The run's time base: t = stamp - t_0 for every series (all are aligned to ref_ns above), the
-    # difference taken in integer ns so that a wall-clock epoch costs no precision.
-    if ref_ns.size == 0:
-        raise ValueError(f"{bag_path}: no sample instants in the bag")
-    if int(ref_ns.min()) < t0_ns:
-        raise ValueError(f"{bag_path}: a sample stamped {int(ref_ns.min())} ns precedes the run's start "
-                         f"t_0 = {t0_ns} ns ({t0_how})")
-    _part(parts, "time base", True, t0_how)
-    t = (ref_ns - np.int64(t0_ns)) * 1e-9
+    _setup_parts(setup, schedule, notes, parts)
+    # every series is aligned to the instants on.ref_ns: one time base for all
+    t = _time_base(bag_path, on.ref_ns, t0_ns, t0_how, parts)
     label = (setup.config.get("variant") or {}).get("name") or Path(bag_path).name
-    run = RunData(t=t, x=x_meas, force=force, x0=x0, torque=torque, contact_force=contact, tip_true=tip_true,
-                  label=label)
+    run = RunData(t=t, x=on.x_meas, force=force, x0=on.x0, torque=on.torque, contact_force=contact,
+                  tip_true=tip_true, label=label)
     duration = float((setup.config.get("scenario") or {}).get("duration_s", t[-1]))
     return LoadedRun(run, setup.config, setup.barrier, setup.impedance, setup.profile, setup.force_feedback,
-                     duration, setup.complete, arrays, notes, parts, extra,
+                     duration, setup.complete, arrays, notes, parts, on.extra,
                      rig_constants=setup.rig_constants, t0_ns=t0_ns, schedule=schedule, law=setup.law)
 
 
@@ -438,7 +494,7 @@ def analyze_loaded(loaded: LoadedRun, bag_path: str | Path, out_dir: str | Path,
                    ) -> tuple[dict[str, Any], IdealResult]:
     """analyze_bag on a run already loaded; also returns the ideal on the fine grid (the main job
     draws fig. 2 and the side-by-side figure from it: computed once)."""
-    from hogan_lab.analysis.figures import figure_for_run
+    from hogan_lab.analysis.figures import figure_for_run  # matplotlib: heavy, loaded only to draw
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
