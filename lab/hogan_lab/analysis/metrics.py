@@ -338,6 +338,40 @@ def compute_metrics(
       (if defined). unstable_reasons lists the failed criteria.
     The ideal's own numbers are included (keys "ideal_...").
     """
+    barrier, rig = _check_inputs(run, ideal, barrier, rig)
+    F = _force(run, force_source)
+    n = barrier.n
+    t = run.t
+    t_end = float(t[-1])
+    # The ideal on the run's instants.
+    xi = np.column_stack([np.interp(t, ideal.t, ideal.x[:, k]) for k in range(2)])
+    Fi = np.column_stack([np.interp(t, ideal.t, ideal.force[:, k]) for k in range(2)])
+    iv = [(a, b) for a, b in ideal.contact_intervals]
+    horizon = max(t_end, ideal.t_end_s)
+    ideal_on = _in_intervals(t, iv, horizon)
+    fn = F @ n
+    fni = Fi @ n
+    t_first_ideal = iv[0][0] if iv else t_end
+    path_depth = np.asarray(barrier.depth(run.x))
+
+    out: dict[str, Any] = {"label": run.label, "force_source": force_source, "n_samples": int(t.size)}
+    contact = _contact_detection(t, fn, iv, t_first_ideal, rig)
+    out.update(contact.as_dict())
+    out.update(_impact(t, fn, fni, contact.counted))
+    sus_iv = [(a + SETTLE_S, b) for a, b in iv if b > a + SETTLE_S]
+    out.update(_sustained_contact(_in_intervals(t, sus_iv, horizon), F, Fi, fn, fni, path_depth))
+    out.update(_free_motion(t, run.x, xi, ideal_on, t_first_ideal, t_end))
+    out.update(_stability(t, run.x, F, fn, fni, path_depth, sus_iv, contact.on_thr, rig,
+                          out["final_free_rms_error_m"]))
+    out["rig_constants"] = rig.as_dict()
+
+    out.update(ideal_metrics(ideal))
+    return out
+
+
+def _check_inputs(run: RunData, ideal: IdealResult, barrier: Barrier | None,
+                  rig: RigConstants | None) -> tuple[Barrier, RigConstants]:
+    """compute_metrics' arguments checked (ValueError), the barrier and rig defaults filled in."""
     if not isinstance(run, RunData):
         raise ValueError(f"run: expected a RunData, got {type(run).__name__}")
     if not isinstance(ideal, IdealResult):
@@ -348,28 +382,48 @@ def compute_metrics(
     rig = RigConstants.package_defaults() if rig is None else rig
     if not isinstance(rig, RigConstants):
         raise ValueError(f"rig: expected a RigConstants, got {rig!r}")
+    return barrier, rig
+
+
+def _force(run: RunData, force_source: str) -> np.ndarray:
+    """The (N, 2) force the metrics use: the interface's (run.force) or the true contact force."""
     if force_source == "interface":
-        F = run.force
-    elif force_source == "contact":
+        return run.force
+    if force_source == "contact":
         if run.contact_force is None:
             raise ValueError("force_source: 'contact' needs run.contact_force, which is None")
-        F = run.contact_force
-    else:
-        raise ValueError(f"force_source: must be 'interface' or 'contact', got {force_source!r}")
+        return run.contact_force
+    raise ValueError(f"force_source: must be 'interface' or 'contact', got {force_source!r}")
 
-    n = barrier.n
-    t = run.t
-    t_end = float(t[-1])
-    # The ideal on the run's instants.
-    xi = np.column_stack([np.interp(t, ideal.t, ideal.x[:, k]) for k in range(2)])
-    Fi = np.column_stack([np.interp(t, ideal.t, ideal.force[:, k]) for k in range(2)])
-    iv = [(a, b) for a, b in ideal.contact_intervals]
-    ideal_on = _in_intervals(t, iv, max(t_end, ideal.t_end_s))
-    fn = F @ n
-    fni = Fi @ n
 
-    # Contact detection thresholds.
-    t_first_ideal = iv[0][0] if iv else t_end
+@dataclass
+class _Contacts:
+    """The contact detection of a run: its thresholds, every episode and those counted as contacts."""
+
+    sigma: float  # N, the noise of f_n before the ideal's first contact
+    on_thr: float  # N
+    off_thr: float  # N
+    episodes: list[tuple[float, float]]
+    counted: list[tuple[float, float]]
+
+    def as_dict(self) -> dict[str, Any]:
+        counted = self.counted
+        return {
+            "noise_sigma_N": num(self.sigma),
+            "contact_on_threshold_N": num(self.on_thr),
+            "contact_off_threshold_N": num(self.off_thr),
+            "n_episodes_total": len(self.episodes),
+            "n_contacts": len(counted),
+            "n_extra_impacts": max(len(counted) - 1, 0),
+            "first_contact_s": num(counted[0][0]) if counted else None,
+            "last_liftoff_s": num(counted[-1][1]) if counted else None,
+        }
+
+
+def _contact_detection(t: np.ndarray, fn: np.ndarray, iv: list[tuple[float, float]], t_first_ideal: float,
+                       rig: RigConstants) -> _Contacts:
+    """Thresholds from the noise before the ideal's first contact, the episodes, and those rising within
+    IMPACT_MARGIN_S of the ideal's contact (every one if the ideal never touches)."""
     quiet = t < t_first_ideal - NOISE_GUARD_S
     sigma = float(np.std(fn[quiet])) if quiet.sum() >= MIN_NOISE_SAMPLES else 0.0
     on_thr = max(CONTACT_ON_LSB * rig.joystick_lsb_n, NOISE_SIGMAS * sigma)
@@ -380,58 +434,79 @@ def compute_metrics(
     else:
         w0, w1 = -math.inf, math.inf
     counted = [e for e in episodes if w0 <= e[0] <= w1]
+    return _Contacts(sigma, on_thr, off_thr, episodes, counted)
 
-    out: dict[str, Any] = {
-        "label": run.label,
-        "force_source": force_source,
-        "n_samples": int(t.size),
-        "noise_sigma_N": num(sigma),
-        "contact_on_threshold_N": num(on_thr),
-        "contact_off_threshold_N": num(off_thr),
-        "n_episodes_total": len(episodes),
-        "n_contacts": len(counted),
-        "n_extra_impacts": max(len(counted) - 1, 0),
-        "first_contact_s": num(counted[0][0]) if counted else None,
-        "last_liftoff_s": num(counted[-1][1]) if counted else None,
+
+def _impact(t: np.ndarray, fn: np.ndarray, fni: np.ndarray, counted: list[tuple[float, float]]) -> dict[str, Any]:
+    """Peak force and impulses over the first SETTLE_S of the first counted contact (None without one)."""
+    if not counted:
+        return {"peak_impact_force_N": None, "impact_excess_impulse_Ns": None, "impact_impulse_Ns": None}
+    r0 = counted[0][0]
+    win = (t >= r0) & (t <= r0 + SETTLE_S)
+    out = {"peak_impact_force_N": num(fn[win].max())}
+    i0 = max(int(np.searchsorted(t, r0)) - 1, 0)
+    i1 = int(np.searchsorted(t, r0 + SETTLE_S, side="right"))
+    ex = fn[i0:i1] - fni[i0:i1]
+    out["impact_excess_impulse_Ns"] = num(np.trapezoid(ex, t[i0:i1])) if i1 - i0 >= 2 else None
+    out["impact_impulse_Ns"] = num(np.trapezoid(fn[i0:i1], t[i0:i1])) if i1 - i0 >= 2 else None
+    return out
+
+
+def _sustained_contact(sus: np.ndarray, F: np.ndarray, Fi: np.ndarray, fn: np.ndarray, fni: np.ndarray,
+                       path_depth: np.ndarray) -> dict[str, Any]:
+    """Force errors, peak normal force and chord deviation over the sustained contact (mask `sus`)."""
+    return {
+        "n_sustained_samples": int(sus.sum()),
+        "force_rms_error_N": rms(np.linalg.norm(F[sus] - Fi[sus], axis=1)),
+        "normal_force_rms_error_N": rms(fn[sus] - fni[sus]),
+        "peak_normal_force_sustained_N": num(fn[sus].max()) if sus.any() else None,
+        "chord_rms_m": rms(path_depth[sus]),
+        "chord_max_abs_m": num(np.abs(path_depth[sus]).max()) if sus.any() else None,
     }
 
-    # Impact.
-    if counted:
-        r0 = counted[0][0]
-        win = (t >= r0) & (t <= r0 + SETTLE_S)
-        out["peak_impact_force_N"] = num(fn[win].max())
-        i0 = max(int(np.searchsorted(t, r0)) - 1, 0)
-        i1 = int(np.searchsorted(t, r0 + SETTLE_S, side="right"))
-        ex = fn[i0:i1] - fni[i0:i1]
-        out["impact_excess_impulse_Ns"] = num(np.trapezoid(ex, t[i0:i1])) if i1 - i0 >= 2 else None
-        out["impact_impulse_Ns"] = num(np.trapezoid(fn[i0:i1], t[i0:i1])) if i1 - i0 >= 2 else None
-    else:
-        out["peak_impact_force_N"] = None
-        out["impact_excess_impulse_Ns"] = None
-        out["impact_impulse_Ns"] = None
 
-    # Sustained contact.
-    sus_iv = [(a + SETTLE_S, b) for a, b in iv if b > a + SETTLE_S]
-    sus = _in_intervals(t, sus_iv, max(t_end, ideal.t_end_s))
-    path_depth = np.asarray(barrier.depth(run.x))
-    out["n_sustained_samples"] = int(sus.sum())
-    out["force_rms_error_N"] = rms(np.linalg.norm(F[sus] - Fi[sus], axis=1))
-    out["normal_force_rms_error_N"] = rms(fn[sus] - fni[sus])
-    out["peak_normal_force_sustained_N"] = num(fn[sus].max()) if sus.any() else None
-    out["chord_rms_m"] = rms(path_depth[sus])
-    out["chord_max_abs_m"] = num(np.abs(path_depth[sus]).max()) if sus.any() else None
-
-    # Free motion.
+def _free_motion(t: np.ndarray, x: np.ndarray, xi: np.ndarray, ideal_on: np.ndarray, t_first_ideal: float,
+                 t_end: float) -> dict[str, Any]:
+    """Tracking errors |x - x_ideal| where the ideal is free: all of it, the approach, the final window."""
     free = ~ideal_on
-    err = np.linalg.norm(run.x - xi, axis=1)
-    out["free_rms_error_m"] = rms(err[free])
-    out["approach_rms_error_m"] = rms(err[free & (t < t_first_ideal)])
+    err = np.linalg.norm(x - xi, axis=1)
     final = free & (t >= t_end - FINAL_WINDOW_S)
-    out["final_free_rms_error_m"] = rms(err[final])
+    return {
+        "free_rms_error_m": rms(err[free]),
+        "approach_rms_error_m": rms(err[free & (t < t_first_ideal)]),
+        "final_free_rms_error_m": rms(err[final]),
+    }
 
-    # Stability.
+
+def _growth_ratio(t: np.ndarray, fn: np.ndarray, fni: np.ndarray, sus_iv: list[tuple[float, float]],
+                  on_thr: float) -> tuple[float | None, bool]:
+    """(growth ratio of the oscillation over the first sustained interval, None when not defined; whether
+    it grows beyond GROWTH_RATIO_MAX above the on threshold)."""
+    if not sus_iv:
+        return None, False
+    a, b = sus_iv[0]
+    m1 = (t >= a) & (t < 0.5 * (a + b))
+    m2 = (t >= 0.5 * (a + b)) & (t < b)
+    if m1.sum() < MIN_HALF_SAMPLES or m2.sum() < MIN_HALF_SAMPLES:
+        return None, False
+    msus = (t >= a) & (t < b)
+    osc = np.zeros_like(fn)
+    r = fn[msus] - fni[msus]
+    osc[msus] = r - moving_average(t[msus], r, OSC_TREND_S)
+    rms1 = rms(osc[m1]) or 0.0
+    rms2 = rms(osc[m2]) or 0.0
+    if not (rms2 > on_thr or rms1 > on_thr):  # both halves are at noise level: no ratio
+        return None, False
+    growth = rms2 / rms1 if rms1 > 0.0 else math.inf
+    return growth, growth > GROWTH_RATIO_MAX and rms2 > on_thr
+
+
+def _stability(t: np.ndarray, x: np.ndarray, F: np.ndarray, fn: np.ndarray, fni: np.ndarray,
+               path_depth: np.ndarray, sus_iv: list[tuple[float, float]], on_thr: float, rig: RigConstants,
+               final_err: float | None) -> dict[str, Any]:
+    """The stability criteria (compute_metrics' docstring): the numbers, `stable` and the failed ones."""
     reasons: list[str] = []
-    r_max = float(np.linalg.norm(run.x, axis=1).max())
+    r_max = float(np.linalg.norm(x, axis=1).max())
     if r_max > rig.workspace_radius_m:
         reasons.append("beyond_reach")
     if float(path_depth.max()) > PENETRATION_MAX_M:
@@ -439,35 +514,19 @@ def compute_metrics(
     sat_frac = float(np.mean(np.linalg.norm(F, axis=1) >= SATURATION_LEVEL * rig.joystick_full_scale_n))
     if sat_frac > SATURATION_FRACTION_MAX:
         reasons.append("force_saturated")
-    growth = None
-    if sus_iv:
-        a, b = sus_iv[0]
-        m1 = (t >= a) & (t < 0.5 * (a + b))
-        m2 = (t >= 0.5 * (a + b)) & (t < b)
-        if m1.sum() >= MIN_HALF_SAMPLES and m2.sum() >= MIN_HALF_SAMPLES:
-            msus = (t >= a) & (t < b)
-            osc = np.zeros_like(fn)
-            r = fn[msus] - fni[msus]
-            osc[msus] = r - moving_average(t[msus], r, OSC_TREND_S)
-            rms1 = rms(osc[m1]) or 0.0
-            rms2 = rms(osc[m2]) or 0.0
-            if rms2 > on_thr or rms1 > on_thr:  # else both halves are at noise level: no ratio
-                growth = rms2 / rms1 if rms1 > 0.0 else math.inf
-                if growth > GROWTH_RATIO_MAX and rms2 > on_thr:
-                    reasons.append("growing_oscillation")
-    final_err = out["final_free_rms_error_m"]
+    growth, growing = _growth_ratio(t, fn, fni, sus_iv, on_thr)
+    if growing:
+        reasons.append("growing_oscillation")
     if final_err is not None and final_err > FINAL_TRACKING_MAX_M:
         reasons.append("final_tracking_error")
-    out["max_radius_m"] = num(r_max)
-    out["max_penetration_m"] = num(path_depth.max())
-    out["saturated_fraction"] = num(sat_frac)
-    out["growth_ratio"] = None if growth is None or not math.isfinite(growth) else float(growth)
-    out["stable"] = not reasons
-    out["unstable_reasons"] = reasons
-    out["rig_constants"] = rig.as_dict()
-
-    out.update(ideal_metrics(ideal))
-    return out
+    return {
+        "max_radius_m": num(r_max),
+        "max_penetration_m": num(path_depth.max()),
+        "saturated_fraction": num(sat_frac),
+        "growth_ratio": None if growth is None or not math.isfinite(growth) else float(growth),
+        "stable": not reasons,
+        "unstable_reasons": reasons,
+    }
 
 
 # --- terminal table -----------------------------------------------------------------------------
