@@ -35,11 +35,10 @@ has a reader.
 
 Parameters: every key of config/rig_sim.yaml (dotted names), declared with a description
 giving the unit and its range; they are fixed for a run (changes are refused with a reason).
-realtime_priority > 0 asks for SCHED_FIFO for the sampling thread; what was granted is logged.
+realtime_priority > 0 asks for SCHED_FIFO for the sampling thread (rig_sim.priority); what is granted is logged.
 """
 from __future__ import annotations
 
-import os
 import sys
 import time
 from typing import Any, Callable
@@ -67,6 +66,7 @@ from .config import NODE_NAME, RigConfig
 from .converters import DomainError
 from .markers import RigMarkers
 from .mechanism import C_CALLBACK_MODULE
+from .priority import ask_priority
 from .rig import Rig
 
 FLUSH_TIMEOUT_S = 10.0  # wall time the rig waits, when done, for readers to acknowledge everything
@@ -140,7 +140,7 @@ class RigNode(runner.LogsRefusals, Node):
                                          "start_wait_s": 0.0, "start_missing": [], "overrun_log": []}
         # Test hook: called with k after sample k is published (e.g. to inject a stall into the cycle).
         self.cycle_hook: Callable[[int], None] | None = None
-        self.priority_granted = _ask_priority(self.cfg.realtime_priority, self.get_logger())
+        self.priority_granted = ask_priority(self.cfg.realtime_priority, self.get_logger())
         self._sub = self.create_subscription(Float64MultiArray, TORQUE, self._on_torque, QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_timer(1.0, self.publish_stats)
@@ -312,19 +312,29 @@ class RigNode(runner.LogsRefusals, Node):
         if not self.done:
             self.flush(timeout_s)
 
-    def run_lockstep(self, ex: SingleThreadedExecutor) -> None:
-        """The lockstep loop (returns when done or on shutdown)."""
+    def _spin_until_started(self, ex: SingleThreadedExecutor) -> None:
+        """Serve callbacks until ~/start (or autostart) or shutdown."""
         ctx = self.context
         while rclpy.ok(context=ctx) and not self.started:
             ex.spin_once(timeout_sec=0.05)
+
+    def _wait_for_controller(self, ex: SingleThreadedExecutor) -> None:
+        """Lockstep: wait (at most lockstep.start_wait_s) for a /rig/torque_cmd publisher, and say how many came."""
+        ctx = self.context
         t0 = time.monotonic()
         while rclpy.ok(context=ctx) and self._sub.get_publisher_count() == 0 \
                 and time.monotonic() - t0 < self.cfg.lockstep.start_wait_s:
             ex.spin_once(timeout_sec=0.02)
         self.get_logger().info(f"start: lockstep, {self._sub.get_publisher_count()} publisher(s) on {TORQUE}")
+
+    def run_lockstep(self, ex: SingleThreadedExecutor) -> None:
+        """The lockstep loop (returns when done or on shutdown): per sample, publish it, wait for its
+        command, then step the rig one cycle."""
+        ctx = self.context
+        self._spin_until_started(ex)
+        self._wait_for_controller(ex)
         if self.cfg.start.readers or self.cfg.start.recorders:
             self._wait_for_start(ex)  # a recorder started first gets sample 0 of every topic
-        ls = self.cfg.lockstep
         # Warm-up: the first round trips of a fresh graph are slow (every node's first callbacks,
         # endpoints still matching; measured under load: 64 and 140 ms for samples 0 and 1). Until
         # one answer has come within timeout_s (and at most start_wait_s after the start) a sample
@@ -338,35 +348,47 @@ class RigNode(runner.LogsRefusals, Node):
                 return
             self._inbox.clear()
             self._publish_sample(clock=not clock_out)
-            t_pub = t_last = time.monotonic()
-            while rclpy.ok(context=ctx) and not self._inbox:
-                now = time.monotonic()
-                if not warm and now - t_start >= ls.start_wait_s:
-                    warm = True
-                if warm and now - t_pub >= ls.timeout_s:
-                    self.get_logger().warn(f"no torque command for t={self.rig.t:.3f} s within "
-                                           f"{ls.timeout_s:g} s: holding the D/A", throttle_duration_sec=1.0)
-                    break
-                if now - t_last >= ls.resend_s:
-                    self._publish_sample()
-                    self.counters["resends"] += 1
-                    t_last = now
-                waiter.spin_once(min(0.05, ls.resend_s))
+            warm = self._await_command(waiter, t_start, warm)
             if not rclpy.ok(context=ctx):
                 return
-            if self._inbox and time.monotonic() - t_pub < ls.timeout_s:
+            clock_out = self._step_lockstep()
+
+    def _await_command(self, waiter: fastpath.Spinner | fastpath.StockSpinner, t_start: float, warm: bool) -> bool:
+        """Wait for the command answering the sample just published, resending it every lockstep.resend_s;
+        once warm, give up after lockstep.timeout_s (the D/A holds). Returns whether the loop is warm now."""
+        ctx = self.context
+        ls = self.cfg.lockstep
+        t_pub = t_last = time.monotonic()
+        while rclpy.ok(context=ctx) and not self._inbox:
+            now = time.monotonic()
+            if not warm and now - t_start >= ls.start_wait_s:
                 warm = True
-            # /clock = t_{k+1} before the physics of this cycle, not after it: its value does not
-            # depend on the physics, and trajectory_virtual answers it with x0(t_{k+1}) while the
-            # physics runs (one DDS hop off the critical path; every message, stamp and the rig's
-            # own publishing order are unchanged). Not past the end: no /clock without its sample.
-            t_next = self.rig.t_ns + self.cfg.cycle_ns
-            clock_out = not (self._duration_ns > 0 and t_next >= self._duration_ns)
-            if clock_out:
-                self._publish(CLOCK, conv.clock(t_next))
-            self._apply(self._inbox.pop(0) if self._inbox else None)
-            if self.rig.t_ns != t_next:  # the promise /clock made; a bug if broken
-                raise RuntimeError(f"rig at t={self.rig.t_ns} ns after a cycle, /clock said {t_next} ns")
+            if warm and now - t_pub >= ls.timeout_s:
+                self.get_logger().warn(f"no torque command for t={self.rig.t:.3f} s within "
+                                       f"{ls.timeout_s:g} s: holding the D/A", throttle_duration_sec=1.0)
+                break
+            if now - t_last >= ls.resend_s:
+                self._publish_sample()
+                self.counters["resends"] += 1
+                t_last = now
+            waiter.spin_once(min(0.05, ls.resend_s))
+        return warm or bool(self._inbox and time.monotonic() - t_pub < ls.timeout_s)
+
+    def _step_lockstep(self) -> bool:
+        """/clock = t_{k+1}, then the command (or none) to the core and the physics to t_{k+1}; returns
+        whether /clock went out (not past the end: no /clock without its sample)."""
+        # /clock = t_{k+1} before the physics of this cycle, not after it: its value does not
+        # depend on the physics, and trajectory_virtual answers it with x0(t_{k+1}) while the
+        # physics runs (one DDS hop off the critical path; every message, stamp and the rig's
+        # own publishing order are unchanged).
+        t_next = self.rig.t_ns + self.cfg.cycle_ns
+        clock_out = not (self._duration_ns > 0 and t_next >= self._duration_ns)
+        if clock_out:
+            self._publish(CLOCK, conv.clock(t_next))
+        self._apply(self._inbox.pop(0) if self._inbox else None)
+        if self.rig.t_ns != t_next:  # the promise /clock made; a bug if broken
+            raise RuntimeError(f"rig at t={self.rig.t_ns} ns after a cycle, /clock said {t_next} ns")
+        return clock_out
 
     # ---- realtime ------------------------------------------------------------------------
     def _start_missing(self) -> list[str]:
@@ -445,19 +467,14 @@ class RigNode(runner.LogsRefusals, Node):
     def run_realtime(self, ex: SingleThreadedExecutor) -> None:
         """The converter clock: sample k at t_0 + k T exactly (returns when done or on shutdown)."""
         ctx = self.context
-        while rclpy.ok(context=ctx) and not self.started:
-            ex.spin_once(timeout_sec=0.05)
+        self._spin_until_started(ex)
         if not rclpy.ok(context=ctx):
             return
         self._wait_for_start(ex)
         if not rclpy.ok(context=ctx):
             return
         period = self.cfg.cycle_ns
-        self._m0_ns, self._t0_ns = time.monotonic_ns(), time.time_ns()  # time_ns: the ROS system clock
-        self._inbox.clear()
-        self._run_start_pub.publish(conv.stamp(self._t0_ns))
-        self.get_logger().info(f"start: realtime, t_0 = {self._t0_ns} ns (wall), T = {period} ns, "
-                               f"SCHED_FIFO {self.priority_granted or 'not in use'}")
+        self._start_clock()
         k = 0  # index of the instant served last (= rig.k)
         self._publish_sample(self._m0_ns)
         while rclpy.ok(context=ctx):
@@ -465,46 +482,51 @@ class RigNode(runner.LogsRefusals, Node):
                 self.cycle_hook(k)
             target = self._m0_ns + (k + 1) * period
             self._sleep_until(ex, target)
-            late = time.monotonic_ns() - target
-            skip = late // period  # whole instants after t_{k+1} that have passed as well
-            if skip:
-                self.rt_stats["overruns"] += 1
-                self.rt_stats["overrun_lateness_last_s"] = late * 1e-9
-                self.rt_stats["overrun_lateness_max_s"] = max(self.rt_stats["overrun_lateness_max_s"], late * 1e-9)
-                self.rt_stats["instants_skipped"] += int(skip)
-                if len(self.rt_stats["overrun_log"]) < OVERRUN_LOG_MAX:
-                    self.rt_stats["overrun_log"].append({"instant_k": k + 1, "lateness_s": late * 1e-9,
-                                                         "skipped": int(skip)})
-                self.get_logger().warn(f"overrun: instant t={(k + 1) * period * 1e-9:.3f} s served "
-                                       f"{late * 1e-6:.1f} ms late; {skip} instant(s) skipped, back on the grid",
-                                       throttle_duration_sec=1.0)
-            self._take_commands()
-            tau = self._inbox[-1] if self._inbox else None  # the answer to sample k (stamped t_k)
-            self._inbox.clear()
-            self._apply(tau)
-            for _ in range(skip):  # the instants passed over: physics on, D/A held, no sample
-                if self._finished():
-                    break
-                self._apply(None, sampled=False)
+            skip = self._count_overrun(k, time.monotonic_ns() - target)
+            self._serve_instant(skip)
             k = self.rig.k
             if self._finished():
                 self._finish()
                 return
             self._publish_sample(self._m0_ns + k * period)
 
+    def _start_clock(self) -> None:
+        """t_0 now on both clocks, published on the latched /rig/run_start."""
+        self._m0_ns, self._t0_ns = time.monotonic_ns(), time.time_ns()  # time_ns: the ROS system clock
+        self._inbox.clear()
+        self._run_start_pub.publish(conv.stamp(self._t0_ns))
+        self.get_logger().info(f"start: realtime, t_0 = {self._t0_ns} ns (wall), T = {self.cfg.cycle_ns} ns, "
+                               f"SCHED_FIFO {self.priority_granted or 'not in use'}")
 
-def _ask_priority(priority: int, log: Any) -> int:
-    """SCHED_FIFO at `priority` for the calling thread if > 0; returns the priority granted (0: none)."""
-    if priority <= 0:
-        return 0
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, OSError) as exc:  # not Linux, or no CAP_SYS_NICE / RLIMIT_RTPRIO
-        log.warn(f"realtime_priority={priority}: SCHED_FIFO refused ({exc}); running on the normal scheduler")
-        return 0
-    granted = os.sched_getparam(0).sched_priority if os.sched_getscheduler(0) == os.SCHED_FIFO else 0
-    log.info(f"realtime_priority: SCHED_FIFO {granted} granted (asked {priority})")
-    return granted
+    def _count_overrun(self, k: int, late_ns: int) -> int:
+        """The instants after t_{k+1} that have passed as well, woken late_ns after t_{k+1}; an overrun
+        (any) is counted, kept in the overrun log and logged."""
+        period = self.cfg.cycle_ns
+        skip = late_ns // period
+        if skip:
+            self.rt_stats["overruns"] += 1
+            self.rt_stats["overrun_lateness_last_s"] = late_ns * 1e-9
+            self.rt_stats["overrun_lateness_max_s"] = max(self.rt_stats["overrun_lateness_max_s"], late_ns * 1e-9)
+            self.rt_stats["instants_skipped"] += int(skip)
+            if len(self.rt_stats["overrun_log"]) < OVERRUN_LOG_MAX:
+                self.rt_stats["overrun_log"].append({"instant_k": k + 1, "lateness_s": late_ns * 1e-9,
+                                                     "skipped": int(skip)})
+            self.get_logger().warn(f"overrun: instant t={(k + 1) * period * 1e-9:.3f} s served "
+                                   f"{late_ns * 1e-6:.1f} ms late; {skip} instant(s) skipped, back on the grid",
+                                   throttle_duration_sec=1.0)
+        return skip
+
+    def _serve_instant(self, skip: int) -> None:
+        """The answer to sample k (stamped t_k, or none) to the core and the physics to the next instant,
+        then over the `skip` instants passed (D/A held, no sample), not past the end."""
+        self._take_commands()
+        tau = self._inbox[-1] if self._inbox else None  # the answer to sample k (stamped t_k)
+        self._inbox.clear()
+        self._apply(tau)
+        for _ in range(skip):  # the instants passed over: physics on, D/A held, no sample
+            if self._finished():
+                break
+            self._apply(None, sampled=False)
 
 
 def main(args: list[str] | None = None) -> int:
