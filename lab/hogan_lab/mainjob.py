@@ -23,7 +23,8 @@ from typing import Any
 from hogan_lab.bags.format import BagError
 from hogan_lab.analysis.analyze import analyze_loaded, load_run
 from hogan_lab.analysis.metrics import format_table, ideal_metrics
-from hogan_lab.running.orchestrator import REPO_ROOT, OrchestratorError, RunRecord, run_variants
+from hogan_lab.running.orchestrator import REPO_ROOT, RunRecord, run_variants
+from hogan_lab.running.process import OrchestratorError
 from hogan_lab.base.rosenv import DomainBusy, domain_id_arg
 from hogan_lab.running.scenario import COMPOSITIONS, ScenarioError, load_scenario
 

@@ -44,7 +44,8 @@ from hogan_lab.bags.cli import load_config_args
 from hogan_lab.bags.format import RECOVER_HINT
 from hogan_lab.bags.writer import BagWriter
 from hogan_lab.base.rosenv import ensure_local_discovery
-from hogan_lab.running.orchestrator import STOP_TIMEOUT_S, console_script, recorded_topics
+from hogan_lab.running.orchestrator import recorded_topics
+from hogan_lab.running.process import STOP_TIMEOUT_S, console_script
 from hogan_lab.viewing.bridge import DEFAULT_PORT
 from rig_bus import fastpath, runner
 from rig_bus.netcheck import report_dds_bindings
