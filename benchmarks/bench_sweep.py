@@ -47,21 +47,24 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-# this process runs cells as a pool worker does: one BLAS thread (sweep.WORKER_ENV), set before numpy loads
+# this process runs cells as a pool worker does: one BLAS thread (runner.WORKER_ENV), set before numpy loads
 for _k, _v in (("OPENBLAS_NUM_THREADS", "1"), ("OMP_NUM_THREADS", "1"), ("MKL_NUM_THREADS", "1")):
     os.environ.setdefault(_k, _v)
 
-from hogan_lab.stability import sweep  # noqa: E402
-from hogan_lab.stability.sweep import DURATION_S, grid, run_sweep, table_csv  # noqa: E402
+from hogan_lab.stability import cells as sweep_cells  # noqa: E402
+from hogan_lab.stability.cache import write_json  # noqa: E402
+from hogan_lab.stability.cells import DURATION_S, Cell, grid  # noqa: E402
+from hogan_lab.stability.outputs import table_csv  # noqa: E402
+from hogan_lab.stability.runner import run_sweep  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CELLS_PER_S_TARGET = 3.0   # per core, default grid (issue 14)
 PHYSICS_FRACTION_GOAL = 0.8  # of the physics-only rate (issue 14)
 FULL_MAP_TARGET_S = 180.0  # the default map on 2 cores (issue 14)
-BREAKDOWN_CELL = sweep.Cell("circle", True, 65.67, 3.0, 2.0)
+BREAKDOWN_CELL = Cell("circle", True, 65.67, 3.0, 2.0)
 
 
-def bench_cells(n: int, duration_s: float = DURATION_S) -> list[sweep.Cell]:
+def bench_cells(n: int, duration_s: float = DURATION_S) -> list[Cell]:
     """n cells of the default grid drawn without replacement (seed 0), in grid order: every K, B, M/m_n,
     task and force feedback has its share (a fixed stride would hit one K only: the grid's K runs fastest)."""
     import random
@@ -73,9 +76,9 @@ def bench_cells(n: int, duration_s: float = DURATION_S) -> list[sweep.Cell]:
 def _forget_cells() -> None:
     """Drop this process' memo of cells' set-up and the ideal's steps (each cell new, as in a sweep);
     the packages' defaults and m_n stay (a sweep reads them once). A no-op on code without them."""
-    memo = getattr(sweep, "_SETUP_MEMO", None)
+    memo = getattr(sweep_cells, "_SETUP_MEMO", None)
     if memo is not None:
-        for k in [k for k in memo if isinstance(k[0], sweep.Cell)]:
+        for k in [k for k in memo if isinstance(k[0], Cell)]:
             del memo[k]
     from hogan_lab.stability import criterion
 
@@ -133,10 +136,10 @@ def _instrument(parts: Parts) -> None:
     from rig_sim.rig import Rig
     from trajectory_virtual.profiles import CircleProfile
 
-    parts.wrap(sweep, "run_cell", "run_cell rest (the row)")
-    parts.wrap(sweep, "_setup", "set-up: the cell's parameters (_setup)")
+    parts.wrap(sweep_cells, "run_cell", "run_cell rest (the row)")
+    parts.wrap(sweep_cells, "cell_setup", "set-up: the cell's parameters (cell_setup)")
     parts.wrap(inprocess, "configs", "set-up: configs (YAML, validation)")
-    parts.wrap(sweep, "cell_key", "cell key (cell_key)")
+    parts.wrap(sweep_cells, "cell_key", "cell key (cell_key)")
     parts.wrap(inprocess, "run_embedded", "embedded loop rest (recording, checks)")
     parts.wrap(Rig, "__init__", "set-up: pymunk space (Rig())")
     parts.wrap(Mechanism, "run", "physics: pymunk stepping (Mechanism.run)")
@@ -155,7 +158,7 @@ def _instrument(parts: Parts) -> None:
 
 def _import_s() -> float:
     """Wall s to import what a worker needs for a cell (a fresh interpreter)."""
-    code = ("import time; t = time.perf_counter(); import hogan_lab.stability.sweep, hogan_lab.stability.inprocess, "
+    code = ("import time; t = time.perf_counter(); import hogan_lab.stability.cells, hogan_lab.stability.inprocess, "
             "hogan_lab.stability.criterion, hogan_lab.stability.sampled; print(time.perf_counter() - t)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     return float(out.stdout.strip().splitlines()[-1])
@@ -184,19 +187,19 @@ def _write_s(row: dict[str, Any], n: int = 50) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         for i in range(n):
-            sweep._write_json(Path(tmp) / f"{i}.json", row)
+            write_json(Path(tmp) / f"{i}.json", row)
         return (time.perf_counter() - t0) / n
 
 
-def breakdown(cell: sweep.Cell = BREAKDOWN_CELL, reps: int = 5) -> dict[str, Any]:
+def breakdown(cell: Cell = BREAKDOWN_CELL, reps: int = 5) -> dict[str, Any]:
     """Per-part exclusive CPU time of one cell, s (mean of reps: the thread's CPU clock, so that others'
     work on a shared machine does not land in a part), and the untimed cell beside it (CPU and wall)."""
-    sweep.run_cell(cell)  # warm: imports, the packages' defaults, m_n
+    sweep_cells.run_cell(cell)  # warm: imports, the packages' defaults, m_n
     untimed, untimed_wall = [], []
     for _ in range(reps):
         _forget_cells()
         t0, w0 = time.thread_time(), time.perf_counter()
-        row = sweep.run_cell(cell)
+        row = sweep_cells.run_cell(cell)
         untimed.append(time.thread_time() - t0)
         untimed_wall.append(time.perf_counter() - w0)
     parts = Parts(time.thread_time)
@@ -206,7 +209,7 @@ def breakdown(cell: sweep.Cell = BREAKDOWN_CELL, reps: int = 5) -> dict[str, Any
         for _ in range(reps):
             _forget_cells()
             t0 = time.thread_time()
-            sweep.run_cell(cell)
+            sweep_cells.run_cell(cell)
             t_all += time.thread_time() - t0
     finally:
         parts.restore()
@@ -219,7 +222,7 @@ def breakdown(cell: sweep.Cell = BREAKDOWN_CELL, reps: int = 5) -> dict[str, Any
             "cell": {k: getattr(cell, k) for k in ("task", "force_feedback", "k_npm", "b_nspm", "m_ratio")}}
 
 
-def physics_only(cells: list[sweep.Cell]) -> tuple[float, list[float]]:
+def physics_only(cells: list[Cell]) -> tuple[float, list[float]]:
     """(cells per CPU s of the pymunk stepping alone, each cell's stepping CPU s): Mechanism.run timed
     inside the cells' own runs (the same torques, contacts and steps as the cell), thread CPU clock."""
     from rig_sim.mechanism import Mechanism
@@ -240,20 +243,20 @@ def physics_only(cells: list[sweep.Cell]) -> tuple[float, list[float]]:
     try:
         for c in cells:
             spent[0] = 0.0
-            sweep.run_cell(c)
+            sweep_cells.run_cell(c)
             per_cell.append(spent[0])
     finally:
         Mechanism.run = f
     return len(per_cell) / sum(per_cell), per_cell
 
 
-def _timed(cells: list[sweep.Cell], cache: Path, **kw: Any) -> tuple[list[dict[str, Any]], float]:
+def _timed(cells: list[Cell], cache: Path, **kw: Any) -> tuple[list[dict[str, Any]], float]:
     t0 = time.perf_counter()
     rows = run_sweep(cells, cache, progress=False, **kw)
     return rows, time.perf_counter() - t0
 
 
-def _serial_cpu(cells: list[sweep.Cell], cache: Path) -> tuple[list[dict[str, Any]], float, float]:
+def _serial_cpu(cells: list[Cell], cache: Path) -> tuple[list[dict[str, Any]], float, float]:
     """The serial row: (rows, wall s, this process' CPU s): per core on a shared machine is cells per CPU s."""
     c0 = time.process_time()
     rows, wall = _timed(cells, cache, jobs=1)

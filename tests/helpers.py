@@ -99,7 +99,7 @@ def interrupt_after(n: int) -> tuple[list, "object"]:
 def sweep_order_cells(duration_s: float) -> list:
     """Four sweep cells in an order no runner makes by itself (neither the grid's nor the table's), the
     second twice: for check_sweep_order."""
-    from hogan_lab.stability.sweep import grid
+    from hogan_lab.stability.cells import grid
 
     g = grid(tasks=("circle", "probe"), ff=(True,), k=(65.67, 1000.0), b=(3.0,), ratio=(1.0,), duration_s=duration_s)
     return [g[3], g[1], g[0], g[2], g[1]]
@@ -115,7 +115,7 @@ def check_sweep_order(run: Callable[[list, Path], list], cells: list, cache: Pat
     cached one first, then in arrival order) is caught whatever the timing, and one that returned a
     row per distinct cell by the duplicate `cells` must hold. Returns the rows.
     """
-    from hogan_lab.stability.sweep import cell_key
+    from hogan_lab.stability.cells import cell_key
 
     keys = [cell_key(c) for c in cells]
     assert len(set(keys)) < len(keys), "cells: hold no duplicate"

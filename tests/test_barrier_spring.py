@@ -139,7 +139,7 @@ def test_bad_mount_is_refused_with_a_reason(over, match):
 
 
 def test_sweep_environment_axis_keeps_rigid_keys():
-    from hogan_lab.stability.sweep import Cell, cell_key, grid
+    from hogan_lab.stability.cells import Cell, cell_key, grid
 
     rigid = Cell("circle", True, 65.67, 3.0, 2.0)
     assert cell_key(rigid) == cell_key(Cell("circle", True, 65.67, 3.0, 2.0, env_k_npm=float("inf")))
@@ -161,13 +161,13 @@ def test_admittance_loses_the_stiff_mount_where_eq23_holds_it():
     # 10 000 N/m: the admittance PD's delayed damping drives the oscillation the sampled analysis predicts
     # (|z| > 1 at its frequency), eq. 23 stays quiet; 3 s cover the circle's whole contact
     from hogan_lab.stability.sampled import OneDofLoop, eigenvalues
-    from hogan_lab.stability.sweep import Cell, _setup, analysis_params, run_cell
+    from hogan_lab.stability.cells import Cell, analysis_params, cell_setup, run_cell
 
     rows = {law: run_cell(Cell("circle", False, 65.67, 3.0, 2.0, duration_s=3.0, env_k_npm=10000.0, law=law))
             for law in ("admittance", "eq23")}
     assert (rows["admittance"]["label"], rows["admittance"]["predicted"]) == ("chattering", "chattering")
     assert (rows["eq23"]["label"], rows["eq23"]["predicted"]) == ("stable", "stable")
-    rig_cfg, ctrl_cfg, _, _, m_n, M = _setup(Cell("circle", False, 65.67, 3.0, 2.0, env_k_npm=10000.0,
+    rig_cfg, ctrl_cfg, _, _, m_n, M = cell_setup(Cell("circle", False, 65.67, 3.0, 2.0, env_k_npm=10000.0,
                                                   law="admittance"))
     kw = analysis_params(rig_cfg.to_dict(), ctrl_cfg)
     lam = eigenvalues(OneDofLoop(m_n, M, 65.67, 3.0, False, True, law="admittance", **kw))[0]

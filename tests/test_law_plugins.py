@@ -15,7 +15,8 @@ import pytest
 from helpers import T_NS
 from hogan_lab.base.nodeparams import default_params
 from hogan_lab.stability import sweep
-from hogan_lab.stability.sweep import Cell
+from hogan_lab.stability.cells import Cell, cell_key, cell_setup, grid, run_cell
+from hogan_lab.stability.runner import run_sweep
 from impedance_controller.arm_model import DomainError
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
 from impedance_controller.laws import law_fingerprint, resolve_law
@@ -103,11 +104,11 @@ def test_a_builtin_laws_unexpected_exception_is_not_hidden():
 
 def test_a_plugin_failing_at_cell_3_of_10_leaves_the_other_rows_and_the_cache(tmp_path):
     ks = (10.0, 20.0, 40.0, 65.67, 100.0)
-    cells = sweep.grid(("circle",), (True, False), ks, (3.0,), (2.0,), 0.3, laws=("lab_laws:FailsAtStiffness",),
+    cells = grid(("circle",), (True, False), ks, (3.0,), (2.0,), 0.3, laws=("lab_laws:FailsAtStiffness",),
                        law_params='{"k_fail": 40.0}')
     assert len(cells) == 10 and cells[2].k_npm == 40.0
-    rows = sweep.run_sweep(cells, tmp_path / "cache", jobs=2, progress=False)
-    assert [r["key"] for r in rows] == [sweep.cell_key(c) for c in cells]
+    rows = run_sweep(cells, tmp_path / "cache", jobs=2, progress=False)
+    assert [r["key"] for r in rows] == [cell_key(c) for c in cells]
     bad = [i for i, r in enumerate(rows) if r["label"] == "error"]
     assert bad == [2, 7], [(r["k_npm"], r["label"], r.get("error")) for r in rows]
     assert "plugin bug at K = 40.0" in rows[2]["error"]
@@ -115,7 +116,7 @@ def test_a_plugin_failing_at_cell_3_of_10_leaves_the_other_rows_and_the_cache(tm
     cached = sorted(p.stem for p in (tmp_path / "cache").glob("*.json"))
     assert cached == sorted(r["key"] for r in rows)
     # the cache holds the good rows: a second run recomputes the two errors only
-    again = sweep.run_sweep(cells, tmp_path / "cache", jobs=1, progress=False)
+    again = run_sweep(cells, tmp_path / "cache", jobs=1, progress=False)
     assert [r["label"] for r in again] == [r["label"] for r in rows]
 
 
@@ -123,7 +124,7 @@ def test_a_plugins_code_and_parameters_are_in_the_cell_key():
     a = Cell("circle", True, 200.0, 3.0, 2.0, 1.0, law=SCALED, law_params='{"gain": 1.0}')
     b = Cell("circle", True, 200.0, 3.0, 2.0, 1.0, law=SCALED, law_params='{"gain": 2.0}')
     c = Cell("circle", True, 200.0, 3.0, 2.0, 1.0, law="lab_laws:ReturnsNaN", law_params='{"gain": 1.0}')
-    assert len({sweep.cell_key(x) for x in (a, b, c)}) == 3
+    assert len({cell_key(x) for x in (a, b, c)}) == 3
     with pytest.raises(ValueError, match="law_params: the built-in law 'eq23' takes none"):
         Cell("circle", True, 200.0, 3.0, 2.0, law_params='{"gain": 1.0}')
 
@@ -164,7 +165,7 @@ def test_a_plugin_gives_the_same_torques_on_the_node_graph_as_on_the_embedded_pa
 
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(PLUGINS), os.environ.get("PYTHONPATH", "")]))
     cell = Cell("circle", True, 200.0, 3.0, 2.0, 2.0, law=law, law_params=json.dumps(law_params) if law_params else "")
-    rig_cfg, ctrl_cfg, profile, _barrier, _m_n, M = sweep._setup(cell)
+    rig_cfg, ctrl_cfg, profile, _barrier, _m_n, M = cell_setup(cell)
     sc = parse_scenario({"name": "plugin_cell", "mode": "lockstep", "duration_s": cell.duration_s, "variants": [
         {"name": "plugin", "controller": {"M": [M, 0.0, 0.0, M], "B": [3.0, 0.0, 0.0, 3.0],
                                           "K": [200.0, 0.0, 0.0, 200.0], "law": law,
@@ -178,7 +179,7 @@ def test_a_plugin_gives_the_same_torques_on_the_node_graph_as_on_the_embedded_pa
     assert ros.run.t.size == emb.t.size == 223
     assert np.array_equal(ros.run.torque, emb.torque), np.max(np.abs(ros.run.torque - emb.torque))
     assert np.any(emb.torque != 0.0)
-    assert sweep.run_cell(cell)["label"] in ("stable", "chattering", "divergent")
+    assert run_cell(cell)["label"] in ("stable", "chattering", "divergent")
 
 
 def test_domain_error_is_a_value_error():

@@ -273,7 +273,7 @@ def test_jt_pd_free_motion_limit_is_the_lightest_direction():
     # eigenvectors, and the lighter one (0.29 kg, against m_n = 0.41 kg along n) sets the limit; the rig
     # agrees: K = 65.67 N/m, B = 30 N s/m is divergent (measured on the embedded path, 2 s)
     from hogan_lab.stability.sampled import contact_configuration, principal_free_loops
-    from hogan_lab.stability.sweep import Cell, run_cell
+    from hogan_lab.stability.cells import Cell, run_cell
     from hogan_lab.base.nodeparams import default_params
     from hogan_lab.stability.inprocess import configs
 

@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from hogan_lab.stability import sweep
-from hogan_lab.stability.sweep import Cell, cell_key, grid, run_sweep, table_csv, write_outputs
+from hogan_lab.stability.cells import Cell, cell_key, cell_setup, grid, run_cell
+from hogan_lab.stability.outputs import table_csv, write_outputs
+from hogan_lab.stability.runner import run_sweep
 from helpers import check_sweep_order, interrupt_after, sweep_order_cells, without_wall
 
 SHORT_S = 1.0  # s: enough for the table/cache tests (labels are not what they check)
@@ -125,14 +127,14 @@ def test_embedded_path_reproduces_node_graph(tmp_path):
 
     variants = []
     for i, c in enumerate(ROS_CELLS):
-        _, ctrl, _, _, _, M = sweep._setup(c)
+        _, ctrl, _, _, _, M = cell_setup(c)
         variants.append({"name": f"cell{i}", "controller": {
             "M": [M, 0.0, 0.0, M], "B": [c.b_nspm, 0.0, 0.0, c.b_nspm], "K": [c.k_npm, 0.0, 0.0, c.k_npm],
             "force_feedback": c.force_feedback, "law": c.law}})
     sc = parse_scenario({"name": "stability_cells", "mode": "lockstep", "duration_s": ROS_CELLS[0].duration_s,
                          "variants": variants})
     for c, v in zip(ROS_CELLS, sc.variants):
-        rig_cfg, ctrl_cfg, profile, barrier, m_n, M = sweep._setup(c)
+        rig_cfg, ctrl_cfg, profile, barrier, m_n, M = cell_setup(c)
         emb = run_embedded(rig_cfg, ctrl_cfg, profile, c.duration_s)
         rec = run_variant(sc, v, tmp_path / v.name, tmp_path / f"bag_{v.name}", progress=False)
         ros = load_run(rec.bag).run
@@ -143,4 +145,4 @@ def test_embedded_path_reproduces_node_graph(tmp_path):
         assert np.array_equal(ros.force, emb.force)
         lab_ros = classify(ros, barrier, M, c.b_nspm, c.k_npm).label
         lab_emb = classify(emb, barrier, M, c.b_nspm, c.k_npm, emb.error).label
-        assert lab_ros == lab_emb == sweep.run_cell(c)["label"]
+        assert lab_ros == lab_emb == run_cell(c)["label"]

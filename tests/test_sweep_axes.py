@@ -12,7 +12,10 @@ import pytest
 from helpers import T_S
 from hogan_lab.base.nodeparams import default_params
 from hogan_lab.stability import axes, sweep
-from hogan_lab.stability.sweep import Cell
+from hogan_lab.stability.cells import Cell, cell_key, cell_setup, grid, run_cell
+from hogan_lab.stability.dask_backend import BackendError
+from hogan_lab.stability.outputs import write_outputs
+from hogan_lab.stability.runner import run_sweep
 
 STEP_S = default_params("rig_sim")["timing.cycle_s"] / default_params("rig_sim")["physics.substeps"]
 
@@ -50,7 +53,7 @@ def test_a_bad_axis_is_refused_naming_it(spec, words):
 ])
 def test_a_value_the_spec_refuses_is_refused_before_any_cell_in_its_words(axis, words):
     with pytest.raises(ValueError) as e:
-        sweep.grid(("circle",), (True,), (65.67,), (3.0,), (2.0,), 0.5, axes=[axis])
+        grid(("circle",), (True,), (65.67,), (3.0,), (2.0,), 0.5, axes=[axis])
     for w in words:
         assert w in str(e.value), str(e.value)
 
@@ -61,7 +64,7 @@ def test_the_period_knob_keeps_the_interface_consistent_and_the_step():
     assert ex["controller"] == {"rate_hz": 1000.0, "velocity_period_s": 0.001}
     both = axes.expand((("interface.delay_s", 0.0005), ("interface.period_s", 0.001)))
     assert both["rig"]["timing.delay_s"] == 0.0005 and both["rig"]["timing.cycle_s"] == 0.001  # delay after period
-    rig_cfg, ctrl_cfg, _p, _b, _m, _M = sweep._setup(Cell("circle", True, 65.67, 3.0, 2.0, 0.1,
+    rig_cfg, ctrl_cfg, _p, _b, _m, _M = cell_setup(Cell("circle", True, 65.67, 3.0, 2.0, 0.1,
                                                            axes=(("interface.period_s", 0.0045),)))
     assert rig_cfg.timing.cycle_s == 0.0045 and rig_cfg.timing.delay_s == 0.0045
     assert rig_cfg.timing.cycle_s / rig_cfg.physics.substeps == pytest.approx(STEP_S, rel=1e-12)
@@ -71,19 +74,19 @@ def test_the_period_knob_keeps_the_interface_consistent_and_the_step():
 def test_a_cell_runs_at_its_axis_period_and_its_analysis_takes_it():
     base = Cell("circle", True, 200.0, 3.0, 2.0, 0.45)
     fast = Cell("circle", True, 200.0, 3.0, 2.0, 0.45, axes=(("interface.period_s", 0.001),))
-    r9, r1 = sweep.run_cell(base), sweep.run_cell(fast)
+    r9, r1 = run_cell(base), run_cell(fast)
     assert r9["n_samples"] == round(0.45 / T_S) and r1["n_samples"] == round(0.45 / 0.001)
     assert r1["interface.period_s"] == 0.001 and "interface.period_s" not in r9
     assert r1["key"] != r9["key"] and r1["rho_contact"] != r9["rho_contact"]  # the sampled-data model took T
-    assert sweep.cell_key(base) == sweep.cell_key(Cell("circle", True, 200.0, 3.0, 2.0, 0.45, axes=()))
+    assert cell_key(base) == cell_key(Cell("circle", True, 200.0, 3.0, 2.0, 0.45, axes=()))
 
 
 def test_every_axis_is_a_column_a_summary_group_and_a_map(tmp_path):
-    cells = sweep.grid(("circle",), (True,), (65.67, 1000.0), (3.0,), (2.0,), 0.3,
+    cells = grid(("circle",), (True,), (65.67, 1000.0), (3.0,), (2.0,), 0.3,
                        axes=[("rig.adc.pot_bits", (10, 12)), ("interface.period_s", (0.0045, 0.009))])
     assert len(cells) == 8
-    rows = sweep.run_sweep(cells, tmp_path / "c", jobs=2, progress=False)
-    paths = sweep.write_outputs(rows, tmp_path / "o")
+    rows = run_sweep(cells, tmp_path / "c", jobs=2, progress=False)
+    paths = write_outputs(rows, tmp_path / "o")
     header = paths["table"].read_text().splitlines()[0].split(",")
     i = header.index("label")
     assert header[i - 2:i] == ["interface.period_s", "rig.adc.pot_bits"]
@@ -132,8 +135,8 @@ def test_a_dask_worker_without_the_plugin_is_refused_by_name(tmp_path, monkeypat
         monkeypatch.syspath_prepend(str(tmp_path))
         monkeypatch.syspath_prepend(str(sweep.REPO_ROOT / "tests" / "plugins"))
         cells = [Cell("circle", True, 200.0, 3.0, 2.0, 0.2, law="only_here_law:HereLaw")]
-        with pytest.raises(sweep.BackendError) as e:
-            sweep.run_sweep(cells, tmp_path / "c", progress=False, scheduler=c.scheduler_address)
+        with pytest.raises(BackendError) as e:
+            run_sweep(cells, tmp_path / "c", progress=False, scheduler=c.scheduler_address)
     msg = str(e.value)
     assert "law only_here_law:HereLaw: worker missing" in msg and "does not import" in msg, msg
     assert not list((tmp_path / "c").glob("*.json"))

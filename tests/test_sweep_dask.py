@@ -16,8 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from hogan_lab.stability import sweep
-from hogan_lab.stability.sweep import BackendError, cell_key, grid, run_sweep, table_csv, write_outputs
+from hogan_lab.stability import cells as cells_mod, dask_backend, sweep
+from hogan_lab.stability.cells import cell_key, grid
+from hogan_lab.stability.dask_backend import BackendError
+from hogan_lab.stability.outputs import table_csv, write_outputs
+from hogan_lab.stability.runner import run_sweep
 
 SHORT_S = 0.5  # s of simulated time per cell
 from helpers import VENV_BIN, check_sweep_order, interrupt_after, sweep_order_cells, without_wall  # noqa: E402
@@ -114,7 +117,7 @@ def test_a_cell_that_raises_on_a_worker_is_reported_as_the_pool_reports_it(clust
     from distributed import Client
 
     def inject():  # nested, so cloudpickle ships it by value to the workers
-        from hogan_lab.stability import sweep as sw
+        from hogan_lab.stability import cells as sw
 
         if not hasattr(sw, "_test_real_run_cell"):
             sw._test_real_run_cell = sw.run_cell
@@ -128,19 +131,19 @@ def test_a_cell_that_raises_on_a_worker_is_reported_as_the_pool_reports_it(clust
         return os.getpid()
 
     def restore():
-        from hogan_lab.stability import sweep as sw
+        from hogan_lab.stability import cells as sw
 
         sw.run_cell = sw.__dict__.pop("_test_real_run_cell", sw.run_cell)
 
     cells = _cells()
-    real = sweep.run_cell
+    real = cells_mod.run_cell
 
     def failing_here(cell, ov=None):
         if cell.k_npm == 1000.0:
             raise RuntimeError(f"injected failure at K={cell.k_npm}")
         return real(cell, ov)
 
-    monkeypatch.setattr(sweep, "run_cell", failing_here)
+    monkeypatch.setattr(cells_mod, "run_cell", failing_here)
     ref = run_sweep(cells, tmp_path / "ref", jobs=1, progress=False)
     monkeypatch.undo()
     with Client(cluster.scheduler_address, set_as_default=False) as client:
@@ -166,7 +169,7 @@ def test_local_spec_binds_loopback_only_and_checks_the_workers(monkeypatch):
     at start-up and per cell."""
     import psutil
 
-    with sweep.dask_client("local:2", timeout_s=30) as client:
+    with dask_backend.dask_client("local:2", timeout_s=30) as client:
         info = client.scheduler_info()
         assert client.scheduler.address.startswith("tcp://127.0.0.1:")
         assert len(info["workers"]) == 2 and all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])
@@ -174,13 +177,13 @@ def test_local_spec_binds_loopback_only_and_checks_the_workers(monkeypatch):
         listening = [c.laddr for pid in pids for c in psutil.Process(pid).net_connections(kind="inet")
                      if c.status == psutil.CONN_LISTEN]
         assert len(listening) >= 3 and {a.ip for a in listening} == {"127.0.0.1"}, listening
-        tampered = {**sweep.environment(), "numpy": "0.0.0"}
+        tampered = {**dask_backend.environment(), "numpy": "0.0.0"}
         with pytest.raises(BackendError, match=r"numpy: worker \S+, client 0\.0\.0"):
-            sweep.check_workers(client, tampered)
-        monkeypatch.setattr(sweep, "_ENV_CACHE", tampered)  # this client now differs from its workers
+            dask_backend.check_workers(client, tampered)
+        monkeypatch.setattr(dask_backend, "_ENV_CACHE", tampered)  # this client now differs from its workers
         cell = _cells()[0]
         with pytest.raises(BackendError, match="numpy"):
-            sweep._run_dask(client, [(cell, cell_key(cell))], None, lambda row: pytest.fail("a row was taken"))
+            dask_backend.run_dask(client, [(cell, cell_key(cell))], None, lambda row: pytest.fail("a row was taken"))
 
 
 def test_cli_dask_local_writes_the_pool_table(local, tmp_path):

@@ -294,7 +294,7 @@ def package_defaults() -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
 
 def defaults_stamp() -> tuple[tuple[str, int, int], ...]:
     """(path, mtime ns, size) of the three default YAMLs: what package_defaults() were read from.
-    A memo of anything built from the defaults keys on it (hogan_lab.stability.sweep)."""
+    A memo of anything built from the defaults keys on it (hogan_lab.stability.cells)."""
     return _defaults_entry()[0]
 
 
