@@ -97,3 +97,37 @@ def test_the_check_names_an_upward_import(tmp_path):
                                            ("hogan_lab.base.rosenv", "base")])
 def test_layer_of(module, layer):
     assert layer_of(module) == layer
+
+
+# Inside stability, the sweep's modules in one direction too: each imports only the ones before it;
+# the other stability modules (the embedded path, the analysis, the criterion, the axes) import none.
+SWEEP_ORDER = ("cells", "cache", "dask_backend", "runner", "outputs", "sweep")
+
+
+def sweep_order_violations(root: Path = LAB) -> list[str]:
+    bad = []
+    for path in sorted((root / "stability").glob("*.py")):
+        own = path.stem
+        for line, target in imports(path, "hogan_lab.stability"):
+            parts = target.split(".")
+            tgt = parts[2] if len(parts) > 2 and parts[1] == "stability" else None
+            if tgt not in SWEEP_ORDER or tgt == own:
+                continue
+            if own not in SWEEP_ORDER or SWEEP_ORDER.index(tgt) > SWEEP_ORDER.index(own):
+                bad.append(f"stability/{path.name}:{line}: imports stability.{tgt} (later in SWEEP_ORDER)")
+    return bad
+
+
+def test_the_sweep_modules_import_in_order():
+    assert sweep_order_violations() == []
+    assert {p.stem for p in (LAB / "stability").glob("*.py")} >= set(SWEEP_ORDER)
+
+
+def test_the_sweep_order_check_names_a_backward_import(tmp_path):
+    (tmp_path / "stability").mkdir()
+    (tmp_path / "stability" / "cells.py").write_text("def f():\n    from hogan_lab.stability import runner\n")
+    (tmp_path / "stability" / "runner.py").write_text("from .cells import Cell\n")
+    (tmp_path / "stability" / "sampled.py").write_text("from hogan_lab.stability.outputs import table_csv\n")
+    bad = sweep_order_violations(tmp_path)
+    assert sorted(bad) == ["stability/cells.py:2: imports stability.runner (later in SWEEP_ORDER)",
+                           "stability/sampled.py:1: imports stability.outputs (later in SWEEP_ORDER)"], bad

@@ -29,6 +29,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from impedance_controller.laws import DEFAULT_LAW, LAWS
 from impedance_controller.params import parse_law_params
@@ -57,7 +58,7 @@ def _frac(v: float | None) -> str:
     return "-" if v is None else f"{v:.3f}"
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hogan-sweep", description=__doc__.split("\n\n")[0])
     ap.add_argument("--grid", choices=("default", "small"), default="default",
                     help="preset grid (overridden by --k/--b/--ratio)")
@@ -92,36 +93,64 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(REPO_ROOT / "results" / "sweep"), help="folder for the table and maps")
     ap.add_argument("--no-figures", action="store_true", help="table and summary only")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def _cells(a: argparse.Namespace) -> list[Cell]:
+    """The grid the arguments ask for; KeyError or ValueError naming a bad one."""
     small = a.grid == "small"
+    tasks = tuple(t.strip() for t in a.tasks.split(",") if t.strip())
+    ffmap = {"on": True, "off": False}
+    ffs = tuple(ffmap[f.strip()] for f in a.ff.split(",") if f.strip())
+    laws = tuple(lw.strip() for lw in a.law.split(",") if lw.strip())
+    law_params = ""
+    if a.law_params:
+        law_params = json.dumps(parse_law_params(a.law_params), sort_keys=True)
+        if all(lw in LAWS for lw in laws):
+            raise ValueError("--law-params: only a plugin law takes parameters of its own")
+    ax = [axes_mod.parse_axis(spec) for spec in a.axis]
+    cells = grid(tasks, ffs, a.k or (SMALL_K if small else DEFAULT_K), a.b or (SMALL_B if small else DEFAULT_B),
+                 a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration, a.env_k, laws, ax, law_params)
+    for lw in sorted(set(laws) - set(LAWS)):  # a plugin must accept its parameters before any cell runs
+        cell_setup(next(c for c in cells if c.law == lw))
+    return cells
+
+
+def _check_backend(a: argparse.Namespace) -> None:
+    """ValueError if --scheduler, -j and --connect-timeout do not go together."""
+    if a.scheduler is None:
+        return
+    parse_scheduler(a.scheduler)
+    if a.jobs is not None:
+        raise ValueError("-j sizes the local pool; with --scheduler the cluster's workers run the cells")
+    if not (math.isfinite(a.connect_timeout) and a.connect_timeout > 0):
+        raise ValueError(f"--connect-timeout: must be finite and > 0 s, got {a.connect_timeout}")
+
+
+def _print_summary(rows: list[dict[str, Any]], paths: dict[str, Path], wall_s: float) -> None:
+    print(f"{len(rows)} cells in {wall_s:.1f} s wall")
+    for g, v in summary(rows).items():
+        if isinstance(v, dict):
+            print(f"  {g:<18} stable {v['n_stable']:4d}  chattering {v['n_chattering']:4d}  "
+                  f"divergent {v['n_divergent']:4d}"
+                  f"  error {v['n_error']:3d}  agree {_frac(v['agree_3way'])} "
+                  f"(stable/not {_frac(v['agree_stable_or_not'])})")
+    for name, p in paths.items():
+        print(f"{name}: {p}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
     try:
-        tasks = tuple(t.strip() for t in a.tasks.split(",") if t.strip())
-        ffmap = {"on": True, "off": False}
-        ffs = tuple(ffmap[f.strip()] for f in a.ff.split(",") if f.strip())
-        laws = tuple(lw.strip() for lw in a.law.split(",") if lw.strip())
-        law_params = ""
-        if a.law_params:
-            law_params = json.dumps(parse_law_params(a.law_params), sort_keys=True)
-            if all(lw in LAWS for lw in laws):
-                raise ValueError("--law-params: only a plugin law takes parameters of its own")
-        ax = [axes_mod.parse_axis(spec) for spec in a.axis]
-        cells = grid(tasks, ffs, a.k or (SMALL_K if small else DEFAULT_K), a.b or (SMALL_B if small else DEFAULT_B),
-                     a.ratio or (SMALL_RATIO if small else DEFAULT_RATIO), a.duration, a.env_k, laws, ax, law_params)
-        for lw in sorted(set(laws) - set(LAWS)):  # a plugin must accept its parameters before any cell runs
-            cell_setup(next(c for c in cells if c.law == lw))
+        cells = _cells(a)
     except (KeyError, ValueError) as exc:
         print(f"hogan-sweep: bad grid: {exc}", file=sys.stderr)
         return 2
-    if a.scheduler is not None:
-        try:
-            parse_scheduler(a.scheduler)
-            if a.jobs is not None:
-                raise ValueError("-j sizes the local pool; with --scheduler the cluster's workers run the cells")
-            if not (math.isfinite(a.connect_timeout) and a.connect_timeout > 0):
-                raise ValueError(f"--connect-timeout: must be finite and > 0 s, got {a.connect_timeout}")
-        except ValueError as exc:
-            print(f"hogan-sweep: {exc}", file=sys.stderr)
-            return 2
+    try:
+        _check_backend(a)
+    except ValueError as exc:
+        print(f"hogan-sweep: {exc}", file=sys.stderr)
+        return 2
     t0 = time.monotonic()
     try:
         rows = run_sweep(cells, a.cache, a.jobs, progress=not a.quiet, scheduler=a.scheduler,
@@ -133,16 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hogan-sweep: {exc}", file=sys.stderr)
         return 2
     paths = write_outputs(rows, a.out, figures=not a.no_figures)
-    s = summary(rows)
-    print(f"{len(rows)} cells in {time.monotonic() - t0:.1f} s wall")
-    for g, v in s.items():
-        if isinstance(v, dict):
-            print(f"  {g:<18} stable {v['n_stable']:4d}  chattering {v['n_chattering']:4d}  "
-                  f"divergent {v['n_divergent']:4d}"
-                  f"  error {v['n_error']:3d}  agree {_frac(v['agree_3way'])} "
-                  f"(stable/not {_frac(v['agree_stable_or_not'])})")
-    for name, p in paths.items():
-        print(f"{name}: {p}")
+    _print_summary(rows, paths, time.monotonic() - t0)
     return 0
 
 
