@@ -128,7 +128,7 @@ def dask_client(spec: str, timeout_s: float = CONNECT_TIMEOUT_S, laws: Sequence[
     if not (isinstance(timeout_s, (int, float)) and math.isfinite(timeout_s) and timeout_s > 0):
         raise ValueError(f"connect_timeout_s: must be finite and > 0 s, got {timeout_s!r}")
     try:
-        import distributed  # optional (the dask extra) and slow to import: only with a scheduler
+        import distributed  # optional (the local pool needs no Dask) and slow to import
     except ImportError as exc:
         raise BackendError(f"the Dask backend needs dask and distributed ({exc}); run ./scripts/setup.sh") from None
     with ExitStack() as stack:
