@@ -13,9 +13,6 @@ import pytest
 from helpers import REPO, VENV_BIN
 
 SCRIPTS = sorted(tomllib.loads((REPO / "lab" / "pyproject.toml").read_text())["project"]["scripts"])
-# Their parsers live in files being split on other branches; the lead adds the short options there
-# and removes each from this set (strict: the test then fails until it is removed).
-SHORT_OPTIONS_PENDING = {"hogan-run", "hogan-sweep", "hogan-analyze"}
 
 
 def help_text(script: str) -> str:
@@ -38,10 +35,7 @@ def option_problems(text: str) -> list[str]:
     return problems
 
 
-@pytest.mark.parametrize("script", [
-    pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=f"{s}'s parser is in a file split on another "
-                                                                "branch; the lead adds -o/-q there"))
-    if s in SHORT_OPTIONS_PENDING else s for s in SCRIPTS])
+@pytest.mark.parametrize("script", SCRIPTS)
 def test_common_options_have_one_spelling(script):
     assert option_problems(help_text(script)) == []
 

@@ -1,15 +1,13 @@
 """Comments and docs say why, not which tracker issue asked for it: no "issue N" in the code or the docs.
 
 The reason belongs in the text itself; an issue number sends the reader elsewhere and goes stale.
-The files being split on other branches are skipped through tests/test_imports.py's NOT_YET_CHECKED,
-the one list of them.
 """
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-from test_imports import NOT_YET_CHECKED, ROOT
+from test_imports import ROOT
 
 ISSUE = re.compile(r"[Ii]ssue [0-9]+")
 PY_ROOTS = ("src", "lab", "tests", "benchmarks", "examples")
@@ -26,8 +24,6 @@ def issue_numbers(root: Path = ROOT) -> list[str]:
     out = []
     for path in checked_files(root):
         rel = path.relative_to(root).as_posix()
-        if rel in NOT_YET_CHECKED:
-            continue
         for n, line in enumerate(path.read_text().splitlines(), start=1):
             if ISSUE.search(line):
                 out.append(f"{rel}:{n}: {line.strip()}")

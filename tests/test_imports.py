@@ -8,8 +8,7 @@ An import inside a function is allowed in two cases only:
    cycle, or a project module that would pull a heavy dependency into a path that must stay light.
 
 The test reads every import statement of src/ and lab/ with ast and names each function-level import
-that is neither, as file:line. The files in NOT_YET_CHECKED are skipped: the lead empties that set once
-the branches splitting them are merged, after which they are checked like every other file.
+that is neither, as file:line.
 """
 from __future__ import annotations
 
@@ -40,15 +39,6 @@ HEAVY_OR_OPTIONAL: dict[str, str] = {
     "foxglove": "23 ms, hogan-view's server only: composed and the orchestrator import the bridge's constants",
 }
 
-# Being split on other branches; the lead removes each from this set after merging them.
-NOT_YET_CHECKED = frozenset({
-    "lab/hogan_lab/stability/sweep.py",
-    "lab/hogan_lab/running/orchestrator.py",
-    "lab/hogan_lab/analysis/analyze.py",
-    "lab/hogan_lab/analysis/metrics.py",
-    "src/rig_sim/rig_sim/node.py",
-})
-
 LOCAL_REASON = re.compile(r"#\s*local import:\s*\S")
 
 
@@ -72,8 +62,6 @@ def unjustified_local_imports(root: Path = ROOT) -> list[str]:
     bad = []
     for path in _python_files(root):
         rel = path.relative_to(root).as_posix()
-        if rel in NOT_YET_CHECKED:
-            continue
         text = path.read_text()
         lines = text.splitlines()
 
@@ -94,11 +82,6 @@ def test_every_function_level_import_is_heavy_optional_or_explained():
     bad = unjustified_local_imports()
     assert bad == [], ("function-level imports that belong at module level (or need '# local import: <reason>'):\n"
                        + "\n".join(bad))
-
-
-def test_the_not_yet_checked_files_exist():
-    """A renamed or deleted file leaves the set, so the set cannot hide a file nobody splits."""
-    assert sorted(f for f in NOT_YET_CHECKED if not (ROOT / f).is_file()) == []
 
 
 def test_the_check_names_a_plain_local_import(tmp_path):

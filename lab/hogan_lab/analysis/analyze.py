@@ -494,7 +494,7 @@ def analyze_loaded(loaded: LoadedRun, bag_path: str | Path, out_dir: str | Path,
                    ) -> tuple[dict[str, Any], IdealResult]:
     """analyze_bag on a run already loaded; also returns the ideal on the fine grid (the main job
     draws fig. 2 and the side-by-side figure from it: computed once)."""
-    from hogan_lab.analysis.figures import figure_for_run  # matplotlib: heavy, loaded only to draw
+    from hogan_lab.analysis.figures import figure_for_run  # local import: figures loads matplotlib, to draw only
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -524,7 +524,7 @@ def main(argv: list[str] | None = None) -> int:
         prog="hogan-analyze",
         description="Re-analyse recorded bags of the test task (metrics and figures from the bag alone).")
     ap.add_argument("bags", nargs="+", help="rosbag2 folders (or .mcap files)")
-    ap.add_argument("--out", default=None, help="output folder (default: <bag>/analysis)")
+    ap.add_argument("-o", "--out", default=None, help="output folder (default: <bag>/analysis)")
     args = ap.parse_args(argv)
     results = {}
     for b in args.bags:

@@ -19,6 +19,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task, simulate_ideal  # noqa: F401 (re-export)
+from hogan_lab.base.nodeparams import default_params
 
 __all__ = [
     "RunData",
@@ -142,8 +143,6 @@ class RigConstants:
     @classmethod
     def package_defaults(cls) -> "RigConstants":
         """From rig_sim's default parameters (its config YAML): for a run whose configuration is unknown."""
-        from hogan_lab.base.nodeparams import default_params
-
         return cls.from_rig_params(default_params("rig_sim"), source="package defaults (rig_sim)")
 
     def as_dict(self) -> dict[str, Any]:

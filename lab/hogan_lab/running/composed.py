@@ -38,6 +38,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from hogan_lab.base.cli import OneLineParser
 from hogan_lab.bags.recorder import (DISCOVERY_PERIOD_S, DRAIN_MAX_S, FLUSH_PERIOD_S, NODE_NAME as RECORDER_NODE,
                                      Recorder, RecorderRun, TopicSelection)
 from hogan_lab.bags.cli import load_config_args
@@ -98,15 +99,9 @@ def _flush_nodes(nodes: dict[str, Any], flush_end: float, ok: Callable[[], bool]
         sys.stderr.flush()
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2 (argparse's usage block would be more)
-        print(f"{PROG}: bad arguments: {message} (see {PROG} --help)", file=sys.stderr)
-        sys.exit(2)
-
-
 def parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog=PROG, description="rig_sim, trajectory_virtual and impedance_controller (and, with --record, "
-                 "the bag recorder) as nodes of one process on one executor, talking over their DDS topics.",
+    ap = OneLineParser(prog=PROG, description="rig_sim, trajectory_virtual and impedance_controller (and, with "
+                 "--record, the bag recorder) as nodes of one process on one executor, talking over their DDS topics.",
                  epilog="ROS arguments after --ros-args: --params-file FILE, as many as needed (each node "
                         "takes its own section of each file); each node's parameters: rig_sim --help etc.")
     ap.add_argument("--nodes", default=",".join(NODE_ORDER), metavar="N1,N2",

@@ -26,6 +26,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 from rig_bus import topics
 from rig_bus.dds import parse_interfaces
+from rig_sim.config import RigConfig
+from rig_sim.mechanism import absolute_inertias
 from hogan_lab.bags.recorder import NODE_NAME as RECORDER_NODE
 from hogan_lab.base.nodeparams import barrier_mounted, write_params_file
 from hogan_lab.base.rosenv import (DomainBusy, DomainLease, claim_domain, domain_id_arg, lease_domain,
@@ -78,10 +80,6 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
     if variant.foreign_controller:  # only then: an impedance_controller run's record names no command line
         cfg["variant"].update(controller_argv=list(variant.controller_argv), controller_node=variant.controller_node)
     try:  # the rig's absolute inertias from its parts, so a reader need not recompute them
-        # rig_sim (pymunk): optional for the lab; without it the derived numbers are left out
-        from rig_sim.config import RigConfig
-        from rig_sim.mechanism import absolute_inertias
-
         known = set(RigConfig.default().to_dict())
         rc = RigConfig.from_dict({k: v for k, v in variant.rig.items() if k in known})
         names = ("i11_kgm2", "i22_kgm2", "i12_kgm2")
@@ -89,7 +87,7 @@ def run_config(scenario: Scenario, variant: Variant) -> dict[str, Any]:
             "absolute_inertias": dict(zip(names, map(float, absolute_inertias(rc)))),
             "absolute_inertias_with_tip": dict(zip(names, map(float, absolute_inertias(rc, include_tip=True)))),
         }
-    except (ImportError, ValueError) as e:  # derived numbers are a convenience, not the record
+    except ValueError as e:  # derived numbers are a convenience, not the record
         cfg["rig_derived_error"] = repr(e)
     return cfg
 
@@ -495,9 +493,9 @@ def run_scenario(scenario: Scenario, out_dir: Path, bags_dir: Path, progress: bo
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hogan-run", description="Run a scenario on the real node graph and record bags.")
     ap.add_argument("scenario", nargs="?", help="scenario YAML (default: the paper's test task)")
-    ap.add_argument("--out", default=str(REPO_ROOT / "results"), help="folder for logs and run files")
+    ap.add_argument("-o", "--out", default=str(REPO_ROOT / "results"), help="folder for logs and run files")
     ap.add_argument("--bags", default=str(REPO_ROOT / "bags"), help="folder for the rosbag2 folders")
-    ap.add_argument("--quiet", action="store_true", help="no progress display")
+    ap.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     ap.add_argument("--composition", choices=COMPOSITIONS, default=None,
                     help="the nodes in one process on one executor (composed, lockstep only) or one process "
                          "per node (separate); default: the scenario's key, else separate")

@@ -90,9 +90,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="with --scheduler: longest wait for the scheduler and its first worker, s")
     ap.add_argument("--cache", default=str(REPO_ROOT / "results" / "sweep_cache"),
                     help="cache folder (one JSON per cell)")
-    ap.add_argument("--out", default=str(REPO_ROOT / "results" / "sweep"), help="folder for the table and maps")
+    ap.add_argument("-o", "--out", default=str(REPO_ROOT / "results" / "sweep"), help="folder for the table and maps")
     ap.add_argument("--no-figures", action="store_true", help="table and summary only")
-    ap.add_argument("--quiet", action="store_true", help="no progress line")
+    ap.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     return ap
 
 

@@ -35,6 +35,7 @@ from pathlib import Path
 
 from rig_bus import topics
 from rig_bus.dds import parse_interfaces
+from hogan_lab.base.cli import OneLineParser
 from hogan_lab.bags.qos import offered_from_rclpy, request_for_offers
 from hogan_lab.bags.schemas import _read_interface, message_class, message_definition, split_type_name
 from hogan_lab.base.rosenv import ensure_local_discovery
@@ -629,14 +630,8 @@ class _Listener:
 
 
 # ------------------------------------------------------------------------------------------ main
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        print(f"{PROG}: bad arguments: {message} (see {PROG} --help)", file=sys.stderr)
-        sys.exit(2)
-
-
 def parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog=PROG, description="The running graph on the Foxglove WebSocket protocol: open "
+    ap = OneLineParser(prog=PROG, description="The running graph on the Foxglove WebSocket protocol: open "
                  "ws://127.0.0.1:PORT in Foxglove (docs/watching.md). Topics, parameters, services, time.",
                  epilog="ROS arguments after --ros-args. The graph is the one of this shell's ROS_DOMAIN_ID "
                         "(source scripts/env.sh first).")
