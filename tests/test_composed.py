@@ -408,8 +408,6 @@ def test_recorder_that_fails_to_start_leaves_its_bag_closed(monkeypatch, tmp_pat
     import argparse
     from types import SimpleNamespace
 
-    import hogan_lab.bags.recorder as recorder_mod
-    import hogan_lab.bags.writer as writer_mod
     from hogan_lab.running import composed
 
     made = []
@@ -425,8 +423,8 @@ def test_recorder_that_fails_to_start_leaves_its_bag_closed(monkeypatch, tmp_pat
     def _refuse(*a: Any, **k: Any) -> None:
         raise RuntimeError("no node today")
 
-    monkeypatch.setattr(writer_mod, "BagWriter", _Writer)
-    monkeypatch.setattr(recorder_mod, "Recorder", _refuse)
+    monkeypatch.setattr(composed, "BagWriter", _Writer)  # the names composed imported at module level
+    monkeypatch.setattr(composed, "Recorder", _refuse)
     args = argparse.Namespace(record=str(tmp_path / "bag"), record_topics=["/clock"], record_ready_file=None)
     rig = SimpleNamespace(lockstep=True, cfg=SimpleNamespace(markers=False))
     with pytest.raises(RuntimeError, match="no node today"):

@@ -175,8 +175,9 @@ def _plan(scenario: Scenario, variant: Variant, run_dir: Path, bag_dir: Path, co
     lockstep = scenario.mode == "lockstep"
     rig = dict(variant.rig, mode=scenario.mode, duration_s=scenario.duration_s, autostart=self_start,
                exit_when_done=True)
-    if not lockstep:  # the rig's own check, on top of the graph wait: its first sample reaches them
-        rig["start.wait_for_readers"] = f"trajectory_virtual,{RECORDER_NODE}"
+    # The rig's own check, on top of the graph wait: the recorder's readiness is what its readers see, and
+    # discovery is not symmetric, so the rig waits until it sees them too; then sample 0 reaches them.
+    rig["start.wait_for_readers"] = f"trajectory_virtual,{RECORDER_NODE}" if not lockstep else RECORDER_NODE
     traj = dict(variant.trajectory)
     cname = variant.controller_node
     # a foreign controller gets its section as given (and use_sim_time); `mode` is impedance_controller's
