@@ -22,7 +22,7 @@ from geometry_msgs.msg import PointStamped
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -36,6 +36,12 @@ PARAMS = {
     "torque_limit_nm": (8.5, "each torque is clipped to +- this, N m", lambda v: v > 0.0, "> 0"),
 }
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
+# The commands kept for a recorder whose match completes after the first ones went out: a reader only
+# sees that it matched this writer, not that this writer has matched it, so a volatile command sent in
+# between is lost to it. A transient_local reader (a recorder) gets the kept ones on matching; a
+# volatile one (the rig) gets none, so no old command is ever replayed to the rig.
+TORQUE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LABEL = "sample_stamp_ns="
 RESTART_NS = 1_000_000_000  # a stamp this far before the newest one: the rig restarted from t = 0
 
@@ -65,7 +71,7 @@ class JTController(Node):
         self.newest = -1  # newest stamp answered
         self.prev: tuple[int, tuple[float, float]] | None = None  # the last answered sample's (stamp, q)
         self.counts = {"pots": 0, "x0": 0, "answered": 0, "repeats_ignored": 0, "refused": 0, "stream_restarts": 0}
-        self.pub = self.create_publisher(Float64MultiArray, "/rig/torque_cmd", QOS)
+        self.pub = self.create_publisher(Float64MultiArray, "/rig/torque_cmd", TORQUE_QOS)
         self.create_subscription(JointState, "/rig/joint_pots", self.on_pots, QOS)
         self.create_subscription(PointStamped, "/virtual_position", self.on_x0, QOS)
         self.get_logger().info(f"ready: K={self.K} N/m, B={self.B} N s/m, l=({self.l1}, {self.l2}) m, "
