@@ -191,8 +191,11 @@ def test_foxglove_client_watches_tunes_and_starts_a_realtime_run(view_client, tm
     rec = run_variant(sc, sc.variants[0], tmp_path / "run", tmp_path / "bag", progress=False,
                       before_start=before_start, view_port=0)
     p = got["proc"]
-    out, err = p.communicate(timeout=60)
-    assert p.returncode == 0, err
+    # read on through the same text stream: the loop above may hold lines read ahead in its buffer, which
+    # communicate() (reading the pipe's descriptor) would never see
+    out = p.stdout.read()
+    err = p.stderr.read()
+    assert p.wait(timeout=60) == 0, err
     ev = _events(got["lines"] + out.splitlines())
     assert rec.exit_codes.get("view") == 0, rec.exit_codes
 
