@@ -132,3 +132,25 @@ def check_sweep_order(run: Callable[[list, Path], list], cells: list, cache: Pat
 def without_wall(row: dict) -> dict:
     """A sweep row less wall_s, its only field that is not a result."""
     return {k: v for k, v in row.items() if k != "wall_s"}
+
+
+def by_hand_args(mode: str, bag_dir: Path, duration_s: float) -> dict[str, list[str]]:
+    """The README's by-hand recipe (recorded, any start order) for `mode` ('lockstep' | 'realtime'): each
+    process's arguments after its console script (a node's after --ros-args; the recorder's as given)."""
+    lockstep = mode == "lockstep"
+    sim = ["-p", "use_sim_time:=true"] if lockstep else []
+    return {
+        "recorder": ["--all", *(["--use-sim-time"] if lockstep else []), "-o", str(bag_dir)],
+        "trajectory_virtual": list(sim),
+        "impedance_controller": sim if lockstep else ["-p", "mode:=realtime"],
+        "rig_sim": [*([] if lockstep else ["-p", "mode:=realtime"]), "-p", "autostart:=true",
+                    "-p", f"duration_s:={duration_s}", "-p", "start.wait_for_readers:=trajectory_virtual",
+                    "-p", "start.wait_for_recorders:=hogan_recorder"],
+    }
+
+
+def start_by_hand(name: str, args: list[str], log_dir: Path, env: dict[str, str]) -> Any:
+    """One process of the by-hand recipe started as a person would: the console script and its arguments."""
+    argv = [str(VENV_BIN / "hogan-record"), *args] if name == "recorder" else \
+        [str(VENV_BIN / name), "--ros-args", *args]
+    return start_node(name, argv, log_dir, env)

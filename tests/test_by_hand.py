@@ -25,7 +25,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from helpers import T_NS, VENV_BIN, spin_until, start_node  # noqa: E402
+from helpers import T_NS, VENV_BIN, by_hand_args, spin_until, start_by_hand  # noqa: E402
 from hogan_lab.analysis.analyze import load_run  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from rig_bus import topics  # noqa: E402
@@ -40,18 +40,12 @@ K_NEW = [200.0, 0.0, 0.0, 200.0]  # N/m
 K_AT_SAMPLES = 260  # the change goes out after this many samples (2.34 s: on the barrier)
 
 
-def _start(name: str, args: list[str], tmp: Path, env: dict):
-    argv = [str(VENV_BIN / "hogan-record"), *args] if name == "recorder" else \
-        [str(VENV_BIN / name), "--ros-args", *args]
-    return start_node(name, argv, tmp / "logs", env)
-
-
 def _run_by_hand(order: list[str], args: dict[str, list[str]], tmp: Path, env: dict, run_s: float,
                  during=None) -> dict:
     procs: dict = {}
     try:
         for name in order:
-            procs[name] = _start(name, args[name], tmp, env)
+            procs[name] = start_by_hand(name, args[name], tmp / "logs", env)
         if during is not None:
             during()
         rig = procs["rig_sim"]
@@ -85,14 +79,7 @@ ORDERS = {  # the order a person starts the processes in
 @pytest.mark.parametrize("order", sorted(ORDERS))
 def test_lockstep_recorded_by_hand_with_autostart_loses_no_sample(order, tmp_path, child_env):
     bag_dir = tmp_path / "bag"
-    args = {
-        "recorder": ["--all", "--use-sim-time", "-o", str(bag_dir)],
-        "trajectory_virtual": ["-p", "use_sim_time:=true"],
-        "impedance_controller": ["-p", "use_sim_time:=true"],
-        "rig_sim": ["-p", "autostart:=true", "-p", f"duration_s:={LOCKSTEP_S}",
-                    "-p", "start.wait_for_readers:=trajectory_virtual",
-                    "-p", "start.wait_for_recorders:=hogan_recorder"],
-    }
+    args = by_hand_args("lockstep", bag_dir, LOCKSTEP_S)
     _run_by_hand(ORDERS[order], args, tmp_path, child_env, LOCKSTEP_S)
     bag = open_bag(bag_dir)
     for topic in (topics.JOINT_POTS, topics.JOYSTICK, topics.TRUTH_TIP, topics.TRUTH_CONTACT_FORCE,
@@ -135,14 +122,7 @@ def _set_k_after(ctx, n_samples: int, out: dict):
 def test_realtime_recorded_by_hand_with_K_set_mid_run_is_analysed_from_its_own_parameters(
         tmp_path, child_env, inproc_ros):
     bag_dir = tmp_path / "bag"
-    args = {
-        "recorder": ["--all", "-o", str(bag_dir)],
-        "trajectory_virtual": [],
-        "impedance_controller": ["-p", "mode:=realtime"],
-        "rig_sim": ["-p", "mode:=realtime", "-p", "autostart:=true", "-p", f"duration_s:={REALTIME_S}",
-                    "-p", "start.wait_for_readers:=trajectory_virtual",
-                    "-p", "start.wait_for_recorders:=hogan_recorder"],
-    }
+    args = by_hand_args("realtime", bag_dir, REALTIME_S)
     got: dict = {}
     _run_by_hand(["recorder", "trajectory_virtual", "impedance_controller", "rig_sim"], args, tmp_path, child_env,
                  REALTIME_S, during=_set_k_after(inproc_ros, K_AT_SAMPLES, got))

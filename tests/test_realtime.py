@@ -20,7 +20,6 @@ import json
 import math
 import re
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,7 +33,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from helpers import T_NS, VENV_BIN, start_node  # noqa: E402
+from helpers import T_NS, by_hand_args, start_by_hand  # noqa: E402
 from hogan_lab.bags.bagio import open_bag  # noqa: E402
 from hogan_lab.running.process import NodeProcess  # noqa: E402
 from hogan_lab.base.nodeparams import default_params  # noqa: E402
@@ -101,12 +100,6 @@ def test_stall_is_an_overrun_with_its_lateness_and_the_grid_holds(inproc_ros):
 
 
 # ---- 2. the README's way, separate processes -----------------------------------------------------------
-def _start(name: str, args: list[str], tmp: Path, env: dict) -> NodeProcess:
-    exe = "hogan-record" if name == "recorder" else name
-    argv = [str(VENV_BIN / exe), *args] if name == "recorder" else [str(VENV_BIN / exe), "--ros-args", *args]
-    return start_node(name, argv, tmp / "logs", env)
-
-
 ORDERS = {
     "readme_order": ("recorder", "trajectory_virtual", "impedance_controller", "rig_sim"),
     "rig_first": ("rig_sim", "impedance_controller", "recorder", "trajectory_virtual"),
@@ -169,18 +162,11 @@ def recompute(bag, joystick_from_previous: bool = False) -> tuple[np.ndarray, np
 @pytest.mark.parametrize("order", sorted(ORDERS))
 def test_readme_realtime_run_any_start_order_recorded_from_the_first_sample(order, tmp_path, child_env):
     bag_dir = tmp_path / "bag"
-    args = {
-        "recorder": ["--all", "-o", str(bag_dir)],
-        "trajectory_virtual": [],
-        "impedance_controller": ["-p", "mode:=realtime"],
-        "rig_sim": ["-p", "mode:=realtime", "-p", "autostart:=true", "-p", f"duration_s:={RUN_S}",
-                    "-p", "start.wait_for_readers:=trajectory_virtual",
-                    "-p", "start.wait_for_recorders:=hogan_recorder"],
-    }
+    args = by_hand_args("realtime", bag_dir, RUN_S)
     procs: dict[str, NodeProcess] = {}
     try:
         for name in ORDERS[order]:
-            procs[name] = _start(name, args[name], tmp_path, child_env)
+            procs[name] = start_by_hand(name, args[name], tmp_path / "logs", child_env)
             time.sleep(0.5)  # a person at four terminals, not a race
         rig = procs["rig_sim"]
         rig.proc.wait(RUN_S + 90.0)
