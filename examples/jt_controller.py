@@ -7,7 +7,8 @@ written from docs/controller-interface.md alone: rclpy and the standard message 
 nothing of this project. It pairs each sample's pots (/rig/joint_pots) and x0
 (/virtual_position) by their common stamp t_k and answers the sample once on /rig/torque_cmd,
 naming it in layout.dim[0].label = "sample_stamp_ns=<t_k>". The same code serves lockstep and
-realtime (it keys on stamps, so use_sim_time is not needed).
+realtime (it keys on stamps, so use_sim_time is not needed). Its parameters may be changed while it
+runs (`ros2 param set`, a sweep's --node-axis); a bad value is refused with the reason, the old one kept.
 
     python3 examples/jt_controller.py --ros-args -p K_npm:=200.0 -p B_nspm:=10.0
 """
@@ -21,6 +22,7 @@ import rclpy
 from geometry_msgs.msg import PointStamped
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -60,12 +62,11 @@ class JTController(Node):
                 v = self.declare_parameter(name, default).value
             except ParameterException as e:  # e.g. an int where a float is declared
                 raise ValueError(f"parameter {name} ({desc}): {e}") from None
-            if not isinstance(v, float) or not math.isfinite(v) or not ok(v):
-                raise ValueError(f"parameter {name} ({desc}) = {v!r}: must be a finite float {want}")
+            why = self.refusal(name, v)
+            if why:
+                raise ValueError(why)
             p[name] = v
-        self.K, self.B, self.l1, self.l2 = p["K_npm"], p["B_nspm"], p["l1_m"], p["l2_m"]
-        self.T, self.limit = p["period_s"], p["torque_limit_nm"]
-        self.T_ns = round(self.T * 1e9)
+        self.apply(p)
         self.pots: dict[int, tuple[float, float]] = {}  # stamp ns -> (q1, q2), waiting for its x0
         self.x0: dict[int, tuple[float, float]] = {}  # stamp ns -> x0, waiting for its pots
         self.newest = -1  # newest stamp answered
@@ -74,8 +75,38 @@ class JTController(Node):
         self.pub = self.create_publisher(Float64MultiArray, "/rig/torque_cmd", TORQUE_QOS)
         self.create_subscription(JointState, "/rig/joint_pots", self.on_pots, QOS)
         self.create_subscription(PointStamped, "/virtual_position", self.on_x0, QOS)
+        self.add_on_set_parameters_callback(self.on_set)
         self.get_logger().info(f"ready: K={self.K} N/m, B={self.B} N s/m, l=({self.l1}, {self.l2}) m, "
                                f"T={self.T} s; pots + x0 -> /rig/torque_cmd")
+
+    @staticmethod
+    def refusal(name: str, v: object) -> str:
+        """Why a value of a parameter is refused ('' = accepted)."""
+        _default, desc, ok, want = PARAMS[name]
+        if not isinstance(v, float) or not math.isfinite(v) or not ok(v):
+            return f"parameter {name} ({desc}) = {v!r}: must be a finite float {want}"
+        return ""
+
+    def apply(self, p: dict) -> None:
+        """The values in p (the others as they were) into the law's fields."""
+        self.values = {**getattr(self, "values", {}), **p}
+        v = self.values
+        self.K, self.B, self.l1, self.l2 = v["K_npm"], v["B_nspm"], v["l1_m"], v["l2_m"]
+        self.T, self.limit = v["period_s"], v["torque_limit_nm"]
+        self.T_ns = round(self.T * 1e9)
+
+    def on_set(self, params: list) -> SetParametersResult:
+        """A change while running: all or nothing; the next answer uses it."""
+        new = {}
+        for prm in params:
+            if prm.name not in PARAMS:
+                continue  # use_sim_time and the like: rclpy's own
+            why = self.refusal(prm.name, prm.value)
+            if why:
+                return SetParametersResult(successful=False, reason=why)
+            new[prm.name] = prm.value
+        self.apply(new)
+        return SetParametersResult(successful=True)
 
     @staticmethod
     def stamp_ns(msg) -> int:

@@ -89,6 +89,8 @@ class Recorder:
             parameter_overrides=[Parameter("use_sim_time", value=bool(use_sim_time))],
         )
         self._subs: dict[str, Any] = {}
+        self._topic_meta: dict[str, tuple[str, list[Any], str, str]] = {}  # for switch_writer
+        self.counts: dict[str, int] = {}  # messages taken per topic, into whichever writer was current
         self._warned: set[str] = set()
         self.node_params = node_params
         self._param_clients: dict[str, tuple[Any, Any]] = {}  # node -> (list, get) clients, until answered
@@ -141,6 +143,8 @@ class Recorder:
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
             )
             self.writer.add_topic(topic, type_name, offers, hash_str, definition)
+            self._topic_meta[topic] = (type_name, offers, hash_str, definition)
+            self.counts[topic] = 0
             self._subs[topic] = self.node.create_subscription(
                 cls, topic, self._callback_for(topic), qos, raw=True
             )
@@ -220,16 +224,25 @@ class Recorder:
 
     def _callback_for(self, topic: str) -> Callable[[bytes, Any], None]:
         clock = self.node.get_clock()
-        writer = self.writer
+        counts = self.counts
 
         def on_message(data: bytes, info: Any) -> None:
             now = clock.now().nanoseconds
             src = info.get("source_timestamp") if isinstance(info, dict) else None
             seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
-            writer.write(topic, data, now, src or now, seq or 0)
+            self.writer.write(topic, data, now, src or now, seq or 0)
             self.received += 1
+            counts[topic] += 1
 
         return on_message
+
+    def switch_writer(self, writer: BagWriter) -> BagWriter:
+        """Record into `writer` from now on, with the topics subscribed so far (their readers stay
+        matched: one bag per run of a graph that stays up); returns the previous writer, still open."""
+        for topic, meta in self._topic_meta.items():
+            writer.add_topic(topic, *meta)
+        old, self.writer = self.writer, writer
+        return old
 
     def matched(self, topics: Iterable[str]) -> bool:
         """True if every topic in `topics` is subscribed and sees at least one publisher."""

@@ -164,7 +164,10 @@ def _build_setup(cell: Cell, rig_overrides: dict[str, Any] | None = None, m_n: f
 
 
 def cell_key(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> str:
-    """SHA-256 (first 20 hex digits) of everything that defines the cell's result."""
+    """SHA-256 (first 20 hex digits) of everything that defines the cell's result (a cell of another kind,
+    stability.blackbox's, keys itself)."""
+    if not isinstance(cell, Cell):
+        return cell.key(rig_overrides)
     rig_cfg, ctrl_cfg, profile, barrier, m_n, M = cell_setup(cell, rig_overrides)
     c = ctrl_cfg
     cell_doc, rig_doc = asdict(cell), rig_cfg.to_dict()
@@ -260,14 +263,19 @@ def free_alternatives(law: str, rig: dict[str, Any], ctrl_cfg: Any) -> list[dict
 
 def error_row(cell: Cell, ov: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
     """The row of a cell that raised: label 'error', the exception in the error column (either backend)."""
+    if not isinstance(cell, Cell):
+        return cell.error_row(ov, exc)
     return {"law": cell.law, "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
             "k_npm": cell.k_npm, "b_nspm": cell.b_nspm, "m_ratio": cell.m_ratio, **dict(cell.axes), "label": "error",
             "error": f"{type(exc).__name__}: {exc}", "key": cell_key(cell, ov)}
 
 
 def cell_row(args: tuple[Cell, dict[str, Any] | None]) -> dict[str, Any]:
-    """What either backend runs per cell: run_cell's row, or error_row's if it raises."""
+    """What either backend runs per cell: run_cell's row, or error_row's if it raises (a cell of another
+    kind, stability.blackbox's, runs itself)."""
     cell, ov = args
+    if not isinstance(cell, Cell):
+        return cell.row(ov)
     try:
         return run_cell(cell, ov)
     except Exception as exc:  # noqa: BLE001 - one bad cell must not kill the sweep; it is reported

@@ -159,7 +159,7 @@ def run_dask(client: Any, todo: Sequence[tuple[Cell, str]], rig_overrides: dict[
     """Submit the cells to the cluster and take() each row as it comes back (any order)."""
     from distributed import as_completed  # optional, see dask_client
 
-    env = environment([c.law for c, _k in todo])
+    env = environment([c.law for c, _k in todo if isinstance(c, Cell)])
     # pure=False: a fresh task key per submission (no reuse of a result the cluster still holds)
     futures = {client.submit(_dask_cell, (c, rig_overrides), env, pure=False): (c, k) for c, k in todo}
     try:
@@ -183,3 +183,14 @@ def run_dask(client: Any, todo: Sequence[tuple[Cell, str]], rig_overrides: dict[
     finally:
         if futures:  # interrupted or failed: drop the cells still queued on the cluster
             client.cancel(list(futures))
+        if any(not isinstance(c, Cell) for c, _k in todo):  # graphs kept up by the workers (stability.blackbox)
+            client.run(_close_graphs)
+
+
+def _close_graphs() -> None:
+    """On a worker: stop the black-box graph it keeps up between cells, if any."""
+    import sys
+
+    mod = sys.modules.get("hogan_lab.stability.blackbox")
+    if mod is not None:
+        mod.close_graph()

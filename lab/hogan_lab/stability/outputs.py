@@ -32,7 +32,7 @@ def _fmt(v: Any) -> str:
 
 def axis_names(rows: Iterable[dict[str, Any]]) -> list[str]:
     """The --axis names the rows carry (columns of their own), in a fixed order."""
-    names = {k for r in rows for k in r if k.partition(".")[0] in (*axes_mod.SECTIONS, "interface")}
+    names = {k for r in rows for k in r if "." in k and k.partition(".")[0] in (*axes_mod.SECTIONS, "interface", "node")}
     return sorted(names)
 
 
@@ -152,7 +152,7 @@ def write_maps(rows: Sequence[dict[str, Any]], out_dir: str | Path, analysis_poi
 
 def _map_loop_params(env_k: float, setting: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
     """sampled.rig_loop_params of the default rig and controller with a map's environment and axis values."""
-    ax = axes_mod.expand(setting)
+    ax = axes_mod.expand(tuple((n, v) for n, v in setting if not n.startswith("node.")))  # node.: a black box's
     rig = {**default_params("rig_sim"), **ax["rig"]}
     if env_k:
         rig = {**rig, "barrier.mount_stiffness_npm": env_k}
@@ -214,7 +214,8 @@ def _map_figure(rs: Sequence[dict[str, Any]], law: str, setting: tuple[tuple[str
     env = f"barrier on {env_k:g} N/m" if env_k else "rigid barrier"
     iface = (f"{1.0 / loop_kw['period_s']:.4g} Hz, {loop_kw['delay_s'] * 1e3:g} ms delay"
              + (f")\n({axes_mod.label(setting)}" if setting else ""))
-    fig.suptitle(f"Measured stability, law {law}, {task} task, {env} (embedded path, {iface})", fontsize=10)
+    path = "a black box on the lockstep graph" if law.startswith("node:") else "embedded path"
+    fig.suptitle(f"Measured stability, law {law}, {task} task, {env} ({path}, {iface})", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.92 if setting else 0.95))
     return fig
 

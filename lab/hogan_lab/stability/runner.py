@@ -76,7 +76,7 @@ def run_sweep(cells: Sequence[Cell], cache_dir: str | Path, jobs: int | None = N
         if jobs is not None:
             raise ValueError("jobs: sizes the local pool; with a scheduler the cluster's workers run the cells")
         # connect first: a wrong address fails within the timeout, not after the keys of a large grid
-        with dask_client(scheduler, connect_timeout_s, laws=[c.law for c in cells]) as client:
+        with dask_client(scheduler, connect_timeout_s, laws=[c.law for c in cells if isinstance(c, Cell)]) as client:
             return _sweep(cells, cache, 1, progress, rig_overrides, start_method, on_result, client)
     jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
     if jobs < 1:

@@ -7,6 +7,8 @@ drawn over them.
     hogan-sweep ...                                  # the same, as a console script
     hogan-sweep --scheduler tcp://HOST:8786          # the cells on a running Dask cluster
     hogan-sweep --dask local:2                       # on a Dask LocalCluster of 2 workers here
+    hogan-sweep --controller-executable examples/jt_controller.py --k-param K_npm --b-param B_nspm \
+        --k 65.67,200,1000 --b 1,3,10                # anyone's controller node, a black box (stability.blackbox)
 
 Each cell (stability.cells) runs the rig and controller cores in one process (stability.inprocess), is
 labelled by stability.criterion.classify, and predicted by stability.sampled. Finished cells are cached as
@@ -35,6 +37,7 @@ from impedance_controller.laws import DEFAULT_LAW, LAWS
 from impedance_controller.params import parse_law_params
 
 from hogan_lab.stability import axes as axes_mod
+from hogan_lab.stability import blackbox
 from hogan_lab.stability.cells import (DEFAULT_B, DEFAULT_K, DEFAULT_RATIO, DURATION_S, LAW_ORDER, SMALL_B, SMALL_K,
                                        SMALL_RATIO, TASKS, Cell, cell_setup, grid)
 from hogan_lab.stability.dask_backend import CONNECT_TIMEOUT_S, BackendError, parse_scheduler
@@ -65,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--k", type=_floats, help="K values, N/m, comma-separated")
     ap.add_argument("--b", type=_floats, help="B values, N s/m, comma-separated")
     ap.add_argument("--ratio", type=_floats, help="M / m_n values, comma-separated")
-    ap.add_argument("--tasks", default=",".join(TASKS), help="circle,probe")
+    ap.add_argument("--tasks", default=None, help=f"{','.join(TASKS)} (default: both; a black box: circle only)")
     ap.add_argument("--ff", default="on,off", help="force feedback: on,off")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated run length, s")
     ap.add_argument("--env-k", type=_floats, default=(0.0,),
@@ -81,6 +84,20 @@ def _parser() -> argparse.ArgumentParser:
                     help="another axis over any node parameter (rig., controller., trajectory.) or interface knob "
                          "(interface.period_s: cycle, one-cycle delay, controller rate; interface.delay_s); "
                          "repeatable; values are YAML, each checked by the node's spec before any cell runs")
+    bb = ap.add_argument_group("a black-box controller (stability.blackbox): its own node, its own process, on "
+                               "the lockstep graph; --k/--b/--grid, --axis rig./trajectory. and --duration apply")
+    bb.add_argument("--controller-executable", metavar="PATH_OR_NAME", default=None,
+                    help="the controller to sweep: a console script name, a Python file or an executable; "
+                         "started with --ros-args --params-file (use_sim_time: true) and set over its parameter "
+                         "service")
+    bb.add_argument("--controller-node", metavar="NAME", default=None,
+                    help="its node's name (default: the executable's file name without .py)")
+    bb.add_argument("--k-param", metavar="NAME", default=None,
+                    help="the controller's parameter of the target stiffness K, N/m, a float: --k's values go there")
+    bb.add_argument("--b-param", metavar="NAME", default=None,
+                    help="the controller's parameter of the target damping B, N s/m, a float: --b's values go there")
+    bb.add_argument("--node-axis", action="append", default=[], metavar="NAME=v1,v2",
+                    help="another axis over one of the controller's own parameters (values YAML); repeatable")
     ap.add_argument("-j", "--jobs", type=int, default=None,
                     help="worker processes of the local pool (default: all cores)")
     ap.add_argument("--scheduler", "--dask", dest="scheduler", metavar="tcp://HOST:PORT|local:N", default=None,
@@ -96,10 +113,37 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _cells(a: argparse.Namespace) -> list[Cell]:
-    """The grid the arguments ask for; KeyError or ValueError naming a bad one."""
+def _blackbox_cells(a: argparse.Namespace) -> list[blackbox.BlackBoxCell]:
+    """The black-box grid the arguments ask for; ValueError naming a bad one."""
+    embedded_only = [opt for opt, given in (("--ratio", a.ratio), ("--ff", a.ff != "on,off"),
+                                            ("--law", a.law != DEFAULT_LAW), ("--law-params", a.law_params),
+                                            ("--env-k", tuple(a.env_k) != (0.0,))) if given]
+    if embedded_only:
+        raise ValueError(f"{', '.join(embedded_only)}: embedded cells only (a black box's law is its own)")
+    if a.tasks is not None and [t.strip() for t in a.tasks.split(",") if t.strip()] != [blackbox.TASK]:
+        raise ValueError(f"--tasks {a.tasks}: a black box runs the {blackbox.TASK} task only (trajectory_virtual's; "
+                         "the probe's x0 is the embedded path's own)")
+    if not (a.k_param and a.b_param):
+        raise ValueError("--controller-executable needs --k-param and --b-param: the controller's parameters "
+                         "that --k and --b set and the criterion's ideal uses")
     small = a.grid == "small"
-    tasks = tuple(t.strip() for t in a.tasks.split(",") if t.strip())
+    node = a.controller_node or Path(a.controller_executable).name.removesuffix(".py")
+    return blackbox.blackbox_grid(a.controller_executable, node, a.k_param, a.b_param,
+                                  a.k or (SMALL_K if small else DEFAULT_K), a.b or (SMALL_B if small else DEFAULT_B),
+                                  [blackbox.parse_node_axis(s) for s in a.node_axis],
+                                  [axes_mod.parse_axis(spec) for spec in a.axis], a.duration)
+
+
+def _cells(a: argparse.Namespace) -> list[Any]:
+    """The grid the arguments ask for; KeyError or ValueError naming a bad one."""
+    if a.controller_executable is not None:
+        return _blackbox_cells(a)
+    given = [o for o, v in (("--controller-node", a.controller_node), ("--k-param", a.k_param),
+                            ("--b-param", a.b_param), ("--node-axis", a.node_axis)) if v]
+    if given:
+        raise ValueError(f"{', '.join(given)}: need --controller-executable")
+    small = a.grid == "small"
+    tasks = tuple(t.strip() for t in (a.tasks or ",".join(TASKS)).split(",") if t.strip())
     ffmap = {"on": True, "off": False}
     ffs = tuple(ffmap[f.strip()] for f in a.ff.split(",") if f.strip())
     laws = tuple(lw.strip() for lw in a.law.split(",") if lw.strip())

@@ -25,6 +25,8 @@ RIG_MARKERS = "/rig/markers"  # visualization_msgs/MarkerArray, rig_sim: mechani
 VIRTUAL_POSITION_MARKER = "/virtual_position/marker"  # visualization_msgs/Marker, trajectory_virtual: x0 sphere
 DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray, every node: its counters (rig_bus.diagnostics)
 RIG_START_SERVICE = "/rig_sim/start"  # std_srvs/Trigger: starts a rig not on autostart
+# std_srvs/Trigger: a lockstep rig whose run is over back to its initial state, for the next run (t = 0)
+RIG_RESET_SERVICE = "/rig_sim/reset"
 
 STATS_TOPICS = (RIG_STATS, CONTROLLER_STATS, TRAJECTORY_STATS)
 # Everything a run records (RUN_START only in realtime, CLOCK only in lockstep); a run whose barrier is on a

@@ -26,7 +26,11 @@ due: counted as instants_skipped, not as misses) and the rig serves the latest p
 the grid; there is never a burst of catch-up samples. No /clock.
 
 Start: the ~/start service (std_srvs/Trigger) or autostart. Stop: after duration_s of simulated
-time (0 = never), then exit 0 when exit_when_done. Counters of messages published per topic,
+time (0 = never), then exit 0 when exit_when_done. Otherwise the node stays up, and in lockstep the
+~/reset service (std_srvs/Trigger) puts it back to its initial state for another run: a fresh core
+(arm at rest, barrier mount, converters, the D/A and its watchdog), t = 0 (the next run's /clock starts
+there again), its counters at zero, not started (the next run on ~/start, or at once with autostart).
+Refused, with the reason, while a run is on, and in realtime. Counters of messages published per topic,
 commands received/refused/missed and watchdog trips go out as JSON on /rig_sim/stats every
 second of wall time and at shutdown (also logged at shutdown), the same counters as a
 diagnostic_msgs/DiagnosticArray on /diagnostics (rig_bus.diagnostics). With `markers` (default on),
@@ -122,9 +126,8 @@ class RigNode(runner.LogsRefusals, Node):
             self._pubs[MARKERS] = self.create_publisher(MarkerArray, MARKERS, QOS, event_callbacks=NO_EVENTS)
         self._stats_pub = self.create_publisher(String, STATS, STATS_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAG, QOS, event_callbacks=NO_EVENTS)
-        self.counts: dict[str, int] = {t: 0 for t in self._pubs}
-        self.counters = {"commands_received": 0, "commands_refused": 0, "commands_missed": 0, "commands_late": 0,
-                         "watchdog_trips": 0, "resends": 0, "cycles": 0}
+        self._zero_counters()
+        self.run_number = 1  # the run the counters are of: 1, then one more per ~/reset
         if not self.lockstep:
             self.counters["commands_before_start"] = 0
         self._inbox: list[list[float]] = []
@@ -143,6 +146,7 @@ class RigNode(runner.LogsRefusals, Node):
         self.priority_granted = ask_priority(self.cfg.realtime_priority, self.get_logger())
         self._sub = self.create_subscription(Float64MultiArray, TORQUE, self._on_torque, QOS)
         self.create_service(Trigger, "~/start", self._on_start)
+        self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_timer(1.0, self.publish_stats)
         self.started = self.cfg.autostart
         self._waiter: fastpath.Spinner | fastpath.StockSpinner | None = None  # the lockstep loop's (run_lockstep)
@@ -152,6 +156,12 @@ class RigNode(runner.LogsRefusals, Node):
             f"rig_sim ready: mode={self.cfg.mode}, T={self.cfg.timing.cycle_s * 1e3:g} ms, delay="
             f"{self.cfg.timing.delay_s * 1e3:g} ms, {self.cfg.physics.substeps} physics steps/cycle, "
             f"duration={self.cfg.duration_s:g} s, {'autostart' if self.started else 'waiting for ~/start'}")
+
+    def _zero_counters(self) -> None:
+        """The run's counters at zero (construction and ~/reset)."""
+        self.counts: dict[str, int] = {t: 0 for t in self._pubs}
+        self.counters = {"commands_received": 0, "commands_refused": 0, "commands_missed": 0, "commands_late": 0,
+                         "watchdog_trips": 0, "resends": 0, "cycles": 0}
 
     # ---- callbacks ---------------------------------------------------------------------
     def _refuse_changes(self, params: list) -> SetParametersResult:
@@ -192,6 +202,28 @@ class RigNode(runner.LogsRefusals, Node):
         self.started = True
         return response
 
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Lockstep, between runs: the rig as the node built it (see the module's docstring)."""
+        if not self.lockstep:
+            # realtime t_0 is the wall clock and the controller's stream restart keys on stamps going back:
+            # a second realtime run on one graph would pair with the first's history
+            response.success, response.message = False, "refused: reset is lockstep only; restart the realtime rig"
+        elif self.started and not self.done:
+            response.success = False
+            response.message = (f"refused: a run is on (t = {self.rig.t:.3f} s of duration_s = "
+                                f"{self.cfg.duration_s:g} s); reset once it has ended")
+        else:
+            self.rig = Rig(self.cfg)
+            self._zero_counters()
+            self.run_number += 1
+            self._inbox.clear()
+            self.done = False
+            self.started = self.cfg.autostart
+            response.success = True
+            response.message = "reset: t = 0, at rest; " + ("starting" if self.started else "waiting for ~/start")
+            self.get_logger().info(response.message)
+        return response
+
     # ---- publishing ----------------------------------------------------------------------
     def _publish(self, topic: str, msg: Any) -> None:
         self._pubs[topic].publish(msg)
@@ -227,7 +259,7 @@ class RigNode(runner.LogsRefusals, Node):
 
     def stats(self) -> dict[str, Any]:
         """Messages published per topic and the command counters."""
-        out = {"published": dict(self.counts), **self.counters, "t_s": self.rig.t,
+        out = {"published": dict(self.counts), **self.counters, "t_s": self.rig.t, "run": self.run_number,
                "watchdog_tripped": self.rig.watchdog_tripped, "realtime_priority_granted": self.priority_granted}
         if not self.lockstep:
             n = int(self._err_hist.sum())
@@ -294,11 +326,20 @@ class RigNode(runner.LogsRefusals, Node):
 
     # ---- lockstep ------------------------------------------------------------------------
     def run(self, ex: SingleThreadedExecutor) -> None:
-        """The run of the configured mode (rig_bus.runner calls it): `run_lockstep` or `run_realtime`."""
-        if self.lockstep:
-            self.run_lockstep(ex)
-        else:
+        """The run of the configured mode (rig_bus.runner calls it): `run_lockstep` or `run_realtime`. In
+        lockstep without exit_when_done, a ~/reset after the end starts over (returns on shutdown)."""
+        if not self.lockstep:
             self.run_realtime(ex)
+            return
+        ctx = self.context
+        while True:
+            self.run_lockstep(ex)
+            if not self.done or self.cfg.exit_when_done:
+                return
+            while rclpy.ok(context=ctx) and self.done:  # served until ~/reset (or shutdown)
+                ex.spin_once(timeout_sec=0.05)
+            if not rclpy.ok(context=ctx):
+                return
 
     @property
     def exit_requested(self) -> bool:

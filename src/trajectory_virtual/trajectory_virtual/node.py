@@ -4,7 +4,9 @@ Modes (chosen by use_sim_time at start-up):
 - lockstep (use_sim_time true): one x0 per /clock message received, repeats
   included, stamped with exactly that clock time (docs/architecture.md, lockstep
   step 2). Stream time t = clock time - first clock time (the rig's clock starts
-  at 0, so t is the simulated time).
+  at 0, so t is the simulated time). A clock that goes back (a lockstep rig reset for its next
+  run, /rig_sim/reset) starts the stream again: t = 0 there, on the current profile, as a node
+  started afresh would.
 - realtime (use_sim_time false): one x0 per /rig/joint_pots sample, stamped with exactly
   that sample's stamp t_k, x0 = profile(t_k - t_0), where t_0 is the rig's start, read from
   the latched /rig/run_start (builtin_interfaces/Time) that the realtime rig publishes before
@@ -63,6 +65,7 @@ class TrajectoryVirtualNode(runner.LogsRefusals, Node):
         self._stream = ProfileStream(built[self._values["profile"]])
         self._t_last = 0.0  # stream time of the last x0 published, s
         self._t_origin: float | None = None  # lockstep: clock time of t = 0, s
+        self._t_clock: float | None = None  # lockstep: the last clock time received, s
         self._t0_ns: int | None = None  # realtime: the rig's t_0 (wall), ns
         self._pending: list[Time] = []  # realtime: sample stamps that came before t_0
         self._last_stamp_ns: int | None = None
@@ -138,6 +141,10 @@ class TrajectoryVirtualNode(runner.LogsRefusals, Node):
         tc = clock_seconds(msg)
         if self._t_origin is None:
             self._t_origin = tc
+        elif tc < self._t_clock:  # the rig started another run: x0 as from a fresh node, no blend
+            self._t_origin = tc
+            self._stream = ProfileStream(self._stream.profile)
+        self._t_clock = tc
         self._publish(tc - self._t_origin, msg.clock)
 
     def _on_run_start(self, msg: Time) -> None:
