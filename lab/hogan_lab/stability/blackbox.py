@@ -134,7 +134,8 @@ class BlackBoxCell:
     def base_row(self) -> dict[str, Any]:
         return {"law": self.law, "task": self.task, "force_feedback": self.force_feedback,
                 "env_k_npm": self.env_k_npm, "k_npm": self.k_npm, "b_nspm": self.b_nspm, "m_ratio": self.m_ratio,
-                "controller_executable": self.executable, **{f"node.{n}": v for n, v in self.node_axes}, **dict(self.axes)}
+                "controller_executable": self.executable, **{f"node.{n}": v for n, v in self.node_axes},
+                **dict(self.axes)}
 
     def error_row(self, rig_overrides: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
         text = str(exc) if isinstance(exc, CellError) else f"{type(exc).__name__}: {exc}"

@@ -32,7 +32,8 @@ def _fmt(v: Any) -> str:
 
 def axis_names(rows: Iterable[dict[str, Any]]) -> list[str]:
     """The --axis names the rows carry (columns of their own), in a fixed order."""
-    names = {k for r in rows for k in r if "." in k and k.partition(".")[0] in (*axes_mod.SECTIONS, "interface", "node")}
+    own = (*axes_mod.SECTIONS, "interface", "node")  # node.: a black-box controller's own (--node-axis)
+    names = {k for r in rows for k in r if "." in k and k.partition(".")[0] in own}
     return sorted(names)
 
 
