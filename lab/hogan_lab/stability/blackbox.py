@@ -276,7 +276,9 @@ class Graph:
         self.rec = Recorder(idle, TopicSelection(tuple(recorded)), self._ctx, use_sim_time=True,
                             log=lambda s: None, node_name=RECORDER_NODE)
         self.ex.add_node(self.rec.node)
-        self.rec_run = RecorderRun(self.rec, recorded, None, DISCOVERY_PERIOD_S, FLUSH_PERIOD_S, lambda s: None)
+        # ready on the rig's and trajectory's topics; the controller's commands are waited for per run (_run)
+        self.rec_run = RecorderRun(self.rec, [t for t in recorded if t != topics.TORQUE_CMD], None, DISCOVERY_PERIOD_S,
+                                   FLUSH_PERIOD_S, lambda s: None)
         params = self.workdir / "params"
         files = [write_params_file("rig_sim", self.rig, params / "rig_sim.yaml"),
                  write_params_file("trajectory_virtual", self.traj, params / "trajectory_virtual.yaml")]
@@ -288,7 +290,7 @@ class Graph:
         self._start_controller()
         end = time.monotonic() + READY_S
         self._wait(lambda: self.rec_run.ready and self._start_cli.service_is_ready()
-                   and self._reset_cli.service_is_ready(), end, "the graph to come up (the recorder matched, "
+                   and self._reset_cli.service_is_ready(), end, lambda: "the graph to come up (the recorder matched, "
                    f"the rig's services): {self._missing()}", controller=False)
 
     def _start_controller(self) -> None:
@@ -308,7 +310,7 @@ class Graph:
         self._stats = [*self._stats[-20:], json.loads(msg.data)]
 
     def _missing(self) -> str:
-        out = [t for t in self.recorded if not self.rec.matched([t])]
+        out = [t for t in self.rec_run.required if not self.rec.matched([t])]
         return "unmatched " + ", ".join(out) if out else "the rig's services"
 
     # -- what rigctl.ParamClient needs of a session
@@ -339,7 +341,7 @@ class Graph:
         while not cond():
             self._check_processes(controller)
             if time.monotonic() >= end:
-                raise CellError("graph", f"timed out waiting for {what}")
+                raise CellError("graph", f"timed out waiting for {what() if callable(what) else what}")
             self._spin()
 
     def _trigger(self, cli: Any, what: str) -> tuple[bool, str]:
@@ -362,6 +364,7 @@ class Graph:
         read_back = self._set_parameters(cell)
         config = {**config, "controller": read_back}
         self.rotate(bag, config)
+        self._await_controller_publisher()
         start_counts = dict(self.rec.counts)
         run_no = self.runs + 1
         ok, why = self._trigger(self._start_cli, "start")
@@ -408,6 +411,16 @@ class Graph:
         finally:
             self.params.close()
         return out
+
+    def _await_controller_publisher(self) -> None:
+        """Until the recorder has matched a /rig/torque_cmd writer (the rig's warm-up at most: CellError)."""
+        end = time.monotonic() + self.warm_s
+        while not self.rec.matched([topics.TORQUE_CMD]):
+            self._check_processes()
+            if time.monotonic() >= end:
+                raise CellError("controller hung", f"no answer within the lockstep warm-up: no {topics.TORQUE_CMD} "
+                                                   f"publisher (rig lockstep.start_wait_s = {self.warm_s:g} s)")
+            self._spin()
 
     def _final_stats(self, run_no: int) -> dict[str, Any] | None:
         for st in reversed(self._stats):
