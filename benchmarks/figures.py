@@ -9,7 +9,9 @@ KEY names an entry of FIGURES below: which source it reads and how it is written
   paper  docs/figures/paper_metrics.md, the main job's metrics.md (tests/test_paper.py checks they are equal)
   pin    requirements.txt: `pin:NAME` is the version NAME is pinned to there (no entry needed)
   labels docs/figures/<DIR>/sweep.csv (a committed sweep): `labels:DIR_A/LAW_A~DIR_B/LAW_B` is the table of
-         how the labels of LAW_A's cells became LAW_B's on the same cells (no entry needed)
+         how the labels of LAW_A's cells became LAW_B's on the same cells (no entry needed);
+         `cells:DIR_A/LAW_A~DIR_B/LAW_B` is the two labels cell by cell (K, B), on the cells both ran
+  md     docs/figures/<DIR>/<FILE>.md (a committed command's table): `md:DIR/FILE.md` is its text
 A key may span lines (a table). To quote a new figure, add a key here, then put the markers in the text
 with anything between them and run this script.
 
@@ -203,6 +205,13 @@ def value(key: str, src: Sources) -> str:
         return src.pins[name]
     if key.startswith("labels:"):
         return label_table(key, src.repo)
+    if key.startswith("cells:"):
+        return cell_table(key, src.repo)
+    if key.startswith("md:"):
+        path = src.repo / "docs" / "figures" / key[3:]
+        if not path.is_file():
+            raise KeyError(f"{key}: no {path.relative_to(src.repo)}")
+        return "\n" + path.read_text()
     if key in BENCH:
         return BENCH[key](src.bench)
     if key in PAPER:
@@ -212,6 +221,41 @@ def value(key: str, src: Sources) -> str:
 
 LABELS = ("stable", "chattering", "divergent", "error")
 CELL_COLUMNS = ("task", "force_feedback", "env_k_npm", "k_npm", "b_nspm")  # what makes two laws' cells the same
+
+
+def _law_labels(key: str, repo: Path, prefix: str) -> tuple[str, str, dict, dict]:
+    """(LAW_A, LAW_B, labels of A, labels of B) of `PREFIX:DIR_A/LAW_A~DIR_B/LAW_B`, each {cell: label}."""
+    import csv
+
+    try:
+        (dir_a, law_a), (dir_b, law_b) = (part.rsplit("/", 1) for part in key[len(prefix):].split("~"))
+    except ValueError:
+        raise KeyError(f"{key}: expected {prefix}DIR_A/LAW_A~DIR_B/LAW_B") from None
+
+    def labels(d: str, law: str) -> dict[tuple[str, ...], str]:
+        path = repo / "docs" / "figures" / d / "sweep.csv"
+        if not path.is_file():
+            raise KeyError(f"{key}: no {path.relative_to(repo)}")
+        rows = {tuple(r[c] for c in CELL_COLUMNS): r["label"] for r in csv.DictReader(path.open())
+                if r["law"] == law}
+        if not rows:
+            raise KeyError(f"{key}: {path.relative_to(repo)} has no cell of law {law}")
+        return rows
+
+    return law_a, law_b, labels(dir_a, law_a), labels(dir_b, law_b)
+
+
+def cell_table(key: str, repo: Path) -> str:
+    """`cells:DIR_A/LAW_A~DIR_B/LAW_B`: a markdown table, one row per cell both sweeps ran (K, B), the two labels
+    side by side; KeyError naming what is missing."""
+    law_a, law_b, a, b = _law_labels(key, repo, "cells:")
+    both = sorted(set(a) & set(b), key=lambda c: (c[:3], float(c[4]), float(c[3])))
+    i_k, i_b = CELL_COLUMNS.index("k_npm"), CELL_COLUMNS.index("b_nspm")
+    lines = [f"| K, N/m | B, N s/m | {law_a} | {law_b} |", "|---|---|---|---|"]
+    lines += [f"| {float(c[i_k]):g} | {float(c[i_b]):g} | {a[c]} | {b[c]} |" for c in both]
+    same = sum(a[c] == b[c] for c in both)
+    lines.append(f"| (cells) | {len(both)} | | the same label: {same} |")
+    return "\n" + "\n".join(lines) + "\n"
 
 
 def label_table(key: str, repo: Path) -> str:
