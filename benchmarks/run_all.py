@@ -35,6 +35,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
+import bench_blackbox  # noqa: E402
 import bench_composed  # noqa: E402
 import bench_graph  # noqa: E402
 import bench_law  # noqa: E402
@@ -56,6 +57,7 @@ PLAN = {
     "main_job_duration": (None, 0.5),  # None: the scenario's own 5 s
     "profile_sim_s": (3.0, 0.5),
     "sweep_cells": (24, 2), "sweep_jobs": (2, 1), "sweep_reps": (3, 1),  # embedded sweep: default-grid cells
+    "blackbox_cells": (4, 1), "blackbox_s": (5.0, 2.0),  # black-box sweep: cells, simulated s each
 }
 SUITE_LIMIT_S = 600.0  # the issue: the command finishes in under 10 minutes
 
@@ -173,6 +175,8 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
     S["profile"] = _timed("profile", lambda: bench_graph.profile_lockstep(P["profile_sim_s"]), log)
     S["embedded_sweep"] = _timed("embedded sweep", lambda: bench_sweep.measure_subprocess(
         P["sweep_cells"], P["sweep_jobs"], reps=P["sweep_reps"]), log)
+    S["blackbox_sweep"] = _timed("black-box sweep", lambda: bench_blackbox.measure(P["blackbox_cells"],
+                                                                                 P["blackbox_s"]), log)
     report["wall_s"] = round(time.monotonic() - t0, 1)
     report["targets"] = targets(report)
     report["problems"] = check_report(report)
