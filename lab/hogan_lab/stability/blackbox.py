@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import yaml
 
 from rig_bus import topics
 
@@ -168,8 +169,6 @@ def parse_node_axis(spec: str) -> tuple[str, tuple[Any, ...]]:
 
 
 def _values(name: str, text: str) -> tuple[Any, ...]:
-    import yaml
-
     try:
         vals = tuple(axes_mod._hashable(yaml.safe_load(v)) for v in axes_mod._split(text))
     except (yaml.YAMLError, ValueError) as exc:
@@ -258,7 +257,7 @@ class Graph:
         from std_msgs.msg import String
         from std_srvs.srv import Trigger
 
-        from rig_bus.qos import LATCHED_QOS
+        from rig_bus.qos import LATCHED_QOS  # local import: loads rclpy (a graph's, not the sweep's, need)
 
         ensure_local_discovery()
         self._ctx = rclpy.context.Context()

@@ -12,6 +12,7 @@ import importlib.metadata as md
 import logging
 import math
 import platform
+import sys
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
@@ -189,8 +190,6 @@ def run_dask(client: Any, todo: Sequence[tuple[Cell, str]], rig_overrides: dict[
 
 def _close_graphs() -> None:
     """On a worker: stop the black-box graph it keeps up between cells, if any."""
-    import sys
-
     mod = sys.modules.get("hogan_lab.stability.blackbox")
     if mod is not None:
         mod.close_graph()
