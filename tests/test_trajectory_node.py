@@ -70,6 +70,30 @@ def test_lockstep_answers_every_clock_with_its_stamp(lockstep_graph):
     assert node.get_clock().now().nanoseconds == stamps_ns[-1]
 
 
+def test_a_clock_that_goes_back_starts_the_stream_again(lockstep_graph):
+    """A rig reset for its next run (/rig_sim/reset) sends /clock = 0 again: x0 starts afresh on the current
+    profile, as a node started with it would (here: after a blended change to `fixed`, the fresh fixed point,
+    not the blend's value at t = 0)."""
+    from rclpy.parameter import Parameter
+
+    from trajectory_virtual.params import default_profile
+
+    node, clock_pub, got, ex = lockstep_graph
+    for i, ns in enumerate([0, T_NS, 2 * T_NS]):
+        clock_pub.publish(_clock(ns))
+        assert spin_until(ex, lambda: len(got) == i + 1, 5.0)
+    assert node.set_parameters([Parameter("profile", value="fixed")])[0].successful
+    for i, ns in enumerate([3 * T_NS, 0, T_NS]):
+        clock_pub.publish(_clock(ns))
+        assert spin_until(ex, lambda: len(got) == 4 + i, 5.0)
+    fixed = default_profile("fixed")
+    blended = not np.array_equal([got[3].point.x, got[3].point.y], fixed.position(3 * T_NS * 1e-9))
+    assert blended  # the change blends in the run it was made in
+    for m, t in ((got[4], 0.0), (got[5], T_NS * 1e-9)):
+        assert to_ns(m.header.stamp) == round(t * 1e9)
+        np.testing.assert_array_equal([m.point.x, m.point.y], fixed.position(t))
+
+
 def test_waiter_takes_every_waiting_message_and_runs_timers(lockstep_graph):
     """rig_bus.fastpath.Spinner (the node processes' loop): several /clock at once are all answered in
     order after one wake-up, exactly as through the executor; a due timer still runs."""
