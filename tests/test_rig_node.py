@@ -346,3 +346,36 @@ def test_lockstep_cold_start_is_not_a_miss(inproc_ros, child_env):
     # the slow first answers were waited for; the silent sample 10 (after warm-up) is the one miss
     assert stats["commands_missed"] == 1 and stats["commands_late"] == 0, (stats, log)
     assert stats["commands_received"] == stats["cycles"] - 1, stats
+
+
+def test_reset_refused_in_realtime_and_starts_a_lockstep_rig_over(inproc_ros):
+    """~/reset: refused in realtime (with the reason); in lockstep, after a run, the rig is at t = 0 with its
+    counters at zero, not started, in its next run (the bag-level check: tests/test_blackbox_sweep.py)."""
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+
+    from rig_sim.node import RigNode
+
+    rt = RigNode(context=inproc_ros, parameter_overrides=[Parameter("mode", value="realtime")])
+    res = rt._on_reset(Trigger.Request(), Trigger.Response())
+    rt.destroy_node()
+    assert not res.success and "lockstep only" in res.message, res.message
+    rig = RigNode(context=inproc_ros, parameter_overrides=[
+        Parameter("duration_s", value=0.045), Parameter("autostart", value=True),
+        Parameter("exit_when_done", value=False),
+        Parameter("lockstep.start_wait_s", value=0.0), Parameter("lockstep.timeout_s", value=0.01),
+        Parameter("lockstep.resend_s", value=0.005)])
+    ex = SingleThreadedExecutor(context=inproc_ros)
+    ex.add_node(rig)
+    try:
+        rig.run_lockstep(ex)  # no controller: every command missed, the run ends all the same
+        st = rig.stats()
+        assert rig.done and st["cycles"] == 5 and st["commands_missed"] == 5 and st["run"] == 1, st
+        res = rig._on_reset(Trigger.Request(), Trigger.Response())
+        assert res.success, res.message
+        st = rig.stats()
+        assert st["t_s"] == 0.0 and st["cycles"] == 0 and st["commands_missed"] == 0 and st["run"] == 2, st
+        assert set(st["published"].values()) == {0} and not rig.done and rig.started  # autostart
+    finally:
+        ex.shutdown()
+        rig.destroy_node()
