@@ -5,6 +5,7 @@ lockstep graph that stays up between cells.
   it is refused, with the reason, while a run is on;
 - a controller killed in the middle of cell 2 of 4 gives one error row naming it and three good rows;
 - a controller that never answers gives an error row once the rig's warm-up is over, not a hang;
+- a refused parameter gives an error row with the controller's reason, and the graph goes on;
 - the same sweep on the local pool and on a 2-worker Dask LocalCluster gives the same table.
 
 Cells are short (2 s simulated, the circle's approach: free motion only) and few: the tests check the
@@ -117,6 +118,22 @@ def test_a_controller_that_never_answers_gives_an_error_row(tmp_path):
     assert row["label"] == "error", row
     assert row["error"].startswith("controller hung: no answer within the lockstep warm-up"), row["error"]
     assert math.isfinite(row["wall_s"])
+
+
+def test_a_refused_parameter_gives_an_error_row_and_the_graph_goes_on(tmp_path):
+    """The example refuses torque_limit_nm = -1 (its own check, its own words): that cell is an error row with
+    the reason, and the next cell, on the same graph and controller, is labelled."""
+    cells = blackbox.blackbox_grid(str(EXAMPLE), "jt_controller", "K_npm", "B_nspm", (200.0,), (3.0,),
+                                   node_axes=[("torque_limit_nm", (-1.0, 8.5))], duration_s=SHORT_S)
+    rows = run_sweep(cells, tmp_path / "cache", jobs=1, progress=False)
+    starts = blackbox._GRAPH.controller_starts
+    blackbox.close_graph()
+    assert rows[0]["label"] == "error", rows[0]
+    assert rows[0]["error"].startswith("controller refused a parameter: /jt_controller refused torque_limit_nm = "
+                                       "-1.0"), rows[0]["error"]
+    assert "must be a finite float > 0" in rows[0]["error"]
+    assert rows[1]["label"] in ("stable", "chattering", "divergent") and rows[1]["node.torque_limit_nm"] == 8.5
+    assert starts == 1  # no restart: a refusal leaves the controller as it was
 
 
 def test_pool_and_dask_give_the_same_table(tmp_path):

@@ -140,7 +140,10 @@ class BlackBoxCell:
 
     def error_row(self, rig_overrides: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:
         text = str(exc) if isinstance(exc, CellError) else f"{type(exc).__name__}: {exc}"
-        return {**self.base_row(), "label": "error", "error": text, "key": self.key(rig_overrides)}
+        rig, _traj = graph_params(self, rig_overrides)
+        m_n = reference_normal_inertia(*configs(rig=rig)[:2])  # the maps place every row by it
+        return {**self.base_row(), "m_kg": m_n, "m_n_kg": m_n, "label": "error", "error": text,
+                "key": self.key(rig_overrides)}
 
 
 def resolve_controller(executable: str) -> tuple[tuple[str, ...], str]:
