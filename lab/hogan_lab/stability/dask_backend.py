@@ -184,8 +184,11 @@ def run_dask(client: Any, todo: Sequence[tuple[Cell, str]], rig_overrides: dict[
     finally:
         if futures:  # interrupted or failed: drop the cells still queued on the cluster
             client.cancel(list(futures))
-        if any(not isinstance(c, Cell) for c, _k in todo):  # graphs kept up by the workers (stability.blackbox)
-            client.run(_close_graphs)
+        if any(not isinstance(c, Cell) for c, _k in todo) and client.status == "running":
+            try:  # the graphs the workers keep up between cells (stability.blackbox); their exit stops them too
+                client.run(_close_graphs)
+            except Exception:  # noqa: BLE001 - a worker lost meanwhile: the error that ended the sweep comes first
+                pass
 
 
 def _close_graphs() -> None:
