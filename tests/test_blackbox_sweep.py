@@ -158,3 +158,18 @@ def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="set by --k"):
         blackbox.blackbox_grid(str(EXAMPLE), "jt_controller", "K_npm", "B_nspm", (1.0,), (1.0,),
                                node_axes=[("K_npm", (2.0,))])
+
+
+def test_the_key_follows_the_executables_content(tmp_path):
+    """A cell's cache key changes with the controller's file (one byte) and with its parameters, not with the
+    path it is given by."""
+    exe = tmp_path / "ctl.py"
+    exe.write_bytes(EXAMPLE.read_bytes())
+    key = _grid(exe, (200.0,), node="jt_controller")[0].key()
+    copy = tmp_path / "same" / "ctl.py"
+    copy.parent.mkdir()
+    copy.write_bytes(EXAMPLE.read_bytes())
+    assert _grid(copy, (200.0,), node="jt_controller")[0].key() == key
+    assert _grid(exe, (201.0,), node="jt_controller")[0].key() != key
+    exe.write_bytes(EXAMPLE.read_bytes() + b"\n")
+    assert _grid(exe, (200.0,), node="jt_controller")[0].key() != key
