@@ -224,7 +224,7 @@ CELL_COLUMNS = ("task", "force_feedback", "env_k_npm", "k_npm", "b_nspm")  # wha
 
 
 def _law_labels(key: str, repo: Path, prefix: str) -> tuple[str, str, dict, dict]:
-    """(LAW_A, LAW_B, labels of A, labels of B) of `PREFIX:DIR_A/LAW_A~DIR_B/LAW_B`, each {cell: label}."""
+    """(LAW_A, LAW_B, rows of A, rows of B) of `PREFIX:DIR_A/LAW_A~DIR_B/LAW_B`, each {cell: its CSV row}."""
     import csv
 
     try:
@@ -232,17 +232,22 @@ def _law_labels(key: str, repo: Path, prefix: str) -> tuple[str, str, dict, dict
     except ValueError:
         raise KeyError(f"{key}: expected {prefix}DIR_A/LAW_A~DIR_B/LAW_B") from None
 
-    def labels(d: str, law: str) -> dict[tuple[str, ...], str]:
+    def labels(d: str, law: str) -> dict[tuple[str, ...], dict[str, str]]:
         path = repo / "docs" / "figures" / d / "sweep.csv"
         if not path.is_file():
             raise KeyError(f"{key}: no {path.relative_to(repo)}")
-        rows = {tuple(r[c] for c in CELL_COLUMNS): r["label"] for r in csv.DictReader(path.open())
-                if r["law"] == law}
+        rows = {tuple(r[c] for c in CELL_COLUMNS): r for r in csv.DictReader(path.open()) if r["law"] == law}
         if not rows:
             raise KeyError(f"{key}: {path.relative_to(repo)} has no cell of law {law}")
         return rows
 
     return law_a, law_b, labels(dir_a, law_a), labels(dir_b, law_b)
+
+
+# the criterion's numbers behind a label (stability.criterion), compared by cell_table
+MEASURED_COLUMNS = ("label", "reasons", "osc_free_rms_m", "losses_sustained", "n_contact_episodes", "force_osc_ratio",
+                    "force_peak_hz", "force_peak_share", "sustained_mean_force_N", "max_depth_m", "ideal_touch_s",
+                    "n_samples")
 
 
 def cell_table(key: str, repo: Path) -> str:
@@ -252,33 +257,18 @@ def cell_table(key: str, repo: Path) -> str:
     both = sorted(set(a) & set(b), key=lambda c: (c[:3], float(c[4]), float(c[3])))
     i_k, i_b = CELL_COLUMNS.index("k_npm"), CELL_COLUMNS.index("b_nspm")
     lines = [f"| K, N/m | B, N s/m | {law_a} | {law_b} |", "|---|---|---|---|"]
-    lines += [f"| {float(c[i_k]):g} | {float(c[i_b]):g} | {a[c]} | {b[c]} |" for c in both]
-    same = sum(a[c] == b[c] for c in both)
-    lines.append(f"| (cells) | {len(both)} | | the same label: {same} |")
+    lines += [f"| {float(c[i_k]):g} | {float(c[i_b]):g} | {a[c]['label']} | {b[c]['label']} |" for c in both]
+    same = sum(a[c]["label"] == b[c]["label"] for c in both)
+    equal = sum(all(a[c].get(m) == b[c].get(m) for m in MEASURED_COLUMNS) for c in both)
+    lines.append(f"| (cells) | {len(both)} | | the same label: {same}; every number behind it the same: {equal} |")
     return "\n" + "\n".join(lines) + "\n"
 
 
 def label_table(key: str, repo: Path) -> str:
     """`labels:DIR_A/LAW_A~DIR_B/LAW_B`: a markdown table, rows LAW_A's label, columns LAW_B's, counting
     the cells (same task, force feedback, barrier, K, B) both sweeps ran; KeyError naming what is missing."""
-    import csv
-
-    try:
-        (dir_a, law_a), (dir_b, law_b) = (part.rsplit("/", 1) for part in key[len("labels:"):].split("~"))
-    except ValueError:
-        raise KeyError(f"{key}: expected labels:DIR_A/LAW_A~DIR_B/LAW_B") from None
-
-    def labels(d: str, law: str) -> dict[tuple[str, ...], str]:
-        path = repo / "docs" / "figures" / d / "sweep.csv"
-        if not path.is_file():
-            raise KeyError(f"{key}: no {path.relative_to(repo)}")
-        rows = {tuple(r[c] for c in CELL_COLUMNS): r["label"] for r in csv.DictReader(path.open())
-                if r["law"] == law}
-        if not rows:
-            raise KeyError(f"{key}: {path.relative_to(repo)} has no cell of law {law}")
-        return rows
-
-    a, b = labels(dir_a, law_a), labels(dir_b, law_b)
+    law_a, law_b, rows_a, rows_b = _law_labels(key, repo, "labels:")
+    a, b = {c: r["label"] for c, r in rows_a.items()}, {c: r["label"] for c, r in rows_b.items()}
     both = sorted(set(a) & set(b))
     lines = [f"| {law_a} \\ {law_b} | " + " | ".join(LABELS) + " |", "|---|" + "---|" * len(LABELS)]
     for la in LABELS:
