@@ -279,3 +279,128 @@ def test_foxglove_client_watches_tunes_and_starts_a_realtime_run(view_client, tm
     (k_answer,) = [e for e in pvals if e["id"] == "setK"]
     k_back = next(p["value"] for p in k_answer["parameters"] if p["name"] == "/impedance_controller.K")
     assert k_back == list(default_params("impedance_controller")["K"])
+
+
+# ============================================================================== watching changes nothing
+
+LOCKSTEP_S = 2.0  # simulated s of the paper's task (fig. 3's variant): the first contact is at 1.64 s
+# wall-timed: published every second and at exit, their number and content depend on wall time
+WALL_TIMED = {topics.RIG_STATS, topics.CONTROLLER_STATS, topics.TRAJECTORY_STATS, topics.DIAGNOSTICS}
+WATCHED = (topics.JOINT_POTS, topics.RIG_MARKERS, topics.CONTROLLER_STATE, topics.TORQUE_CMD)
+
+
+def _first_per_sample(bag, topic: str) -> list:
+    """The topic's messages in order, a lockstep resend (the same sample again, wall-time dependent) dropped;
+    the controller state's compute_time (wall clock) zeroed."""
+    from rig_bus.state_layout import STATE_FIELDS
+
+    out, seen = [], set()
+    for _t, m in bag.messages(topic):
+        h = getattr(m, "header", None)
+        key = (h.stamp.sec, h.stamp.nanosec) if h is not None else None
+        if topic == topics.CONTROLLER_STATE:
+            data = list(m.data)
+            data[STATE_FIELDS.index("compute_time")] = 0.0
+            key, m = m.layout.dim[0].label, (m.layout.dim[0].label, tuple(data))
+        elif topic == topics.TORQUE_CMD:
+            key = m.layout.dim[0].label if m.layout.dim else None
+        if key is not None and key in seen:
+            continue
+        seen.add(key)
+        out.append(m)
+    return out
+
+
+@pytest.mark.graph
+@pytest.mark.timeout(300)
+def test_a_client_watching_a_lockstep_run_changes_nothing(view_client, tmp_path):
+    """The paper's task in lockstep, once alone and once with hogan-view and a Foxglove client subscribed to
+    every topic from before the start: the same messages, sample by sample, and the same metrics."""
+    from hogan_lab.analysis.analyze import analyze_bag
+    from hogan_lab.running.scenario import load_scenario
+    from dataclasses import replace
+
+    sc = replace(load_scenario(None), duration_s=LOCKSTEP_S)
+    v = next(x for x in sc.variants if x.controller["force_feedback"])
+    got: dict = {}
+
+    def before_start(procs) -> None:
+        ready = tmp_path / "watched" / "view.ready"
+        end = time.monotonic() + 30
+        while not ready.exists():
+            assert procs["view"].alive(), procs["view"].tail()
+            assert time.monotonic() < end, "hogan-view never reported ready"
+            time.sleep(0.05)
+        port = json.loads(ready.read_text())["port"]
+        plan = {"subscribe": "all", "call_start": False, "idle_end_s": 3.0, "max_s": 120}
+        p = subprocess.Popen([*view_client, f"ws://127.0.0.1:{port}", json.dumps(plan)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+        got["proc"], got["lines"] = p, []
+        advertised: set[str] = set()
+        for line in p.stdout:  # the client subscribes to each channel as it is advertised
+            got["lines"].append(line)
+            if line.startswith('{"event":"advertise"'):
+                advertised |= set(json.loads(line)["topics"])
+                if set(WATCHED) <= advertised:
+                    break
+        else:
+            raise AssertionError(f"the client ended before the watched topics were advertised: {p.stderr.read()}")
+        # the bridge's readers exist once an outside observer sees them (the rig's writers match them then)
+        probe = _Probe(int(procs["view"].env["ROS_DOMAIN_ID"]))
+        try:
+            probe.wait_subscribed(bridge.NODE_NAME, WATCHED)
+        finally:
+            probe.close()
+
+    alone = run_variant(sc, v, tmp_path / "alone", tmp_path / "alone_bag", progress=False)
+    watched = run_variant(sc, v, tmp_path / "watched", tmp_path / "watched_bag", progress=False,
+                          before_start=before_start, view_port=0)
+    p = got["proc"]
+    out, err = p.stdout.read(), p.stderr.read()
+    assert p.wait(timeout=60) == 0, err
+    summary = [e for e in _events(got["lines"] + out.splitlines()) if e["event"] == "summary"][-1]
+    assert summary["n_decode_errors"] == 0, summary["decode_errors"]
+    assert all(c == 0 for c in watched.exit_codes.values()), watched.exit_codes
+    a, b = open_bag(alone.bag), open_bag(watched.bag)
+    for t in WATCHED:  # it watched the run, not an empty graph (here: every message, on an idle machine)
+        n = sum(1 for _ in b.raw_messages(t))
+        assert summary["counts"].get(t, 0) >= 0.5 * n, (t, n, summary["counts"])
+
+    assert set(a.topics()) <= set(b.topics()), (sorted(a.topics()), sorted(b.topics()))
+    for topic in sorted(set(a.topics()) - WALL_TIMED):
+        ma, mb = _first_per_sample(a, topic), _first_per_sample(b, topic)
+        assert ma, f"{topic}: no messages"
+        assert len(ma) == len(mb), f"{topic}: {len(mb)} samples watched, {len(ma)} alone"
+        bad = [i for i, (x, y) in enumerate(zip(ma, mb)) if x != y]
+        assert not bad, f"{topic}: {len(bad)} messages differ, first at #{bad[0]}"
+    drop = {"bag", "figure"}
+    ra, rb = analyze_bag(alone.bag, tmp_path / "ana_alone"), analyze_bag(watched.bag, tmp_path / "ana_watched")
+    assert {k: v for k, v in ra.items() if k not in drop} == {k: v for k, v in rb.items() if k not in drop}
+
+
+class _Probe:
+    """An outside observer of the graph: waits until a node's subscriptions on some topics are seen."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.node import Node
+
+        self._rclpy = rclpy
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = Node("view_probe", context=self.ctx)
+
+    def wait_subscribed(self, node_name: str, names: tuple[str, ...], timeout_s: float = 30.0) -> None:
+        end = time.monotonic() + timeout_s
+        missing = list(names)
+        while time.monotonic() < end:
+            missing = [t for t in names
+                       if node_name not in {i.node_name for i in self.node.get_subscriptions_info_by_topic(t)}]
+            if not missing:
+                return
+            time.sleep(0.05)  # graph queries poll the rmw's cache: nothing to wait on
+        raise AssertionError(f"{node_name} never subscribed to {missing} in {timeout_s:.0f} s")
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.ctx)
