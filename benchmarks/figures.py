@@ -10,6 +10,8 @@ KEY names an entry of FIGURES below: which source it reads and how it is written
   pin    requirements.txt: `pin:NAME` is the version NAME is pinned to there (no entry needed)
   labels docs/figures/<DIR>/sweep.csv (a committed sweep): `labels:DIR_A/LAW_A~DIR_B/LAW_B` is the table of
          how the labels of LAW_A's cells became LAW_B's on the same cells (no entry needed)
+  include docs/figures/<DIR>/<NAME>.md, a table a study command writes (e.g. hogan-interface-study):
+         `include:DIR/NAME.md` is that file's text, as it stands (no entry needed)
 A key may span lines (a table). To quote a new figure, add a key here, then put the markers in the text
 with anything between them and run this script.
 
@@ -203,11 +205,26 @@ def value(key: str, src: Sources) -> str:
         return src.pins[name]
     if key.startswith("labels:"):
         return label_table(key, src.repo)
+    if key.startswith("include:"):
+        return included(key, src.repo)
     if key in BENCH:
         return BENCH[key](src.bench)
     if key in PAPER:
         return PAPER[key](src.paper)
-    raise KeyError(f"{key}: no such figure (benchmarks/figures.py: BENCH, PAPER or pin:NAME)")
+    raise KeyError(f"{key}: no such figure (benchmarks/figures.py: BENCH, PAPER, pin:NAME, labels:, include:)")
+
+
+def included(key: str, repo: Path) -> str:
+    """`include:DIR/NAME.md`: the text of docs/figures/DIR/NAME.md, on lines of its own; KeyError naming a
+    path outside docs/figures, not markdown, or missing."""
+    rel = key[len("include:"):]
+    root = (repo / "docs" / "figures").resolve()
+    path = (root / rel).resolve()
+    if not rel.endswith(".md") or root not in path.parents:
+        raise KeyError(f"{key}: expected include:DIR/NAME.md, a markdown file under docs/figures/")
+    if not path.is_file():
+        raise KeyError(f"{key}: no {path.relative_to(root.parent.parent)}")
+    return "\n" + path.read_text().rstrip("\n") + "\n"
 
 
 LABELS = ("stable", "chattering", "divergent", "error")

@@ -31,7 +31,7 @@ def test_an_axis_is_parsed_with_yaml_values_and_bracketed_lists():
 @pytest.mark.parametrize("spec, words", [
     ("rig.adc.pot_bitz=10", ["rig_sim has no parameter 'adc.pot_bitz'"]),
     ("plant.x=1", ["SECTION must be one of rig, controller, trajectory, interface"]),
-    ("interface.bits=12", ["the interface knobs are interface.period_s, interface.delay_s"]),
+    ("interface.gain=12", ["the interface knobs are interface.period_s, interface.delay_s, interface.bits"]),
     ("controller.K=[100, 100]", ["set by the grid itself; use --k"]),
     ("rig.barrier.mount_stiffness_npm=100", ["use --env-k"]),
     ("rig.adc.pot_bits", ["expected SECTION.NAME=v1,v2"]),

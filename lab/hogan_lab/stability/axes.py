@@ -6,7 +6,9 @@ or `interface.`, the knobs of the LSI-11's interface that move several parameter
 - `interface.period_s` = T: the rig's cycle and its one-cycle D/A delay (timing.cycle_s,
   timing.delay_s), the controller's rate and velocity period (rate_hz = 1/T, velocity_period_s = T),
   and the physics substeps, so that the physics step stays the default rig's (cycle_s / substeps);
-- `interface.delay_s`: the D/A delay alone (timing.delay_s), applied after interface.period_s.
+- `interface.delay_s`: the D/A delay alone (timing.delay_s), applied after interface.period_s;
+- `interface.bits`: the converters' resolution, all three together (adc.pot_bits, adc.joy_bits, dac.bits),
+  each value checked by rig_sim's spec of each of them.
 
 Values are YAML scalars (10, 0.001, true, a string) or flow lists ([1.0, 2.0]); commas inside
 brackets do not split values. Every value is checked by the nodes' own specs before any cell runs
@@ -24,7 +26,9 @@ from hogan_lab.base.nodeparams import default_params
 from hogan_lab.stability.inprocess import configs
 
 SECTIONS = {"rig": "rig_sim", "controller": "impedance_controller", "trajectory": "trajectory_virtual"}
-INTERFACE = ("interface.period_s", "interface.delay_s")
+INTERFACE = ("interface.period_s", "interface.delay_s", "interface.bits")
+# the converters interface.bits sets together: the potentiometers' and the joystick's A/D, the D/A
+CONVERTER_BITS = ("adc.pot_bits", "adc.joy_bits", "dac.bits")
 # parameters the grid sets itself (their own hogan-sweep options), never an --axis
 GRID_OWNED = {"controller.M": "--ratio", "controller.B": "--b", "controller.K": "--k",
               "controller.force_feedback": "--ff", "controller.law": "--law",
@@ -112,6 +116,8 @@ def expand(setting: Setting) -> dict[str, dict[str, Any]]:
             out["controller"].update({"rate_hz": 1.0 / T, "velocity_period_s": T})
         elif name == "interface.delay_s":
             delay = value
+        elif name == "interface.bits":
+            out["rig"].update({p: value for p in CONVERTER_BITS})
         else:
             section, _, param = name.partition(".")
             out[section][param] = list(value) if isinstance(value, tuple) else value
@@ -141,6 +147,10 @@ def check_axes(axes: Sequence[Axis]) -> None:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ValueError(f"--axis {dup[0]}: given twice")
+    both = [n for n in names if "interface.bits" in names and n.partition(".")[2] in CONVERTER_BITS
+            and n.startswith("rig.")]
+    if both:
+        raise ValueError(f"--axis {both[0]}: interface.bits sets it already (with {', '.join(CONVERTER_BITS)})")
     for name, values in axes:
         check_name(name)
         for v in values:
