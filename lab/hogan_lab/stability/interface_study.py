@@ -14,7 +14,7 @@ the model only what changed runs again. Each map carries the sampled-data predic
 
 Outputs under --out: sweep.csv and summary.json (every cell, the sweep's own table), map_<name>.png, and
 the markdown tables docs/interface.md quotes (benchmarks/figures.py, `include:interface/<file>`):
-largest_k_period.md, largest_k_bits.md, largest_k_delay.md, cost.md and agreement.md.
+largest_k_period.md, largest_k_bits.md, largest_k_delay.md, cost.md, agreement.md and disagreements.md.
 """
 from __future__ import annotations
 
@@ -216,6 +216,29 @@ def _agreement_line(name: str, rs: Sequence[dict[str, Any]]) -> str:
             f"| {_pct(s['agree_stable_or_not'])} | {_pct(s['agree_3way'])} |")
 
 
+_SHORT = {"stable": "s", "chattering": "c", "divergent": "d"}
+
+
+def disagreement_table(rows: Sequence[dict[str, Any]], maps: Sequence[Map]) -> str:
+    """Markdown: per map, the cells where the analysis and the bench disagree, by kind ('analysis d, bench s':
+    predicted divergent, labelled stable) and by B (the boundary they sit on)."""
+    kinds = sorted({(r["predicted"], r["label"]) for r in rows if r.get("predicted") and r["predicted"] != r["label"]},
+                   key=lambda pl: (list(_SHORT).index(pl[0]), list(_SHORT).index(pl[1]) if pl[1] in _SHORT else 3))
+    lines = ["| map | " + " | ".join(f"analysis {_SHORT[p]}, bench {_SHORT.get(lb, lb)}" for p, lb in kinds)
+             + " | at B (N s/m) |", "|---|" + "---|" * len(kinds) + "---|"]
+    for m in maps:
+        rs = map_rows(rows, m)
+        if not rs:
+            continue
+        off = [r for r in rs if r.get("predicted") and r["predicted"] != r["label"]]
+        by_b = {b: sum(r["b_nspm"] == b for r in off) for b in sorted({r["b_nspm"] for r in off})}
+        counts = [str(sum((r["predicted"], r["label"]) == pl for r in off)) for pl in kinds]
+        lines.append(f"| {m.title} | " + " | ".join(counts) + " | "
+                     + (", ".join(f"{b:g}: {n}" for b, n in by_b.items()) or "-") + " |")
+    lines += ["", "s stable, c chattering, d divergent."]
+    return "\n".join(lines) + "\n"
+
+
 def write_study(rows: Sequence[dict[str, Any]], maps: Sequence[Map], out_dir: str | Path,
                 figures: bool = True) -> dict[str, Path]:
     """The study's outputs under out_dir (see the module's docstring); {name: path}."""
@@ -229,7 +252,8 @@ def write_study(rows: Sequence[dict[str, Any]], maps: Sequence[Map], out_dir: st
                                                       if m in maps], "bits"),
              "largest_k_delay": largest_k_table(rows, [m for m in GROUPS["delay"] if m in maps], "delay"),
              "cost": cost_table(rows),
-             "agreement": agreement_table(rows, maps)}
+             "agreement": agreement_table(rows, maps),
+             "disagreements": disagreement_table(rows, maps)}
     for name, text in texts.items():
         paths[name] = out / f"{name}.md"
         paths[name].write_text(text)
