@@ -3,6 +3,7 @@ interface.bits, the study command on a tiny grid, and the sampled-data predictio
 from __future__ import annotations
 
 import csv
+import json
 import math
 
 import pytest
@@ -91,6 +92,11 @@ def test_the_study_command_writes_its_outputs_and_reruns_from_the_cache(tmp_path
     first = {p.name: p.read_bytes() for p in out.glob("*.md")} | {"sweep.csv": (out / "sweep.csv").read_bytes()}
     cached = sorted(p.name for p in (tmp_path / "c").glob("*.json"))
     assert len(cached) == 8
+    # the prediction is the model's of now, not the cache's: a cached one made wrong is computed again
+    for name in cached:
+        p = tmp_path / "c" / name
+        row = json.loads(p.read_text())
+        p.write_text(json.dumps({**row, "predicted": "chattering", "rho_free": 7.0}))
     assert study.main([*argv[:-3], "--out", str(tmp_path / "again"), "--no-figures", "--quiet"]) == 0
     assert sorted(p.name for p in (tmp_path / "c").glob("*.json")) == cached  # nothing ran again
     again = {p.name: p.read_bytes() for p in (tmp_path / "again").glob("*.md")}

@@ -208,14 +208,7 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     rig_cfg, ctrl_cfg, profile, barrier, m_n, M = cell_setup(cell, rig_overrides)
     run = run_embedded(rig_cfg, ctrl_cfg, profile, cell.duration_s)
     v = classify(run, barrier, M, cell.b_nspm, cell.k_npm, run.error)
-    # the cell's own law and rig in the sampled-data analysis (friction, joystick, mounted barrier included)
-    loop_kw = analysis_params(rig_cfg.to_dict(), ctrl_cfg)
-    if cell.law in LAWS:
-        alts = free_alternatives(cell.law, rig_cfg.to_dict(), ctrl_cfg)
-        pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback, law=cell.law,
-                                       free_alternatives=alts, **loop_kw)
-    else:  # a plugin law: the sampled-data analysis knows the built-in laws only
-        pred, rf, rc = None, None, None
+    pred, rf, rc = cell_prediction(cell, rig_overrides)
     d = v.to_dict()
     row = {
         "law": cell.law, "task": cell.task, "force_feedback": cell.force_feedback, "env_k_npm": cell.env_k_npm,
@@ -236,6 +229,19 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     row["key"] = cell_key(cell, rig_overrides)
     row["wall_s"] = time.perf_counter() - t0  # in the cache only, never in the table
     return row
+
+
+def cell_prediction(cell: Cell, rig_overrides: dict[str, Any] | None = None
+                    ) -> tuple[str | None, float | None, float | None]:
+    """The sampled-data analysis of a cell: (predicted label, free-motion radius, contact radius), with the
+    cell's own law and rig (friction, joystick, mounted barrier, its T and delay); all None for a plugin law
+    (the analysis knows the built-in laws only)."""
+    if cell.law not in LAWS:
+        return None, None, None
+    rig_cfg, ctrl_cfg, _profile, _barrier, m_n, M = cell_setup(cell, rig_overrides)
+    alts = free_alternatives(cell.law, rig_cfg.to_dict(), ctrl_cfg)
+    return predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback, law=cell.law,
+                           free_alternatives=alts, **analysis_params(rig_cfg.to_dict(), ctrl_cfg))
 
 
 def analysis_params(rig: dict[str, Any], ctrl_cfg: Any) -> dict[str, Any]:

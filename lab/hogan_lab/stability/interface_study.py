@@ -8,9 +8,10 @@ The maps: the period T in PERIODS_S at 12 bits (the D/A delay one cycle, as on t
 bits (interface.bits: pots, joystick A/D and D/A together) in BITS at 9 ms and at 1 ms; and the delay
 alone, 9 ms of it at 1 ms sampling. Each cell is a sweep cell (stability.cells) with the three interface
 knobs as its axes, so it is cached like any other (its key: the rig, the controller, the task, the
-criterion's version): a second run reads every cell from the cache, and after a change of the criterion or
-the model only what changed runs again. Each map carries the sampled-data prediction at its T and delay
-(stability.sampled; it leaves out quantisation, Coulomb friction and saturation).
+criterion's version): a second run reads every cell from the cache, and after a change of the criterion
+(its version) or of a node's defaults only what changed runs again. The sampled-data prediction at each
+cell's T and delay (stability.sampled; it leaves out quantisation, Coulomb friction and saturation) is
+computed afresh on every run, so a change of the model alone runs no cell.
 
 Outputs under --out: sweep.csv and summary.json (every cell, the sweep's own table), map_<name>.png, and
 the markdown tables docs/interface.md quotes (benchmarks/figures.py, `include:interface/<file>`):
@@ -31,7 +32,7 @@ from impedance_controller.laws import DEFAULT_LAW
 
 from hogan_lab.base.nodeparams import default_params
 from hogan_lab.stability import axes as axes_mod
-from hogan_lab.stability.cells import DURATION_S, Cell
+from hogan_lab.stability.cells import DURATION_S, Cell, cell_prediction
 from hogan_lab.stability.inprocess import configs
 from hogan_lab.stability.outputs import row_setting, summary, table_csv
 from hogan_lab.stability.runner import run_sweep
@@ -114,6 +115,16 @@ def study_cells(maps: Sequence[Map], k: Sequence[float] = K_NPM, b: Sequence[flo
         cells += [Cell(TASK, ff, kv, bv, M_RATIO, duration_s, axes=m.setting)
                   for ff in (True, False) for bv in b for kv in k]
     return cells
+
+
+def with_prediction(cell: Cell, row: dict[str, Any]) -> dict[str, Any]:
+    """A cached row with the sampled-data prediction of the model as it is now (milliseconds a cell): a
+    change of the model alone then needs no cell run again; the bench's label is the cache's."""
+    if row.get("label") == "error":
+        return row
+    pred, rf, rc = cell_prediction(cell)
+    return {**row, "predicted": pred, "agree": None if pred is None else pred == row["label"],
+            "rho_free": rf, "rho_contact": rc}
 
 
 def map_rows(rows: Sequence[dict[str, Any]], m: Map) -> list[dict[str, Any]]:
@@ -322,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     t0 = time.monotonic()
     try:
-        rows = run_sweep(cells, a.cache, a.jobs, progress=not a.quiet)
+        rows = [with_prediction(c, r) for c, r in zip(cells, run_sweep(cells, a.cache, a.jobs, progress=not a.quiet))]
     except KeyboardInterrupt:
         print("\nhogan-interface-study: interrupted; finished cells are cached, run again to resume", file=sys.stderr)
         return 130
