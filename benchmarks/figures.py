@@ -10,6 +10,8 @@ KEY names an entry of FIGURES below: which source it reads and how it is written
   pin    requirements.txt: `pin:NAME` is the version NAME is pinned to there (no entry needed)
   labels docs/figures/<DIR>/sweep.csv (a committed sweep): `labels:DIR_A/LAW_A~DIR_B/LAW_B` is the table of
          how the labels of LAW_A's cells became LAW_B's on the same cells (no entry needed)
+  impulse docs/figures/impulse/summary.json (hogan_lab.stability.impulse writes it): `impulse:NAME` is its
+         finding NAME, `impulse:table:STUDY` the rebounds table of STUDY (no entry needed)
 A key may span lines (a table). To quote a new figure, add a key here, then put the markers in the text
 with anything between them and run this script.
 
@@ -203,6 +205,8 @@ def value(key: str, src: Sources) -> str:
         return src.pins[name]
     if key.startswith("labels:"):
         return label_table(key, src.repo)
+    if key.startswith("impulse:"):
+        return impulse_figure(key, src.repo)
     if key in BENCH:
         return BENCH[key](src.bench)
     if key in PAPER:
@@ -243,6 +247,23 @@ def label_table(key: str, repo: Path) -> str:
             lines.append(f"| {la} | " + " | ".join(str(n) for n in counts) + " |")
     lines.append(f"| (cells) | {len(both)} of {law_a}'s {len(a)} |" + " |" * (len(LABELS) - 1))
     return "\n" + "\n".join(lines) + "\n"
+
+
+IMPULSE_SUMMARY = Path("docs") / "figures" / "impulse" / "summary.json"
+
+
+def impulse_figure(key: str, repo: Path) -> str:
+    """`impulse:NAME` (a finding's text) or `impulse:table:STUDY` (a markdown table) of the single-impulse
+    study's summary.json; KeyError naming what is missing."""
+    path = repo / IMPULSE_SUMMARY
+    if not path.is_file():
+        raise KeyError(f"{key}: no {IMPULSE_SUMMARY} (python -m hogan_lab.stability.impulse writes it)")
+    doc = json.loads(path.read_text())
+    name = key[len("impulse:"):]
+    kind, part = ("tables", name[len("table:"):]) if name.startswith("table:") else ("figures", name)
+    if part not in doc.get(kind, {}):
+        raise KeyError(f"{key}: {IMPULSE_SUMMARY} has no {kind[:-1]} {part!r}")
+    return "\n" + doc[kind][part] if kind == "tables" else doc[kind][part]
 
 
 # ---- render and check --------------------------------------------------------------------------
