@@ -181,8 +181,8 @@ def studies() -> dict[str, Axes]:
         "tip": [("rig.joystick.tip_mass_kg", _scaled("joystick.tip_mass_kg", (0.25, 0.5, 1.0, 2.5, 5.0)))],
         # the barrier on a spring and damper: its moving mass from the rig's light default to a block's
         "mount": [("rig.barrier.mount_mass_kg", (0.1, 1.0, 5.0, 20.0)),
-                  ("rig.barrier.mount_stiffness_npm", (1e3, 3e3, 1e4, 3e4, 1e5, 3e5)),
-                  ("rig.barrier.mount_damping_nspm", (2.0, 20.0, 200.0))],
+                  ("rig.barrier.mount_damping_nspm", (2.0, 20.0, 200.0)),
+                  ("rig.barrier.mount_stiffness_npm", (1e3, 3e3, 1e4, 3e4, 1e5, 3e5))],
         # T with its one-cycle delay, at three joystick dampings
         "period": [("interface.period_s", (0.001, 0.002, 0.0045, 0.009, 0.018)),
                    ("rig.joystick.damping_nspm", _scaled("joystick.damping_nspm", (1.0, 2.0, 4.0)))],
@@ -408,12 +408,16 @@ def study_table(rows: Sequence[dict[str, Any]], study: str, axes: Axes) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _default_pair(rows: Sequence[dict[str, Any]]) -> dict[bool, dict[str, Any]]:
+def _is_default(row: dict[str, Any]) -> bool:
+    """The row's properties are the default rig's (the main job's cell)."""
     rig = default_params("rig_sim")
-    want = {col: rig[name] for name, col in PROPERTIES.items()}
+    return all(row[col] == rig[name] for name, col in PROPERTIES.items())
+
+
+def _default_pair(rows: Sequence[dict[str, Any]]) -> dict[bool, dict[str, Any]]:
     out: dict[bool, dict[str, Any]] = {}
     for r in rows:
-        if all(r[c] == v for c, v in want.items()) and r["force_feedback"] not in out:
+        if _is_default(r) and r["force_feedback"] not in out:
             out[r["force_feedback"]] = r
     return out
 
@@ -421,7 +425,7 @@ def _default_pair(rows: Sequence[dict[str, Any]]) -> dict[bool, dict[str, Any]]:
 def findings(rows: Sequence[dict[str, Any]], grid: dict[str, Axes]) -> dict[str, str]:
     """The figures docs/paper.md quotes, as text: the default rig's counts, and per study the values
     whose pair is the paper's (paper_like) and those that give one impulse with force feedback."""
-    out: dict[str, str] = {}
+    out: dict[str, str] = {"runs": str(len(rows))}
     d = _default_pair(rows)
     for ff, tag in ((True, "ff"), (False, "noff")):
         r = d.get(ff)
@@ -497,68 +501,80 @@ def write_outputs(rows: Sequence[dict[str, Any]], grid: dict[str, Axes], out_dir
 
 
 def write_figure(rows: Sequence[dict[str, Any]], grid: dict[str, Axes], path: Path) -> Path:
-    """One panel per study: a 2-D study as two maps (with / without force feedback) of the bench's count,
-    a 1-D or deeper study as the count against its first axis, a line per other combination."""
+    """A study of two or more axes as two maps of the bench's count (with / without force feedback; the
+    last axis across, the others' combinations down), a study of one axis as the count against it; the
+    pairs figs. 3 and 4 show (paper_like) framed in red."""
     import matplotlib  # heavy, and only the figure needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = []
-    for s, axes in grid.items():
-        panels += [(s, axes, True), (s, axes, False)] if len(axes) == 2 else [(s, axes, None)]
-    ncol = 3
-    nrow = -(-len(panels) // ncol)
-    fig, axs = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 3.9 * nrow), squeeze=False)
-    for ax, (s, axes, ff) in zip(axs.flat, panels):
-        if ff is not None:
-            _map_panel(ax, rows, s, axes, ff)
-        else:
-            _line_panel(ax, rows, s, axes)
-    for ax in list(axs.flat)[len(panels):]:
-        ax.axis("off")
-    fig.suptitle("Rebounds after the first impact on the paper's task (bench count; 0 = one impulse, as fig. 3)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    maps = [(s, axes) for s, axes in grid.items() if len(axes) >= 2]
+    lines = [(s, axes) for s, axes in grid.items() if len(axes) == 1]
+    heights = [max(1.0, 0.15 * math.prod(len(v) for _, v in axes[:-1])) for _, axes in maps]
+    heights += [1.0] * (-(-len(lines) // 2))
+    fig = plt.figure(figsize=(13.0, 3.6 * sum(heights) + 0.6))
+    gs = fig.add_gridspec(len(heights), 2, height_ratios=heights)
+    for i, (s, axes) in enumerate(maps):
+        for j, ff in enumerate((True, False)):
+            _map_panel(fig.add_subplot(gs[i, j]), rows, s, axes, ff)
+    for k, (s, axes) in enumerate(lines):
+        _line_panel(fig.add_subplot(gs[len(maps) + k // 2, k % 2]), rows, s, axes)
+    fig.suptitle("Rebounds after the first impact on the paper's task (the bench's count; 0 = one impulse, as fig. 3)"
+                 "\nred frame: none with force feedback and two or more without, as figs. 3 and 4; "
+                 "dotted: the default rig")
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.5 / fig.get_figheight()))
+    fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
 
 
 def _map_panel(ax: Any, rows: Sequence[dict[str, Any]], study: str, axes: Axes, ff: bool) -> None:
-    (ny, ys), (nx, xs) = axes
-    pairs = _pairs(rows, study, [ny, nx])
-    grid = np.full((len(ys), len(xs)), np.nan)
-    for i, y in enumerate(ys):
+    from matplotlib.patches import Rectangle  # heavy, see write_figure
+
+    down, (nx, xs) = axes[:-1], axes[-1]
+    pairs = _pairs(rows, study, [n for n, _ in axes])
+    combos = [tuple(v for _, v in c) for c in axes_mod.settings(down)]
+    grid = np.full((len(combos), len(xs)), np.nan)
+    for i, combo in enumerate(combos):
         for j, x in enumerate(xs):
-            r = pairs.get((y, x), {}).get(ff)
-            if r is not None and not r.get("error"):
-                grid[i, j] = r["rebounds"]
-                ax.text(j, i, f"{r['rebounds']}{'' if r['stable'] else 'u'}", ha="center", va="center", fontsize=9,
-                        color="white" if r["rebounds"] >= 3 else "black")
+            p = pairs.get(combo + (x,), {})
+            r = p.get(ff)
+            if r is None or r.get("error"):
+                continue
+            grid[i, j] = r["rebounds"]
+            ax.text(j, i, f"{r['rebounds']}{'' if r['stable'] else 'u'}", ha="center", va="center", fontsize=8,
+                    color="white" if r["rebounds"] >= 3 else "black")
+            if paper_like(p.get(True), p.get(False)):
+                ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="red", linewidth=2))
+            if _is_default(r):
+                ax.add_patch(Rectangle((j - 0.42, i - 0.42), 0.84, 0.84, fill=False, edgecolor="white",
+                                       linestyle=":", linewidth=1.5))
     ax.imshow(np.minimum(grid, 5), origin="lower", cmap="viridis", vmin=0, vmax=5, aspect="auto")
     ax.set_xticks(range(len(xs)), [_num(v) for v in xs], fontsize=8)
-    ax.set_yticks(range(len(ys)), [_num(v) for v in ys], fontsize=8)
+    ax.set_yticks(range(len(combos)), [", ".join(_num(v) for v in c) for c in combos], fontsize=7)
     ax.set_xlabel(AXIS_COLUMN[nx])
-    ax.set_ylabel(AXIS_COLUMN[ny])
+    ax.set_ylabel(", ".join(AXIS_COLUMN[n] for n, _ in down))
     ax.set_title(f"{study}: force feedback {'on (fig. 3)' if ff else 'off (fig. 4)'}")
 
 
 def _line_panel(ax: Any, rows: Sequence[dict[str, Any]], study: str, axes: Axes) -> None:
-    (nx, xs), rest = axes[0], axes[1:]
-    names = [n for n, _ in axes]
-    pairs = _pairs(rows, study, names)
-    for combo in axes_mod.settings(rest):
-        tail = tuple(v for _, v in combo)
-        lab = " ".join(f"{AXIS_COLUMN[n]}={_num(v)}" for n, v in combo)
-        for ff, style in ((True, "-o"), (False, "--s")):
-            ys = [pairs.get((x,) + tail, {}).get(ff, {}).get("rebounds") for x in xs]
-            ax.plot(range(len(xs)), [np.nan if y is None else y for y in ys], style, ms=4,
-                    label=f"{'ff' if ff else 'no ff'} {lab}".strip())
+    (nx, xs), = axes
+    pairs = _pairs(rows, study, [nx])
+    for ff, style in ((True, "-o"), (False, "--s")):
+        ys = [pairs.get((x,), {}).get(ff, {}).get("rebounds") for x in xs]
+        ax.plot(range(len(xs)), [np.nan if y is None else y for y in ys], style, ms=5,
+                label="force feedback on (fig. 3)" if ff else "off (fig. 4)")
+    for i, x in enumerate(xs):
+        p = pairs.get((x,), {})
+        if paper_like(p.get(True), p.get(False)):
+            ax.axvspan(i - 0.3, i + 0.3, color="red", alpha=0.15)
     ax.set_xticks(range(len(xs)), [_num(v) for v in xs], fontsize=8)
+    ax.yaxis.get_major_locator().set_params(integer=True)
     ax.set_xlabel(AXIS_COLUMN[nx])
     ax.set_ylabel("rebounds (bench)")
     ax.set_title(study)
-    ax.legend(fontsize=6, ncol=2)
+    ax.legend(fontsize=7)
 
 
 # ---- command ----------------------------------------------------------------------------------
