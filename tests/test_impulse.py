@@ -205,3 +205,24 @@ def test_a_bad_study_name_is_refused(capsys):
     with pytest.raises(SystemExit):
         impulse.main(["--only", "nosuch", "--out", "/nonexistent"])
     assert "unknown study 'nosuch'" in capsys.readouterr().err
+
+
+def test_the_docs_quote_the_committed_summary(tmp_path):
+    """benchmarks/figures.py reads impulse: keys from the study's summary.json (a finding, a table) and names
+    a key it lacks."""
+    import sys
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import figures
+
+    summary = {"figures": {"runs": "4"}, "tables": {"tip": "| a |\n|---|\n"}}
+    (tmp_path / figures.IMPULSE_SUMMARY).parent.mkdir(parents=True)
+    (tmp_path / figures.IMPULSE_SUMMARY).write_text(json.dumps(summary))
+    assert figures.impulse_figure("impulse:runs", tmp_path) == "4"
+    assert figures.impulse_figure("impulse:table:tip", tmp_path) == "\n| a |\n|---|\n"
+    with pytest.raises(KeyError, match="no figure 'nosuch'"):
+        figures.impulse_figure("impulse:nosuch", tmp_path)
+    with pytest.raises(KeyError, match="no table 'mount'"):
+        figures.impulse_figure("impulse:table:mount", tmp_path)
+    committed = json.loads((REPO / figures.IMPULSE_SUMMARY).read_text())
+    assert committed["figures"]["default_ff_rebounds"] == str(_paper_extra_impacts()[True])

@@ -3,7 +3,7 @@ on the paper's task, over the properties of the 1987 rig that the paper does not
 
 The paper's fig. 3 (force feedback on) shows one brief impulse at impact; the default rig rebounds
 once (docs/paper.md, "Fig. 3's single impulse"). This study runs the main job's task and gains
-(the nodes' defaults: the circle, M = 0.8 kg, B = 3 N s/m, K = 65.67 N/m) on the embedded path
+(the nodes' defaults: the circle and the target impedance; the scenario's duration) on the embedded path
 (hogan_lab.stability.inprocess, bit for bit the node graph's lockstep run), with force feedback on
 and off, over one property at a time or a pair (STUDIES): the joystick's stiffness and damping,
 its tip mass, a compliant barrier mount, the period T (interface.period_s, which moves the
@@ -20,8 +20,8 @@ and episodes apart by less than a minimum gap are one. Two traces are counted:
   (n_extra_impacts) to the digit, so the default cell gives the main job's numbers.
 - rebounds_true (the physics): the force the barrier receives at every physics step (0.25 ms,
   the same for every T), on at the criterion's CONTACT_ON_N, off at CONTACT_OFF_N, minimum gap
-  TRUE_MIN_GAP_S. A flight shorter than the bench's 1.5 T is invisible in the bench's count, so
-  the two differ where the bench samples too slowly to see a short flight.
+  TRUE_MIN_GAP_S. The two differ where the bench cannot see a flight: one shorter than 1.5 T, or
+  one through which the joystick's own damped spring keeps its reading above "off".
 
     python -m hogan_lab.stability.impulse                 # the committed study: docs/figures/impulse/
     python -m hogan_lab.stability.impulse --small --out /tmp/impulse   # two cells, for a quick look
@@ -50,6 +50,7 @@ from hogan_lab.analysis.ideal import Barrier, IdealResult, ideal_for_task
 from hogan_lab.analysis.metrics import (IMPACT_MARGIN_S, MIN_GAP_CYCLES, RigConstants, RunData, compute_metrics,
                                         contact_episodes)
 from hogan_lab.base.nodeparams import default_params
+from hogan_lab.running.scenario import load_scenario
 from hogan_lab.stability import axes as axes_mod
 from hogan_lab.stability.criterion import CONTACT_OFF_N, CONTACT_ON_N
 from hogan_lab.stability.inprocess import configs, reference_normal_inertia, run_embedded
@@ -59,10 +60,9 @@ __all__ = ["Rebounds", "count_rebounds", "contact_restitution", "StepContact", "
 
 REPO = Path(__file__).resolve().parents[3]
 OUT_DIR = REPO / "docs" / "figures" / "impulse"
-DURATION_S = 5.0  # the main job's run (lab/hogan_lab/scenarios/paper.yaml): the whole task, so stable is its
 # Losses of true contact shorter than 2 ms (8 physics steps) are not flights: with a stiffly damped joystick
 # (8x the default) the tip flickers off the face for 1-5 steps while it slides, a contact at the physics'
-# resolution; the flights after an impact last 4 ms and more on this study's grid (most 14-160 ms).
+# resolution; a stable run's flights after its impact last 4 ms and more on this study's grid (most 14-160 ms).
 TRUE_MIN_GAP_S = 0.002
 
 
@@ -216,20 +216,29 @@ COLUMNS = ("study", "force_feedback", *PROPERTIES.values(), "rebounds", "rebound
 _IDEAL: dict[Any, IdealResult] = {}
 
 
-def _ideal(ctrl: Any, profile: Any, barrier: Barrier, t: np.ndarray) -> IdealResult:
+def _ideal(ctrl: Any, profile: Any, barrier: Barrier, t: np.ndarray, duration_s: float) -> IdealResult:
     """The ideal on the samples t, once per (impedance, task, barrier, sample grid): the rig's properties
     do not change it."""
     imp = ctrl.impedance
-    key = (json.dumps(imp.to_lists()), profile, barrier.point_m, barrier.normal, t.size, float(t[1] - t[0]))
+    key = (json.dumps(imp.to_lists()), profile, barrier.point_m, barrier.normal, t.size, float(t[1] - t[0]),
+           duration_s)
     hit = _IDEAL.get(key)
     if hit is None:
-        hit = _IDEAL[key] = ideal_for_task(imp.M, imp.B, imp.K, profile, barrier, DURATION_S, t)
+        hit = _IDEAL[key] = ideal_for_task(imp.M, imp.B, imp.K, profile, barrier, duration_s, t)
     return hit
 
 
+def main_job_duration_s() -> float:
+    """The main job's run length (its scenario, lab/hogan_lab/scenarios/paper.yaml), s: the whole task, so
+    that `stable` is the main job's criterion on the same run."""
+    return float(load_scenario().duration_s)
+
+
 def run_cell(study: str, setting: tuple[tuple[str, Any], ...], force_feedback: bool,
-             duration_s: float = DURATION_S) -> dict[str, Any]:
-    """One run of the paper's task with the setting's properties; its row (plain JSON types)."""
+             duration_s: float | None = None) -> dict[str, Any]:
+    """One run of the paper's task with the setting's properties (duration_s: None = the main job's); its
+    row (plain JSON types)."""
+    duration_s = main_job_duration_s() if duration_s is None else float(duration_s)
     sections = axes_mod.expand(setting)
     rig_cfg, ctrl, profile = configs(rig=sections["rig"],
                                      controller={**sections["controller"], "force_feedback": bool(force_feedback)},
@@ -253,7 +262,7 @@ def run_cell(study: str, setting: tuple[tuple[str, Any], ...], force_feedback: b
     barrier = Barrier(tuple(rig_cfg.barrier.point_m), (-nx, -ny))
     data = RunData(t=run.t, x=run.x, force=run.force, x0=run.x0, torque=run.torque,
                    contact_force=run.contact_force, tip_true=run.tip_true)
-    ideal = _ideal(ctrl, profile, barrier, run.t)
+    ideal = _ideal(ctrl, profile, barrier, run.t, duration_s)
     met = compute_metrics(data, ideal, barrier, RigConstants.from_rig_params(rig))
     iv = ideal.contact_intervals
     window = (iv[0][0] - IMPACT_MARGIN_S, iv[-1][1] + IMPACT_MARGIN_S) if iv else (-math.inf, math.inf)
@@ -281,10 +290,11 @@ def cells(grid: dict[str, Axes]) -> list[tuple[str, tuple[tuple[str, Any], ...],
     """Every run of the grid: (study, setting, force feedback, duration), each setting checked by the nodes'
     specs first (a bad value is refused before anything runs)."""
     out = []
+    duration = main_job_duration_s()
     for study, axes in grid.items():
         for setting in axes_mod.settings(axes):
             configs(**axes_mod.expand(setting))  # ValueError in the spec's words
-            out += [(study, setting, ff, DURATION_S) for ff in (True, False)]
+            out += [(study, setting, ff, duration) for ff in (True, False)]
     return out
 
 
@@ -449,6 +459,23 @@ def findings(rows: Sequence[dict[str, Any]], grid: dict[str, Axes]) -> dict[str,
         out[f"{study}_single_ff"] = str(len(single))
         out[f"{study}_paper_like_list"] = _settings_text(names, like)
         out[f"{study}_single_ff_list"] = _settings_text(names, single)
+        if len(axes) >= 2:  # per value of the first axis: how many of its cells show the paper's pair
+            first, values = axes[0]
+            out[f"{study}_paper_like_by_{AXIS_COLUMN[first]}"] = ", ".join(
+                f"{_num(v)}: {sum(1 for k in like if k[0] == v)} of {sum(1 for k in pairs if k[0] == v)}"
+                for v in values)
+    like_true = [p[True]["rebounds_true"] for study, axes in grid.items()
+                 for p in _pairs(rows, study, [n for n, _ in axes]).values() if paper_like(p.get(True), p.get(False))]
+    if like_true:
+        lo, hi = min(like_true), max(like_true)
+        out["paper_like_ff_rebounds_true"] = str(lo) if lo == hi else f"{lo}-{hi}"
+        out["paper_like_pairs"] = str(len(like_true))
+    period = _pairs(rows, "period", ["interface.period_s", "rig.joystick.damping_nspm"])
+    c0 = _rig("joystick.damping_nspm")
+    at_c0 = {t: p[True] for (t, c), p in period.items() if c == c0 and p.get(True) and not p[True].get("error")}
+    if at_c0:
+        out["period_default_damping_ff_rebounds"] = ", ".join(f"{_num(t * 1e3)} ms: {r['rebounds']}"
+                                                              for t, r in sorted(at_c0.items()))
     return out
 
 
@@ -468,15 +495,23 @@ def _at_measured_stiffness(rows: Sequence[dict[str, Any]]) -> dict[str, str]:
     if like:
         z = [pairs[d][True]["zeta_contact"] for d in like]
         out["measured_k_paper_like_zeta"] = f"{min(z):.2f}" if len(z) == 1 else f"{min(z):.2f}-{max(z):.2f}"
+        out["measured_k_paper_like_true"] = ", ".join(str(pairs[d][True]["rebounds_true"]) for d in like)
+        fl = [pairs[d][True]["first_flight_ms"] for d in like if pairs[d][True]["first_flight_ms"] is not None]
+        if fl:
+            out["measured_k_paper_like_flight_ms"] = ", ".join(f"{f:.1f}" for f in fl) + " ms"
     if single:
         out["measured_k_single_ff_min_zeta"] = f"{pairs[single[0]][True]['zeta_contact']:.2f}"
     return out
 
 
 def _settings_text(names: Sequence[str], keys: Sequence[tuple[Any, ...]]) -> str:
+    """'NAME = v1, v2' for one axis, '(NAME_A, NAME_B) = (a, b), (a, b)' for more; 'none' for no key."""
     if not keys:
         return "none"
-    return "; ".join(", ".join(f"{AXIS_COLUMN[n]} = {_num(v)}" for n, v in zip(names, k)) for k in keys)
+    if len(names) == 1:
+        return f"{AXIS_COLUMN[names[0]]} = " + ", ".join(_num(k[0]) for k in keys)
+    return ("(" + ", ".join(AXIS_COLUMN[n] for n in names) + ") = "
+            + ", ".join("(" + ", ".join(_num(v) for v in k) + ")" for k in keys))
 
 
 def write_outputs(rows: Sequence[dict[str, Any]], grid: dict[str, Axes], out_dir: Path,
@@ -492,7 +527,7 @@ def write_outputs(rows: Sequence[dict[str, Any]], grid: dict[str, Axes], out_dir
     for s, tab in tables.items():
         md += [f"## {s}", "", tab]
     paths["md"].write_text("\n".join(md))
-    summary = {"command": "python -m hogan_lab.stability.impulse", "duration_s": DURATION_S,
+    summary = {"command": "python -m hogan_lab.stability.impulse", "duration_s": main_job_duration_s(),
                "true_min_gap_s": TRUE_MIN_GAP_S, "runs": len(rows), "tables": tables, "figures": findings(rows, grid)}
     paths["summary"].write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     if figure:
