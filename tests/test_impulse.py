@@ -183,7 +183,14 @@ def test_the_study_command_on_a_tiny_grid(tmp_path):
     assert summary["figures"]["default_noff_rebounds"] == str(paper[False])
     assert "| 20 |" in summary["tables"]["joystick"]
     assert (tmp_path / "impulse.md").read_text().count("## joystick") == 1
-    assert (tmp_path / "impulse.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for png in ("impulse.png", "impulse_traces.png"):
+        assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+    # the committed study's rows of these cells are these runs' rows, to the last digit: it is reproducible
+    lines = (tmp_path / "impulse.csv").read_text().splitlines()
+    committed = (REPO / "docs" / "figures" / "impulse" / "impulse.csv").read_text().splitlines()
+    assert lines[0] == committed[0], "the committed study's columns are not the command's"
+    missing = [ln for ln in lines[1:] if ln not in committed]
+    assert not missing, f"rows of the tiny grid not in docs/figures/impulse/impulse.csv: {missing}"
 
 
 def test_every_study_holds_the_default_rig():

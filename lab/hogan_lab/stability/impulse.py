@@ -26,8 +26,9 @@ and episodes apart by less than a minimum gap are one. Two traces are counted:
     python -m hogan_lab.stability.impulse                 # the committed study: docs/figures/impulse/
     python -m hogan_lab.stability.impulse --small --out /tmp/impulse   # two cells, for a quick look
 
-It writes impulse.csv (one row per run), impulse.md (a table per study), impulse.png (the figure)
-and summary.json (the tables and the findings as text, which benchmarks/figures.py quotes).
+It writes impulse.csv (one row per run), impulse.md (a table per study), impulse.png (the maps),
+impulse_traces.png (the force at impact of two cells) and summary.json (the tables and the findings
+as text, which benchmarks/figures.py quotes).
 """
 from __future__ import annotations
 
@@ -235,9 +236,9 @@ def main_job_duration_s() -> float:
 
 
 def run_cell(study: str, setting: tuple[tuple[str, Any], ...], force_feedback: bool,
-             duration_s: float | None = None) -> dict[str, Any]:
+             duration_s: float | None = None, traces: dict[str, Any] | None = None) -> dict[str, Any]:
     """One run of the paper's task with the setting's properties (duration_s: None = the main job's); its
-    row (plain JSON types)."""
+    row (plain JSON types). traces: a dict to fill with the two force traces counted and their thresholds."""
     duration_s = main_job_duration_s() if duration_s is None else float(duration_s)
     sections = axes_mod.expand(setting)
     rig_cfg, ctrl, profile = configs(rig=sections["rig"],
@@ -246,7 +247,7 @@ def run_cell(study: str, setting: tuple[tuple[str, Any], ...], force_feedback: b
     rig = rig_cfg.to_dict()
     row: dict[str, Any] = {"study": study, "force_feedback": bool(force_feedback),
                            **{col: rig[name] for name, col in PROPERTIES.items()}}
-    # the contact mode's damping ratio: the arm's normal inertia (and the tip) on the joystick spring
+    # the contact mode's damping ratio: the arm's normal inertia on the joystick spring
     m_n = reference_normal_inertia(rig_cfg, ctrl)
     k_js, c_js = rig["joystick.stiffness_npm"], rig["joystick.damping_nspm"]
     row["zeta_contact"] = c_js / (2.0 * math.sqrt(k_js * m_n))
@@ -270,6 +271,9 @@ def run_cell(study: str, setting: tuple[tuple[str, Any], ...], force_feedback: b
                            met["contact_off_threshold_N"], MIN_GAP_CYCLES * rig["timing.cycle_s"], window)
     ts, fs = probe.arrays()
     true = count_rebounds(ts, fs, CONTACT_ON_N, CONTACT_OFF_N, TRUE_MIN_GAP_S, window)
+    if traces is not None:
+        traces.update(t=run.t, fn=run.force @ barrier.n, on=met["contact_on_threshold_N"],
+                      off=met["contact_off_threshold_N"], t_true=ts, fn_true=fs)
     row.update({
         "rebounds": bench.count, "rebounds_true": true.count,
         "first_contact_s": bench.episodes[0][0] if bench.episodes else None,
@@ -532,7 +536,53 @@ def write_outputs(rows: Sequence[dict[str, Any]], grid: dict[str, Axes], out_dir
     paths["summary"].write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     if figure:
         paths["figure"] = write_figure(rows, grid, out_dir / "impulse.png")
+        paths["traces"] = write_traces(rows, out_dir / "impulse_traces.png")
     return paths
+
+
+def write_traces(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+    """The force traces at impact of the default rig and of the least-damped joystick at the measured
+    stiffness whose pair is the paper's (run again: the runs are deterministic), with and without force
+    feedback: the joystick's reading at the samples (what the bench counts) and the barrier's force at
+    every physics step (what the physics' count counts)."""
+    import matplotlib  # heavy, and only the figure needs it
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases: list[tuple[str, tuple[tuple[str, Any], ...]]] = [("the default rig", ())]
+    k = _rig("joystick.stiffness_npm")
+    like = sorted(d for (kk, d), p in _pairs(rows, "joystick", ["rig.joystick.stiffness_npm",
+                                                                "rig.joystick.damping_nspm"]).items()
+                  if kk == k and paper_like(p.get(True), p.get(False)))
+    if like:
+        cases.append((f"joystick damping {_num(like[0])} N s/m", (("rig.joystick.damping_nspm", like[0]),)))
+    fig, axs = plt.subplots(len(cases), 2, figsize=(12.0, 3.2 * len(cases)), squeeze=False)
+    for i, (title, setting) in enumerate(cases):
+        for j, ff in enumerate((True, False)):
+            tr: dict[str, Any] = {}
+            row = run_cell("traces", setting, ff, traces=tr)
+            ax = axs[i, j]
+            if row.get("error"):
+                ax.set_title(f"{title}: {row['error']}")
+                continue
+            t0 = row["first_contact_s"]
+            win = (tr["t"] >= t0 - 0.05) & (tr["t"] <= t0 + 0.45)
+            wt = (tr["t_true"] >= t0 - 0.05) & (tr["t_true"] <= t0 + 0.45)
+            ax.plot(tr["t_true"][wt], tr["fn_true"][wt], color="0.6", lw=0.7, label="barrier force, each physics step")
+            ax.step(tr["t"][win], tr["fn"][win], where="post", color="C0", lw=1.2, label="joystick reading (bench)")
+            for level, style in ((tr["on"], "--"), (tr["off"], ":")):
+                ax.axhline(level, color="C3", ls=style, lw=0.8)
+            ax.set_ylim(-0.5, max(9.0, float(tr["fn"][win].max()) + 0.5))
+            ax.set_title(f"{title}, force feedback {'on' if ff else 'off'}: rebounds {row['rebounds']} "
+                         f"[physics {row['rebounds_true']}]", fontsize=9)
+            ax.set_xlabel("t (s)")
+            ax.set_ylabel("normal force (N)")
+            ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
 
 
 def write_figure(rows: Sequence[dict[str, Any]], grid: dict[str, Axes], path: Path) -> Path:
