@@ -179,6 +179,9 @@ def studies() -> dict[str, Axes]:
         "joystick": [("rig.joystick.stiffness_npm", _scaled("joystick.stiffness_npm", (0.25, 0.5, 1.0, 2.0, 4.0))),
                      ("rig.joystick.damping_nspm",
                       _scaled("joystick.damping_nspm", (0.0, 0.25, 0.5, 1.0, 1.25, 1.5, 1.75, 2.0, 3.0, 4.0, 8.0)))],
+        # finer, at the measured stiffness: from the default damping to twice it
+        "damping": [("rig.joystick.damping_nspm",
+                     _scaled("joystick.damping_nspm", (1.0, 1.125, 1.25, 1.375, 1.5, 1.625, 1.75, 1.875, 2.0)))],
         "tip": [("rig.joystick.tip_mass_kg", _scaled("joystick.tip_mass_kg", (0.25, 0.5, 1.0, 2.5, 5.0)))],
         # the barrier on a spring and damper: its moving mass from the rig's light default to a block's
         "mount": [("rig.barrier.mount_mass_kg", (0.1, 1.0, 5.0, 20.0)),
@@ -463,6 +466,9 @@ def findings(rows: Sequence[dict[str, Any]], grid: dict[str, Axes]) -> dict[str,
         out[f"{study}_single_ff"] = str(len(single))
         out[f"{study}_paper_like_list"] = _settings_text(names, like)
         out[f"{study}_single_ff_list"] = _settings_text(names, single)
+        if like:
+            z = [pairs[k][True]["zeta_contact"] for k in like]
+            out[f"{study}_paper_like_zeta"] = f"{min(z):.2f}" if len(like) == 1 else f"{min(z):.2f}-{max(z):.2f}"
         if len(axes) >= 2:  # per value of the first axis: how many of its cells show the paper's pair
             first, values = axes[0]
             out[f"{study}_paper_like_by_{AXIS_COLUMN[first]}"] = ", ".join(
