@@ -490,11 +490,13 @@ def findings(rows: Sequence[dict[str, Any]], grid: dict[str, Axes]) -> dict[str,
 
 
 def _at_measured_stiffness(rows: Sequence[dict[str, Any]]) -> dict[str, str]:
-    """The joystick study at the default (measured) stiffness: the dampings whose pair is the paper's, their
-    damping ratios with the arm, and the least damping that gives one impulse with force feedback."""
+    """The joystick and damping studies at the default (measured) stiffness: the dampings whose pair is the
+    paper's, their damping ratios with the arm, and the least damping that gives one impulse with force
+    feedback."""
     k = _rig("joystick.stiffness_npm")
     pairs = {d: p for (kk, d), p in _pairs(rows, "joystick", ["rig.joystick.stiffness_npm",
                                                               "rig.joystick.damping_nspm"]).items() if kk == k}
+    pairs.update({d: p for (d,), p in _pairs(rows, "damping", ["rig.joystick.damping_nspm"]).items()})
     if not pairs:
         return {}
     like = sorted(d for d, p in pairs.items() if paper_like(p.get(True), p.get(False)))
