@@ -42,7 +42,7 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
-from rig_bus import diagnostics, fastpath, runner, topics
+from rig_bus import diagnostics, fastpath, runner, topics, trace
 from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -61,6 +61,7 @@ POTS, JOY, X0 = topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION
 TORQUE, STATE, STATS = topics.TORQUE_CMD, topics.CONTROLLER_STATE, topics.CONTROLLER_STATS
 _READERS = {POTS: conv.joint_pots, JOY: conv.joystick, X0: conv.virtual_position}
 _KIND = {POTS: K_POTS, JOY: K_JOY, X0: K_X0}  # topic -> the core's input kind
+_TRACE_RX = {POTS: "ctl_rx_pots", JOY: "ctl_rx_joy", X0: "ctl_rx_x0"}  # topic -> its rig_bus.trace event
 DIAG = topics.DIAGNOSTICS
 # /diagnostics levels from the stats' counters (rig_bus.diagnostics; dotted keys for the nested ones)
 # stale is a WARN: at the end of every realtime run the inputs stop and the controller is stale
@@ -120,11 +121,20 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
         self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAG, QOS, event_callbacks=NO_EVENTS)
         sub_qos = REALTIME_SUB_QOS if self.cfg.mode == "realtime" else QOS
-        self._subs = {
-            POTS: self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), sub_qos),
-            JOY: self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), sub_qos),
-            X0: self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), sub_qos),
-        }
+        # HOGAN_TRACE_DIR, realtime: the per-cycle trace (rig_bus.trace); None (off): one test per step
+        self._trace = trace.open_trace(NODE_NAME) if self.cfg.mode == "realtime" else None
+        if self._trace is None:
+            self._subs = {
+                POTS: self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), sub_qos),
+                JOY: self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), sub_qos),
+                X0: self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), sub_qos),
+            }
+        else:  # the same callbacks, with the message's DDS reception first in the trace
+            self._subs = {
+                POTS: self.create_subscription(JointState, POTS, lambda m, i: self._on_traced(POTS, m, i), sub_qos),
+                JOY: self.create_subscription(WrenchStamped, JOY, lambda m, i: self._on_traced(JOY, m, i), sub_qos),
+                X0: self.create_subscription(PointStamped, X0, lambda m, i: self._on_traced(X0, m, i), sub_qos),
+            }
         # lockstep with use_sim_time: the node's ROS time is the stamp of the latest pots (= the rig's
         # /clock), not read from /clock (one reader less for the rig per cycle; rig_bus.runner)
         self._set_ros_time = fastpath.own_sim_clock(self) if self.cfg.mode == "lockstep" else None
@@ -218,6 +228,11 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
         elif topic != X0:
             self._x0_quiet = False  # a sample waits, maybe for its x0
 
+    def _on_traced(self, topic: str, msg: Any, info: dict[str, Any]) -> None:
+        self._trace.event(_TRACE_RX[topic], conv.stamp_ns(msg.header.stamp),
+                          self._trace.wall_to_mono(info["received_timestamp"]))
+        self._on_input(topic, msg)
+
     def waiter_quiet(self) -> list[Any]:
         """Subscriptions rig_bus.fastpath.Spinner takes from at each wake-up without waiting on them."""
         return [self._subs[X0]] if self._x0_quiet and self.cfg.mode == "lockstep" else []
@@ -261,6 +276,8 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
             if a.torque is not None:
                 self._pub_tau.publish(conv.torque_cmd(a.torque, a.stamp_ns))
                 published[TORQUE] += 1
+            if self._trace is not None:
+                self._trace.event("ctl_tau" if a.torque is not None else "ctl_skip", a.stamp_ns)
             self._pub_state.publish(conv.state_msg(a.state))
             published[STATE] += 1
 

@@ -52,7 +52,7 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rig_bus import diagnostics, fastpath, runner, topics
+from rig_bus import diagnostics, fastpath, runner, topics, trace
 from rig_bus.qos import LATCHED_QOS, NO_EVENTS, QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -141,7 +141,10 @@ class RigNode(runner.LogsRefusals, Node):
         # Test hook: called with k after sample k is published (e.g. to inject a stall into the cycle).
         self.cycle_hook: Callable[[int], None] | None = None
         self.priority_granted = ask_priority(self.cfg.realtime_priority, self.get_logger())
-        self._sub = self.create_subscription(Float64MultiArray, TORQUE, self._on_torque, QOS)
+        # HOGAN_TRACE_DIR: the per-cycle trace (rig_bus.trace); None (off): one test per step
+        self._trace = trace.open_trace(NODE_NAME) if not self.lockstep else None
+        on_torque = self._on_torque if self._trace is None else self._on_torque_traced
+        self._sub = self.create_subscription(Float64MultiArray, TORQUE, on_torque, QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_timer(1.0, self.publish_stats)
         self.started = self.cfg.autostart
@@ -186,6 +189,13 @@ class RigNode(runner.LogsRefusals, Node):
             return
         self._inbox.append(tau)
 
+    def _on_torque_traced(self, msg: Float64MultiArray, info: dict[str, Any]) -> None:
+        """_on_torque, the command's sample and its DDS reception in the trace first."""
+        _, stamp = conv.torque_cmd(msg)
+        self._trace.event("rig_cmd_rx", -1 if stamp is None else stamp,
+                          self._trace.wall_to_mono(info["received_timestamp"]))
+        self._on_torque(msg)
+
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = not self.done
         response.message = "already started" if self.started else ("done" if self.done else "started")
@@ -212,6 +222,8 @@ class RigNode(runner.LogsRefusals, Node):
                 self._err_hist[min(err // ERR_BIN_NS, ERR_BINS)] += 1
                 self._err_max_ns = max(self._err_max_ns, err)
         self._publish(POTS, conv.joint_pots(s, st))
+        if self._trace is not None and target_mono_ns is not None:
+            self._trace.event("rig_pub", self._t0_ns + s.t_ns, target_mono_ns)
         self._publish(JOY, conv.joystick(s, st))
         self._publish(CLIPPED, conv.clipped(s))
         tr = self.rig.truth()  # after what the controller waits for (the pots and the joystick) is out
@@ -482,6 +494,8 @@ class RigNode(runner.LogsRefusals, Node):
                 self.cycle_hook(k)
             target = self._m0_ns + (k + 1) * period
             self._sleep_until(ex, target)
+            if self._trace is not None:
+                self._trace.event("rig_wake", self._t0_ns + (k + 1) * period, target)
             skip = self._count_overrun(k, time.monotonic_ns() - target)
             self._serve_instant(skip)
             k = self.rig.k
@@ -495,6 +509,9 @@ class RigNode(runner.LogsRefusals, Node):
         self._m0_ns, self._t0_ns = time.monotonic_ns(), time.time_ns()  # time_ns: the ROS system clock
         self._inbox.clear()
         self._run_start_pub.publish(conv.stamp(self._t0_ns))
+        if self._trace is not None:
+            self._trace.meta.update(t0_ns=self._t0_ns, m0_ns=self._m0_ns, cycle_ns=self.cfg.cycle_ns,
+                                    delay_ns=self.cfg.delay_ns)
         self.get_logger().info(f"start: realtime, t_0 = {self._t0_ns} ns (wall), T = {self.cfg.cycle_ns} ns, "
                                f"SCHED_FIFO {self.priority_granted or 'not in use'}")
 
@@ -522,10 +539,18 @@ class RigNode(runner.LogsRefusals, Node):
         self._take_commands()
         tau = self._inbox[-1] if self._inbox else None  # the answer to sample k (stamped t_k)
         self._inbox.clear()
+        if self._trace is not None:
+            t_k = self.rig.t_ns
+            if tau is None:
+                self._trace.event("rig_miss", self._t0_ns + t_k)
+            else:
+                self._trace.event("rig_da", self._t0_ns + t_k, self._m0_ns + t_k + self.cfg.delay_ns)
         self._apply(tau)
         for _ in range(skip):  # the instants passed over: physics on, D/A held, no sample
             if self._finished():
                 break
+            if self._trace is not None:
+                self._trace.event("rig_skip", self._t0_ns + self.rig.t_ns)
             self._apply(None, sampled=False)
 
 

@@ -30,7 +30,7 @@ from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
-from rig_bus import diagnostics, fastpath, runner, topics
+from rig_bus import diagnostics, fastpath, runner, topics, trace
 from rig_bus.qos import KEPT_QOS, LATCHED_QOS, NO_EVENTS, QOS
 from rig_bus.stamp import to_ns
 from rosgraph_msgs.msg import Clock
@@ -85,13 +85,17 @@ class TrajectoryVirtualNode(runner.LogsRefusals, Node):
         self._stats_timer = self.create_timer(
             float(self._values["stats_period_s"]), self.publish_stats, clock=RosClock(clock_type=ClockType.STEADY_TIME)
         )
+        self._trace = None
         self._set_ros_time = None  # lockstep: the node's ROS time from the /clock it reads (rig_bus.runner)
         if self.lockstep:
             self._clock_sub = self.create_subscription(Clock, topics.CLOCK, self._on_clock, QOS)
             self._set_ros_time = fastpath.own_sim_clock(self)
         else:
             self.create_subscription(Time, RUN_START, self._on_run_start, RUN_START_QOS)
-            self.create_subscription(JointState, POTS, self._on_pots, QOS)
+            # HOGAN_TRACE_DIR: the per-cycle trace (rig_bus.trace); None (off): one test per step
+            self._trace = trace.open_trace(NODE_NAME)
+            self.create_subscription(JointState, POTS, self._on_pots if self._trace is None else self._on_pots_traced,
+                                     QOS)
         if self._values["rate_hz"] != defaults["rate_hz"]:
             self.get_logger().warn("rate_hz is deprecated and ignored: x0 answers each sample of the rig "
                                    "(/clock in lockstep, /rig/joint_pots in realtime)")
@@ -103,6 +107,8 @@ class TrajectoryVirtualNode(runner.LogsRefusals, Node):
         self._t_last = t
         msg = point_stamped(self._stream.position(t), stamp, self._values["frame_id"])
         self._pub.publish(msg)
+        if self._trace is not None:
+            self._trace.event("trj_pub", to_ns(stamp))
         self.counts["x0_published"] += 1
         if self._pub_marker.get_subscription_count():  # drawn only while someone reads it (as /rig/markers)
             self._marker.header = msg.header
@@ -148,6 +154,10 @@ class TrajectoryVirtualNode(runner.LogsRefusals, Node):
         pending, self._pending = self._pending, []
         for st in pending:
             self._answer(st)
+
+    def _on_pots_traced(self, msg: JointState, info: dict[str, Any]) -> None:
+        self._trace.event("trj_rx", to_ns(msg.header.stamp), self._trace.wall_to_mono(info["received_timestamp"]))
+        self._on_pots(msg)
 
     def _on_pots(self, msg: JointState) -> None:
         self.counts["samples_received"] += 1
