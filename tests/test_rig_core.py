@@ -491,3 +491,57 @@ def test_mechanism_speed_limit_matches_the_pure_function(cfg):
         for tau in ((5.0, 5.0), (-5.0, -5.0), (8.5, -0.1)):
             expect = speed_limited(np.array(tau), np.array([w1, w2]), 8.5, 10.0)
             np.testing.assert_allclose(mech.motor_torque(tau), expect, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("delay_cycles", [1, 2])
+def test_running_ahead_equals_command_then_advance(cfg, delay_cycles):
+    """Realtime's order (the cycle's physics first, its sample's command after: run_ahead, settle) gives
+    what lockstep's order (command, advance_cycle) gives: every sample, truth and watchdog event, with
+    misses, a watchdog trip and its recovery, a refused command and D/A saturation in the sequence."""
+    c = cfg.replace({"timing.delay_s": delay_cycles * cfg.timing.cycle_s, "watchdog_cycles": 3})
+    rng = np.random.default_rng(7)
+    plan = [None if 20 <= k < 26 or k % 17 == 0 else ([float("nan"), 0.0] if k == 40 else
+            ([40.0, -40.0] if k == 50 else rng.normal(0.0, 0.6, 2).tolist())) for k in range(120)]
+    a, b = Rig(c), Rig(c)
+    kinds = set()
+    assert b.can_run_ahead
+    for k, tau in enumerate(plan):
+        sa, sb = a.sample(), b.sample()
+        assert np.array_equal(sa.q_counts, sb.q_counts) and np.array_equal(sa.f_counts, sb.f_counts), k
+        ta, tb = a.truth(), b.truth()
+        assert np.array_equal(ta.q, tb.q) and np.array_equal(ta.qd, tb.qd), k
+        assert np.array_equal(ta.applied_torque, tb.applied_torque), k
+        b.run_ahead()
+        assert b.sample_ns == sa.t_ns and b.t_ns == sa.t_ns + c.cycle_ns
+        for rig, ahead in ((a, False), (b, True)):
+            try:
+                if ahead:
+                    rig.settle(tau)
+                elif tau is not None:
+                    rig.command(tau, sample_t=rig.t)
+            except DomainError:
+                assert k == 40
+            if not ahead:
+                rig.advance_cycle()
+        ev = [(e.t, e.kind, e.text) for e in a.pop_events()]
+        assert ev == [(e.t, e.kind, e.text) for e in b.pop_events()], k
+        kinds |= {e[1] for e in ev}
+        assert (a.missed_total, a.watchdog_tripped) == (b.missed_total, b.watchdog_tripped), k
+    assert a.missed_total > 6 and a.saturated_total == b.saturated_total > 0
+    assert kinds == {"watchdog_trip", "watchdog_recover", "dac_saturated"}, kinds
+
+
+def test_running_ahead_needs_a_delay_of_a_cycle_and_one_settle(cfg):
+    short = Rig(cfg.replace({"timing.delay_s": cfg.timing.cycle_s / 2}))
+    assert not short.can_run_ahead
+    with pytest.raises(ValueError, match="under one cycle"):
+        short.run_ahead()
+    rig = Rig(cfg)
+    with pytest.raises(RuntimeError, match="no cycle ran ahead"):
+        rig.settle(None)
+    rig.run_ahead()
+    for call in (rig.run_ahead, rig.advance_cycle, lambda: rig.command([0.0, 0.0])):
+        with pytest.raises(RuntimeError, match="ran ahead"):
+            call()
+    rig.settle([0.1, 0.0])
+    rig.advance_cycle()

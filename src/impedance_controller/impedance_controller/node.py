@@ -32,7 +32,6 @@ start (and on a change); what the OS granted is logged and in the stats; refused
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from typing import Any
@@ -43,6 +42,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rig_bus import diagnostics, fastpath, runner, topics, trace
+from rig_bus.priority import apply_realtime_priority
 from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -68,37 +68,6 @@ DIAG = topics.DIAGNOSTICS
 DIAG_ERROR = ("law_errors",)
 DIAG_WARN = ("stale", "samples_skipped", "samples_incomplete", "samples_superseded", "zero_torque_stale", "clipped",
              *(f"topics.{t}.refused" for t in _READERS))
-
-
-def apply_realtime_priority(priority: int) -> tuple[int, str]:
-    """Ask for SCHED_FIFO at `priority` (1-99) for every thread of this process (the DDS threads
-    deliver the inputs), or normal scheduling for 0. Returns (priority granted, 0 = none; a line
-    for the log). Never raises: a refusal (no CAP_SYS_NICE / RLIMIT_RTPRIO) is reported."""
-    if not hasattr(os, "sched_setscheduler"):
-        return 0, "realtime_priority: this OS has no sched_setscheduler; normal scheduling"
-    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
-    try:
-        tids = sorted(int(t) for t in os.listdir("/proc/self/task"))
-    except OSError:
-        tids = [0]
-    try:
-        for tid in tids:
-            try:
-                os.sched_setscheduler(tid, policy, os.sched_param(priority))
-            except ProcessLookupError:  # a thread that has ended meanwhile
-                pass
-    except OSError as exc:
-        if priority > 0:
-            try:  # back to normal for the threads already changed
-                for tid in tids:
-                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-            except OSError:
-                pass
-        return 0, f"realtime_priority {priority}: SCHED_FIFO refused by the OS ({exc}); normal scheduling"
-    if priority == 0:
-        return 0, "realtime_priority 0: normal scheduling"
-    got = os.sched_getparam(0).sched_priority if os.sched_getscheduler(0) == os.SCHED_FIFO else 0
-    return got, f"realtime_priority {priority}: SCHED_FIFO priority {got} granted for {len(tids)} threads"
 
 
 class ImpedanceControllerNode(runner.LogsRefusals, Node):

@@ -72,7 +72,7 @@ rig_sim:
       timeout_s: 30.0           # wall time; then it starts anyway, naming what is missing
       wait_for_readers: ""      # e.g. "trajectory_virtual": must read /rig/joint_pots and /rig/run_start (lockstep: /clock or the pots)
       wait_for_recorders: ""    # e.g. "hogan_recorder": must read every topic that has a publisher
-    realtime_priority: 0        # SCHED_FIFO 1-99 for the sampling thread, 0 = off (what is granted is logged)
+    realtime_priority: 0        # SCHED_FIFO 1-99 for every thread of the process, 0 = off (what is granted is logged)
     markers: true               # /rig/markers (MarkerArray, frame base) with every sample; false = off
     watchdog_cycles: 3          # missed commands in a row before zero torque (0 = off)
     duration_s: 0.0             # simulated run length, 0 = forever

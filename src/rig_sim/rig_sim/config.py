@@ -233,7 +233,7 @@ SPEC = Spec(NODE_NAME, (
     Param('duration_s', 'float', 's', 'simulated run length, s (0 = forever)', 0.0, 1000000000.0, dynamic=False),
     Param('autostart', 'bool', '', 'start stepping at once (else on the ~/start service), bool', dynamic=False),
     Param('exit_when_done', 'bool', '', 'exit 0 after duration_s, bool', dynamic=False),
-    Param('realtime_priority', 'int', '1', 'SCHED_FIFO priority asked for the sampling thread (1-99; 0 = off, the normal scheduler); what the OS grants is logged and in the stats, the rig runs on without it, 1', 0, 99, dynamic=False),
+    Param('realtime_priority', 'int', '1', 'SCHED_FIFO priority asked for every thread of the process, the sampling loop and DDS (1-99; 0 = off, the normal scheduler); what the OS grants is logged and in the stats, the rig runs on without it, 1', 0, 99, dynamic=False),
     Param('markers', 'bool', '', 'publish /rig/markers (visualization_msgs/MarkerArray of the true mechanism, tip, barrier and measured force, frame base) with every sample, bool; no effect on the physics', dynamic=False),
 ))
 

@@ -19,7 +19,9 @@ start.wait_for_recorders read its topics; then t_0 = the wall clock (ROS system 
 once on the latched /rig/run_start. Sample k is taken at the absolute instant t_k = t_0 + k T
 (integer ns; a loop that sleeps to each instant on the monotonic clock, never an rclpy timer), and
 every channel of sample k carries the stamp t_k exactly. At t_k the command answering sample k-1
-(the one stamped t_{k-1}) goes to the core, the physics advances to t_k, and sample k goes out. A
+(the one stamped t_{k-1}) goes to the core and sample k goes out; the physics of the cycle after it
+then runs at once (Rig.run_ahead: with a delay of at least one cycle no command acts inside its
+sample's cycle), so the next sample is out at its instant, not a cycle's physics after it. A
 wake-up at or after t_{k+1} is an overrun: it is counted with its lateness, the instants already
 passed are skipped (the physics runs over them with the D/A held; no sample, so no command is
 due: counted as instants_skipped, not as misses) and the rig serves the latest passed instant, on
@@ -35,7 +37,7 @@ has a reader.
 
 Parameters: every key of config/rig_sim.yaml (dotted names), declared with a description
 giving the unit and its range; they are fixed for a run (changes are refused with a reason).
-realtime_priority > 0 asks for SCHED_FIFO for the sampling thread (rig_sim.priority); what is granted is logged.
+realtime_priority > 0 asks for SCHED_FIFO for every thread of the process (rig_sim.priority); what is granted is logged.
 """
 from __future__ import annotations
 
@@ -175,7 +177,7 @@ class RigNode(runner.LogsRefusals, Node):
             if self._t0_ns is None:
                 self.counters["commands_before_start"] += 1  # e.g. a controller's zero torque while it waits
                 return
-            if stamp is not None and stamp != self._t0_ns + self.rig.t_ns:
+            if stamp is not None and stamp != self._t0_ns + self.rig.sample_ns:
                 self.counters["commands_late"] += 1
                 return
             self._inbox[:] = [tau]
@@ -221,9 +223,9 @@ class RigNode(runner.LogsRefusals, Node):
                 err = max(0, time.monotonic_ns() - target_mono_ns)
                 self._err_hist[min(err // ERR_BIN_NS, ERR_BINS)] += 1
                 self._err_max_ns = max(self._err_max_ns, err)
-        self._publish(POTS, conv.joint_pots(s, st))
         if self._trace is not None and target_mono_ns is not None:
             self._trace.event("rig_pub", self._t0_ns + s.t_ns, target_mono_ns)
+        self._publish(POTS, conv.joint_pots(s, st))
         self._publish(JOY, conv.joystick(s, st))
         self._publish(CLIPPED, conv.clipped(s))
         tr = self.rig.truth()  # after what the controller waits for (the pots and the joystick) is out
@@ -277,6 +279,23 @@ class RigNode(runner.LogsRefusals, Node):
         self.counters["cycles"] += 1
         if tau is None:
             self.counters["commands_missed"] += self.rig.missed_total - missed_before
+        self._log_events()
+
+    def _settle(self, tau: list[float] | None) -> None:
+        """Realtime, the cycle ran ahead: the command for its sample (or none) to the core, and its watchdog."""
+        missed_before = self.rig.missed_total
+        try:
+            self.rig.settle(tau)
+        except DomainError as exc:
+            self.counters["commands_refused"] += 1
+            self.get_logger().warn(f"refused torque command at t={self.rig.sample_ns * 1e-9:.3f} s: {exc} "
+                                   f"({self.counters['commands_refused']} refused so far)",
+                                   throttle_duration_sec=1.0)
+        if tau is None:
+            self.counters["commands_missed"] += self.rig.missed_total - missed_before
+        self._log_events()
+
+    def _log_events(self) -> None:
         for ev in self.rig.pop_events():
             if ev.kind == "watchdog_trip":
                 self.counters["watchdog_trips"] += 1
@@ -489,6 +508,7 @@ class RigNode(runner.LogsRefusals, Node):
         self._start_clock()
         k = 0  # index of the instant served last (= rig.k)
         self._publish_sample(self._m0_ns)
+        self._run_ahead()
         while rclpy.ok(context=ctx):
             if self.cycle_hook is not None:
                 self.cycle_hook(k)
@@ -503,6 +523,17 @@ class RigNode(runner.LogsRefusals, Node):
                 self._finish()
                 return
             self._publish_sample(self._m0_ns + k * period)
+            self._run_ahead()
+
+    def _run_ahead(self) -> None:
+        """The physics of the cycle after the sample just out, now (Rig.run_ahead: with a delay of at least
+        one cycle its command cannot act inside it), so that the next sample goes out at its instant,
+        not a cycle's physics after it. A delay under one cycle: the physics runs after the command."""
+        if not self.rig.can_run_ahead:
+            return
+        self.rig.run_ahead()
+        runner.raise_pending_interrupt()  # a signal that landed in pymunk's collision callback was swallowed there
+        self.counters["cycles"] += 1
 
     def _start_clock(self) -> None:
         """t_0 now on both clocks, published on the latched /rig/run_start."""
@@ -540,12 +571,15 @@ class RigNode(runner.LogsRefusals, Node):
         tau = self._inbox[-1] if self._inbox else None  # the answer to sample k (stamped t_k)
         self._inbox.clear()
         if self._trace is not None:
-            t_k = self.rig.t_ns
+            t_k = self.rig.sample_ns
             if tau is None:
                 self._trace.event("rig_miss", self._t0_ns + t_k)
             else:
                 self._trace.event("rig_da", self._t0_ns + t_k, self._m0_ns + t_k + self.cfg.delay_ns)
-        self._apply(tau)
+        if self.rig.sample_ns != self.rig.t_ns:  # the cycle ran ahead: the command and the watchdog only
+            self._settle(tau)
+        else:
+            self._apply(tau)
         for _ in range(skip):  # the instants passed over: physics on, D/A held, no sample
             if self._finished():
                 break

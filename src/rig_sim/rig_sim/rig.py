@@ -5,6 +5,7 @@
     tr = rig.truth()                  # ground truth at t_k
     rig.command(tau, sample_t=s.t)    # D/A: validated, quantised, out at t_k + delay, held
     rig.advance_cycle()               # physics t_k -> t_k + T in `substeps` steps
+    rig.run_ahead(); rig.settle(tau)  # realtime, delay >= T: the physics first, sample k's command after
 
 LSI-11/23 timing: the A/D samples at t_k = k T; the torque computed from sample k goes out at
 t_k + delay_s (default one cycle, 9 ms) and is held (zero-order hold) until the next output.
@@ -16,6 +17,13 @@ would have gone out, and the next command resumes normal output. It arms at the 
 ones included): before any, the D/A is at its initial zero anyway, and misses of a graph still warming up
 (counted) are no trip. Events (trips, recoveries,
 D/A saturation) are queued for the caller (`pop_events()`).
+
+Running ahead (realtime): with a delay of at least one cycle, the command answering sample k cannot
+reach the arm before t_k + T, so the physics of the cycle t_k -> t_k + T does not depend on it.
+`run_ahead()` runs that physics at once (right after sample k is out); `settle(tau)` then hands over
+sample k's command (or none: a miss) and settles its watchdog, scheduling exactly as `command` +
+`advance_cycle` would: the same D/A instants, the same physics, so the rig can take sample k+1 at its
+instant instead of after a cycle's physics.
 
 Physics step: `physics.substeps` per cycle (default 36, 0.25 ms); chosen by the convergence
 study in tests/test_rig_core.py (contact transient and free motion at N vs 2N sub-steps).
@@ -113,6 +121,7 @@ class Rig:
         self.saturated_total = 0
         self.watchdog_tripped = False
         self._events: list[RigEvent] = []
+        self._ahead_ns: int | None = None  # t_k of the sample whose cycle ran ahead (run_ahead), to settle
 
     # ---- time --------------------------------------------------------------------------------
     @property
@@ -169,18 +178,64 @@ class Rig:
         Returns the quantised torque that will go out. A second command for the same sample
         replaces the first while it is still pending.
         """
+        if self._ahead_ns is not None:
+            raise RuntimeError("the cycle ran ahead: its sample's command goes through settle()")
         self._armed = True  # a controller is there (a refused command arms the watchdog too)
         arr = validate_torque(tau, "torque command")
         if sample_t is not None:
             if not math.isfinite(sample_t) or abs(sample_t * 1e9 - self.t_ns) > 0.5 * self._step_ns:
                 raise ValueError(f"sample_t={sample_t} s is not the current sample instant t_k={self.t} s")
+        return self._put(arr, self.t_ns)
+
+    def _put(self, arr: np.ndarray, sample_ns: int) -> np.ndarray:
+        """A validated command for the sample at sample_ns: saturated, quantised, out at sample_ns + delay."""
         counts, sat = dac_counts(arr, self.cfg.dac)
         if sat:
             self.saturated_total += 1
-            self._events.append(RigEvent(self.t, "dac_saturated", f"D/A saturated: {arr.tolist()} N m"))
-        self._dac.schedule(self.t_ns + self._delay_ns, counts)
+            self._events.append(RigEvent(sample_ns * 1e-9, "dac_saturated", f"D/A saturated: {arr.tolist()} N m"))
+        self._dac.schedule(sample_ns + self._delay_ns, counts)
         self._answered = True
         return counts * self._dac_lsb
+
+    # ---- running ahead (realtime) --------------------------------------------------------------
+    @property
+    def can_run_ahead(self) -> bool:
+        """The delay is at least one cycle: no command reaches the arm inside the cycle of its sample."""
+        return self._delay_ns >= self._n * self._step_ns
+
+    @property
+    def sample_ns(self) -> int:
+        """t_k of the sample whose command is due: t_ns, or the sample whose cycle ran ahead, ns."""
+        return self.t_ns if self._ahead_ns is None else self._ahead_ns
+
+    def run_ahead(self) -> None:
+        """The physics of the cycle t_k -> t_k + T now, before sample k's command is in (see the module
+        docstring); `settle` takes that command afterwards. ValueError if the delay is under one cycle."""
+        if not self.can_run_ahead:
+            raise ValueError(f"delay {self._delay_ns} ns is under one cycle: sample k's command acts inside its cycle")
+        if self._ahead_ns is not None:
+            raise RuntimeError("the cycle ran ahead already; settle() its sample first")
+        t_k = self.t_ns
+        self._physics(False)
+        self._ahead_ns = t_k
+
+    def settle(self, tau: object | None) -> np.ndarray | None:
+        """The command answering the sample whose cycle ran ahead (None: none came, a miss), then that
+        sample's watchdog, as `command` and `advance_cycle` settle them. DomainError on a bad command
+        (nothing reaches the D/A; it counts as no answer, the watchdog is settled all the same)."""
+        t_k = self._ahead_ns
+        if t_k is None:
+            raise RuntimeError("no cycle ran ahead")
+        self._ahead_ns = None
+        out = None
+        try:
+            if tau is not None:
+                self._armed = True
+                out = self._put(validate_torque(tau, "torque command"), t_k)
+        finally:
+            self._watchdog(t_k)
+            self._answered = False
+        return out
 
     # ---- physics -------------------------------------------------------------------------------
     def advance_cycle(self, log: bool = False, sampled: bool = True) -> CycleLog | None:
@@ -190,9 +245,15 @@ class Rig:
         an instant the realtime rig passed over without publishing a sample (an overrun) has
         no command to wait for, so it is neither a miss nor an answer; the D/A holds.
         """
+        if self._ahead_ns is not None:
+            raise RuntimeError("the cycle ran ahead already; settle() its sample first")
         if sampled:
-            self._watchdog()
+            self._watchdog(self.t_ns)
         self._answered = False
+        return self._physics(log)
+
+    def _physics(self, log: bool) -> CycleLog | None:
+        """Physics from t_k to t_k + T, switching the D/A at its instants."""
         mech = self.mech
         mech.impulse_on_barrier[:] = 0.0
         dac = self._dac
@@ -229,24 +290,26 @@ class Rig:
             return CycleLog(np.array(ts, dtype=np.int64), np.array(taus), np.array(mots))
         return None
 
-    def _watchdog(self) -> None:
+    def _watchdog(self, sample_ns: int) -> None:
+        """Settle the watchdog for the sample at sample_ns (answered or not)."""
         wd = self.cfg.watchdog_cycles
+        t = sample_ns * 1e-9
         if self._answered:
             if self.watchdog_tripped:
                 self.watchdog_tripped = False
-                self._events.append(RigEvent(self.t, "watchdog_recover",
-                                             f"torque commands resumed at t={self.t:.3f} s: D/A output restored"))
+                self._events.append(RigEvent(t, "watchdog_recover",
+                                             f"torque commands resumed at t={t:.3f} s: D/A output restored"))
             self.missed_in_row = 0
             return
         self.missed_in_row += 1
         self.missed_total += 1
         if wd > 0 and self.missed_in_row >= wd and not self.watchdog_tripped and self._armed:
             self.watchdog_tripped = True
-            self._dac.schedule(self.t_ns + self._delay_ns, np.zeros(2, dtype=np.int64))
+            self._dac.schedule(sample_ns + self._delay_ns, np.zeros(2, dtype=np.int64))
             self._events.append(RigEvent(
-                self.t, "watchdog_trip",
+                t, "watchdog_trip",
                 f"no torque command for {self.missed_in_row} cycles: D/A to zero at "
-                f"t={(self.t_ns + self._delay_ns) * 1e-9:.3f} s"))
+                f"t={(sample_ns + self._delay_ns) * 1e-9:.3f} s"))
 
     def pop_events(self) -> list[RigEvent]:
         """Events since the last call, oldest first."""
