@@ -124,11 +124,11 @@ def load_dir(d: Path) -> dict[str, NodeTrace]:
     return out
 
 
-STAGES = ("rig late", "pots delivery", "controller wake-up (pots)", "joystick delivery",
+STAGES = ("rig wake-up", "rig work", "pots delivery", "controller wake-up (pots)", "joystick delivery",
           "controller wake-up (joystick)", "x0: delivery to trajectory_virtual", "x0: trajectory_virtual wake-up",
           "x0: trajectory_virtual work", "x0: delivery to the controller", "controller wake-up (x0)",
           "controller compute", "torque delivery")
-STAGE_NODE = {"rig late": "rig_sim", "controller wake-up (pots)": "impedance_controller",
+STAGE_NODE = {"rig wake-up": "rig_sim", "rig work": "rig_sim", "controller wake-up (pots)": "impedance_controller",
               "controller wake-up (joystick)": "impedance_controller",
               "controller wake-up (x0)": "impedance_controller",
               "controller compute": "impedance_controller", "x0: trajectory_virtual wake-up": "trajectory_virtual",
@@ -140,6 +140,8 @@ def sample_paths(tr: dict[str, NodeTrace]) -> list[dict[str, Any]]:
     made the instant, and the rig's take instant."""
     rig, ctl, trj = tr["rig_sim"], tr["impedance_controller"], tr["trajectory_virtual"]
     pub, da, miss = rig.first("rig_pub"), rig.first("rig_da"), rig.first("rig_miss")
+    wake = rig.first("rig_wake")
+    wake_stamps = np.array(sorted(wake), dtype=np.int64)
     cmd = rig.first("rig_cmd_rx")
     rx = {k: ctl.first(f"ctl_rx_{k}") for k in ("pots", "joy", "x0")}
     tau, skip = ctl.first("ctl_tau"), ctl.first("ctl_skip")
@@ -172,7 +174,14 @@ def sample_paths(tr: dict[str, NodeTrace]) -> list[dict[str, Any]]:
             arrive["x0"] = cb
         else:
             arrive["x0"] = None
-        stages = [("rig late", target, p_mono)]
+        # the wake-up that served s: the latest for an instant at or before s (an overrun serves a later one)
+        i = int(np.searchsorted(wake_stamps, s, "right")) - 1
+        if i >= 0:
+            w = wake[int(wake_stamps[i])][0]
+            stages = [("rig wake-up", target, w), ("rig work", w, p_mono)]
+        else:
+            stages = [("rig wake-up", target, p_mono)]
+        rig_stages = list(stages)
         absent = [k for k, v in arrive.items() if v is None]
         if absent:  # an input never reached the controller: its path is the critical one, as far as it got
             k = absent[0]
@@ -195,7 +204,10 @@ def sample_paths(tr: dict[str, NodeTrace]) -> list[dict[str, Any]]:
             stages.append(("controller compute", arrive[last], end))
             if s in tau:
                 stages.append(("torque delivery", tau[s][0], cmd[s][1] if s in cmd else take))
-        out.append({"stamp": s, "made": made, "take": take, "stages": stages, "answered": s in tau,
+        every = rig_stages + [st for k in paths for st in paths[k]] + [st for st in stages[len(rig_stages):]
+                                                                      if st[0] in ("controller compute",
+                                                                                   "torque delivery")]
+        out.append({"stamp": s, "made": made, "take": take, "stages": stages, "every": every, "answered": s in tau,
                     "given_up": s in skip, "critical": last, "rig_late": p_mono - target})
     return out
 
@@ -205,11 +217,12 @@ def classify(tr: dict[str, NodeTrace], paths: list[dict[str, Any]]) -> dict[str,
     dur: dict[str, list[int]] = {n: [] for n in STAGES}
     for p in paths:
         if p["made"]:
-            for name, a, b in p["stages"]:
+            for name, a, b in p["every"]:
                 dur[name].append(b - a)
     med = {n: float(np.median(v)) if v else 0.0 for n, v in dur.items()}
 
     def name_cause(name: str, a: int, b: int, excess: float) -> str:
+        excess = excess if excess > 0 else b - a  # no stage over its median: the whole stage is the basis
         node = STAGE_NODE.get(name)
         if node is None:  # a delivery: DDS's threads in two processes; GC cannot stop those
             return f"DDS: {name}"
@@ -218,9 +231,9 @@ def classify(tr: dict[str, NodeTrace], paths: list[dict[str, Any]]) -> dict[str,
             return f"GC pause ({node})"
         if nt.run_wait(a, b) >= 0.5 * excess:
             return f"machine: {node} runnable, not running"
-        if name == "rig late":
-            return "rig sampling thread late: " + ("its own work (CPU)" if nt.cpu_in(a, b) >= 0.5 * excess
-                                                   else "slept past the instant")
+        if name == "rig wake-up":
+            return "rig sampling thread woke late: " + ("busy in a callback (CPU)" if nt.cpu_in(a, b) >= 0.5 * excess
+                                                        else "slept past the instant")
         return name
 
     misses: dict[str, int] = {}
@@ -245,13 +258,14 @@ def classify(tr: dict[str, NodeTrace], paths: list[dict[str, Any]]) -> dict[str,
         if not w:
             continue
         m, a = min(w)
-        c = name_cause("rig late", a, m, m - a)
+        c = name_cause("rig wake-up", a, m, m - a)
         skipped[c] = skipped.get(c, 0) + 1
     late: dict[str, int] = {}
     for p in paths:
         if p["rig_late"] > LATE_SAMPLE_S * 1e9:
-            a, b = p["stages"][0][1], p["stages"][0][2]
-            c = name_cause("rig late", a, b, b - a)
+            rs = [st for st in p["stages"] if st[0].startswith("rig ")]
+            best = max(rs, key=lambda st: (st[2] - st[1]) - med[st[0]])
+            c = name_cause(best[0], best[1], best[2], (best[2] - best[1]) - med[best[0]])
             late[c] = late.get(c, 0) + 1
     q = {n: ({"p50_ms": float(np.percentile(v, 50)) * 1e-6, "p99_ms": float(np.percentile(v, 99)) * 1e-6,
               "max_ms": float(np.max(v)) * 1e-6, "n": len(v)} if v else {"n": 0}) for n, v in dur.items()}

@@ -150,7 +150,7 @@ class RigNode(runner.LogsRefusals, Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_timer(1.0, self.publish_stats)
         self.started = self.cfg.autostart
-        self._waiter: fastpath.Spinner | fastpath.StockSpinner | None = None  # the lockstep loop's (run_lockstep)
+        self._waiter: fastpath.Spinner | fastpath.StockSpinner | None = None  # the loop's (run_lockstep, run_realtime)
         self.done = False
         self._duration_ns = int(round(self.cfg.duration_s * 1e9))
         self.get_logger().info(
@@ -313,8 +313,8 @@ class RigNode(runner.LogsRefusals, Node):
         self.publish_stats()
         self.flush()
         self.get_logger().info(f"done at t={self.rig.t:.3f} s: {conv.stats(self.stats()).data}")
-        if self._waiter is not None:  # wake-ups of the lockstep loop (benchmarks/bench_graph.py)
-            self.get_logger().info(f"lockstep waiter: {self._waiter.counts}")
+        if self._waiter is not None:  # wake-ups of the loop (benchmarks/bench_graph.py)
+            self.get_logger().info(f"{self.cfg.mode} waiter: {self._waiter.counts}")
 
     def flush(self, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
         """Wait (bounded) until every reliable reader has acknowledged every message."""
@@ -474,9 +474,10 @@ class RigNode(runner.LogsRefusals, Node):
         self.rt_stats["start_wait_s"] = time.monotonic() - t0
         self.rt_stats["start_missing"] = missing
 
-    def _sleep_until(self, ex: SingleThreadedExecutor, target_mono_ns: int) -> None:
+    def _sleep_until(self, ex: fastpath.Spinner | fastpath.StockSpinner, target_mono_ns: int) -> None:
         """Serve callbacks until a margin before the instant, then sleep to it exactly; at least one
-        executor pass per cycle (stats timer, services), however short the cycle."""
+        executor pass per cycle (stats timer, services), however short the cycle. `ex`: the loop's
+        rig_bus.fastpath spinner (the executor's work without its wait-set rebuild per wake-up)."""
         margin = min(SPIN_MARGIN_NS, self.cfg.cycle_ns // 4)
         spun = False
         while True:
@@ -484,12 +485,12 @@ class RigNode(runner.LogsRefusals, Node):
             if left <= 0:
                 break
             if left > margin:
-                ex.spin_once(timeout_sec=(left - margin) * 1e-9)
+                ex.spin_once((left - margin) * 1e-9)
                 spun = True
             else:
                 time.sleep(left * 1e-9)
         if not spun:
-            ex.spin_once(timeout_sec=0.0)
+            ex.spin_once(0.0)
 
     def _take_commands(self) -> None:
         """Take every command already delivered, now (the executor may not have got to them yet)."""
@@ -505,6 +506,7 @@ class RigNode(runner.LogsRefusals, Node):
         if not rclpy.ok(context=ctx):
             return
         period = self.cfg.cycle_ns
+        waiter = self._waiter = fastpath.spinner(ex)
         self._start_clock()
         k = 0  # index of the instant served last (= rig.k)
         self._publish_sample(self._m0_ns)
@@ -513,7 +515,7 @@ class RigNode(runner.LogsRefusals, Node):
             if self.cycle_hook is not None:
                 self.cycle_hook(k)
             target = self._m0_ns + (k + 1) * period
-            self._sleep_until(ex, target)
+            self._sleep_until(waiter, target)
             if self._trace is not None:
                 self._trace.event("rig_wake", self._t0_ns + (k + 1) * period, target)
             skip = self._count_overrun(k, time.monotonic_ns() - target)
