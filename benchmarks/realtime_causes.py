@@ -272,8 +272,16 @@ def classify(tr: dict[str, NodeTrace], paths: list[dict[str, Any]]) -> dict[str,
     gcs = {n: {"pauses": int(len(t.gc)), "max_ms": float((t.gc[:, 1] - t.gc[:, 0]).max() * 1e-6) if len(t.gc) else 0.0,
                "gen2": int((t.gc[:, 2] == 2).sum()) if len(t.gc) else 0} for n, t in tr.items()}
     total = [p["take"] - p["stages"][0][1] for p in paths if p["answered"]]
+    cmd = tr["rig_sim"].first("rig_cmd_rx")
+    s2t = np.array([cmd[p["stamp"]][1] - p["stages"][0][1] for p in paths if p["stamp"] in cmd], dtype=float) * 1e-6
+    err = np.array([p["rig_late"] for p in paths], dtype=float) * 1e-6
+
+    def pct(x: np.ndarray) -> dict[str, float]:
+        return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(x.max())} \
+            if x.size else {}
     return {"samples": len(paths), "missed": sum(1 for p in paths if not p["made"]), "miss_causes": misses,
             "skip_causes": skipped, "late_sample_causes": late, "stages": q, "gc": gcs,
+            "sample_to_torque_ms": pct(s2t), "instant_error_ms": pct(err),
             "miss_detail": miss_detail[:200], "take_minus_instant_p50_ms":
                 float(np.median(total)) * 1e-6 if total else float("nan")}
 
@@ -406,17 +414,70 @@ def report(res: dict[str, Any]) -> list[str]:
     return L
 
 
+CASES = [(rec, prio, busy) for busy in (0, 2) for rec in (True, False) for prio in (0, 50)]
+
+
+def one_case(duration_s: float, rec: bool, prio: int, busy: int, out: Path) -> dict[str, Any]:
+    """One traced by-hand run with its figures and its cause table."""
+    loop0 = python_loop_s()
+    res = run_by_hand(duration_s, out, rec, prio, busy)
+    res["python_loop_s"] = [loop0, python_loop_s()]
+    res["causes"] = analyse(out / "trace")
+    return res
+
+
+def cases_table(results: list[dict[str, Any]]) -> list[str]:
+    """The cases side by side (Markdown), with the load and the pure-Python loop beside each."""
+    L = ["| recorder | SCHED_FIFO (granted rig / controller) | busy | 1-min load | Python loop, s | missed | "
+         "skipped | watchdog trips | sample-instant error p50 / p99 / max, ms | sample-to-torque p50 / p99, ms | "
+         "CPU, % of a core: recorder / rig / controller / trajectory |", "|" + "---|" * 11]
+    for r in results:
+        c, rig, cpu = r["causes"], r["rig"], r["cpu_share"]
+        ie, st = c["instant_error_ms"], c["sample_to_torque_ms"]
+        prio = f"{r['priority']} ({rig.get('realtime_priority_granted')} / " \
+               f"{r['controller'].get('realtime_priority_granted')})" if r["priority"] else "off"
+        L.append(f"| {'yes' if r['recorder'] else 'no'} | {prio} | {r['busy']} | {r['load_1min'][0]:.2f} | "
+                 f"{r['python_loop_s'][0]:.2f} | {rig.get('commands_missed')} of {rig.get('cycles')} | "
+                 f"{rig.get('instants_skipped')} | {rig.get('watchdog_trips')} | "
+                 f"{ie['p50']:.2f} / {ie['p99']:.2f} / {ie['max']:.1f} | {st['p50']:.2f} / {st['p99']:.2f} | "
+                 + " / ".join("-" if n not in cpu else f"{cpu[n] * 100:.0f}" for n in
+                              ("recorder", "rig_sim", "impedance_controller", "trajectory_virtual")) + " |")
+    return L
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("trace_dir", nargs="?", type=Path, help="a traced run's HOGAN_TRACE_DIR (without --run)")
     ap.add_argument("--run", action="store_true", help="make a traced run of the by-hand recipe first")
     ap.add_argument("--duration", type=float, default=60.0, help="s of the rig's run (--run)")
     ap.add_argument("--no-recorder", action="store_true", help="without hogan-record (--run)")
-    ap.add_argument("--priority", type=int, default=0, help="realtime_priority of the rig and the controller (--run)")
+    ap.add_argument("--priority", type=int, default=0,
+                    help="realtime_priority of the rig and the controller (--run; --cases: of its FIFO cases, "
+                         "default 50)")
     ap.add_argument("--busy", type=int, default=0, help="busy processes beside the graph (--run)")
     ap.add_argument("--out", type=Path, help="where the run's logs, bag and traces go (--run; default: a temp dir)")
     ap.add_argument("--json", type=Path, help="write the results as JSON here")
+    ap.add_argument("--cases", action="store_true",
+                    help="every case side by side: recorder on/off x SCHED_FIFO off/--priority x busy 0/2")
     args = ap.parse_args()
+    if args.cases and not args.priority:
+        args.priority = 50
+    if args.cases:
+        out = args.out or Path(tempfile.mkdtemp(prefix="hogan-rt-cases-"))
+        results = []
+        for rec, prio, busy in CASES:
+            prio = args.priority if prio else 0
+            print(f"case: recorder {rec}, SCHED_FIFO {prio or 'off'}, busy {busy}", file=sys.stderr, flush=True)
+            results.append(one_case(args.duration, rec, prio, busy,
+                                    out / f"rec{int(rec)}_fifo{prio}_busy{busy}"))
+        print("\n".join(cases_table(results)))
+        for r in results:
+            print(f"\nrecorder {r['recorder']}, SCHED_FIFO {r['priority'] or 'off'}, busy {r['busy']}, "
+                  f"load {r['load_1min'][0]:.2f}:")
+            print("\n".join(cause_table(r["causes"])))
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=1, default=float))
+        return
     if args.run:
         out = args.out or Path(tempfile.mkdtemp(prefix="hogan-rt-causes-"))
         loop0 = python_loop_s()

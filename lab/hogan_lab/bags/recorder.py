@@ -279,12 +279,14 @@ class RecorderRun:
             self._next_flush = now + self.flush_period_s
 
     def drain(self, executor: Any, quiet_s: float = DRAIN_QUIET_S, max_s: float = DRAIN_MAX_S) -> None:
-        """Take what DDS already delivered: spin until quiet_s pass without a message (at most max_s)."""
+        """Take what DDS already delivered: spin until quiet_s pass without a message (at most max_s).
+        `executor`: an rclpy executor or a rig_bus.fastpath spinner (its spin_once takes seconds)."""
         rec = self.rec
         t_end = time.monotonic() + max_s
         quiet_since, last = time.monotonic(), rec.received
+        spin = executor.spin_once
         while time.monotonic() < t_end and time.monotonic() - quiet_since < quiet_s:
-            executor.spin_once(timeout_sec=0.02)
+            spin(0.02)
             if rec.received != last:
                 last, quiet_since = rec.received, time.monotonic()
 
@@ -319,6 +321,7 @@ def record(
         if v <= 0:
             raise ValueError(f"{name} must be > 0 s (got {v})")
     from rclpy.executors import SingleThreadedExecutor
+    from rig_bus.fastpath import spinner
 
     stop = stop or threading.Event()
     bag = Path(output)
@@ -338,14 +341,19 @@ def record(
         executor.add_node(rec.node)
         log(f"recording into {bag} (if this process is killed: {RECOVER_HINT.format(bag=bag)})")
         run = RecorderRun(rec, required, ready_file, discovery_period_s, flush_period_s, log)
+        # The messages through rig_bus.fastpath's spinner: one wait takes a message of every ready reader,
+        # where the executor's spin_once rebuilds its wait set in Python for each message (about 0.2 ms, at
+        # 11 topics of 111 Hz most of a realtime recorder's CPU). Its service clients (the parameter
+        # snapshots) and the rest go through the executor at every pass (0.1 s).
+        waiter = spinner(executor)
         t0 = time.monotonic()
         while not stop.is_set():
             now = time.monotonic()
             if duration_s is not None and now - t0 >= duration_s:
                 break
             run.step(now)
-            executor.spin_once(timeout_sec=min(0.05, discovery_period_s))
-        run.drain(executor)
+            waiter.spin_once(min(0.05, discovery_period_s))
+        run.drain(waiter)
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
