@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+from rig_bus.fastpath import spinner
 from rig_bus.stamp import to_ns
 from hogan_lab.bags.format import (DEFAULT_CHUNK_BYTES, NODE_PARAM_CHANGES_SECTION, NODE_PARAMS_SECTION,
                                    PARAMETER_EVENTS, RECOVER_HINT)
@@ -321,7 +322,6 @@ def record(
         if v <= 0:
             raise ValueError(f"{name} must be > 0 s (got {v})")
     from rclpy.executors import SingleThreadedExecutor
-    from rig_bus.fastpath import spinner
 
     stop = stop or threading.Event()
     bag = Path(output)

@@ -111,7 +111,7 @@ class Trace:
             gc.callbacks.remove(self._on_gc)
         except ValueError:
             pass
-        import numpy as np
+        import numpy as np  # local import: rig_bus needs numpy only to write a trace (its nodes have it)
 
         rows = np.frombuffer(self._rows, dtype=np.int64).reshape(-1, len(COLUMNS)) if self._rows else \
             np.zeros((0, len(COLUMNS)), np.int64)
@@ -131,7 +131,7 @@ def open_trace(node: str, environ: dict[str, str] | None = None) -> Trace | None
 
 def load(path: Path) -> tuple[Any, dict[str, Any]]:
     """A trace file: (rows as an int64 array (n, 6), meta)."""
-    import numpy as np
+    import numpy as np  # local import: as in Trace.save
 
     with np.load(path) as z:
         return z["rows"], json.loads(str(z["meta"]))
