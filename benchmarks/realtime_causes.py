@@ -331,7 +331,7 @@ def _stats_line(log: Path, name: str) -> dict[str, Any]:
 
 
 def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: int = 0, busy: int = 0,
-                log=lambda s: print(s, file=sys.stderr, flush=True)) -> dict[str, Any]:
+                trajectory_priority: bool = False) -> dict[str, Any]:
     """The README's realtime recipe by hand, traced into out/trace; the rig's counters and CPU shares."""
     import subprocess
 
@@ -343,7 +343,8 @@ def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: i
     prio = ["-p", f"realtime_priority:={priority}"] if priority else []
     argv = {
         "recorder": [console_script("hogan-record"), "--all", "-o", str(out / "bag")],
-        "trajectory_virtual": [console_script("trajectory_virtual"), "--ros-args"],
+        "trajectory_virtual": [console_script("trajectory_virtual"), "--ros-args",
+                               *(prio if trajectory_priority else [])],
         "impedance_controller": [console_script("impedance_controller"), "--ros-args", "-p", "mode:=realtime", *prio],
         "rig_sim": [console_script("rig_sim"), "--ros-args", "-p", "mode:=realtime", "-p", "autostart:=true",
                     "-p", f"duration_s:={duration_s}", "-p", "start.wait_for_readers:=trajectory_virtual",
@@ -356,7 +357,8 @@ def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: i
         del r[i - 1:i + 1]
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
             for _ in range(busy)]
-    res: dict[str, Any] = {"duration_s": duration_s, "recorder": recorder, "priority": priority, "busy": busy}
+    res: dict[str, Any] = {"duration_s": duration_s, "recorder": recorder, "priority": priority, "busy": busy,
+                           "trajectory_priority": bool(priority and trajectory_priority)}
     try:
         with lease_domain() as lease:
             env = ros_env(lease.domain_id)
@@ -417,10 +419,10 @@ def report(res: dict[str, Any]) -> list[str]:
 CASES = [(rec, prio, busy) for busy in (0, 2) for rec in (True, False) for prio in (0, 50)]
 
 
-def one_case(duration_s: float, rec: bool, prio: int, busy: int, out: Path) -> dict[str, Any]:
+def one_case(duration_s: float, rec: bool, prio: int, busy: int, out: Path, trj: bool = False) -> dict[str, Any]:
     """One traced by-hand run with its figures and its cause table."""
     loop0 = python_loop_s()
-    res = run_by_hand(duration_s, out, rec, prio, busy)
+    res = run_by_hand(duration_s, out, rec, prio, busy, trj)
     res["python_loop_s"] = [loop0, python_loop_s()]
     res["causes"] = analyse(out / "trace")
     return res
@@ -429,13 +431,16 @@ def one_case(duration_s: float, rec: bool, prio: int, busy: int, out: Path) -> d
 def cases_table(results: list[dict[str, Any]]) -> list[str]:
     """The cases side by side (Markdown), with the load and the pure-Python loop beside each."""
     L = ["| recorder | SCHED_FIFO (granted rig / controller) | busy | 1-min load | Python loop, s | missed | "
-         "skipped | watchdog trips | sample-instant error p50 / p99 / max, ms | sample-to-torque p50 / p99, ms | "
+         "skipped | watchdog trips | sample-instant error (rig's stats) p50 / p99 / max, ms | "
+         "sample-to-torque p50 / p99, ms | "
          "CPU, % of a core: recorder / rig / controller / trajectory |", "|" + "---|" * 11]
     for r in results:
         c, rig, cpu = r["causes"], r["rig"], r["cpu_share"]
-        ie, st = c["instant_error_ms"], c["sample_to_torque_ms"]
+        st = c["sample_to_torque_ms"]
+        ie = {k: v * 1e3 for k, v in (rig.get("instant_error_s") or {}).items() if k != "n"}  # the rig's own count
         prio = f"{r['priority']} ({rig.get('realtime_priority_granted')} / " \
-               f"{r['controller'].get('realtime_priority_granted')})" if r["priority"] else "off"
+               f"{r['controller'].get('realtime_priority_granted')}" \
+               f"{', trajectory too' if r.get('trajectory_priority') else ''})" if r["priority"] else "off"
         L.append(f"| {'yes' if r['recorder'] else 'no'} | {prio} | {r['busy']} | {r['load_1min'][0]:.2f} | "
                  f"{r['python_loop_s'][0]:.2f} | {rig.get('commands_missed')} of {rig.get('cycles')} | "
                  f"{rig.get('instants_skipped')} | {rig.get('watchdog_trips')} | "
@@ -455,6 +460,8 @@ def main() -> None:
                     help="realtime_priority of the rig and the controller (--run; --cases: of its FIFO cases, "
                          "default 50)")
     ap.add_argument("--busy", type=int, default=0, help="busy processes beside the graph (--run)")
+    ap.add_argument("--trajectory-priority", action="store_true",
+                    help="trajectory_virtual at --priority too (its realtime_priority parameter)")
     ap.add_argument("--out", type=Path, help="where the run's logs, bag and traces go (--run; default: a temp dir)")
     ap.add_argument("--json", type=Path, help="write the results as JSON here")
     ap.add_argument("--cases", action="store_true",
@@ -469,7 +476,7 @@ def main() -> None:
             prio = args.priority if prio else 0
             print(f"case: recorder {rec}, SCHED_FIFO {prio or 'off'}, busy {busy}", file=sys.stderr, flush=True)
             results.append(one_case(args.duration, rec, prio, busy,
-                                    out / f"rec{int(rec)}_fifo{prio}_busy{busy}"))
+                                    out / f"rec{int(rec)}_fifo{prio}_busy{busy}", args.trajectory_priority))
         print("\n".join(cases_table(results)))
         for r in results:
             print(f"\nrecorder {r['recorder']}, SCHED_FIFO {r['priority'] or 'off'}, busy {r['busy']}, "
@@ -481,7 +488,8 @@ def main() -> None:
     if args.run:
         out = args.out or Path(tempfile.mkdtemp(prefix="hogan-rt-causes-"))
         loop0 = python_loop_s()
-        res = run_by_hand(args.duration, out, not args.no_recorder, args.priority, args.busy)
+        res = run_by_hand(args.duration, out, not args.no_recorder, args.priority, args.busy,
+                          args.trajectory_priority)
         res["python_loop_s"] = [loop0, python_loop_s()]
         res["out"] = str(out)
         tdir = out / "trace"

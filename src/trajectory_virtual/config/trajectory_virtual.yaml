@@ -9,6 +9,7 @@ trajectory_virtual:
     blend_s: 0.5               # s, a parameter change moves x0 to the new profile over this time
     frame_id: base             # frame of /virtual_position
     stats_period_s: 1.0        # s, period of the JSON counters on /trajectory_virtual/stats (wall time)
+    realtime_priority: 0       # SCHED_FIFO 1-99 for every thread of the process, 0 = as started (what is granted is logged)
     circle:
       center_m: [0.0, 0.35]    # m, base frame
       radius_m: 0.10           # m

@@ -31,6 +31,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rig_bus import diagnostics, fastpath, runner, topics, trace
+from rig_bus.priority import apply_realtime_priority
 from rig_bus.qos import KEPT_QOS, LATCHED_QOS, NO_EVENTS, QOS
 from rig_bus.stamp import to_ns
 from rosgraph_msgs.msg import Clock
@@ -100,8 +101,14 @@ class TrajectoryVirtualNode(runner.LogsRefusals, Node):
             self.get_logger().warn("rate_hz is deprecated and ignored: x0 answers each sample of the rig "
                                    "(/clock in lockstep, /rig/joint_pots in realtime)")
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if self._values["realtime_priority"]:
+            self._apply_priority(int(self._values["realtime_priority"]))
         mode = "lockstep on /clock" if self.lockstep else f"realtime on {POTS}, t = 0 at the rig's {RUN_START}"
         self.get_logger().info(f"streaming {self._values['profile']} x0 on {X0} ({mode})")
+
+    def _apply_priority(self, priority: int) -> None:
+        got, line = apply_realtime_priority(priority)
+        (self.get_logger().warn if priority and not got else self.get_logger().info)(line)
 
     def _publish(self, t: float, stamp) -> None:
         self._t_last = t
@@ -196,6 +203,8 @@ class TrajectoryVirtualNode(runner.LogsRefusals, Node):
             self.counts["profile_changes"] += 1
             self.get_logger().info(f"profile now {new['profile']} (blend over {new['blend_s']} s "
                                    f"from t = {self._t_last:.3f} s)")
+        if new["realtime_priority"] != old["realtime_priority"]:
+            self._apply_priority(int(new["realtime_priority"]))
         if new["stats_period_s"] != old["stats_period_s"]:
             self.destroy_timer(self._stats_timer)
             self._stats_timer = self.create_timer(

@@ -26,6 +26,9 @@ SPEC = Spec(NODE_NAME, (
     Param("frame_id", "str", "", "frame_id of /virtual_position"),
     Param("stats_period_s", "float", "s", "period of the JSON counters on /trajectory_virtual/stats, s (wall time)",
           0.01, 3600.0),
+    Param("realtime_priority", "int", "1", "SCHED_FIFO priority for every thread of the process (1-99; 0 = leave "
+          "the scheduling as started): realtime x0 is on the path of every sample to its torque; what the OS "
+          "grants is logged, the node runs on without it", 0, 99),
     Param("circle.center_m", "float[]", "m", "circle centre [x, y], m, base frame", lengths=(2,)),
     Param("circle.radius_m", "float", "m", "circle radius, m", 1e-6, 10.0),
     Param("circle.direction", "int", "1", "circle direction: +1 counter-clockwise, -1 clockwise", -1, 1, step=2),
