@@ -6,8 +6,8 @@ real-time priority.
 
 Each case is the three nodes as processes (bench_graph.run_graph, the probe on every topic) for
 `duration` s of wall time. "busy 2" runs two `python -c 'while True: pass'` beside the graph for the
-whole case. "SCHED_FIFO p" sets realtime_priority = p on the rig and the controller (what the OS
-granted is read back from the rig's stats; 0 = refused). Figures per case:
+whole case. "SCHED_FIFO p" sets realtime_priority = p on the rig, the controller and trajectory_virtual
+(what the OS granted is read back from the rig's stats; 0 = refused). Figures per case:
 
 - missed commands: the rig's commands_missed / its cycles (a command not there at the D/A instant);
 - overruns and instants skipped: the rig's converter clock (an instant served after the next one);
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -31,6 +32,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import bench_graph  # noqa: E402
+from common import python_loop_s  # noqa: E402
 
 BUSY_CODE = "while True: pass"
 DEFAULT_PRIORITY = 50  # SCHED_FIFO priority asked for in the "with priority" cases (1-99)
@@ -47,7 +49,10 @@ def _pct(x: np.ndarray, q: float) -> float:
 
 def one_case(duration_s: float, busy: int, priority: int) -> dict[str, Any]:
     """One realtime run with `busy` CPU-bound processes beside it; its figures (SI units)."""
-    over = {"rig": {"realtime_priority": priority}, "controller": {"realtime_priority": priority}, "trajectory": {}}
+    # every node on the sample's path to its torque: the rig, x0's trajectory_virtual, the controller
+    over = {n: {"realtime_priority": priority} for n in ("rig", "controller", "trajectory")}
+    loop_s = python_loop_s()  # before the busy processes: the machine as the case finds it
+    load = os.getloadavg()[0]
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_CODE], stdin=subprocess.DEVNULL) for _ in range(busy)]
     try:
         run = bench_graph.run_graph("realtime", duration_s, over)
@@ -63,7 +68,8 @@ def one_case(duration_s: float, busy: int, priority: int) -> dict[str, Any]:
     inst = (pots[:, 1] - pots[:, 0]) * 1e-9 if pots.size else np.zeros(0)
     cycles = int(rig.get("cycles", 0))
     return {
-        "busy": busy, "priority_asked": priority, "priority_granted": rig.get("realtime_priority_granted"),
+        "busy": busy, "priority_asked": priority, "load_1min": load, "python_loop_s": loop_s,
+        "priority_granted": rig.get("realtime_priority_granted"),
         "wall_s": run.wall_s, "samples": int(pots.shape[0]), "cycles": cycles,
         "missed": int(rig.get("commands_missed", 0)),
         "missed_fraction": int(rig.get("commands_missed", 0)) / cycles if cycles else float("nan"),
@@ -114,6 +120,9 @@ def main() -> None:
     args = ap.parse_args()
     res = measure(args.duration, args.priority)
     print("\n".join(table(res)))
+    for c in res["cases"]:  # the machine as each case found it (a slow machine told from a slow graph)
+        print(f"busy {c['busy']}, SCHED_FIFO {c['priority_asked'] or 'off'}: 1-minute load {c['load_1min']:.2f}, "
+              f"pure-Python loop {c['python_loop_s']:.2f} s")
     print(json.dumps(res, indent=1, default=float))
 
 

@@ -221,3 +221,16 @@ class RssSampler:
                       "max_kb": float(max(kb)), "slope_kb_per_min": linear_slope(t, kb) * 60.0,
                       "span_s": float(t[-1] - t[0])}
         return out
+
+
+PYTHON_LOOP_N = 10_000_000  # the fixed pure-Python loop of python_loop_s
+
+
+def python_loop_s(n: int = PYTHON_LOOP_N) -> float:
+    """Wall time of a fixed pure-Python loop (n additions), s: the machine's Python speed right now, printed
+    beside realtime figures so that a slow machine is told from a slow graph."""
+    t = time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i
+    return time.perf_counter() - t

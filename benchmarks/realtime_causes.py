@@ -42,20 +42,11 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+from common import PYTHON_LOOP_N as LOOP_N, python_loop_s  # noqa: E402
 from rig_bus import trace  # noqa: E402
 
 LATE_SAMPLE_S = 1e-3  # a sample out later than this after its instant is a late sample
-LOOP_N = 10_000_000  # the fixed pure-Python loop
 NODES = ("rig_sim", "impedance_controller", "trajectory_virtual")
-
-
-def python_loop_s(n: int = LOOP_N) -> float:
-    """Wall time of a fixed pure-Python loop (n additions), s: the machine's Python speed right now."""
-    t = time.perf_counter()
-    x = 0
-    for i in range(n):
-        x += i
-    return time.perf_counter() - t
 
 
 # ---- the traces ---------------------------------------------------------------------------------------
@@ -299,6 +290,29 @@ def cause_table(res: dict[str, Any]) -> list[str]:
     if not rows:
         L.append("| (none) | 0 | 0 | 0 |")
     return L
+
+
+def group(cause: str) -> str:
+    """A cause in coarse classes: the machine's (per node), DDS's, GC's, a node's own work."""
+    c = cause.replace(" (given up)", "").replace(" (never answered)", "")
+    if c.startswith("machine: "):
+        return c
+    if c.startswith("DDS: "):
+        return "DDS: a delivery between processes"
+    if c.startswith("GC pause"):
+        return c
+    if c.startswith("rig sampling thread woke late"):
+        return "rig sampling thread woke late (timer, callback)"
+    return "a node's own work (its callback, the rig's physics, the executor)"
+
+
+def grouped(res: dict[str, Any]) -> dict[str, list[int]]:
+    """Coarse class -> [missed commands, instants skipped, samples late] (the cause table in classes)."""
+    rows: dict[str, list[int]] = {}
+    for col, key in enumerate(("miss_causes", "skip_causes", "late_sample_causes")):
+        for c, n in res[key].items():
+            rows.setdefault(group(c), [0, 0, 0])[col] += n
+    return rows
 
 
 def stage_table(res: dict[str, Any]) -> list[str]:
