@@ -345,7 +345,7 @@ def _stats_line(log: Path, name: str) -> dict[str, Any]:
 
 
 def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: int = 0, busy: int = 0,
-                trajectory_priority: bool = False) -> dict[str, Any]:
+                trajectory_priority: bool = False, profile: bool = False) -> dict[str, Any]:
     """The README's realtime recipe by hand, traced into out/trace; the rig's counters and CPU shares."""
     import subprocess
 
@@ -369,6 +369,10 @@ def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: i
         r = argv["rig_sim"]
         i = r.index("start.wait_for_recorders:=hogan_recorder")
         del r[i - 1:i + 1]
+    if profile:  # each process under cProfile: out/profile/<name>.prof, written at its exit
+        (out / "profile").mkdir(parents=True, exist_ok=True)
+        argv = {n: [sys.executable, "-m", "cProfile", "-o", str(out / "profile" / f"{n}.prof"), *a]
+                for n, a in argv.items()}
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
             for _ in range(busy)]
     res: dict[str, Any] = {"duration_s": duration_s, "recorder": recorder, "priority": priority, "busy": busy,
@@ -416,6 +420,16 @@ def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: i
                          if k in ("samples_skipped", "samples_incomplete", "samples_superseded",
                                   "realtime_priority_granted", "answered")}
     return res
+
+
+def print_profiles(d: Path, top: int = 12) -> None:
+    """The functions with the most own time in each process's profile."""
+    import pstats
+
+    for f in sorted(d.glob("*.prof")):
+        st = pstats.Stats(str(f))
+        print(f"\n{f.stem}: {st.total_tt:.2f} s of CPU in Python's view")
+        st.sort_stats("tottime").print_stats(top)
 
 
 def report(res: dict[str, Any]) -> list[str]:
@@ -474,6 +488,9 @@ def main() -> None:
                     help="realtime_priority of the rig and the controller (--run; --cases: of its FIFO cases, "
                          "default 50)")
     ap.add_argument("--busy", type=int, default=0, help="busy processes beside the graph (--run)")
+    ap.add_argument("--profile", action="store_true",
+                    help="each process under cProfile (--run): the top functions by own time (slower: CPU shares "
+                         "and misses are not those of a plain run)")
     ap.add_argument("--trajectory-priority", action="store_true",
                     help="trajectory_virtual at --priority too (its realtime_priority parameter)")
     ap.add_argument("--out", type=Path, help="where the run's logs, bag and traces go (--run; default: a temp dir)")
@@ -503,11 +520,13 @@ def main() -> None:
         out = args.out or Path(tempfile.mkdtemp(prefix="hogan-rt-causes-"))
         loop0 = python_loop_s()
         res = run_by_hand(args.duration, out, not args.no_recorder, args.priority, args.busy,
-                          args.trajectory_priority)
+                          args.trajectory_priority, args.profile)
         res["python_loop_s"] = [loop0, python_loop_s()]
         res["out"] = str(out)
         tdir = out / "trace"
         print("\n".join(report(res)))
+        if args.profile:
+            print_profiles(out / "profile")
     elif args.trace_dir is not None:
         res, tdir = {}, args.trace_dir
     else:
