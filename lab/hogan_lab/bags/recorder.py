@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+from rig_bus.fastpath import spinner
 from rig_bus.stamp import to_ns
 from hogan_lab.bags.format import (DEFAULT_CHUNK_BYTES, NODE_PARAM_CHANGES_SECTION, NODE_PARAMS_SECTION,
                                    PARAMETER_EVENTS, RECOVER_HINT)
@@ -292,12 +293,14 @@ class RecorderRun:
             self._next_flush = now + self.flush_period_s
 
     def drain(self, executor: Any, quiet_s: float = DRAIN_QUIET_S, max_s: float = DRAIN_MAX_S) -> None:
-        """Take what DDS already delivered: spin until quiet_s pass without a message (at most max_s)."""
+        """Take what DDS already delivered: spin until quiet_s pass without a message (at most max_s).
+        `executor`: an rclpy executor or a rig_bus.fastpath spinner (its spin_once takes seconds)."""
         rec = self.rec
         t_end = time.monotonic() + max_s
         quiet_since, last = time.monotonic(), rec.received
+        spin = executor.spin_once
         while time.monotonic() < t_end and time.monotonic() - quiet_since < quiet_s:
-            executor.spin_once(timeout_sec=0.02)
+            spin(0.02)
             if rec.received != last:
                 last, quiet_since = rec.received, time.monotonic()
 
@@ -351,14 +354,19 @@ def record(
         executor.add_node(rec.node)
         log(f"recording into {bag} (if this process is killed: {RECOVER_HINT.format(bag=bag)})")
         run = RecorderRun(rec, required, ready_file, discovery_period_s, flush_period_s, log)
+        # The messages through rig_bus.fastpath's spinner: one wait takes a message of every ready reader,
+        # where the executor's spin_once rebuilds its wait set in Python for each message (about 0.2 ms, at
+        # 11 topics of 111 Hz most of a realtime recorder's CPU). Its service clients (the parameter
+        # snapshots) and the rest go through the executor at every pass (0.1 s).
+        waiter = spinner(executor)
         t0 = time.monotonic()
         while not stop.is_set():
             now = time.monotonic()
             if duration_s is not None and now - t0 >= duration_s:
                 break
             run.step(now)
-            executor.spin_once(timeout_sec=min(0.05, discovery_period_s))
-        run.drain(executor)
+            waiter.spin_once(min(0.05, discovery_period_s))
+        run.drain(waiter)
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)

@@ -32,7 +32,6 @@ start (and on a change); what the OS granted is logged and in the stats; refused
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from typing import Any
@@ -42,7 +41,8 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
-from rig_bus import diagnostics, fastpath, runner, topics
+from rig_bus import diagnostics, fastpath, runner, topics, trace
+from rig_bus.priority import apply_realtime_priority
 from rig_bus.qos import KEPT_QOS, NO_EVENTS, QOS, REALTIME_INPUT_QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -61,43 +61,13 @@ POTS, JOY, X0 = topics.JOINT_POTS, topics.JOYSTICK, topics.VIRTUAL_POSITION
 TORQUE, STATE, STATS = topics.TORQUE_CMD, topics.CONTROLLER_STATE, topics.CONTROLLER_STATS
 _READERS = {POTS: conv.joint_pots, JOY: conv.joystick, X0: conv.virtual_position}
 _KIND = {POTS: K_POTS, JOY: K_JOY, X0: K_X0}  # topic -> the core's input kind
+_TRACE_RX = {POTS: "ctl_rx_pots", JOY: "ctl_rx_joy", X0: "ctl_rx_x0"}  # topic -> its rig_bus.trace event
 DIAG = topics.DIAGNOSTICS
 # /diagnostics levels from the stats' counters (rig_bus.diagnostics; dotted keys for the nested ones)
 # stale is a WARN: at the end of every realtime run the inputs stop and the controller is stale
 DIAG_ERROR = ("law_errors",)
 DIAG_WARN = ("stale", "samples_skipped", "samples_incomplete", "samples_superseded", "zero_torque_stale", "clipped",
              *(f"topics.{t}.refused" for t in _READERS))
-
-
-def apply_realtime_priority(priority: int) -> tuple[int, str]:
-    """Ask for SCHED_FIFO at `priority` (1-99) for every thread of this process (the DDS threads
-    deliver the inputs), or normal scheduling for 0. Returns (priority granted, 0 = none; a line
-    for the log). Never raises: a refusal (no CAP_SYS_NICE / RLIMIT_RTPRIO) is reported."""
-    if not hasattr(os, "sched_setscheduler"):
-        return 0, "realtime_priority: this OS has no sched_setscheduler; normal scheduling"
-    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
-    try:
-        tids = sorted(int(t) for t in os.listdir("/proc/self/task"))
-    except OSError:
-        tids = [0]
-    try:
-        for tid in tids:
-            try:
-                os.sched_setscheduler(tid, policy, os.sched_param(priority))
-            except ProcessLookupError:  # a thread that has ended meanwhile
-                pass
-    except OSError as exc:
-        if priority > 0:
-            try:  # back to normal for the threads already changed
-                for tid in tids:
-                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-            except OSError:
-                pass
-        return 0, f"realtime_priority {priority}: SCHED_FIFO refused by the OS ({exc}); normal scheduling"
-    if priority == 0:
-        return 0, "realtime_priority 0: normal scheduling"
-    got = os.sched_getparam(0).sched_priority if os.sched_getscheduler(0) == os.SCHED_FIFO else 0
-    return got, f"realtime_priority {priority}: SCHED_FIFO priority {got} granted for {len(tids)} threads"
 
 
 class ImpedanceControllerNode(runner.LogsRefusals, Node):
@@ -120,11 +90,20 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
         self._pub_stats = self.create_publisher(String, STATS, QOS, event_callbacks=NO_EVENTS)
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAG, QOS, event_callbacks=NO_EVENTS)
         sub_qos = REALTIME_SUB_QOS if self.cfg.mode == "realtime" else QOS
-        self._subs = {
-            POTS: self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), sub_qos),
-            JOY: self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), sub_qos),
-            X0: self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), sub_qos),
-        }
+        # HOGAN_TRACE_DIR, realtime: the per-cycle trace (rig_bus.trace); None (off): one test per step
+        self._trace = trace.open_trace(NODE_NAME) if self.cfg.mode == "realtime" else None
+        if self._trace is None:
+            self._subs = {
+                POTS: self.create_subscription(JointState, POTS, lambda m: self._on_input(POTS, m), sub_qos),
+                JOY: self.create_subscription(WrenchStamped, JOY, lambda m: self._on_input(JOY, m), sub_qos),
+                X0: self.create_subscription(PointStamped, X0, lambda m: self._on_input(X0, m), sub_qos),
+            }
+        else:  # the same callbacks, with the message's DDS reception first in the trace
+            self._subs = {
+                POTS: self.create_subscription(JointState, POTS, lambda m, i: self._on_traced(POTS, m, i), sub_qos),
+                JOY: self.create_subscription(WrenchStamped, JOY, lambda m, i: self._on_traced(JOY, m, i), sub_qos),
+                X0: self.create_subscription(PointStamped, X0, lambda m, i: self._on_traced(X0, m, i), sub_qos),
+            }
         # lockstep with use_sim_time: the node's ROS time is the stamp of the latest pots (= the rig's
         # /clock), not read from /clock (one reader less for the rig per cycle; rig_bus.runner)
         self._set_ros_time = fastpath.own_sim_clock(self) if self.cfg.mode == "lockstep" else None
@@ -218,6 +197,11 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
         elif topic != X0:
             self._x0_quiet = False  # a sample waits, maybe for its x0
 
+    def _on_traced(self, topic: str, msg: Any, info: dict[str, Any]) -> None:
+        self._trace.event(_TRACE_RX[topic], conv.stamp_ns(msg.header.stamp),
+                          self._trace.wall_to_mono(info["received_timestamp"]))
+        self._on_input(topic, msg)
+
     def waiter_quiet(self) -> list[Any]:
         """Subscriptions rig_bus.fastpath.Spinner takes from at each wake-up without waiting on them."""
         return [self._subs[X0]] if self._x0_quiet and self.cfg.mode == "lockstep" else []
@@ -261,6 +245,8 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
             if a.torque is not None:
                 self._pub_tau.publish(conv.torque_cmd(a.torque, a.stamp_ns))
                 published[TORQUE] += 1
+            if self._trace is not None:
+                self._trace.event("ctl_tau" if a.torque is not None else "ctl_skip", a.stamp_ns)
             self._pub_state.publish(conv.state_msg(a.state))
             published[STATE] += 1
 

@@ -19,7 +19,9 @@ start.wait_for_recorders read its topics; then t_0 = the wall clock (ROS system 
 once on the latched /rig/run_start. Sample k is taken at the absolute instant t_k = t_0 + k T
 (integer ns; a loop that sleeps to each instant on the monotonic clock, never an rclpy timer), and
 every channel of sample k carries the stamp t_k exactly. At t_k the command answering sample k-1
-(the one stamped t_{k-1}) goes to the core, the physics advances to t_k, and sample k goes out. A
+(the one stamped t_{k-1}) goes to the core and sample k goes out; the physics of the cycle after it
+then runs at once (Rig.run_ahead: with a delay of at least one cycle no command acts inside its
+sample's cycle), so the next sample is out at its instant, not a cycle's physics after it. A
 wake-up at or after t_{k+1} is an overrun: it is counted with its lateness, the instants already
 passed are skipped (the physics runs over them with the D/A held; no sample, so no command is
 due: counted as instants_skipped, not as misses) and the rig serves the latest passed instant, on
@@ -39,7 +41,7 @@ has a reader.
 
 Parameters: every key of config/rig_sim.yaml (dotted names), declared with a description
 giving the unit and its range; they are fixed for a run (changes are refused with a reason).
-realtime_priority > 0 asks for SCHED_FIFO for the sampling thread (rig_sim.priority); what is granted is logged.
+realtime_priority > 0 asks for SCHED_FIFO for every thread of the process (rig_sim.priority); what is granted is logged.
 """
 from __future__ import annotations
 
@@ -56,7 +58,7 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rig_bus import diagnostics, fastpath, runner, topics
+from rig_bus import diagnostics, fastpath, runner, topics, trace
 from rig_bus.qos import LATCHED_QOS, NO_EVENTS, QOS
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -144,12 +146,15 @@ class RigNode(runner.LogsRefusals, Node):
         # Test hook: called with k after sample k is published (e.g. to inject a stall into the cycle).
         self.cycle_hook: Callable[[int], None] | None = None
         self.priority_granted = ask_priority(self.cfg.realtime_priority, self.get_logger())
-        self._sub = self.create_subscription(Float64MultiArray, TORQUE, self._on_torque, QOS)
+        # HOGAN_TRACE_DIR: the per-cycle trace (rig_bus.trace); None (off): one test per step
+        self._trace = trace.open_trace(NODE_NAME) if not self.lockstep else None
+        on_torque = self._on_torque if self._trace is None else self._on_torque_traced
+        self._sub = self.create_subscription(Float64MultiArray, TORQUE, on_torque, QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_timer(1.0, self.publish_stats)
         self.started = self.cfg.autostart
-        self._waiter: fastpath.Spinner | fastpath.StockSpinner | None = None  # the lockstep loop's (run_lockstep)
+        self._waiter: fastpath.Spinner | fastpath.StockSpinner | None = None  # the loop's (run_lockstep, run_realtime)
         self.done = False
         self._duration_ns = int(round(self.cfg.duration_s * 1e9))
         self.get_logger().info(
@@ -182,7 +187,7 @@ class RigNode(runner.LogsRefusals, Node):
             if self._t0_ns is None:
                 self.counters["commands_before_start"] += 1  # e.g. a controller's zero torque while it waits
                 return
-            if stamp is not None and stamp != self._t0_ns + self.rig.t_ns:
+            if stamp is not None and stamp != self._t0_ns + self.rig.sample_ns:
                 self.counters["commands_late"] += 1
                 return
             self._inbox[:] = [tau]
@@ -195,6 +200,13 @@ class RigNode(runner.LogsRefusals, Node):
                                    f"t={self.rig.t:.3f} s", throttle_duration_sec=1.0)
             return
         self._inbox.append(tau)
+
+    def _on_torque_traced(self, msg: Float64MultiArray, info: dict[str, Any]) -> None:
+        """_on_torque, the command's sample and its DDS reception in the trace first."""
+        _, stamp = conv.torque_cmd(msg)
+        self._trace.event("rig_cmd_rx", -1 if stamp is None else stamp,
+                          self._trace.wall_to_mono(info["received_timestamp"]))
+        self._on_torque(msg)
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = not self.done
@@ -243,6 +255,8 @@ class RigNode(runner.LogsRefusals, Node):
                 err = max(0, time.monotonic_ns() - target_mono_ns)
                 self._err_hist[min(err // ERR_BIN_NS, ERR_BINS)] += 1
                 self._err_max_ns = max(self._err_max_ns, err)
+        if self._trace is not None and target_mono_ns is not None:
+            self._trace.event("rig_pub", self._t0_ns + s.t_ns, target_mono_ns)
         self._publish(POTS, conv.joint_pots(s, st))
         self._publish(JOY, conv.joystick(s, st))
         self._publish(CLIPPED, conv.clipped(s))
@@ -297,6 +311,23 @@ class RigNode(runner.LogsRefusals, Node):
         self.counters["cycles"] += 1
         if tau is None:
             self.counters["commands_missed"] += self.rig.missed_total - missed_before
+        self._log_events()
+
+    def _settle(self, tau: list[float] | None) -> None:
+        """Realtime, the cycle ran ahead: the command for its sample (or none) to the core, and its watchdog."""
+        missed_before = self.rig.missed_total
+        try:
+            self.rig.settle(tau)
+        except DomainError as exc:
+            self.counters["commands_refused"] += 1
+            self.get_logger().warn(f"refused torque command at t={self.rig.sample_ns * 1e-9:.3f} s: {exc} "
+                                   f"({self.counters['commands_refused']} refused so far)",
+                                   throttle_duration_sec=1.0)
+        if tau is None:
+            self.counters["commands_missed"] += self.rig.missed_total - missed_before
+        self._log_events()
+
+    def _log_events(self) -> None:
         for ev in self.rig.pop_events():
             if ev.kind == "watchdog_trip":
                 self.counters["watchdog_trips"] += 1
@@ -314,8 +345,8 @@ class RigNode(runner.LogsRefusals, Node):
         self.publish_stats()
         self.flush()
         self.get_logger().info(f"done at t={self.rig.t:.3f} s: {conv.stats(self.stats()).data}")
-        if self._waiter is not None:  # wake-ups of the lockstep loop (benchmarks/bench_graph.py)
-            self.get_logger().info(f"lockstep waiter: {self._waiter.counts}")
+        if self._waiter is not None:  # wake-ups of the loop (benchmarks/bench_graph.py)
+            self.get_logger().info(f"{self.cfg.mode} waiter: {self._waiter.counts}")
 
     def flush(self, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
         """Wait (bounded) until every reliable reader has acknowledged every message."""
@@ -484,9 +515,10 @@ class RigNode(runner.LogsRefusals, Node):
         self.rt_stats["start_wait_s"] = time.monotonic() - t0
         self.rt_stats["start_missing"] = missing
 
-    def _sleep_until(self, ex: SingleThreadedExecutor, target_mono_ns: int) -> None:
+    def _sleep_until(self, ex: fastpath.Spinner | fastpath.StockSpinner, target_mono_ns: int) -> None:
         """Serve callbacks until a margin before the instant, then sleep to it exactly; at least one
-        executor pass per cycle (stats timer, services), however short the cycle."""
+        executor pass per cycle (stats timer, services), however short the cycle. `ex`: the loop's
+        rig_bus.fastpath spinner (the executor's work without its wait-set rebuild per wake-up)."""
         margin = min(SPIN_MARGIN_NS, self.cfg.cycle_ns // 4)
         spun = False
         while True:
@@ -494,12 +526,12 @@ class RigNode(runner.LogsRefusals, Node):
             if left <= 0:
                 break
             if left > margin:
-                ex.spin_once(timeout_sec=(left - margin) * 1e-9)
+                ex.spin_once((left - margin) * 1e-9)
                 spun = True
             else:
                 time.sleep(left * 1e-9)
         if not spun:
-            ex.spin_once(timeout_sec=0.0)
+            ex.spin_once(0.0)
 
     def _take_commands(self) -> None:
         """Take every command already delivered, now (the executor may not have got to them yet)."""
@@ -515,14 +547,18 @@ class RigNode(runner.LogsRefusals, Node):
         if not rclpy.ok(context=ctx):
             return
         period = self.cfg.cycle_ns
+        waiter = self._waiter = fastpath.spinner(ex)
         self._start_clock()
         k = 0  # index of the instant served last (= rig.k)
         self._publish_sample(self._m0_ns)
+        self._run_ahead()
         while rclpy.ok(context=ctx):
             if self.cycle_hook is not None:
                 self.cycle_hook(k)
             target = self._m0_ns + (k + 1) * period
-            self._sleep_until(ex, target)
+            self._sleep_until(waiter, target)
+            if self._trace is not None:
+                self._trace.event("rig_wake", self._t0_ns + (k + 1) * period, target)
             skip = self._count_overrun(k, time.monotonic_ns() - target)
             self._serve_instant(skip)
             k = self.rig.k
@@ -530,12 +566,26 @@ class RigNode(runner.LogsRefusals, Node):
                 self._finish()
                 return
             self._publish_sample(self._m0_ns + k * period)
+            self._run_ahead()
+
+    def _run_ahead(self) -> None:
+        """The physics of the cycle after the sample just out, now (Rig.run_ahead: with a delay of at least
+        one cycle its command cannot act inside it), so that the next sample goes out at its instant,
+        not a cycle's physics after it. A delay under one cycle: the physics runs after the command."""
+        if not self.rig.can_run_ahead:
+            return
+        self.rig.run_ahead()
+        runner.raise_pending_interrupt()  # a signal that landed in pymunk's collision callback was swallowed there
+        self.counters["cycles"] += 1
 
     def _start_clock(self) -> None:
         """t_0 now on both clocks, published on the latched /rig/run_start."""
         self._m0_ns, self._t0_ns = time.monotonic_ns(), time.time_ns()  # time_ns: the ROS system clock
         self._inbox.clear()
         self._run_start_pub.publish(conv.stamp(self._t0_ns))
+        if self._trace is not None:
+            self._trace.meta.update(t0_ns=self._t0_ns, m0_ns=self._m0_ns, cycle_ns=self.cfg.cycle_ns,
+                                    delay_ns=self.cfg.delay_ns)
         self.get_logger().info(f"start: realtime, t_0 = {self._t0_ns} ns (wall), T = {self.cfg.cycle_ns} ns, "
                                f"SCHED_FIFO {self.priority_granted or 'not in use'}")
 
@@ -563,10 +613,21 @@ class RigNode(runner.LogsRefusals, Node):
         self._take_commands()
         tau = self._inbox[-1] if self._inbox else None  # the answer to sample k (stamped t_k)
         self._inbox.clear()
-        self._apply(tau)
+        if self._trace is not None:
+            t_k = self.rig.sample_ns
+            if tau is None:
+                self._trace.event("rig_miss", self._t0_ns + t_k)
+            else:
+                self._trace.event("rig_da", self._t0_ns + t_k, self._m0_ns + t_k + self.cfg.delay_ns)
+        if self.rig.sample_ns != self.rig.t_ns:  # the cycle ran ahead: the command and the watchdog only
+            self._settle(tau)
+        else:
+            self._apply(tau)
         for _ in range(skip):  # the instants passed over: physics on, D/A held, no sample
             if self._finished():
                 break
+            if self._trace is not None:
+                self._trace.event("rig_skip", self._t0_ns + self.rig.t_ns)
             self._apply(None, sampled=False)
 
 
