@@ -5,7 +5,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 REPO = Path(__file__).resolve().parents[1]  # the repository's root
 VENV_BIN = Path(sys.executable).parent  # the venv's bin/: the nodes' and tools' console scripts
@@ -81,6 +81,20 @@ def json_line(log: str, marker: str) -> dict:
     lines = [ln for ln in log.splitlines() if marker in ln]
     assert lines, f"no line with {marker!r} in the log:\n{log[-2000:]}"
     return json.loads(lines[-1][lines[-1].index("{", lines[-1].index(marker)):])
+
+
+def final_stats(msgs: Iterable[tuple[int, Any]]) -> dict:
+    """A node's final counters: the last of its stats messages (log_time, std_msgs/String with JSON) in the
+    order the recorder received them (a bag's order; one writer, reliable: the order published).
+
+    Not the one with the latest log_time: in lockstep log_time is the recorder's simulated time, which stops
+    at the last /clock, so a periodic stats message sent during the last cycle shares it with the final
+    ones, and max() returns the first of those (a count one short under load)."""
+    last = None
+    for last in msgs:
+        pass
+    assert last is not None, "no stats message"
+    return json.loads(last[1].data)
 
 
 def interrupt_after(n: int) -> tuple[list, "object"]:

@@ -33,7 +33,7 @@ from hogan_lab.running.scenario import load_scenario
 from rig_bus import topics
 from rig_bus.state_layout import STATE_FIELDS
 
-from helpers import VENV_BIN, json_line
+from helpers import VENV_BIN, final_stats, json_line
 from rig_bus.stamp import to_ns
 
 pytestmark = pytest.mark.graph
@@ -148,7 +148,7 @@ def _comparable(topic: str, msg: Any) -> Any:
 
 
 def _final_stats(bag: Any, topic: str) -> dict[str, Any]:
-    return json.loads(max(bag.messages(topic), key=lambda m: m[0])[1].data)
+    return final_stats(bag.messages(topic))
 
 
 def test_the_processes_are_what_each_case_says(runs):

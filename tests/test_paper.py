@@ -23,7 +23,7 @@ from hogan_lab.analysis.analyze import LoadedRun, ideal_for, load_run
 from hogan_lab.bags.bagio import open_bag
 from hogan_lab.running.orchestrator import RECORDED_TOPICS
 
-from helpers import VENV_BIN  # noqa: E402
+from helpers import VENV_BIN, final_stats  # noqa: E402
 from rig_bus.stamp import to_ns
 
 STATS_TOPICS = ("/rig_sim/stats", "/impedance_controller/stats", "/trajectory_virtual/stats")
@@ -60,11 +60,6 @@ def _read_with_rosbags(bag: str | Path) -> dict[str, list[tuple[int, Any]]]:
         assert len(out.get(topic, [])) == n, \
             f"{bag}: metadata.yaml says {n} messages on {topic}, read {len(out.get(topic, []))}"
     return out
-
-
-def _last_json(msgs: list[tuple[int, Any]]) -> dict[str, Any]:
-    """The last stats message by log time: the node's final counters."""
-    return json.loads(max(msgs, key=lambda m: m[0])[1].data)
 
 
 # ------------------------------------------------------------------------------------------ bounds
@@ -162,7 +157,7 @@ def test_bags_open_in_rosbags_with_every_topic_and_every_message_sent(paper):
         msgs = _read_with_rosbags(run["bag"])
         missing = [t for t in RECORDED_TOPICS if not msgs.get(t)]
         assert not missing, f"{name}: topics missing from the bag: {missing}"
-        rig, ctrl, traj = (_last_json(msgs[t]) for t in STATS_TOPICS)
+        rig, ctrl, traj = (final_stats(msgs[t]) for t in STATS_TOPICS)
         sent = dict(rig["published"])
         sent.update(ctrl["published"])
         sent["/virtual_position"] = traj["x0_published"]
