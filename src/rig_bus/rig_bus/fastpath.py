@@ -179,8 +179,12 @@ class Spinner:
     executor (hogan-composed) the takes go on in rounds after the first, without a wait set, while
     a round takes something (at most CHAIN_ROUNDS): a message one node publishes in its callback
     is already in the reader of another in the same process, so a lockstep cycle's three hops
-    cost one wake-up, not three (measured: 9.2x to 13.1x real time, docs/benchmarks.md). The nodes may
-    change their timers (parameter changes): the wait set is rebuilt from the nodes on each call.
+    cost one wake-up, not three (measured: 9.2x to 13.1x real time, docs/benchmarks.md). There a
+    call first takes a round from every reader, without a wait set: the rig calls it right after
+    publishing its sample, whose chain is in the readers already, so a cycle builds no wait set at all
+    (the list of readers is the one of the last pass, at most pass_s old; timers and services wait for
+    the next pass or wait, at most pass_s). The nodes may change their timers (parameter changes): the
+    wait set is rebuilt from the nodes on each call that waits.
 
     The time source's /clock subscription of a use_sim_time node (rclpy's, depth 1, best effort)
     is not waited on: it would wake the node once more per lockstep cycle for a clock that the
@@ -211,7 +215,9 @@ class Spinner:
         self._pass_ns = int(pass_s * 1e9)
         self._next_pass = 0
         self._composed = False  # more than one node on the executor (see spin_once)
-        self.counts = {"waits": 0, "wakeups": 0, "taken": 0, "executor_passes": 0}  # instrumentation
+        self._readers: list[tuple] | None = None  # composed: every reader, as of the last pass (_prepare)
+        self.counts = {"waits": 0, "wakeups": 0, "taken": 0, "executor_passes": 0,
+                       "rounds_without_wait": 0}  # instrumentation
 
     def _is_time_source(self, sub: Any) -> bool:
         return isinstance(getattr(sub.callback, "__self__", None), self._time_source)
@@ -229,6 +235,46 @@ class Spinner:
             taken += _take_one(sub, self._invalid)
         self.counts["taken"] += taken
         return taken
+
+    @staticmethod
+    def _prepare(subs: list[Any]) -> list[tuple]:
+        """What _take_one reads off each subscription, read once: (handle, type, raw, callback, with info)."""
+        return [(sub.handle, sub.msg_type, sub.raw, sub.callback, _takes_info(sub)) for sub in subs]
+
+    def _take_round(self, readers: list[tuple]) -> int:
+        """_dispatch over prepared readers: one message of each (if one waits) to its callback."""
+        invalid, taken = self._invalid, 0
+        for handle, msg_type, raw, callback, info in readers:
+            try:
+                with handle:
+                    got = handle.take_message(msg_type, raw)
+            except invalid:  # destroyed since the last pass
+                continue
+            if got is None:
+                continue
+            taken += 1
+            if info:
+                callback(*got)
+            else:
+                callback(got[0])
+        self.counts["taken"] += taken
+        return taken
+
+    def _due(self, timers: list[Any], services: list[Any]) -> int:
+        """How many of these timers and services are ready now (a wait set of them, no waiting)."""
+        ws = self._wait_set(0, 0, len(timers), 0, len(services), 0, self._ex.context.handle)
+        ws.clear_entities()
+        try:
+            for t in timers:
+                ws.add_timer(t.handle)
+            for v in services:
+                ws.add_service(v.handle)
+        except self._invalid:
+            return 1
+        ws.wait(0)
+        ready = ws.get_ready_entities("timer")
+        return len(ws.get_ready_entities("service")) + sum(
+            1 for t in timers if t.handle.pointer in ready and t.handle.is_timer_ready())
 
     def _entities(self) -> tuple[list, list, list, list, list]:
         """The executor's nodes' subscriptions to wait on, timers, services, the time sources'
@@ -257,9 +303,22 @@ class Spinner:
         if now >= self._next_pass:
             self._next_pass = now + self._pass_ns
             self.counts["executor_passes"] += 1
-            subs, _, _, cold, quiet = self._entities()
+            subs, timers, services, cold, quiet = self._entities()
+            self._readers = self._prepare([*cold, *quiet, *subs]) if self._composed else None
             self._dispatch([*cold, *quiet, *subs])  # one of each, the quiet ones too, in turn
-            ex.spin_once(timeout_sec=0.0)
+            # the executor runs one callback a call: as many calls as timers and services are due (composed:
+            # the rounds below wait on none of them, this pass is their turn)
+            for _ in range(max(1, self._due(timers, services) if self._composed else 1)):
+                ex.spin_once(timeout_sec=0.0)
+        if self._readers is not None:
+            # composed: a round before any wait set; rounds while a round takes something
+            took, rounds = self._take_round(self._readers), 1
+            if took:
+                while took and rounds < CHAIN_ROUNDS:
+                    took = self._take_round(self._readers)
+                    rounds += 1
+                self.counts["rounds_without_wait"] += 1
+                return
         # after the pass: its callbacks may have changed what is quiet, or the timers
         subs, timers, services, cold, quiet = self._entities()
         ws = self._wait_set(len(subs), 0, len(timers), 0, len(services), 0, ex.context.handle)
