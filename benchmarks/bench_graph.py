@@ -142,6 +142,7 @@ class GraphRun:
     rss: dict[str, dict]
     probe_cpu_s: float
     finished: bool  # the rig reached duration_s (False: stopped at the wall limit)
+    graph_cpu_s: float = math.nan  # CPU s of the node processes from the start call to the rig's exit (/proc)
 
 
 def _params(mode: str, over: dict[str, dict[str, Any]], duration_s: float) -> dict[str, dict[str, Any]]:
@@ -197,11 +198,15 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
                 if rss_period_s:
                     sampler.__enter__()
                 cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+                node_cpu0 = {n: _proc_cpu_s(p.proc.pid) for n, p in procs.items()}
+                node_cpu = dict(node_cpu0)
                 t0 = time.monotonic()
                 watcher.call_start(CONNECT_TIMEOUT_S)
                 finished = True
                 while procs["rig_sim"].alive():
                     watcher.spin(0.05)
+                    for n, p in procs.items():  # the last reading before each exits (the rig: within 50 ms)
+                        node_cpu[n] = _proc_cpu_s(p.proc.pid) or node_cpu[n]
                     _alive(procs, exclude=("rig_sim",))
                     if not lockstep and time.monotonic() - t0 >= duration_s:
                         break
@@ -226,11 +231,23 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
                 if watcher is not None:
                     watcher.close()
         arrays = pr.arrays() if pr is not None else {}
+        graph_cpu = sum(node_cpu[n] - node_cpu0[n] for n in procs) if all(node_cpu0.values()) else math.nan
         return GraphRun(mode, cycle_s, wall, arrays, dict(pr.stats) if pr else {},
-                        sampler.figures() if rss_period_s else {}, cpu, finished)
+                        sampler.figures() if rss_period_s else {}, cpu, finished, graph_cpu)
     finally:
         if tmp is not None:
             tmp.cleanup()
+
+
+def _proc_cpu_s(pid: int) -> float | None:
+    """CPU s (user + system, every thread) process pid has used so far; None once it is gone (/proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    import os
+
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _alive(procs: dict[str, NodeProcess], exclude: tuple[str, ...] = ()) -> None:
@@ -459,7 +476,9 @@ def bare_speedup(run: GraphRun) -> dict[str, Any]:
     return {"speedup_no_probe": scalar(d.size * run.cycle_s / float(d.sum()) if d.size else math.nan,
                                        "sim s / wall s", int(d.size),
                                        label="simulated / wall time, first to last /clock, /clock reader only"),
-            "cycle_no_probe": figure(d, "s", label="/clock to next /clock, /clock reader only")}
+            "cycle_no_probe": figure(d, "s", label="/clock to next /clock, /clock reader only"),
+            "per_cpu_s": scalar((d.size + 1) * run.cycle_s / run.graph_cpu_s, "sim s / CPU s", int(d.size) + 1,
+                                label="simulated time / CPU time of the three node processes, /clock reader only")}
 
 
 def rig_core_speedup(sim_s: float = 3.0) -> float:
@@ -482,7 +501,7 @@ def lockstep_bench(launch: Launch, core_sim_s: float = 3.0) -> dict[str, Any]:
     return out
 
 
-STEP_KEYS = ("speedup_no_probe", "cycle_no_probe", "speedup", "cycle", "clock_to_x0", "x0_to_torque",
+STEP_KEYS = ("speedup_no_probe", "per_cpu_s", "cycle_no_probe", "speedup", "cycle", "clock_to_x0", "x0_to_torque",
              "torque_to_clock", "rig_publish", "rig_core")
 
 
@@ -568,11 +587,11 @@ def steps_table(res: dict[str, Any]) -> list[str]:
     """Markdown rows of a per-step table (side_by_side over step_trees)."""
     med = res["median"]
     first = next(iter(med.values()))
-    lines = ["| step | speed-up (no probe) | cycle median / p99 (no probe) | speed-up (probe) | clock_to_x0 | "
-             "x0_to_torque | torque_to_clock | rig core | load |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| step | speed-up (no probe) | per CPU s (no probe) | cycle median / p99 (no probe) | speed-up (probe) | "
+             "clock_to_x0 | x0_to_torque | torque_to_clock | rig core | load |", "|---" * 10 + "|"]
     for name, m in med.items():
         gain = m["speedup_no_probe"] / first["speedup_no_probe"]
-        lines.append(f"| {name} | {m['speedup_no_probe']:.2f}x ({gain:.2f}) "
+        lines.append(f"| {name} | {m['speedup_no_probe']:.2f}x ({gain:.2f}) | {m['per_cpu_s']:.2f}x "
                      f"| {m['cycle_no_probe'] * 1e3:.2f} / {m['cycle_no_probe_p99'] * 1e3:.2f} ms "
                      f"| {m['speedup']:.2f}x | {m['clock_to_x0'] * 1e3:.2f} ms | {m['x0_to_torque'] * 1e3:.2f} ms "
                      f"| {m['torque_to_clock'] * 1e3:.2f} ms | {m['rig_core']:.1f}x | {m['load']:.2f} |")

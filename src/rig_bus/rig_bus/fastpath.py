@@ -159,8 +159,9 @@ class StockSpinner:
         self._ex = executor
         self.counts = {"executor": "rclpy", "spins": 0}  # instrumentation, as the Spinner's
 
-    def spin_once(self, timeout_s: float) -> None:
-        """Wait at most timeout_s (s) for one callback of the executor's nodes and run it."""
+    def spin_once(self, timeout_s: float, done: Callable[[], bool] | None = None) -> None:
+        """Wait at most timeout_s (s) for one callback of the executor's nodes and run it (done: the
+        Spinner's; one callback is all a call does here)."""
         raise_pending_interrupt()
         self.counts["spins"] += 1
         self._ex.spin_once(timeout_sec=timeout_s)
@@ -241,8 +242,9 @@ class Spinner:
         """What _take_one reads off each subscription, read once: (handle, type, raw, callback, with info)."""
         return [(sub.handle, sub.msg_type, sub.raw, sub.callback, _takes_info(sub)) for sub in subs]
 
-    def _take_round(self, readers: list[tuple]) -> int:
-        """_dispatch over prepared readers: one message of each (if one waits) to its callback."""
+    def _take_round(self, readers: list[tuple], done: Callable[[], bool] | None = None) -> int:
+        """_dispatch over prepared readers: one message of each (if one waits) to its callback; it stops
+        after a message once done() is true."""
         invalid, taken = self._invalid, 0
         for handle, msg_type, raw, callback, info in readers:
             try:
@@ -257,6 +259,8 @@ class Spinner:
                 callback(*got)
             else:
                 callback(got[0])
+            if done is not None and done():
+                break
         self.counts["taken"] += taken
         return taken
 
@@ -295,8 +299,10 @@ class Spinner:
             services.extend(node.services)
         return subs, timers, services, cold, quiet
 
-    def spin_once(self, timeout_s: float) -> None:
-        """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready."""
+    def spin_once(self, timeout_s: float, done: Callable[[], bool] | None = None) -> None:
+        """Wait at most timeout_s (s) for work on the executor's nodes, then do all of it that is ready.
+        done (composed): the caller's condition (e.g. the rig's command has come), checked after each
+        message the rounds before a wait set take: they stop there."""
         raise_pending_interrupt()
         ex = self._ex
         now = time.monotonic_ns()
@@ -312,10 +318,10 @@ class Spinner:
                 ex.spin_once(timeout_sec=0.0)
         if self._readers is not None:
             # composed: a round before any wait set; rounds while a round takes something
-            took, rounds = self._take_round(self._readers), 1
+            took, rounds = self._take_round(self._readers, done), 1
             if took:
-                while took and rounds < CHAIN_ROUNDS:
-                    took = self._take_round(self._readers)
+                while took and rounds < CHAIN_ROUNDS and not (done is not None and done()):
+                    took = self._take_round(self._readers, done)
                     rounds += 1
                 self.counts["rounds_without_wait"] += 1
                 return

@@ -443,8 +443,11 @@ class RigNode(runner.LogsRefusals, Node):
                 self._publish_sample()
                 self.counters["resends"] += 1
                 t_last = now
-            waiter.spin_once(min(0.05, ls.resend_s))
+            waiter.spin_once(min(0.05, ls.resend_s), self._has_command)
         return warm or bool(self._inbox and time.monotonic() - t_pub < ls.timeout_s)
+
+    def _has_command(self) -> bool:
+        return bool(self._inbox)
 
     def _step_lockstep(self) -> bool:
         """/clock = t_{k+1}, then the command (or none) to the core and the physics to t_{k+1}; returns
