@@ -110,8 +110,12 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         # lockstep: after an answer, the next x0 (trajectory_virtual answers the rig's next /clock, which
         # comes before that sample's pots) need not wake this node: it is taken when the pots or the
-        # joystick wake it (waiter_quiet; rig_bus.fastpath.Spinner). A sample still short of inputs wakes on all.
+        # joystick wake it (waiter_quiet; rig_bus.fastpath.Spinner). After a full answer (not stale) the
+        # next pots need not either: the rig publishes a sample's joystick after its pots, so one wake-up
+        # on the joystick takes all three (one wake-up a cycle, not two). A sample still short of inputs
+        # wakes on all.
         self._x0_quiet = False
+        self._pots_quiet = False
         self._watchdog = None
         self._stats_timer = None
         # Realtime deadline: one timer, re-armed for the oldest pending sample's deadline.
@@ -194,8 +198,9 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
             self._arm_deadline()
         elif answers:
             self._x0_quiet = True
+            self._pots_quiet = not self.core.stale  # stale: a sample's pots alone are answered at once
         elif topic != X0:
-            self._x0_quiet = False  # a sample waits, maybe for its x0
+            self._x0_quiet = self._pots_quiet = False  # a sample waits, maybe for its x0 or pots
 
     def _on_traced(self, topic: str, msg: Any, info: dict[str, Any]) -> None:
         self._trace.event(_TRACE_RX[topic], conv.stamp_ns(msg.header.stamp),
@@ -204,7 +209,9 @@ class ImpedanceControllerNode(runner.LogsRefusals, Node):
 
     def waiter_quiet(self) -> list[Any]:
         """Subscriptions rig_bus.fastpath.Spinner takes from at each wake-up without waiting on them."""
-        return [self._subs[X0]] if self._x0_quiet and self.cfg.mode == "lockstep" else []
+        if not self._x0_quiet or self.cfg.mode != "lockstep":
+            return []
+        return [self._subs[X0], self._subs[POTS]] if self._pots_quiet else [self._subs[X0]]
 
     def _arm_deadline(self) -> None:
         """Realtime: the deadline timer fires at the oldest pending sample's deadline (or not at all)."""
