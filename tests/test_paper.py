@@ -361,7 +361,8 @@ def test_with_force_feedback_single_impact_as_in_fig3(paper):
             "while the torque "
             f"answering a sample acts {r['delay'] * 1e3:.0f} ms later: "
             "the force feedback cannot shape the impact itself. "
-            "Nothing was tuned to hide it."
+            "Nothing was tuned to hide it; docs/paper.md, \"Fig. 3's single impulse\", maps which joystick, "
+            "barrier and interface properties would give one impulse."
         )
     assert m["n_extra_impacts"] == 0
 
