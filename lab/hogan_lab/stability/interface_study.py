@@ -34,7 +34,7 @@ from hogan_lab.base.nodeparams import default_params
 from hogan_lab.stability import axes as axes_mod
 from hogan_lab.stability.cells import DURATION_S, Cell, cell_prediction
 from hogan_lab.stability.inprocess import configs
-from hogan_lab.stability.outputs import row_setting, summary, table_csv
+from hogan_lab.stability.outputs import _map_figure, row_setting, summary, table_csv
 from hogan_lab.stability.runner import run_sweep
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
@@ -279,7 +279,6 @@ def _write_maps(rows: Sequence[dict[str, Any]], maps: Sequence[Map], out: Path) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hogan_lab.stability.outputs import _map_figure  # the sweep's own map, with the analysis' boundaries
 
     rig0 = default_params("rig_sim")
     _, ctrl0, _ = configs()
