@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -49,29 +50,51 @@ def adc_pots(q_rad: np.ndarray, cfg: AdcConfig, noise: np.ndarray | None = None)
     `noise` (in LSB) is added before quantisation (analogue noise).
     A full-turn pot never clips: the counts wrap as the angle does.
     """
+    cl = pot_counts(q_rad, cfg, noise)
+    lsb = pot_lsb(cfg)
+    return AdcReading(np.array(cl, dtype=np.int64), np.array([c * lsb for c in cl], dtype=float), False)
+
+
+def pot_counts(q_rad: Sequence[float], cfg: AdcConfig, noise: np.ndarray | None = None) -> list[int]:
+    """adc_pots' counts as Python ints; q_rad a tuple of floats (the rig's per-sample path: no arrays) or
+    array-like."""
     lsb = pot_lsb(cfg)
     half = 1 << (cfg.pot_bits - 1)
     # plain Python per channel: a handful of channels, and numpy's per-call overhead dominates (the
     # same IEEE divisions and products as the array expressions, so the same bits)
     if noise is None:
-        vals = [x / lsb for x in np.asarray(q_rad, dtype=float).tolist()]
+        vals = q_rad if type(q_rad) is tuple else np.asarray(q_rad, dtype=float).tolist()
+        if len(vals) == 2:
+            a, b = float(vals[0]) / lsb, float(vals[1]) / lsb
+            return [(round(a) + half) % (2 * half) - half, (round(b) + half) % (2 * half) - half]
+        vals = [float(x) / lsb for x in vals]
     else:
         vals = (np.asarray(q_rad, dtype=float) / lsb + noise).tolist()
-    cl = [(round(x) + half) % (2 * half) - half for x in vals]
-    return AdcReading(np.array(cl, dtype=np.int64), np.array([c * lsb for c in cl], dtype=float), False)
+    return [(round(x) + half) % (2 * half) - half for x in vals]
 
 
 def adc_joystick(f_n: np.ndarray, cfg: AdcConfig, noise: np.ndarray | None = None) -> AdcReading:
     """Joystick: counts = clip(round(f / LSB), -2^(b-1), 2^(b-1) - 1); clipped when at a rail."""
+    cl, clipped = joy_counts(f_n, cfg, noise)
+    lsb = joy_lsb(cfg)
+    return AdcReading(np.array(cl, dtype=np.int64), np.array([c * lsb for c in cl], dtype=float), clipped)
+
+
+def joy_counts(f_n: Sequence[float], cfg: AdcConfig, noise: np.ndarray | None = None) -> tuple[list[int], bool]:
+    """adc_joystick's counts as Python ints, and whether an axis is at a rail; f_n as pot_counts' q_rad."""
     lsb = joy_lsb(cfg)
     half = 1 << (cfg.joy_bits - 1)
-    if noise is None:  # plain Python per channel, as adc_pots
-        vals = [x / lsb for x in np.asarray(f_n, dtype=float).tolist()]
+    if noise is None:  # plain Python per channel, as pot_counts
+        vals = f_n if type(f_n) is tuple else np.asarray(f_n, dtype=float).tolist()
+        if len(vals) == 2:
+            a, b = float(vals[0]) / lsb, float(vals[1]) / lsb
+            ca, cb = min(max(round(a), -half), half - 1), min(max(round(b), -half), half - 1)
+            return [ca, cb], ca == -half or ca == half - 1 or cb == -half or cb == half - 1
+        vals = [float(x) / lsb for x in vals]
     else:
         vals = (np.asarray(f_n, dtype=float) / lsb + noise).tolist()
     cl = [min(max(round(x), -half), half - 1) for x in vals]
-    clipped = any(c == -half or c == half - 1 for c in cl)
-    return AdcReading(np.array(cl, dtype=np.int64), np.array([c * lsb for c in cl], dtype=float), clipped)
+    return cl, any(c == -half or c == half - 1 for c in cl)
 
 
 def validate_torque(tau: object, name: str = "torque") -> np.ndarray:
@@ -94,19 +117,30 @@ def validate_torque(tau: object, name: str = "torque") -> np.ndarray:
 
 def dac_counts(tau_nm: np.ndarray, cfg: DacConfig) -> tuple[np.ndarray, bool]:
     """D/A: counts = clip(round(tau / LSB), -2^(b-1), 2^(b-1) - 1); also whether it saturated."""
-    lsb = dac_lsb(cfg)
-    half = 1 << (cfg.bits - 1)
     arr = np.asarray(tau_nm, dtype=float)
     if arr.shape == (2,):
-        u = [x / lsb for x in arr.tolist()]
-        if all(math.isfinite(x) for x in u):
-            # plain Python for two channels: round() is np.rint's round-half-to-even, as an exact int
-            raw = [round(x) for x in u]
-            cl = [min(max(r, -half), half - 1) for r in raw]
-            return np.array(cl, dtype=np.int64), raw != cl
+        a, b = arr.tolist()
+        if math.isfinite(a) and math.isfinite(b):
+            cl, sat = dac_counts2(a, b, cfg)
+            return np.array(cl, dtype=np.int64), sat
+    lsb = dac_lsb(cfg)
+    half = 1 << (cfg.bits - 1)
     raw = np.rint(arr / lsb)
     counts = np.clip(raw, -half, half - 1).astype(np.int64)
     return counts, bool(np.any(raw != counts))
+
+
+def dac_counts2(a: float, b: float, cfg: DacConfig) -> tuple[tuple[int, int], bool]:
+    """dac_counts of two finite torques (N m) as Python ints (the rig's per-command path: no arrays).
+    round() is np.rint's round-half-to-even, as an exact int; a quotient beyond the float range stays
+    infinite and is clipped to the rail, as np.rint and np.clip do."""
+    lsb = dac_lsb(cfg)
+    half = 1 << (cfg.bits - 1)
+    ra, rb = a / lsb, b / lsb
+    ra = round(ra) if math.isfinite(ra) else ra
+    rb = round(rb) if math.isfinite(rb) else rb
+    ca, cb = min(max(ra, -half), half - 1), min(max(rb, -half), half - 1)
+    return (ca, cb), ca != ra or cb != rb
 
 
 def speed_limited(tau_nm: np.ndarray, omega_rads: np.ndarray, peak_nm: float, limit_rads: float) -> np.ndarray:
@@ -132,25 +166,31 @@ class DacSchedule:
     """
 
     def __init__(self, initial_counts: np.ndarray) -> None:
-        self._held = np.asarray(initial_counts, dtype=np.int64).copy()
-        self._pending: list[tuple[int, np.ndarray]] = []
+        # counts kept as tuples of Python ints: the rig schedules and applies one entry every cycle
+        self._held = _int_tuple(initial_counts)
+        self._pending: list[tuple[int, tuple[int, ...]]] = []
 
     @property
     def held(self) -> np.ndarray:
         """Counts on the output now."""
-        return self._held.copy()
+        return np.array(self._held, dtype=np.int64)
 
-    def schedule(self, t_ns: int, counts: np.ndarray) -> None:
+    def schedule(self, t_ns: int, counts: np.ndarray | tuple[int, ...]) -> None:
         """Put `counts` on the output at integer time t_ns."""
-        c = np.asarray(counts, dtype=np.int64).copy()
-        self._pending = [(t, v) for (t, v) in self._pending if t != t_ns]
-        self._pending.append((int(t_ns), c))
+        c = _int_tuple(counts)
+        t = int(t_ns)
+        pending = self._pending
+        if not pending or pending[-1][0] < t:  # the usual case: later than everything pending
+            pending.append((t, c))
+            return
+        self._pending = [(tp, v) for (tp, v) in pending if tp != t]
+        self._pending.append((t, c))
         self._pending.sort(key=lambda e: e[0])
 
     def advance_to(self, now_ns: int) -> np.ndarray:
         """Apply every entry due at or before now_ns; return the held counts."""
         self.apply_due(now_ns)
-        return self._held.copy()
+        return self.held
 
     def apply_due(self, now_ns: int) -> None:
         """Apply every entry due at or before now_ns (advance_to without the copy it returns)."""
@@ -159,12 +199,19 @@ class DacSchedule:
 
     def pending(self) -> list[tuple[int, np.ndarray]]:
         """Pending (t_ns, counts), in order."""
-        return [(t, v.copy()) for t, v in self._pending]
+        return [(t, np.array(v, dtype=np.int64)) for t, v in self._pending]
 
     def next_ns(self) -> int | None:
         """The instant of the next pending output, ns, or None (no copies: the rig asks every cycle)."""
         return self._pending[0][0] if self._pending else None
 
-    def held_values(self) -> list[int]:
+    def held_values(self) -> tuple[int, ...]:
         """The held counts as Python ints (no array copy)."""
-        return self._held.tolist()
+        return self._held
+
+
+def _int_tuple(counts: object) -> tuple[int, ...]:
+    """Counts as a tuple of Python ints (int64 values, as np.asarray(counts, dtype=np.int64) gives them)."""
+    if type(counts) is tuple and len(counts) == 2 and type(counts[0]) is int and type(counts[1]) is int:
+        return counts  # the rig's own (dac_counts2's)
+    return tuple(np.asarray(counts, dtype=np.int64).tolist())

@@ -226,6 +226,8 @@ class Mechanism:
         self._peak = cfg.dac.full_scale_nm
         self._wmax = arm.speed_limit_rads
         self._state: MechState | None = None
+        self._values: tuple[float, ...] | None = None  # state_values(), cached until the next step
+        self._cog2 = tuple(self.link2.center_of_gravity)  # link 2's centre of gravity, body frame (fixed)
         s.step(0.0)  # once through the public API: it checks the bodies and settles its queues
         self._lib = None
         if fast:
@@ -236,6 +238,8 @@ class Mechanism:
                 self._cp_space = s._space
                 self._cp_l1 = self.link1._body
                 self._cp_cr = self.crank._body
+                self._cp_l2 = self.link2._body
+                self._cp_tip = self.tip._body
             except (ImportError, AttributeError):  # another pymunk: use the public API
                 self._lib = None
 
@@ -310,6 +314,7 @@ class Mechanism:
     def run(self, n: int, dt_s: float, tau_dac: tuple[float, float]) -> None:
         """n physics steps of dt_s with the D/A torques held; the speed limit is re-evaluated each step."""
         self._state = None
+        self._values = None
         lib = self._lib
         if lib is None:
             for _ in range(n):
@@ -342,20 +347,35 @@ class Mechanism:
         """(q1, q2) rad, continuous."""
         return np.array((self.link1.angle, self.link2.angle))
 
-    def _spring_force(self) -> tuple[float, float]:
-        # plain floats: this runs at every sample and pymunk's Vec2d arithmetic is slow
+    def _bodies(self) -> tuple[float, ...]:
+        """What the state is computed from, as read from pymunk now: link 1's angle and rate, link 2's
+        angle, rate, position and velocity, the tip's position and velocity (floats, base frame)."""
+        lib = self._lib
+        if lib is not None:  # the C getters the public properties call, without their Vec2d objects
+            l1, l2, tb = self._cp_l1, self._cp_l2, self._cp_tip
+            p2, v2 = lib.cpBodyGetPosition(l2), lib.cpBodyGetVelocity(l2)
+            pt, vt = lib.cpBodyGetPosition(tb), lib.cpBodyGetVelocity(tb)
+            return (lib.cpBodyGetAngle(l1), lib.cpBodyGetAngularVelocity(l1), lib.cpBodyGetAngle(l2),
+                    lib.cpBodyGetAngularVelocity(l2), p2.x, p2.y, v2.x, v2.y, pt.x, pt.y, vt.x, vt.y)
+        b1, b2, tip = self.link1, self.link2, self.tip
+        return (b1.angle, b1.angular_velocity, b2.angle, b2.angular_velocity, *b2.position, *b2.velocity,
+                *tip.position, *tip.velocity)
+
+    def state_values(self) -> tuple[float, ...]:
+        """The true state now as 12 floats (cached until the next step), in MechState's field order:
+        q1, q2 (rad), q1', q2' (rad/s), tip x, y (m), tip velocity (m/s), L(q) (m), and the
+        joystick's spring force on the tip in link 2's frame (N). Plain floats: this runs at every
+        sample, and pymunk's Vec2d and numpy's small arrays cost more than the arithmetic."""
+        v = self._values
+        if v is not None:
+            return v
+        q1, w1, ang, w, px, py, vx, vy, bx, by, vbx, vby = self._bodies()
+        q2 = ang
         joy = self.cfg.joystick
         k, c, R = joy.stiffness_npm, joy.damping_nspm, joy.spring_length_m
-        l2b, tip = self.link2, self.tip
-        px, py = l2b.position
-        ang = l2b.angle
-        w = l2b.angular_velocity
-        vx, vy = l2b.velocity
         ca, sa = math.cos(ang), math.sin(ang)
-        bx, by = tip.position
-        vbx, vby = tip.velocity
         fx = fy = 0.0
-        gx, gy = l2b.center_of_gravity
+        gx, gy = self._cog2
         for ax_l, ay_l in self._spring_anchor_link2:
             rx, ry = ca * ax_l - sa * ay_l, sa * ax_l + ca * ay_l   # anchor from link 2's origin, world axes
             # pymunk's body velocity is that of the centre of gravity: v_anchor = v + w x (anchor - cog)
@@ -368,22 +388,19 @@ class Mechanism:
             f = k * (length - R) + c * rate
             fx -= f * nx
             fy -= f * ny
-        return fx, fy
-
-    def state(self) -> MechState:
-        """The true state now (cached until the next step)."""
-        if self._state is not None:
-            return self._state
-        q1, q2 = self.link1.angle, self.link2.angle
-        qd = np.array((self.link1.angular_velocity, self.link2.angular_velocity))
         l1, l2 = self.cfg.arm.l1_m, self.cfg.arm.l2_m
         c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
-        link_end = np.array((l1 * c1 + l2 * c2, l1 * s1 + l2 * s2))
-        fx, fy = self._spring_force()
-        f_link2 = np.array((c2 * fx + s2 * fy, -s2 * fx + c2 * fy))
-        self._state = MechState(q=np.array((q1, q2)), qd=qd, tip=np.array(tuple(self.tip.position)),
-                                tip_vel=np.array(tuple(self.tip.velocity)), link_end=link_end,
-                                joystick_link2=f_link2)
+        v = self._values = (q1, q2, w1, w, bx, by, vbx, vby, l1 * c1 + l2 * c2, l1 * s1 + l2 * s2,
+                            c2 * fx + s2 * fy, -s2 * fx + c2 * fy)
+        return v
+
+    def state(self) -> MechState:
+        """The true state now (cached until the next step): state_values() as arrays."""
+        if self._state is not None:
+            return self._state
+        buf = np.array(self.state_values())
+        self._state = MechState(q=buf[0:2], qd=buf[2:4], tip=buf[4:6], tip_vel=buf[6:8], link_end=buf[8:10],
+                                joystick_link2=buf[10:12])
         return self._state
 
     def joint_separations(self) -> np.ndarray:

@@ -31,10 +31,12 @@ from .config import RigConfig
 from .converters import (
     DacSchedule,
     DomainError,
-    adc_joystick,
-    adc_pots,
-    dac_counts,
+    dac_counts2,
     dac_lsb,
+    joy_counts,
+    joy_lsb,
+    pot_counts,
+    pot_lsb,
     validate_torque,
 )
 from .mechanism import Mechanism
@@ -101,11 +103,13 @@ class Rig:
         self._dt = self._step_ns * 1e-9
         self._delay_ns = cfg.delay_ns
         self._dac_lsb = dac_lsb(cfg.dac)
+        self._pot_lsb = pot_lsb(cfg.adc)
+        self._joy_lsb = joy_lsb(cfg.adc)
         self._dac = DacSchedule(np.zeros(2, dtype=np.int64))
         self._step = 0                 # physics steps done since t = 0
         self._rng = np.random.default_rng(cfg.adc.seed)
         self._sample: Sample | None = None
-        self._contact_avg = np.zeros(2)
+        self._contact_avg = (0.0, 0.0)  # N, Python floats (contact_force makes the array)
         self._answered = False         # a command arrived for the current sample
         self._armed = False            # the watchdog arms at the first command
         self.missed_in_row = 0
@@ -133,15 +137,21 @@ class Rig:
     # ---- A/D and truth -----------------------------------------------------------------------
     def sample(self) -> Sample:
         """The A/D conversion at t_k (the same object if asked again at the same instant)."""
-        if self._sample is not None and self._sample.t_ns == self.t_ns:
-            return self._sample
-        st = self.mech.state()
+        t_ns = self._step * self._step_ns
+        smp = self._sample
+        if smp is not None and smp.t_ns == t_ns:
+            return smp
+        v = self.mech.state_values()
         a = self.cfg.adc
         pn = self._rng.normal(0.0, a.pot_noise_lsb, 2) if a.pot_noise_lsb > 0 else None
         jn = self._rng.normal(0.0, a.joy_noise_lsb, 2) if a.joy_noise_lsb > 0 else None
-        pots = adc_pots(st.q, a, pn)
-        joy = adc_joystick(st.joystick_link2, a, jn)
-        self._sample = Sample(self.t, self.t_ns, pots.counts, pots.value, joy.counts, joy.value, joy.clipped)
+        p1, p2 = pot_counts((v[0], v[1]), a, pn)
+        (j1, j2), clipped = joy_counts((v[10], v[11]), a, jn)
+        pl, jl = self._pot_lsb, self._joy_lsb
+        # one array of counts and one of values, each sliced in two: fewer allocations per sample
+        counts = np.array((p1, p2, j1, j2), dtype=np.int64)
+        vals = np.array((p1 * pl, p2 * pl, j1 * jl, j2 * jl))
+        self._sample = Sample(t_ns * 1e-9, t_ns, counts[0:2], vals[0:2], counts[2:4], vals[2:4], clipped)
         return self._sample
 
     def truth(self) -> Truth:
@@ -158,7 +168,11 @@ class Rig:
     @property
     def contact_force(self) -> np.ndarray:
         """Force on the barrier, base frame, averaged over the last cycle, N (Truth.contact_force)."""
-        return self._contact_avg.copy()
+        return np.array(self._contact_avg)
+
+    def contact_force_values(self) -> tuple[float, float]:
+        """contact_force as two Python floats, N (no array)."""
+        return self._contact_avg
 
     # ---- D/A -----------------------------------------------------------------------------------
     def command(self, tau: object, sample_t: float | None = None) -> np.ndarray:
@@ -171,16 +185,19 @@ class Rig:
         """
         self._armed = True  # a controller is there (a refused command arms the watchdog too)
         arr = validate_torque(tau, "torque command")
+        t_ns = self._step * self._step_ns
         if sample_t is not None:
-            if not math.isfinite(sample_t) or abs(sample_t * 1e9 - self.t_ns) > 0.5 * self._step_ns:
+            if not math.isfinite(sample_t) or abs(sample_t * 1e9 - t_ns) > 0.5 * self._step_ns:
                 raise ValueError(f"sample_t={sample_t} s is not the current sample instant t_k={self.t} s")
-        counts, sat = dac_counts(arr, self.cfg.dac)
+        a, b = arr.tolist()
+        counts, sat = dac_counts2(a, b, self.cfg.dac)  # finite: validated
         if sat:
             self.saturated_total += 1
             self._events.append(RigEvent(self.t, "dac_saturated", f"D/A saturated: {arr.tolist()} N m"))
-        self._dac.schedule(self.t_ns + self._delay_ns, counts)
+        self._dac.schedule(t_ns + self._delay_ns, counts)
         self._answered = True
-        return counts * self._dac_lsb
+        lsb = self._dac_lsb
+        return np.array((counts[0] * lsb, counts[1] * lsb))
 
     # ---- physics -------------------------------------------------------------------------------
     def advance_cycle(self, log: bool = False, sampled: bool = True) -> CycleLog | None:
@@ -224,7 +241,9 @@ class Rig:
             i += run
         self._step = step0 + self._n
         dac.apply_due(self.t_ns)
-        self._contact_avg = mech.impulse_on_barrier / (self._n * self._dt)
+        ix, iy = mech.impulse_on_barrier.tolist()
+        span = self._n * self._dt
+        self._contact_avg = (ix / span, iy / span)  # the IEEE divisions of the array expression
         if log:
             return CycleLog(np.array(ts, dtype=np.int64), np.array(taus), np.array(mots))
         return None
