@@ -192,42 +192,38 @@ def run_embedded(
     law_errors: list[str] = []
     cycle = ControllerCycle(ctrl, log=lambda level, msg, _t: law_errors.append(msg) if level == "error" else None)
     dur_ns = int(round(d * 1e9))
-    # One row per cycle, appended as Python values and turned into arrays once at the end: a numpy
-    # row assignment per column per cycle costs more than the controller's law. The values
-    # are the same float64s either way (the arrays are built from them without arithmetic).
-    t: list[float] = []
-    q: list[np.ndarray] = []
-    f: list[np.ndarray] = []
-    x0s: list[np.ndarray] = []
-    tau_: list[np.ndarray] = []
-    x: list[tuple[float, float]] = []
-    F: list[tuple[float, float]] = []
-    cf: list[np.ndarray] = []
-    tip: list[np.ndarray] = []
-    le: list[np.ndarray] = []
-    qd: list[np.ndarray] = []
-    jclip: list[bool] = []
-    tclip: list[bool] = []
+    # One row per cycle, its _ROW floats appended to one flat list and turned into arrays once at the end:
+    # a numpy row assignment per column per cycle costs more than the controller's law, and a list of
+    # small arrays per column costs more to stack than the flat floats. The values are the same float64s
+    # either way (the arrays are built from them without arithmetic).
+    rec: list[float] = []
     error = ""
     x0_memo = _x0_memo(profile)
     isfinite = math.isfinite
     cos, sin = math.cos, math.sin
+    state_values = rig.mech.state_values
+    counts = cycle.counts
+    offer = cycle.offer
     try:
         while rig.t_ns < dur_ns:
             s = rig.sample()
-            tr = rig.mech.state()  # the truth at t_k that the run records (rig.truth()'s, without its torques)
+            # the truth at t_k that the run records (rig.truth()'s tip, L(q), q', without its torques)
+            _, _, w1, w2, tip1, tip2, _, _, le1, le2, _, _ = state_values()
             t_ns = s.t_ns
-            x0 = x0_memo.get(t_ns) if x0_memo is not None else None
-            if x0 is None:
+            hit = x0_memo.get(t_ns) if x0_memo is not None else None
+            if hit is None:
                 x0 = profile.position(_stream_time(t_ns))
+                x01, x02 = (float(v) for v in x0)
                 if x0_memo is not None:
                     x0 = np.array(x0, dtype=float)
                     x0.setflags(write=False)  # shared by the runs of this profile: nobody may change it
-                    x0_memo[t_ns] = x0
-            cycle.offer(POTS, t_ns, s.q)
-            cycle.offer(JOY, t_ns, s.f)
-            (ans,) = cycle.offer(X0, t_ns, x0)
-            if cycle.counts["law_errors"]:  # the law refused its inputs (DomainError): the run is lost
+                    x0_memo[t_ns] = (x0, x01, x02)
+            else:
+                x0, x01, x02 = hit
+            offer(POTS, t_ns, s.q)
+            offer(JOY, t_ns, s.f)
+            (ans,) = offer(X0, t_ns, x0)
+            if counts["law_errors"]:  # the law refused its inputs (DomainError): the run is lost
                 fault = cycle.last_law_fault
                 if fault is not None and not isinstance(fault, (ValueError, ArithmeticError)):
                     # a plugin's own bug, not a verdict on the impedance: the cell is an error, not unstable
@@ -236,43 +232,38 @@ def run_embedded(
                 error = f"DomainError at t={rig.t:.3f} s: {law_errors[-1] if law_errors else 'law error'}"
                 break
             tau = ans.torque
-            t.append(s.t)
-            q.append(s.q)
-            f.append(s.f)
-            x0s.append(x0)
-            tau_.append(tau)
-            x.append((ans.state["x"], ans.state["y"]))
-            q2 = float(s.q[1])
+            q1, q2 = s.q.tolist()
             f1, f2 = s.f.tolist()
             c2, s2 = cos(q2), sin(q2)
-            F.append((c2 * f1 - s2 * f2, s2 * f1 + c2 * f2))
-            cf.append(rig.contact_force)
-            tip.append(tr.tip)
-            le.append(tr.link_end)
-            qd.append(tr.qd)
-            jclip.append(s.clipped)
-            tclip.append(ans.clipped)
+            st = ans.state
+            cf1, cf2 = rig.contact_force_values()
+            rec += (s.t, q1, q2, f1, f2, s.clipped, x01, x02, *tau.tolist(), st["x"], st["y"],
+                    c2 * f1 - s2 * f2, s2 * f1 + c2 * f2, cf1, cf2, tip1, tip2, le1, le2, w1, w2, ans.clipped)
             rig.command(tau, sample_t=s.t)
             if on_cycle is not None:
-                on_cycle(rig, len(t) - 1)
+                on_cycle(rig, len(rec) // _ROW - 1)
             rig.advance_cycle()
-            st = rig.mech.state()  # cached: the next sample() reads the same state
-            a1, a2 = st.q.tolist()
-            w1, w2 = st.qd.tolist()
+            a1, a2, w1, w2 = state_values()[:4]  # cached: the next sample() reads the same state
             if not (isfinite(a1) and isfinite(a2) and isfinite(w1) and isfinite(w2)):
                 error = f"physics state not finite after t={rig.t:.3f} s"
                 break
     except (ValueError, ArithmeticError) as exc:  # DomainError is a ValueError
         error = f"{type(exc).__name__} at t={rig.t:.3f} s: {exc}"
 
-    def rows(v: list) -> np.ndarray:
-        return np.array(v, dtype=float).reshape(-1, 2)
+    table = np.array(rec, dtype=float).reshape(-1, _ROW)
+
+    def col(i: int, width: int = 2) -> np.ndarray:
+        return np.ascontiguousarray(table[:, i:i + width]) if width > 1 else np.ascontiguousarray(table[:, i])
 
     return EmbeddedRun(
-        t=np.array(t, dtype=float), q=rows(q), f_joystick=rows(f), joystick_clipped=np.array(jclip, dtype=bool),
-        x0=rows(x0s), torque=rows(tau_), x=rows(x), force=rows(F), contact_force=rows(cf), tip_true=rows(tip),
-        link_end_true=rows(le), qd_true=rows(qd), torque_clipped=np.array(tclip, dtype=bool), error=error,
+        t=col(0, 1), q=col(1), f_joystick=col(3), joystick_clipped=col(5, 1) != 0.0, x0=col(6), torque=col(8),
+        x=col(10), force=col(12), contact_force=col(14), tip_true=col(16), link_end_true=col(18), qd_true=col(20),
+        torque_clipped=col(22, 1) != 0.0, error=error,
     )
+
+
+_ROW = 23  # floats per cycle in run_embedded's record: its columns in EmbeddedRun's field order
+
 
 # (stamp of the three YAMLs) -> (rig, controller, trajectory) defaults
 _DEFAULTS: dict[tuple[tuple[str, int, int], ...], tuple[dict[str, Any], ...]] = {}
