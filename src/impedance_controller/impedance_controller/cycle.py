@@ -52,8 +52,8 @@ Clip: each torque to +-torque_limit_nm after the law (`clipped` counts the cycle
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
+from time import perf_counter
 from typing import Callable
 
 import numpy as np
@@ -205,23 +205,25 @@ class ControllerCycle:
         stamp order."""
         if kind not in KINDS:
             raise ValueError(f"kind: expected one of {list(KINDS)}, got {kind!r}")
-        s = int(stamp_ns)
-        realtime = self._cfg.mode == "realtime"
-        out: list[Answer] = []  # (deadlines are only applied by expire(): an input that completes
-        # a sample before the driver's expire() call is taken, however late)
+        s = stamp_ns if type(stamp_ns) is int else int(stamp_ns)
+        # (deadlines are only applied by expire(): an input that completes a sample before the
+        # driver's expire() call is taken, however late)
         if kind == POTS and value is not None:
             self._last_pots_s = now_s
-            self._set_no_pots(False)
-        newest = self._newest.get(kind)
-        if newest is not None and s < newest - STREAM_RESTART_BACK_NS:
+            if self._no_pots:
+                self._set_no_pots(False)
+        newest_of = self._newest
+        newest = newest_of.get(kind)
+        if newest is None or s > newest:
+            newest_of[kind] = s
+        elif s < newest - STREAM_RESTART_BACK_NS:
             self._log("info", f"{kind} stamp {s} ns is {(newest - s) * 1e-9:.3f} s before the newest {kind}: "
                               "a new stream of samples, pairing restarted", False)
             self.counts["stream_restarts"] += 1
             self._restart_pairing()
             self._newest = dict.fromkeys(KINDS, s)  # the other kinds' next inputs belong to the new stream
-        elif newest is None or s > newest:
-            self._newest[kind] = s
-        if self._closed is not None and s <= self._closed:
+        closed = self._closed
+        if closed is not None and s <= closed:
             ans = self._answered
             if ans is not None and s == ans[0] and value is not None and kind not in ans[1]:
                 ans[1][kind] = value  # a late input for a sample answered stale: is the data back?
@@ -230,29 +232,35 @@ class ControllerCycle:
                     self._set_stale(False, f"all inputs present for stamp {s} ns")
             else:
                 self.counts["repeats_ignored"] += 1
-            return out
-        if not realtime:  # the rig has moved on: the older pending samples go unanswered
-            older = [k for k in self._pending if k < s]
+            return []
+        pending = self._pending
+        realtime = self._cfg.mode == "realtime"
+        if pending and not realtime:  # the rig has moved on: the older pending samples go unanswered
+            older = [k for k in pending if k < s]
             for k in older:
                 self._give_up(k, None)
             if older and self._skipped_in_row >= self._cfg.stale_cycles:
                 self._set_stale(True, f"{self._skipped_in_row} samples in a row without all of pots, joystick, x0")
-        slot = self._pending.get(s)
+        slot = pending.get(s)
         if slot is None:
-            slot = self._pending[s] = _Pending(now_s)
-        if value is not None:
-            slot.inputs.setdefault(kind, value)  # a resent sample carries the same data: keep the first
-        if len(slot.inputs) == 3:
-            out += self._supersede(s)
-            del self._pending[s]
+            slot = pending[s] = _Pending(now_s)
+        inputs = slot.inputs
+        if value is not None and kind not in inputs:
+            inputs[kind] = value  # a resent sample carries the same data: keep the first
+        if len(inputs) == 3:
+            out = self._supersede(s) if realtime else []
+            del pending[s]
             self._skipped_in_row = 0
-            self._set_stale(False, f"all inputs present for stamp {s} ns")
-            out.append(self._cycle(s, slot.inputs))
-        elif self._stale and kind in (POTS, JOY):
-            out += self._supersede(s)
-            del self._pending[s]
-            out.append(self._cycle(s, slot.inputs))  # at once, with zero torque, so that the rig is not blocked
-        return out
+            if self._stale:
+                self._set_stale(False, f"all inputs present for stamp {s} ns")
+            out.append(self._cycle(s, inputs))
+            return out
+        if self._stale and kind in (POTS, JOY):
+            out = self._supersede(s) if realtime else []
+            del pending[s]
+            out.append(self._cycle(s, inputs))  # at once, with zero torque, so that the rig is not blocked
+            return out
+        return []
 
     def expire(self, now_s: float) -> list[Answer]:
         """Realtime: give up the samples pending for input_deadline_s or more at steady time now_s
@@ -315,13 +323,13 @@ class ControllerCycle:
     def _cycle(self, s: int, held: dict[str, np.ndarray], track: bool = True) -> Answer:
         """Answer sample s from the inputs held: the law if all three, else zero torque (stale)."""
         cfg = self._cfg
-        state: dict[str, float] = {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0}
-        tau = np.zeros(2)
+        state: dict[str, float] | None = None
+        tau = None
         clipped = False
         if len(held) == 3:
             q = held[POTS]
             qd = self._velocity(s, q)
-            t0 = time.perf_counter()
+            t0 = perf_counter()
             faulted = False
             try:
                 out = self._law.step(q, qd, held[JOY], held[X0], cfg.velocity_period_s)
@@ -330,7 +338,7 @@ class ControllerCycle:
                 self.counts["law_errors"] += 1
                 self._log("error", f"law refused inputs, zero torque: {type(exc).__name__}: {exc}", True)
                 out, faulted = None, True
-            dt = time.perf_counter() - t0
+            dt = perf_counter() - t0
             raw = None if faulted else _two_finite(getattr(out, "torque", None))
             if not faulted and raw is None:
                 # a pluggable law's own fault: never to the D/A (np.clip would pass a NaN on)
@@ -348,20 +356,22 @@ class ControllerCycle:
                 clipped = c1 != r1 or c2 != r2
                 if clipped:
                     self.counts["clipped"] += 1
-                ma, g = out.m_actual, out.ff_gain
-                state.update(
-                    x=out.x[0], y=out.x[1], xdot=out.xdot[0], ydot=out.xdot[1],
-                    fx=out.force_base[0], fy=out.force_base[1],
-                    ma11=ma[0, 0], ma12=ma[0, 1], ma21=ma[1, 0], ma22=ma[1, 1],
-                    g11=g[0, 0], g12=g[0, 1], g21=g[1, 0], g22=g[1, 1],
-                    compute_time=dt, singular=float(out.singular),
-                )
+                x, xdot, fb, ma, g = out.x, out.xdot, out.force_base, out.m_actual, out.ff_gain
+                # one dict literal (rig_bus.state_layout's order): building it is a part of every cycle
+                state = {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0,
+                         "x": x[0], "y": x[1], "xdot": xdot[0], "ydot": xdot[1], "fx": fb[0], "fy": fb[1],
+                         "ma11": ma[0, 0], "ma12": ma[0, 1], "ma21": ma[1, 0], "ma22": ma[1, 1],
+                         "g11": g[0, 0], "g12": g[0, 1], "g21": g[1, 0], "g22": g[1, 1],
+                         "compute_time": dt, "singular": float(out.singular)}
         else:
-            state["stale"] = 1.0
             self.counts["zero_torque_stale"] += 1
+        if state is None:
+            state = {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0 if len(held) == 3 else 1.0}
+        if tau is None:
+            tau = np.zeros(2)
         if track:
             self._answered = (s, held)
-            self._closed = s if self._closed is None else max(self._closed, s)
+            self._closed = s if self._closed is None or s > self._closed else self._closed
         return Answer(s, tau, state, clipped)
 
     def _set_stale(self, stale: bool, why: str) -> None:
