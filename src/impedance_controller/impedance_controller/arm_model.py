@@ -35,11 +35,19 @@ class DomainError(ValueError):
     """Bad input to a core function; the message names the input."""
 
 
+_F64 = np.dtype(np.float64)
+
+
 def as_vec2(name: str, v: Any) -> tuple[float, float]:
     """Two finite floats from a length-2 sequence or shape-(2,) array, else DomainError naming `name`.
 
     Kept cheap (no array allocation) because the law calls it four times per cycle.
     """
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (2,):
+        a, b = v.tolist()  # the usual case: Python floats already
+        if math.isfinite(a) and math.isfinite(b):
+            return a, b
+        raise DomainError(f"{name} must be finite, got ({a!r}, {b!r})")
     if isinstance(v, np.ndarray):
         if v.shape != (2,):
             raise DomainError(f"{name} must have shape (2,), got shape {v.shape}")

@@ -105,6 +105,14 @@ class Answer:
     state: dict[str, float] = field(default_factory=dict)  # rig_bus.state_layout.STATE_FIELDS (absent = NaN)
     clipped: bool = False  # the law's torque exceeded torque_limit_nm
 
+    @classmethod
+    def of(cls, stamp_ns: int, torque: np.ndarray | None, state: dict[str, float], clipped: bool) -> "Answer":
+        """Answer(stamp_ns, torque, state, clipped), its __dict__ filled directly: the frozen dataclass
+        __init__ sets each field through object.__setattr__, a part of every cycle (as LawOutput.of)."""
+        out = object.__new__(cls)
+        out.__dict__.update(stamp_ns=stamp_ns, torque=torque, state=state, clipped=clipped)
+        return out
+
 
 class _Pending:
     __slots__ = ("first_s", "inputs")
@@ -372,7 +380,7 @@ class ControllerCycle:
         if track:
             self._answered = (s, held)
             self._closed = s if self._closed is None or s > self._closed else self._closed
-        return Answer(s, tau, state, clipped)
+        return Answer.of(s, tau, state, clipped)
 
     def _set_stale(self, stale: bool, why: str) -> None:
         if stale != self._stale:

@@ -227,7 +227,9 @@ class Mechanism:
         self._wmax = arm.speed_limit_rads
         self._state: MechState | None = None
         self._values: tuple[float, ...] | None = None  # state_values(), cached until the next step
-        self._cog2 = tuple(self.link2.center_of_gravity)  # link 2's centre of gravity, body frame (fixed)
+        gx, gy = self.link2.center_of_gravity  # link 2's centre of gravity, body frame (fixed)
+        # per spring: its anchor on link 2 and that anchor from link 2's centre of gravity, body frame, m
+        self._spring_terms = tuple((ax, ay, ax - gx, ay - gy) for ax, ay in self._spring_anchor_link2)
         s.step(0.0)  # once through the public API: it checks the bodies and settles its queues
         self._lib = None
         if fast:
@@ -375,11 +377,10 @@ class Mechanism:
         k, c, R = joy.stiffness_npm, joy.damping_nspm, joy.spring_length_m
         ca, sa = math.cos(ang), math.sin(ang)
         fx = fy = 0.0
-        gx, gy = self._cog2
-        for ax_l, ay_l in self._spring_anchor_link2:
+        for ax_l, ay_l, gax, gay in self._spring_terms:
             rx, ry = ca * ax_l - sa * ay_l, sa * ax_l + ca * ay_l   # anchor from link 2's origin, world axes
             # pymunk's body velocity is that of the centre of gravity: v_anchor = v + w x (anchor - cog)
-            ox, oy = ca * (ax_l - gx) - sa * (ay_l - gy), sa * (ax_l - gx) + ca * (ay_l - gy)
+            ox, oy = ca * gax - sa * gay, sa * gax + ca * gay
             vax, vay = vx - w * oy, vy + w * ox
             dx, dy = bx - (px + rx), by - (py + ry)
             length = math.hypot(dx, dy)

@@ -151,8 +151,13 @@ class Rig:
         # one array of counts and one of values, each sliced in two: fewer allocations per sample
         counts = np.array((p1, p2, j1, j2), dtype=np.int64)
         vals = np.array((p1 * pl, p2 * pl, j1 * jl, j2 * jl))
-        self._sample = Sample(t_ns * 1e-9, t_ns, counts[0:2], vals[0:2], counts[2:4], vals[2:4], clipped)
-        return self._sample
+        # the frozen dataclass filled directly: its __init__ sets each field through object.__setattr__,
+        # which costs more than the A/D itself (the same fields, the same object)
+        smp = object.__new__(Sample)
+        smp.__dict__.update(t=t_ns * 1e-9, t_ns=t_ns, q_counts=counts[0:2], q=vals[0:2], f_counts=counts[2:4],
+                            f=vals[2:4], clipped=clipped)
+        self._sample = smp
+        return smp
 
     def truth(self) -> Truth:
         """Ground truth at t_k."""
