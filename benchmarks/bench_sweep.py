@@ -1,10 +1,12 @@
 """Benchmark of the stability sweep: cells per second per core on the embedded path beside the
-physics-only rate of the same cells, the pool, Dask distributed (a LocalCluster on this machine),
-a per-part breakdown of one cell, and the wall time of the full default map.
+physics-only rate of the same cells, at the LSI-11's T = 9 ms and at T = 1 ms, the pool, Dask
+distributed (a LocalCluster on this machine), a per-part breakdown of one cell, and the wall time
+of the full default map.
 
     .venv/bin/python benchmarks/bench_sweep.py [--cells 24] [--jobs 2] [--duration 5] [--no-dask]
     .venv/bin/python benchmarks/bench_sweep.py --full-map        # also the 1080-cell default map, once
     .venv/bin/python benchmarks/bench_sweep.py --breakdown-only  # the per-part table of one cell alone
+    .venv/bin/python benchmarks/bench_sweep.py --rates-only      # serial and physics-only, 9 ms and 1 ms
 
 Cells: --cells of the default grid drawn at random (seed 0, the same every run): every K, B, M/m_n,
 task and force feedback in its share, divergent cells as often as in the map itself.
@@ -23,6 +25,12 @@ Per core: cells per CPU second of the serial process, and the physics-only rate 
 the stepping (the thread's CPU clock), so that other work on a shared machine does not count; the
 wall-clock rates are printed beside them (equal on an idle machine).
 
+T = 1 ms: the same cells with `interface.period_s=0.001` (stability.axes: the rig's cycle and D/A
+delay, the controller's rate and velocity period; the physics step stays the default's, 4 sub-steps
+a cycle instead of 36): 5000 controller cycles a cell instead of 556 for the same physics, so the
+share of the physics-only rate there says what the per-cycle Python costs. Serial and physics-only
+rows as at 9 ms, per CPU second, with the 1-minute load beside them.
+
 Breakdown: one default cell (circle, ff on, K = 65.67 N/m, B = 3 N s/m, M/m_n = 2) run with a timer
 around each part, exclusive CPU times (a part's own time without the parts it calls), the cell new
 to its process as in a sweep (its set-up and the ideal's step not memoised yet). The timers cost
@@ -35,6 +43,7 @@ rate); the full default map under 3 minutes on 2 cores.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import logging
@@ -62,6 +71,7 @@ CELLS_PER_S_TARGET = 3.0   # per core, default grid
 PHYSICS_FRACTION_GOAL = 0.8  # of the physics-only rate
 FULL_MAP_TARGET_S = 180.0  # the default map on 2 cores
 BREAKDOWN_CELL = Cell("circle", True, 65.67, 3.0, 2.0)
+FAST_PERIOD_S = 0.001  # T of the second set of rates: a 1 kHz controller (interface.period_s)
 
 
 def bench_cells(n: int, duration_s: float = DURATION_S) -> list[Cell]:
@@ -71,6 +81,24 @@ def bench_cells(n: int, duration_s: float = DURATION_S) -> list[Cell]:
 
     cells = grid(duration_s=duration_s)
     return [cells[i] for i in sorted(random.Random(0).sample(range(len(cells)), min(n, len(cells))))]
+
+
+def at_period(cells: list[Cell], period_s: float = FAST_PERIOD_S) -> list[Cell]:
+    """The same cells at sampling period period_s (the axis interface.period_s, stability.axes)."""
+    return [dataclasses.replace(c, axes=(("interface.period_s", period_s),)) for c in cells]
+
+
+def rates(cells: list[Cell], cache: Path) -> dict[str, Any]:
+    """The serial run of the cells (per CPU and per wall second) beside their physics-only rate (per CPU
+    second), from an empty cache, with the 1-minute load at the start and the end: the figures' source."""
+    load0 = os.getloadavg()[0]
+    _forget_cells()
+    rows, wall, cpu = _serial_cpu(cells, cache)
+    _forget_cells()
+    phys_rate, phys = physics_only(cells)
+    return {"rows": rows, "wall_s": wall, "cpu_s": cpu, "cells_per_cpu_s": len(cells) / cpu,
+            "cells_per_wall_s": len(cells) / wall, "physics_only_cells_per_s": phys_rate, "physics_s": phys,
+            "share": len(cells) / cpu / phys_rate, "load_start": load0, "load_end": os.getloadavg()[0]}
 
 
 def _forget_cells() -> None:
@@ -317,6 +345,18 @@ def measure(n_cells: int = 24, jobs: int = 2, duration_s: float = DURATION_S, re
     if jobs > 1:
         figs["pool_cells_per_s_per_core"] = scalar(len(cells) / dt_pool / jobs, "cells/s", n,
                                                    label=f"pool of {jobs} (spawn start-up in), per core")
+    with tempfile.TemporaryDirectory() as tmp:
+        fast = rates(at_period(cells), Path(tmp) / "fast")
+    ms = f"T = {FAST_PERIOD_S * 1e3:g} ms"
+    figs.update({
+        "cells_per_s_per_core_1ms": scalar(fast["cells_per_cpu_s"], "cells/s", n, label=f"serial, the same cells at "
+                                           f"{ms} (interface.period_s), per CPU second of the process",
+                                           load_1min=fast["load_start"]),
+        "physics_only_cells_per_s_1ms": scalar(fast["physics_only_cells_per_s"], "cells/s", n,
+                                               label=f"the same cells' pymunk stepping alone at {ms}, per CPU second"),
+        "fraction_of_physics_1ms": scalar(fast["share"], "1", n,
+                                          label=f"serial rate / physics-only rate at {ms} (CPU)"),
+    })
     return {"figures": figs, "breakdown_s": bd["parts_s"], "cells": n, "jobs": jobs}
 
 
@@ -351,6 +391,22 @@ def print_breakdown(bd: dict[str, Any], other: dict[str, Any] | None = None) -> 
     print(f"{'per process: imports (fresh interpreter)':<56}{bd['imports_s'] * 1e3:>9.1f}")
 
 
+def print_rates(cells: list[Cell], json_path: str | None = None) -> None:
+    """`--rates-only`: rates() of the cells at T = 9 ms (their own) and at FAST_PERIOD_S, one line each."""
+    sweep_cells.run_cell(cells[0])  # warm: imports, the packages' defaults, m_n (as a worker is)
+    out = {}
+    for name, cs in (("T = 9 ms", cells), (f"T = {FAST_PERIOD_S * 1e3:g} ms", at_period(cells))):
+        with tempfile.TemporaryDirectory() as tmp:
+            r = rates(cs, Path(tmp) / "cache")
+        print(f"{name}: {len(cs)} cells of {r['rows'][0]['n_samples']} cycles; serial {r['cells_per_cpu_s']:.2f} "
+              f"cells per CPU s ({r['cells_per_wall_s']:.2f} per wall s), physics only "
+              f"{r['physics_only_cells_per_s']:.2f} per CPU s: {r['share']:.1%} of it; 1-minute load "
+              f"{r['load_start']:.2f} to {r['load_end']:.2f}")
+        out[name] = {k: v for k, v in r.items() if k != "rows"}
+    if json_path:
+        Path(json_path).write_text(json.dumps(out, indent=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cells", type=int, default=24, help="cells per row (spread over the default grid)")
@@ -360,6 +416,8 @@ def main() -> None:
     ap.add_argument("--no-dask", action="store_true", help="skip the Dask rows")
     ap.add_argument("--full-map", action="store_true", help="also run the full default map on --jobs workers")
     ap.add_argument("--breakdown-only", action="store_true", help="the per-part table of one cell only")
+    ap.add_argument("--rates-only", action="store_true",
+                    help="the serial and physics-only rates of the cells at T = 9 ms and 1 ms alone")
     ap.add_argument("--json", help="write the breakdown (and rows) as JSON here")
     ap.add_argument("--compare", help="a --json file of another run: its breakdown beside this one's")
     ap.add_argument("--section", nargs=3, type=int, metavar=("CELLS", "JOBS", "REPS"),
@@ -369,6 +427,9 @@ def main() -> None:
         print(json.dumps(measure(*a.section[:2], duration_s=a.duration, reps=a.section[2])))
         return
     print(f"load (1 min) at the start: {os.getloadavg()[0]:.2f}")
+    if a.rates_only:
+        print_rates(bench_cells(a.cells, a.duration), a.json)
+        return
     bd = breakdown()
     other = json.loads(Path(a.compare).read_text())["breakdown"] if a.compare else None
     out: dict[str, Any] = {"breakdown": bd, "load_start": os.getloadavg()[0]}
@@ -429,7 +490,19 @@ def main() -> None:
     print(f"{name:<34}{len(rr):>6d}{dt:>9.2f}{len(rr) / dt:>9.2f}{'-':>9}{'-':>9}{'-':>18}")
     met = "met" if serial_rate >= CELLS_PER_S_TARGET else "MISSED"
     print(f"serial rate / physics-only rate: {serial_rate / phys_rate:.0%} (goal {PHYSICS_FRACTION_GOAL:.0%}); "
-          f"target >= {CELLS_PER_S_TARGET:g} cells/s per core: {met}")
+          f"target >= {CELLS_PER_S_TARGET:g} cells/s per core: {met}; 1-minute load now {os.getloadavg()[0]:.2f}")
+    with tempfile.TemporaryDirectory() as tmp:
+        fast = rates(at_period(cells), Path(tmp) / "fast")
+    print(f"\nthe same cells at T = {FAST_PERIOD_S * 1e3:g} ms (interface.period_s; "
+          f"{fast['rows'][0]['n_samples']} cycles a cell; 1-minute load {fast['load_start']:.2f} to "
+          f"{fast['load_end']:.2f}):")
+    print(f"{'row':<34}{'cells':>6}{'CPU s':>9}{'cells/s':>9}")
+    print(f"{'serial, per CPU second':<34}{len(cells):>6d}{fast['cpu_s']:>9.2f}{fast['cells_per_cpu_s']:>9.2f}")
+    print(f"{'serial, per wall second':<34}{len(cells):>6d}{fast['wall_s']:>9.2f}{fast['cells_per_wall_s']:>9.2f}")
+    print(f"{'physics only (pymunk stepping, CPU)':<34}{len(cells):>6d}{sum(fast['physics_s']):>9.2f}"
+          f"{fast['physics_only_cells_per_s']:>9.2f}")
+    print(f"serial rate / physics-only rate at T = {FAST_PERIOD_S * 1e3:g} ms: {fast['share']:.0%}")
+    out["fast_period"] = {k: v for k, v in fast.items() if k != "rows"}
     print(f"pool start-up ({a.jobs} spawn workers importing the project): {pool_start:.2f} s")
     if noop_ms is not None:
         print(f"dask round trip of a trivial task on the running cluster: {noop_ms:.2f} ms ({a.noop_tasks} tasks)")
