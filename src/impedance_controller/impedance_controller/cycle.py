@@ -243,7 +243,8 @@ class ControllerCycle:
             return []
         pending = self._pending
         realtime = self._cfg.mode == "realtime"
-        if pending and not realtime:  # the rig has moved on: the older pending samples go unanswered
+        # the rig has moved on: the older pending samples go unanswered (none when s alone is pending)
+        if pending and not realtime and (len(pending) > 1 or s not in pending):
             older = [k for k in pending if k < s]
             for k in older:
                 self._give_up(k, None)
