@@ -158,7 +158,7 @@ class Parts:
 
 def _instrument(parts: Parts) -> None:
     """Timers around each part of a cell (by the functions' names in the modules)."""
-    from hogan_lab.stability import criterion, inprocess, sampled
+    from hogan_lab.stability import criterion, inprocess
     from impedance_controller.cycle import ControllerCycle
     from rig_sim.mechanism import Mechanism
     from rig_sim.rig import Rig
@@ -168,10 +168,12 @@ def _instrument(parts: Parts) -> None:
     parts.wrap(sweep_cells, "cell_setup", "set-up: the cell's parameters (cell_setup)")
     parts.wrap(inprocess, "configs", "set-up: configs (YAML, validation)")
     parts.wrap(sweep_cells, "cell_key", "cell key (cell_key)")
-    parts.wrap(inprocess, "run_embedded", "embedded loop rest (recording, checks)")
+    # run_cell calls these by the names cells.py imported: wrapped there
+    parts.wrap(sweep_cells, "run_embedded", "embedded loop rest (recording, checks)")
     parts.wrap(Rig, "__init__", "set-up: pymunk space (Rig())")
     parts.wrap(Mechanism, "run", "physics: pymunk stepping (Mechanism.run)")
-    parts.wrap(Mechanism, "state", "rig: mechanism state (Mechanism.state)")
+    if "state_values" not in Mechanism.__dict__:  # a checkout before state_values: its state() does the work
+        parts.wrap(Mechanism, "state", "rig: mechanism state (Mechanism.state_values)")
     parts.wrap(Rig, "advance_cycle", "rig: D/A switching, watchdog (advance_cycle)")
     parts.wrap(Rig, "sample", "rig: A/D quantisation (Rig.sample)")
     parts.wrap(Rig, "truth", "rig: truth (Rig.truth)")
@@ -180,8 +182,10 @@ def _instrument(parts: Parts) -> None:
     parts.wrap(CircleProfile, "position", "x0 (profile)")
     parts.wrap(inprocess.ProbeProfile, "position", "x0 (profile)")
     parts.wrap(criterion, "normal_ideal", "the ideal (normal_ideal)")
-    parts.wrap(criterion, "classify", "criterion (classify, without the ideal)")
-    parts.wrap(sampled, "predicted_label", "sampled analysis (predicted_label)")
+    parts.wrap(sweep_cells, "classify", "criterion (classify, without the ideal)")
+    parts.wrap(sweep_cells, "predicted_label", "sampled analysis (predicted_label)")
+    if "state_values" in Mechanism.__dict__:
+        parts.wrap(Mechanism, "state_values", "rig: mechanism state (Mechanism.state_values)")
 
 
 def _import_s() -> float:
