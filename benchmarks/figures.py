@@ -104,6 +104,18 @@ def sec(bench: dict[str, Any], path: str) -> Any:
     return node
 
 
+NOT_YET = "(not in the last full run)"
+
+
+def newer(bench: dict[str, Any], path: str, fmt: Callable[[Any], str]) -> str:
+    """fig(bench, path) written with fmt, or NOT_YET if the report predates that figure (a benchmark that gained
+    it since): the text says so instead of a number, until run_all.py runs again."""
+    try:
+        return fmt(fig(bench, path))
+    except KeyError:
+        return NOT_YET
+
+
 def us(v: float) -> str:
     return f"{v * 1e6:.1f} µs"
 
@@ -177,6 +189,12 @@ BENCH: dict[str, B] = {
     "run_sh_load": lambda b: f"{fig(b, 'main_job_breakdown.run_sh_wall.load_1min'):.1f}",
     "sweep_cells_per_s": lambda b: f"{fig(b, 'embedded_sweep.cells_per_s_per_core.value'):.1f} cells/s",
     "sweep_share_of_physics": lambda b: pct(fig(b, "embedded_sweep.fraction_of_physics.value")),
+    "sweep_physics_cells_per_s": lambda b: f"{fig(b, 'embedded_sweep.physics_only_cells_per_s.value'):.1f} cells/s",
+    "sweep_cells_per_s_1ms": lambda b: newer(b, "embedded_sweep.cells_per_s_per_core_1ms.value",
+                                             lambda v: f"{v:.2f} cells/s"),
+    "sweep_physics_cells_per_s_1ms": lambda b: newer(b, "embedded_sweep.physics_only_cells_per_s_1ms.value",
+                                                     lambda v: f"{v:.2f} cells/s"),
+    "sweep_share_of_physics_1ms": lambda b: newer(b, "embedded_sweep.fraction_of_physics_1ms.value", pct),
     "rt111_missed":
         lambda b: f"{fig(b, 'realtime_111hz.missed.value'):.0f} of {fig(b, 'realtime_111hz.missed.n_samples')}",
     "rt111_latency_p99_ms": lambda b: f"{fig(b, 'realtime_111hz.latency.p99') * 1e3:.1f} ms",
