@@ -3,17 +3,20 @@ subscribed to everything (tests/js/view_client.mjs: Foxglove's npm packages; ins
 fixture into .venv/hogan-view-js, which this script reuses).
 
 Prints a table:
-- missed commands: the rig's commands_missed of its cycles, without and with the client;
+- missed commands: the rig's commands_missed of its cycles, without and with the client, each with the nodes at
+  normal priority and at SCHED_FIFO (realtime_priority on the rig, the controller and trajectory_virtual, as
+  benchmarks/bench_realtime.py's priority cases; the bridge keeps its default niceness);
 - messages forwarded per second: what the client received (every topic), over the run's wall time;
 - added latency at the client: per /rig/joint_pots sample, the client's receipt minus the receipt of an rclpy
   subscriber in this process (same clock), p50 and p99; and the client's receipt minus the sample's instant t_k.
 
-Usage: .venv/bin/python benchmarks/bench_view.py [--duration 10]   (run tests/test_view.py once first)
+Usage: .venv/bin/python benchmarks/bench_view.py [--duration 10] [--priority 50]   (run tests/test_view.py once first)
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -77,15 +80,16 @@ class _DirectReader:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def one_run(duration_s: float, with_client: bool, work: Path) -> dict[str, Any]:
+def one_run(duration_s: float, with_client: bool, work: Path, priority: int = 0) -> dict[str, Any]:
     from hogan_lab.bags.bagio import open_bag
     from hogan_lab.running.orchestrator import run_variant
     from hogan_lab.running.scenario import parse_scenario
     from rig_bus import topics
 
+    prio = {"realtime_priority": priority} if priority else {}
     sc = parse_scenario({"name": "bench_view", "mode": "realtime", "duration_s": duration_s,
-                         "variants": [{"name": "v"}]})
-    tag = "client" if with_client else "alone"
+                         "variants": [{"name": "v", "rig": prio, "controller": prio, "trajectory": prio}]})
+    tag = ("client" if with_client else "alone") + (f"_fifo{priority}" if priority else "")
     got: dict[str, Any] = {}
 
     def before_start(procs: dict[str, Any]) -> None:
@@ -114,6 +118,8 @@ def one_run(duration_s: float, with_client: bool, work: Path) -> dict[str, Any]:
     bag = open_bag(rec.bag)
     rig = json.loads(list(bag.messages(topics.RIG_STATS))[-1][1].data)
     out: dict[str, Any] = {"case": "bridge + 1 client on every topic" if with_client else "no bridge",
+                           "priority": f"SCHED_FIFO {priority}" if priority else "normal",
+                           "load_1min": os.getloadavg()[0],
                            "cycles": int(rig["cycles"]), "missed": int(rig["commands_missed"]),
                            "overruns": int(rig.get("overruns", 0)), "wall_s": rec.phases.get("stepping", float("nan"))}
     if with_client:
@@ -136,8 +142,8 @@ def table(rows: list[dict[str, Any]]) -> list[str]:
     def ms(x: float) -> str:
         return f"{x * 1e3:.2f} ms"
 
-    L = ["| case | missed commands | overruns | messages forwarded /s | added latency p50 / p99 (n) | "
-         "sample to client p50 / p99 |", "|---|---|---|---|---|---|"]
+    L = ["| nodes at | case | missed commands | overruns | messages forwarded /s | added latency p50 / p99 (n) | "
+         "sample to client p50 / p99 | 1-min load after |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "added_latency_s" in r:
             a, s = r["added_latency_s"], r["sample_to_client_s"]
@@ -145,19 +151,22 @@ def table(rows: list[dict[str, Any]]) -> list[str]:
                      f"{ms(s['p50'])} / {ms(s['p99'])} |")
         else:
             extra = "- | - | - |"
-        L.append(f"| {r['case']} | {r['missed']} of {r['cycles']} | {r['overruns']} | {extra}")
+        L.append(f"| {r['priority']} | {r['case']} | {r['missed']} of {r['cycles']} | {r['overruns']} | {extra} "
+                 f"{r['load_1min']:.2f} |")
     return L
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=10.0, help="realtime s per case")
+    ap.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of the priority cases (0: none)")
     args = ap.parse_args()
     from hogan_lab.base.rosenv import ensure_local_discovery
 
     ensure_local_discovery()
     with tempfile.TemporaryDirectory(prefix="bench_view_") as d:
-        rows = [one_run(args.duration, False, Path(d)), one_run(args.duration, True, Path(d))]
+        rows = [one_run(args.duration, with_client, Path(d), prio)
+                for prio in ((0, args.priority) if args.priority else (0,)) for with_client in (False, True)]
     print("\n".join(table(rows)))
     print(json.dumps(rows, indent=1))
 
