@@ -303,3 +303,29 @@ def test_undamped_admittance_reference_is_marginal_not_unstable():
     # a growth just above the tolerance is unstable: eq. 23 with B = 0 at K = 65.67 N/m (|z| = 1.003)
     label, rf, _ = predicted_label(M_N, 0.8, 65.67, 0.0, False)
     assert label == "divergent" and rf > 1.0 + 1e3 * MARGINAL_TOL
+
+
+def test_contact_loop_checked_over_the_pressed_chord():
+    # The circle presses on the face from x = +sqrt(r^2 - (y_face - y_c)^2) to its mirror (0.0866 m for
+    # r = 0.10 m, centre 0.35 m, face 0.40 m); m_n runs from 0.35 to 0.52 kg along it, and at M = m_n of the
+    # reference point the touch end has G = m_n / M - 1 > 0: eq. 23 with force feedback chatters there
+    # (K = 65.67 N/m, B = 10 N s/m: the rig chatters on every lap), where the reference point alone says stable.
+    from hogan_lab.stability.cells import Cell, cell_setup, contact_alternatives, pressed_points
+    from hogan_lab.stability.inprocess import normal_inertia
+
+    cell = Cell("circle", True, 65.67, 10.0, 1.0)
+    rig_cfg, ctrl_cfg, profile, barrier, m_n, M = cell_setup(cell)
+    pts = pressed_points(rig_cfg, profile, barrier, cell.duration_s)
+    half = float(np.sqrt(0.10 ** 2 - 0.05 ** 2))
+    assert min(p[0] for p in pts) == pytest.approx(-half, abs=2e-3)
+    assert max(p[0] for p in pts) == pytest.approx(half, abs=2e-3)
+    assert all(p[1] == pytest.approx(0.40, abs=1e-12) for p in pts)
+    alts = contact_alternatives(rig_cfg, ctrl_cfg, profile, barrier, cell.duration_s)
+    masses = [a["m_actual_kg"] for a in alts]
+    for p, m in zip(pts, masses):
+        assert m == pytest.approx(normal_inertia(ctrl_cfg, p, (0.0, 1.0)), rel=1e-12)
+    assert min(masses) < 0.36 and max(masses) > 0.51
+    ref = predicted_label(m_n, M, 65.67, 10.0, True)
+    chord = predicted_label(m_n, M, 65.67, 10.0, True, contact_alternatives=alts)
+    assert ref[0] == "stable" and chord[0] == "chattering"
+    assert ref[2] < 1.0 < chord[2]

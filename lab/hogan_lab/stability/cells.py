@@ -22,8 +22,8 @@ from hogan_lab.stability import axes as axes_mod
 from hogan_lab.stability.criterion import classify
 from hogan_lab.stability.inprocess import (ProbeProfile, configs, defaults_stamp, reference_normal_inertia,
                                            run_embedded)
-from hogan_lab.stability.sampled import (contact_configuration, predicted_label, principal_free_loops,
-                                         rig_loop_params)
+from hogan_lab.stability.sampled import (contact_configuration, contact_point_loops, predicted_label,
+                                         principal_free_loops, rig_loop_params)
 
 # Bump when the criterion, the tasks or the runner change what a cell's result means.
 CRITERION_VERSION = "stability-1"
@@ -35,6 +35,10 @@ SMALL_K = (65.67, 1000.0)
 SMALL_B = (3.0,)
 SMALL_RATIO = (0.5, 2.0)
 DURATION_S = 5.0
+# Points of the face, besides the reference one, where the analysis checks the contact loop: spread evenly
+# over the stretch the task presses on (the circle's chord, the probe's slide); the extremes are where m_n
+# is smallest and largest.
+CONTACT_POINTS = 5
 
 # The control laws (impedance_controller.laws), in table order; eq23 is the paper's and the default.
 # jt_pd has neither a target inertia nor force feedback: grid() gives it M = m_n (ratio 1, the arm's own
@@ -212,8 +216,9 @@ def run_cell(cell: Cell, rig_overrides: dict[str, Any] | None = None) -> dict[st
     loop_kw = analysis_params(rig_cfg.to_dict(), ctrl_cfg)
     if cell.law in LAWS:
         alts = free_alternatives(cell.law, rig_cfg.to_dict(), ctrl_cfg)
+        c_alts = contact_alternatives(rig_cfg, ctrl_cfg, profile, barrier, cell.duration_s)
         pred, rf, rc = predicted_label(m_n, M, cell.k_npm, cell.b_nspm, cell.force_feedback, law=cell.law,
-                                       free_alternatives=alts, **loop_kw)
+                                       free_alternatives=alts, contact_alternatives=c_alts, **loop_kw)
     else:  # a plugin law: the sampled-data analysis knows the built-in laws only
         pred, rf, rc = None, None, None
     d = v.to_dict()
@@ -256,6 +261,39 @@ def free_alternatives(law: str, rig: dict[str, Any], ctrl_cfg: Any) -> list[dict
         return []
     q, _ = contact_configuration(rig)
     return principal_free_loops(rig, ctrl_cfg.model.endpoint_inertia(q))
+
+
+def pressed_points(rig_cfg: Any, profile: Any, barrier: Barrier, duration_s: float,
+                   n_points: int = CONTACT_POINTS) -> list[tuple[float, float]]:
+    """n_points points of the face (m, base frame), evenly spread from one end to the other of the stretch
+    where x0 is beyond it at the run's sample instants (x0 projected on the face); [] if x0 never is."""
+    t = np.arange(0.0, float(duration_s), float(rig_cfg.timing.cycle_s))
+    x0 = np.array([profile.position(float(tk)) for tk in t], dtype=float).reshape(-1, 2)
+    d = np.asarray(barrier.depth(x0), dtype=float)
+    beyond = d > 0.0
+    if not beyond.any():
+        return []
+    n = np.asarray(barrier.n, dtype=float)
+    face = x0[beyond] - np.outer(d[beyond], n)
+    tangent = np.array([-n[1], n[0]])
+    s = face @ tangent
+    a, b = face[int(np.argmin(s))], face[int(np.argmax(s))]
+    return [tuple(float(c) for c in a + (b - a) * f) for f in np.linspace(0.0, 1.0, n_points)]
+
+
+def contact_alternatives(rig_cfg: Any, ctrl_cfg: Any, profile: Any, barrier: Barrier,
+                         duration_s: float) -> list[dict[str, float]]:
+    """The contact loops the analysis checks besides the reference point's: at the points of the face the task
+    presses on (pressed_points; sampled.contact_point_loops)."""
+    pts = pressed_points(rig_cfg, profile, barrier, duration_s)
+    if not pts:
+        return []
+    ctrl = {}
+    pd = getattr(ctrl_cfg, "admittance", None)
+    if pd is not None and ctrl_cfg.law == "admittance":
+        ctrl = {"admittance.kp_nm_per_rad": list(pd.kp_nm_per_rad),
+                "admittance.kd_nms_per_rad": list(pd.kd_nms_per_rad)}
+    return contact_point_loops(rig_cfg.to_dict(), ctrl, pts, ctrl_cfg.model.endpoint_inertia)
 
 
 def error_row(cell: Cell, ov: dict[str, Any] | None, exc: BaseException) -> dict[str, Any]:

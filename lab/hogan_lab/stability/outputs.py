@@ -15,7 +15,8 @@ from impedance_controller.laws import DEFAULT_LAW, LAWS
 
 from hogan_lab.base.nodeparams import default_params
 from hogan_lab.stability import axes as axes_mod
-from hogan_lab.stability.cells import LAW_ORDER, TABLE_COLUMNS, TASKS, free_alternatives
+from hogan_lab.stability.cells import (DURATION_S, LAW_ORDER, TABLE_COLUMNS, TASKS, Cell, cell_setup,
+                                      contact_alternatives, free_alternatives)
 from hogan_lab.stability.inprocess import configs
 from hogan_lab.stability.sampled import MARGINAL_TOL, OneDofLoop, radius_grid, rig_loop_params
 
@@ -193,7 +194,8 @@ def _map_figure(rs: Sequence[dict[str, Any]], law: str, setting: tuple[tuple[str
             if analysed and len(ks) > 1 and len(bs) > 1:
                 free_loop = OneDofLoop(m_n, M, 1.0, 1.0, ff, False, tip_mass_kg=tip_mass_kg, law=law, **loop_kw)
                 contact_loop = OneDofLoop(m_n, M, 1.0, 1.0, ff, True, tip_mass_kg=tip_mass_kg, law=law, **loop_kw)
-                _draw_boundaries(ax, free_loop, contact_loop, free_alternatives(law, rig0, ctrl0), kf, bf, kx, by)
+                _draw_boundaries(ax, free_loop, contact_loop, free_alternatives(law, rig0, ctrl0), kf, bf, kx, by,
+                                 _map_contact_alternatives(r0, setting))
             ax.set_xlim(-0.5, len(ks) - 0.5)
             ax.set_ylim(-0.5, len(bs) - 0.5)
             gain = f" (G={m_n / M - 1:+.2f})" if law == DEFAULT_LAW else ""  # G is eq. 23's force-feedback gain
@@ -230,14 +232,26 @@ def _draw_labels(ax: Any, rs: Sequence[dict[str, Any]], ks: list[float], bs: lis
     ax.imshow(img, origin="lower", cmap=cmap, vmin=-0.5, vmax=3.5, aspect="auto", interpolation="nearest")
 
 
+def _map_contact_alternatives(r0: dict[str, Any], setting: tuple[tuple[str, Any], ...]) -> list[dict[str, float]]:
+    """The contact loops along the face that a panel's cells were predicted with (cells.contact_alternatives)."""
+    cell = Cell(r0["task"], bool(r0["force_feedback"]), float(r0["k_npm"]), float(r0["b_nspm"]), float(r0["m_ratio"]),
+                float(r0.get("duration_s") or DURATION_S), float(r0.get("env_k_npm") or 0.0), r0["law"], setting)
+    rig_cfg, ctrl_cfg, profile, barrier, _m_n, _M = cell_setup(cell)
+    return contact_alternatives(rig_cfg, ctrl_cfg, profile, barrier, cell.duration_s)
+
+
 def _draw_boundaries(ax: Any, free_loop: OneDofLoop, contact_loop: OneDofLoop, alternatives: list[dict[str, float]],
-                     kf: np.ndarray, bf: np.ndarray, kx: np.ndarray, by: np.ndarray) -> None:
+                     kf: np.ndarray, bf: np.ndarray, kx: np.ndarray, by: np.ndarray,
+                     contact_alternatives: Sequence[dict[str, float]] = ()) -> None:
     """The analysis' boundaries over K = kf, B = bf, drawn at the panel's coordinates kx, by: free motion
-    (the largest radius over the normal loop and its alternatives, dashed) and contact (solid)."""
+    (the largest radius over the normal loop and its alternatives, dashed) and contact (the largest over
+    the reference point's loop and the loops along the pressed face, solid)."""
     free = radius_grid(free_loop, kf, bf)
     for alt in alternatives:
         free = np.maximum(free, radius_grid(dataclasses.replace(free_loop, **alt), kf, bf))
     cont = radius_grid(contact_loop, kf, bf)
+    for alt in contact_alternatives:
+        cont = np.maximum(cont, radius_grid(dataclasses.replace(contact_loop, **alt), kf, bf))
     X, Y = np.meshgrid(kx, by)
     # the boundary predicted_label uses (a marginal |z| = 1, e.g. an undamped reference, is not one)
     edge = [1.0 + MARGINAL_TOL]

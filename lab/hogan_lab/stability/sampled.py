@@ -74,6 +74,7 @@ __all__ = [
     "normal_projection",
     "contact_configuration",
     "principal_free_loops",
+    "contact_point_loops",
 ]
 
 # the controller's law names (its registry); each has its case in _controller, _DirectLaw and continuous_matrix,
@@ -153,6 +154,37 @@ def principal_free_loops(rig: Mapping[str, Any], endpoint_inertia: np.ndarray) -
     w, V = np.linalg.eigh(0.5 * (ma + ma.T))
     D = joint_friction_matrix(rig["arm.friction_viscous_nms"])
     return [{"m_actual_kg": float(w[i]), "friction_nspm": normal_projection(l1, l2, q, D, V[:, i])} for i in range(2)]
+
+
+def contact_point_loops(rig: Mapping[str, Any], ctrl: Mapping[str, Any], points_m: Sequence[Sequence[float]],
+                        endpoint_inertia: Callable[[np.ndarray], np.ndarray]) -> list[dict[str, float]]:
+    """Contact loops at other points of the barrier face (tip centre positions on it, base frame, m):
+    OneDofLoop overrides {m_actual_kg, friction_nspm, kp_n_npm, kd_n_nspm} at the arm's configuration there
+    (elbow q2 > q1); endpoint_inertia(q) is the arm's end-point inertia Ma (kg, 2x2) at absolute angles q.
+
+    The inertia along n changes along the face (0.35-0.52 kg over the circle's chord against 0.41 kg at the
+    reference point), and with it eq. 23's G = m_a / M - 1 (the controller's model follows the arm) and the
+    projections of the joints' friction and of the admittance law's PD: a contact loop unstable at any point
+    the task presses on can start an oscillation there, which is what the contact radius must see."""
+    l1, l2 = float(rig["arm.l1_m"]), float(rig["arm.l2_m"])
+    _, n = contact_configuration(rig)
+    nv = np.asarray(n, dtype=float)
+    D = joint_friction_matrix(rig["arm.friction_viscous_nms"])
+    pd = None
+    if "admittance.kp_nm_per_rad" in ctrl:
+        pd = (np.diag(np.asarray(ctrl["admittance.kp_nm_per_rad"], float)),
+              np.diag(np.asarray(ctrl["admittance.kd_nms_per_rad"], float)))
+    out = []
+    for p in points_m:
+        q = inverse_kinematics(l1, l2, (float(p[0]), float(p[1])))
+        ma = np.asarray(endpoint_inertia(np.asarray(q, dtype=float)), dtype=float)
+        d = {"m_actual_kg": float(1.0 / (nv @ np.linalg.solve(ma, nv))),
+             "friction_nspm": normal_projection(l1, l2, q, D, n)}
+        if pd is not None:
+            d["kp_n_npm"] = normal_projection(l1, l2, q, pd[0], n)
+            d["kd_n_nspm"] = normal_projection(l1, l2, q, pd[1], n)
+        out.append(d)
+    return out
 
 
 @lru_cache(maxsize=1)
@@ -547,11 +579,13 @@ def radius_grid(base: OneDofLoop, k_values: np.ndarray, b_values: np.ndarray) ->
 
 def predicted_label(m_actual_kg: float, m_target_kg: float, k_npm: float, b_nspm: float,
                     force_feedback: bool, tip_mass_kg: float | None = None,
-                    free_alternatives: Sequence[Mapping[str, float]] = (), **kw: Any) -> tuple[str, float, float]:
+                    free_alternatives: Sequence[Mapping[str, float]] = (),
+                    contact_alternatives: Sequence[Mapping[str, float]] = (), **kw: Any) -> tuple[str, float, float]:
     """(label, free-motion radius, contact radius): 'divergent' if free motion is unstable (radius above
     1 + MARGINAL_TOL), else 'chattering' if the contact is unstable, else 'stable'. tip_mass_kg None: the
     joystick tip of rig_sim's defaults; free_alternatives: more free-motion loops (OneDofLoop overrides,
-    e.g. principal_free_loops), the free radius is the largest; **kw: OneDofLoop's other fields (law,
+    e.g. principal_free_loops), the free radius is the largest; contact_alternatives: more contact loops
+    (e.g. contact_point_loops), the contact radius is the largest; **kw: OneDofLoop's other fields (law,
     rig_loop_params)."""
     if tip_mass_kg is None:
         tip_mass_kg = _package_defaults()["tip_mass_kg"]
@@ -560,6 +594,8 @@ def predicted_label(m_actual_kg: float, m_target_kg: float, k_npm: float, b_nspm
     rf, rc = spectral_radius(free), spectral_radius(cont)
     for alt in free_alternatives:
         rf = max(rf, spectral_radius(replace(free, **alt)))
+    for alt in contact_alternatives:
+        rc = max(rc, spectral_radius(replace(cont, **alt)))
     unstable = 1.0 + MARGINAL_TOL
     label = "divergent" if rf > unstable else ("chattering" if rc > unstable else "stable")
     return label, rf, rc
