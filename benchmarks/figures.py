@@ -9,7 +9,11 @@ KEY names an entry of FIGURES below: which source it reads and how it is written
   paper  docs/figures/paper_metrics.md, the main job's metrics.md (tests/test_paper.py checks they are equal)
   pin    requirements.txt: `pin:NAME` is the version NAME is pinned to there (no entry needed)
   labels docs/figures/<DIR>/sweep.csv (a committed sweep): `labels:DIR_A/LAW_A~DIR_B/LAW_B` is the table of
-         how the labels of LAW_A's cells became LAW_B's on the same cells (no entry needed)
+         how the labels of LAW_A's cells became LAW_B's on the same cells (no entry needed);
+         `agree:DIR` the table of the measured labels and their agreement with the analysis per law,
+         environment and force feedback, with each law's total;
+         `longruns:DIR/NAME` the table of docs/figures/DIR/NAME.csv (hogan_lab.stability.longruns): per class
+         of disagreement, how many of its cells' long runs bear out the 5 s label and how many the prediction
 A key may span lines (a table). To quote a new figure, add a key here, then put the markers in the text
 with anything between them and run this script.
 
@@ -203,6 +207,10 @@ def value(key: str, src: Sources) -> str:
         return src.pins[name]
     if key.startswith("labels:"):
         return label_table(key, src.repo)
+    if key.startswith("agree:"):
+        return agreement_table(key, src.repo)
+    if key.startswith("longruns:"):
+        return longruns_table(key, src.repo)
     if key in BENCH:
         return BENCH[key](src.bench)
     if key in PAPER:
@@ -242,6 +250,80 @@ def label_table(key: str, repo: Path) -> str:
         if any(counts):
             lines.append(f"| {la} | " + " | ".join(str(n) for n in counts) + " |")
     lines.append(f"| (cells) | {len(both)} of {law_a}'s {len(a)} |" + " |" * (len(LABELS) - 1))
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def agreement_table(key: str, repo: Path) -> str:
+    """`agree:DIR`: per law, environment and force feedback (table order) the cells, their measured labels
+    and the share of them whose predicted label is the measured one (3 labels) and whose prediction says
+    stable exactly where the label does (stable or not); then each law's total. KeyError naming what is missing."""
+    import csv
+
+    d = key[len("agree:"):]
+    path = repo / "docs" / "figures" / d / "sweep.csv"
+    if not path.is_file():
+        raise KeyError(f"{key}: no {path.relative_to(repo)}")
+    rows = [r for r in csv.DictReader(path.open()) if r.get("predicted")]
+    if not rows:
+        raise KeyError(f"{key}: {path.relative_to(repo)} has no predicted cell")
+
+    def env(r: dict[str, str]) -> str:
+        k = float(r.get("env_k_npm") or 0.0)
+        return "rigid" if k == 0.0 else f"{k:,.0f} N/m".replace(",", " ")
+
+    def pct(rs: list[dict[str, str]], stable_or_not: bool) -> str:
+        ok = sum(((r["predicted"] == "stable") == (r["label"] == "stable")) if stable_or_not
+                 else r["predicted"] == r["label"] for r in rs)
+        return f"{100.0 * ok / len(rs):.1f} %"
+
+    for r in rows:
+        r.setdefault("law", "eq23")  # a table of eq. 23 alone has no law column
+    tasks = len({r["task"] for r in rows}) > 1  # a column of its own only when the table has several
+    groups: dict[tuple[str, ...], list[dict[str, str]]] = {}
+    for r in rows:
+        ff = "on" if r["force_feedback"] == "true" else "off"
+        groups.setdefault((r["law"],) + ((r["task"],) if tasks else ()) + (env(r), ff), []).append(r)
+    head = "| law | " + ("task | " if tasks else "") + "environment | ff | cells | stable | chattering | divergent |"
+    lines = [head + " 3 labels | stable / not |", "|---|" + "---|" * (8 + tasks)]
+    for g, rs in groups.items():
+        n = [sum(r["label"] == lb for r in rs) for lb in LABELS[:3]]
+        lines.append("| " + " | ".join(g) + f" | {len(rs)} | " + " | ".join(map(str, n))
+                     + f" | {pct(rs, False)} | {pct(rs, True)} |")
+    laws = list(dict.fromkeys(r["law"] for r in rows))
+    for law in laws + (["all"] if len(laws) > 1 else []):
+        rs = [r for r in rows if law in ("all", r["law"])]
+        lines.append(f"| **{law}** | " + ("| " if tasks else "") + f"all | | {len(rs)} | | | | **{pct(rs, False)}** | "
+                     f"**{pct(rs, True)}** |")
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def longruns_table(key: str, repo: Path) -> str:
+    """`longruns:DIR/NAME`: per law and class (5 s label, prediction), the cells run long, what their long runs
+    say (hogan_lab.stability.longruns.long_label) and how many bear out the label and the prediction (stable or
+    not). KeyError naming what is missing."""
+    import csv
+    sys.path.insert(0, str(repo / "lab"))
+    from hogan_lab.stability.longruns import long_label
+
+    path = repo / "docs" / "figures" / (key[len("longruns:"):] + ".csv")
+    if not path.is_file():
+        raise KeyError(f"{key}: no {path.relative_to(repo)}")
+    rows = list(csv.DictReader(path.open()))
+    groups: dict[tuple[str, str, str], list[dict[str, str]]] = {}
+    for r in rows:
+        groups.setdefault((r["law"], r["label"], r["predicted"]), []).append(r)
+    circle = any(r.get("laps_judged") for r in rows)  # the long circle was run (not a press-only study)
+    lines = ["| law | 5 s label | predicted | cells run long | long: stable / chattering / divergent "
+             "| bear out the label | bear out the prediction |" + (" circle: a late lap chatters |" if circle else ""),
+             "|---|---|---|---|---|---|---|" + ("---|" if circle else "")]
+    for (law, lab, pred), rs in sorted(groups.items()):
+        longs = [long_label(r) for r in rs]
+        n = [longs.count(x) for x in LABELS[:3]]
+        lab_ok = sum((x == "stable") == (lab == "stable") for x in longs)
+        pred_ok = sum((x == "stable") == (pred == "stable") for x in longs)
+        late = sum(1 for r in rs if int(r.get("laps_chattering_late") or 0) > 0)
+        lines.append(f"| {law} | {lab} | {pred} | {len(longs)} | {n[0]} / {n[1]} / {n[2]} | {lab_ok} | {pred_ok} |"
+                     + (f" {late} |" if circle else ""))
     return "\n" + "\n".join(lines) + "\n"
 
 

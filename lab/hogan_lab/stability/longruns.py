@@ -35,7 +35,8 @@ import numpy as np
 from hogan_lab.analysis.metrics import contact_episodes, moving_average, rms
 from hogan_lab.stability.cells import Cell, cell_setup
 from hogan_lab.stability.criterion import (CONTACT_OFF_N, CONTACT_ON_N, F_SUSTAINED_MIN_N, FORCE_OSC_MAX,
-                                           FREE_GUARD_S, MIN_LOSSES, SETTLE_S, TREND_S, normal_ideal)
+                                           FREE_GUARD_S, MIN_LOSSES, OSC_FREE_MAX_M, SETTLE_S, TREND_S,
+                                           normal_ideal)
 from hogan_lab.stability.inprocess import ProbeProfile, run_embedded
 
 CIRCLE_S = 40.0   # s, 10 laps of the 4 s circle
@@ -52,6 +53,22 @@ LONG_COLUMNS = (
     "press_along_m", "press_depth_m", "press_error", "ripple_early", "ripple_late", "losses_late", "press_peak_hz",
     "press_peak_share", "press_mean_force_n",
 )
+
+
+def long_label(row: dict[str, Any]) -> str:
+    """What a cell's long runs say, in the criterion's labels and with its thresholds: 'divergent' if the long
+    circle stopped or its free oscillation over the last 10 s exceeds OSC_FREE_MAX_M; else 'chattering' if the
+    press stopped, lost contact MIN_LOSSES times or more in its last 10 s, or rippled above FORCE_OSC_MAX there;
+    else 'stable'. A part not run (empty) counts as quiet."""
+    def f(k: str) -> float:
+        v = row.get(k)
+        return float(v) if v not in (None, "") else 0.0
+
+    if row.get("circle_error") or f("free_osc_late_m") > OSC_FREE_MAX_M:
+        return "divergent"
+    if row.get("press_error") or f("losses_late") >= MIN_LOSSES or f("ripple_late") > FORCE_OSC_MAX:
+        return "chattering"
+    return "stable"
 
 
 def _cell_of(row: dict[str, str], duration_s: float, task: str = "circle") -> Cell:
@@ -161,15 +178,17 @@ def press_numbers(row: dict[str, str], press_s: float = PRESS_S, late_s: float =
     return out
 
 
-def long_row(row: dict[str, str], along_m: float = 0.0) -> dict[str, Any]:
-    """A table row's long runs (circle and press), with the row's cell, label and prediction."""
+def long_row(row: dict[str, str], along_m: float = 0.0, circle: bool = True) -> dict[str, Any]:
+    """A table row's long runs (circle, unless circle is False, and press), with the row's cell, label and
+    prediction."""
     out: dict[str, Any] = {c: row.get(c) for c in LONG_COLUMNS if c in row}
-    out.update(circle_numbers(row))
+    if circle:
+        out.update(circle_numbers(row))
     out.update(press_numbers(row, along_m=along_m))
     return out
 
 
-def _long_row_args(args: tuple[dict[str, str], float]) -> dict[str, Any]:
+def _long_row_args(args: tuple[dict[str, str], float, bool]) -> dict[str, Any]:
     return long_row(*args)
 
 
@@ -201,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cells", default="", help="only these cells: law:ff:env_k:K:B:ratio[,...] (ff on/off)")
     ap.add_argument("--press-along", type=float, default=0.0, help="the press point along the face from the "
                     "reference point, m (default 0)")
+    ap.add_argument("--press-only", action="store_true", help="the press alone, not the long circle")
     ap.add_argument("--name", default="", help="the output file's name (default longruns[_WHICH].csv)")
     ap.add_argument("-j", type=int, default=1, help="worker processes")
     a = ap.parse_args(argv)
@@ -224,13 +244,14 @@ def main(argv: list[str] | None = None) -> int:
         # rows written as they finish, in the table's order: an interrupted study keeps what it ran
         if a.j > 1:
             with mp.get_context("spawn").Pool(a.j) as pool:
-                for r in pool.imap(_long_row_args, [(r, a.press_along) for r in rows], chunksize=1):
+                for r in pool.imap(_long_row_args, [(r, a.press_along, not a.press_only) for r in rows], chunksize=1):
                     w.writerow({k: ("" if v is None else v) for k, v in r.items()})
                     fh.flush()
                     n += 1
         else:
             for row in rows:
-                w.writerow({k: ("" if v is None else v) for k, v in long_row(row, a.press_along).items()})
+                r = long_row(row, a.press_along, not a.press_only)
+                w.writerow({k: ("" if v is None else v) for k, v in r.items()})
                 fh.flush()
                 n += 1
     print(f"longruns: {n} cells -> {d / name}")
