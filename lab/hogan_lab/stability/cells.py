@@ -11,6 +11,7 @@ import json
 import math
 import time
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
@@ -266,19 +267,30 @@ def free_alternatives(law: str, rig: dict[str, Any], ctrl_cfg: Any) -> list[dict
 def pressed_points(rig_cfg: Any, profile: Any, barrier: Barrier, duration_s: float,
                    n_points: int = CONTACT_POINTS) -> list[tuple[float, float]]:
     """n_points points of the face (m, base frame), evenly spread from one end to the other of the stretch
-    where x0 is beyond it at the run's sample instants (x0 projected on the face); [] if x0 never is."""
-    t = np.arange(0.0, float(duration_s), float(rig_cfg.timing.cycle_s))
+    where x0 is beyond it at the run's sample instants (x0 projected on the face); [] if x0 never is.
+    Memoised for a frozen-dataclass profile (x0 a function of t alone): a sweep asks it once per task."""
+    args = (profile, barrier, float(duration_s), float(rig_cfg.timing.cycle_s), int(n_points))
+    p = getattr(type(profile), "__dataclass_params__", None)
+    if p is not None and p.frozen:
+        return list(_pressed_points(*args))
+    return list(_pressed_points.__wrapped__(*args))
+
+
+@lru_cache(maxsize=64)
+def _pressed_points(profile: Any, barrier: Barrier, duration_s: float, cycle_s: float,
+                    n_points: int) -> tuple[tuple[float, float], ...]:
+    t = np.arange(0.0, duration_s, cycle_s)
     x0 = np.array([profile.position(float(tk)) for tk in t], dtype=float).reshape(-1, 2)
     d = np.asarray(barrier.depth(x0), dtype=float)
     beyond = d > 0.0
     if not beyond.any():
-        return []
+        return ()
     n = np.asarray(barrier.n, dtype=float)
     face = x0[beyond] - np.outer(d[beyond], n)
     tangent = np.array([-n[1], n[0]])
     s = face @ tangent
     a, b = face[int(np.argmin(s))], face[int(np.argmax(s))]
-    return [tuple(float(c) for c in a + (b - a) * f) for f in np.linspace(0.0, 1.0, n_points)]
+    return tuple((float(c[0]), float(c[1])) for c in (a + (b - a) * f for f in np.linspace(0.0, 1.0, n_points)))
 
 
 def contact_alternatives(rig_cfg: Any, ctrl_cfg: Any, profile: Any, barrier: Barrier,
