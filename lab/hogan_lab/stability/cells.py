@@ -26,8 +26,9 @@ from hogan_lab.stability.inprocess import (ProbeProfile, configs, defaults_stamp
 from hogan_lab.stability.sampled import (contact_configuration, contact_point_loops, predicted_label,
                                          principal_free_loops, rig_loop_params)
 
-# Bump when the criterion, the tasks or the runner change what a cell's result means.
-CRITERION_VERSION = "stability-1"
+# Bump when the criterion, the tasks, the runner or the analysis change what a cell's result means (a cached
+# row carries its prediction: a cache from before an analysis change would keep the old one).
+CRITERION_VERSION = "stability-2"
 TASKS = ("circle", "probe")
 DEFAULT_K = (10.0, 20.0, 40.0, 65.67, 100.0, 200.0, 400.0, 1000.0, 2500.0)   # N/m
 DEFAULT_B = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0)                               # N s/m
