@@ -101,7 +101,8 @@ def test_layer_of(module, layer):
 
 # Inside stability, the sweep's modules in one direction too: each imports only the ones before it;
 # the other stability modules (the embedded path, the analysis, the criterion, the axes) import none.
-SWEEP_ORDER = ("cells", "cache", "dask_backend", "runner", "outputs", "blackbox", "sweep", "interface_study", "longruns")
+SWEEP_ORDER = ("cells", "cache", "dask_backend", "runner", "outputs", "blackbox", "sweep", "interface_study",
+               "longruns")
 
 
 def sweep_order_violations(root: Path = LAB) -> list[str]:
