@@ -58,8 +58,6 @@ def run_paper(scenario_path: str | None, out_root: Path, bags_root: Path, progre
         sc = replace(sc, duration_s=float(duration_s))
     parallel = parallel and domain_id is None  # one domain: the runs one after another
     composition = composition or sc.composition or (COMPOSITION if sc.mode == "lockstep" else "separate")
-    if composition == "composed" and sc.mode != "lockstep":
-        raise ScenarioError(f"composition composed: lockstep only; the scenario's mode is {sc.mode}")
     stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
     out = Path(out_root) / f"{sc.name}_{stamp}"  # made by the first run (nothing written for a refused one)
     timings: dict[str, Any] = {"runs": {}, "analysis": {}}

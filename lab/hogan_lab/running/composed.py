@@ -1,5 +1,5 @@
-"""hogan-composed: the rig's node graph in ONE process on ONE SingleThreadedExecutor, as a ROS 2
-component container holds its components.
+"""hogan-composed: the rig's node graph in ONE process, as a ROS 2 component container holds its components:
+lockstep on ONE SingleThreadedExecutor, realtime on two threads (the rig's sampling loop, the others' executor).
 
 The nodes are the nodes' own classes (rig_sim.node.RigNode, trajectory_virtual.node.TrajectoryVirtualNode,
 impedance_controller.node.ImpedanceControllerNode; optionally the bag recorder,
@@ -7,9 +7,15 @@ hogan_lab.bags.recorder.Recorder), each with its own name and parameters, in one
 still talk over their DDS topics (every message goes through the RMW; Fast DDS delivers to the
 process's own readers inside the publishing call, and rig_bus.fastpath.Spinner takes the chain of a
 cycle in rounds without a wait set each), so a bag and an outside observer see the same graph, node
-names, topics and messages as with one process per node. The rig's `run(executor)` drives the
-shared executor: while it waits for an answer it spins it, so the other nodes' callbacks run in the
-same loop; the process ends when the rig is done (exit_when_done), on SIGINT or on SIGTERM.
+names, topics and messages as with one process per node. Lockstep: the rig's `run(executor)` drives
+the shared executor: while it waits for an answer it spins it, so the other nodes' callbacks run in
+the same loop. Realtime (the rig's mode:=realtime): the rig sleeps to each instant, so it cannot drive
+the others' callbacks; its loop runs in the main thread on an executor of its own (its command reader,
+services and timers: as in its own process), and trajectory_virtual, the controller and the recorder
+share the other executor, spun by a thread of their own (`_ExecutorThread`). Signals are taken in the
+main thread only (Python runs handlers there; rig_bus.runner), so SIGINT/SIGTERM end the rig's loop as in
+its own process; the main thread then stops the executor thread and does the exit below. The process
+ends when the rig is done (exit_when_done), on SIGINT or on SIGTERM.
 
 Parameters: `--ros-args --params-file FILE ...` as for the nodes; each node takes its own section of
 each file (`rig_sim:`, `trajectory_virtual:`, `impedance_controller:`, or `/**:` for all), so one file
@@ -20,7 +26,8 @@ Signals and exit codes: rig_bus.runner's policy (SIGINT and SIGTERM end the spin
 kernel backstop and shortens the flush), bad arguments or parameters: one line
 `hogan-composed: bad ...` on stderr, exit 2. At exit every node flushes (its final stats out, reliable
 readers acknowledged, producers first), then prints `<node>: stats {json}` on stderr, as its own process
-would; the recorder, last, drains what was delivered, closes the bag and prints its stats line too. All of
+would; the recorder, last, drains what was delivered (realtime: on its node alone, the controller's
+zero-torque watchdog would not let it go quiet), closes the bag and prints its stats line too. All of
 that shares one deadline (exit_budget): inside the kernel backstop after SIGTERM, else well inside the
 orchestrator's STOP_TIMEOUT_S.
 With --record the rig steps only once the recorder has matched every recorded topic (RECORDER_READY_S;
@@ -34,6 +41,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -58,6 +66,8 @@ RECORDER_READY_S = 30.0  # wall s the rig waits for the in-process recorder to m
 RECORDER_STEP_S = 0.05  # wall s between the in-process recorder's schedule checks (finer than its periods)
 CLOSE_RESERVE_S = 0.3  # wall s kept at the end of the exit budget for the recorder node's removal and the bag's close
 TERM_DRAIN_S = 0.5  # wall s kept for the recorder's drain after SIGTERM (the nodes' flushes get the rest)
+EXECUTOR_SPIN_S = 0.1  # realtime: wall s the executor thread waits at most per pass (it sees a stop within it)
+EXECUTOR_JOIN_S = 1.0  # realtime: wall s the exit waits at most for the executor thread to end its pass
 
 
 def node_factories() -> dict[str, Callable[[], Any]]:
@@ -99,9 +109,48 @@ def _flush_nodes(nodes: dict[str, Any], flush_end: float, ok: Callable[[], bool]
         sys.stderr.flush()
 
 
+class _ExecutorThread:
+    """Realtime: the executor of the nodes other than the rig, spun (rig_bus.fastpath.spinner) in a thread of
+    its own until `stop`. A callback's exception ends the thread: it is kept in `error`, and `on_error`
+    (the rig's request_stop) ends the rig's loop, so the process exits as one whose node failed."""
+
+    def __init__(self, executor: Any, ok: Callable[[], bool], on_error: Callable[[], None]) -> None:
+        self._ex, self._ok, self._on_error = executor, ok, on_error
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        # daemon: a pass stuck in C must not hold the interpreter's exit (the kernel backstops see to the rest)
+        self._thread = threading.Thread(target=self._main, name="hogan-composed-executor", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _main(self) -> None:
+        try:
+            waiter = fastpath.spinner(self._ex)
+            while not self._stop.is_set() and self._ok():
+                waiter.spin_once(EXECUTOR_SPIN_S)
+        except BaseException as exc:  # noqa: BLE001 - reported by the main thread after the exit flush
+            self.error = exc
+            self._on_error()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def stop(self, timeout_s: float) -> bool:
+        """Ask the thread to end its loop and wait at most timeout_s (s); True once it has ended."""
+        self._stop.set()
+        try:
+            self._thread.join(max(0.0, timeout_s))
+        except KeyboardInterrupt:  # a second signal: the exit goes on without waiting
+            pass
+        return not self._thread.is_alive()
+
+
 def parser() -> argparse.ArgumentParser:
     ap = OneLineParser(prog=PROG, description="rig_sim, trajectory_virtual and impedance_controller (and, with "
-                 "--record, the bag recorder) as nodes of one process on one executor, talking over their DDS topics.",
+                 "--record, the bag recorder) as nodes of one process, talking over their DDS topics: lockstep on "
+                 "one executor; realtime with the rig's sampling loop in a thread of its own.",
                  epilog="ROS arguments after --ros-args: --params-file FILE, as many as needed (each node "
                         "takes its own section of each file); each node's parameters: rig_sim --help etc.")
     ap.add_argument("--nodes", default=",".join(NODE_ORDER), metavar="N1,N2",
@@ -197,6 +246,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
     nodes: dict[str, Any] = {}
     rec = rec_run = None
     executor = None
+    others: _ExecutorThread | None = None  # realtime: the executor thread of the nodes other than the rig
     code = 0
     try:
         factories = node_factories()
@@ -212,17 +262,16 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
                 nodes.clear()
                 code = 2
                 return code
-        if not nodes["rig_sim"].lockstep:
-            print(f"{PROG}: bad parameters: rig_sim: mode {nodes['rig_sim'].cfg.mode!r}: the composed graph runs "
-                  "lockstep only (the realtime rig sleeps to each instant in the executor's thread)", file=sys.stderr)
-            for made in nodes.values():
-                made.destroy_node()
-            nodes.clear()
-            code = 2
-            return code
+        rig = nodes["rig_sim"]
         executor = SingleThreadedExecutor()
-        for node in nodes.values():
-            executor.add_node(node)
+        for n, node in nodes.items():
+            if rig.lockstep or n != "rig_sim":
+                executor.add_node(node)
+        if rig.lockstep:
+            rig_ex = executor
+        else:  # the rig's loop and its own callbacks in the main thread, as in its own process
+            rig_ex = SingleThreadedExecutor()
+            rig_ex.add_node(rig)
         report_dds_bindings(nodes["rig_sim"])  # one participant for the whole process: logged once
         if args.record is not None:
             rec, rec_run = _start_recorder(args, config, nodes["rig_sim"], executor, names)
@@ -239,10 +288,14 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
                 executor.spin_once(timeout_sec=0.02)
             if code:
                 return code
-        rig = nodes["rig_sim"]
-        rig.run(executor)  # lockstep or realtime loop; spins the shared executor while it waits
-        while rclpy.ok() and not rig.exit_requested:
-            executor.spin_once(timeout_sec=0.1)
+        if not rig.lockstep:
+            # the other nodes' callbacks from now on in their thread (which inherits this thread's scheduling:
+            # SCHED_FIFO when a node's realtime_priority asked for it, rig_bus.priority)
+            others = _ExecutorThread(executor, rclpy.ok, rig.request_stop)
+            others.start()
+        rig.run(rig_ex)  # lockstep: spins the shared executor while it waits; realtime: the rig's own
+        while rclpy.ok() and not rig.exit_requested and (others is None or others.error is None):
+            rig_ex.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
@@ -254,13 +307,22 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
         # one deadline for the flushes, the drain and the bag's close (serial budgets would overrun the backstops)
         flush_end, drain_end = exit_budget(runner.terminating(), rec is not None, time.monotonic(),
                                            signal.getitimer(signal.ITIMER_REAL)[0] or None)
+        # realtime: the executor thread ends its pass first (one thread spins an executor at a time)
+        stopped = others is None or others.stop(min(EXECUTOR_JOIN_S, flush_end - time.monotonic()))
         _flush_nodes(nodes, flush_end, rclpy.ok)
         if rec is not None:
-            _finish_recorder(rec, rec_run, executor, min(DRAIN_MAX_S, max(0.0, drain_end - time.monotonic())))
+            if others is not None and stopped:  # the drain on the recorder's node alone (the module's docstring)
+                for n, node in nodes.items():
+                    if n != "rig_sim":
+                        executor.remove_node(node)
+            _finish_recorder(rec, rec_run, executor, min(DRAIN_MAX_S, max(0.0, drain_end - time.monotonic()))
+                             if stopped else 0.0)
         runner.default_signals()  # the stats are out: the DDS teardown may not block a signal
         for node in nodes.values():
             node.destroy_node()
         rclpy.try_shutdown()
+    if others is not None and others.error is not None:
+        raise others.error  # a node of the executor thread failed: its traceback, exit 1 (as its own process)
     return code
 
 

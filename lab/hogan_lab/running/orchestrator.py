@@ -158,8 +158,6 @@ def _plan(scenario: Scenario, variant: Variant, run_dir: Path, bag_dir: Path, co
     composition = composition or scenario.composition or "separate"
     if composition not in COMPOSITIONS:
         raise OrchestratorError(f"composition {composition!r}: expected one of {COMPOSITIONS}")
-    if composition == "composed" and scenario.mode != "lockstep":
-        raise OrchestratorError("composition composed: lockstep only (scenario.py)")
     composed = composition == "composed"
     # The recorder must outlive every node it records: with a foreign controller (its own process, stopped
     # after the composed one has exited) it runs as a process of its own unless asked otherwise.
@@ -498,8 +496,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bags", default=str(REPO_ROOT / "bags"), help="folder for the rosbag2 folders")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     ap.add_argument("--composition", choices=COMPOSITIONS, default=None,
-                    help="the nodes in one process on one executor (composed, lockstep only) or one process "
-                         "per node (separate); default: the scenario's key, else separate")
+                    help="the nodes in one process (composed; realtime: the rig's loop in a thread of its own) "
+                         "or one process per node (separate); default: the scenario's key, else separate")
     ap.add_argument("--parallel", action="store_true",
                     help="run the scenario's variants at once, each in a ROS domain of its own")
     ap.add_argument("--recorder-process", action="store_true",
@@ -524,8 +522,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         sc = load_scenario(args.scenario)
-        if args.composition == "composed" and sc.mode != "lockstep":
-            raise ScenarioError(f"--composition composed: lockstep only; the scenario's mode is {sc.mode}")
         recs = run_scenario(sc, Path(args.out) / sc.name, Path(args.bags), progress=not args.quiet,
                             dds_interfaces=dds_interfaces, composition=args.composition, parallel=args.parallel,
                             record_in_process=False if args.recorder_process else None, domain_id=args.domain_id,

@@ -32,7 +32,7 @@ BUILTIN_CONTROLLER = "impedance_controller"
 OTHER_NODES = ("rig_sim", "trajectory_virtual", "recorder", "hogan_recorder", "hogan_orchestrator")
 NODE_NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # a ROS node name without namespace
 MODES = ("lockstep", "realtime")
-# composition: the nodes of a run in one process on one executor (hogan-composed) or one process per node.
+# composition: the nodes of a run in one process (hogan-composed; both modes) or one process per node.
 # Absent: the tool's default (hogan-run: separate; hogan-paper, the main job: composed; orchestrator.py).
 COMPOSITIONS = ("composed", "separate")
 SECTION_PKG = {"rig": "rig_sim", "trajectory": "trajectory_virtual", "controller": "impedance_controller"}
@@ -225,9 +225,6 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
     comp = data.get("composition")
     if comp is not None and comp not in COMPOSITIONS:
         raise ScenarioError(f"composition: expected one of {COMPOSITIONS}, got {comp!r}")
-    if comp == "composed" and data["mode"] != "lockstep":
-        raise ScenarioError("composition: composed runs lockstep only (the realtime rig sleeps to each instant "
-                            "in the executor's thread, which the other nodes would share); use separate")
     defaults = {sec: default_params(pkg) for sec, pkg in SECTION_PKG.items()}
     base = Path(source).parent if source and not source.startswith("<") else None
     top_ctrl = (data.get("controller_executable"), data.get("controller_node"))

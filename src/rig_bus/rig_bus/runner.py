@@ -34,6 +34,7 @@ import json
 import signal
 import sys
 import textwrap
+import threading
 import time
 from typing import Any, Callable, Sequence
 
@@ -165,9 +166,12 @@ def raise_pending_interrupt() -> None:
     Python callback called from C (register_c_callback_module: cffi would print "Exception ignored from cffi
     callback" with a traceback and drop it, and the node would run on until the kernel backstop; seen:
     hogan-composed SIGTERM mid-run, exit -14), the handler only marks it. Called by the waiters' spin_once
-    and by the rig after each physics cycle, so the loops notice within a cycle."""
+    and by the rig after each physics cycle, so the loops notice within a cycle. Only the main thread takes
+    it: Python runs signal handlers there, so the frame the signal landed in is the main thread's (in
+    realtime hogan-composed another thread spins the other nodes' executor: taking the interrupt there
+    would leave the rig's loop running)."""
     global _interrupt_pending
-    if _interrupt_pending:
+    if _interrupt_pending and threading.current_thread() is threading.main_thread():
         _interrupt_pending = False
         raise KeyboardInterrupt
 

@@ -55,15 +55,21 @@ INITIAL_ROWS = 1 << 16
 
 
 class _SchedStat:
-    """CPU time and run-queue wait of the calling thread (/proc/thread-self/schedstat), ns."""
+    """CPU time and run-queue wait of the thread that records (/proc/thread-self/schedstat), ns.
+
+    Opened at the first read, not when the node is built: /proc/thread-self names the opening thread, and
+    a node may be built in one thread and run in another (realtime hogan-composed: the controller and
+    trajectory_virtual on an executor thread of their own)."""
 
     def __init__(self) -> None:
-        try:
-            self._fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
-        except OSError:
-            self._fd = -1
+        self._fd: int | None = None
 
     def read(self) -> tuple[int, int]:
+        if self._fd is None:
+            try:
+                self._fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+            except OSError:
+                self._fd = -1
         if self._fd < 0:
             return time.thread_time_ns(), 0
         try:
@@ -82,7 +88,7 @@ class Trace:
         self.meta: dict[str, Any] = {"node": node, "events": EVENTS, "columns": COLUMNS, "pid": os.getpid()}
         self._rows = array.array("q")
         self._codes = EVENTS
-        self._stat = _SchedStat()  # opened in the thread that records (the node's main thread)
+        self._stat = _SchedStat()  # of the thread that records (the node's loop or its executor's thread)
         self._saved = False
         self._gc_gen = 0
         gc.callbacks.append(self._on_gc)

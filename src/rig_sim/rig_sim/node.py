@@ -156,6 +156,7 @@ class RigNode(runner.LogsRefusals, Node):
         self.started = self.cfg.autostart
         self._waiter: fastpath.Spinner | fastpath.StockSpinner | None = None  # the loop's (run_lockstep, run_realtime)
         self.done = False
+        self._stop_requested = False  # request_stop: another thread ends the realtime loop (hogan-composed)
         self._duration_ns = int(round(self.cfg.duration_s * 1e9))
         self.get_logger().info(
             f"rig_sim ready: mode={self.cfg.mode}, T={self.cfg.timing.cycle_s * 1e3:g} ms, delay="
@@ -384,10 +385,17 @@ class RigNode(runner.LogsRefusals, Node):
         if not self.done:
             self.flush(timeout_s)
 
+    def request_stop(self) -> None:
+        """End the realtime loop (and its start waits) within a cycle, from another thread: as a shutdown,
+        but with the context still up for the flush (hogan-composed, when a node of its other thread fails)."""
+        self._stop_requested = True
+
+    def _going(self) -> bool:
+        return rclpy.ok(context=self.context) and not self._stop_requested
+
     def _spin_until_started(self, ex: SingleThreadedExecutor) -> None:
-        """Serve callbacks until ~/start (or autostart) or shutdown."""
-        ctx = self.context
-        while rclpy.ok(context=ctx) and not self.started:
+        """Serve callbacks until ~/start (or autostart), shutdown or request_stop."""
+        while self._going() and not self.started:
             ex.spin_once(timeout_sec=0.05)
 
     def _wait_for_controller(self, ex: SingleThreadedExecutor) -> None:
@@ -497,14 +505,13 @@ class RigNode(runner.LogsRefusals, Node):
 
     def _wait_for_start(self, ex: SingleThreadedExecutor) -> None:
         """Bounded wait (start.timeout_s) for what `_start_missing` names."""
-        ctx = self.context
         t0 = time.monotonic()
         next_log = t0
         missing = self._start_missing()
         if missing:
             self.get_logger().info(f"start: waiting up to {self.cfg.start.timeout_s:g} s for: {', '.join(missing)}")
             next_log = t0 + START_LOG_PERIOD_S
-        while missing and rclpy.ok(context=ctx):
+        while missing and self._going():
             now = time.monotonic()
             if now - t0 >= self.cfg.start.timeout_s:
                 self.get_logger().warn(f"start: after {self.cfg.start.timeout_s:g} s still no {', '.join(missing)}; "
@@ -542,12 +549,11 @@ class RigNode(runner.LogsRefusals, Node):
 
     def run_realtime(self, ex: SingleThreadedExecutor) -> None:
         """The converter clock: sample k at t_0 + k T exactly (returns when done or on shutdown)."""
-        ctx = self.context
         self._spin_until_started(ex)
-        if not rclpy.ok(context=ctx):
+        if not self._going():
             return
         self._wait_for_start(ex)
-        if not rclpy.ok(context=ctx):
+        if not self._going():
             return
         period = self.cfg.cycle_ns
         waiter = self._waiter = fastpath.spinner(ex)
@@ -555,7 +561,7 @@ class RigNode(runner.LogsRefusals, Node):
         k = 0  # index of the instant served last (= rig.k)
         self._publish_sample(self._m0_ns)
         self._run_ahead()
-        while rclpy.ok(context=ctx):
+        while self._going():
             if self.cycle_hook is not None:
                 self.cycle_hook(k)
             target = self._m0_ns + (k + 1) * period
