@@ -301,11 +301,10 @@ def test_signal_while_stepping_stops_cleanly_with_every_stats_line(sig, tmp_path
     (["--bogus"], "bad arguments: unrecognized arguments: --bogus"),
     (["--record-topics", "/clock"], "need --record BAG"),
     (["--ros-args", "-p", "duration_s:=-1.0"], "bad parameters: rig_sim:"),
-    (["--ros-args", "--params-file", "{realtime}"], "lockstep only"),
     (["--ros-args", "--params-file", "{nofile}"], "bad arguments"),
 ])
 def test_bad_arguments_one_line_exit_2(args, says, tmp_path, child_env):
-    subst = {"{nofile}": str(tmp_path / "missing.yaml"), "{realtime}": str(_params(tmp_path, mode="realtime"))}
+    subst = {"{nofile}": str(tmp_path / "missing.yaml")}
     args = [subst.get(a, a) for a in args]
     p = subprocess.run([str(VENV_BIN / "hogan-composed"), *args], env=child_env, capture_output=True, text=True,
                        timeout=60)
@@ -356,8 +355,7 @@ def test_scenario_key_composition_checked():
     assert parse_scenario({**base, "composition": "separate"}).composition == "separate"
     with pytest.raises(ScenarioError, match="composition: expected one of"):
         parse_scenario({**base, "composition": "together"})
-    with pytest.raises(ScenarioError, match="composition: composed runs lockstep only"):
-        parse_scenario({**base, "mode": "realtime", "composition": "composed"})
+    assert parse_scenario({**base, "mode": "realtime", "composition": "composed"}).composition == "composed"
 
 
 class _StuckNode:

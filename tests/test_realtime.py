@@ -110,10 +110,12 @@ def _stamp(m) -> int:
     return to_ns(m.header.stamp)
 
 
-def recompute(bag, joystick_from_previous: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
+def recompute(bag, joystick_from_previous: bool = False,
+              params: dict | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Each answered torque from the bag alone: (bag torques, recomputed, samples whose joystick
-    changed from the previous sample). joystick_from_previous: the wrong, mixed rule."""
-    params = bag.config()["node_parameters"]["/impedance_controller"]
+    changed from the previous sample). joystick_from_previous: the wrong, mixed rule. params: the
+    controller's parameters from the bag (None: its node_parameters, as hogan-record --all stores them)."""
+    params = bag.config()["node_parameters"]["/impedance_controller"] if params is None else params
     keys = default_params("impedance_controller")
     cfg = ControllerConfig.from_params({k: params[k] for k in keys})
     pots = {_stamp(m): np.array(m.position) for _, m in bag.messages("/rig/joint_pots")}

@@ -68,6 +68,11 @@ CLOSE_RESERVE_S = 0.3  # wall s kept at the end of the exit budget for the recor
 TERM_DRAIN_S = 0.5  # wall s kept for the recorder's drain after SIGTERM (the nodes' flushes get the rest)
 EXECUTOR_SPIN_S = 0.1  # realtime: wall s the executor thread waits at most per pass (it sees a stop within it)
 EXECUTOR_JOIN_S = 1.0  # realtime: wall s the exit waits at most for the executor thread to end its pass
+# realtime: the interpreter's GIL switch interval, s (Python's default 5 ms). The rig's thread runs the next cycle's
+# physics right after publishing a sample, just when the controller's thread wants the GIL for that sample: with
+# 5 ms it waited up to 5 ms for it (measured, 5 s at 111 Hz, load 2.6: sample-to-torque p50 / p99 2.95 / 5.7 ms,
+# with 0.5 ms 1.76 / 3.2 ms; benchmarks/realtime_causes.py on the composed run's trace).
+REALTIME_SWITCH_INTERVAL_S = 0.0005
 
 
 def node_factories() -> dict[str, Callable[[], Any]]:
@@ -289,6 +294,7 @@ def _run(names: list[str], ros: list[str], args: argparse.Namespace, config: dic
             if code:
                 return code
         if not rig.lockstep:
+            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
             # the other nodes' callbacks from now on in their thread (which inherits this thread's scheduling:
             # SCHED_FIFO when a node's realtime_priority asked for it, rig_bus.priority)
             others = _ExecutorThread(executor, rclpy.ok, rig.request_stop)
