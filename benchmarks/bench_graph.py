@@ -159,10 +159,12 @@ def _params(mode: str, over: dict[str, dict[str, Any]], duration_s: float) -> di
 
 def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | None = None, probe: bool | str = True,
               rss_period_s: float | None = None, wall_limit_s: float | None = None,
-              workdir: Path | None = None) -> GraphRun:
+              workdir: Path | None = None, composition: str = "separate") -> GraphRun:
     """Start the three nodes in a leased domain, connect, start the rig, record until it exits.
 
     probe: True (every topic), "clock" (lockstep: /clock only) or False (no probe at all).
+    composition: "separate" (a process per node) or "composed" (hogan-composed: one process, process key
+    "composed"; realtime: the rig's loop in a thread of its own).
     """
     over = over or RATE_111HZ
     params = _params(mode, over, duration_s)
@@ -174,9 +176,19 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
     try:
         with lease_domain() as lease:
             env = ros_env(lease.domain_id)
-            procs = {n: NodeProcess(n, [console_script(n), "--ros-args", "--params-file",
-                                        str(write_params_file(n, params[n], wd / "params" / f"{n}.yaml"))],
-                                    wd / "logs" / f"{n}.log", env) for n in NODE_NAMES}
+            files = {n: str(write_params_file(n, params[n], wd / "params" / f"{n}.yaml")) for n in NODE_NAMES}
+            if composition == "composed":
+                rig_key = "composed"
+                argv = [console_script("hogan-composed"), "--ros-args"]
+                for n in NODE_NAMES:
+                    argv += ["--params-file", files[n]]
+                procs = {rig_key: NodeProcess(rig_key, argv, wd / "logs" / "composed.log", env)}
+            elif composition == "separate":
+                rig_key = "rig_sim"
+                procs = {n: NodeProcess(n, [console_script(n), "--ros-args", "--params-file", files[n]],
+                                        wd / "logs" / f"{n}.log", env) for n in NODE_NAMES}
+            else:
+                raise ValueError(f"composition {composition!r}: expected separate or composed")
             watcher = None
             try:
                 for p in procs.values():
@@ -203,11 +215,11 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
                 t0 = time.monotonic()
                 watcher.call_start(CONNECT_TIMEOUT_S)
                 finished = True
-                while procs["rig_sim"].alive():
+                while procs[rig_key].alive():
                     watcher.spin(0.05)
                     for n, p in procs.items():  # the last reading before each exits (the rig: within 50 ms)
                         node_cpu[n] = _proc_cpu_s(p.proc.pid) or node_cpu[n]
-                    _alive(procs, exclude=("rig_sim",))
+                    _alive(procs, exclude=(rig_key,))
                     if not lockstep and time.monotonic() - t0 >= duration_s:
                         break
                     if time.monotonic() - t0 > limit:
@@ -216,9 +228,9 @@ def run_graph(mode: str, duration_s: float, over: dict[str, dict[str, Any]] | No
                 wall = time.monotonic() - t0
                 if rss_period_s:
                     sampler.__exit__(None, None, None)
-                if lockstep and finished and procs["rig_sim"].returncode != 0:
-                    raise OrchestratorError(f"rig_sim exited with code {procs['rig_sim'].returncode}:\n"
-                                            f"{procs['rig_sim'].tail()}")
+                if lockstep and finished and procs[rig_key].returncode != 0:
+                    raise OrchestratorError(f"{rig_key} exited with code {procs[rig_key].returncode}:\n"
+                                            f"{procs[rig_key].tail()}")
                 drain = time.monotonic() + 1.0  # the last messages and the final stats
                 while time.monotonic() < drain:
                     watcher.spin(0.02)

@@ -1,11 +1,13 @@
 """Realtime at 111 Hz, side by side: an idle machine and two busy processes, with and without a
-real-time priority.
+real-time priority, the graph as a process per node and composed.
 
-    .venv/bin/python benchmarks/bench_realtime.py [--duration 60] [--priority 50]
+    .venv/bin/python benchmarks/bench_realtime.py [--duration 60] [--priority 50] [--composition composed]
     .venv/bin/python benchmarks/run_all.py --only realtime [--quick]
 
-Each case is the three nodes as processes (bench_graph.run_graph, the probe on every topic) for
-`duration` s of wall time. "busy 2" runs two `python -c 'while True: pass'` beside the graph for the
+Each case is the three nodes (bench_graph.run_graph, the probe on every topic, in a process of its own)
+for `duration` s of wall time: "separate", a process per node; "composed", hogan-composed (one process,
+the rig's sampling loop in its main thread, the controller and trajectory_virtual on an executor thread;
+docs/architecture.md). "busy 2" runs two `python -c 'while True: pass'` beside the graph for the
 whole case. "SCHED_FIFO p" sets realtime_priority = p on the rig, the controller and trajectory_virtual
 (what the OS granted is read back from the rig's stats; 0 = refused). Figures per case:
 
@@ -36,10 +38,11 @@ from common import python_loop_s  # noqa: E402
 
 BUSY_CODE = "while True: pass"
 DEFAULT_PRIORITY = 50  # SCHED_FIFO priority asked for in the "with priority" cases (1-99)
+COMPOSITIONS = ("separate", "composed")  # bench_graph.run_graph's
 
 
 def cases(priority: int) -> list[tuple[int, int]]:
-    """(busy processes, realtime_priority) for each case, in the order they run."""
+    """(busy processes, realtime_priority) for each case of a composition, in the order they run."""
     return [(0, 0), (2, 0), (0, priority), (2, priority)]
 
 
@@ -47,7 +50,7 @@ def _pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if x.size else float("nan")
 
 
-def one_case(duration_s: float, busy: int, priority: int) -> dict[str, Any]:
+def one_case(duration_s: float, busy: int, priority: int, composition: str = "separate") -> dict[str, Any]:
     """One realtime run with `busy` CPU-bound processes beside it; its figures (SI units)."""
     # every node on the sample's path to its torque: the rig, x0's trajectory_virtual, the controller
     over = {n: {"realtime_priority": priority} for n in ("rig", "controller", "trajectory")}
@@ -55,7 +58,7 @@ def one_case(duration_s: float, busy: int, priority: int) -> dict[str, Any]:
     load = os.getloadavg()[0]
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_CODE], stdin=subprocess.DEVNULL) for _ in range(busy)]
     try:
-        run = bench_graph.run_graph("realtime", duration_s, over)
+        run = bench_graph.run_graph("realtime", duration_s, over, composition=composition)
     finally:
         for h in hogs:
             h.kill()
@@ -68,7 +71,8 @@ def one_case(duration_s: float, busy: int, priority: int) -> dict[str, Any]:
     inst = (pots[:, 1] - pots[:, 0]) * 1e-9 if pots.size else np.zeros(0)
     cycles = int(rig.get("cycles", 0))
     return {
-        "busy": busy, "priority_asked": priority, "load_1min": load, "python_loop_s": loop_s,
+        "composition": composition, "busy": busy, "priority_asked": priority, "load_1min": load,
+        "python_loop_s": loop_s,
         "priority_granted": rig.get("realtime_priority_granted"),
         "wall_s": run.wall_s, "samples": int(pots.shape[0]), "cycles": cycles,
         "missed": int(rig.get("commands_missed", 0)),
@@ -84,12 +88,16 @@ def one_case(duration_s: float, busy: int, priority: int) -> dict[str, Any]:
 
 
 def measure(duration_s: float, priority: int = DEFAULT_PRIORITY,
-            log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True)) -> dict[str, Any]:
-    """Every case; {'cases': [...], 'duration_s', 'priority'}."""
+            log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+            compositions: tuple[str, ...] = COMPOSITIONS) -> dict[str, Any]:
+    """Every case of each composition, the compositions' cases interleaved (the machine's load drifts over a
+    run); {'cases': [...], 'duration_s', 'priority'}."""
     out = []
     for busy, prio in cases(priority):
-        log(f"  realtime 111 Hz, busy {busy}, SCHED_FIFO {prio or 'off'}: {duration_s:g} s")
-        out.append(one_case(duration_s, busy, prio))
+        for comp in compositions:
+            log(f"  realtime 111 Hz, {comp}, busy {busy}, SCHED_FIFO {prio or 'off'}: {duration_s:g} s "
+                f"(1-minute load {os.getloadavg()[0]:.2f})")
+            out.append(one_case(duration_s, busy, prio, comp))
     return {"cases": out, "duration_s": duration_s, "priority": priority}
 
 
@@ -99,14 +107,15 @@ def _ms(x: float) -> str:
 
 def table(res: dict[str, Any]) -> list[str]:
     """The side-by-side Markdown table."""
-    L = ["| machine | priority (asked / granted) | missed commands | overruns (instants skipped) | watchdog trips | "
-         "sample-instant error p50 / p99 / max, ms | sample-to-torque p50 / p99, ms |",
-         "|---|---|---|---|---|---|---|"]
+    L = ["| graph | machine | 1-min load | priority (asked / granted) | missed commands | "
+         "overruns (instants skipped) | watchdog trips | sample-instant error p50 / p99 / max, ms | "
+         "sample-to-torque p50 / p99, ms |",
+         "|---|---|---|---|---|---|---|---|---|"]
     for c in res["cases"]:
         ie, lat = c["instant_error_s"], c["latency_s"]
         prio = "off" if not c["priority_asked"] else f"SCHED_FIFO {c['priority_asked']} / {c['priority_granted']}"
         machine = "no busy processes" if not c["busy"] else f"{c['busy']} busy processes"
-        L.append(f"| {machine} | {prio} | "
+        L.append(f"| {c.get('composition', 'separate')} | {machine} | {c['load_1min']:.2f} | {prio} | "
                  f"{c['missed']} of {c['cycles']} | {c['overruns']} ({c['instants_skipped']}) | "
                  f"{c['watchdog_trips']} | "
                  f"{_ms(ie['p50'])} / {_ms(ie['p99'])} / {_ms(ie['max'])} | {_ms(lat['p50'])} / {_ms(lat['p99'])} |")
@@ -117,12 +126,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=60.0, help="s of wall time per case")
     ap.add_argument("--priority", type=int, default=DEFAULT_PRIORITY, help="SCHED_FIFO priority of the priority cases")
+    ap.add_argument("--composition", choices=COMPOSITIONS, default=None,
+                    help="only this composition's cases (default: both, interleaved)")
     args = ap.parse_args()
-    res = measure(args.duration, args.priority)
+    res = measure(args.duration, args.priority, compositions=(args.composition,) if args.composition else COMPOSITIONS)
     print("\n".join(table(res)))
     for c in res["cases"]:  # the machine as each case found it (a slow machine told from a slow graph)
-        print(f"busy {c['busy']}, SCHED_FIFO {c['priority_asked'] or 'off'}: 1-minute load {c['load_1min']:.2f}, "
-              f"pure-Python loop {c['python_loop_s']:.2f} s")
+        print(f"{c['composition']}, busy {c['busy']}, SCHED_FIFO {c['priority_asked'] or 'off'}: 1-minute load "
+              f"{c['load_1min']:.2f}, pure-Python loop {c['python_loop_s']:.2f} s")
     print(json.dumps(res, indent=1, default=float))
 
 

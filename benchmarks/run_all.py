@@ -2,12 +2,13 @@
 1 kHz, the main job, memory, and a profile of the lockstep loop. Prints a table, writes JSON and
 Markdown (with the machine it ran on).
 
-    .venv/bin/python benchmarks/run_all.py            # full: about 7-9 minutes
+    .venv/bin/python benchmarks/run_all.py            # full: about 11-13 minutes
     .venv/bin/python benchmarks/run_all.py --quick    # short durations, about a minute
     .venv/bin/python benchmarks/run_all.py --out DIR  # JSON and Markdown into DIR
     .venv/bin/python benchmarks/run_all.py --only realtime [--quick]
-        # realtime 111 Hz side by side (idle / two busy processes, with / without SCHED_FIFO): about
-        # 5 minutes (--quick: 1); updates that section of docs/benchmarks.md (--quick: a file of its own)
+        # realtime 111 Hz side by side (separate / composed, idle / two busy processes, with / without
+        # SCHED_FIFO): about 9 minutes (--quick: 2); updates that section of docs/benchmarks.md (--quick: a
+        # file of its own)
     .venv/bin/python benchmarks/run_all.py --render   # no run: docs/benchmarks.md from the JSON again
 
 Without --out: the full run writes benchmarks/results/benchmarks.json and docs/benchmarks.md;
@@ -184,7 +185,7 @@ def run(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
 
 
 def realtime_cases(P: dict[str, Any], log: Callable[[str], None]) -> dict[str, Any]:
-    """bench_realtime's four cases (no figures of the common schema: a table of their own)."""
+    """bench_realtime's cases, four per composition (no figures of the common schema: a table of their own)."""
     return {"figures": {}, **bench_realtime.measure(P["realtime_cases_s"], log=log)}
 
 
