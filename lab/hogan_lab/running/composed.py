@@ -138,10 +138,6 @@ class _ExecutorThread:
             self.error = exc
             self._on_error()
 
-    @property
-    def alive(self) -> bool:
-        return self._thread.is_alive()
-
     def stop(self, timeout_s: float) -> bool:
         """Ask the thread to end its loop and wait at most timeout_s (s); True once it has ended."""
         self._stop.set()
