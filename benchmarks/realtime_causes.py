@@ -1,6 +1,7 @@
 """Why a realtime command misses its instant: the nodes' per-cycle traces joined, each late sample sorted by cause.
 
     .venv/bin/python benchmarks/realtime_causes.py --run [--duration 60] [--no-recorder] [--priority 50] [--busy 2]
+    .venv/bin/python benchmarks/realtime_causes.py --run --composed ...  # the same graph in hogan-composed
     .venv/bin/python benchmarks/realtime_causes.py TRACE_DIR          # the table of a traced run already made
 
 --run starts the README's realtime recipe by hand (docs/running-by-hand.md: hogan-record --all,
@@ -8,6 +9,8 @@ trajectory_virtual, impedance_controller, rig_sim; the rig last) with HOGAN_TRAC
 (rig_bus.trace), lets the rig run `duration` s, stops the others (the recorder last), and prints,
 beside the 1-minute load and a fixed pure-Python loop's time (a slow machine told from a slow graph):
 the rig's counters, each process's CPU share over the run, the stages' latencies and the cause table.
+--composed runs the same nodes (and the recorder, unless --no-recorder) in one hogan-composed process
+(docs/running-by-hand.md), the same trace: one CPU share then, the process's.
 
 The path of sample k, every instant on the monotonic clock: its target t_k -> the rig publishes the
 pots (`rig late`) -> DDS receives them at the controller (`pots delivery`) -> the controller's
@@ -344,9 +347,32 @@ def _stats_line(log: Path, name: str) -> dict[str, Any]:
     return json.loads(m[-1]) if m else {}
 
 
+def _composed_argv(duration_s: float, out: Path, recorder: bool, priority: int,
+                   trajectory_priority: bool) -> list[str]:
+    """hogan-composed with the by-hand recipe's parameters (a params file: -p would go to every node)."""
+    from hogan_lab.base.nodeparams import write_params_file
+    from hogan_lab.running.process import console_script
+
+    prio = {"realtime_priority": priority} if priority else {}
+    params = {
+        "rig_sim": {"mode": "realtime", "autostart": True, "duration_s": duration_s, "exit_when_done": True,
+                    "start.wait_for_readers": "trajectory_virtual", **prio},
+        "trajectory_virtual": {"use_sim_time": False, **(prio if trajectory_priority else {})},
+        "impedance_controller": {"mode": "realtime", **prio},
+    }
+    argv = [console_script("hogan-composed")]
+    if recorder:  # its default topics: every topic of the realtime graph (the 16 hogan-record --all finds)
+        argv += ["--record", str(out / "bag")]
+    argv.append("--ros-args")
+    for n, p in params.items():
+        argv += ["--params-file", str(write_params_file(n, p, out / "params" / f"{n}.yaml"))]
+    return argv
+
+
 def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: int = 0, busy: int = 0,
-                trajectory_priority: bool = False, profile: bool = False) -> dict[str, Any]:
-    """The README's realtime recipe by hand, traced into out/trace; the rig's counters and CPU shares."""
+                trajectory_priority: bool = False, profile: bool = False, composed: bool = False) -> dict[str, Any]:
+    """The README's realtime recipe by hand (composed: in one hogan-composed process), traced into out/trace;
+    the rig's counters and CPU shares."""
     import subprocess
 
     from hogan_lab.base.rosenv import lease_domain, ros_env
@@ -369,6 +395,9 @@ def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: i
         r = argv["rig_sim"]
         i = r.index("start.wait_for_recorders:=hogan_recorder")
         del r[i - 1:i + 1]
+    rig_key = "composed" if composed else "rig_sim"
+    if composed:  # hogan-composed waits for its recorder itself before the rig's start
+        argv = {rig_key: _composed_argv(duration_s, out, recorder, priority, trajectory_priority)}
     if profile:  # each process under cProfile: out/profile/<name>.prof, written at its exit
         (out / "profile").mkdir(parents=True, exist_ok=True)
         argv = {n: [sys.executable, "-m", "cProfile", "-o", str(out / "profile" / f"{n}.prof"), *a]
@@ -376,7 +405,7 @@ def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: i
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
             for _ in range(busy)]
     res: dict[str, Any] = {"duration_s": duration_s, "recorder": recorder, "priority": priority, "busy": busy,
-                           "trajectory_priority": bool(priority and trajectory_priority)}
+                           "trajectory_priority": bool(priority and trajectory_priority), "composed": composed}
     try:
         with lease_domain() as lease:
             env = ros_env(lease.domain_id)
@@ -384,7 +413,7 @@ def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: i
             procs = {n: NodeProcess(n, a, out / "logs" / f"{n}.log", env) for n, a in argv.items()}
             for n, p in procs.items():  # the rig last (any order works; this is the README's)
                 p.start()
-            rig = procs["rig_sim"]
+            rig = procs[rig_key]
             t_end = time.monotonic() + 60 + 2 * duration_s
             while rig.alive() and "start: realtime" not in rig.log_path.read_text(errors="replace"):
                 if time.monotonic() > t_end:
@@ -403,20 +432,22 @@ def run_by_hand(duration_s: float, out: Path, recorder: bool = True, priority: i
                 time.sleep(0.2)
             rig.stop()
             for n in ("trajectory_virtual", "impedance_controller"):
-                procs[n].interrupt()
+                if n in procs:
+                    procs[n].interrupt()
             for n in ("trajectory_virtual", "impedance_controller"):
-                procs[n].stop()
+                if n in procs:
+                    procs[n].stop()
             if "recorder" in procs:
                 procs["recorder"].stop(30.0)
     finally:
         for h in hogs:
             h.kill()
             h.wait(10)
-    st = _stats_line(out / "logs" / "rig_sim.log", "rig_sim")
+    log_of = (lambda n: out / "logs" / "composed.log") if composed else (lambda n: out / "logs" / f"{n}.log")
+    st = _stats_line(log_of("rig_sim"), "rig_sim")
     res["rig"] = {k: st.get(k) for k in ("cycles", "commands_missed", "commands_late", "watchdog_trips", "overruns",
                                          "instants_skipped", "instant_error_s", "realtime_priority_granted")}
-    res["controller"] = {k: v for k, v in _stats_line(out / "logs" / "impedance_controller.log",
-                                                      "impedance_controller").items()
+    res["controller"] = {k: v for k, v in _stats_line(log_of("impedance_controller"), "impedance_controller").items()
                          if k in ("samples_skipped", "samples_incomplete", "samples_superseded",
                                   "realtime_priority_granted", "answered")}
     return res
@@ -447,10 +478,11 @@ def report(res: dict[str, Any]) -> list[str]:
 CASES = [(rec, prio, busy) for busy in (0, 2) for rec in (True, False) for prio in (0, 50)]
 
 
-def one_case(duration_s: float, rec: bool, prio: int, busy: int, out: Path, trj: bool = False) -> dict[str, Any]:
+def one_case(duration_s: float, rec: bool, prio: int, busy: int, out: Path, trj: bool = False,
+             composed: bool = False) -> dict[str, Any]:
     """One traced by-hand run with its figures and its cause table."""
     loop0 = python_loop_s()
-    res = run_by_hand(duration_s, out, rec, prio, busy, trj)
+    res = run_by_hand(duration_s, out, rec, prio, busy, trj, composed=composed)
     res["python_loop_s"] = [loop0, python_loop_s()]
     res["causes"] = analyse(out / "trace")
     return res
@@ -493,6 +525,8 @@ def main() -> None:
                          "and misses are not those of a plain run)")
     ap.add_argument("--trajectory-priority", action="store_true",
                     help="trajectory_virtual at --priority too (its realtime_priority parameter)")
+    ap.add_argument("--composed", action="store_true",
+                    help="the nodes (and the recorder) in one hogan-composed process (--run, --cases)")
     ap.add_argument("--out", type=Path, help="where the run's logs, bag and traces go (--run; default: a temp dir)")
     ap.add_argument("--json", type=Path, help="write the results as JSON here")
     ap.add_argument("--cases", action="store_true",
@@ -507,7 +541,8 @@ def main() -> None:
             prio = args.priority if prio else 0
             print(f"case: recorder {rec}, SCHED_FIFO {prio or 'off'}, busy {busy}", file=sys.stderr, flush=True)
             results.append(one_case(args.duration, rec, prio, busy,
-                                    out / f"rec{int(rec)}_fifo{prio}_busy{busy}", args.trajectory_priority))
+                                    out / f"rec{int(rec)}_fifo{prio}_busy{busy}", args.trajectory_priority,
+                                    args.composed))
         print("\n".join(cases_table(results)))
         for r in results:
             print(f"\nrecorder {r['recorder']}, SCHED_FIFO {r['priority'] or 'off'}, busy {r['busy']}, "
@@ -520,7 +555,7 @@ def main() -> None:
         out = args.out or Path(tempfile.mkdtemp(prefix="hogan-rt-causes-"))
         loop0 = python_loop_s()
         res = run_by_hand(args.duration, out, not args.no_recorder, args.priority, args.busy,
-                          args.trajectory_priority, args.profile)
+                          args.trajectory_priority, args.profile, args.composed)
         res["python_loop_s"] = [loop0, python_loop_s()]
         res["out"] = str(out)
         tdir = out / "trace"

@@ -70,7 +70,7 @@ EXECUTOR_SPIN_S = 0.1  # realtime: wall s the executor thread waits at most per 
 EXECUTOR_JOIN_S = 1.0  # realtime: wall s the exit waits at most for the executor thread to end its pass
 # realtime: the interpreter's GIL switch interval, s (Python's default 5 ms). The rig's thread runs the next cycle's
 # physics right after publishing a sample, just when the controller's thread wants the GIL for that sample: with
-# 5 ms it waited up to 5 ms for it (measured, 5 s at 111 Hz, load 2.6: sample-to-torque p50 / p99 2.95 / 5.7 ms,
+# 5 ms it may wait up to 5 ms for it (measured, 5 s at 111 Hz, load 2.6: sample-to-torque p50 / p99 2.95 / 5.7 ms,
 # with 0.5 ms 1.76 / 3.2 ms; benchmarks/realtime_causes.py on the composed run's trace).
 REALTIME_SWITCH_INTERVAL_S = 0.0005
 
