@@ -107,15 +107,16 @@ def _ms(x: float) -> str:
 
 def table(res: dict[str, Any]) -> list[str]:
     """The side-by-side Markdown table."""
-    L = ["| graph | machine | 1-min load | priority (asked / granted) | missed commands | "
-         "overruns (instants skipped) | watchdog trips | sample-instant error p50 / p99 / max, ms | "
-         "sample-to-torque p50 / p99, ms |",
-         "|---|---|---|---|---|---|---|---|---|"]
+    L = ["| machine | priority (asked / granted) | missed commands | overruns (instants skipped) | watchdog trips | "
+         "sample-instant error p50 / p99 / max, ms | sample-to-torque p50 / p99, ms |",
+         "|---|---|---|---|---|---|---|"]
     for c in res["cases"]:
         ie, lat = c["instant_error_s"], c["latency_s"]
         prio = "off" if not c["priority_asked"] else f"SCHED_FIFO {c['priority_asked']} / {c['priority_granted']}"
         machine = "no busy processes" if not c["busy"] else f"{c['busy']} busy processes"
-        L.append(f"| {c.get('composition', 'separate')} | {machine} | {c['load_1min']:.2f} | {prio} | "
+        if "composition" in c:  # a case without it: a process per node (run_graph's default), the cell as such
+            machine = f"{c['composition']}: {machine} (load {c['load_1min']:.2f})"
+        L.append(f"| {machine} | {prio} | "
                  f"{c['missed']} of {c['cycles']} | {c['overruns']} ({c['instants_skipped']}) | "
                  f"{c['watchdog_trips']} | "
                  f"{_ms(ie['p50'])} / {_ms(ie['p99'])} / {_ms(ie['max'])} | {_ms(lat['p50'])} / {_ms(lat['p99'])} |")
