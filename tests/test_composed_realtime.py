@@ -169,3 +169,36 @@ def test_signal_while_sampling_stops_cleanly_with_every_stats_line(sig, tmp_path
     for node, topic in (("impedance_controller", topics.TORQUE_CMD), ("rig_sim", topics.JOINT_POTS)):
         sent = stats[node]["published"][topic]
         assert 0 <= recorded[topic] - sent <= 1, (topic, recorded[topic], sent)
+
+
+def test_a_failing_callback_of_the_executor_thread_stops_the_rig_and_is_kept(monkeypatch):
+    """The executor thread's loop ends on a callback's exception: the error is kept for the main thread (which
+    raises it after the exit), the rig is asked to stop; a stop request ends a healthy loop within its pass."""
+    from hogan_lab.running import composed
+
+    class _Waiter:
+        def __init__(self, fail_after: int | None) -> None:
+            self.calls, self.fail_after = 0, fail_after
+
+        def spin_once(self, timeout_s: float) -> None:
+            self.calls += 1
+            if self.fail_after is not None and self.calls > self.fail_after:
+                raise RuntimeError("a controller callback failed")
+            time.sleep(min(timeout_s, 0.001))  # a pass that found nothing to do
+
+    for fail_after, want_error in ((3, True), (None, False)):
+        waiter = _Waiter(fail_after)
+        monkeypatch.setattr(composed.fastpath, "spinner", lambda ex, w=waiter: w)
+        stops: list[bool] = []
+        t = composed._ExecutorThread(object(), lambda: True, lambda: stops.append(True))
+        t.start()
+        if want_error:
+            end = time.monotonic() + 10.0
+            while not stops and time.monotonic() < end:  # the thread's own end, not a fixed wait
+                time.sleep(0.01)
+        assert t.stop(5.0), "the executor thread did not end"
+        assert (t.error is not None) == want_error and stops == ([True] if want_error else []), (t.error, stops)
+        if want_error:
+            assert isinstance(t.error, RuntimeError) and waiter.calls == 4
+        else:
+            assert waiter.calls >= 1
