@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -107,11 +108,13 @@ def _set_k_after(ctx, n_samples: int, out: dict):
             spin_until(ex, lambda: len(seen) >= n_samples, 60.0, f"{n_samples} samples of the run")
             spin_until(ex, cli.service_is_ready, 10.0, "the controller's set_parameters service")
             val = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=K_NEW)
-            out["sent_after_stamp_ns"] = seen[-1]
+            # the change's stamp is the controller's clock, the system clock in realtime: bound it by this
+            # process's system clock (a pots reader can lag the run by samples on a loaded machine)
+            out["sent_wall_ns"] = time.time_ns()
             fut = cli.call_async(SetParameters.Request(parameters=[ParameterMsg(name="K", value=val)]))
             spin_until(ex, fut.done, 10.0, "the answer to set K")
+            out["answered_wall_ns"] = time.time_ns()
             out["results"] = [(r.successful, r.reason) for r in fut.result().results]
-            out["answered_by_stamp_ns"] = seen[-1]
         finally:
             ex.shutdown()
             node.destroy_node()
@@ -133,10 +136,9 @@ def test_realtime_recorded_by_hand_with_K_set_mid_run_is_analysed_from_its_own_p
     assert not [n for n in lr.notes if "assumed" in n], lr.notes
     assert len(lr.schedule) == 2, lr.schedule
     np.testing.assert_array_equal(lr.schedule[1].K, np.reshape(K_NEW, (2, 2)))
-    # the ideal switches at the change's recorded stamp: after the sample the person saw before sending
-    # it, before (or at) the one seen with the answer
+    # the ideal switches at the change's recorded stamp: after the person sent it, before the answer came
     t_change = lr.schedule[1].t_start_s
-    assert (got["sent_after_stamp_ns"] - t0) * 1e-9 <= t_change <= (got["answered_by_stamp_ns"] - t0) * 1e-9 + 0.009
+    assert (got["sent_wall_ns"] - t0) * 1e-9 <= t_change <= (got["answered_wall_ns"] - t0) * 1e-9, (got, t_change)
     m = _analyze(bag_dir, tmp_path / "analysis", child_env)
     assert m["impedance_changes"][0]["changed"] == {"K": K_NEW}
     assert m["force_feedback"] is True and m["config_from_bag"] is True
