@@ -364,15 +364,83 @@ def test_embedded_path_drives_the_core(monkeypatch):
             calls.append(kind)
             return super().offer(kind, stamp_ns, value, now_s)
 
+        def offer_sample(self, stamp_ns, q, f, x0, now_s=0.0):
+            calls.append(stamp_ns)
+            return super().offer_sample(stamp_ns, q, f, x0, now_s)
+
     monkeypatch.setattr(emb, "ControllerCycle", Spy)
     rc, cc, prof = emb.configs()
     run = emb.run_embedded(rc, cc, prof, 0.1)
-    assert run.t.size == 12 and calls == [POTS, JOY, X0] * 12
+    # one call a sample, each taken by the core's shortcut (no per-input offer needed in lockstep order)
+    assert run.t.size == 12 and calls == [k * T_NS for k in range(12)]
     # and its torques are the core's: replay the run's inputs through a fresh cycle
     cy = ControllerCycle(cc)
     for k in range(run.t.size):
         (a,) = offer_all(cy, k, values=(run.q[k], run.f_joystick[k], run.x0[k]))
         np.testing.assert_array_equal(a.torque, run.torque[k])
+
+
+def _seen(cy, answers):
+    """What a cycle did: its answers (stamp, torque, state without the law's compute time, clipped),
+    its counts and its stale flags."""
+    rows = [(a.stamp_ns, a.torque_values, {k: v for k, v in a.state.items() if k != "compute_time"}, a.clipped)
+            for a in answers]
+    return rows, dict(cy.counts), cy.stale, cy._stale, cy._no_pots
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_offer_sample_is_the_three_offers(mode):
+    """offer_sample(s, q, f, x0) gives what offer(POTS), offer(JOY), offer(X0) give, in answers, counts and
+    state, on a stream with everything its shortcut must leave to offer: inputs already pending, gaps,
+    repeats, refused readings, stale episodes and their recovery, a stream restarted from zero, the
+    watchdog."""
+    import random
+
+    rng = random.Random(7)
+    c = cfg(mode=mode, stale_cycles=3)
+    logs_a, logs_b = [], []
+    per_input = []
+
+    class Counted(ControllerCycle):
+        def offer(self, *args, **kw):
+            per_input.append(args[0])
+            return super().offer(*args, **kw)
+
+    a = Counted(c, log=lambda *m: logs_a.append(m))
+    b = ControllerCycle(c, log=lambda *m: logs_b.append(m))
+    k = shortcuts = 0
+    for step in range(600):
+        r = rng.random()
+        if r < 0.55:
+            k += 1
+        elif r < 0.65:
+            k += rng.randint(2, 6)  # a gap
+        elif r < 0.70:
+            k = max(k - 1, 0)  # a repeat of an older sample
+        if step in (300, 450):
+            k = 0  # the rig restarted from t = 0
+        q, f, x0 = inputs(k)
+        vals = [q, f, x0]
+        if rng.random() < 0.1 or step % 100 < 8:  # now and then, and in bursts (stale episodes)
+            vals[rng.randrange(3)] = None  # a refused message
+        now = step * 0.009
+        if rng.random() < 0.2:  # one input of this sample arrives on its own first (both cycles alike)
+            i = rng.randrange(3)
+            one = (POTS, JOY, X0)[i]
+            assert _seen(a, a.offer(one, k * T_NS, vals[i], now)) == _seen(b, b.offer(one, k * T_NS, vals[i], now))
+        if mode == "realtime" and rng.random() < 0.1:
+            assert _seen(a, a.expire(now + 0.01)) == _seen(b, b.expire(now + 0.01))
+            assert _seen(a, a.watchdog(now + 0.5, k * T_NS)) == _seen(b, b.watchdog(now + 0.5, k * T_NS))
+        before = len(per_input)
+        got = a.offer_sample(k * T_NS, *vals, now_s=now)
+        shortcuts += len(per_input) == before
+        want = []
+        for kind, v in zip((POTS, JOY, X0), vals):
+            want += b.offer(kind, k * T_NS, v, now)
+        assert _seen(a, got) == _seen(b, want), step
+    assert logs_a == logs_b
+    assert shortcuts > 50 and a.counts["cycles"] > 80 and a.counts["samples_skipped"] > 20
+    assert a.counts["zero_torque_stale"] > 0 and a.counts["stream_restarts"] > 0 and a.counts["repeats_ignored"] > 0
 
 
 def test_no_second_copy_of_the_cycle():

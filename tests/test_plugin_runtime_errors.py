@@ -13,6 +13,8 @@ from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
 from impedance_controller.params import ControllerConfig, default_params
 
 PLUGINS = textwrap.dedent("""\
+    import dataclasses
+
     import numpy as np
     from impedance_controller.laws import JtPdLaw
 
@@ -37,7 +39,7 @@ PLUGINS = textwrap.dedent("""\
 
     class ThreeTorques(Faulty):
         def fault(self, out):
-            return type(out)(**{**out.__dict__, "torque": np.zeros(3)})
+            return dataclasses.replace(out, torque=np.zeros(3))
 
 
     class RuntimeErr(Faulty):

@@ -7,13 +7,15 @@ too), so the cycle logic exists once:
     s = rig.sample(); rig.truth()                           rig_sim publishes sample k (and truth: here its
                                                             tip, L(q), q' and contact force, read alone)
     x0 = profile.position(sec + nanosec * 1e-9)             trajectory_virtual answers /clock = t_k
-    cycle.offer(POTS, t_k, s.q); cycle.offer(JOY, t_k, s.f) impedance_controller pairs them by
-    [answer] = cycle.offer(X0, t_k, x0)                     stamp and runs one cycle (velocity, eq. 23, clip)
+    [answer] = cycle.offer_sample(t_k, s.q, s.f, x0)        impedance_controller pairs them by stamp
+                                                            (offer of pots, joystick, x0 in one call) and
+                                                            runs one cycle (velocity, eq. 23, clip)
     rig.command(answer.torque, sample_t=s.t); rig.advance_cycle()   rig_sim applies it (out at t_k + delay)
 
 for every t_k < duration_s (the rig node stops when t >= duration_s). The message conversions
 on the ROS path are float64 both ways, so the two paths give the same torques bit for bit
-(tests/test_sweep.py checks it against the node graph).
+(tests/test_sweep.py checks it against the node graph). Here the values go as Python floats
+(Rig.sample_values, x0 and the torque as tuples, Rig.command_values): the same float64s, no arrays.
 
 Also here: the press-and-slide probe task (`ProbeProfile`), which the trajectory node cannot
 stream (its profiles are circle, fixed and line), and the configuration helpers.
@@ -30,7 +32,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import pymunk
 
-from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
+from impedance_controller.cycle import ControllerCycle
 from rig_bus.stamp import seconds, split_ns
 from impedance_controller.params import ControllerConfig, config_path as controller_yaml
 from impedance_controller.params import default_params as controller_defaults
@@ -146,13 +148,13 @@ def _stream_time(t_ns: int) -> float:
     return seconds(*split_ns(t_ns))
 
 
-# profile -> {t_ns: x0}: the x0 of a pure profile (a frozen dataclass whose position(t) depends on t
+# profile -> {t_ns: (x0 m, y0 m)}: the x0 of a pure profile (a frozen dataclass whose position(t) depends on t
 # alone) is the same in every run on it, and a sweep runs hundreds of cells per task.
-_X0_MEMO: dict[Any, dict[int, np.ndarray]] = {}
+_X0_MEMO: dict[Any, dict[int, tuple[float, float]]] = {}
 _X0_MEMO_PROFILES = 16  # profiles kept; beyond it the memo starts afresh
 
 
-def _x0_memo(profile: Any) -> dict[int, np.ndarray] | None:
+def _x0_memo(profile: Any) -> dict[int, tuple[float, float]] | None:
     """The x0 memo of profile, or None for a profile not known to be pure (computed every cycle)."""
     if type(profile) not in (CircleProfile, FixedPoint, LineProfile, ProbeProfile):
         return None
@@ -203,26 +205,25 @@ def run_embedded(
     cos, sin = math.cos, math.sin
     state_values = rig.mech.state_values
     counts = cycle.counts
-    offer = cycle.offer
+    offer_sample = cycle.offer_sample
+    sample_values = rig.sample_values
+    command_values = rig.command_values
+    contact_force_values = rig.contact_force_values
+    advance_cycle = rig.advance_cycle
     try:
         while rig.t_ns < dur_ns:
-            s = rig.sample()
+            t_ns, q1, q2, f1, f2, f_clipped = sample_values()
             # the truth at t_k that the run records (rig.truth()'s tip, L(q), q', without its torques)
             _, _, w1, w2, tip1, tip2, _, _, le1, le2, _, _ = state_values()
-            t_ns = s.t_ns
-            hit = x0_memo.get(t_ns) if x0_memo is not None else None
-            if hit is None:
-                x0 = profile.position(_stream_time(t_ns))
-                x01, x02 = (float(v) for v in x0)
+            x0 = x0_memo.get(t_ns) if x0_memo is not None else None
+            if x0 is None:
+                x01, x02 = (float(v) for v in profile.position(_stream_time(t_ns)))
+                x0 = (x01, x02)
                 if x0_memo is not None:
-                    x0 = np.array(x0, dtype=float)
-                    x0.setflags(write=False)  # shared by the runs of this profile: nobody may change it
-                    x0_memo[t_ns] = (x0, x01, x02)
+                    x0_memo[t_ns] = x0
             else:
-                x0, x01, x02 = hit
-            offer(POTS, t_ns, s.q)
-            offer(JOY, t_ns, s.f)
-            (ans,) = offer(X0, t_ns, x0)
+                x01, x02 = x0
+            (ans,) = offer_sample(t_ns, (q1, q2), (f1, f2), x0)
             if counts["law_errors"]:  # the law refused its inputs (DomainError): the run is lost
                 fault = cycle.last_law_fault
                 if fault is not None and not isinstance(fault, (ValueError, ArithmeticError)):
@@ -231,18 +232,17 @@ def run_embedded(
                                          f"{type(fault).__name__}: {fault}") from fault
                 error = f"DomainError at t={rig.t:.3f} s: {law_errors[-1] if law_errors else 'law error'}"
                 break
-            tau = ans.torque
-            q1, q2 = s.q.tolist()
-            f1, f2 = s.f.tolist()
+            tau1, tau2 = tau = ans.torque_values
             c2, s2 = cos(q2), sin(q2)
             st = ans.state
-            cf1, cf2 = rig.contact_force_values()
-            rec += (s.t, q1, q2, f1, f2, s.clipped, x01, x02, *tau.tolist(), st["x"], st["y"],
+            cf1, cf2 = contact_force_values()
+            t = t_ns * 1e-9  # Sample.t
+            rec += (t, q1, q2, f1, f2, f_clipped, x01, x02, tau1, tau2, st["x"], st["y"],
                     c2 * f1 - s2 * f2, s2 * f1 + c2 * f2, cf1, cf2, tip1, tip2, le1, le2, w1, w2, ans.clipped)
-            rig.command(tau, sample_t=s.t)
+            command_values(tau, sample_t=t)
             if on_cycle is not None:
                 on_cycle(rig, len(rec) // _ROW - 1)
-            rig.advance_cycle()
+            advance_cycle()
             a1, a2, w1, w2 = state_values()[:4]  # cached: the next sample() reads the same state
             if not (isfinite(a1) and isfinite(a2) and isfinite(w1) and isfinite(w2)):
                 error = f"physics state not finite after t={rig.t:.3f} s"

@@ -48,6 +48,11 @@ def as_vec2(name: str, v: Any) -> tuple[float, float]:
         if math.isfinite(a) and math.isfinite(b):
             return a, b
         raise DomainError(f"{name} must be finite, got ({a!r}, {b!r})")
+    if type(v) is tuple and len(v) == 2 and type(v[0]) is float and type(v[1]) is float:
+        a, b = v  # the embedded path's and the cycle's own (floats, no array)
+        if math.isfinite(a) and math.isfinite(b):
+            return a, b
+        raise DomainError(f"{name} must be finite, got ({a!r}, {b!r})")
     if isinstance(v, np.ndarray):
         if v.shape != (2,):
             raise DomainError(f"{name} must have shape (2,), got shape {v.shape}")

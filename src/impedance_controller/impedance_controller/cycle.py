@@ -58,7 +58,7 @@ from typing import Callable
 
 import numpy as np
 
-from .eq23 import BackwardDifference
+from .eq23 import BackwardDifference, LawOutput
 from .laws import LAWS, Law
 from .params import ControllerConfig
 
@@ -102,16 +102,31 @@ class Answer:
 
     stamp_ns: int  # the sample's t_k, ns (the watchdog's: the caller's clock)
     torque: np.ndarray | None  # (2,) N m, clipped; None: the sample was given up (no command)
+    # (also `torque_values`: the torque as a tuple of two Python floats, or None, without the array)
     state: dict[str, float] = field(default_factory=dict)  # rig_bus.state_layout.STATE_FIELDS (absent = NaN)
     clipped: bool = False  # the law's torque exceeded torque_limit_nm
 
     @classmethod
-    def of(cls, stamp_ns: int, torque: np.ndarray | None, state: dict[str, float], clipped: bool) -> "Answer":
-        """Answer(stamp_ns, torque, state, clipped), its __dict__ filled directly: the frozen dataclass
-        __init__ sets each field through object.__setattr__, a part of every cycle (as LawOutput.of)."""
+    def of(cls, stamp_ns: int, torque: tuple[float, float], state: dict[str, float], clipped: bool) -> "Answer":
+        """Answer(stamp_ns, np.array(torque), state, clipped) for a torque of two floats (N m), its __dict__
+        filled directly: the frozen dataclass __init__ sets each field through object.__setattr__, a part
+        of every cycle (as LawOutput.of). The torque's array is made at its first read."""
         out = object.__new__(cls)
-        out.__dict__.update(stamp_ns=stamp_ns, torque=torque, state=state, clipped=clipped)
+        out.__dict__.update(stamp_ns=stamp_ns, torque_values=torque, state=state, clipped=clipped)
         return out
+
+    def __getattr__(self, name: str) -> object:
+        # only for what is not in __dict__ yet: one of the torque's two forms, made from the other
+        d = self.__dict__
+        if name == "torque" and "torque_values" in d:
+            v = d["torque_values"]
+            d["torque"] = None if v is None else np.array(v)
+            return d["torque"]
+        if name == "torque_values" and "torque" in d:
+            t = d["torque"]
+            d["torque_values"] = None if t is None else tuple(np.asarray(t, dtype=float).tolist())
+            return d["torque_values"]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
 
 class _Pending:
@@ -271,6 +286,33 @@ class ControllerCycle:
             return out
         return []
 
+    def offer_sample(self, stamp_ns: int, q: np.ndarray | None, f: np.ndarray | None, x0: np.ndarray | None,
+                     now_s: float = 0.0) -> list[Answer]:
+        """The three inputs of sample stamp_ns at once (pots q, joystick f, x0; each (2,) or a tuple of two
+        floats, or None for a refused message): what offer(POTS), offer(JOY), offer(X0) in that order
+        return, with the same counts and state (the embedded path's entry: one call a sample).
+
+        The usual case takes a shortcut through the same rules: nothing pending, not stale, the stamp
+        newer than every input yet and all three valid, the three offers only note the stamps and the
+        pots' arrival and answer the sample (offer's path for its third input). Anything else is offer's."""
+        s = stamp_ns if type(stamp_ns) is int else int(stamp_ns)
+        closed = self._closed
+        if (q is not None and f is not None and x0 is not None and not self._pending and not self._stale
+                and (closed is None or s > closed)):
+            newest = self._newest
+            a, b, c = newest.get(POTS), newest.get(JOY), newest.get(X0)
+            if (a is None or s > a) and (b is None or s > b) and (c is None or s > c):
+                self._last_pots_s = now_s
+                if self._no_pots:
+                    self._set_no_pots(False)
+                newest[POTS] = newest[JOY] = newest[X0] = s
+                self._skipped_in_row = 0
+                return [self._cycle(s, {POTS: q, JOY: f, X0: x0})]
+        out = self.offer(POTS, s, q, now_s)
+        out += self.offer(JOY, s, f, now_s)
+        out += self.offer(X0, s, x0, now_s)
+        return out
+
     def expire(self, now_s: float) -> list[Answer]:
         """Realtime: give up the samples pending for input_deadline_s or more at steady time now_s
         (and any older one still pending). Returns their state-only answers; [] in lockstep."""
@@ -320,14 +362,14 @@ class ControllerCycle:
         self._closed = k if self._closed is None else max(self._closed, k)
         return Answer(k, None, {"stamp": k * 1e-9, "skipped": 1.0, "stale": 0.0})
 
-    def _velocity(self, s: int, q: np.ndarray) -> np.ndarray:
+    def _velocity(self, s: int, q: np.ndarray) -> tuple[float, float]:
         """q' at complete sample s (the rule of the module docstring), rad/s."""
         p = self._vel_stamp
         if p is None or 2 * abs(s - p - self._vel_period_ns) > self._vel_period_ns:
             self._vel.reset()
             self._law.reset()  # the law's state restarts with the velocity estimate
         self._vel_stamp, self._vel_q = s, q
-        return self._vel.update(q)
+        return self._vel.update_values(q)
 
     def _cycle(self, s: int, held: dict[str, np.ndarray], track: bool = True) -> Answer:
         """Answer sample s from the inputs held: the law if all three, else zero torque (stale)."""
@@ -348,7 +390,11 @@ class ControllerCycle:
                 self._log("error", f"law refused inputs, zero torque: {type(exc).__name__}: {exc}", True)
                 out, faulted = None, True
             dt = perf_counter() - t0
-            raw = None if faulted else _two_finite(getattr(out, "torque", None))
+            vals = out.values() if not faulted and isinstance(out, LawOutput) else None
+            if vals is not None:  # the law's numbers themselves (LawOutput.of): no arrays
+                raw = _two_finite(vals[0:2])
+            else:
+                raw = None if faulted else _two_finite(getattr(out, "torque", None))
             if not faulted and raw is None:
                 # a pluggable law's own fault: never to the D/A (np.clip would pass a NaN on)
                 self.counts["law_errors"] += 1
@@ -361,23 +407,26 @@ class ControllerCycle:
                 lim = cfg.torque_limit_nm
                 r1, r2 = raw
                 c1, c2 = min(max(r1, -lim), lim), min(max(r2, -lim), lim)
-                tau = np.array((c1, c2))
+                tau = (c1, c2)
                 clipped = c1 != r1 or c2 != r2
                 if clipped:
                     self.counts["clipped"] += 1
-                x, xdot, fb, ma, g = out.x, out.xdot, out.force_base, out.m_actual, out.ff_gain
+                if vals is None:  # a law's output built with its fields (arrays)
+                    x, xd, fb, ma, g = out.x, out.xdot, out.force_base, out.m_actual, out.ff_gain
+                    vals = (r1, r2, x[0], x[1], xd[0], xd[1], fb[0], fb[1], ma[0, 0], ma[0, 1], ma[1, 0], ma[1, 1],
+                            g[0, 0], g[0, 1], g[1, 0], g[1, 1])
                 # one dict literal (rig_bus.state_layout's order): building it is a part of every cycle
                 state = {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0,
-                         "x": x[0], "y": x[1], "xdot": xdot[0], "ydot": xdot[1], "fx": fb[0], "fy": fb[1],
-                         "ma11": ma[0, 0], "ma12": ma[0, 1], "ma21": ma[1, 0], "ma22": ma[1, 1],
-                         "g11": g[0, 0], "g12": g[0, 1], "g21": g[1, 0], "g22": g[1, 1],
+                         "x": vals[2], "y": vals[3], "xdot": vals[4], "ydot": vals[5], "fx": vals[6], "fy": vals[7],
+                         "ma11": vals[8], "ma12": vals[9], "ma21": vals[10], "ma22": vals[11],
+                         "g11": vals[12], "g12": vals[13], "g21": vals[14], "g22": vals[15],
                          "compute_time": dt, "singular": float(out.singular)}
         else:
             self.counts["zero_torque_stale"] += 1
         if state is None:
             state = {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0 if len(held) == 3 else 1.0}
         if tau is None:
-            tau = np.zeros(2)
+            tau = (0.0, 0.0)
         if track:
             self._answered = (s, held)
             self._closed = s if self._closed is None or s > self._closed else self._closed

@@ -155,7 +155,10 @@ class Impedance:
 class LawOutput:
     """One cycle of the law: the torque and what the controller believed (base frame).
 
-    The arrays are views of one per-call buffer (cheaper; LawOutput.of); each call returns a fresh buffer.
+    Built by a law either with the fields (arrays) or from its 16 numbers (LawOutput.of), whose arrays
+    are made at the first read of a field, as views of one buffer: the controller cycle reads the
+    numbers themselves (`values()`), so the arrays of a cycle nobody looks at are never made.
+    (A copy with a field changed: dataclasses.replace, which reads every field.)
     """
 
     torque: np.ndarray  # (2,) motor torques tau1 (link 1), tau2 (link 2, absolute), N m; always finite
@@ -169,13 +172,31 @@ class LawOutput:
     @classmethod
     def of(cls, values: Sequence[float], singular: bool) -> "LawOutput":
         """From 16 numbers in field order (torque, x, xdot, force_base: 2 each; m_actual, ff_gain: 4 each,
-        row-major), in one buffer. It fills the instance's __dict__ itself: the frozen dataclass __init__
+        row-major), kept as they are. It fills the instance's __dict__ itself: the frozen dataclass __init__
         sets each field through object.__setattr__, about 1 us of a ~9 us law call (benchmarks/bench_law.py)."""
-        buf = np.array(values).reshape(8, 2)
         out = object.__new__(cls)
-        out.__dict__.update(torque=buf[0], x=buf[1], xdot=buf[2], force_base=buf[3], m_actual=buf[4:6],
-                            ff_gain=buf[6:8], singular=singular)
+        out.__dict__.update(_values=tuple(values), singular=singular)
         return out
+
+    def __getattr__(self, name: str) -> Any:
+        # only for a field not in __dict__ yet: a LawOutput.of's arrays, made at the first read of one
+        values = self.__dict__.get("_values")
+        if values is None or name not in _ARRAY_FIELDS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        buf = np.array(values).reshape(8, 2)
+        d = self.__dict__
+        # from now on the arrays are the output (a caller may change them in place): the numbers go
+        del d["_values"]
+        d.update(torque=buf[0], x=buf[1], xdot=buf[2], force_base=buf[3], m_actual=buf[4:6], ff_gain=buf[6:8])
+        return d[name]
+
+    def values(self) -> tuple[float, ...] | None:
+        """The 16 numbers of LawOutput.of (field order, row-major), or None for a LawOutput built with its
+        fields or whose arrays have been read (read the fields: they may have been changed)."""
+        return self.__dict__.get("_values")
+
+
+_ARRAY_FIELDS = ("torque", "x", "xdot", "force_base", "m_actual", "ff_gain")
 
 
 def impedance_law(
@@ -256,7 +277,7 @@ def impedance_law(
             f"torque overflowed for q={q!r}, qdot={qdot!r}, f_joystick={f_joystick!r}, x0={x0!r}: inputs out of range"
         )
 
-    # One allocation, then row views (LawOutput.of): about 1.5 us cheaper per call than six arrays.
+    # The numbers alone (LawOutput.of): the arrays only if a caller reads them.
     return LawOutput.of((t1, t2, x1, x2, xd1, xd2, f1, f2, m11, m12, m12, m22, p11 - 1.0, p12, p21, p22 - 1.0),
                         singular)
 
@@ -310,14 +331,18 @@ class BackwardDifference:
 
     def update(self, q: Sequence[float]) -> np.ndarray:
         """Feed sample q_k (rad); return the rate estimate (2,), rad/s."""
+        return np.array(self.update_values(q))
+
+    def update_values(self, q: Sequence[float]) -> tuple[float, float]:
+        """update(q) as two Python floats, rad/s (the controller cycle's: no array)."""
         a, b = as_vec2("q", q)
         prev = self._prev
         self._prev = (a, b)
         if prev is None:
-            return np.zeros(2)
+            return (0.0, 0.0)
         d1 = (a - prev[0] + math.pi) % _TWO_PI - math.pi
         d2 = (b - prev[1] + math.pi) % _TWO_PI - math.pi
-        return np.array((d1 / self._period_s, d2 / self._period_s))
+        return (d1 / self._period_s, d2 / self._period_s)
 
     def reset(self) -> None:
         """Forget the previous sample; the next update returns zeros."""

@@ -117,6 +117,7 @@ class Rig:
         self._step = 0                 # physics steps done since t = 0
         self._rng = np.random.default_rng(cfg.adc.seed)
         self._sample: Sample | None = None
+        self._conversion: tuple[int, int, int, int, int, bool] | None = None  # t_ns and its A/D counts
         self._contact_avg = (0.0, 0.0)  # N, Python floats (contact_force makes the array)
         self._answered = False         # a command arrived for the current sample
         self._armed = False            # the watchdog arms at the first command
@@ -150,12 +151,7 @@ class Rig:
         smp = self._sample
         if smp is not None and smp.t_ns == t_ns:
             return smp
-        v = self.mech.state_values()
-        a = self.cfg.adc
-        pn = self._rng.normal(0.0, a.pot_noise_lsb, 2) if a.pot_noise_lsb > 0 else None
-        jn = self._rng.normal(0.0, a.joy_noise_lsb, 2) if a.joy_noise_lsb > 0 else None
-        p1, p2 = pot_counts((v[0], v[1]), a, pn)
-        (j1, j2), clipped = joy_counts((v[10], v[11]), a, jn)
+        _, p1, p2, j1, j2, clipped = self._convert(t_ns)
         pl, jl = self._pot_lsb, self._joy_lsb
         # one array of counts and one of values, each sliced in two: fewer allocations per sample
         counts = np.array((p1, p2, j1, j2), dtype=np.int64)
@@ -167,6 +163,27 @@ class Rig:
                             f=vals[2:4], clipped=clipped)
         self._sample = smp
         return smp
+
+    def sample_values(self) -> tuple[int, float, float, float, float, bool]:
+        """sample() as plain numbers: t_k (ns), q1, q2 (rad), the joystick's two axes (N) and its clipped
+        flag, the same conversion (its noise drawn once per instant, whichever is asked), no arrays."""
+        t_ns, p1, p2, j1, j2, clipped = self._convert(self._step * self._step_ns)
+        pl, jl = self._pot_lsb, self._joy_lsb
+        return t_ns, p1 * pl, p2 * pl, j1 * jl, j2 * jl, clipped
+
+    def _convert(self, t_ns: int) -> tuple[int, int, int, int, int, bool]:
+        """The A/D counts of instant t_ns (the current one): pots, joystick, clipped; converted once."""
+        conv = self._conversion
+        if conv is not None and conv[0] == t_ns:
+            return conv
+        v = self.mech.state_values()
+        a = self.cfg.adc
+        pn = self._rng.normal(0.0, a.pot_noise_lsb, 2) if a.pot_noise_lsb > 0 else None
+        jn = self._rng.normal(0.0, a.joy_noise_lsb, 2) if a.joy_noise_lsb > 0 else None
+        p1, p2 = pot_counts((v[0], v[1]), a, pn)
+        (j1, j2), clipped = joy_counts((v[10], v[11]), a, jn)
+        conv = self._conversion = (t_ns, p1, p2, j1, j2, clipped)
+        return conv
 
     def truth(self) -> Truth:
         """Ground truth at t_k."""
@@ -197,27 +214,37 @@ class Rig:
         Returns the quantised torque that will go out. A second command for the same sample
         replaces the first while it is still pending.
         """
+        counts = self.command_values(tau, sample_t)
+        lsb = self._dac_lsb
+        return np.array((counts[0] * lsb, counts[1] * lsb))
+
+    def command_values(self, tau: object, sample_t: float | None = None) -> tuple[int, int]:
+        """command(tau, sample_t), returning the D/A counts that will go out (Python ints) instead of
+        the torque array: the embedded path's (tau may be a tuple of two floats there)."""
         if self._ahead_ns is not None:
             raise RuntimeError("the cycle ran ahead: its sample's command goes through settle()")
         self._armed = True  # a controller is there (a refused command arms the watchdog too)
-        arr = validate_torque(tau, "torque command")
+        if type(tau) is tuple and len(tau) == 2 and type(tau[0]) is float and type(tau[1]) is float \
+                and math.isfinite(tau[0]) and math.isfinite(tau[1]):
+            a, b = tau  # validate_torque's check, without its array
+        else:
+            a, b = validate_torque(tau, "torque command").tolist()
         t_ns = self._step * self._step_ns
         if sample_t is not None:
             if not math.isfinite(sample_t) or abs(sample_t * 1e9 - t_ns) > 0.5 * self._step_ns:
                 raise ValueError(f"sample_t={sample_t} s is not the current sample instant t_k={self.t} s")
-        return self._put(arr, t_ns)
+        return self._put(a, b, t_ns)
 
-    def _put(self, arr: np.ndarray, sample_ns: int) -> np.ndarray:
-        """A validated command for the sample at sample_ns: saturated, quantised, out at sample_ns + delay."""
-        a, b = arr.tolist()
-        counts, sat = dac_counts2(a, b, self.cfg.dac)  # finite: validated
+    def _put(self, a: float, b: float, sample_ns: int) -> tuple[int, int]:
+        """A validated command (a, b finite, N m) for the sample at sample_ns: saturated, quantised, out at
+        sample_ns + delay. Returns its D/A counts."""
+        counts, sat = dac_counts2(a, b, self.cfg.dac)
         if sat:
             self.saturated_total += 1
-            self._events.append(RigEvent(sample_ns * 1e-9, "dac_saturated", f"D/A saturated: {arr.tolist()} N m"))
+            self._events.append(RigEvent(sample_ns * 1e-9, "dac_saturated", f"D/A saturated: {[a, b]} N m"))
         self._dac.schedule(sample_ns + self._delay_ns, counts)
         self._answered = True
-        lsb = self._dac_lsb
-        return np.array((counts[0] * lsb, counts[1] * lsb))
+        return counts
 
     # ---- running ahead (realtime) --------------------------------------------------------------
     @property
@@ -253,7 +280,9 @@ class Rig:
         try:
             if tau is not None:
                 self._armed = True
-                out = self._put(validate_torque(tau, "torque command"), t_k)
+                counts = self._put(*validate_torque(tau, "torque command").tolist(), t_k)
+                lsb = self._dac_lsb
+                out = np.array((counts[0] * lsb, counts[1] * lsb))
         finally:
             self._watchdog(t_k)
             self._answered = False
