@@ -186,6 +186,13 @@ def _instrument(parts: Parts) -> None:
     parts.wrap(sweep_cells, "predicted_label", "sampled analysis (predicted_label)")
     if "state_values" in Mechanism.__dict__:
         parts.wrap(Mechanism, "state_values", "rig: mechanism state (Mechanism.state_values)")
+    # the embedded path's one-call entries (a checkout before them has none): each in its part
+    ctl = "controller cycle (offer: pairing, velocity, law, clip)"
+    for owner, name, label in ((Rig, "sample_values", "rig: A/D quantisation (Rig.sample)"),
+                               (Rig, "command_values", "rig: D/A quantisation (Rig.command)"),
+                               (ControllerCycle, "offer_sample", ctl)):
+        if name in owner.__dict__:
+            parts.wrap(owner, name, label)
 
 
 def _import_s() -> float:

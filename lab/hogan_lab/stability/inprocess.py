@@ -239,11 +239,12 @@ def run_embedded(
             t = t_ns * 1e-9  # Sample.t
             rec += (t, q1, q2, f1, f2, f_clipped, x01, x02, tau1, tau2, st["x"], st["y"],
                     c2 * f1 - s2 * f2, s2 * f1 + c2 * f2, cf1, cf2, tip1, tip2, le1, le2, w1, w2, ans.clipped)
-            command_values(tau, sample_t=t)
+            command_values(tau)  # for the current sample (t_k): Rig.command's default
             if on_cycle is not None:
                 on_cycle(rig, len(rec) // _ROW - 1)
             advance_cycle()
-            a1, a2, w1, w2 = state_values()[:4]  # cached: the next sample() reads the same state
+            v = state_values()  # cached: the next sample reads the same state
+            a1, a2, w1, w2 = v[0], v[1], v[2], v[3]
             if not (isfinite(a1) and isfinite(a2) and isfinite(w1) and isfinite(w2)):
                 error = f"physics state not finite after t={rig.t:.3f} s"
                 break

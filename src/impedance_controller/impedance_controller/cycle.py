@@ -392,7 +392,8 @@ class ControllerCycle:
             dt = perf_counter() - t0
             vals = out.values() if not faulted and isinstance(out, LawOutput) else None
             if vals is not None:  # the law's numbers themselves (LawOutput.of): no arrays
-                raw = _two_finite(vals[0:2])
+                r1, r2 = vals[0], vals[1]
+                raw = (r1, r2) if math.isfinite(r1) and math.isfinite(r2) else None
             else:
                 raw = None if faulted else _two_finite(getattr(out, "torque", None))
             if not faulted and raw is None:

@@ -230,6 +230,8 @@ class Mechanism:
         gx, gy = self.link2.center_of_gravity  # link 2's centre of gravity, body frame (fixed)
         # per spring: its anchor on link 2 and that anchor from link 2's centre of gravity, body frame, m
         self._spring_terms = tuple((ax, ay, ax - gx, ay - gy) for ax, ay in self._spring_anchor_link2)
+        joy = cfg.joystick  # and what state_values reads of the (frozen) configuration, once
+        self._state_consts = (joy.stiffness_npm, joy.damping_nspm, joy.spring_length_m, arm.l1_m, arm.l2_m)
         s.step(0.0)  # once through the public API: it checks the bodies and settles its queues
         self._lib = None
         if fast:
@@ -373,9 +375,9 @@ class Mechanism:
             return v
         q1, w1, ang, w, px, py, vx, vy, bx, by, vbx, vby = self._bodies()
         q2 = ang
-        joy = self.cfg.joystick
-        k, c, R = joy.stiffness_npm, joy.damping_nspm, joy.spring_length_m
-        ca, sa = math.cos(ang), math.sin(ang)
+        k, c, R, l1, l2 = self._state_consts
+        cos, sin = math.cos, math.sin
+        ca, sa = cos(ang), sin(ang)
         fx = fy = 0.0
         for ax_l, ay_l, gax, gay in self._spring_terms:
             rx, ry = ca * ax_l - sa * ay_l, sa * ax_l + ca * ay_l   # anchor from link 2's origin, world axes
@@ -389,8 +391,8 @@ class Mechanism:
             f = k * (length - R) + c * rate
             fx -= f * nx
             fy -= f * ny
-        l1, l2 = self.cfg.arm.l1_m, self.cfg.arm.l2_m
-        c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
+        c1, s1 = cos(q1), sin(q1)
+        c2, s2 = ca, sa  # q2 is link 2's angle
         v = self._values = (q1, q2, w1, w, bx, by, vbx, vby, l1 * c1 + l2 * c2, l1 * s1 + l2 * s2,
                             c2 * fx + s2 * fy, -s2 * fx + c2 * fy)
         return v

@@ -299,7 +299,7 @@ class Rig:
         if self._ahead_ns is not None:
             raise RuntimeError("the cycle ran ahead already; settle() its sample first")
         if sampled:
-            self._watchdog(self.t_ns)
+            self._watchdog(self._step * self._step_ns)
         self._answered = False
         return self._physics(log)
 
@@ -335,7 +335,7 @@ class Rig:
             mech.run(run, self._dt, tau)
             i += run
         self._step = step0 + self._n
-        dac.apply_due(self.t_ns)
+        dac.apply_due(self._step * self._step_ns)
         ix, iy = mech.impulse_on_barrier.tolist()
         span = self._n * self._dt
         self._contact_avg = (ix / span, iy / span)  # the IEEE divisions of the array expression
