@@ -16,6 +16,7 @@ import pytest
 
 from impedance_controller.params import default_model
 from impedance_controller.cycle import JOY, POTS, X0, ControllerCycle
+from rig_bus.state_layout import STATE_FIELDS
 from impedance_controller.eq23 import BackwardDifference, impedance_law
 from impedance_controller.params import ControllerConfig, default_params
 
@@ -324,6 +325,11 @@ def test_clip_to_torque_limit_and_state_fields():
     np.testing.assert_array_equal([[st["ma11"], st["ma12"]], [st["ma21"], st["ma22"]]], raw.m_actual)
     np.testing.assert_array_equal([[st["g11"], st["g12"]], [st["g21"], st["g22"]]], raw.ff_gain)
     assert st["singular"] == 0.0 and 0.0 < st["compute_time"] < 1.0
+    assert sorted(st) == sorted(STATE_FIELDS)  # every field of the node's message
+    # the numbers behind the state (the embedded path reads them without the message): the law's, the torque raw
+    assert a.law_values[2:] == tuple(raw.x.tolist() + raw.xdot.tolist() + raw.force_base.tolist()
+                                     + raw.m_actual.ravel().tolist() + raw.ff_gain.ravel().tolist())
+    assert a.torque_values == tuple(a.torque.tolist())
     (b,) = offer_all(cy, 1)
     assert not b.clipped and cy.counts["clipped"] == 1
 

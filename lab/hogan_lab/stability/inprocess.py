@@ -234,10 +234,10 @@ def run_embedded(
                 break
             tau1, tau2 = tau = ans.torque_values
             c2, s2 = cos(q2), sin(q2)
-            st = ans.state
+            belief = ans.law_values  # the law's numbers behind the state message: x, y = L(q) at [2], [3]
             cf1, cf2 = contact_force_values()
             t = t_ns * 1e-9  # Sample.t
-            rec += (t, q1, q2, f1, f2, f_clipped, x01, x02, tau1, tau2, st["x"], st["y"],
+            rec += (t, q1, q2, f1, f2, f_clipped, x01, x02, tau1, tau2, belief[2], belief[3],
                     c2 * f1 - s2 * f2, s2 * f1 + c2 * f2, cf1, cf2, tip1, tip2, le1, le2, w1, w2, ans.clipped)
             command_values(tau)  # for the current sample (t_k): Rig.command's default
             if on_cycle is not None:

@@ -102,7 +102,8 @@ class Answer:
 
     stamp_ns: int  # the sample's t_k, ns (the watchdog's: the caller's clock)
     torque: np.ndarray | None  # (2,) N m, clipped; None: the sample was given up (no command)
-    # (also `torque_values`: the torque as a tuple of two Python floats, or None, without the array)
+    # (also `torque_values`: the torque as a tuple of two Python floats, or None, without the array;
+    # `law_values`: the law's 16 numbers behind the state (LawOutput.values), None if the law did not answer)
     state: dict[str, float] = field(default_factory=dict)  # rig_bus.state_layout.STATE_FIELDS (absent = NaN)
     clipped: bool = False  # the law's torque exceeded torque_limit_nm
 
@@ -115,9 +116,32 @@ class Answer:
         out.__dict__.update(stamp_ns=stamp_ns, torque_values=torque, state=state, clipped=clipped)
         return out
 
+    @classmethod
+    def of_law(cls, stamp_ns: int, torque: tuple[float, float], clipped: bool, law_values: tuple[float, ...],
+               compute_time_s: float, singular: bool) -> "Answer":
+        """Answer.of for a sample the law answered, its state message made from the law's 16 numbers
+        (LawOutput.values order), its compute time (s) and singular flag at the first read of `state`."""
+        out = object.__new__(cls)
+        out.__dict__.update(stamp_ns=stamp_ns, torque_values=torque, clipped=clipped, law_values=law_values,
+                            _law_state=(compute_time_s, singular))
+        return out
+
     def __getattr__(self, name: str) -> object:
-        # only for what is not in __dict__ yet: one of the torque's two forms, made from the other
+        # only for what is not in __dict__ yet: one of the torque's two forms, made from the other; the
+        # state of Answer.of_law; law_values of any other answer
         d = self.__dict__
+        if name == "state" and "_law_state" in d:
+            dt, singular = d.pop("_law_state")
+            v = d["law_values"]
+            # one dict literal (rig_bus.state_layout's order)
+            d["state"] = {"stamp": d["stamp_ns"] * 1e-9, "skipped": 0.0, "stale": 0.0,
+                          "x": v[2], "y": v[3], "xdot": v[4], "ydot": v[5], "fx": v[6], "fy": v[7],
+                          "ma11": v[8], "ma12": v[9], "ma21": v[10], "ma22": v[11],
+                          "g11": v[12], "g12": v[13], "g21": v[14], "g22": v[15],
+                          "compute_time": dt, "singular": float(singular)}
+            return d["state"]
+        if name == "law_values" and "state" in d:
+            return None
         if name == "torque" and "torque_values" in d:
             v = d["torque_values"]
             d["torque"] = None if v is None else np.array(v)
@@ -374,9 +398,7 @@ class ControllerCycle:
     def _cycle(self, s: int, held: dict[str, np.ndarray], track: bool = True) -> Answer:
         """Answer sample s from the inputs held: the law if all three, else zero torque (stale)."""
         cfg = self._cfg
-        state: dict[str, float] | None = None
-        tau = None
-        clipped = False
+        ans: Answer | None = None
         if len(held) == 3:
             q = held[POTS]
             qd = self._velocity(s, q)
@@ -404,11 +426,11 @@ class ControllerCycle:
                 out = None
             if out is not None:
                 self.counts["cycles"] += 1
-                # np.clip's min(max()) in plain floats, several times cheaper for two values
                 lim = cfg.torque_limit_nm
                 r1, r2 = raw
-                c1, c2 = min(max(r1, -lim), lim), min(max(r2, -lim), lim)
-                tau = (c1, c2)
+                # np.clip's min(max()) as comparisons (the same values: the bound where it is passed)
+                c1 = r1 if -lim <= r1 <= lim else (lim if r1 > lim else -lim)
+                c2 = r2 if -lim <= r2 <= lim else (lim if r2 > lim else -lim)
                 clipped = c1 != r1 or c2 != r2
                 if clipped:
                     self.counts["clipped"] += 1
@@ -416,22 +438,17 @@ class ControllerCycle:
                     x, xd, fb, ma, g = out.x, out.xdot, out.force_base, out.m_actual, out.ff_gain
                     vals = (r1, r2, x[0], x[1], xd[0], xd[1], fb[0], fb[1], ma[0, 0], ma[0, 1], ma[1, 0], ma[1, 1],
                             g[0, 0], g[0, 1], g[1, 0], g[1, 1])
-                # one dict literal (rig_bus.state_layout's order): building it is a part of every cycle
-                state = {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0,
-                         "x": vals[2], "y": vals[3], "xdot": vals[4], "ydot": vals[5], "fx": vals[6], "fy": vals[7],
-                         "ma11": vals[8], "ma12": vals[9], "ma21": vals[10], "ma22": vals[11],
-                         "g11": vals[12], "g12": vals[13], "g21": vals[14], "g22": vals[15],
-                         "compute_time": dt, "singular": float(out.singular)}
+                # the state message is made when read (the node publishes it; the embedded path reads x, y)
+                ans = Answer.of_law(s, (c1, c2), clipped, vals, dt, out.singular)
         else:
             self.counts["zero_torque_stale"] += 1
-        if state is None:
-            state = {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0 if len(held) == 3 else 1.0}
-        if tau is None:
-            tau = (0.0, 0.0)
+        if ans is None:
+            ans = Answer.of(s, (0.0, 0.0), {"stamp": s * 1e-9, "skipped": 0.0, "stale": 0.0 if len(held) == 3 else 1.0},
+                            False)
         if track:
             self._answered = (s, held)
             self._closed = s if self._closed is None or s > self._closed else self._closed
-        return Answer.of(s, tau, state, clipped)
+        return ans
 
     def _set_stale(self, stale: bool, why: str) -> None:
         if stale != self._stale:
