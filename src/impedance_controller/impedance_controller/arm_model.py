@@ -43,13 +43,13 @@ def as_vec2(name: str, v: Any) -> tuple[float, float]:
 
     Kept cheap (no array allocation) because the law calls it four times per cycle.
     """
-    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (2,):
-        a, b = v.tolist()  # the usual case: Python floats already
+    if type(v) is tuple and len(v) == 2 and type(v[0]) is float and type(v[1]) is float:
+        a, b = v  # the embedded path's and the cycle's own (floats, no array)
         if math.isfinite(a) and math.isfinite(b):
             return a, b
         raise DomainError(f"{name} must be finite, got ({a!r}, {b!r})")
-    if type(v) is tuple and len(v) == 2 and type(v[0]) is float and type(v[1]) is float:
-        a, b = v  # the embedded path's and the cycle's own (floats, no array)
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (2,):
+        a, b = v.tolist()  # the node's: Python floats already
         if math.isfinite(a) and math.isfinite(b):
             return a, b
         raise DomainError(f"{name} must be finite, got ({a!r}, {b!r})")

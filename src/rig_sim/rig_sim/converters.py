@@ -139,7 +139,10 @@ def dac_counts2(a: float, b: float, cfg: DacConfig) -> tuple[tuple[int, int], bo
     ra, rb = a / lsb, b / lsb
     ra = round(ra) if math.isfinite(ra) else ra
     rb = round(rb) if math.isfinite(rb) else rb
-    ca, cb = min(max(ra, -half), half - 1), min(max(rb, -half), half - 1)
+    top = half - 1
+    # min(max(r, -half), top) as comparisons (the same values, the rail where it is passed)
+    ca = ra if -half <= ra <= top else (top if ra > top else -half)
+    cb = rb if -half <= rb <= top else (top if rb > top else -half)
     return (ca, cb), ca != ra or cb != rb
 
 

@@ -306,7 +306,7 @@ class Rig:
     def _physics(self, log: bool) -> CycleLog | None:
         """Physics from t_k to t_k + T, switching the D/A at its instants."""
         mech = self.mech
-        mech.impulse_on_barrier[:] = 0.0
+        mech.impulse_on_barrier.fill(0.0)
         dac = self._dac
         lsb = self._dac_lsb
         next_ns = dac.next_ns()
