@@ -87,9 +87,12 @@ def joy_counts(f_n: Sequence[float], cfg: AdcConfig, noise: np.ndarray | None = 
     if noise is None:  # plain Python per channel, as pot_counts
         vals = f_n if type(f_n) is tuple else np.asarray(f_n, dtype=float).tolist()
         if len(vals) == 2:
-            a, b = float(vals[0]) / lsb, float(vals[1]) / lsb
-            ca, cb = min(max(round(a), -half), half - 1), min(max(round(b), -half), half - 1)
-            return [ca, cb], ca == -half or ca == half - 1 or cb == -half or cb == half - 1
+            ra, rb = round(float(vals[0]) / lsb), round(float(vals[1]) / lsb)
+            top = half - 1
+            # min(max(r, -half), top) as comparisons (the same ints)
+            ca = ra if -half <= ra <= top else (top if ra > top else -half)
+            cb = rb if -half <= rb <= top else (top if rb > top else -half)
+            return [ca, cb], ca == -half or ca == top or cb == -half or cb == top
         vals = [float(x) / lsb for x in vals]
     else:
         vals = (np.asarray(f_n, dtype=float) / lsb + noise).tolist()

@@ -118,6 +118,7 @@ class Rig:
         self._rng = np.random.default_rng(cfg.adc.seed)
         self._sample: Sample | None = None
         self._conversion: tuple[int, int, int, int, int, bool] | None = None  # t_ns and its A/D counts
+        self._adc_noise = cfg.adc.pot_noise_lsb > 0 or cfg.adc.joy_noise_lsb > 0  # any noise drawn per sample
         self._contact_avg = (0.0, 0.0)  # N, Python floats (contact_force makes the array)
         self._answered = False         # a command arrived for the current sample
         self._armed = False            # the watchdog arms at the first command
@@ -178,8 +179,10 @@ class Rig:
             return conv
         v = self.mech.state_values()
         a = self.cfg.adc
-        pn = self._rng.normal(0.0, a.pot_noise_lsb, 2) if a.pot_noise_lsb > 0 else None
-        jn = self._rng.normal(0.0, a.joy_noise_lsb, 2) if a.joy_noise_lsb > 0 else None
+        pn = jn = None
+        if self._adc_noise:
+            pn = self._rng.normal(0.0, a.pot_noise_lsb, 2) if a.pot_noise_lsb > 0 else None
+            jn = self._rng.normal(0.0, a.joy_noise_lsb, 2) if a.joy_noise_lsb > 0 else None
         p1, p2 = pot_counts((v[0], v[1]), a, pn)
         (j1, j2), clipped = joy_counts((v[10], v[11]), a, jn)
         conv = self._conversion = (t_ns, p1, p2, j1, j2, clipped)
