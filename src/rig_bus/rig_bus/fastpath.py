@@ -327,13 +327,18 @@ class Spinner:
                 return
         # after the pass: its callbacks may have changed what is quiet, or the timers
         subs, timers, services, cold, quiet = self._entities()
-        ws = self._wait_set(len(subs), 0, len(timers), 0, len(services), 0, ex.context.handle)
+        # a node's service clients too (e.g. the recorder asking every node for its parameters): their
+        # answers would otherwise wait for the next pass, one callback a pass
+        clients = [c for node in ex.get_nodes() for c in node.clients]
+        ws = self._wait_set(len(subs), 0, len(timers), len(clients), len(services), 0, ex.context.handle)
         ws.clear_entities()
         try:
             for s in subs:
                 ws.add_subscription(s.handle)
             for t in timers:
                 ws.add_timer(t.handle)
+            for c in clients:
+                ws.add_client(c.handle)
             for v in services:
                 ws.add_service(v.handle)
         except self._invalid:  # an entity destroyed meanwhile (shutdown): let the executor sort it out
@@ -344,7 +349,8 @@ class Spinner:
         ready_subs = ws.get_ready_entities("subscription")
         ready_timers = ws.get_ready_entities("timer")
         ready_services = ws.get_ready_entities("service")
-        if not (ready_subs or ready_timers or ready_services):
+        ready_clients = ws.get_ready_entities("client")
+        if not (ready_subs or ready_timers or ready_services or ready_clients):
             return
         self.counts["wakeups"] += 1
         # the time sources' latest /clock too (depth 1, not waited on): a node's ROS time, e.g. a
@@ -359,6 +365,10 @@ class Spinner:
             took = self._dispatch([*quiet, *subs])
             rounds += 1
         # a cancelled timer may still show as ready (the executor checks it the same way)
-        if ready_services or any(t.handle.pointer in ready_timers and t.handle.is_timer_ready() for t in timers):
+        timer_due = any(t.handle.pointer in ready_timers and t.handle.is_timer_ready() for t in timers)
+        if ready_services or ready_clients or timer_due:
             self.counts["executor_passes"] += 1
-            ex.spin_once(timeout_sec=0.0)
+            # the executor runs one callback a call: each ready service, each answer and then its future's
+            # done callbacks (an executor task), and the timers' turn
+            for _ in range(len(ready_services) + 2 * len(ready_clients) + int(timer_due)):
+                ex.spin_once(timeout_sec=0.0)
