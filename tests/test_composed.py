@@ -48,6 +48,7 @@ OTHERS = tuple(c for c in CASES if c != "separate")  # each compared with "separ
 # Published on wall-time timers (every second) and at exit: their number and content depend on wall time.
 PERIODIC = {topics.RIG_STATS, topics.CONTROLLER_STATS, topics.TRAJECTORY_STATS, topics.DIAGNOSTICS}
 NODES = {"rig_sim", "trajectory_virtual", "impedance_controller", "hogan_recorder"}
+CLOCK_READERS = {"trajectory_virtual", "hogan_recorder"}  # /clock's readers in every case (lockstep)
 COMPUTE_TIME = STATE_FIELDS.index("compute_time")
 
 
@@ -89,7 +90,10 @@ class _GraphProbe:
             while time.monotonic() < t:
                 self.ex.spin_once(timeout_sec=0.05)
             snap = self.snapshot()
-            if NODES <= set(snap["nodes"]) and snap == last:
+            # endpoints are discovered after their nodes, and not all at once: every case's lockstep
+            # /clock readers (the recorder's and trajectory_virtual's) must be seen as well
+            clock_readers = set(snap["topics"].get(topics.CLOCK, ((), (), ()))[2])
+            if NODES <= set(snap["nodes"]) and CLOCK_READERS <= clock_readers and snap == last:
                 return snap
             last = snap
         raise AssertionError(f"the graph did not settle in {timeout_s:.0f} s: {last}")
