@@ -48,7 +48,7 @@ OTHERS = tuple(c for c in CASES if c != "separate")  # each compared with "separ
 # Published on wall-time timers (every second) and at exit: their number and content depend on wall time.
 PERIODIC = {topics.RIG_STATS, topics.CONTROLLER_STATS, topics.TRAJECTORY_STATS, topics.DIAGNOSTICS}
 NODES = {"rig_sim", "trajectory_virtual", "impedance_controller", "hogan_recorder"}
-CLOCK_READERS = {"trajectory_virtual", "hogan_recorder"}  # /clock's readers in every case (lockstep)
+CLOCK_READERS = frozenset({"trajectory_virtual", "hogan_recorder"})  # /clock's readers in every lockstep case
 COMPUTE_TIME = STATE_FIELDS.index("compute_time")
 
 
@@ -81,7 +81,7 @@ class _GraphProbe:
                 graph[topic] = (tuple(types), tuple(pubs), tuple(subs))
         return {"nodes": others(n.get_node_names()), "topics": graph}
 
-    def settled(self, timeout_s: float = 20.0) -> dict[str, Any]:
+    def settled(self, timeout_s: float = 20.0, clock_readers: frozenset[str] = frozenset()) -> dict[str, Any]:
         """The graph once every node is seen and two snapshots 0.3 s apart agree (endpoints come after nodes)."""
         end = time.monotonic() + timeout_s
         last = None
@@ -90,10 +90,10 @@ class _GraphProbe:
             while time.monotonic() < t:
                 self.ex.spin_once(timeout_sec=0.05)
             snap = self.snapshot()
-            # endpoints are discovered after their nodes, and not all at once: every case's lockstep
-            # /clock readers (the recorder's and trajectory_virtual's) must be seen as well
-            clock_readers = set(snap["topics"].get(topics.CLOCK, ((), (), ()))[2])
-            if NODES <= set(snap["nodes"]) and CLOCK_READERS <= clock_readers and snap == last:
+            # endpoints are discovered after their nodes, and not all at once: the /clock readers the
+            # caller knows of (lockstep: the recorder's and trajectory_virtual's) must be seen as well
+            seen = set(snap["topics"].get(topics.CLOCK, ((), (), ()))[2])
+            if NODES <= set(snap["nodes"]) and clock_readers <= seen and snap == last:
                 return snap
             last = snap
         raise AssertionError(f"the graph did not settle in {timeout_s:.0f} s: {last}")
@@ -119,7 +119,7 @@ def runs(tmp_path_factory) -> dict[str, dict[str, Any]]:
         def before_start(procs):
             probe = _GraphProbe(int(next(iter(procs.values())).env["ROS_DOMAIN_ID"]))
             try:
-                seen["graph"] = probe.settled()
+                seen["graph"] = probe.settled(clock_readers=CLOCK_READERS)
             finally:
                 probe.close()
             seen["processes"] = sorted(procs)
