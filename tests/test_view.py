@@ -19,6 +19,7 @@ import re
 import shutil
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -114,6 +115,17 @@ def view_client() -> list[str]:
     return [node, *([] if has_ws else ["--experimental-websocket"]), str(JS_CACHE / "view_client.mjs")]
 
 
+def _view_port(view, ready: Path, timeout_s: float = 30.0) -> int:
+    """The port hogan-view announces in its ready file, once it is there (AssertionError if the bridge
+    dies or stays silent for timeout_s)."""
+    end = time.monotonic() + timeout_s
+    while not ready.exists():  # a file another process writes: nothing to wait on but polling
+        assert view.alive(), view.tail()
+        assert time.monotonic() < end, "hogan-view never reported ready"
+        time.sleep(0.05)
+    return json.loads(ready.read_text())["port"]
+
+
 def _events(lines: list[str]) -> list[dict]:
     return [json.loads(ln) for ln in lines if ln.startswith("{")]
 
@@ -170,13 +182,7 @@ def test_foxglove_client_watches_tunes_and_starts_a_realtime_run(view_client, tm
     def before_start(procs) -> None:
         # the orchestrator calls the start itself after this hook: the client's call must be the one that
         # started the rig ("started", not "already started")
-        ready = tmp_path / "run" / "view.ready"
-        end = time.monotonic() + 30
-        while not ready.exists():
-            assert procs["view"].alive(), procs["view"].tail()
-            assert time.monotonic() < end, "hogan-view never reported ready"
-            time.sleep(0.05)
-        port = json.loads(ready.read_text())["port"]
+        port = _view_port(procs["view"], tmp_path / "run" / "view.ready")
         got["sockets"] = netcheck.bound_sockets(procs["view"].proc.pid)
         got["port"] = port
         p = subprocess.Popen([*view_client, f"ws://127.0.0.1:{port}", json.dumps(plan)], stdout=subprocess.PIPE,
@@ -325,13 +331,7 @@ def test_a_client_watching_a_lockstep_run_changes_nothing(view_client, tmp_path)
     got: dict = {}
 
     def before_start(procs) -> None:
-        ready = tmp_path / "watched" / "view.ready"
-        end = time.monotonic() + 30
-        while not ready.exists():
-            assert procs["view"].alive(), procs["view"].tail()
-            assert time.monotonic() < end, "hogan-view never reported ready"
-            time.sleep(0.05)
-        port = json.loads(ready.read_text())["port"]
+        port = _view_port(procs["view"], tmp_path / "watched" / "view.ready")
         plan = {"subscribe": "all", "call_start": False, "idle_end_s": 3.0, "max_s": 120}
         p = subprocess.Popen([*view_client, f"ws://127.0.0.1:{port}", json.dumps(plan)], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
